@@ -1,0 +1,102 @@
+"""The one writer of lbds recordings, shared by the recorder and the virtual rig.
+
+It owns the MCAP file: ROS 2 CDR messages with embedded ``ros2msg`` schemas, zstd-compressed
+chunks (a crash loses at most the unfinished chunk), and metadata records whose values are JSON.
+"""
+
+import json
+import logging
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+from lbds.schemas import msg_definition
+from lbds.schemas.errors import RecordingError
+from lbds.schemas.topics import Topic
+from mcap.records import Schema
+from mcap.writer import CompressionType
+from mcap_ros2.writer import Writer as Ros2Writer
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CHUNK_BYTES = 4 * 1024 * 1024
+
+
+def stamp(ns: int) -> dict[str, int]:
+    """A ``builtin_interfaces/Time`` from integer nanoseconds."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return {"sec": sec, "nanosec": nanosec}
+
+
+def header(ns: int, frame_id: str) -> dict[str, Any]:
+    """A ``std_msgs/Header`` stamped with host time ``ns``."""
+    return {"stamp": stamp(ns), "frame_id": frame_id}
+
+
+class RecordingWriter:
+    """Writes one MCAP recording.
+
+    Args:
+        path: the file to create (overwritten).
+        chunk_bytes: uncompressed chunk size; smaller chunks lose less in a crash.
+    """
+
+    def __init__(self, path: str | Path, *, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> None:
+        self.path = Path(path)
+        try:
+            self._file = self.path.open("wb")
+        except OSError as err:
+            raise RecordingError(f"{self.path}: cannot create the recording ({err})") from err
+        self._writer = Ros2Writer(
+            self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD
+        )
+        self._schemas: dict[str, Schema] = {}
+        self.message_counts: dict[str, int] = {}
+
+    def _schema(self, type_name: str) -> Schema:
+        if type_name not in self._schemas:
+            self._schemas[type_name] = self._writer.register_msgdef(
+                type_name, msg_definition(type_name)
+            )
+        return self._schemas[type_name]
+
+    def write(
+        self,
+        topic: Topic,
+        message: dict[str, Any],
+        *,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        sequence: int = 0,
+    ) -> None:
+        """Append one message; ``publish_time_ns`` defaults to ``log_time_ns``."""
+        self._writer.write_message(
+            topic.name,
+            self._schema(topic.type_name),
+            message,
+            log_time=int(log_time_ns),
+            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+            sequence=int(sequence) & 0xFFFFFFFF,
+        )
+        self.message_counts[topic.name] = self.message_counts.get(topic.name, 0) + 1
+
+    def add_metadata(self, name: str, record: dict[str, Any]) -> None:
+        """A metadata record; each value is stored as JSON text."""
+        self._writer.add_metadata(name, {key: json.dumps(value) for key, value in record.items()})
+
+    def close(self) -> None:
+        """Write the summary and close the file."""
+        self._writer.finish()
+        self._file.close()
+        log.info("wrote %s (%d messages)", self.path, sum(self.message_counts.values()))
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

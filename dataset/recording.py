@@ -1,0 +1,153 @@
+"""Reading lbds recordings (MCAP), the way every pipeline stage does.
+
+:class:`Recording` checks that a file is a complete MCAP recording before anything else reads it,
+so a truncated or foreign file fails with one clear line instead of a stack trace deep in a stage.
+"""
+
+import json
+import logging
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+import numpy as np
+from lbds.schemas.errors import RecordingError
+from lbds.schemas.topics import Topic
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.summary import Summary
+from mcap_ros2.decoder import DecoderFactory
+from numpy.typing import NDArray
+
+log = logging.getLogger(__name__)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    """What the summary section says of one topic."""
+
+    name: str
+    type_name: str
+    message_count: int
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    """One decoded message with both of its MCAP stamps (integer nanoseconds)."""
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    message: Any
+
+
+class Recording:
+    """An open, complete MCAP recording.
+
+    Args:
+        path: the ``.mcap`` file.
+
+    Raises:
+        RecordingError: the file is missing, not MCAP, or truncated (no summary section).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self._file = self.path.open("rb")
+        except OSError as err:
+            raise RecordingError(f"{self.path}: cannot open ({err.strerror})") from err
+        try:
+            if self._file.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise RecordingError(f"{self.path}: not an MCAP file (wrong magic bytes)")
+            self._file.seek(0)
+            self._reader = SeekingReader(self._file, decoder_factories=[DecoderFactory()])
+            summary = self._reader.get_summary()
+        except RecordingError:
+            self._file.close()
+            raise
+        except (McapError, OSError, ValueError, EOFError) as err:
+            self._file.close()
+            raise RecordingError(
+                f"{self.path}: truncated or damaged MCAP (no valid footer and summary); "
+                f"`lbds recover {self.path} --out fixed.mcap` rewrites its complete chunks"
+            ) from err
+        if summary is None or summary.statistics is None:
+            self._file.close()
+            raise RecordingError(f"{self.path}: MCAP without a summary section; run `lbds recover`")
+        self.summary: Summary = summary
+
+    @property
+    def topics(self) -> dict[str, TopicSummary]:
+        """Every topic with its message type and count, by name."""
+        stats = self.summary.statistics
+        assert stats is not None
+        out: dict[str, TopicSummary] = {}
+        for channel_id, channel in sorted(self.summary.channels.items()):
+            schema = self.summary.schemas.get(channel.schema_id)
+            out[channel.topic] = TopicSummary(
+                channel.topic,
+                schema.name if schema else "",
+                stats.channel_message_counts.get(channel_id, 0),
+            )
+        return out
+
+    @property
+    def start_ns(self) -> int:
+        """Host time of the first message."""
+        assert self.summary.statistics is not None
+        return int(self.summary.statistics.message_start_time)
+
+    @property
+    def end_ns(self) -> int:
+        """Host time of the last message."""
+        assert self.summary.statistics is not None
+        return int(self.summary.statistics.message_end_time)
+
+    def metadata(self) -> dict[str, dict[str, Any]]:
+        """The metadata records, by name, with their JSON values decoded."""
+        records: dict[str, dict[str, Any]] = {}
+        for record in self._reader.iter_metadata():
+            records[record.name] = {
+                key: json.loads(value) for key, value in record.metadata.items()
+            }
+        return records
+
+    def messages(
+        self, topics: Iterable[Topic | str] | None = None, *, in_log_time_order: bool = True
+    ) -> Iterator[RecordedMessage]:
+        """Decoded messages of the given topics (all when None)."""
+        names = None if topics is None else [t.name if isinstance(t, Topic) else t for t in topics]
+        for _schema, channel, message, decoded in self._reader.iter_decoded_messages(
+            topics=names, log_time_order=in_log_time_order
+        ):
+            yield RecordedMessage(
+                channel.topic, message.log_time, message.publish_time, message.sequence, decoded
+            )
+
+    def log_times(self) -> dict[str, NDArray[np.int64]]:
+        """Host receive times (ns) of every topic's messages, sorted, without decoding them."""
+        times: dict[str, list[int]] = {name: [] for name in self.topics}
+        channels = self.summary.channels
+        for _schema, channel, message in self._reader.iter_messages(log_time_order=False):
+            times[channels[channel.id].topic].append(message.log_time)
+        return {name: np.sort(np.asarray(t, dtype=np.int64)) for name, t in times.items()}
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

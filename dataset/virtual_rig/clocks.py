@@ -1,0 +1,84 @@
+"""Device clocks and host receive latency of the virtual rig.
+
+Every device counts time on its own oscillator. The recorder stamps each sample when the host
+receives it, which is always later than the event by a one-sided, jittery latency. Both are drawn
+here; the truth file keeps the exact clock maps that ``lbds sync`` has to recover.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class DeviceClock:
+    """A device's clock mapped onto the host timeline: ``t_host = rate · t_device + offset_s``.
+
+    Host seconds count from the run's time origin (``time_origin_ns`` of the run record); device
+    seconds are the device's native stamp converted with its nominal rate.
+    """
+
+    rate: float
+    offset_s: float
+
+    def host_time(self, t_device_s: FloatArray) -> FloatArray:
+        """Host seconds of device times, (N,)."""
+        return self.rate * np.asarray(t_device_s, dtype=float) + self.offset_s
+
+    def device_time(self, t_host_s: FloatArray) -> FloatArray:
+        """Device seconds of host times, (N,)."""
+        return (np.asarray(t_host_s, dtype=float) - self.offset_s) / self.rate
+
+    def to_json(self) -> dict[str, float]:
+        return {"offset_s": self.offset_s, "rate": self.rate}
+
+
+def draw_clock(
+    rng: np.random.Generator, *, device_time_at_origin_s: float, drift_ppm: float
+) -> DeviceClock:
+    """A clock that read ``device_time_at_origin_s`` at host time 0 and runs off by a drift.
+
+    Args:
+        drift_ppm: standard deviation of the frequency error, parts per million.
+    """
+    rate = 1.0 + rng.normal(0.0, drift_ppm) * 1e-6
+    return DeviceClock(rate=rate, offset_s=-rate * device_time_at_origin_s)
+
+
+@dataclass(frozen=True)
+class Latency:
+    """One-sided receive latency: a fixed minimum plus exponential jitter and rare spikes.
+
+    Args:
+        min_s: the shortest path from the event to the host stamp (transmission, transfer).
+        jitter_s: mean of the exponential part (scheduling, interrupts).
+        poll_s: if > 0, the host only sees data at instants on a grid of this period (a USB
+            serial adapter's latency timer); samples waiting for the same poll share its stamp.
+        spike_probability / spike_s: occasional long delays (a busy OS), exponential with mean
+            ``spike_s``.
+    """
+
+    min_s: float
+    jitter_s: float
+    poll_s: float = 0.0
+    spike_probability: float = 0.002
+    spike_s: float = 0.004
+
+    def receive_times(self, rng: np.random.Generator, t_event_s: FloatArray) -> FloatArray:
+        """Host receive times of events at ``t_event_s`` (sorted), (N,), never decreasing."""
+        t = np.asarray(t_event_s, dtype=float) + self.min_s
+        n = t.shape[0]
+        if self.poll_s > 0:
+            phase = rng.uniform(0.0, self.poll_s)
+            poll = np.ceil((t - phase) / self.poll_s)
+            _, first, inverse = np.unique(poll, return_index=True, return_inverse=True)
+            per_poll = rng.exponential(self.jitter_s, first.shape[0])
+            t = poll * self.poll_s + phase + per_poll[inverse]
+        else:
+            t = t + rng.exponential(self.jitter_s, n)
+        spikes = rng.random(n) < self.spike_probability
+        t[spikes] += rng.exponential(self.spike_s, int(spikes.sum()))
+        return np.maximum.accumulate(t)  # a stream is read in order
