@@ -10,12 +10,13 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
-from lbds.schemas import msg_definition
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from lbds.schemas import lbds_version, msg_definition
+from lbds.schemas.cdr import encode
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.topics import Topic
-from mcap.records import Schema
-from mcap.writer import CompressionType
-from mcap_ros2.writer import Writer as Ros2Writer
 
 log = logging.getLogger(__name__)
 
@@ -47,18 +48,22 @@ class RecordingWriter:
             self._file = self.path.open("wb")
         except OSError as err:
             raise RecordingError(f"{self.path}: cannot create the recording ({err})") from err
-        self._writer = Ros2Writer(
-            self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD
-        )
-        self._schemas: dict[str, Schema] = {}
+        self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library=f"lbds {lbds_version()}")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
         self.message_counts: dict[str, int] = {}
 
-    def _schema(self, type_name: str) -> Schema:
-        if type_name not in self._schemas:
-            self._schemas[type_name] = self._writer.register_msgdef(
-                type_name, msg_definition(type_name)
+    def _channel(self, topic: Topic) -> int:
+        if topic.name not in self._channels:
+            if topic.type_name not in self._schemas:
+                self._schemas[topic.type_name] = self._writer.register_schema(
+                    topic.type_name, SchemaEncoding.ROS2, msg_definition(topic.type_name).encode()
+                )
+            self._channels[topic.name] = self._writer.register_channel(
+                topic.name, MessageEncoding.CDR, self._schemas[topic.type_name]
             )
-        return self._schemas[type_name]
+        return self._channels[topic.name]
 
     def write(
         self,
@@ -70,11 +75,10 @@ class RecordingWriter:
         sequence: int = 0,
     ) -> None:
         """Append one message; ``publish_time_ns`` defaults to ``log_time_ns``."""
-        self._writer.write_message(
-            topic.name,
-            self._schema(topic.type_name),
-            message,
+        self._writer.add_message(
+            channel_id=self._channel(topic),
             log_time=int(log_time_ns),
+            data=encode(topic.type_name, message),
             publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
             sequence=int(sequence) & 0xFFFFFFFF,
         )

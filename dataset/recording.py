@@ -13,13 +13,14 @@ from types import TracebackType
 from typing import Any, Self
 
 import numpy as np
-from lbds.schemas.errors import RecordingError
-from lbds.schemas.topics import Topic
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.summary import Summary
 from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
+
+from lbds.schemas.errors import RecordingError
+from lbds.schemas.topics import Topic
 
 log = logging.getLogger(__name__)
 

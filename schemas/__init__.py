@@ -9,6 +9,7 @@ Foxglove, ``ros2 bag`` and rosbags read.
 
 import re
 from functools import cache
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from lbds.schemas.errors import ConfigError
@@ -71,3 +72,11 @@ def msg_definition(type_name: str) -> str:
         package, _, name = dep.partition("/msg/")
         parts.append(f"{_SEPARATOR}\nMSG: {package}/{name}\n{texts[dep].strip()}")
     return "\n".join(parts) + "\n"
+
+
+def lbds_version() -> str:
+    """The installed lbds version (recorded in every file lbds writes)."""
+    try:
+        return version("lbds")
+    except PackageNotFoundError:
+        return "0+unknown"

@@ -32,6 +32,10 @@ class DeviceClock:
         """Device seconds of host times, (N,)."""
         return (np.asarray(t_host_s, dtype=float) - self.offset_s) / self.rate
 
+    def shifted(self, device_shift_s: float) -> "DeviceClock":
+        """The same clock for device times counted ``device_shift_s`` later (t' = t - shift)."""
+        return DeviceClock(rate=self.rate, offset_s=self.offset_s + self.rate * device_shift_s)
+
     def to_json(self) -> dict[str, float]:
         return {"offset_s": self.offset_s, "rate": self.rate}
 
@@ -79,6 +83,6 @@ class Latency:
             t = poll * self.poll_s + phase + per_poll[inverse]
         else:
             t = t + rng.exponential(self.jitter_s, n)
-        spikes = rng.random(n) < self.spike_probability
+        spikes: NDArray[np.bool_] = rng.random(n) < self.spike_probability
         t[spikes] += rng.exponential(self.spike_s, int(spikes.sum()))
         return np.maximum.accumulate(t)  # a stream is read in order

@@ -146,7 +146,8 @@ class RailCart:
         rng = np.random.default_rng(self.seed)
         phases = rng.uniform(0, 2 * np.pi, len(CART_RIPPLE_HZ))
         ripple = sum(
-            np.sin(2 * np.pi * f * self.t_grid + ph) for f, ph in zip(CART_RIPPLE_HZ, phases, strict=False)
+            np.sin(2 * np.pi * f * self.t_grid + ph)
+            for f, ph in zip(CART_RIPPLE_HZ, phases, strict=False)
         ) / np.sqrt(len(CART_RIPPLE_HZ) / 2)
         self.speed = speed + ripple * CART_RIPPLE_AT_10CM_S * np.abs(speed) / 0.10
         self.position = np.concatenate(

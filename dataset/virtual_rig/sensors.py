@@ -8,11 +8,12 @@ raw counts) plus the host receive time. Turning them into messages is the writer
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
 from lbds.dataset.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
 from lbds.dataset.virtual_rig.clocks import DeviceClock, Latency
 from lbds.dataset.virtual_rig.motion import Motion, acceleration, angular_velocity
-from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -28,12 +29,15 @@ class SensorSamples:
 
     Attributes:
         host_s: (N,) host receive time, seconds from the run's origin.
-        device_s: (N,) device time of each sample (native stamp × nominal period), seconds.
+        device_s: (N,) device time of each sample as recorded (the native stamp, unwrapped as
+            the recorder unwraps it from its first value, × the nominal period), seconds.
+        clock: the true map of ``device_s`` onto host time (for the truth file).
         fields: per-sample arrays named as in the stream's message.
     """
 
     host_s: FloatArray
     device_s: FloatArray
+    clock: DeviceClock
     fields: dict[str, NDArray[np.generic]] = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -79,20 +83,21 @@ def simulate_fog(
 ) -> SensorSamples:
     """FOG frames: the integrated rotation about its x, y, z axes since power-up of the stream."""
     k = _sample_times(clock, model.rate_hz, motion.duration_s, 0)
-    device_s = k / model.rate_hz
-    t = clock.host_time(device_s)
+    t = clock.host_time(k / model.rate_hz)
     angles = _integrated_rates(motion, t, R_CAMERA_FOG.T, step_s=1 / 6000)
     dt = 1.0 / model.rate_hz
     walk = np.cumsum(rng.normal(0.0, model.arw_rad_sqrt_s * np.sqrt(dt), (k.size, 3)), axis=0)
     bias = rng.normal(0.0, model.bias_sigma_rad_s, 3)
     angles = angles + walk + bias * t[:, None]
     counts = np.round(angles / model.angle_lsb_rad).astype(np.int64)
+    unwrapped = k - k[0] + (k[0] & 0xFFFF)
     return SensorSamples(
         host_s=latency.receive_times(rng, t),
-        device_s=device_s,
+        device_s=unwrapped / model.rate_hz,
+        clock=clock.shifted((k[0] - unwrapped[0]) / model.rate_hz),
         fields={
-            "counter": (k & 0xFFFF).astype(np.int64),
-            "counter_unwrapped": k - k[0] + (k[0] & 0xFFFF),
+            "counter": k & 0xFFFF,
+            "counter_unwrapped": unwrapped,
             "angle_counts": counts,
             "angle_rad": counts * model.angle_lsb_rad,
         },
@@ -161,12 +166,14 @@ def simulate_gx1(
     gyro_c = quantise(gyro, model.gain_scale_gyro)
     accel_c = quantise(accel, model.gain_scale_accel)
     mag_c = quantise(mag, model.gain_scale_mag)
+    unwrapped = ticks - ticks[0] + (ticks[0] & 0xFFFF)
     return SensorSamples(
         host_s=latency.receive_times(rng, t),
-        device_s=ticks * GX1_TICK_S,
+        device_s=unwrapped * GX1_TICK_S,
+        clock=clock.shifted(float(ticks[0] - unwrapped[0]) * GX1_TICK_S),
         fields={
             "timer_ticks": ticks & 0xFFFF,
-            "timer_ticks_unwrapped": ticks - ticks[0] + (ticks[0] & 0xFFFF),
+            "timer_ticks_unwrapped": unwrapped,
             "gyro_counts": gyro_c,
             "accel_counts": accel_c,
             "mag_counts": mag_c,
@@ -267,6 +274,7 @@ def simulate_mocap(
     samples = SensorSamples(
         host_s=latency.receive_times(rng, transmit_host[keep]),
         device_s=mid_s[keep],
+        clock=clock,
         fields={
             "frame_number": frame_number[keep],
             "timestamp_s": (frame_number / model.rate_hz)[keep],
@@ -295,6 +303,7 @@ ENCODER_M_PER_COUNT = 0.0229e-3  # Quanser IP02 cart encoder
 
 
 def simulate_rail_encoder(
+    ticks: IntArray,
     travel_m: FloatArray,
     setpoint_m_s: FloatArray,
     trigger_ticks: IntArray,
@@ -307,19 +316,20 @@ def simulate_rail_encoder(
     """Encoder samples of the controller loop.
 
     Args:
-        travel_m: (N,) cart travel at each controller tick 0 … N-1.
+        ticks: (N,) controller tick numbers (its sample counter; device time = tick / rate_hz).
+        travel_m: (N,) cart travel at each tick.
         setpoint_m_s: (N,) the speed set-point at each tick.
-        trigger_ticks: (K,) controller ticks at which a camera trigger was issued.
+        trigger_ticks: (K,) ticks at which a camera trigger was issued.
     """
-    k = np.arange(travel_m.shape[0], dtype=np.int64)
     counts = np.round(travel_m / ENCODER_M_PER_COUNT).astype(np.int64)
-    triggers = np.searchsorted(np.sort(trigger_ticks), k, side="right")
-    device_s = k / rate_hz
+    triggers = np.searchsorted(np.sort(trigger_ticks), ticks, side="right")
+    device_s = ticks / rate_hz
     return SensorSamples(
         host_s=latency.receive_times(rng, clock.host_time(device_s)),
         device_s=device_s,
+        clock=clock,
         fields={
-            "sample_index": k,
+            "sample_index": ticks,
             "counts": counts,
             "position_m": counts * ENCODER_M_PER_COUNT,
             "velocity_setpoint_m_s": setpoint_m_s,
