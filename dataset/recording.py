@@ -152,3 +152,59 @@ class Recording:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def _field(message: Any, path: str) -> Any:
+    for part in path.split("."):
+        message = getattr(message, part)
+    return message
+
+
+def stream_arrays(
+    recording: Recording, topic: Topic | str, fields: Iterable[str]
+) -> dict[str, NDArray[Any]]:
+    """One topic's messages as columns: ``log_time_ns``, ``publish_time_ns`` and each field.
+
+    Args:
+        fields: dotted paths into the message, e.g. ``"angle_rad"`` or ``"header.stamp.sec"``.
+
+    Returns:
+        (N,) or (N, ...) arrays by name, in log-time order.
+    """
+    names = list(fields)
+    columns: dict[str, list[Any]] = {"log_time_ns": [], "publish_time_ns": []}
+    columns |= {name: [] for name in names}
+    for item in recording.messages([topic]):
+        columns["log_time_ns"].append(item.log_time_ns)
+        columns["publish_time_ns"].append(item.publish_time_ns)
+        for name in names:
+            columns[name].append(_field(item.message, name))
+    return {name: np.asarray(values) for name, values in columns.items()}
+
+
+def describe(recording: Recording) -> dict[str, Any]:
+    """What ``lbds info`` shows of a recording: topics, counts, rates, duration, metadata."""
+    log_times = recording.log_times()
+    topics_out = []
+    for name, summary in recording.topics.items():
+        t = log_times[name]
+        span = (t[-1] - t[0]) / 1e9 if t.size > 1 else 0.0
+        topics_out.append(
+            {
+                "topic": name,
+                "type": summary.type_name,
+                "messages": summary.message_count,
+                "rate_hz": round((t.size - 1) / span, 3) if span > 0 else 0.0,
+            }
+        )
+    return {
+        "file": str(recording.path),
+        "size_bytes": recording.path.stat().st_size,
+        "start_ns": recording.start_ns,
+        "end_ns": recording.end_ns,
+        "duration_s": round((recording.end_ns - recording.start_ns) / 1e9, 6),
+        "messages": sum(t["messages"] for t in topics_out),
+        "chunks": recording.summary.statistics.chunk_count if recording.summary.statistics else 0,
+        "topics": topics_out,
+        "metadata": recording.metadata(),
+    }

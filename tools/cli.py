@@ -1,2 +1,224 @@
+"""The ``lbds`` command line.
+
+Every command is a thin edge over the library: it parses options, shows progress, and turns an
+:class:`~lbds.schemas.errors.LbdsError` into one line on stderr and exit status 1.
+"""
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from lbds.dataset.recording import Recording, describe
+from lbds.dataset.virtual_rig.scenarios import SCENARIOS, SCENES, scenario
+from lbds.dataset.virtual_rig.simulate import simulate
+from lbds.schemas import lbds_version
+from lbds.schemas.errors import LbdsError
+
+app = typer.Typer(
+    help="Acquire, synchronise and publish the legged-robot motion-blur benchmark.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+console = Console()
+err_console = Console(stderr=True)
+log = logging.getLogger("lbds")
+
+
+def _version(value: bool) -> None:
+    if value:
+        console.print(f"lbds {lbds_version()}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Show the version.")
+    ] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log progress details.")] = False,
+) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
+    )
+
+
+def run_simulation(
+    name: str,
+    out: Path,
+    *,
+    seed: int,
+    duration: float | None = None,
+    scene: str | None = None,
+    camera_mode: str | None = None,
+    true_fps: float | None = None,
+    mocap_loss: float | None = None,
+) -> Any:
+    chosen = scenario(
+        name,
+        scene=scene,
+        duration_s=duration,
+        camera_mode=camera_mode,
+        true_fps=true_fps,
+        mocap_loss=mocap_loss,
+    )
+    with _progress() as progress:
+        task = progress.add_task(f"simulating {name}", total=None)
+
+        def report(_stage: str, done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        return simulate(chosen, out=out, seed=seed, progress=report)
+
+
+@app.command("simulate")
+def simulate_command(
+    scenario_name: Annotated[
+        str, typer.Argument(metavar="SCENARIO", help=f"One of: {', '.join(SCENARIOS)}.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
+    seed: Annotated[int, typer.Option(help="Random seed; same seed, same recording.")] = 0,
+    duration: Annotated[
+        float | None,
+        typer.Option(help="Seconds of robot walk (sensorhex only; default Table 4.3)."),
+    ] = None,
+    scene: Annotated[str | None, typer.Option(help=f"One of: {', '.join(SCENES)}.")] = None,
+    camera_mode: Annotated[str | None, typer.Option(help="1280x960 (default) or 1024x768.")] = None,
+    true_fps: Annotated[
+        float | None,
+        typer.Option(help="The camera's true frame rate (sensorhex; default 14, nominal 15)."),
+    ] = None,
+    mocap_loss: Annotated[
+        float | None, typer.Option(help="Fraction of mocap frames lost (sensorhex; default 0.1).")
+    ] = None,
+) -> None:
+    """Record a run of the virtual rig: OUT.mcap, plus OUT.truth.json/.npz (ground truth)."""
+    start = time.perf_counter()
+    result = run_simulation(
+        scenario_name,
+        out,
+        seed=seed,
+        duration=duration,
+        scene=scene,
+        camera_mode=camera_mode,
+        true_fps=true_fps,
+        mocap_loss=mocap_loss,
+    )
+    elapsed = time.perf_counter() - start
+    console.print(
+        f"{result.recording}: {result.frames} frames, {sum(result.message_counts.values())} "
+        f"messages, {result.duration_s:.1f} s simulated in {elapsed:.1f} s; truth: {result.truth}"
+    )
+
+
+def _info_table(info: dict[str, Any]) -> None:
+    console.print(
+        f"[bold]{info['file']}[/bold]  {info['size_bytes'] / 1e6:.1f} MB, "
+        f"{info['duration_s']:.2f} s, {info['messages']} messages in {info['chunks']} chunks"
+    )
+    table = Table("topic", "type", "messages", "rate [Hz]")
+    for t in info["topics"]:
+        table.add_row(t["topic"], t["type"], str(t["messages"]), f"{t['rate_hz']:.2f}")
+    console.print(table)
+    for name, record in info["metadata"].items():
+        console.print(f"[bold]{name}[/bold]")
+        for key, value in record.items():
+            text = json.dumps(value)
+            console.print(f"  {key}: {text if len(text) < 300 else text[:297] + '...'}")
+
+
+@app.command("info")
+def info_command(
+    file: Annotated[Path, typer.Argument(help="A recording (.mcap).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
+) -> None:
+    """Summarise a recording: topics, message counts, rates, duration, metadata."""
+    with Recording(file) as recording:
+        info = describe(recording)
+    if as_json:
+        sys.stdout.write(json.dumps(info, indent=1) + "\n")
+    else:
+        _info_table(info)
+
+
+@app.command("demo")
+def demo_command(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for every output.")] = Path(
+        "demo-out"
+    ),
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+) -> None:
+    """Run the whole chain that exists so far on the virtual rig; outputs go to one folder."""
+    from lbds.tools.plots import contact_sheet, motion_plot
+
+    out.mkdir(parents=True, exist_ok=True)
+    recording_path = out / "sensorhex-22.mcap"
+    console.print("1/3 simulating 8 s of SensoRHex at 22 cm/s on the virtual rig")
+    run_simulation("sensorhex-22", recording_path, seed=seed, duration=8.0)
+    console.print("2/3 lbds info")
+    with Recording(recording_path) as recording:
+        info = describe(recording)
+        (out / "info.json").write_text(json.dumps(info, indent=1))
+        _info_table(info)
+        console.print("3/3 contact sheet and motion plot")
+        sheet = contact_sheet(recording, out / "contact_sheet.png")
+        plot = motion_plot(recording, out / "motion.png")
+    console.print(
+        f"demo outputs in {out}/: {recording_path.name}, info.json, {sheet.name}, {plot.name}"
+    )
+
+
+def _not_implemented(name: str, issue: str) -> None:
+    def command() -> None:
+        raise LbdsError(f"`lbds {name}` is not implemented yet ({issue})")
+
+    command.__doc__ = f"Not implemented yet: {issue}."
+    app.command(name, context_settings={"ignore_unknown_options": True, "allow_extra_args": True})(
+        command
+    )
+
+
+for _name, _issue in (
+    ("emulate", "device emulators, acquisition issue"),
+    ("record", "the recorder, acquisition issue"),
+    ("recover", "recovery of truncated recordings, acquisition issue"),
+    ("sync", "clock synchronisation, post-processing issue"),
+    ("export", "HDF5 split export, post-processing issue"),
+    ("validate", "split validation, post-processing issue"),
+    ("build-benchmark", "all splits in one command, post-processing issue"),
+    ("bench", "deblurring × detectors → FD-AROC tables, benchmark issue"),
+    ("view", "the data-analysis web page, viewer issue"),
+):
+    _not_implemented(_name, _issue)
+
+
 def main() -> None:
-    print("hi")
+    """Entry point of the ``lbds`` script."""
+    try:
+        app()
+    except LbdsError as err:
+        err_console.print(f"lbds: error: {err}", highlight=False, soft_wrap=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        err_console.print("lbds: interrupted")
+        sys.exit(130)

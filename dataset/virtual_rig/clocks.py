@@ -79,10 +79,10 @@ class Latency:
             phase = rng.uniform(0.0, self.poll_s)
             poll = np.ceil((t - phase) / self.poll_s)
             _, first, inverse = np.unique(poll, return_index=True, return_inverse=True)
-            per_poll = rng.exponential(self.jitter_s, first.shape[0])
+            per_poll = np.asarray(rng.exponential(self.jitter_s, size=len(first)))
             t = poll * self.poll_s + phase + per_poll[inverse]
         else:
-            t = t + rng.exponential(self.jitter_s, n)
-        spikes: NDArray[np.bool_] = rng.random(n) < self.spike_probability
-        t[spikes] += rng.exponential(self.spike_s, int(spikes.sum()))
+            t = t + rng.exponential(self.jitter_s, size=n)
+        spikes = rng.random(size=n) < self.spike_probability
+        t[spikes] += rng.exponential(self.spike_s, size=int(np.count_nonzero(spikes)))
         return np.maximum.accumulate(t)  # a stream is read in order

@@ -239,7 +239,7 @@ class WalkingRobot:
         lognormal = rng.lognormal(0.0, 0.35, (n, 3))
         signs = np.stack([side, rng.choice([-1.0, 1.0], n), side], axis=1)
         self.rotation_amplitudes = amp * np.asarray(BODY_ROTATION_WEIGHTS) * lognormal * signs
-        bounce = 0.002 + 0.02 * self.speed_m_s  # metres
+        bounce = 0.001 + 0.008 * self.speed_m_s  # metres: 1.6 mm at 8 cm/s, 4.8 mm at 48
         self.translation_amplitudes = (
             bounce * np.array([0.4, 1.0, 0.3]) * rng.lognormal(0.0, 0.3, (n, 3))
         ) * rng.choice([-1.0, 1.0], (n, 3))

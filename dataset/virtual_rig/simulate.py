@@ -201,9 +201,20 @@ def build_rail_run(s: RailScenario, seed: int) -> VirtualRun:
     direction = np.array([0.0, 0.0, 1.0]) if s.zoom else np.array([1.0, 0.0, 0.0])
     cart = RailCart(segments, direction=direction, seed=int(rng["motion"].integers(2**31)))
     plate = scenes.rail_plate_placement(s.distance_m)
-    width = 0.25 if s.zoom else 0.55
+    travel = s.run_up_m + (s.frames - 1) * s.trigger_spacing_m
+    if s.zoom:  # the pattern fills the view from the farthest trigger position
+        size, texel = (0.5, 0.4), 0.0001
+    else:  # a strip covering the sideways travel, centred on it
+        plate["center_w"] = plate["center_w"] + direction * travel / 2
+        size, texel = (travel + 0.25, 0.16), 0.00005
     scene = scenes.make_scene(
-        s.scene, **plate, width_m=width, height_m=0.16, texel_m=0.00005, square_m=0.008, seed=seed
+        s.scene,
+        **plate,
+        width_m=size[0],
+        height_m=size[1],
+        texel_m=texel,
+        square_m=0.008,
+        seed=seed,
     )
     c = rng["clocks"]
     clocks = {

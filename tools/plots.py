@@ -1,0 +1,111 @@
+"""Pictures of a recording that people would rather look at than numbers.
+
+Matplotlib with the Agg backend (no display needed); every function writes one PNG.
+"""
+
+import logging
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import cv2
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from lbds.dataset.recording import Recording, stream_arrays
+from lbds.schemas import topics
+from lbds.schemas.errors import RecordingError
+
+log = logging.getLogger(__name__)
+
+
+def contact_sheet(recording: Recording, out: Path, *, frames: int = 12, columns: int = 4) -> Path:
+    """Evenly spaced camera frames of the run with their frame id and receive time."""
+    total = recording.topics.get(topics.CAMERA_IMAGE.name)
+    if total is None or total.message_count == 0:
+        raise RecordingError(f"{recording.path}: no camera frames to show")
+    wanted = set(np.linspace(0, total.message_count - 1, frames).round().astype(int).tolist())
+    tiles = []
+    for index, item in enumerate(recording.messages([topics.CAMERA_IMAGE])):
+        if index not in wanted:
+            continue
+        msg = item.message
+        image = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.width, -1)
+        tile = cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA)
+        if tile.ndim == 2:
+            tile = cv2.cvtColor(tile, cv2.COLOR_GRAY2BGR)
+        t = (item.log_time_ns - recording.start_ns) / 1e9
+        label = f"#{item.sequence}  t={t:.2f}s"
+        cv2.putText(tile, label, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3)
+        cv2.putText(tile, label, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (80, 255, 80), 1)
+        tiles.append(tile)
+    while len(tiles) % columns:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.hstack(tiles[i : i + columns]) for i in range(0, len(tiles), columns)]
+    cv2.imwrite(str(out), np.vstack(rows))
+    return out
+
+
+def motion_plot(recording: Recording, out: Path) -> Path:
+    """The run's motion streams over time, with the camera frames' receive times marked."""
+    present = recording.topics
+    t0 = recording.start_ns
+    panels: list[tuple[str, np.ndarray, np.ndarray, list[str]]] = []
+    if topics.FOG.name in present:
+        fog = stream_arrays(recording, topics.FOG, ["angle_rad"])
+        panels.append(
+            ("FOG angle [deg]", fog["log_time_ns"], np.rad2deg(fog["angle_rad"]), ["x", "y", "z"])
+        )
+    if topics.IMU.name in present:
+        imu = stream_arrays(recording, topics.IMU, ["angular_velocity_rad_s"])
+        panels.append(
+            (
+                "IMU rate [deg/s]",
+                imu["log_time_ns"],
+                np.rad2deg(imu["angular_velocity_rad_s"]),
+                ["x", "y", "z"],
+            )
+        )
+    if topics.MOCAP_FRAME.name in present:
+        mocap = stream_arrays(recording, topics.MOCAP_FRAME, ["rigid_bodies"])
+        quats = np.array(
+            [
+                [b[0].orientation.x, b[0].orientation.y, b[0].orientation.z, b[0].orientation.w]
+                for b in mocap["rigid_bodies"]
+            ]
+        )
+        euler = Rotation.from_quat(quats).as_euler("YXZ", degrees=True)
+        panels.append(
+            (
+                "mocap orientation [deg]",
+                mocap["log_time_ns"],
+                euler,
+                ["yaw (y)", "pitch (x)", "roll (z)"],
+            )
+        )
+    if topics.RAIL.name in present:
+        rail = stream_arrays(recording, topics.RAIL, ["position_m", "velocity_setpoint_m_s"])
+        values = np.stack([rail["position_m"] * 100, rail["velocity_setpoint_m_s"] * 100], axis=1)
+        panels.append(
+            ("rail", rail["log_time_ns"], values, ["position [cm]", "speed set-point [cm/s]"])
+        )
+    frames = stream_arrays(recording, topics.CAMERA_INFO, ["frame_id"])["log_time_ns"]
+    fig, axes = plt.subplots(max(len(panels), 1), 1, figsize=(11, 2.6 * max(len(panels), 1)),
+                             sharex=True, squeeze=False)  # fmt: skip
+    for ax, (title, t, values, labels) in zip(axes[:, 0], panels, strict=False):
+        seconds = (t - t0) / 1e9
+        for column, label in enumerate(labels):
+            ax.plot(seconds, values[:, column], lw=0.8, label=label)
+        for f in (frames - t0) / 1e9:
+            ax.axvline(f, color="0.85", lw=0.5, zorder=0)
+        ax.set_ylabel(title)
+        ax.legend(loc="upper right", fontsize=8, ncol=len(labels))
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("host time since the first message [s]  (grey: camera frames received)")
+    fig.suptitle(str(recording.path.name))
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
