@@ -189,6 +189,9 @@ class RailCart:
 #: (roll about z, pitch about x, yaw about y) and (x lateral, y vertical, z surge).
 BODY_ROTATION_MODES = ((9.0, 0.045), (7.0, 0.055), (5.0, 0.060))
 BODY_TRANSLATION_MODES = ((6.0, 0.050), (8.0, 0.060), (10.0, 0.040))
+#: A touchdown loads the leg over about this time constant: the response starts smoothly, so
+#: accelerations stay finite (a few g at full speed, within the IMU's ±5 g).
+TOUCHDOWN_ONSET_S = 0.015
 #: Relative size of the rotation modes (roll, pitch, yaw): pitch dominates a hexapod's bounce.
 BODY_ROTATION_WEIGHTS = (0.7, 1.0, 0.45)
 
@@ -252,7 +255,7 @@ class WalkingRobot:
         amplitudes: FloatArray,
         modes: tuple[tuple[float, float], ...],
     ) -> FloatArray:
-        """Sum of damped sinusoids started at each touchdown, (N, 3)."""
+        """Sum of damped sinusoids started smoothly at each touchdown, (N, 3)."""
         out = np.zeros((t_s.shape[0], 3))
         horizon = 6 * max(tau for _, tau in modes)
         for k, t0 in enumerate(touchdowns):
@@ -260,10 +263,10 @@ class WalkingRobot:
             if lo == hi:
                 continue
             dt = t_s[lo:hi] - t0
+            onset = 1.0 - np.exp(-dt / TOUCHDOWN_ONSET_S)
             for d, (freq, tau) in enumerate(modes):
-                out[lo:hi, d] += (
-                    amplitudes[k, d] * np.exp(-dt / tau) * np.sin(2 * np.pi * freq * dt)
-                )
+                ring = np.exp(-dt / tau) * np.sin(2 * np.pi * freq * dt)
+                out[lo:hi, d] += amplitudes[k, d] * onset * ring
         return out
 
     def pose(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray]:

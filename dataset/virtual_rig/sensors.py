@@ -151,21 +151,21 @@ def simulate_gx1(
     gyro = angular_velocity(motion, t) @ R_CAMERA_IMU  # (ω_c)ᵀ R = (Rᵀ ω_c)ᵀ
     gyro += rng.normal(0.0, model.gyro_bias_sigma_rad_s, 3)
     gyro += rng.normal(0.0, model.gyro_noise_rad_s, gyro.shape)
-    gyro = np.clip(gyro, -model.gyro_range_rad_s, model.gyro_range_rad_s)
     specific_force = acceleration(motion, t) - GRAVITY_W
     accel = np.einsum("nij,nj->ni", r_imu_world, specific_force) / G
     accel += rng.normal(0.0, model.accel_bias_sigma_g, 3)
     accel += rng.normal(0.0, model.accel_noise_g, accel.shape)
-    accel = np.clip(accel, -model.accel_range_g, model.accel_range_g)
     mag = np.einsum("nij,j->ni", r_imu_world, EARTH_FIELD_W_GAUSS)
     mag += rng.normal(0.0, model.mag_noise_gauss, mag.shape)
 
-    def quantise(values: FloatArray, scale: int) -> NDArray[np.int64]:
-        return np.clip(np.round(values * counts_per_unit(scale)), -32768, 32767).astype(np.int64)
+    def quantise(values: FloatArray, scale: int, full_range: float) -> NDArray[np.int64]:
+        """Counts of the int16 words; the sensor saturates at its measuring range."""
+        limit = min(np.floor(full_range * counts_per_unit(scale)), 32767)
+        return np.clip(np.round(values * counts_per_unit(scale)), -limit, limit).astype(np.int64)
 
-    gyro_c = quantise(gyro, model.gain_scale_gyro)
-    accel_c = quantise(accel, model.gain_scale_accel)
-    mag_c = quantise(mag, model.gain_scale_mag)
+    gyro_c = quantise(gyro, model.gain_scale_gyro, model.gyro_range_rad_s)
+    accel_c = quantise(accel, model.gain_scale_accel, model.accel_range_g)
+    mag_c = quantise(mag, model.gain_scale_mag, np.inf)
     unwrapped = ticks - ticks[0] + (ticks[0] & 0xFFFF)
     return SensorSamples(
         host_s=latency.receive_times(rng, t),
