@@ -11,6 +11,9 @@ import re
 from functools import cache
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
+
+import yaml
 
 from lbds.schemas.errors import ConfigError
 
@@ -80,3 +83,17 @@ def lbds_version() -> str:
         return version("lbds")
     except PackageNotFoundError:
         return "0+unknown"
+
+
+@cache
+def frame_spec(name: str) -> dict[str, Any]:
+    """A declared serial frame format, e.g. ``frame_spec("fog_vg941_3md")``.
+
+    Raises:
+        ConfigError: no ``schemas/<name>.yaml``.
+    """
+    path = SCHEMA_DIR / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"frame spec {name!r}: no file {path}")
+    spec: dict[str, Any] = yaml.safe_load(path.read_text())
+    return spec

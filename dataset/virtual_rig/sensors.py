@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 from lbds.dataset.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
 from lbds.dataset.virtual_rig.clocks import DeviceClock, Latency
 from lbds.dataset.virtual_rig.motion import Motion, acceleration, angular_velocity
+from lbds.schemas import frame_spec
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -67,7 +68,7 @@ def _integrated_rates(
 @dataclass(frozen=True)
 class FogModel:
     rate_hz: float = 600.0
-    angle_lsb_rad: float = 1e-7  # schemas/fog_vg941_3md.yaml
+    angle_lsb_rad: float = frame_spec("fog_vg941_3md")["fields"][1]["scale"]
     arw_rad_sqrt_s: float = np.deg2rad(0.02) / 60.0  # 0.02 °/√h angle random walk
     bias_sigma_rad_s: float = np.deg2rad(1.0) / 3600.0  # 1 °/h
     range_rad_s: float = np.deg2rad(500.0)

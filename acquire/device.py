@@ -1,0 +1,127 @@
+"""The one small interface every device backend implements, and the registry of backends.
+
+Like python-can's ``BusABC`` and its ``interfaces``: a backend is a class registered under a
+name, chosen by the ``backend:`` key of a device in the rig file, and driven by the recorder
+through four calls: ``open``, ``read`` (with a timeout), ``close`` and ``describe``.
+
+A backend turns what its transport delivers (bytes from a serial port, datagrams, camera buffers)
+into :class:`Sample` objects through a codec that knows nothing about transports, so every codec
+is tested on bytes alone. Each sample carries the host receive time (integer ns, taken as close to
+the wire as the OS allows) and the device's own time.
+"""
+
+import logging
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar, TypeVar
+
+from lbds.schemas.errors import ConfigError
+from lbds.schemas.topics import Topic
+
+log = logging.getLogger(__name__)
+
+
+def host_now_ns() -> int:
+    """The recorder's one host clock: CLOCK_REALTIME in integer nanoseconds.
+
+    Kernel socket timestamps (SO_TIMESTAMPNS) and GenICam system timestamps use the same clock.
+    """
+    return time.time_ns()
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One message for the writer, with both stamps.
+
+    Attributes:
+        topic: where it goes.
+        message: the message as a dict shaped like the topic's ``.msg`` definition.
+        host_ns: host receive time (becomes MCAP ``log_time``).
+        device_ns: device time converted with the nominal rate (becomes ``publish_time``).
+        sequence: the device's own sequence number (counter, frame id), for MCAP ``sequence``.
+    """
+
+    topic: Topic
+    message: dict[str, Any]
+    host_ns: int
+    device_ns: int
+    sequence: int = 0
+
+
+@dataclass
+class DeviceCounters:
+    """What a device delivered and what the device or its link lost (never the recorder)."""
+
+    samples: int = 0
+    device_lost: int = 0  # gaps in the device's sequence numbers
+    bad_checksums: int = 0
+    incomplete_frames: int = 0
+    garbage_bytes: int = 0  # bytes skipped while resynchronising
+    malformed: int = 0  # undecodable packets / frames (unknown ids, wrong sizes)
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+class Device(ABC):
+    """A device backend.
+
+    Args:
+        name: the device's name in the rig file (e.g. ``"fog"``).
+        config: its settings from the rig file (everything but ``backend``).
+    """
+
+    #: The registry name, set by :func:`register`.
+    backend: ClassVar[str] = ""
+
+    def __init__(self, name: str, config: dict[str, Any]) -> None:
+        self.name = name
+        self.config = config
+        self.counters = DeviceCounters()
+
+    @abstractmethod
+    def open(self) -> None:
+        """Connect and configure the device; raise ``DeviceError`` if it cannot be reached."""
+
+    @abstractmethod
+    def read(self, timeout_s: float) -> list[Sample]:
+        """Samples that arrived within ``timeout_s`` (maybe none); never blocks longer.
+
+        Raises ``DeviceError`` when the device has vanished (the recorder reopens it).
+        """
+
+    @abstractmethod
+    def close(self) -> None:
+        """Stop the device's stream and release the transport; safe to call twice."""
+
+    def describe(self) -> dict[str, Any]:
+        """What the rig record stores of this device (model, firmware, rates, gain scales …)."""
+        return {"backend": self.backend, **self.config}
+
+
+DeviceType = TypeVar("DeviceType", bound=type[Device])
+BACKENDS: dict[str, type[Device]] = {}
+
+
+def register(name: str) -> Callable[[DeviceType], DeviceType]:
+    """Class decorator: make a backend available under ``name``."""
+
+    def decorate(cls: DeviceType) -> DeviceType:
+        cls.backend = name
+        BACKENDS[name] = cls
+        return cls
+
+    return decorate
+
+
+def create(name: str, config: dict[str, Any]) -> Device:
+    """The backend a rig-file entry asks for, e.g. ``{"backend": "gx1", "port": ...}``."""
+    settings = dict(config)
+    backend = settings.pop("backend", None)
+    if backend not in BACKENDS:
+        known = ", ".join(sorted(BACKENDS)) or "none registered"
+        raise ConfigError(f"device {name!r}: unknown backend {backend!r} (known: {known})")
+    return BACKENDS[backend](name, settings)
+
