@@ -124,4 +124,3 @@ def create(name: str, config: dict[str, Any]) -> Device:
         known = ", ".join(sorted(BACKENDS)) or "none registered"
         raise ConfigError(f"device {name!r}: unknown backend {backend!r} (known: {known})")
     return BACKENDS[backend](name, settings)
-
