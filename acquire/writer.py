@@ -45,7 +45,7 @@ class RecordingWriter:
     def __init__(self, path: str | Path, *, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> None:
         self.path = Path(path)
         try:
-            self._file = self.path.open("wb")
+            self._file = self.path.open("wb", buffering=0)  # each chunk reaches the OS whole
         except OSError as err:
             raise RecordingError(f"{self.path}: cannot create the recording ({err})") from err
         self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
@@ -87,6 +87,11 @@ class RecordingWriter:
     def add_metadata(self, name: str, record: dict[str, Any]) -> None:
         """A metadata record; each value is stored as JSON text."""
         self._writer.add_metadata(name, {key: json.dumps(value) for key, value in record.items()})
+
+    @property
+    def bytes_written(self) -> int:
+        """Bytes in the file so far (complete chunks and records)."""
+        return int(self._file.tell())
 
     def close(self) -> None:
         """Write the summary and close the file."""

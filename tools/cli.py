@@ -188,6 +188,88 @@ def demo_command(
     )
 
 
+def _status_table(statuses: list[Any], bytes_written: int, elapsed_s: float) -> Table:
+    table = Table(
+        "device",
+        "backend",
+        "state",
+        "rate [Hz]",
+        "samples",
+        "device lost",
+        "bad checksums",
+        "incomplete",
+        "recorder dropped",
+        title=f"lbds record: {elapsed_s:.0f} s, {bytes_written / 1e6:.1f} MB written",
+    )
+    for s in statuses:
+        table.add_row(
+            s.name,
+            s.backend,
+            s.state,
+            f"{s.rate_hz:.1f}",
+            str(s.samples),
+            str(s.device_lost),
+            str(s.bad_checksums),
+            str(s.incomplete_frames),
+            f"[red]{s.recorder_dropped}[/red]" if s.recorder_dropped else "0",
+        )
+    return table
+
+
+@app.command("record")
+def record_command(
+    rig: Annotated[Path, typer.Option("--rig", help="The rig file (YAML).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
+    duration: Annotated[
+        float | None, typer.Option(help="Stop after this many seconds (default: Ctrl-C).")
+    ] = None,
+) -> None:
+    """Record every device of a rig into one MCAP file; Ctrl-C or SIGTERM finalise it."""
+    import signal
+
+    from rich.live import Live
+
+    from lbds.acquire.recorder import Recorder
+    from lbds.acquire.rig import load_rig
+
+    if out.suffix != ".mcap":
+        raise LbdsError(f"--out {out}: the recording must be a .mcap file")
+    recorder = Recorder(load_rig(rig), out, duration_s=duration)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: recorder.stop())
+    start = time.monotonic()
+    with Live(console=err_console, refresh_per_second=2, transient=False) as live:
+
+        def show(statuses: list[Any], bytes_written: int) -> None:
+            live.update(_status_table(statuses, bytes_written, time.monotonic() - start))
+
+        final = recorder.run(on_status=show)
+        show(final, out.stat().st_size)
+    dropped = sum(s.recorder_dropped for s in final)
+    console.print(
+        f"{out}: {sum(s.samples for s in final)} samples from {len(final)} devices, "
+        f"recorder-side losses: {dropped}"
+    )
+    if dropped:
+        raise LbdsError(f"{out}: the recorder dropped {dropped} samples (see /diagnostics)")
+
+
+@app.command("recover")
+def recover_command(
+    broken: Annotated[Path, typer.Argument(help="A truncated or damaged recording.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The valid recording to write.")],
+) -> None:
+    """Rewrite a truncated recording (crash, kill, full disk) keeping every complete chunk."""
+    from lbds.acquire.recover import recover
+
+    report = recover(broken, out)
+    table = Table("topic", "messages kept", "span [s]")
+    for topic, count in report.messages.items():
+        table.add_row(topic, str(count), f"{report.span_s(topic):.2f}")
+    console.print(table)
+    console.print(f"{out}: recovered; the readable part of {broken} ended at: {report.stopped_at}")
+
+
 def _not_implemented(name: str, issue: str) -> None:
     def command() -> None:
         raise LbdsError(f"`lbds {name}` is not implemented yet ({issue})")
@@ -200,8 +282,6 @@ def _not_implemented(name: str, issue: str) -> None:
 
 for _name, _issue in (
     ("emulate", "device emulators, acquisition issue"),
-    ("record", "the recorder, acquisition issue"),
-    ("recover", "recovery of truncated recordings, acquisition issue"),
     ("sync", "clock synchronisation, post-processing issue"),
     ("export", "HDF5 split export, post-processing issue"),
     ("validate", "split validation, post-processing issue"),

@@ -1,0 +1,256 @@
+"""``lbds record``: read every device of a rig and write one MCAP recording, losing nothing.
+
+One reader thread per device puts samples into one bounded queue without ever waiting (a full
+queue would be a recorder-side loss, counted and reported, never silent); the calling thread is
+the one writer that owns the MCAP file. Once a second it writes a ``/diagnostics`` message per
+device: its rate, what the device or its link lost (sequence gaps, bad checksums, incomplete
+frames) and what the recorder lost (which must stay zero). A device that vanishes is closed,
+reported and reopened while the others keep recording.
+"""
+
+import logging
+import queue
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lbds.acquire import backends, messages
+from lbds.acquire.device import Device, Sample, create, host_now_ns
+from lbds.acquire.rig import Rig
+from lbds.acquire.writer import RecordingWriter
+from lbds.schemas import lbds_version, topics
+from lbds.schemas.errors import LbdsError
+
+log = logging.getLogger(__name__)
+
+#: Samples the queue holds before a reader would have to drop (about a minute at full rates).
+QUEUE_SAMPLES = 100_000
+REOPEN_S = 1.0
+READ_TIMEOUT_S = 0.1
+
+
+@dataclass
+class DeviceStatus:
+    """One line of the live view and of ``/diagnostics``."""
+
+    name: str
+    backend: str
+    state: str
+    samples: int
+    rate_hz: float
+    device_lost: int
+    bad_checksums: int
+    incomplete_frames: int
+    garbage_bytes: int
+    malformed: int
+    recorder_dropped: int
+    reopened: int
+    last_error: str
+
+    def values(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in ("name", "backend", "state")}
+
+
+class DeviceReader(threading.Thread):
+    """Reads one device into the shared queue and reopens it when it vanishes."""
+
+    def __init__(self, device: Device, sink: "queue.Queue[Sample]", stop: threading.Event) -> None:
+        super().__init__(name=f"lbds-reader-{device.name}", daemon=True)
+        self.device = device
+        self.sink = sink
+        self.stop = stop
+        self.state = "opening"
+        self.samples = 0
+        self.recorder_dropped = 0
+        self.reopened = 0
+        self.last_error = ""
+        self.first_attempt = threading.Event()
+        self.described: dict[str, Any] = {}
+
+    def _open(self) -> bool:
+        try:
+            self.device.open()
+        except (LbdsError, OSError) as err:
+            self.state, self.last_error = "reopening", str(err)
+            log.warning(
+                "%s: cannot open: %s (retrying every %.0f s)", self.device.name, err, REOPEN_S
+            )
+            return False
+        finally:
+            self.first_attempt.set()
+        self.state = "recording"
+        self.described = self.device.describe()
+        return True
+
+    def run(self) -> None:
+        is_open = False
+        while not self.stop.is_set():
+            if not is_open:
+                is_open = self._open()
+                if not is_open:
+                    self.stop.wait(REOPEN_S)
+                    continue
+            try:
+                batch = self.device.read(READ_TIMEOUT_S)
+            except (LbdsError, OSError) as err:
+                log.warning("%s vanished: %s; reopening", self.device.name, err)
+                self.state, self.last_error = "reopening", str(err)
+                self.reopened += 1
+                self._close()
+                is_open = False
+                continue
+            for sample in batch:
+                try:
+                    self.sink.put_nowait(sample)
+                except queue.Full:
+                    self.recorder_dropped += 1
+            self.samples += len({(s.host_ns, s.sequence) for s in batch})
+        if is_open:
+            self._close()
+        self.state = "closed"
+
+    def _close(self) -> None:
+        try:
+            self.device.close()
+        except (LbdsError, OSError) as err:
+            log.warning("%s: error while closing: %s", self.device.name, err)
+
+
+class Recorder:
+    """Records a rig into ``out``.
+
+    Args:
+        rig: the devices to read (from :func:`lbds.acquire.rig.load_rig`).
+        out: the ``.mcap`` file to write.
+        duration_s: stop after this long (None: until :meth:`stop`).
+    """
+
+    def __init__(self, rig: Rig, out: Path, *, duration_s: float | None = None) -> None:
+        backends.load_all()
+        self.rig = rig
+        self.out = out
+        self.duration_s = duration_s
+        self.devices = {name: create(name, config) for name, config in rig.devices.items()}
+        self._stop = threading.Event()
+        self._queue: queue.Queue[Sample] = queue.Queue(maxsize=QUEUE_SAMPLES)
+        self.readers = [DeviceReader(d, self._queue, self._stop) for d in self.devices.values()]
+        self._last_counts: dict[str, tuple[int, float]] = {}
+        self.bytes_written = 0
+
+    def stop(self) -> None:
+        """Ask the recording to end; :meth:`run` finalises the file and returns."""
+        self._stop.set()
+
+    def status(self) -> list[DeviceStatus]:
+        """Every device's state, counters and rate over the last call."""
+        now = time.monotonic()
+        out = []
+        for reader in self.readers:
+            previous, since = self._last_counts.get(reader.device.name, (0, now))
+            rate = (reader.samples - previous) / (now - since) if now > since else 0.0
+            self._last_counts[reader.device.name] = (reader.samples, now)
+            c = reader.device.counters
+            out.append(
+                DeviceStatus(
+                    name=reader.device.name,
+                    backend=reader.device.backend,
+                    state=reader.state,
+                    samples=reader.samples,
+                    rate_hz=round(rate, 2),
+                    device_lost=c.device_lost,
+                    bad_checksums=c.bad_checksums,
+                    incomplete_frames=c.incomplete_frames,
+                    garbage_bytes=c.garbage_bytes,
+                    malformed=c.malformed,
+                    recorder_dropped=reader.recorder_dropped,
+                    reopened=reader.reopened,
+                    last_error=reader.last_error,
+                )
+            )
+        return out
+
+    def _diagnostics(self, writer: RecordingWriter, statuses: list[DeviceStatus]) -> None:
+        now = host_now_ns()
+        array = messages.diagnostic_array(
+            host_ns=now,
+            statuses=[
+                messages.diagnostic_status(
+                    name=f"lbds/{s.name}",
+                    hardware_id=s.backend,
+                    values=s.values(),
+                    level=0 if s.state == "recording" and s.recorder_dropped == 0 else 1,
+                    message=s.state if not s.last_error else f"{s.state}: {s.last_error}",
+                )
+                for s in statuses
+            ],
+        )
+        writer.write(topics.DIAGNOSTICS, array, log_time_ns=now)
+
+    def run(
+        self, *, on_status: Callable[[list[DeviceStatus], int], None] | None = None
+    ) -> list[DeviceStatus]:
+        """Record until the duration is over or :meth:`stop` is called; returns final status."""
+        started_ns = host_now_ns()
+        with RecordingWriter(self.out) as writer:
+            writer.add_metadata(
+                topics.META_RUN,
+                {
+                    "source": "recorded",
+                    "rig": self.rig.name,
+                    "rig_file": self.rig.source,
+                    "host": socket.gethostname(),
+                    "time_origin_ns": started_ns,
+                    "lbds_version": lbds_version(),
+                },
+            )
+            if self.rig.calibration:
+                writer.add_metadata(topics.META_CALIBRATION, self.rig.calibration)
+            for reader in self.readers:
+                reader.start()
+            for reader in self.readers:
+                reader.first_attempt.wait(timeout=15.0)
+            writer.add_metadata(
+                topics.META_RIG,
+                {
+                    "devices": {
+                        r.device.name: r.described
+                        or {**self.rig.devices[r.device.name], "not_open_at_start": r.last_error}
+                        for r in self.readers
+                    }
+                },
+            )
+            start = time.monotonic()
+            next_report = start + 1.0
+            self.status()
+            while True:
+                try:
+                    sample = self._queue.get(timeout=0.05)
+                    writer.write(
+                        sample.topic,
+                        sample.message,
+                        log_time_ns=sample.host_ns,
+                        publish_time_ns=sample.device_ns,
+                        sequence=sample.sequence,
+                    )
+                except queue.Empty:
+                    pass
+                now = time.monotonic()
+                if now >= next_report:
+                    statuses = self.status()
+                    self._diagnostics(writer, statuses)
+                    next_report += 1.0
+                    self.bytes_written = writer.bytes_written
+                    if on_status:
+                        on_status(statuses, self.bytes_written)
+                if self.duration_s is not None and now - start >= self.duration_s:
+                    self._stop.set()
+                readers_done = not any(r.is_alive() for r in self.readers)
+                if self._stop.is_set() and readers_done and self._queue.empty():
+                    break
+            final = self.status()
+            self._diagnostics(writer, final)
+        return final
