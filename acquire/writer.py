@@ -8,7 +8,7 @@ import json
 import logging
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Self
+from typing import IO, Any, Self, cast
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -34,6 +34,33 @@ def header(ns: int, frame_id: str) -> dict[str, Any]:
     return {"stamp": stamp(ns), "frame_id": frame_id}
 
 
+class _WriteThrough:
+    """A file whose every write goes straight to the OS (no user-space buffer).
+
+    The MCAP writer builds each chunk in memory and writes it in one piece, so with this sink a
+    crash (even SIGKILL) loses at most the chunk being filled, never a finished one.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._raw = path.open("wb", buffering=0)
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        view = memoryview(data)
+        while view:
+            written = self._raw.write(view) or 0
+            view = view[written:]
+        return len(data)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def flush(self) -> None:
+        """Nothing is buffered here."""
+
+    def close(self) -> None:
+        self._raw.close()
+
+
 class RecordingWriter:
     """Writes one MCAP recording.
 
@@ -45,10 +72,12 @@ class RecordingWriter:
     def __init__(self, path: str | Path, *, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> None:
         self.path = Path(path)
         try:
-            self._file = self.path.open("wb", buffering=0)  # each chunk reaches the OS whole
+            self._file = _WriteThrough(self.path)
         except OSError as err:
             raise RecordingError(f"{self.path}: cannot create the recording ({err})") from err
-        self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        self._writer = Writer(
+            cast(IO[Any], self._file), chunk_size=chunk_bytes, compression=CompressionType.ZSTD
+        )
         self._writer.start(profile="ros2", library=f"lbds {lbds_version()}")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
