@@ -11,7 +11,7 @@ from pathlib import Path
 
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from lbds.acquire.writer import DEFAULT_CHUNK_BYTES
 from lbds.schemas import lbds_version
@@ -46,8 +46,13 @@ def recover(broken: Path, out: Path) -> RecoveryReport:
         source = broken.open("rb")
     except OSError as err:
         raise RecordingError(f"{broken}: cannot open ({err.strerror})") from err
+    with source:
+        if source.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
+            raise RecordingError(
+                f"{broken}: not an MCAP file (wrong magic bytes); nothing to recover"
+            )
     report = RecoveryReport()
-    with source, out.open("wb") as sink:
+    with broken.open("rb") as source, out.open("wb") as sink:
         writer = Writer(sink, chunk_size=DEFAULT_CHUNK_BYTES, compression=CompressionType.ZSTD)
         writer.start(profile="ros2", library=f"lbds {lbds_version()} (recovered)")
         schemas: dict[int, int] = {}
