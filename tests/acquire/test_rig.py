@@ -1,0 +1,45 @@
+"""Rig files: the shipped example loads, and broken ones fail naming the problem."""
+
+from pathlib import Path
+
+import pytest
+
+from lbds.acquire.rig import Rig, load_rig, save_rig
+from lbds.schemas.errors import ConfigError
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "rig.example.yaml"
+
+
+def test_the_example_rig_file_loads() -> None:
+    rig = load_rig(EXAMPLE)
+    assert set(rig.devices) == {"fog", "imu", "mocap", "camera"}
+    assert rig.devices["imu"] == {"backend": "gx1", "port": "/dev/ttyUSB1", "baud": 115200}
+    assert rig.calibration["image_size"] == [1280, 960]
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    rig = Rig("x", {"fog": {"backend": "fog_vg941", "port": "/dev/pts/3"}}, {"a": 1})
+    save_rig(rig, tmp_path / "r.yaml")
+    again = load_rig(tmp_path / "r.yaml")
+    assert (again.name, again.devices, again.calibration) == (
+        rig.name,
+        rig.devices,
+        rig.calibration,
+    )
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("devices: [1, 2]", "needs a 'devices:' mapping"),
+        ("devices:\n  fog: {port: /dev/ttyS0}", "device 'fog' needs a 'backend:' key"),
+        ("devices: {a: {backend: x}\n", "not valid YAML"),
+    ],
+)
+def test_broken_rig_files_name_the_problem(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "rig.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_rig(path)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_rig(tmp_path / "missing.yaml")
