@@ -64,7 +64,7 @@ class DeviceReader(threading.Thread):
         self.sink = sink
         self.stop = stop
         self.state = "opening"
-        self.samples = 0
+        self.per_topic: dict[str, int] = {}
         self.recorder_dropped = 0
         self.reopened = 0
         self.last_error = ""
@@ -108,10 +108,17 @@ class DeviceReader(threading.Thread):
                     self.sink.put_nowait(sample)
                 except queue.Full:
                     self.recorder_dropped += 1
-            self.samples += len({(s.host_ns, s.sequence) for s in batch})
+            for sample in batch:
+                self.per_topic[sample.topic.name] = self.per_topic.get(sample.topic.name, 0) + 1
+
         if is_open:
             self._close()
         self.state = "closed"
+
+    @property
+    def samples(self) -> int:
+        """Device samples so far: messages on its busiest topic (an image and its info are one)."""
+        return max(self.per_topic.values(), default=0)
 
     def _close(self) -> None:
         try:
@@ -139,20 +146,24 @@ class Recorder:
         self._queue: queue.Queue[Sample] = queue.Queue(maxsize=QUEUE_SAMPLES)
         self.readers = [DeviceReader(d, self._queue, self._stop) for d in self.devices.values()]
         self._last_counts: dict[str, tuple[int, float]] = {}
+        self._started = time.monotonic()
         self.bytes_written = 0
 
     def stop(self) -> None:
         """Ask the recording to end; :meth:`run` finalises the file and returns."""
         self._stop.set()
 
-    def status(self) -> list[DeviceStatus]:
-        """Every device's state, counters and rate over the last call."""
+    def status(self, *, since_start: bool = False) -> list[DeviceStatus]:
+        """Every device's state and counters; its rate since the previous call (or the start)."""
         now = time.monotonic()
         out = []
         for reader in self.readers:
-            previous, since = self._last_counts.get(reader.device.name, (0, now))
+            if since_start:
+                previous, since = 0, self._started
+            else:
+                previous, since = self._last_counts.get(reader.device.name, (0, self._started))
+                self._last_counts[reader.device.name] = (reader.samples, now)
             rate = (reader.samples - previous) / (now - since) if now > since else 0.0
-            self._last_counts[reader.device.name] = (reader.samples, now)
             c = reader.device.counters
             out.append(
                 DeviceStatus(
@@ -223,9 +234,8 @@ class Recorder:
                     }
                 },
             )
-            start = time.monotonic()
+            start = self._started = time.monotonic()
             next_report = start + 1.0
-            self.status()
             while True:
                 try:
                     sample = self._queue.get(timeout=0.05)
@@ -251,6 +261,6 @@ class Recorder:
                 readers_done = not any(r.is_alive() for r in self.readers)
                 if self._stop.is_set() and readers_done and self._queue.empty():
                     break
-            final = self.status()
-            self._diagnostics(writer, final)
+            self._diagnostics(writer, self.status())
+            final = self.status(since_start=True)
         return final

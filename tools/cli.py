@@ -18,7 +18,6 @@ from rich.table import Table
 
 from lbds.dataset.recording import Recording, describe
 from lbds.dataset.virtual_rig.scenarios import SCENARIOS, SCENES, scenario
-from lbds.dataset.virtual_rig.simulate import simulate
 from lbds.schemas import lbds_version
 from lbds.schemas.errors import LbdsError
 
@@ -87,6 +86,8 @@ def run_simulation(
 
         def report(_stage: str, done: int, total: int) -> None:
             progress.update(task, completed=done, total=total)
+
+        from lbds.dataset.virtual_rig.simulate import simulate
 
         return simulate(chosen, out=out, seed=seed, progress=report)
 
@@ -193,12 +194,12 @@ def _status_table(statuses: list[Any], bytes_written: int, elapsed_s: float) -> 
         "device",
         "backend",
         "state",
-        "rate [Hz]",
+        "Hz",
         "samples",
-        "device lost",
-        "bad checksums",
-        "incomplete",
-        "recorder dropped",
+        "lost",
+        "bad sum",
+        "incompl.",
+        "dropped",
         title=f"lbds record: {elapsed_s:.0f} s, {bytes_written / 1e6:.1f} MB written",
     )
     for s in statuses:
@@ -244,7 +245,7 @@ def record_command(
             live.update(_status_table(statuses, bytes_written, time.monotonic() - start))
 
         final = recorder.run(on_status=show)
-        show(final, out.stat().st_size)
+        show(final, out.stat().st_size)  # rates over the whole recording
     dropped = sum(s.recorder_dropped for s in final)
     console.print(
         f"{out}: {sum(s.samples for s in final)} samples from {len(final)} devices, "
@@ -252,6 +253,46 @@ def record_command(
     )
     if dropped:
         raise LbdsError(f"{out}: the recorder dropped {dropped} samples (see /diagnostics)")
+
+
+@app.command("emulate")
+def emulate_command(
+    scenario_name: Annotated[
+        str, typer.Argument(metavar="SCENARIO", help="A sensorhex-* scenario.")
+    ],
+    rig_out: Annotated[Path, typer.Option("--rig-out", help="The rig file to write (YAML).")],
+    seed: Annotated[int, typer.Option(help="Random seed of the virtual run.")] = 0,
+    duration: Annotated[float | None, typer.Option(help="Seconds of walk to serve.")] = None,
+    mocap_loss: Annotated[
+        float | None, typer.Option(help="Fraction of NatNet frames the server drops.")
+    ] = None,
+    natnet_port: Annotated[int, typer.Option(help="Motive's command port (data: +1).")] = 1510,
+) -> None:
+    """Serve a virtual SensoRHex on real transports (ptys, NatNet on 127.0.0.1) for lbds record."""
+    import signal
+    import threading
+
+    from lbds.acquire.emulate import start_emulation
+    from lbds.acquire.rig import save_rig
+
+    chosen = scenario(scenario_name, duration_s=duration, mocap_loss=mocap_loss)
+    emulation = start_emulation(
+        chosen, seed=seed, natnet_ports=(natnet_port, natnet_port + 1 if natnet_port else 0)
+    )
+    save_rig(emulation.rig, rig_out)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    console.print(
+        f"emulating {scenario_name}: rig file {rig_out}; each device starts streaming when "
+        "lbds record opens it; Ctrl-C stops"
+    )
+    try:
+        while not stop.wait(0.5) and not emulation.finished:
+            pass
+    finally:
+        emulation.stop()
+    console.print(f"emulators stopped: {json.dumps(emulation.counts())}")
 
 
 @app.command("recover")
@@ -281,7 +322,6 @@ def _not_implemented(name: str, issue: str) -> None:
 
 
 for _name, _issue in (
-    ("emulate", "device emulators, acquisition issue"),
     ("sync", "clock synchronisation, post-processing issue"),
     ("export", "HDF5 split export, post-processing issue"),
     ("validate", "split validation, post-processing issue"),

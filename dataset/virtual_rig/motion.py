@@ -18,7 +18,6 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
 FloatArray = NDArray[np.float64]
 
@@ -139,6 +138,8 @@ class RailCart:
         self.t_grid = np.arange(n) / self.grid_hz
         self.setpoint = self._setpoint(self.t_grid)
         dt = 1.0 / self.grid_hz
+        from scipy.signal import lfilter  # imported here: scipy.signal takes 0.5 s to load
+
         alpha = dt / (CART_LAG_S + dt)
         speed, _ = lfilter(
             [alpha], [1.0, alpha - 1.0], self.setpoint, zi=[self.setpoint[0] * (1 - alpha)]
