@@ -5,21 +5,12 @@ set -euo pipefail
 cd "$(dirname "$0")"
 
 PYTHON=${PYTHON:-python3}
-SUDO=""
-[ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null && SUDO="sudo"
-
-# System packages. Debian's python3 ships without venv and pip; lbds needs nothing else yet.
-need_apt=()
-"$PYTHON" -c "import venv, ensurepip" 2>/dev/null || need_apt+=(python3-venv python3-pip)
-if [ ${#need_apt[@]} -gt 0 ]; then
-  if command -v apt-get >/dev/null; then
-    echo "setup: installing system packages: ${need_apt[*]}"
-    $SUDO apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}"
-  else
-    echo "setup: $PYTHON lacks venv/ensurepip and there is no apt-get; install them" >&2
-    exit 1
-  fi
+# System packages (Debian): venv/pip for Debian's python3, Aravis and its fake GigE Vision camera,
+# and what PyGObject needs to build. The script does nothing when all are installed.
+if command -v apt-get >/dev/null; then
+  bash .ci/install-system-packages
+else
+  echo "setup: no apt-get here; install the packages listed in .ci/install-system-packages" >&2
 fi
 
 "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 11))' || {
@@ -31,7 +22,7 @@ fi
 stamp=.venv/.lbds-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ setup.sh -nt "$stamp" ]; then
   .venv/bin/python -m pip install --quiet --upgrade pip
-  .venv/bin/python -m pip install --quiet -e '.[test]'
+  .venv/bin/python -m pip install --quiet -e '.[test,aravis,harvesters]'
   touch "$stamp"
 fi
 echo "setup: ready (.venv/bin/lbds $(.venv/bin/lbds --version | cut -d' ' -f2))"

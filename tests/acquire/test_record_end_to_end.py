@@ -1,0 +1,92 @@
+"""Emulate + record end to end: every device over its real transport, nothing lost."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from lbds.acquire.emulate import Emulation, start_emulation
+from lbds.acquire.recorder import Recorder
+from lbds.acquire.recover import recover
+from lbds.acquire.rig import save_rig
+from lbds.dataset.virtual_rig.scenarios import scenario
+
+LBDS = str(Path(sys.executable).with_name("lbds"))
+
+
+def _counts(path: Path) -> dict[str, list[int]]:
+    times: dict[str, list[int]] = {}
+    with AnyReader([path]) as reader:
+        for connection, log_time, _ in reader.messages():
+            times.setdefault(connection.topic, []).append(log_time)
+    return times
+
+
+@pytest.fixture
+def emulation():
+    running = start_emulation(scenario("sensorhex-08", duration_s=4.0), seed=5, natnet_ports=(0, 0))
+    yield running
+    running.stop()
+
+
+def test_every_sample_an_emulator_sent_is_recorded(emulation: Emulation, tmp_path: Path) -> None:
+    out = tmp_path / "run.mcap"
+    recorder = Recorder(emulation.rig, out)
+
+    def stop_when_streams_end() -> None:
+        deadline = time.monotonic() + 60
+        while not emulation.finished and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        recorder.stop()
+
+    threading.Thread(target=stop_when_streams_end, daemon=True).start()
+    final = {s.name: s for s in recorder.run()}
+    sent = emulation.counts()
+    times = _counts(out)
+    assert len(times["/fog"]) == sent["fog"]["sent"]
+    assert len(times["/imu/raw"]) == sent["imu"]["sent"]
+    assert len(times["/mocap/frame"]) == sent["mocap"]["sent"]
+    assert len(times["/camera/image_raw"]) == sent["camera"]["sent"] > 40
+    assert all(s.recorder_dropped == 0 for s in final.values())
+    # frames the NatNet server dropped on purpose show up as sequence gaps, nothing else does
+    assert 0 < final["mocap"].device_lost <= sent["mocap"]["dropped"]
+    assert final["fog"].device_lost == final["imu"].device_lost == 0
+    fog_rate = (len(times["/fog"]) - 1) / ((times["/fog"][-1] - times["/fog"][0]) / 1e9)
+    assert abs(fog_rate / 600 - 1) < 0.02
+
+
+def test_sigkill_after_10s_leaves_9s_of_every_stream(tmp_path: Path) -> None:
+    """The issue's check: SIGKILL the recorder after 10 s; recover keeps ≥ 9 s of each stream."""
+    emulation = start_emulation(
+        scenario("sensorhex-08", duration_s=13.0), seed=6, natnet_ports=(0, 0)
+    )
+    rig = tmp_path / "rig.yaml"
+    save_rig(emulation.rig, rig)
+    out = tmp_path / "killed.mcap"
+    process = subprocess.Popen(
+        [LBDS, "record", "--rig", str(rig), "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        time.sleep(10.0)
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(timeout=10)
+    finally:
+        emulation.stop()
+    fixed = tmp_path / "fixed.mcap"
+    report = recover(out, fixed)
+    for topic in ("/fog", "/imu/raw", "/mocap/frame", "/camera/image_raw"):
+        assert report.span_s(topic) >= 9.0, (topic, report.span_s(topic))
+    times = _counts(fixed)
+    assert np.all(np.diff(times["/fog"]) >= 0)
+    assert json.dumps(report.messages)
