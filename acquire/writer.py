@@ -20,7 +20,7 @@ from lbds.schemas.topics import Topic
 
 log = logging.getLogger(__name__)
 
-DEFAULT_CHUNK_BYTES = 4 * 1024 * 1024
+DEFAULT_CHUNK_BYTES = 2 * 1024 * 1024
 
 
 def stamp(ns: int) -> dict[str, int]:

@@ -170,22 +170,46 @@ def demo_command(
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
 ) -> None:
     """Run the whole chain that exists so far on the virtual rig; outputs go to one folder."""
+    import threading
+
+    from lbds.acquire.emulate import start_emulation
+    from lbds.acquire.recorder import Recorder
+    from lbds.acquire.rig import save_rig
     from lbds.tools.plots import contact_sheet, motion_plot
 
     out.mkdir(parents=True, exist_ok=True)
     recording_path = out / "sensorhex-22.mcap"
-    console.print("1/3 simulating 8 s of SensoRHex at 22 cm/s on the virtual rig")
-    run_simulation("sensorhex-22", recording_path, seed=seed, duration=8.0)
-    console.print("2/3 lbds info")
+    console.print("1/4 lbds emulate: 8 s of SensoRHex at 22 cm/s on ptys, NatNet and TCP")
+    emulation = start_emulation(
+        scenario("sensorhex-22", duration_s=8.0), seed=seed, natnet_ports=(0, 0)
+    )
+    try:
+        save_rig(emulation.rig, out / "rig.yaml")
+        console.print(f"2/4 lbds record --rig {out / 'rig.yaml'} --out {recording_path}")
+        recorder = Recorder(emulation.rig, recording_path)
+
+        def stop_after_the_run() -> None:
+            while not emulation.finished:
+                time.sleep(0.2)
+            time.sleep(0.5)
+            recorder.stop()
+
+        threading.Thread(target=stop_after_the_run, daemon=True).start()
+        _record_with_live_view(recorder, recording_path)
+    finally:
+        emulation.stop()
+    console.print(f"   emulators sent: {json.dumps(emulation.counts())}")
+    console.print("3/4 lbds info")
     with Recording(recording_path) as recording:
         info = describe(recording)
         (out / "info.json").write_text(json.dumps(info, indent=1))
         _info_table(info)
-        console.print("3/3 contact sheet and motion plot")
+        console.print("4/4 contact sheet and motion plot")
         sheet = contact_sheet(recording, out / "contact_sheet.png")
         plot = motion_plot(recording, out / "motion.png")
     console.print(
-        f"demo outputs in {out}/: {recording_path.name}, info.json, {sheet.name}, {plot.name}"
+        f"demo outputs in {out}/: rig.yaml, {recording_path.name}, info.json, {sheet.name}, "
+        f"{plot.name}"
     )
 
 
@@ -228,8 +252,6 @@ def record_command(
     """Record every device of a rig into one MCAP file; Ctrl-C or SIGTERM finalise it."""
     import signal
 
-    from rich.live import Live
-
     from lbds.acquire.recorder import Recorder
     from lbds.acquire.rig import load_rig
 
@@ -238,6 +260,13 @@ def record_command(
     recorder = Recorder(load_rig(rig), out, duration_s=duration)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: recorder.stop())
+    _record_with_live_view(recorder, out)
+
+
+def _record_with_live_view(recorder: Any, out: Path) -> None:
+    """Run a recorder with the live table of rates and losses; fail if it dropped anything."""
+    from rich.live import Live
+
     start = time.monotonic()
     with Live(console=err_console, refresh_per_second=2, transient=False) as live:
 

@@ -90,3 +90,46 @@ def test_sigkill_after_10s_leaves_9s_of_every_stream(tmp_path: Path) -> None:
     times = _counts(fixed)
     assert np.all(np.diff(times["/fog"]) >= 0)
     assert json.dumps(report.messages)
+
+
+def test_sigterm_finalises_the_file(emulation: Emulation, tmp_path: Path) -> None:
+    rig = tmp_path / "rig.yaml"
+    save_rig(emulation.rig, rig)
+    out = tmp_path / "stopped.mcap"
+    process = subprocess.Popen(
+        [LBDS, "record", "--rig", str(rig), "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(2.5)
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=20)
+    assert process.returncode == 0, stderr
+    assert "recorder-side losses: 0" in stdout
+    with AnyReader([out]) as reader:  # complete: summary and footer written, no recovery needed
+        topics = {c.topic for c in reader.connections}
+    assert {"/fog", "/imu/raw", "/mocap/frame", "/camera/image_raw", "/diagnostics"} <= topics
+
+
+def test_a_vanished_device_is_reported_while_the_others_keep_recording(
+    emulation: Emulation, tmp_path: Path
+) -> None:
+    out = tmp_path / "unplugged.mcap"
+    recorder = Recorder(emulation.rig, out, duration_s=3.0)
+    threading.Timer(1.2, emulation.fog.stop).start()  # the FOG's pty disappears
+    final = {s.name: s for s in recorder.run()}
+    assert final["fog"].state == "closed" and final["fog"].reopened >= 1
+    assert emulation.rig.devices["fog"]["port"] in final["fog"].last_error
+    times = _counts(out)
+    fog_end = times["/fog"][-1]
+    assert times["/imu/raw"][-1] - fog_end > 1.0e9  # the IMU went on for over a second more
+    assert final["imu"].recorder_dropped == final["fog"].recorder_dropped == 0
+    with AnyReader([out]) as reader:
+        statuses = [
+            reader.deserialize(raw, c.msgtype)
+            for c, _, raw in reader.messages()
+            if c.topic == "/diagnostics"
+        ]
+    fog_levels = [s.level for array in statuses for s in array.status if s.name == "lbds/fog"]
+    assert 1 in fog_levels  # reported as WARN while it was gone
