@@ -58,6 +58,9 @@ PROFILES = {
 
 
 def start_fake_camera() -> subprocess.Popen[bytes]:
+    import gi
+
+    gi.require_version("Aravis", "0.8")
     from gi.repository import Aravis, GLib
 
     binary = shutil.which("arv-fake-gv-camera-0.8")
@@ -164,6 +167,7 @@ def run_profile(name: str, profile: Profile, seconds: float, folder: Path) -> No
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     size_mb = out.stat().st_size / 1e6
     print(f"\nprofile {name}: {seconds:.0f} s recorded ({wall:.1f} s with start-up)")
+    print("(sent: until the emulators stopped, after the recorder had closed its devices)")
     print(f"{'device':<8}{'sent':>10}{'written':>10}{'written Hz':>12}{'device lost':>13}"
           f"{'recorder lost':>15}")  # fmt: skip
     for device, name_topic in topic.items():
