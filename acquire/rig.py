@@ -63,4 +63,6 @@ def save_rig(rig: Rig, path: Path) -> None:
     body: dict[str, Any] = {"name": rig.name, "devices": rig.devices}
     if rig.calibration:
         body["calibration"] = rig.calibration
-    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(yaml.safe_dump(body, sort_keys=False))
+    partial.replace(path)  # atomic: a recorder waiting for the file never reads half of it

@@ -257,10 +257,24 @@ def record_command(
 
     if out.suffix != ".mcap":
         raise LbdsError(f"--out {out}: the recording must be a .mcap file")
+    _wait_for(rig, seconds=RIG_WAIT_S)
     recorder = Recorder(load_rig(rig), out, duration_s=duration)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: recorder.stop())
     _record_with_live_view(recorder, out)
+
+
+RIG_WAIT_S = 15.0
+
+
+def _wait_for(path: Path, *, seconds: float) -> None:
+    """Give a rig file that ``lbds emulate`` is about to write a few seconds to appear."""
+    if path.exists():
+        return
+    err_console.print(f"lbds record: waiting up to {seconds:.0f} s for {path} to appear")
+    deadline = time.monotonic() + seconds
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
 
 
 def _record_with_live_view(recorder: Any, out: Path) -> None:
@@ -296,6 +310,9 @@ def emulate_command(
         float | None, typer.Option(help="Fraction of NatNet frames the server drops.")
     ] = None,
     natnet_port: Annotated[int, typer.Option(help="Motive's command port (data: +1).")] = 1510,
+    true_fps: Annotated[
+        float | None, typer.Option(help="The camera's true frame rate (default 14, nominal 15).")
+    ] = None,
 ) -> None:
     """Serve a virtual SensoRHex on real transports (ptys, NatNet on 127.0.0.1) for lbds record."""
     import signal
@@ -304,7 +321,7 @@ def emulate_command(
     from lbds.acquire.emulate import start_emulation
     from lbds.acquire.rig import save_rig
 
-    chosen = scenario(scenario_name, duration_s=duration, mocap_loss=mocap_loss)
+    chosen = scenario(scenario_name, duration_s=duration, mocap_loss=mocap_loss, true_fps=true_fps)
     emulation = start_emulation(
         chosen, seed=seed, natnet_ports=(natnet_port, natnet_port + 1 if natnet_port else 0)
     )
