@@ -107,7 +107,9 @@ def simulate_command(
     camera_mode: Annotated[str | None, typer.Option(help="1280x960 (default) or 1024x768.")] = None,
     true_fps: Annotated[
         float | None,
-        typer.Option(help="The camera's true frame rate (sensorhex; default 14, nominal 15)."),
+        typer.Option(
+            help="True camera frame rate (sensorhex; default 14.98 of nominal 15; thesis: 14)."
+        ),
     ] = None,
     mocap_loss: Annotated[
         float | None, typer.Option(help="Fraction of mocap frames lost (sensorhex; default 0.1).")
@@ -311,7 +313,7 @@ def emulate_command(
     ] = None,
     natnet_port: Annotated[int, typer.Option(help="Motive's command port (data: +1).")] = 1510,
     true_fps: Annotated[
-        float | None, typer.Option(help="The camera's true frame rate (default 14, nominal 15).")
+        float | None, typer.Option(help="The camera's true frame rate (default 14.98; thesis: 14).")
     ] = None,
 ) -> None:
     """Serve a virtual SensoRHex on real transports (ptys, NatNet on 127.0.0.1) for lbds record."""

@@ -74,6 +74,12 @@ class RailScenario:
         return self.speed_m_s * self.camera.exposure_s * self.camera.focal_px / self.distance_m
 
 
+#: The free-running camera's true rate: 0.13 % slow of its nominal 15 fps, which over a 40 s run
+#: drifts by 50 ms if one trusted the nominal rate. The thesis's own case, 14 fps where 15 were
+#: configured (§4.5.3), is ``--true-fps 14``.
+THESIS_LIKE_TRUE_FPS = 14.98
+
+
 @dataclass(frozen=True)
 class RobotScenario:
     """A SensoRHex run at one mean speed for the duration of Table 4.3."""
@@ -84,7 +90,7 @@ class RobotScenario:
     scene: str = "checkerboard"
     #: Distance from the camera to the wall at the end of the run.
     final_distance_m: float = 1.2
-    camera: CameraModel = CameraModel(true_fps=14.0)
+    camera: CameraModel = CameraModel(true_fps=THESIS_LIKE_TRUE_FPS)
     mocap_loss: float = 0.10
 
 

@@ -50,7 +50,7 @@ def test_info_json_lists_topics_rates_and_metadata(robot_run) -> None:
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
     rates = {t["topic"]: t["rate_hz"] for t in info["topics"]}
-    assert abs(rates["/fog"] - 600) < 6 and abs(rates["/camera/image_raw"] - 14) < 0.14
+    assert abs(rates["/fog"] - 600) < 6 and abs(rates["/camera/image_raw"] - 14.98) < 0.15
     assert info["metadata"]["lbds.run"]["scenario"] == "sensorhex-08"
     assert info["metadata"]["lbds.calibration"]["image_size"] == [1280, 960]
 

@@ -24,7 +24,9 @@ def test_streams_run_at_their_rates(robot_run) -> None:
     mocap = _arrays(robot_run, topics.MOCAP_FRAME, ["frame_number"])
     assert abs(_rate(fog["log_time_ns"]) / 600 - 1) < 0.01
     assert abs(_rate(imu["log_time_ns"]) / 333.33 - 1) < 0.01
-    assert abs(_rate(camera["log_time_ns"]) / 14.0 - 1) < 0.01  # true rate; nominal is 15
+    true_fps = robot_run.truth["camera"]["true_frame_rate_hz"]
+    assert true_fps != robot_run.truth["camera"]["nominal_frame_rate_hz"]
+    assert abs(_rate(camera["log_time_ns"]) / true_fps - 1) < 0.01
     span = mocap["frame_number"][-1] - mocap["frame_number"][0]
     received_fraction = (mocap["frame_number"].size - 1) / span
     assert abs(_rate(mocap["log_time_ns"]) / (120 * received_fraction) - 1) < 0.01
