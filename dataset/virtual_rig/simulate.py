@@ -390,8 +390,13 @@ def _rig_record(run: VirtualRun) -> dict[str, Any]:
 
 
 def calibration_record(scenario: Scenario) -> dict[str, Any]:
+    """The lbds.calibration record: what a rig owner measures once (camera, mounting, targets).
+
+    A rail set also states the target plate's distance and the cart's direction of travel in
+    camera axes, which turn encoder travel into image motion (f · d / Z).
+    """
     camera = scenario.camera
-    return {
+    record: dict[str, Any] = {
         "camera_matrix": camera.camera_matrix.tolist(),
         "distortion": [0.0, 0.0, 0.0, 0.0, 0.0],
         "image_size": [camera.width, camera.height],
@@ -399,6 +404,10 @@ def calibration_record(scenario: Scenario) -> dict[str, Any]:
         "R_camera_imu": R_CAMERA_IMU.tolist(),
         "R_camera_body": R_CAMERA_BODY.tolist(),
     }
+    if isinstance(scenario, RailScenario):
+        record["target_distance_m"] = scenario.distance_m
+        record["rail_direction_camera"] = [0.0, 0.0, 1.0] if scenario.zoom else [1.0, 0.0, 0.0]
+    return record
 
 
 def _stream_messages(
