@@ -1,0 +1,496 @@
+"""Motion-blur point spread functions from camera motion (thesis §2.3.1, §2.4).
+
+The thesis projects the 6-D camera motion onto the image plane through the image velocities of
+eqs. 2.46–2.50 (pinhole projection, eq. 2.46, differentiated with the scene point moving as
+``Ẋ = -ω × X - v``, eq. 2.48, giving the rotational field of eq. 2.49 and the full 6-D field of
+eq. 2.50) and integrates them over the exposure into the 2-D, nonlinear pixel trajectory of
+§2.4 (Fig. 2.9) whose time-uniform occupation is the PSF. Here the integration is done exactly
+instead of through velocities: each sub-instant's camera pose is applied to the scene point
+itself, which is what integrating eq. 2.50 converges to. With rotation only this is the
+homography ``K Rᵀ K⁻¹``; eq. 2.49 is its first-order (small-angle) form.
+
+Conventions:
+    * Camera frame: OpenCV (x right, y down, z along the optical axis); ``K`` (3, 3) pinhole
+      intrinsics in pixels, no distortion.
+    * Motion over one exposure is given at S sub-instants relative to a *reference instant*:
+      ``rotations_c0[s]`` is the orientation of the camera at instant s expressed in the
+      reference camera's coordinates and ``translations_c0[s]`` its centre, so a point
+      ``X_c0`` of the reference camera is at ``X_cs = R_sᵀ (X_c0 - t_s)`` at instant s.
+      :func:`relative_poses` turns world poses ``R_wc``/``p_wc`` into this form.
+    * Pixels are (x, y) with pixel centres at integer coordinates; ``image_size`` is (w, h).
+    * Kernel centring: a kernel's centre pixel ``(k // 2, k // 2)`` is the *reference point*,
+      i.e. where the scene point is imaged at the reference instant — **not** the centroid of
+      the trajectory. Use mid-exposure as the reference instant (every function here that picks
+      one does): then convolving the sharp mid-exposure image with the kernel gives the blurred
+      frame without a shift, and for symmetric motion the centroid coincides with the centre.
+    * Kernels are float32, ≥ 0 and sum to 1 (``DESIGN.md``, "Splits (HDF5)", ``psf/kernels``);
+      kernel ``[r, c]`` weights the image offset ``(c - k // 2, r - k // 2)`` (x, y): the
+      blurred image is ``B(x) = Σ k[d] I(x - d)``, i.e. ``cv2.filter2D`` with the flipped kernel,
+      or a true convolution (``scipy.signal.convolve``) with the kernel as is.
+"""
+
+# The thesis's and OpenCV's notation: K, R are matrices, not constants.
+# ruff: noqa: N803, N806
+
+import logging
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+Kernel = NDArray[np.float32]
+
+#: Largest distance (px) between consecutive points of a densified trajectory.
+MAX_STEP_PX = 0.25
+#: Default cap on the common kernel size of :func:`psf_grid`.
+DEFAULT_MAX_SIZE = 255
+
+__all__ = [
+    "DEFAULT_MAX_SIZE",
+    "MAX_STEP_PX",
+    "blur_extent_px",
+    "kernel_size_for",
+    "linear_psf",
+    "pixel_paths",
+    "psf_grid",
+    "rasterise",
+    "rasterise_many",
+    "relative_poses",
+    "rotations_from_rates",
+    "tile_centers",
+]
+
+
+# --- geometry ------------------------------------------------------------------------------------
+
+
+def relative_poses(
+    R_wc: ArrayLike, p_wc: ArrayLike | None = None, *, reference_index: int
+) -> tuple[FloatArray, FloatArray | None]:
+    """World poses of S sub-instants → motion relative to the reference sub-instant.
+
+    Args:
+        R_wc: (S, 3, 3) camera-to-world rotations.
+        p_wc: (S, 3) camera centres in world metres, or None.
+        reference_index: the sub-instant the motion is relative to (use the middle one).
+
+    Returns:
+        ``rotations_c0`` (S, 3, 3) ``= R_wc[ref]ᵀ R_wc[s]`` and ``translations_c0`` (S, 3)
+        ``= R_wc[ref]ᵀ (p_wc[s] - p_wc[ref])`` (None without ``p_wc``), as :func:`pixel_paths`
+        takes them.
+    """
+    Rs = _as_rotations(R_wc, "R_wc")
+    n = len(Rs)
+    if not -n <= reference_index < n:
+        raise ValueError(f"reference_index {reference_index} out of range for {n} poses")
+    R0 = Rs[reference_index]
+    rotations = np.einsum("ji,sjk->sik", R0, Rs)
+    if p_wc is None:
+        return rotations, None
+    ps = np.asarray(p_wc, dtype=np.float64)
+    if ps.shape != (n, 3):
+        raise ValueError(f"p_wc must have shape ({n}, 3), got {ps.shape}")
+    return rotations, (ps - ps[reference_index]) @ R0
+
+
+def pixel_paths(
+    K: ArrayLike,
+    rotations_c0: ArrayLike,
+    pixels: ArrayLike,
+    *,
+    translations_c0: ArrayLike | None = None,
+    depth_m: float | ArrayLike | None = None,
+) -> FloatArray:
+    """Where the scene points seen at ``pixels`` at the reference instant are imaged over time.
+
+    Rotation only, this is exact and independent of depth: ``x_s ~ K R_sᵀ K⁻¹ x_0``. With a
+    translation the point is placed at its depth along the reference ray, ``X_c0 = z K⁻¹ x_0``,
+    and moved as ``X_cs = R_sᵀ (X_c0 - t_s)`` (the integrated form of thesis eq. 2.50).
+
+    Args:
+        K: (3, 3) pinhole intrinsics, pixels.
+        rotations_c0: (S, 3, 3) camera orientation at each sub-instant relative to the
+            reference instant (in reference camera coordinates).
+        pixels: (P, 2) pixel coordinates (x, y) at the reference instant.
+        translations_c0: (S, 3) camera centre at each sub-instant in reference camera
+            coordinates, metres; None for rotation only.
+        depth_m: scene depth along the reference optical axis (z, metres): a scalar (a
+            fronto-parallel plane) or (P,) per pixel. Needed with ``translations_c0``.
+
+    Returns:
+        (S, P, 2) pixel coordinates; NaN where the point is behind the camera.
+    """
+    K_ = _as_matrix(K)
+    Rs = _as_rotations(rotations_c0, "rotations_c0")
+    xy = np.asarray(pixels, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ValueError(f"pixels must have shape (P, 2), got {xy.shape}")
+    rays = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K_).T  # (P, 3), z = 1
+    if translations_c0 is None:
+        points_s = np.einsum("sji,pj->spi", Rs, rays)  # R_sᵀ X, X on the z = 1 plane
+    else:
+        ts = np.asarray(translations_c0, dtype=np.float64)
+        if ts.shape != (len(Rs), 3):
+            raise ValueError(f"translations_c0 must have shape ({len(Rs)}, 3), got {ts.shape}")
+        depth = _depths(depth_m, len(xy))
+        points_c0 = rays * depth[:, None]
+        points_s = np.einsum("sji,spj->spi", Rs, points_c0[None] - ts[:, None])
+    projected = points_s @ K_.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = projected[..., :2] / projected[..., 2:]
+    out[projected[..., 2] <= 0.0] = np.nan
+    return out
+
+
+def rotations_from_rates(
+    t_s: ArrayLike, omega_c: ArrayLike, t_ref_s: float, t_eval_s: ArrayLike
+) -> FloatArray:
+    """Integrate gyro rates (camera axes) to rotations relative to a reference instant.
+
+    The rates are taken as piecewise linear between samples; the orientation obeys
+    ``Ṙ = R [ω]×`` (body rates), integrated over a grid made of the samples plus the reference
+    and evaluation instants, each step the exact rotation of the step's mean rate (the midpoint
+    of the linear piece, i.e. the trapezoid rule). The error is second order in the sample
+    interval (coning terms); at 600 Hz it is far below 0.01° over an exposure.
+
+    Args:
+        t_s: (N,) increasing sample times, seconds (N ≥ 2).
+        omega_c: (N, 3) angular rates about the camera's x, y, z axes, rad/s.
+        t_ref_s: the reference instant (mid-exposure, normally); within the samples.
+        t_eval_s: (S,) instants to evaluate, before or after ``t_ref_s``, within the samples.
+
+    Returns:
+        (S, 3, 3) ``rotations_c0``: the camera orientation at each ``t_eval_s`` in the camera
+        coordinates of ``t_ref_s``, as :func:`pixel_paths` takes it.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    w = np.asarray(omega_c, dtype=np.float64)
+    t_eval = np.atleast_1d(np.asarray(t_eval_s, dtype=np.float64))
+    if t.ndim != 1 or t.size < 2 or w.shape != (t.size, 3):
+        raise ValueError(f"need t_s (N,) with N ≥ 2 and omega_c (N, 3); got {t.shape}, {w.shape}")
+    if np.any(np.diff(t) <= 0.0):
+        raise ValueError("t_s must be strictly increasing")
+    if t_eval.ndim != 1:
+        raise ValueError(f"t_eval_s must be (S,), got {t_eval.shape}")
+    queries = np.append(t_eval, float(t_ref_s))
+    if queries.min() < t[0] or queries.max() > t[-1]:
+        raise ValueError(
+            f"instants [{queries.min():.6f}, {queries.max():.6f}] s lie outside the rate samples "
+            f"[{t[0]:.6f}, {t[-1]:.6f}] s"
+        )
+    lo, hi = queries.min(), queries.max()
+    grid = np.unique(np.concatenate([t[(t > lo) & (t < hi)], queries]))
+    rates = np.column_stack([np.interp(grid, t, w[:, k]) for k in range(3)])
+    steps = 0.5 * (rates[1:] + rates[:-1]) * np.diff(grid)[:, None]  # (G - 1, 3) rotation vectors
+    absolute = _cumulative_rotations(steps)  # (G,) orientation at each grid time w.r.t. grid[0]
+    ref = absolute[np.searchsorted(grid, float(t_ref_s))]
+    at = absolute[np.searchsorted(grid, t_eval)]
+    return (ref.inv() * at).as_matrix()
+
+
+# --- kernels -------------------------------------------------------------------------------------
+
+
+def kernel_size_for(offsets: ArrayLike) -> int:
+    """The odd kernel size that holds offsets (…, 2) px: ``2 ceil(max |offset|) + 3``."""
+    o = np.asarray(offsets, dtype=np.float64)
+    finite = o[np.isfinite(o)]
+    reach = float(np.abs(finite).max()) if finite.size else 0.0
+    return 2 * math.ceil(reach) + 3
+
+
+def rasterise(path: ArrayLike, *, size: int | None = None) -> Kernel:
+    """The PSF of one trajectory over an exposure (thesis §2.4, Fig. 2.9).
+
+    The samples are taken as uniform in time with the path linear between them, from the
+    first sample to the last. The path is densified so consecutive points are ≤ 0.25 px apart
+    (each segment of the input path cut into equal pieces, the pieces' midpoints carrying equal
+    shares of the segment's time) and every point is splatted with bilinear weights. This is
+    the time-uniform occupation of the continuous path sampled with a linear-interpolation
+    (tent) pixel: a straight path of L px at constant speed gives ``1/L`` on the L - 1 inner
+    pixels and ``1/(2L)`` on the two end pixels, L + 1 columns in all (an exact box of length L,
+    as the virtual rig renders it, not a box of L + 1 whole pixels).
+
+    Args:
+        path: (S, 2) pixel offsets (x, y) relative to the kernel centre (the reference point,
+            which should be the mid-exposure position). S = 1 gives a (sub-pixel) delta.
+        size: odd kernel size; None for ``2 ceil(max |offset|) + 3``. Mass falling outside a
+            too-small kernel is dropped (the rest renormalised) with a logged warning.
+
+    Returns:
+        (size, size) float32, ≥ 0, summing to 1, centre ``(size // 2, size // 2)``.
+    """
+    p = np.asarray(path, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
+        raise ValueError(f"path must have shape (S, 2) with S ≥ 1, got {p.shape}")
+    return rasterise_many(p[:, None, :], size=size)[0]
+
+
+def rasterise_many(paths: ArrayLike, *, size: int | None = None) -> Kernel:
+    """:func:`rasterise` for P trajectories at once (vectorised).
+
+    Args:
+        paths: (S, P, 2) pixel offsets relative to each kernel's centre.
+        size: common odd kernel size; None for the one that holds every path.
+
+    Returns:
+        (P, size, size) float32 kernels.
+    """
+    p = np.asarray(paths, dtype=np.float64)
+    if p.ndim != 3 or p.shape[2] != 2 or p.shape[0] == 0:
+        raise ValueError(f"paths must have shape (S, P, 2) with S ≥ 1, got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("paths contain NaN or infinite offsets (point behind the camera?)")
+    k = kernel_size_for(p) if size is None else _check_size(size)
+    points, weights, owner = _densify(p)
+    return _splat(points, weights, owner, n_paths=p.shape[1], size=k)
+
+
+def linear_psf(length_px: float, angle_rad: float, *, size: int | None = None) -> Kernel:
+    """The 1-D linear motion PSF (thesis §2.3.1): a straight path of ``length_px`` centred on
+    the kernel centre, at ``angle_rad`` from the image x axis (towards +y, i.e. clockwise on
+    screen), rasterised by :func:`rasterise`.
+
+    Args:
+        length_px: blur length L ≥ 0 (the path's diameter, :func:`blur_extent_px`).
+        angle_rad: direction of the motion.
+        size: odd kernel size; None for the smallest that holds the path.
+
+    Returns:
+        (size, size) float32 kernel.
+    """
+    if not np.isfinite(length_px) or length_px < 0:
+        raise ValueError(f"length_px must be finite and ≥ 0, got {length_px}")
+    half = 0.5 * float(length_px) * np.array([np.cos(angle_rad), np.sin(angle_rad)])
+    return rasterise(np.stack([-half, half]), size=size)
+
+
+def tile_centers(image_size: tuple[int, int], grid: tuple[int, int]) -> FloatArray:
+    """Centres of a Gy × Gx grid of tiles: ``((j + ½) w / Gx - ½, (i + ½) h / Gy - ½)``.
+
+    Returns:
+        (Gy, Gx, 2) pixel coordinates (x, y).
+    """
+    w, h = _check_image_size(image_size)
+    gy, gx = _check_grid(grid)
+    xs = (np.arange(gx) + 0.5) * w / gx - 0.5
+    ys = (np.arange(gy) + 0.5) * h / gy - 0.5
+    return np.stack(np.meshgrid(xs, ys), axis=-1)
+
+
+def psf_grid(
+    K: ArrayLike,
+    image_size: tuple[int, int],
+    rotations_c0: ArrayLike,
+    *,
+    grid: tuple[int, int] = (1, 1),
+    translations_c0: ArrayLike | None = None,
+    depth_m: float | ArrayLike | None = None,
+    size: int | None = None,
+    max_size: int = DEFAULT_MAX_SIZE,
+) -> tuple[Kernel, FloatArray]:
+    """Spatially varying PSFs on a grid of tile centres (thesis §2.3.1, Fig. 2.8; §2.4).
+
+    Each kernel is the rasterised trajectory (:func:`pixel_paths`, :func:`rasterise`) of the
+    scene point imaged at its tile centre at the reference instant, centred on that point.
+    Gy = Gx = 1 gives the uniform PSF of the image centre.
+
+    Args:
+        K: (3, 3) pinhole intrinsics, pixels.
+        image_size: (width, height) pixels.
+        rotations_c0: (S, 3, 3) relative rotations (see :func:`pixel_paths`); the reference
+            instant should be mid-exposure.
+        grid: (Gy, Gx) tiles.
+        translations_c0: (S, 3) relative camera centres, metres, or None.
+        depth_m: scene depth, scalar or (Gy * Gx,) in row-major tile order; needed with
+            ``translations_c0``.
+        size: common odd kernel size; None for the largest any tile needs.
+        max_size: cap on the kernel size (odd); larger motion is clipped with a warning.
+
+    Returns:
+        ``kernels`` (Gy, Gx, k, k) float32 and ``centers`` (Gy, Gx, 2) float64 (x, y).
+    """
+    centers = tile_centers(image_size, grid)
+    gy, gx = centers.shape[:2]
+    pixels = centers.reshape(-1, 2)
+    paths = pixel_paths(K, rotations_c0, pixels, translations_c0=translations_c0, depth_m=depth_m)
+    offsets = paths - pixels[None]
+    cap = _check_size(max_size)
+    k = kernel_size_for(offsets) if size is None else _check_size(size)
+    if k > cap:
+        logger.warning(
+            "blur of %.1f px needs %d-px kernels; clipped to max_size %d (mass outside dropped)",
+            float(np.nanmax(blur_extent_px(paths))),
+            k,
+            cap,
+        )
+        k = cap
+    kernels = rasterise_many(offsets, size=k)
+    return kernels.reshape(gy, gx, k, k), centers
+
+
+def blur_extent_px(path: ArrayLike) -> float | FloatArray:
+    """Diameter of a trajectory: the largest distance between any two of its samples.
+
+    The benchmark's ``frames/blur_px`` is the largest of these over the PSF grid. Exact, all
+    pairs (O(S²) per path, chunked over paths).
+
+    Args:
+        path: (S, 2) for one trajectory or (S, P, 2) for P of them.
+
+    Returns:
+        float for (S, 2), else (P,); NaN where a path has a NaN sample.
+    """
+    p = np.asarray(path, dtype=np.float64)
+    single = p.ndim == 2
+    if single:
+        p = p[:, None, :]
+    if p.ndim != 3 or p.shape[2] != 2 or p.shape[0] == 0:
+        raise ValueError(f"path must have shape (S, 2) or (S, P, 2), got {np.shape(path)}")
+    n_samples, n_paths = p.shape[:2]
+    extent = np.empty(n_paths)
+    chunk = max(1, 2**21 // (n_samples * n_samples))
+    for start in range(0, n_paths, chunk):
+        block = p[:, start : start + chunk]
+        squared = np.square(block[:, None] - block[None, :]).sum(axis=-1)  # (S, S, p)
+        extent[start : start + chunk] = np.sqrt(squared.max(axis=(0, 1)))
+    return float(extent[0]) if single else extent
+
+
+# --- internals -----------------------------------------------------------------------------------
+
+
+def _densify(paths: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
+    """Cut every segment of (S, P, 2) paths into pieces ≤ MAX_STEP_PX long.
+
+    Returns:
+        points (M, 2) at the pieces' midpoints, their time weights (M,) (each path's sum to 1)
+        and the index of their path (M,).
+    """
+    n_samples, n_paths = paths.shape[:2]
+    if n_samples == 1:
+        return paths[0], np.ones(n_paths), np.arange(n_paths)
+    start = paths[:-1].reshape(-1, 2)  # (G, 2), segment g = s * P + path
+    delta = (paths[1:] - paths[:-1]).reshape(-1, 2)
+    pieces = np.maximum(1, np.ceil(np.hypot(delta[:, 0], delta[:, 1]) / MAX_STEP_PX)).astype(
+        np.intp
+    )
+    segment = np.repeat(np.arange(len(pieces)), pieces)
+    first = np.cumsum(pieces) - pieces
+    fraction = (np.arange(segment.size) - first[segment] + 0.5) / pieces[segment]
+    points = start[segment] + fraction[:, None] * delta[segment]
+    weights = 1.0 / ((n_samples - 1) * pieces[segment])
+    return points, weights, segment % n_paths
+
+
+def _splat(
+    points: FloatArray,
+    weights: FloatArray,
+    owner: NDArray[np.intp],
+    *,
+    n_paths: int,
+    size: int,
+) -> Kernel:
+    """Bilinear splat of weighted points (offsets from the centre) into (P, k, k) kernels."""
+    c = size // 2
+    xy = points + c
+    base = np.floor(xy)
+    frac = xy - base
+    x0 = base[:, 0].astype(np.intp)
+    y0 = base[:, 1].astype(np.intp)
+    fx, fy = frac[:, 0], frac[:, 1]
+    cols = np.concatenate([x0, x0 + 1, x0, x0 + 1])
+    rows = np.concatenate([y0, y0, y0 + 1, y0 + 1])
+    mass = np.concatenate(
+        [
+            (1 - fx) * (1 - fy) * weights,
+            fx * (1 - fy) * weights,
+            (1 - fx) * fy * weights,
+            fx * fy * weights,
+        ]
+    )
+    paths = np.tile(owner, 4)
+    inside = (cols >= 0) & (cols < size) & (rows >= 0) & (rows < size)
+    flat = (paths * size + rows) * size + cols
+    kernels = np.bincount(flat[inside], weights=mass[inside], minlength=n_paths * size * size)
+    kernels = kernels.reshape(n_paths, size, size)
+    total = kernels.sum(axis=(1, 2))
+    if np.any(total <= 0.0):
+        raise ValueError(f"a path lies entirely outside the {size}×{size} kernel")
+    dropped = 1.0 - total.min()
+    if dropped > 1e-9:
+        logger.warning("%.1f %% of a PSF fell outside the %d-px kernel", 100 * dropped, size)
+    return (kernels / total[:, None, None]).astype(np.float32)
+
+
+def _cumulative_rotations(steps: FloatArray) -> Rotation:
+    """Orientations after each step (body-frame rotation vectors), starting from identity."""
+    quats = Rotation.from_rotvec(steps).as_quat()  # (G - 1, 4) x, y, z, w
+    out = np.empty((len(steps) + 1, 4))
+    out[0] = (0.0, 0.0, 0.0, 1.0)
+    q = out[0]
+    for i, dq in enumerate(quats, start=1):
+        q = _quat_multiply(q, dq)
+        out[i] = q
+    return Rotation.from_quat(out)
+
+
+def _quat_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton product a ⊗ b of (x, y, z, w) quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def _as_matrix(K: ArrayLike) -> FloatArray:
+    K_ = np.asarray(K, dtype=np.float64)
+    if K_.shape != (3, 3):
+        raise ValueError(f"K must be (3, 3), got {K_.shape}")
+    return K_
+
+
+def _as_rotations(R: ArrayLike, name: str) -> FloatArray:
+    Rs = np.asarray(R, dtype=np.float64)
+    if Rs.ndim != 3 or Rs.shape[1:] != (3, 3) or len(Rs) == 0:
+        raise ValueError(f"{name} must have shape (S, 3, 3) with S ≥ 1, got {Rs.shape}")
+    return Rs
+
+
+def _depths(depth_m: float | ArrayLike | None, n: int) -> FloatArray:
+    if depth_m is None:
+        raise ValueError("translations_c0 needs depth_m (a scene depth, scalar or per pixel)")
+    depth = np.broadcast_to(np.asarray(depth_m, dtype=np.float64), (n,))
+    if not np.all(np.isfinite(depth)) or np.any(depth <= 0.0):
+        raise ValueError("depth_m must be finite and > 0")
+    return depth
+
+
+def _check_size(size: int) -> int:
+    if int(size) != size or size < 1 or size % 2 == 0:
+        raise ValueError(f"kernel size must be a positive odd integer, got {size}")
+    return int(size)
+
+
+def _check_image_size(image_size: tuple[int, int]) -> tuple[int, int]:
+    w, h = image_size
+    if w < 1 or h < 1:
+        raise ValueError(f"image_size must be (width, height) ≥ 1, got {image_size}")
+    return int(w), int(h)
+
+
+def _check_grid(grid: tuple[int, int]) -> tuple[int, int]:
+    gy, gx = grid
+    if gy < 1 or gx < 1:
+        raise ValueError(f"grid must be (Gy, Gx) ≥ 1, got {grid}")
+    return int(gy), int(gx)
