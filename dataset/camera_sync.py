@@ -1,0 +1,725 @@
+"""Offline synchronisation of a recording: every device clock and the camera's exposure timing.
+
+Thesis §4.5: the host receive stamps of a camera frame come long after its exposure (transfer),
+and a free-running camera's frame rate may differ from its configured one (15 → 14 fps). The
+images themselves, compared with the gyro, say when each exposure really happened.
+
+Steps (:func:`synchronise` runs them on a recording; every other function is pure):
+
+1. Each stream's device stamps against its host receive stamps, fitted as the lower envelope
+   (:mod:`lbds.dataset.clock_fit`). For the FOG, IMU and mocap the latency floor is small (and the
+   serial frames' transmission time is known and removed), so these maps are the answer. For the
+   camera the envelope gives the rate and an offset that still contains exposure + transfer.
+2. The camera's absolute timing from the images: the rotation between consecutive frames is
+   measured from feature tracks (a RANSAC homography ``H``, rotation from ``K⁻¹ H K``) and
+   compared with the rotation the FOG predicts between the two exposures' centroids (the image
+   "position" of a blurred frame is its orientation averaged over the exposure window). A coarse
+   search of the shift over ±0.5 s, then a sub-millisecond parabolic refinement, aligns them.
+
+Timeline: host seconds ``t_host_s = (host_ns − time_origin_ns) / 1e9`` with ``time_origin_ns`` of
+the ``lbds.run`` record (the first message when the record has none), as in a simulated run's
+truth file. Every map is ``t_host_s = rate · t_device_s + offset_s`` with the device times:
+
+* camera: ``device_timestamp / timestamp_tick_hz`` (``/camera/frame_info``),
+* fog: ``counter_unwrapped / 600``,
+* imu: ``timer_ticks_unwrapped × 0.0065536`` (the map is that of the continuous timer),
+* mocap: ``stamp_camera_mid_exposure / hires_clock_hz`` (fitted on ``stamp_transmit``, the same
+  clock, which is what the host stamp follows).
+
+For the camera only the exposure window is observable, not when the camera's timestamp event
+happened before it: the exposure of the frame stamped ``t_device_s`` starts at
+``rate · t_device_s + offset_s + exposure_start_offset_s`` and lasts ``exposure_s``.
+``exposure_start_offset_s`` is taken as given (the camera's documented delay, default 0) and
+``offset_s`` absorbs the rest, so ``offset_s + exposure_start_offset_s`` (:attr:`SyncResult.
+camera_exposure_start_offset_s`) is the quantity to compare with the truth's
+``clocks.camera.offset_s + camera.exposure_start_offset_s``.
+"""
+
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from lbds.dataset.clock_fit import ClockFit, fit_clock
+from lbds.dataset.recording import Recording
+from lbds.schemas.topics import (
+    CAMERA_IMAGE,
+    CAMERA_INFO,
+    FOG,
+    IMU,
+    META_CALIBRATION,
+    META_RIG,
+    META_RUN,
+    MOCAP_FRAME,
+)
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+FOG_RATE_HZ = 600.0
+GX1_TICK_S = 0.0065536
+GX1_RAW_REPLY_BYTES = 23
+SERIAL_BITS_PER_BYTE = 10  # 8N1
+
+
+@dataclass(frozen=True)
+class StreamClock:
+    """``t_host_s = rate · t_device_s + offset_s`` for one stream (keys as in the truth file)."""
+
+    offset_s: float
+    rate: float
+
+    def host_time(self, t_device_s: FloatArray) -> FloatArray:
+        """Host seconds of device seconds, same shape."""
+        return self.rate * np.asarray(t_device_s, dtype=float) + self.offset_s
+
+    def to_json(self) -> dict[str, float]:
+        return {"offset_s": self.offset_s, "rate": self.rate}
+
+
+@dataclass(frozen=True)
+class ShiftFit:
+    """Alignment of the image rotations with the gyro's.
+
+    Attributes:
+        start_offset_s: host time of the exposure start of device time 0 relative to the camera's
+            envelope map: ``t_start = rate · t_device + envelope_offset + start_offset_s``.
+        exposure_s: exposure length used in the model, s.
+        rms_rad: RMS residual of the per-pair rotation (rad) at the optimum, inlier pairs.
+        correlation: normalised correlation of measured and predicted rotations at the optimum.
+        peak_ratio: cost of the best shift outside ±(a quarter frame) over the optimum (> 1; the
+            larger, the sharper and less ambiguous the alignment).
+        shift_std_s: Gauss-Newton standard error of the shift, s.
+        n_pairs: frame pairs used (inliers).
+    """
+
+    start_offset_s: float
+    exposure_s: float
+    rms_rad: float
+    correlation: float
+    peak_ratio: float
+    shift_std_s: float
+    n_pairs: int
+
+
+@dataclass(frozen=True)
+class SyncResult:
+    """Every clock map of a recording and the camera's exposure timing (module docstring).
+
+    Attributes:
+        clocks: ``camera``, ``fog``, ``imu``, ``mocap`` (those present) → map onto host seconds.
+        exposure_start_offset_s: the exposure starts this long after the camera's stamp (given).
+        exposure_s: exposure length (the camera's report when the images agree, else estimated).
+        exposure_s_reported: what ``/camera/frame_info`` says.
+        exposure_s_estimated: the length that best explains the images against the gyro (NaN when
+            it was not estimated).
+        frame_rate_hz: the camera's true frame rate from its stamps; nominal: as configured.
+        camera_latency_s: host receive stamp − exposure end, lowest over the frames (transfer).
+        fits: the envelope fit of each stream (quality figures).
+        shift: the image/gyro alignment.
+        time_origin_ns: host ns of ``t_host_s = 0``.
+    """
+
+    clocks: dict[str, StreamClock]
+    exposure_start_offset_s: float
+    exposure_s: float
+    exposure_s_reported: float
+    exposure_s_estimated: float
+    frame_rate_hz: float
+    nominal_frame_rate_hz: float
+    camera_latency_s: float
+    fits: dict[str, ClockFit]
+    shift: ShiftFit | None
+    time_origin_ns: int
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def camera_exposure_start_offset_s(self) -> float:
+        """Offset of the map from camera device time to exposure start (observable part)."""
+        return self.clocks["camera"].offset_s + self.exposure_start_offset_s
+
+    def to_json(self) -> dict[str, Any]:
+        """The clock maps and exposure timing in the truth file's layout, plus quality figures."""
+        fits = {
+            name: {
+                "latency_median_s": f.latency_median_s,
+                "latency_p95_s": f.latency_p95_s,
+                "n_points": f.n_points,
+                "n_rejected": f.n_rejected,
+            }
+            for name, f in self.fits.items()
+        }
+        shift = None if self.shift is None else self.shift.__dict__
+        return {
+            "time_origin_ns": self.time_origin_ns,
+            "clocks": {name: c.to_json() for name, c in self.clocks.items()},
+            "camera": {
+                "exposure_start_offset_s": self.exposure_start_offset_s,
+                "exposure_s": self.exposure_s,
+                "exposure_s_reported": self.exposure_s_reported,
+                "exposure_s_estimated": self.exposure_s_estimated,
+                "frame_rate_hz": self.frame_rate_hz,
+                "nominal_frame_rate_hz": self.nominal_frame_rate_hz,
+                "latency_s": self.camera_latency_s,
+            },
+            "quality": {"fits": fits, "shift": shift},
+            "notes": self.notes,
+        }
+
+
+# --- image rotations ------------------------------------------------------------------------------
+
+
+def homography_rotation(h: FloatArray, camera_matrix: FloatArray) -> FloatArray:
+    """Rotation increment of the camera implied by an inter-frame homography (rotation-only model).
+
+    For a rotating camera ``x₂ = K R₂ᵀ R₁ K⁻¹ x₁`` with ``R`` camera-to-world; with
+    ``R₂ = R₁ exp([δ])`` the homography is ``K exp(−[δ]) K⁻¹``, so ``δ = −log(K⁻¹ H K)`` after
+    normalising the determinant and projecting onto SO(3).
+
+    Args:
+        h: (3, 3) homography mapping pixels of frame 1 to frame 2.
+        camera_matrix: (3, 3) K of those pixels.
+
+    Returns:
+        (3,) rotation increment δ in camera axes, rad.
+    """
+    m = np.linalg.inv(camera_matrix) @ h @ camera_matrix
+    det = np.linalg.det(m)
+    if det <= 0:
+        return np.full(3, np.nan)
+    m = m / np.cbrt(det)
+    u, _, vt = np.linalg.svd(m)
+    r = u @ vt
+    if np.linalg.det(r) < 0:
+        return np.full(3, np.nan)
+    rotvec, _ = cv2.Rodrigues(r)
+    return -np.asarray(rotvec, dtype=float).ravel()
+
+
+def pair_homography(
+    previous: NDArray[Any],
+    current: NDArray[Any],
+    *,
+    max_features: int = 400,
+    ransac_px: float = 1.5,
+    min_inliers: int = 20,
+) -> FloatArray | None:
+    """Homography from ``previous`` to ``current`` by tracked corners (LK, forward-backward check).
+
+    Args:
+        previous, current: (H, W) uint8 images.
+
+    Returns:
+        (3, 3) homography, or None when too few features survive.
+    """
+    p0 = cv2.goodFeaturesToTrack(previous, max_features, 0.01, 12, blockSize=7)
+    if p0 is None or len(p0) < min_inliers:
+        return None
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(
+        previous, current, p0, None, winSize=(21, 21), maxLevel=4, criteria=criteria
+    )
+    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(
+        current, previous, p1, None, winSize=(21, 21), maxLevel=4, criteria=criteria
+    )
+    good = (st1.ravel() == 1) & (st2.ravel() == 1)
+    good &= np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1) < 0.5
+    if np.count_nonzero(good) < min_inliers:
+        return None
+    h, inliers = cv2.findHomography(p0[good], p1[good], cv2.RANSAC, ransac_px)
+    if h is None or inliers is None or int(inliers.sum()) < min_inliers:
+        return None
+    return np.asarray(h, dtype=float)
+
+
+class RotationTracker:
+    """Rotation increments between consecutive images, fed one image at a time.
+
+    Args:
+        camera_matrix: (3, 3) K of the full-size images.
+        scale: images are resized by this factor before tracking.
+    """
+
+    def __init__(self, camera_matrix: FloatArray, *, scale: float = 0.5) -> None:
+        k = np.diag([scale, scale, 1.0]) @ np.asarray(camera_matrix, dtype=float)
+        k[0, 2] = (camera_matrix[0, 2] + 0.5) * scale - 0.5
+        k[1, 2] = (camera_matrix[1, 2] + 0.5) * scale - 0.5
+        self.camera_matrix = k
+        self.scale = scale
+        self.rotations: list[FloatArray] = []
+        self._previous: NDArray[Any] | None = None
+
+    def add(self, image: NDArray[Any]) -> None:
+        """Track one (H, W) uint8 image against the previous one."""
+        small = cv2.resize(image, None, fx=self.scale, fy=self.scale, interpolation=cv2.INTER_AREA)
+        if self._previous is not None:
+            h = pair_homography(self._previous, small)
+            rot = np.full(3, np.nan) if h is None else homography_rotation(h, self.camera_matrix)
+            self.rotations.append(rot)
+        self._previous = small
+
+    def result(self) -> FloatArray:
+        """(N − 1, 3) rotation from frame i to i + 1 in camera axes, rad; NaN where lost."""
+        return np.asarray(self.rotations, dtype=float).reshape(-1, 3)
+
+
+def image_rotations(
+    images: Iterable[NDArray[Any]], camera_matrix: FloatArray, *, scale: float = 0.5
+) -> FloatArray:
+    """Rotation increments between consecutive images.
+
+    Args:
+        images: N (H, W) uint8 frames in order (consumed once; a generator is fine).
+        camera_matrix: (3, 3) K of the full-size images.
+        scale: images are resized by this factor before tracking.
+
+    Returns:
+        (N − 1, 3) rotation from frame i to i + 1 in camera axes, rad; NaN rows where tracking
+        failed.
+    """
+    tracker = RotationTracker(camera_matrix, scale=scale)
+    for image in images:
+        tracker.add(image)
+    return tracker.result()
+
+
+# --- gyro prediction and alignment ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GyroTrack:
+    """The FOG's integrated rotation in camera axes on host time, prepared for window means.
+
+    Attributes:
+        t_s: (M,) host seconds, ascending.
+        angle: (M, 3) integrated rotation about the camera's x, y, z, rad.
+        cumulative: (M, 3) ∫ angle dt from t_s[0], rad·s.
+    """
+
+    t_s: FloatArray
+    angle: FloatArray
+    cumulative: FloatArray
+
+    @classmethod
+    def from_fog(
+        cls, t_host_s: FloatArray, angle_rad: FloatArray, r_camera_fog: FloatArray
+    ) -> "GyroTrack":
+        """From FOG samples: host times (M,), integrated angles about the FOG axes (M, 3)."""
+        order = np.argsort(t_host_s)
+        t = np.asarray(t_host_s, dtype=float)[order]
+        angle = np.asarray(angle_rad, dtype=float)[order] @ np.asarray(r_camera_fog).T
+        steps = 0.5 * (angle[1:] + angle[:-1]) * np.diff(t)[:, None]
+        cumulative = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+        return cls(t, angle, cumulative)
+
+    def window_mean(self, start_s: FloatArray, length_s: float) -> FloatArray:
+        """Mean integrated rotation over windows ``[start, start + length]``, (N, 3)."""
+        if length_s <= 1e-6:
+            return np.stack([np.interp(start_s, self.t_s, self.angle[:, i]) for i in range(3)], 1)
+        a = np.stack([np.interp(start_s, self.t_s, self.cumulative[:, i]) for i in range(3)], 1)
+        b = np.stack(
+            [np.interp(start_s + length_s, self.t_s, self.cumulative[:, i]) for i in range(3)], 1
+        )
+        return (b - a) / length_s
+
+
+def predicted_rotations(gyro: GyroTrack, starts_s: FloatArray, exposure_s: float) -> FloatArray:
+    """Rotation between consecutive exposure centroids as the gyro sees it, (N − 1, 3)."""
+    mean = gyro.window_mean(starts_s, exposure_s)
+    return mean[1:] - mean[:-1]
+
+
+def _cost(
+    gyro: GyroTrack,
+    measured: FloatArray,
+    base_starts_s: FloatArray,
+    shifts_s: FloatArray,
+    exposure_s: float,
+    weights: FloatArray,
+    *,
+    fit_gain: bool = False,
+) -> FloatArray:
+    """Weighted mean squared rotation residual for each candidate shift, (S,).
+
+    With ``fit_gain`` each axis of the prediction is scaled by its least-squares gain first, so a
+    systematic under-estimate of the image rotation (parallax, blur) does not bias the shift.
+    """
+    out = np.empty(shifts_s.shape[0])
+    w = weights[:, None]
+    for k, shift in enumerate(shifts_s):
+        pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
+        if fit_gain:
+            gain = np.sum(w * measured * pred, 0) / np.maximum(np.sum(w * pred * pred, 0), 1e-30)
+            pred = pred * np.clip(gain, 0.0, None)
+        r = measured - pred
+        out[k] = float(np.sum(w * r * r) / np.sum(weights))
+    return out
+
+
+def _parabola_vertex(x: FloatArray, y: FloatArray) -> float:
+    """Abscissa of the vertex of the least-squares parabola through (x, y); argmin if not convex."""
+    c2, c1, _ = np.polyfit(x - x[0], y, 2)
+    if c2 <= 0:
+        return float(x[np.argmin(y)])
+    return float(np.clip(x[0] - c1 / (2 * c2), x[0], x[-1]))
+
+
+def inlier_weights(
+    gyro: GyroTrack,
+    measured: FloatArray,
+    starts_s: FloatArray,
+    *,
+    exposure_s: float,
+    sigmas: float = 3.0,
+    max_blur_rad: float = 0.004,
+    min_fraction: float = 0.4,
+) -> FloatArray:
+    """1 for frame pairs whose residual is within ``sigmas`` robust sigmas, else 0, (N − 1,).
+
+    Tracking failures (NaN) and pairs the rotation-only model cannot explain are dropped, and so
+    are pairs whose frames the gyro says are blurred by more than ``max_blur_rad`` of rotation
+    during the exposure (but never more than ``1 − min_fraction`` of the inliers).
+    """
+    valid = np.all(np.isfinite(measured), axis=1)
+    meas = np.where(valid[:, None], measured, 0.0)
+    r = np.linalg.norm(meas - predicted_rotations(gyro, starts_s, exposure_s), axis=1)
+    sigma = 1.4826 * np.median(r[valid]) + 1e-9
+    keep = valid & (r < sigmas * sigma * np.sqrt(3))
+    # Blur within each exposure (rotation start → end): heavily blurred pairs track worst.
+    blur = np.linalg.norm(gyro.window_mean(starts_s + exposure_s, 0.0) - gyro.window_mean(
+        starts_s, 0.0), axis=1)  # fmt: skip
+    pair_blur = np.maximum(blur[1:], blur[:-1])
+    limit = (
+        max(max_blur_rad, float(np.quantile(pair_blur[keep], min_fraction))) if keep.any() else 0
+    )
+    return (keep & (pair_blur <= limit)).astype(float)
+
+
+def align_shift(
+    gyro: GyroTrack,
+    measured: FloatArray,
+    base_starts_s: FloatArray,
+    *,
+    exposure_s: float,
+    search_s: float = 0.5,
+    coarse_step_s: float = 0.001,
+    frame_period_s: float = 1 / 15,
+    inlier_sigmas: float = 3.0,
+) -> ShiftFit:
+    """Shift of the exposure starts that best aligns image and gyro rotations.
+
+    Args:
+        gyro: the FOG track on host time.
+        measured: (N − 1, 3) image rotation increments (NaN rows are skipped).
+        base_starts_s: (N,) first guess of each exposure start on host time; the true starts are
+            ``base_starts_s + shift`` with ``|shift| ≤ search_s``.
+        exposure_s: exposure length, s.
+        coarse_step_s: grid step of the coarse search.
+        frame_period_s: used to judge the peak's sharpness (second-best minimum ≥ ¼ frame away).
+        inlier_sigmas: pairs with residuals beyond this many robust sigmas are dropped after the
+            coarse search (tracking failures, translation-dominated pairs).
+
+    Returns:
+        The fit; ``start_offset_s`` is the shift.
+    """
+    valid = np.all(np.isfinite(measured), axis=1)
+    weights = valid.astype(float)
+    meas = np.where(valid[:, None], measured, 0.0)
+    shifts = np.arange(-search_s, search_s + coarse_step_s / 2, coarse_step_s)
+    coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, weights)
+    best = float(shifts[np.argmin(coarse)])
+
+    weights = inlier_weights(
+        gyro, measured, base_starts_s + best, exposure_s=exposure_s, sigmas=inlier_sigmas
+    )
+    local = np.arange(best - 3 * coarse_step_s, best + 3 * coarse_step_s + 1e-12, 1e-4)
+    fine = _cost(gyro, meas, base_starts_s, local, exposure_s, weights)
+    centre = float(local[np.argmin(fine)])
+    near = np.abs(local - centre) <= 0.0008
+    shift = _parabola_vertex(local[near], fine[near])
+
+    pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
+    w = weights > 0
+    res = meas[w] - pred[w]
+    rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
+    corr = float(np.sum(meas[w] * pred[w]) / np.sqrt(np.sum(meas[w] ** 2) * np.sum(pred[w] ** 2)))
+    far = np.abs(shifts - shift) > frame_period_s / 4
+    coarse_w = _cost(gyro, meas, base_starts_s, shifts[far], exposure_s, weights)
+    best_cost = float(_cost(gyro, meas, base_starts_s, np.array([shift]), exposure_s, weights)[0])
+    h = 1e-4
+    jac = (
+        predicted_rotations(gyro, base_starts_s + shift + h, exposure_s)[w]
+        - predicted_rotations(gyro, base_starts_s + shift - h, exposure_s)[w]
+    ) / (2 * h)
+    dof = max(res.size - 1, 1)
+    shift_std = float(np.sqrt(np.sum(res * res) / dof / max(np.sum(jac * jac), 1e-30)))
+    return ShiftFit(
+        start_offset_s=shift,
+        exposure_s=exposure_s,
+        rms_rad=rms,
+        correlation=corr,
+        peak_ratio=float(np.min(coarse_w) / max(best_cost, 1e-30)) if coarse_w.size else np.inf,
+        shift_std_s=shift_std,
+        n_pairs=int(np.count_nonzero(w)),
+    )
+
+
+def estimate_exposure(
+    gyro: GyroTrack,
+    measured: FloatArray,
+    base_starts_s: FloatArray,
+    *,
+    centre_shift_s: float,
+    candidates_s: FloatArray,
+    weights: FloatArray | None = None,
+) -> tuple[float, FloatArray]:
+    """Exposure length that best explains the image rotations, the exposure centroid held fixed.
+
+    Args:
+        centre_shift_s: the fitted exposure centroid is ``base_starts_s + centre_shift_s``.
+        candidates_s: (E,) exposure lengths to try.
+        weights: (N − 1,) pair weights (the inliers of :func:`align_shift`); all valid when None.
+
+    Returns:
+        The best length (parabolic refinement) and the cost of each candidate (E,).
+    """
+    valid = np.all(np.isfinite(measured), axis=1)
+    weights = valid.astype(float) if weights is None else weights * valid
+    meas = np.where(valid[:, None], measured, 0.0)
+    costs = np.array(
+        [
+            _cost(gyro, meas, base_starts_s, np.array([centre_shift_s - e / 2]), e, weights)[0]
+            for e in candidates_s
+        ]
+    )
+    k = int(np.argmin(costs))
+    lo, hi = max(k - 2, 0), min(k + 3, candidates_s.size)
+    if hi - lo >= 3:
+        return _parabola_vertex(candidates_s[lo:hi], costs[lo:hi]), costs
+    return float(candidates_s[k]), costs
+
+
+# --- the whole recording --------------------------------------------------------------------------
+
+
+def _seconds(ns: NDArray[Any], origin_ns: int) -> FloatArray:
+    return (np.asarray(ns, dtype=np.int64) - np.int64(origin_ns)).astype(float) / 1e9
+
+
+def _gray(msg: Any) -> NDArray[Any]:
+    """A sensor_msgs/Image as an (H, W) uint8 array."""
+    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    if msg.encoding in ("mono8", "8UC1"):
+        return data.reshape(msg.height, msg.step)[:, : msg.width]
+    channels = msg.step // msg.width
+    image = data.reshape(msg.height, msg.width, channels)
+    return np.asarray(cv2.cvtColor(image[..., :3], cv2.COLOR_RGB2GRAY))
+
+
+#: Fields read of each topic in the one pass over a recording.
+_FIELDS: dict[str, tuple[str, ...]] = {
+    FOG.name: ("counter_unwrapped", "angle_rad"),
+    IMU.name: ("timer_ticks_unwrapped",),
+    MOCAP_FRAME.name: ("stamp_transmit", "stamp_camera_mid_exposure", "hires_clock_hz"),
+    CAMERA_INFO.name: ("device_timestamp", "timestamp_tick_hz", "exposure_s", "frame_rate_hz"),
+}
+
+
+def read_streams(
+    recording: Recording, tracker: RotationTracker | None
+) -> dict[str, dict[str, NDArray[Any]]]:
+    """One pass over a recording: the columns of :data:`_FIELDS`, images fed to ``tracker``.
+
+    Returns:
+        Per topic present, ``log_time_ns`` (N,) and each field (N, ...), in log-time order.
+    """
+    present = [name for name in _FIELDS if name in recording.topics]
+    wanted = present + ([CAMERA_IMAGE.name] if tracker is not None else [])
+    columns: dict[str, dict[str, list[Any]]] = {
+        name: {key: [] for key in ("log_time_ns", *_FIELDS[name])} for name in present
+    }
+    for item in recording.messages(wanted):
+        if item.topic == CAMERA_IMAGE.name:
+            assert tracker is not None
+            tracker.add(_gray(item.message))
+            continue
+        col = columns[item.topic]
+        col["log_time_ns"].append(item.log_time_ns)
+        for key in _FIELDS[item.topic]:
+            col[key].append(getattr(item.message, key))
+    return {
+        name: {key: np.asarray(values) for key, values in col.items()}
+        for name, col in columns.items()
+    }
+
+
+def _serial_latency_s(device: dict[str, Any], frame_bytes: int) -> float:
+    baud = float(device.get("baud", 0) or 0)
+    return frame_bytes * SERIAL_BITS_PER_BYTE / baud if baud > 0 else 0.0
+
+
+def _fog_frame_bytes(device: dict[str, Any]) -> int:
+    try:
+        from lbds.schemas import frame_spec
+
+        return int(frame_spec(str(device.get("frame_spec", "fog_vg941_3md")))["length"])
+    except Exception:  # an unknown spec only costs the latency floor
+        log.warning("FOG frame spec unknown; its transmission time is not removed")
+        return 0
+
+
+def fit_sensor_clocks(
+    streams: dict[str, dict[str, NDArray[Any]]],
+    devices: dict[str, Any],
+    origin_ns: int,
+    notes: list[str],
+) -> dict[str, ClockFit]:
+    """Envelope fits of the FOG, IMU and mocap streams that are present (module docstring)."""
+    fits: dict[str, ClockFit] = {}
+    fog = streams.get(FOG.name)
+    if fog is not None and fog["log_time_ns"].size > 1:
+        device = devices.get("fog", {})
+        fits["fog"] = fit_clock(
+            fog["counter_unwrapped"].astype(float) / float(device.get("rate_hz", FOG_RATE_HZ)),
+            _seconds(fog["log_time_ns"], origin_ns),
+            min_latency_s=_serial_latency_s(device, _fog_frame_bytes(device)),
+        )
+    imu = streams.get(IMU.name)
+    if imu is not None and imu["log_time_ns"].size > 1:
+        device = devices.get("imu", {})
+        fits["imu"] = fit_clock(
+            imu["timer_ticks_unwrapped"].astype(float)
+            * float(device.get("timer_tick_s", GX1_TICK_S)),
+            _seconds(imu["log_time_ns"], origin_ns),
+            min_latency_s=_serial_latency_s(device, GX1_RAW_REPLY_BYTES),
+        )
+    mocap = streams.get(MOCAP_FRAME.name)
+    if mocap is not None and mocap["log_time_ns"].size > 1:
+        hz = mocap["hires_clock_hz"].astype(float)
+        ticks = mocap["stamp_transmit"].astype(float)
+        if np.any(ticks <= 0):
+            ticks = mocap["stamp_camera_mid_exposure"].astype(float)
+            notes.append("mocap: no transmit stamps; fitted on mid-exposure stamps")
+        ok = hz > 0
+        fits["mocap"] = fit_clock(ticks[ok] / hz[ok], _seconds(mocap["log_time_ns"][ok], origin_ns))
+    return fits
+
+
+def synchronise(
+    recording_path: str | Path,
+    *,
+    exposure_start_offset_s: float = 0.0,
+    search_s: float = 0.5,
+    image_scale: float = 0.5,
+    exposure_tolerance_s: float = 0.005,
+) -> SyncResult:
+    """Synchronise a recording: every stream's clock map and the camera's exposure timing.
+
+    Args:
+        recording_path: the ``.mcap``.
+        exposure_start_offset_s: delay from the camera's timestamp event to the exposure start
+            (from its documentation; not observable, see the module docstring).
+        search_s: half-width of the coarse search of the image/gyro shift.
+        image_scale: downscaling of the images before tracking.
+        exposure_tolerance_s: the reported exposure is kept when the images' estimate is within
+            this of it.
+
+    Returns:
+        The maps and timing.
+
+    Raises:
+        RecordingError: the file is not a complete recording.
+        ValueError: it has no camera frame info.
+    """
+    notes: list[str] = []
+    with Recording(recording_path) as rec:
+        meta = rec.metadata()
+        origin_ns = int(meta.get(META_RUN, {}).get("time_origin_ns", rec.start_ns))
+        devices: dict[str, Any] = meta.get(META_RIG, {}).get("devices", {})
+        calibration = meta.get(META_CALIBRATION, {})
+        usable = "camera_matrix" in calibration and "R_camera_fog" in calibration
+        tracker = (
+            RotationTracker(np.asarray(calibration["camera_matrix"], float), scale=image_scale)
+            if usable and FOG.name in rec.topics and CAMERA_IMAGE.name in rec.topics
+            else None
+        )
+        streams = read_streams(rec, tracker)
+    fits = fit_sensor_clocks(streams, devices, origin_ns, notes)
+    info = streams.get(CAMERA_INFO.name)
+    if info is None or info["log_time_ns"].size < 2:
+        raise ValueError(f"{recording_path}: no camera frame info to synchronise")
+    cam_dev = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
+    cam_host = _seconds(info["log_time_ns"], origin_ns)
+    cam = fits["camera"] = fit_clock(cam_dev, cam_host)
+    exposure = float(np.median(info["exposure_s"]))
+    nominal_fps = float(np.median(info["frame_rate_hz"]))
+    fps = float(1.0 / (np.median(np.diff(np.sort(cam_dev))) * cam.rate))
+    if nominal_fps > 0 and abs(fps - nominal_fps) > 0.01 * nominal_fps:
+        notes.append(f"camera runs at {fps:.3f} fps, configured {nominal_fps:.3f}")
+        log.warning("camera runs at %.3f fps where %.3f are configured", fps, nominal_fps)
+
+    # First guess: the exposure ends as the frame arrives (zero transfer); the shift finds the rest.
+    base_starts = cam.host_time(cam_dev) - exposure
+    shift_fit: ShiftFit | None = None
+    exposure_est = float("nan")
+    start_offset = cam.offset_s - exposure
+    if tracker is not None and "fog" in fits:
+        fog = streams[FOG.name]
+        gyro = GyroTrack.from_fog(
+            fits["fog"].host_time(
+                fog["counter_unwrapped"].astype(float)
+                / float(devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ))
+            ),
+            np.asarray(fog["angle_rad"], dtype=float),
+            np.asarray(calibration["R_camera_fog"], dtype=float),
+        )
+        measured = tracker.result()
+        starts = base_starts[: measured.shape[0] + 1]
+        shift_fit = align_shift(
+            gyro, measured, starts, exposure_s=exposure, search_s=search_s,
+            frame_period_s=1.0 / fps,
+        )  # fmt: skip
+        candidates = np.linspace(0.0, min(2 * exposure + 0.01, 0.9 / fps), 41)
+        weights = inlier_weights(
+            gyro, measured, starts + shift_fit.start_offset_s, exposure_s=exposure
+        )
+        exposure_est, _ = estimate_exposure(
+            gyro, measured, starts, centre_shift_s=shift_fit.start_offset_s + exposure / 2,
+            candidates_s=candidates, weights=weights,
+        )  # fmt: skip
+        if abs(exposure_est - exposure) > exposure_tolerance_s:
+            notes.append(
+                f"images suggest {exposure_est * 1e3:.1f} ms exposure, camera reports "
+                f"{exposure * 1e3:.1f} ms; keeping the report"
+            )
+        start_offset += shift_fit.start_offset_s
+    else:
+        notes.append("no FOG, images or calibration: camera offset from the receive envelope")
+
+    clocks = {name: StreamClock(f.offset_s, f.rate) for name, f in fits.items()}
+    clocks["camera"] = StreamClock(start_offset - exposure_start_offset_s, cam.rate)
+    ends = cam.rate * cam_dev + start_offset + exposure
+    result = SyncResult(
+        clocks=clocks,
+        exposure_start_offset_s=exposure_start_offset_s,
+        exposure_s=exposure,
+        exposure_s_reported=exposure,
+        exposure_s_estimated=exposure_est,
+        frame_rate_hz=fps,
+        nominal_frame_rate_hz=nominal_fps,
+        camera_latency_s=float(np.min(cam_host - ends)),
+        fits=fits,
+        shift=shift_fit,
+        time_origin_ns=origin_ns,
+        notes=notes,
+    )
+    log.info("synchronised %s: camera exposure start offset %.6f s", recording_path,
+             result.camera_exposure_start_offset_s)  # fmt: skip
+    return result
