@@ -359,6 +359,31 @@ def recover_command(
     console.print(f"{out}: recovered; the readable part of {broken} ended at: {report.stopped_at}")
 
 
+@app.command("sync")
+def sync_command(
+    recording: Annotated[Path, typer.Argument(help="A recording (.mcap).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The clock maps to write (.json).")],
+    exposure_start_offset: Annotated[
+        float,
+        typer.Option(help="Seconds from the camera's timestamp to its exposure start (datasheet)."),
+    ] = 0.0,
+) -> None:
+    """Map every stream's clock onto the host timeline and time the camera's exposures."""
+    from lbds.dataset.camera_sync import synchronise
+
+    start = time.perf_counter()
+    result = synchronise(recording, exposure_start_offset_s=exposure_start_offset)
+    document = result.to_json()
+    out.write_text(json.dumps(document, indent=1))
+    table = Table("stream", "rate", "offset [s]", title=f"{recording.name} → {out}")
+    for name, clock in document["clocks"].items():
+        table.add_row(name, f"{clock['rate']:.9f}", f"{clock['offset_s']:.6f}")
+    console.print(table)
+    for note in document.get("notes", []):
+        console.print(f"note: {note}")
+    console.print(f"synchronised in {time.perf_counter() - start:.1f} s")
+
+
 def _not_implemented(name: str, issue: str) -> None:
     def command() -> None:
         raise LbdsError(f"`lbds {name}` is not implemented yet ({issue})")
@@ -370,7 +395,6 @@ def _not_implemented(name: str, issue: str) -> None:
 
 
 for _name, _issue in (
-    ("sync", "clock synchronisation, post-processing issue"),
     ("export", "HDF5 split export, post-processing issue"),
     ("validate", "split validation, post-processing issue"),
     ("build-benchmark", "all splits in one command, post-processing issue"),
