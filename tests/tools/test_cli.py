@@ -24,13 +24,21 @@ def test_version_and_help_on_every_command() -> None:
 
 
 def test_later_commands_say_they_are_not_implemented() -> None:
-    result = lbds("sync", "run.mcap", "--out", "x.json")
+    result = lbds("export", "run.mcap", "--split", "Sp05", "--out", "x.h5")
     assert result.returncode == 1
     assert result.stderr.strip().splitlines() == [
-        "lbds: error: `lbds sync` is not implemented yet (clock synchronisation, "
+        "lbds: error: `lbds export` is not implemented yet (HDF5 split export, "
         "post-processing issue)"
     ]
     assert result.stdout == ""
+
+
+def test_sync_on_a_missing_recording_fails_with_one_line(tmp_path: Path) -> None:
+    result = lbds("sync", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "x.json"))
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        f"lbds: error: {tmp_path / 'run.mcap'}: cannot open (No such file or directory)"
+    ]
 
 
 def test_info_on_bad_files_fails_with_one_line(robot_run, tmp_path: Path) -> None:
