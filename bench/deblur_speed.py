@@ -1,0 +1,275 @@
+"""Speed of the deblurring functions on a 1280×960 float32 frame, against scikit-image.
+
+    .venv/bin/python bench/deblur_speed.py [--repeats N]
+
+The sharp frame is ``skimage.data.camera()`` resized to 1280×960 and scaled to ``[0, 1]``
+(float32), blurred by :func:`lbds.tools.deblur.blur` (symmetric boundary) with a 20 px
+horizontal linear PSF and, as the second case, a 30 px oblique (30°) one, plus Gaussian noise
+(``--noise``, default σ = 0.005). Every figure is the median of ``--repeats`` (>= 5) timed calls
+(``time.perf_counter``) after one untimed warm-up call, all in one run:
+
+* one FFT round trip of the frame (``scipy.fft.rfft2`` + ``irfft2``, ``workers=-1``), the
+  baseline the targets are expressed in;
+* our :func:`wiener` (``nsr=0.01``) vs ``skimage.restoration.wiener`` (``balance=0.01``; its
+  regulariser is the Laplacian, not a constant, so the two are comparable, not identical);
+* our :func:`richardson_lucy` (30 iterations) vs ``skimage.restoration.richardson_lucy``
+  (``num_iter=30``);
+* our :func:`krishnan_fergus` with ``alpha`` 2/3 and 1/2 (``lam=2000``);
+* our :func:`multi_image` on two frames (the 20 px and the 30 px blur), ``mode="select"`` and
+  ``mode="regularised"``.
+
+Krishnan-Fergus has no reference column: "the fastest public Python port" named by the issue is
+not installed here (we found none on PyPI), so KF is compared against its 0.5 s target only.
+
+The table gives, per method, our median seconds, the reference's (where one exists), the ratio
+reference/ours (> 1: ours is faster), ours / one FFT round trip, and the PSNR (dB, full frame,
+results clipped to ``[0, 1]``) of each result against the sharp frame, so that speed is not
+bought with wrong output. The issue's targets follow as PASS/FAIL lines: Wiener and multi-image
+within 3× of one FFT round trip; RL-30 at least 3× faster than scikit-image's; Krishnan-Fergus
+at most 0.5 s per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+import os
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib.metadata import version
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import scipy.fft as sfft
+from skimage import restoration
+from skimage.data import camera
+from skimage.metrics import peak_signal_noise_ratio
+
+from lbds.tools.deblur import (
+    blur,
+    krishnan_fergus,
+    linear_psf,
+    multi_image,
+    richardson_lucy,
+    wiener,
+)
+
+WIDTH, HEIGHT = 1280, 960
+NSR = 0.01  # our Wiener / multi-image noise-to-signal ratio
+BALANCE = 0.01  # skimage.restoration.wiener's balance
+RL_ITERATIONS = 30
+KF_LAM = 2000.0
+FFT_FACTOR_TARGET = 3.0  # Wiener and multi-image: within 3× of one FFT round trip
+RL_SPEEDUP_TARGET = 3.0  # RL-30: >= 3× faster than skimage
+KF_SECONDS_TARGET = 0.5  # Krishnan-Fergus: <= 0.5 s per frame
+
+Image = npt.NDArray[np.float32]
+
+
+@dataclass
+class Row:
+    """One line of the table; ``key`` identifies it for the target checks."""
+
+    key: str
+    method: str
+    ours_s: float
+    ours_psnr: float
+    ref_s: float | None = None
+    ref_psnr: float | None = None
+
+
+def median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
+    """Median wall time of ``fn()`` over ``repeats`` calls after one warm-up; the warm-up result."""
+    result = fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), result
+
+
+def psnr(sharp: Image, result: npt.NDArray[Any]) -> float:
+    """PSNR in dB of ``result`` (clipped to [0, 1]) against ``sharp``, data range 1."""
+    clipped = np.clip(np.asarray(result, dtype=np.float64), 0.0, 1.0)
+    return float(peak_signal_noise_ratio(sharp.astype(np.float64), clipped, data_range=1.0))
+
+
+def sharp_frame() -> Image:
+    """``skimage.data.camera()`` resized to WIDTH×HEIGHT, float32 in [0, 1]."""
+    img = camera().astype(np.float32) / 255.0
+    resized = cv2.resize(img, (WIDTH, HEIGHT), interpolation=cv2.INTER_CUBIC)
+    return np.clip(resized, 0.0, 1.0).astype(np.float32)
+
+
+def blurred_frame(
+    sharp: Image, psf: npt.NDArray[np.float64], noise: float, rng: np.random.Generator
+) -> Image:
+    """``sharp`` blurred by ``psf`` (symmetric boundary) plus Gaussian noise of sigma ``noise``."""
+    g = blur(sharp, psf, boundary="symmetric")
+    g = g + rng.normal(0.0, noise, size=g.shape).astype(np.float32)
+    return np.clip(g, 0.0, 1.0).astype(np.float32)
+
+
+def fft_round_trip(frame: Image) -> Image:
+    """One real FFT round trip of ``frame`` on all cores."""
+    spectrum = sfft.rfft2(frame, workers=-1)
+    return sfft.irfft2(spectrum, s=frame.shape, workers=-1)
+
+
+def fmt(value: float | None, spec: str, width: int) -> str:
+    """``value`` formatted with ``spec`` right-aligned in ``width``, or a dash if None."""
+    return f"{'-':>{width}}" if value is None else f"{value:>{width}{spec}}"
+
+
+def print_table(title: str, rows: list[Row], fft_s: float) -> None:
+    """The table of ``rows``, timings also relative to the FFT round trip ``fft_s``."""
+    print(f"\n{title}")
+    header = (
+        f"{'method':<26}{'ours s':>10}{'ref s':>10}{'ref/ours':>10}{'ours/FFT':>10}"
+        f"{'PSNR ours':>11}{'PSNR ref':>10}"
+    )
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        ratio = None if r.ref_s is None else r.ref_s / r.ours_s
+        print(
+            f"{r.method:<26}{r.ours_s:>10.4f}{fmt(r.ref_s, '.4f', 10)}{fmt(ratio, '.2f', 10)}"
+            f"{r.ours_s / fft_s:>10.1f}{r.ours_psnr:>11.2f}{fmt(r.ref_psnr, '.2f', 10)}"
+        )
+
+
+def verdict(ok: bool) -> str:
+    """PASS or FAIL."""
+    return "PASS" if ok else "FAIL"
+
+
+def bench_case(
+    name: str, sharp: Image, g: Image, psf: npt.NDArray[np.float64], repeats: int
+) -> list[Row]:
+    """Time every single-frame method (ours and skimage's) on the blurred frame ``g``."""
+    print(f"[{name}] timing ...", flush=True)
+    rows: list[Row] = []
+
+    t, ours = median_time(lambda: wiener(g, psf, nsr=NSR), repeats)
+    t_ref, ref = median_time(lambda: restoration.wiener(g, psf, BALANCE), repeats)
+    rows.append(Row("wiener", f"wiener nsr={NSR}", t, psnr(sharp, ours), t_ref, psnr(sharp, ref)))
+
+    t, ours = median_time(lambda: richardson_lucy(g, psf, iterations=RL_ITERATIONS), repeats)
+    t_ref, ref = median_time(
+        lambda: restoration.richardson_lucy(g, psf, num_iter=RL_ITERATIONS), repeats
+    )
+    rows.append(
+        Row(
+            "rl",
+            f"richardson_lucy {RL_ITERATIONS} it",
+            t,
+            psnr(sharp, ours),
+            t_ref,
+            psnr(sharp, ref),
+        )
+    )
+
+    for label, alpha in (("2/3", 2.0 / 3.0), ("1/2", 0.5)):
+        t, ours = median_time(
+            functools.partial(krishnan_fergus, g, psf, lam=KF_LAM, alpha=alpha), repeats
+        )
+        rows.append(Row("kf", f"krishnan_fergus alpha={label}", t, psnr(sharp, ours)))
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per method (>= 5)")
+    parser.add_argument("--noise", type=float, default=0.005, help="Gaussian noise sigma")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    if args.repeats < 5:
+        parser.error("--repeats must be >= 5")
+
+    print(
+        f"frame {WIDTH}x{HEIGHT} float32, numpy {np.__version__}, "
+        f"skimage {version('scikit-image')}, "
+        f"opencv {version('opencv-python-headless')}, {os.cpu_count()} CPUs, "
+        f"median of {args.repeats} after 1 warm-up"
+    )
+    rng = np.random.default_rng(args.seed)
+    sharp = sharp_frame()
+    psf20 = linear_psf(20.0, 0.0)
+    psf30 = linear_psf(30.0, math.radians(30.0))
+    g20 = blurred_frame(sharp, psf20, args.noise, rng)
+    g30 = blurred_frame(sharp, psf30, args.noise, rng)
+
+    fft_s, _ = median_time(lambda: fft_round_trip(sharp), max(args.repeats, 20))
+    print(f"FFT round trip (rfft2 + irfft2, workers=-1): {fft_s * 1e3:.2f} ms")
+
+    checks: list[tuple[str, bool]] = []
+    cases = (
+        ("20 px horizontal", g20, psf20),
+        ("30 px oblique (30 deg)", g30, psf30),
+    )
+    for name, g, psf in cases:
+        rows = bench_case(name, sharp, g, psf, args.repeats)
+        title = f"case: {name}, PSF {psf.shape[0]}x{psf.shape[1]}"
+        print_table(f"{title}, blurred input PSNR {psnr(sharp, g):.2f} dB", rows, fft_s)
+        w = next(r for r in rows if r.key == "wiener")
+        rl = next(r for r in rows if r.key == "rl")
+        checks.append(
+            (
+                f"[{name}] Wiener within {FFT_FACTOR_TARGET:g}x of one FFT round trip "
+                f"({w.ours_s / fft_s:.2f}x)",
+                w.ours_s <= FFT_FACTOR_TARGET * fft_s,
+            )
+        )
+        assert rl.ref_s is not None
+        checks.append(
+            (
+                f"[{name}] RL-{RL_ITERATIONS} >= {RL_SPEEDUP_TARGET:g}x faster than skimage "
+                f"({rl.ref_s / rl.ours_s:.2f}x)",
+                rl.ref_s >= RL_SPEEDUP_TARGET * rl.ours_s,
+            )
+        )
+        for r in rows:
+            if r.key == "kf":
+                checks.append(
+                    (
+                        f"[{name}] {r.method} <= {KF_SECONDS_TARGET:g} s per frame "
+                        f"({r.ours_s:.3f} s)",
+                        r.ours_s <= KF_SECONDS_TARGET,
+                    )
+                )
+
+    print("[multi-image, 2 frames] timing ...", flush=True)
+    multi_rows: list[Row] = []
+    modes: tuple[Literal["select", "regularised"], ...] = ("select", "regularised")
+    for mode in modes:
+        t, ours = median_time(
+            functools.partial(multi_image, [g20, g30], [psf20, psf30], nsr=NSR, mode=mode),
+            args.repeats,
+        )
+        multi_rows.append(Row("multi", f"multi_image {mode}", t, psnr(sharp, ours)))
+        checks.append(
+            (
+                f"[multi-image 2 frames] {mode} within {FFT_FACTOR_TARGET:g}x of one FFT round "
+                f"trip ({t / fft_s:.2f}x)",
+                t <= FFT_FACTOR_TARGET * fft_s,
+            )
+        )
+    print_table(
+        "case: multi-image, frames blurred by 20 px horizontal + 30 px oblique", multi_rows, fft_s
+    )
+
+    print("\ntargets")
+    for text, ok in checks:
+        print(f"  {verdict(ok)}  {text}")
+    passed = sum(ok for _, ok in checks)
+    print(f"{passed}/{len(checks)} targets met")
+
+
+if __name__ == "__main__":
+    main()
