@@ -29,7 +29,6 @@ app = typer.Typer(
 )
 console = Console()
 err_console = Console(stderr=True)
-log = logging.getLogger("lbds")
 
 
 def _version(value: bool) -> None:
@@ -188,7 +187,7 @@ def demo_command(
     try:
         save_rig(emulation.rig, out / "rig.yaml")
         console.print(f"2/4 lbds record --rig {out / 'rig.yaml'} --out {recording_path}")
-        recorder = Recorder(emulation.rig, recording_path)
+        recorder = Recorder(emulation.rig, recording_path, duration_s=30.0)  # a safety cap
 
         def stop_after_the_run() -> None:
             while not emulation.finished:
