@@ -149,12 +149,58 @@ def _info_table(info: dict[str, Any]) -> None:
             console.print(f"  {key}: {text if len(text) < 300 else text[:297] + '...'}")
 
 
+def _describe_split(path: Path) -> dict[str, Any]:
+    from lbds.dataset.split import open_split
+
+    with open_split(path) as split:
+        sequences = []
+        for name, sequence in split.sequences.items():
+            frames = sequence.dataset("frames/blurred")
+            kernels = sequence.dataset("psf/kernels")
+            sequences.append(
+                {
+                    "sequence": name,
+                    "frames": len(sequence),
+                    "frame_shape": list(frames.shape[1:]),
+                    "sharp": sequence.has_sharp,
+                    "psf_grid": list(kernels.shape[1:]),
+                    "motion": sequence.streams,
+                    "attrs": sequence.attrs,
+                }
+            )
+        return {
+            "file": str(path),
+            "size_bytes": path.stat().st_size,
+            "attrs": split.attrs,
+            "sequences": sequences,
+        }
+
+
 @app.command("info")
 def info_command(
-    file: Annotated[Path, typer.Argument(help="A recording (.mcap).")],
+    file: Annotated[Path, typer.Argument(help="A recording (.mcap) or a split (.h5).")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
 ) -> None:
-    """Summarise a recording: topics, message counts, rates, duration, metadata."""
+    """Summarise a recording (topics, counts, rates, metadata) or a split (its sequences)."""
+    if file.suffix in (".h5", ".hdf5"):
+        split_info = _describe_split(file)
+        if as_json:
+            sys.stdout.write(json.dumps(split_info, indent=1, default=str) + "\n")
+            return
+        console.print(f"[bold]{file}[/bold]  {split_info['size_bytes'] / 1e6:.1f} MB")
+        console.print(json.dumps(split_info["attrs"], default=str))
+        table = Table("sequence", "frames", "frame shape", "sharp", "PSF grid", "motion")
+        for q in split_info["sequences"]:
+            table.add_row(
+                q["sequence"],
+                str(q["frames"]),
+                "×".join(map(str, q["frame_shape"])),
+                "yes" if q["sharp"] else "no",
+                "×".join(map(str, q["psf_grid"])),
+                ", ".join(q["motion"]),
+            )
+        console.print(table)
+        return
     with Recording(file) as recording:
         info = describe(recording)
     if as_json:
@@ -383,6 +429,21 @@ def sync_command(
     console.print(f"synchronised in {time.perf_counter() - start:.1f} s")
 
 
+@app.command("validate")
+def validate_command(
+    file: Annotated[Path, typer.Argument(help="A split (.h5).")],
+) -> None:
+    """Check a split against the layout in schemas/split_layout.json; exit 1 naming each problem."""
+    from lbds.dataset.validate import validate_split
+
+    problems = validate_split(file)
+    for problem in problems:
+        err_console.print(f"{file}: {problem}", highlight=False, soft_wrap=True)
+    if problems:
+        raise LbdsError(f"{file}: {len(problems)} problem(s) against the split layout")
+    console.print(f"{file}: valid lbds split")
+
+
 def _not_implemented(name: str, issue: str) -> None:
     def command() -> None:
         raise LbdsError(f"`lbds {name}` is not implemented yet ({issue})")
@@ -395,7 +456,6 @@ def _not_implemented(name: str, issue: str) -> None:
 
 for _name, _issue in (
     ("export", "HDF5 split export, post-processing issue"),
-    ("validate", "split validation, post-processing issue"),
     ("build-benchmark", "all splits in one command, post-processing issue"),
     ("bench", "deblurring × detectors → FD-AROC tables, benchmark issue"),
     ("view", "the data-analysis web page, viewer issue"),

@@ -4,6 +4,8 @@ import json
 import multiprocessing
 import operator
 import pickle
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -366,3 +368,21 @@ def test_sequence_in_worker_processes(split_file: Path, data: Any, method: str) 
     ):
         np.testing.assert_array_equal(frame.blurred, blurred)
         np.testing.assert_array_equal(frame.psf, kernels)
+
+
+def test_validate_and_info_commands(split_file: Path, tmp_path: Path) -> None:
+    """`lbds validate` and `lbds info` on a split, as users run them."""
+    lbds = str(Path(sys.executable).with_name("lbds"))
+    good = subprocess.run([lbds, "validate", str(split_file)], capture_output=True, text=True)
+    assert good.returncode == 0 and "valid lbds split" in good.stdout
+    broken = _copy(split_file, tmp_path / "broken.h5")
+    with h5py.File(broken, "a") as f:
+        del f["sequences/rail-a/frames/blur_px"]
+    bad = subprocess.run([lbds, "validate", str(broken)], capture_output=True, text=True)
+    assert bad.returncode == 1
+    assert "sequences/rail-a/frames/blur_px" in bad.stderr
+    assert bad.stderr.strip().splitlines()[-1].startswith(f"lbds: error: {broken}: 1 problem")
+    info = subprocess.run([lbds, "info", str(split_file), "--json"], capture_output=True, text=True)
+    assert info.returncode == 0, info.stderr
+    sequences = json.loads(info.stdout)["sequences"]
+    assert [(q["sequence"], q["frames"]) for q in sequences] == [("rail-a", 5), ("rail-b", 3)]
