@@ -80,6 +80,10 @@ class DeviceReader(threading.Thread):
                 "%s: cannot open: %s (retrying every %.0f s)", self.device.name, err, REOPEN_S
             )
             return False
+        except Exception as err:  # a backend bug must not end the recording
+            self.state, self.last_error = "reopening", f"{type(err).__name__}: {err}"
+            log.exception("%s: unexpected error while opening; retrying", self.device.name)
+            return False
         finally:
             self.first_attempt.set()
         self.state = "recording"
@@ -99,17 +103,21 @@ class DeviceReader(threading.Thread):
             except (LbdsError, OSError) as err:
                 log.warning("%s vanished: %s; reopening", self.device.name, err)
                 self.state, self.last_error = "reopening", str(err)
-                self.reopened += 1
-                self._close()
-                is_open = False
+            except Exception as err:  # a backend bug must not end the recording
+                log.exception("%s: unexpected error in its backend; reopening", self.device.name)
+                self.state, self.last_error = "reopening", f"{type(err).__name__}: {err}"
+            else:
+                for sample in batch:
+                    try:
+                        self.sink.put_nowait(sample)
+                    except queue.Full:
+                        self.recorder_dropped += 1
+                    self.per_topic[sample.topic.name] = self.per_topic.get(sample.topic.name, 0) + 1
                 continue
-            for sample in batch:
-                try:
-                    self.sink.put_nowait(sample)
-                except queue.Full:
-                    self.recorder_dropped += 1
-            for sample in batch:
-                self.per_topic[sample.topic.name] = self.per_topic.get(sample.topic.name, 0) + 1
+            self.reopened += 1
+            self._close()
+            is_open = False
+            self.stop.wait(REOPEN_S)
 
         if is_open:
             self._close()
