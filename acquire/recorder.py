@@ -27,6 +27,8 @@ from lbds.schemas.errors import LbdsError
 
 log = logging.getLogger(__name__)
 
+#: A chunk is closed after this long even when not full, so a crash loses at most this much.
+CHUNK_SECONDS = 0.25
 #: Samples the queue holds before a reader would have to drop (about a minute at full rates).
 QUEUE_SAMPLES = 100_000
 REOPEN_S = 1.0
@@ -244,6 +246,7 @@ class Recorder:
             )
             start = self._started = time.monotonic()
             next_report = start + 1.0
+            next_flush = start + CHUNK_SECONDS
             while True:
                 try:
                     sample = self._queue.get(timeout=0.05)
@@ -257,6 +260,9 @@ class Recorder:
                 except queue.Empty:
                     pass
                 now = time.monotonic()
+                if now >= next_flush:
+                    writer.flush()
+                    next_flush = now + CHUNK_SECONDS
                 if now >= next_report:
                     statuses = self.status()
                     self._diagnostics(writer, statuses)

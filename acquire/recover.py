@@ -31,7 +31,13 @@ class RecoveryReport:
     stopped_at: str = "end of file"
 
     def span_s(self, topic: str) -> float:
+        """Seconds between the topic's first and last kept message."""
         return (self.last_ns[topic] - self.first_ns[topic]) / 1e9
+
+    def covered_s(self, topic: str) -> float:
+        """Seconds of stream kept: N messages at the mean rate stand for N sample periods."""
+        count = self.messages[topic]
+        return self.span_s(topic) * count / (count - 1) if count > 1 else 0.0
 
 
 def recover(broken: Path, out: Path) -> RecoveryReport:

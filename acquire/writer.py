@@ -117,6 +117,10 @@ class RecordingWriter:
         """A metadata record; each value is stored as JSON text."""
         self._writer.add_metadata(name, {key: json.dumps(value) for key, value in record.items()})
 
+    def flush(self) -> None:
+        """Close the chunk being filled and hand it to the OS (bounds what a crash can lose)."""
+        self._writer.flush()
+
     @property
     def bytes_written(self) -> int:
         """Bytes in the file so far (complete chunks and records)."""

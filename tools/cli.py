@@ -397,9 +397,9 @@ def recover_command(
     from lbds.acquire.recover import recover
 
     report = recover(broken, out)
-    table = Table("topic", "messages kept", "span [s]")
+    table = Table("topic", "messages kept", "seconds kept")
     for topic, count in report.messages.items():
-        table.add_row(topic, str(count), f"{report.span_s(topic):.2f}")
+        table.add_row(topic, str(count), f"{report.covered_s(topic):.2f}")
     console.print(table)
     console.print(f"{out}: recovered; the readable part of {broken} ended at: {report.stopped_at}")
 

@@ -86,13 +86,16 @@ def test_sigkill_after_10s_leaves_9s_of_every_stream(tmp_path: Path) -> None:
     fixed = tmp_path / "fixed.mcap"
     report = recover(out, fixed)
     for topic in ("/fog", "/imu/raw", "/mocap/frame", "/camera/image_raw"):
-        assert report.span_s(topic) >= 9.0, (topic, report.span_s(topic))
+        assert report.covered_s(topic) >= 9.0, (topic, report.covered_s(topic))
     times = _counts(fixed)
     assert np.all(np.diff(times["/fog"]) >= 0)
     assert json.dumps(report.messages)
 
 
-def test_sigterm_finalises_the_file(emulation: Emulation, tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_and_sigterm_finalise_the_file(
+    emulation: Emulation, tmp_path: Path, signum: int
+) -> None:
     rig = tmp_path / "rig.yaml"
     save_rig(emulation.rig, rig)
     out = tmp_path / "stopped.mcap"
@@ -103,7 +106,7 @@ def test_sigterm_finalises_the_file(emulation: Emulation, tmp_path: Path) -> Non
         text=True,
     )
     time.sleep(2.5)
-    process.send_signal(signal.SIGTERM)
+    process.send_signal(signum)
     stdout, stderr = process.communicate(timeout=20)
     assert process.returncode == 0, stderr
     assert "recorder-side losses: 0" in stdout
