@@ -138,6 +138,10 @@ class SyncResult:
     shift: ShiftFit | None
     time_origin_ns: int
     notes: list[str] = field(default_factory=list)
+    #: For the plot of Fig. 4.19/4.20: per frame pair (N − 1,) its time ``t_s`` on the host
+    #: timeline and the rotation (rad) the images show and the gyro predicts before and after
+    #: the alignment: keys t_s, image, gyro_before, gyro_after, each (N − 1, 3) but t_s.
+    curves: dict[str, FloatArray] = field(default_factory=dict)
 
     @property
     def camera_exposure_start_offset_s(self) -> float:
@@ -668,6 +672,7 @@ def synchronise(
     # First guess: the exposure ends as the frame arrives (zero transfer); the shift finds the rest.
     base_starts = cam.host_time(cam_dev) - exposure
     shift_fit: ShiftFit | None = None
+    curves: dict[str, FloatArray] = {}
     exposure_est = float("nan")
     start_offset = cam.offset_s - exposure
     if tracker is not None and "fog" in fits:
@@ -700,6 +705,12 @@ def synchronise(
                 f"{exposure * 1e3:.1f} ms; keeping the report"
             )
         start_offset += shift_fit.start_offset_s
+        curves = {
+            "t_s": 0.5 * (starts[1:] + starts[:-1]) + shift_fit.start_offset_s + exposure / 2,
+            "image": measured,
+            "gyro_before": predicted_rotations(gyro, starts, exposure),
+            "gyro_after": predicted_rotations(gyro, starts + shift_fit.start_offset_s, exposure),
+        }
     else:
         notes.append("no FOG, images or calibration: camera offset from the receive envelope")
 
@@ -719,6 +730,7 @@ def synchronise(
         shift=shift_fit,
         time_origin_ns=origin_ns,
         notes=notes,
+        curves=curves,
     )
     log.info("synchronised %s: camera exposure start offset %.6f s", recording_path,
              result.camera_exposure_start_offset_s)  # fmt: skip

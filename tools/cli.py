@@ -412,6 +412,9 @@ def sync_command(
         float,
         typer.Option(help="Seconds from the camera's timestamp to its exposure start (datasheet)."),
     ] = 0.0,
+    plot: Annotated[
+        Path | None, typer.Option(help="Also plot image vs gyro rotation before/after (PNG).")
+    ] = None,
 ) -> None:
     """Map every stream's clock onto the host timeline and time the camera's exposures."""
     from lbds.dataset.camera_sync import synchronise
@@ -426,6 +429,13 @@ def sync_command(
     console.print(table)
     for note in document.get("notes", []):
         console.print(f"note: {note}")
+    if plot is not None:
+        if not result.curves:
+            raise LbdsError(f"{recording}: no image/gyro curves to plot (no FOG or calibration)")
+        from lbds.tools.plots import sync_plot
+
+        sync_plot(result.curves, plot, title=f"{recording.name}: camera against FOG")
+        console.print(f"plot: {plot}")
     console.print(f"synchronised in {time.perf_counter() - start:.1f} s")
 
 

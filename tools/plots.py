@@ -109,3 +109,32 @@ def motion_plot(recording: Recording, out: Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def sync_plot(curves: dict[str, np.ndarray], out: Path, *, title: str) -> Path:
+    """Image rotation against the gyro's prediction per frame pair, before and after the
+    alignment (the thesis's Fig. 4.19 / 4.20, with rotation magnitudes for flow averages).
+
+    Args:
+        curves: ``SyncResult.curves``: t_s (P,), image, gyro_before, gyro_after (P, 3) rad.
+    """
+    t = curves["t_s"]
+    image = np.rad2deg(np.linalg.norm(curves["image"], axis=1))
+    fig, axes = plt.subplots(2, 1, figsize=(11, 5.5), sharex=True, sharey=True)
+    for ax, key, label in (
+        (axes[0], "gyro_before", "before: frames at their receive time, no exposure model"),
+        (axes[1], "gyro_after", "after: synchronised exposure windows"),
+    ):
+        gyro = np.rad2deg(np.linalg.norm(curves[key], axis=1))
+        ax.plot(t, gyro, color="tab:red", lw=0.9, label="from the FOG")
+        ax.plot(t, image, color="tab:blue", lw=0.9, label="from the images")
+        ax.set_title(label, fontsize=10)
+        ax.set_ylabel("rotation per frame [deg]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("host time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

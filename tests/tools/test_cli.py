@@ -95,3 +95,13 @@ def test_sensorhex_48_acceptance(tmp_path: Path) -> None:
         t = np.asarray(times[topic])
         measured = (t.size - 1) / ((t[-1] - t[0]) / 1e9)
         assert abs(measured / rate - 1) < 0.01, (topic, measured, rate)
+
+
+def test_sync_writes_the_clock_maps_and_the_plot(robot_run, tmp_path: Path) -> None:
+    out, plot = tmp_path / "run.sync.json", tmp_path / "sync.png"
+    result = lbds("sync", str(robot_run.recording), "--out", str(out), "--plot", str(plot))
+    assert result.returncode == 0, result.stderr
+    document = json.loads(out.read_text())
+    assert set(document["clocks"]) == set(robot_run.truth["clocks"])
+    assert all({"offset_s", "rate"} <= set(c) for c in document["clocks"].values())
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
