@@ -226,13 +226,13 @@ def demo_command(
 
     out.mkdir(parents=True, exist_ok=True)
     recording_path = out / "sensorhex-22.mcap"
-    console.print("1/4 lbds emulate: 8 s of SensoRHex at 22 cm/s on ptys, NatNet and TCP")
+    console.print("1/5 lbds emulate: 8 s of SensoRHex at 22 cm/s on ptys, NatNet and TCP")
     emulation = start_emulation(
         scenario("sensorhex-22", duration_s=8.0), seed=seed, natnet_ports=(0, 0)
     )
     try:
         save_rig(emulation.rig, out / "rig.yaml")
-        console.print(f"2/4 lbds record --rig {out / 'rig.yaml'} --out {recording_path}")
+        console.print(f"2/5 lbds record --rig {out / 'rig.yaml'} --out {recording_path}")
         recorder = Recorder(emulation.rig, recording_path, duration_s=30.0)  # a safety cap
 
         def stop_after_the_run() -> None:
@@ -246,17 +246,21 @@ def demo_command(
     finally:
         emulation.stop()
     console.print(f"   emulators sent: {json.dumps(emulation.counts())}")
-    console.print("3/4 lbds info")
+    console.print("3/5 lbds info")
     with Recording(recording_path) as recording:
         info = describe(recording)
         (out / "info.json").write_text(json.dumps(info, indent=1))
         _info_table(info)
-        console.print("4/4 contact sheet and motion plot")
+        console.print("4/5 contact sheet and motion plot")
         sheet = contact_sheet(recording, out / "contact_sheet.png")
         plot = motion_plot(recording, out / "motion.png")
     console.print(
+        f"5/5 lbds sync {recording_path} --out {out / 'sync.json'} --plot {out / 'sync.png'}"
+    )
+    sync_command(recording_path, out / "sync.json", plot=out / "sync.png")
+    console.print(
         f"demo outputs in {out}/: rig.yaml, {recording_path.name}, info.json, {sheet.name}, "
-        f"{plot.name}"
+        f"{plot.name}, sync.json, sync.png"
     )
 
 
