@@ -61,8 +61,15 @@ def read_until_done(device: Device, emulator: FogEmulator | Gx1Emulator) -> list
     return out
 
 
-def host_rate(samples: list[Sample], n_events: int) -> float:
-    return (n_events - 1) / ((samples[-1].host_ns - samples[0].host_ns) / 1e9)
+def host_rate(samples: list[Sample], indices: np.ndarray) -> float:
+    """Samples per second of host time: the slope of a line fitted to (host time, sample index).
+
+    A fit, not (last − first) / span, so one late read at either end (a busy CI machine) does not
+    move it.
+    """
+    host_s = np.array([s.host_ns for s in samples], dtype=float) / 1e9
+    slope, _ = np.polyfit(host_s - host_s[0], np.asarray(indices, dtype=float), 1)
+    return float(slope)
 
 
 def test_the_fog_backend_counts_exactly_what_the_emulator_dropped(rig) -> None:
@@ -92,7 +99,7 @@ def test_the_fog_backend_counts_exactly_what_the_emulator_dropped(rig) -> None:
     assert [s.device_ns for s in got] == [ticks_to_ns(u, 600) for u in unwrapped]
     assert all(s.topic == topics.FOG for s in got)
     assert np.all(np.diff([s.host_ns for s in got]) >= 0)
-    assert host_rate(got, index[-1] - index[0] + 1) == pytest.approx(600, rel=0.05)
+    assert host_rate(got, index) == pytest.approx(600, rel=0.05)
 
 
 def test_a_reader_too_slow_for_the_pty_loses_frames_visibly(rig) -> None:
@@ -170,7 +177,7 @@ def test_the_gx1_backend_reads_the_units_identity_and_streams_333_hz(rig) -> Non
     assert np.array_equal(np.diff(unwrapped), np.diff(imu.fields["timer_ticks_unwrapped"][index]))
     assert [s.device_ns for s in got] == list(unwrapped * 6_553_600)
     assert [s.sequence for s in got] == list(ticks)
-    assert host_rate(got, len(got)) == pytest.approx(1 / 0.003, rel=0.05)
+    assert host_rate(got, np.arange(len(got))) == pytest.approx(1 / 0.003, rel=0.05)
 
 
 def test_the_gx1_emulator_answers_single_commands_and_ignores_unknown_ones(rig) -> None:
