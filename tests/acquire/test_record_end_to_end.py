@@ -60,7 +60,8 @@ def test_every_sample_an_emulator_sent_is_recorded(emulation: Emulation, tmp_pat
     # frames the NatNet server dropped on purpose show up as sequence gaps, nothing else does
     assert 0 < final["mocap"].device_lost <= sent["mocap"]["dropped"]
     assert final["fog"].device_lost == final["imu"].device_lost == 0
-    fog_rate = (len(times["/fog"]) - 1) / ((times["/fog"][-1] - times["/fog"][0]) / 1e9)
+    fog_s = (np.asarray(times["/fog"]) - times["/fog"][0]) / 1e9
+    fog_rate, _ = np.polyfit(fog_s, np.arange(fog_s.size), 1)  # robust to one late read
     assert abs(fog_rate / 600 - 1) < 0.02
 
 
