@@ -23,6 +23,12 @@ from lbds.schemas.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
+#: Frames the virtual camera renders ahead before the emulation counts as started (about 4 s at
+#: 15 fps, 80 MB): on 2 cores the recorder and the renderer share the CPU, and this buffer absorbs
+#: the moments the renderer falls behind.
+PREFETCH_FRAMES = 64
+LATE_LIMIT_S = 2.0
+
 
 @dataclass
 class Emulation:
@@ -90,7 +96,10 @@ def start_emulation(
         command_port=natnet_ports[0],
         data_port=natnet_ports[1],
     )
-    camera = VirtualCameraServer(run, workers=render_workers)
+    camera = VirtualCameraServer(run, workers=render_workers, prefetch=PREFETCH_FRAMES)
+    # Deliver a frame late rather than drop it when this process is busy (the demo runs the
+    # recorder in it too): lateness only adds host-side latency, which sync's envelope fits ignore.
+    camera.late_limit_s = LATE_LIMIT_S
     started: list[Any] = []
     try:
         fog_port = fog.start()
@@ -101,7 +110,7 @@ def start_emulation(
         started.append(mocap)
         camera.start()
         started.append(camera)
-        camera.wait_prefetched(60.0, frames=1)  # the render workers are up before anyone reads
+        camera.wait_prefetched(120.0)  # a few seconds of frames ready before anyone reads
     except OSError as err:
         for part in started:
             part.stop()

@@ -320,11 +320,13 @@ def sensor_readout(
 ) -> NDArray[np.uint8]:
     """Mono8 read-out of an irradiance image: shot noise, full-well clipping, read noise, ADC.
 
-    Electrons ``e ~ Poisson(irradiance * full_well_e * exposure_scale)`` (drawn exactly below
-    20 e-, from the Gaussian of equal mean and variance above, which is indistinguishable there
-    and 4x faster), clipped at the full well, plus Gaussian read noise of ``read_noise_e``; the
-    ADC maps ``full_well_e / gain`` electrons to 255, rounds to the nearest count and clips to
-    [0, 255]. So at unit gain and exposure an irradiance of 1 just saturates.
+    Expected electrons ``irradiance * full_well_e * exposure_scale``; shot noise (Poisson:
+    drawn exactly below 20 e-, above as the Gaussian of equal mean and variance, which is
+    indistinguishable there and much faster) plus Gaussian read noise of ``read_noise_e``, drawn
+    together as one Gaussian of the summed variance, capped at the full well (a saturated pixel
+    reads full); the ADC maps ``full_well_e / gain`` electrons to 255, rounds to the nearest
+    count and clips to [0, 255].
+    So at unit gain and exposure an irradiance of 1 just saturates.
 
     Args:
         irradiance: (H, W) float32, e.g. from :func:`render_exposure`.
@@ -339,17 +341,17 @@ def sensor_readout(
     """
     mean_e = np.maximum(np.asarray(irradiance, dtype=np.float32), 0.0)
     mean_e *= np.float32(full_well_e * exposure_scale)
+    # Shot and read noise in one Gaussian draw of their summed variance (one random array, not
+    # two: the read-out is a third of a rendered frame's cost).
     electrons = rng.standard_normal(mean_e.shape, dtype=np.float32)
-    electrons *= np.sqrt(mean_e)
+    electrons *= np.sqrt(mean_e + np.float32(read_noise_e**2))
     electrons += mean_e
     low = mean_e < _POISSON_EXACT_BELOW_E
     if np.any(low):
-        electrons[low] = rng.poisson(mean_e[low])
-    np.clip(electrons, 0.0, full_well_e, out=electrons)
-    if read_noise_e > 0.0:
-        read = rng.standard_normal(mean_e.shape, dtype=np.float32)
-        read *= np.float32(read_noise_e)
-        electrons += read
+        dark = mean_e[low]
+        read = rng.standard_normal(dark.shape, dtype=np.float32) * np.float32(read_noise_e)
+        electrons[low] = rng.poisson(dark) + read
+    np.minimum(electrons, np.float32(full_well_e), out=electrons)  # the well saturates
     electrons *= np.float32(gain * _ADC_MAX / full_well_e)
     np.rint(electrons, out=electrons)
     np.clip(electrons, 0, _ADC_MAX, out=electrons)
