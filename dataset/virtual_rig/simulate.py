@@ -410,6 +410,14 @@ def calibration_record(scenario: Scenario) -> dict[str, Any]:
     return record
 
 
+#: Streams whose wire fields map one to one onto their message builder: builder, topic, sequence.
+_FLAT_STREAMS: dict[str, tuple[Callable[..., dict[str, Any]], topics.Topic, str]] = {
+    "fog": (messages.fog_sample, topics.FOG, "counter"),
+    "imu": (messages.gx1_raw_sample, topics.IMU, "timer_ticks"),
+    "rail": (messages.rail_encoder_sample, topics.RAIL, "sample_index"),
+}
+
+
 def _stream_messages(
     name: str, samples: SensorSamples, origin_ns: int
 ) -> Iterator[tuple[int, topics.Topic, dict[str, Any], int, int]]:
@@ -420,28 +428,10 @@ def _stream_messages(
     mocap = MocapModel()
     for i in range(len(samples)):
         t, d = int(host_ns[i]), int(device_ns[i])
-        if name == "fog":
-            msg = messages.fog_sample(
-                host_ns=t,
-                counter=f["counter"][i],
-                counter_unwrapped=f["counter_unwrapped"][i],
-                angle_counts=f["angle_counts"][i],
-                angle_rad=f["angle_rad"][i],
-            )
-            yield t, topics.FOG, msg, d, f["counter"][i]
-        elif name == "imu":
-            msg = messages.gx1_raw_sample(
-                host_ns=t,
-                timer_ticks=f["timer_ticks"][i],
-                timer_ticks_unwrapped=f["timer_ticks_unwrapped"][i],
-                mag_counts=f["mag_counts"][i],
-                accel_counts=f["accel_counts"][i],
-                gyro_counts=f["gyro_counts"][i],
-                magnetic_field_gauss=f["magnetic_field_gauss"][i],
-                acceleration_g=f["acceleration_g"][i],
-                angular_velocity_rad_s=f["angular_velocity_rad_s"][i],
-            )
-            yield t, topics.IMU, msg, d, f["timer_ticks"][i]
+        if name in _FLAT_STREAMS:  # the sample's fields are the builder's keywords, one to one
+            build, topic, sequence = _FLAT_STREAMS[name]
+            msg = build(host_ns=t, **{key: column[i] for key, column in f.items()})
+            yield t, topic, msg, d, f[sequence][i]
         elif name == "mocap":
             body = messages.natnet_rigid_body(
                 body_id=mocap.body_id,
@@ -474,16 +464,6 @@ def _stream_messages(
                 host_ns=t, position=f["position"][i], orientation_xyzw=f["orientation_xyzw"][i]
             )
             yield t, topics.mocap_pose(mocap.body_name), pose, d, f["frame_number"][i]
-        elif name == "rail":
-            msg = messages.rail_encoder_sample(
-                host_ns=t,
-                sample_index=f["sample_index"][i],
-                counts=f["counts"][i],
-                position_m=f["position_m"][i],
-                velocity_setpoint_m_s=f["velocity_setpoint_m_s"][i],
-                trigger_count=f["trigger_count"][i],
-            )
-            yield t, topics.RAIL, msg, d, f["sample_index"][i]
 
 
 def _diagnostics(
