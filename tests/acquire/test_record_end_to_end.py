@@ -68,7 +68,7 @@ def test_every_sample_an_emulator_sent_is_recorded(emulation: Emulation, tmp_pat
 def test_sigkill_after_10s_leaves_9s_of_every_stream(tmp_path: Path) -> None:
     """The issue's check: SIGKILL the recorder after 10 s; recover keeps ≥ 9 s of each stream."""
     emulation = start_emulation(
-        scenario("sensorhex-08", duration_s=13.0), seed=6, natnet_ports=(0, 0)
+        scenario("sensorhex-08", duration_s=25.0), seed=6, natnet_ports=(0, 0)
     )
     rig = tmp_path / "rig.yaml"
     save_rig(emulation.rig, rig)
@@ -79,6 +79,11 @@ def test_sigkill_after_10s_leaves_9s_of_every_stream(tmp_path: Path) -> None:
         stderr=subprocess.DEVNULL,
     )
     try:
+        # The 10 s count from the recorder's first data on disk: starting Python and opening
+        # four devices takes a few seconds of its own on a loaded machine.
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 100_000):
+            time.sleep(0.05)
         time.sleep(10.0)
         os.kill(process.pid, signal.SIGKILL)
         process.wait(timeout=10)
