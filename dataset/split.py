@@ -74,6 +74,8 @@ class Frame:
         blur_px: largest blur extent from the PSF, pixels.
         blur_estimate_px: blur extent estimated from the image (thesis §3.3), pixels.
         motion: per stream, each field's samples with start ≤ t ≤ end of the exposure window.
+        trigger_index: rail sets: the trigger position k (the same view in every speed's split);
+            -1 where the camera ran free.
     """
 
     sequence: str
@@ -87,6 +89,7 @@ class Frame:
     blur_px: float
     blur_estimate_px: float
     motion: dict[str, dict[str, NDArray[Any]]] = field(default_factory=dict)
+    trigger_index: int = -1
 
 
 class _Handle:
@@ -292,6 +295,11 @@ class Sequence:
             blur_px=float(self._cached("blur_px", "frames/blur_px")[i]),
             blur_estimate_px=float(self._cached("blur_estimate_px", "frames/blur_estimate_px")[i]),
             motion=self.motion_window(float(t_exposure[0]), float(t_exposure[1])),
+            trigger_index=(
+                int(self._cached("trigger_index", "frames/trigger_index")[i])
+                if "trigger_index" in frames
+                else -1
+            ),
         )
 
 

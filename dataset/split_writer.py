@@ -256,6 +256,7 @@ class SplitWriter:
         corners_points: ArrayLike,
         corners_offsets: ArrayLike,
         motion: Mapping[str, Mapping[str, ArrayLike]],
+        trigger_index: ArrayLike | None = None,
         sync_attrs: Mapping[str, Any] | None = None,
         progress: Progress | None = None,
     ) -> None:
@@ -277,6 +278,8 @@ class SplitWriter:
             corners_offsets: (N + 1,) frame i's corners are points[offsets[i]:offsets[i + 1]].
             motion: per stream (fog, imu, mocap, …), per field, (T, ...) arrays, with ``t`` (T,)
                 seconds on the rig timeline, nondecreasing.
+            trigger_index: (N,) rail sets: each frame's trigger position k (-1 where free-running);
+                None for a free-running camera (then not written).
             sync_attrs: attributes of the ``sync`` group (clock maps, quality); dicts and
                 lists are stored as JSON text.
             progress: called as ``progress(done, total)`` after each frame is written.
@@ -305,6 +308,8 @@ class SplitWriter:
             "blur_px": np.asarray(blur_px, dtype=np.float64),
             "blur_estimate_px": np.asarray(blur_estimate_px, dtype=np.float64),
         }
+        if trigger_index is not None:
+            per_frame["trigger_index"] = np.asarray(trigger_index, dtype=np.int64)
         for key, value in per_frame.items():
             if value.shape != (n,):
                 raise SplitError(f"{where}: {key} has shape {value.shape}, need ({n},)")
