@@ -458,6 +458,61 @@ def validate_command(
     console.print(f"{file}: valid lbds split")
 
 
+@app.command("bench")
+def bench_command(
+    splits: Annotated[list[Path], typer.Argument(help="Split files (.h5).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The report folder.")],
+    methods: Annotated[
+        str, typer.Option(help="Comma-separated: none, wiener, rl, krishnan, mid.")
+    ] = "none,wiener,rl,krishnan,mid",
+    detectors: Annotated[
+        str, typer.Option(help="Comma-separated: harris, fast, shi-tomasi, orb, sift.")
+    ] = "harris,fast",
+    param: Annotated[
+        list[str] | None,
+        typer.Option("--param", help="METHOD.KEY=VALUE, e.g. wiener.nsr=0.005 (repeatable)."),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(help="tcp://host:port of a Dask scheduler, or 'synchronous' (no Dask)."),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Local cluster workers (default: cores).")
+    ] = None,
+    frames: Annotated[int | None, typer.Option(help="At most N frames per sequence.")] = None,
+    batch: Annotated[int, typer.Option(help="Frames per work unit.")] = 4,
+    thresholds: Annotated[
+        str, typer.Option(help="'sweep' (per frame) or 'fixed' (shared).")
+    ] = "sweep",
+) -> None:
+    """Deblur every split with every method, score every detector: FD-AROC tables and a report."""
+    from lbds.tools.bench import parse_param, run_bench
+
+    overrides: dict[str, dict[str, Any]] = {}
+    for text in param or []:
+        method, key, value = parse_param(text)
+        overrides.setdefault(method, {})[key] = value
+    with _progress() as bar:
+        task = bar.add_task("bench", total=None)
+        run = run_bench(
+            splits,
+            methods=methods.split(","),
+            detectors=detectors.split(","),
+            out=out,
+            params=overrides,
+            scheduler=scheduler,
+            workers=workers,
+            frames=frames,
+            batch=batch,
+            thresholds=thresholds,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )
+    console.print(
+        f"{run.units} work units ({run.computed} computed, {run.units - run.computed} cached) "
+        f"in {run.seconds:.1f} s; report: {out / 'index.html'}"
+    )
+
+
 def _not_implemented(name: str, issue: str) -> None:
     def command() -> None:
         raise LbdsError(f"`lbds {name}` is not implemented yet ({issue})")
@@ -471,7 +526,6 @@ def _not_implemented(name: str, issue: str) -> None:
 for _name, _issue in (
     ("export", "HDF5 split export, post-processing issue"),
     ("build-benchmark", "all splits in one command, post-processing issue"),
-    ("bench", "deblurring × detectors → FD-AROC tables, benchmark issue"),
     ("view", "the data-analysis web page, viewer issue"),
 ):
     _not_implemented(_name, _issue)
