@@ -1,0 +1,263 @@
+"""``lbds bench`` on small synthetic splits written with SplitWriter (the writer export uses)."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from lbds.dataset.split import Frame
+from lbds.dataset.split_writer import SplitWriter
+from lbds.schemas.errors import ConfigError, SplitError
+from lbds.tools import bench, deblur
+from lbds.tools.bench import run_bench
+
+H, W, SQUARE = 96, 128, 12
+K = np.array([[100.0, 0.0, 64.0], [0.0, 100.0, 48.0], [0.0, 0.0, 1.0]])
+SINGLE = ("none", "wiener", "rl", "krishnan")
+LBDS = str(Path(sys.executable).with_name("lbds"))
+
+
+def checkerboard(ox: float, oy: float, ss: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """A [0.15, 0.85] checkerboard (lens blur sigma 0.8 px) and its interior corners (x, y)."""
+    yy, xx = np.mgrid[0 : H * ss, 0 : W * ss]
+    x = (xx + 0.5) / ss - 0.5 - ox
+    y = (yy + 0.5) / ss - 0.5 - oy
+    v = ((np.floor(x / SQUARE) + np.floor(y / SQUARE)) % 2).reshape(H, ss, W, ss).mean(axis=(1, 3))
+    v = cv2.GaussianBlur(v, (0, 0), 0.8)
+    cx, cy = np.meshgrid(
+        ox + SQUARE * np.arange(-1, W // SQUARE + 2), oy + SQUARE * np.arange(-1, 10)
+    )
+    pts = np.column_stack([cx.ravel(), cy.ravel()])
+    inside = (pts[:, 0] > 2) & (pts[:, 0] < W - 3) & (pts[:, 1] > 2) & (pts[:, 1] < H - 3)
+    return 0.15 + 0.7 * v, pts[inside]
+
+
+def write_split(
+    path: Path, blur_px: float, *, frames: int = 3, seed: int = 0, rail: bool = True
+) -> None:
+    """A split of one checkerboard sequence blurred horizontally by ``blur_px`` (+ noise 2/255)."""
+    rng = np.random.default_rng(seed)
+    psf = deblur.linear_psf(blur_px, 0.0)
+    sharp, blurred, corners, offsets = [], [], [], [0]
+    for k in range(frames):
+        image, pts = checkerboard(2.3 + 1.7 * k, 3.1 + 0.6 * k)
+        noisy = deblur.blur(image, psf) * 255 + rng.normal(0, 2.0, image.shape)
+        sharp.append(np.rint(image * 255).astype(np.uint8))
+        blurred.append(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
+        corners.append(pts)
+        offsets.append(offsets[-1] + len(pts))
+    t = np.column_stack([np.arange(frames) * 0.1, np.arange(frames) * 0.1 + 0.05])
+    gyro_t = np.linspace(-0.1, frames * 0.1 + 0.1, 200)
+    with SplitWriter(path, split=path.stem, source="simulated") as writer:
+        writer.write_calibration(
+            camera_matrix=K,
+            distortion=np.zeros(5),
+            image_size=(W, H),
+            R_camera_fog=np.eye(3),
+            R_camera_imu=np.eye(3),
+            R_camera_body=np.eye(3),
+        )
+        writer.add_sequence(
+            f"{path.stem}-000",
+            attrs={
+                "scene": "checkerboard",
+                "speed": blur_px / 100,
+                "exposure": 0.05,
+                "frame_rate": 10.0,
+                "source_recording": "synthetic.mcap",
+                "source_checksum": "0" * 64,
+            },
+            blurred=np.stack(blurred),
+            sharp=np.stack(sharp),
+            t_exposure=t,
+            blur_px=np.full(frames, float(blur_px)),
+            blur_estimate_px=np.full(frames, np.nan),
+            kernels=np.broadcast_to(psf, (frames, 1, 1, *psf.shape)).astype(np.float32),
+            centers=[[[W / 2, H / 2]]],
+            corners_points=np.concatenate(corners),
+            corners_offsets=np.array(offsets),
+            motion={"imu": {"t": gyro_t, "angular_velocity_rad_s": np.zeros((200, 3))}},
+            trigger_index=np.arange(frames) if rail else None,
+        )
+
+
+@pytest.fixture(scope="module")
+def rail(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Sp02/Sp03/Sp05/Sp06 at 6, 9, 15 and 18 px of blur."""
+    folder = tmp_path_factory.mktemp("rail")
+    for name, blur_px, seed in (("Sp02", 6, 0), ("Sp03", 9, 1), ("Sp05", 15, 2), ("Sp06", 18, 3)):
+        write_split(folder / f"{name}.h5", blur_px, seed=seed)
+    return folder
+
+
+def test_local_cluster_writes_the_report_and_no_db_falls_with_blur(rail: Path, tmp_path: Path):
+    out = tmp_path / "rep"
+    done: list[tuple[int, int]] = []
+    run = run_bench(
+        [rail / "Sp02.h5", rail / "Sp05.h5"],
+        methods=["none", "wiener", "rl", "krishnan", "mid"],
+        detectors=["harris", "fast"],
+        out=out,
+        workers=2,
+        progress=lambda d, t: done.append((d, t)),
+    )
+    assert run.units == run.computed == 10 and done[-1] == (10, 10)
+    document = json.loads((out / "results.json").read_text())
+    assert document["run"]["scheduler"] == "local" and document["run"]["workers"] == 2
+    assert list(document["splits"]) == ["Sp02", "Sp05"]
+    for split in document["splits"].values():
+        assert split["frames"] == 3
+        for detector in ("harris", "fast"):
+            for method in ("none", "wiener", "rl", "krishnan", "mid"):
+                cell = split["detectors"][detector][method]
+                assert 0 < cell["fd_aroc"] <= 1 and 0 <= cell["min_dist"] <= 2**0.5
+                assert cell["psnr"] > 10 and 0 < cell["ssim"] <= 1 and cell["ncc"] > 0.5
+                assert cell["seconds_per_frame"] >= 0 and cell["frames"] == 3
+                assert len(cell["roc"]["fpr"]) == len(cell["roc"]["tpr"]) == 100
+    harris = {
+        s: document["splits"][s]["detectors"]["harris"]["none"]["fd_aroc"] for s in ("Sp02", "Sp05")
+    }
+    assert harris["Sp05"] < harris["Sp02"]
+    # deblurring restores the sharp frame better than the blurred input (PSNR)
+    cells = document["splits"]["Sp05"]["detectors"]["harris"]
+    assert all(cells[m]["psnr"] > cells["none"]["psnr"] + 3 for m in ("wiener", "krishnan", "mid"))
+
+    tables = (out / "tables.md").read_text()
+    section = tables.split("## FD-AROC with harris")[1].split("##")[0]
+    row = next(line for line in section.splitlines() if line.startswith("| Sp05 |"))
+    values = [float(cell.split()[-1]) for cell in row.strip("|").split("|")[2:]]
+    assert len(values) == 5 and values == sorted(values, reverse=True)
+    for name in ("Sp02_harris", "Sp02_fast", "Sp05_harris", "Sp05_fast"):
+        assert (out / "roc" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    page = (out / "index.html").read_text()
+    assert "http" not in page.replace("results.json", "")
+    images = [part.split("'")[0] for part in page.split("src='")[1:]]
+    assert len(images) == 4 + 2 * 7  # ROC plots; blurred, sharp and 5 methods per split
+    assert all((out / image).is_file() for image in images)
+
+
+def test_mid_finds_its_partner_and_beats_single_frame_methods(tmp_path: Path):
+    """20 px with its 30 px partner (as the thesis paired them): mid at least the best one."""
+    write_split(tmp_path / "Sp02.h5", 20, seed=0)
+    write_split(tmp_path / "Sp03.h5", 30, seed=1)
+    run = run_bench(
+        [tmp_path / "Sp02.h5"],
+        methods=[*SINGLE, "mid"],
+        detectors=["harris", "fast"],
+        out=tmp_path / "rep",
+        scheduler="synchronous",
+    )
+    assert list(run.results["splits"]) == ["Sp02"]  # the partner is read, not benchmarked
+    for detector in ("harris", "fast"):
+        cells = run.results["splits"]["Sp02"]["detectors"][detector]
+        best = max(cells[m]["fd_aroc"] for m in SINGLE)
+        assert cells["mid"]["fd_aroc"] >= best, (detector, cells)
+    cells = run.results["splits"]["Sp02"]["detectors"]["harris"]
+    assert cells["mid"]["psnr"] > max(cells[m]["psnr"] for m in SINGLE) + 2
+
+
+def test_rerun_is_cached_and_a_parameter_change_recomputes_only_its_method(
+    rail: Path, tmp_path: Path
+):
+    options: dict[str, Any] = {
+        "methods": ["none", "wiener", "rl"],
+        "detectors": ["harris"],
+        "out": tmp_path / "rep",
+        "scheduler": "synchronous",
+        "batch": 2,
+    }
+    first = run_bench([rail / "Sp02.h5"], **options)
+    assert (first.units, first.computed) == (6, 6)  # 3 frames in batches of 2, 3 methods
+    again = run_bench([rail / "Sp02.h5"], **options)
+    assert again.computed == 0 and again.results["splits"] == first.results["splits"]
+    changed = run_bench([rail / "Sp02.h5"], params={"wiener": {"nsr": 0.05}}, **options)
+    assert changed.computed == 2
+    before = first.results["splits"]["Sp02"]["detectors"]["harris"]
+    after = changed.results["splits"]["Sp02"]["detectors"]["harris"]
+    assert after["rl"] == before["rl"] and after["none"] == before["none"]
+    assert after["wiener"]["psnr"] != before["wiener"]["psnr"]
+    assert changed.results["run"]["params"]["wiener"] == {"nsr": 0.05}
+
+
+def test_free_running_partner_is_registered_by_the_gyro_rotation() -> None:
+    image, _ = checkerboard(2.3, 3.1)
+    yaw_rate = 0.6  # rad/s about the camera y axis: 0.06 rad, 6 px in 0.1 s
+    rot = cv2.Rodrigues(np.array([0.0, yaw_rate * 0.1, 0.0]))[0]
+    h = K @ rot.T @ np.linalg.inv(K)  # pixel of frame 0 -> pixel of frame 1
+    seen_later = cv2.warpPerspective(image, h, (W, H), flags=cv2.INTER_LINEAR)  # at x1 = h x0
+
+    def frame(index: int, t0: float) -> Frame:
+        psf = np.ones((1, 1, 1, 1), np.float32)
+        return Frame("robot", index, image, None, psf, np.zeros((1, 1, 2)), np.zeros((0, 2)),
+                     np.array([t0, t0 + 0.02]), 0.0, np.nan)  # fmt: skip
+
+    t = np.linspace(-1.0, 1.0, 400)
+    gyro = (t, np.tile([0.0, yaw_rate, 0.0], (400, 1)))
+    back = bench._register_by_rotation(seen_later, frame(0, 0.0), frame(1, 0.1), gyro, K)
+    core = (slice(20, -20), slice(30, -30))
+    assert np.abs(seen_later - image)[core].mean() > 0.1  # half a square apart before
+    assert np.abs(back - image)[core].mean() < 0.02
+
+
+def test_free_running_split_runs_mid_with_the_next_frame(tmp_path: Path) -> None:
+    write_split(tmp_path / "robot.h5", 10, rail=False)
+    run = run_bench(
+        [tmp_path / "robot.h5"],
+        methods=["none", "mid"],
+        detectors=["fast"],
+        out=tmp_path / "rep",
+        scheduler="synchronous",
+    )
+    cells = run.results["splits"]["robot"]["detectors"]["fast"]
+    assert cells["mid"]["frames"] == 3 and cells["mid"]["psnr"] > cells["none"]["psnr"]
+
+
+def test_errors_name_the_thing_and_what_to_do(rail: Path, tmp_path: Path) -> None:
+    split = [rail / "Sp02.h5"]
+    out = tmp_path / "rep"
+    with pytest.raises(ConfigError, match="unknown method 'blind'; choose from none, wiener"):
+        run_bench(split, methods=["blind"], detectors=["harris"], out=out)
+    with pytest.raises(ConfigError, match="unknown detector 'surf'; choose from harris"):
+        run_bench(split, methods=["none"], detectors=["surf"], out=out)
+    with pytest.raises(ConfigError, match="wiener has no parameter 'iterations'"):
+        run_bench(split, methods=["wiener"], detectors=["harris"], out=out,
+                  params={"wiener": {"iterations": 3}})  # fmt: skip
+    with pytest.raises(SplitError, match="Sp09.h5: no such file"):
+        run_bench([rail / "Sp09.h5"], methods=["none"], detectors=["harris"], out=out)
+    text = tmp_path / "notes.h5"
+    text.write_text("not a split\n")
+    with pytest.raises(SplitError, match="not a readable HDF5 file"):
+        run_bench([text], methods=["none"], detectors=["harris"], out=out)
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    shutil.copy(rail / "Sp05.h5", lonely / "Sp05.h5")
+    with pytest.raises(SplitError, match=r"Sp06.h5: missing; mid pairs Sp05.h5 with the Sp06"):
+        run_bench([lonely / "Sp05.h5"], methods=["mid"], detectors=["harris"], out=out)
+
+
+def test_cli_prints_one_line_errors_and_runs(rail: Path, tmp_path: Path) -> None:
+    bad = subprocess.run(
+        [LBDS, "bench", str(rail / "Sp02.h5"), "--out", str(tmp_path), "--methods", "none,blind"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert bad.returncode == 1
+    assert bad.stderr.strip().splitlines() == [
+        "lbds: error: unknown method 'blind'; choose from none, wiener, rl, krishnan, mid"
+    ]
+    good = subprocess.run(
+        [LBDS, "bench", str(rail / "Sp02.h5"), "--out", str(tmp_path / "rep"), "--methods",
+         "none,wiener", "--detectors", "fast", "--scheduler", "synchronous", "--frames", "2",
+         "--param", "wiener.nsr=0.02"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert good.returncode == 0, good.stderr
+    assert "2 work units (2 computed, 0 cached)" in good.stdout
+    document = json.loads((tmp_path / "rep" / "results.json").read_text())
+    assert document["run"]["params"]["wiener"] == {"nsr": 0.02}
+    assert document["splits"]["Sp02"]["frames"] == 2
