@@ -228,7 +228,7 @@ def test_errors_name_the_thing_and_what_to_do(rail: Path, tmp_path: Path) -> Non
     with pytest.raises(ConfigError, match="wiener has no parameter 'iterations'"):
         run_bench(split, methods=["wiener"], detectors=["harris"], out=out,
                   params={"wiener": {"iterations": 3}})  # fmt: skip
-    with pytest.raises(SplitError, match="Sp09.h5: no such file"):
+    with pytest.raises(SplitError, match=r"Sp09\.h5: no such file"):
         run_bench([rail / "Sp09.h5"], methods=["none"], detectors=["harris"], out=out)
     text = tmp_path / "notes.h5"
     text.write_text("not a split\n")
