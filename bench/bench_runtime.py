@@ -1,0 +1,119 @@
+"""Wall time of ``lbds bench`` on synthetic rail splits (issue 5 target: all rail splits, 5 methods,
+2 detectors in <= 10 minutes on 2 cores).
+
+Writes Sp02/Sp03/Sp05/Sp06 (20/30/50/60 px horizontal blur, as the thesis paired them) of
+``--frames`` checkerboard frames of ``--size`` W×H with SplitWriter, then runs the bench on Sp02
+and Sp05 (mid reads Sp03/Sp06 beside them) on a local cluster, then once more (all cached)::
+
+    python bench/bench_runtime.py --size 1280x960 --frames 2 --workers 2
+"""
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from lbds.dataset.split_writer import SplitWriter
+from lbds.tools import deblur
+from lbds.tools.bench import run_bench
+
+
+def write_split(path: Path, blur_px: float, width: int, height: int, frames: int) -> None:
+    rng = np.random.default_rng(int(blur_px))
+    psf = deblur.linear_psf(blur_px, 0.0)
+    square = max(8, width // 16)
+    sharp, blurred, points, offsets = [], [], [], [0]
+    for k in range(frames):
+        ox, oy = 2.3 + 1.7 * k, 3.1
+        yy, xx = np.mgrid[0:height, 0:width]
+        v = ((np.floor((xx - ox) / square) + np.floor((yy - oy) / square)) % 2).astype(float)
+        image = 0.15 + 0.7 * cv2.GaussianBlur(v, (0, 0), 0.8)
+        noisy = deblur.blur(image, psf) * 255 + rng.normal(0, 2.0, image.shape)
+        sharp.append(np.rint(image * 255).astype(np.uint8))
+        blurred.append(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
+        cx, cy = np.meshgrid(ox + square * np.arange(1, width // square + 1),
+                             oy + square * np.arange(1, height // square + 1))  # fmt: skip
+        pts = np.column_stack([cx.ravel(), cy.ravel()])
+        pts = pts[(pts[:, 0] < width - 3) & (pts[:, 1] < height - 3)]
+        points.append(pts)
+        offsets.append(offsets[-1] + len(pts))
+    t = np.column_stack([np.arange(frames) * 1.0, np.arange(frames) + 0.1])
+    with SplitWriter(path, split=path.stem, source="simulated") as writer:
+        writer.write_calibration(
+            camera_matrix=[[1000, 0, width / 2], [0, 1000, height / 2], [0, 0, 1]],
+            distortion=np.zeros(5),
+            image_size=(width, height),
+            R_camera_fog=np.eye(3),
+            R_camera_imu=np.eye(3),
+            R_camera_body=np.eye(3),
+        )
+        writer.add_sequence(
+            f"{path.stem}-000",
+            attrs={
+                "scene": "checkerboard",
+                "speed": blur_px / 1000,
+                "exposure": 0.1,
+                "frame_rate": 1.0,
+                "source_recording": "synthetic.mcap",
+                "source_checksum": "0" * 64,
+            },
+            blurred=np.stack(blurred),
+            sharp=np.stack(sharp),
+            t_exposure=t,
+            blur_px=np.full(frames, blur_px),
+            blur_estimate_px=np.full(frames, np.nan),
+            kernels=np.broadcast_to(psf, (frames, 1, 1, *psf.shape)).astype(np.float32),
+            centers=[[[width / 2, height / 2]]],
+            corners_points=np.concatenate(points),
+            corners_offsets=np.array(offsets),
+            motion={},
+            trigger_index=np.arange(frames),
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", default="1280x960")
+    parser.add_argument("--frames", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    width, height = (int(v) for v in args.size.split("x"))
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for name, blur_px in (("Sp02", 20.0), ("Sp03", 30.0), ("Sp05", 50.0), ("Sp06", 60.0)):
+            write_split(folder / f"{name}.h5", blur_px, width, height, args.frames)
+        splits = [folder / "Sp02.h5", folder / "Sp05.h5"]
+        options: dict[str, Any] = {
+            "methods": ["none", "wiener", "rl", "krishnan", "mid"],
+            "detectors": ["harris", "fast"],
+            "out": folder / "report",
+            "workers": args.workers,
+        }
+        start = time.perf_counter()
+        run = run_bench(splits, **options)
+        cold = time.perf_counter() - start
+        start = time.perf_counter()
+        cached = run_bench(splits, **options)
+        warm = time.perf_counter() - start
+        frames = 2 * args.frames
+        print(
+            f"{frames} frames of {width}x{height}, 5 methods x 2 detectors, {args.workers} workers"
+        )
+        print(
+            f"cold: {cold:.1f} s ({run.computed} units), "
+            f"{cold / frames:.2f} s per frame (all methods)"
+        )
+        print(f"rerun: {warm:.1f} s ({cached.computed} units computed)")
+        for split, entry in run.results["splits"].items():
+            cells = entry["detectors"]["harris"]
+            timing = ", ".join(f"{m} {c['seconds_per_frame']:.3f}" for m, c in cells.items())
+            aroc = ", ".join(f"{m} {c['fd_aroc']:.3f}" for m, c in cells.items())
+            print(f"{split}: s/frame {timing}; Harris FD-AROC {aroc}")
+
+
+if __name__ == "__main__":
+    main()
