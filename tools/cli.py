@@ -526,9 +526,25 @@ def _not_implemented(name: str, issue: str) -> None:
 for _name, _issue in (
     ("export", "HDF5 split export, post-processing issue"),
     ("build-benchmark", "all splits in one command, post-processing issue"),
-    ("view", "the data-analysis web page, viewer issue"),
 ):
     _not_implemented(_name, _issue)
+
+
+@app.command("view")
+def view_command(
+    file: Annotated[Path, typer.Argument(help="A recording (.mcap) or a split (.h5).")],
+    port: Annotated[int, typer.Option(help="Port on 127.0.0.1; 0 picks a free one.")] = 0,
+    no_browser: Annotated[
+        bool, typer.Option("--no-browser", help="Only print the address.")
+    ] = False,
+    sync: Annotated[
+        Path | None, typer.Option(help="The recording's sync result (default: RUN.sync.json).")
+    ] = None,
+) -> None:
+    """Open the data-analysis page (Fig. 4.14) of a recording or split in the browser."""
+    from lbds.tools.viewer import serve
+
+    serve(file, port=port, open_browser=not no_browser, sync_path=sync, announce=console.print)
 
 
 def main() -> None:
