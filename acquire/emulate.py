@@ -130,7 +130,7 @@ def start_emulation(
             },
             "camera": {"backend": "virtual_camera", "address": "127.0.0.1", "port": camera.port},
         },
-        calibration=calibration_record(scenario),
+        calibration=calibration_record(scenario, run.scene),
     )
     log.info("emulating %s: %s", scenario.name, rig.devices)
     return Emulation(rig, fog, imu, mocap, camera)

@@ -134,7 +134,10 @@ def image_std(image: ArrayLike) -> float:
     Args:
         image: (H, W) grey image, uint8 or float (or (H, W, 3), converted to grey).
     """
-    return float(np.std(_grey(image), dtype=np.float64))
+    array = np.asarray(image)
+    grey = array if array.ndim == 2 and array.dtype in (np.uint8, np.float64) else _grey(array)
+    _, std = cv2.meanStdDev(np.ascontiguousarray(grey))  # 1/N, float64 sums: eq. 3.17, 20× np.std
+    return float(std[0, 0])
 
 
 def blur_image(image: ArrayLike, length_px: float, *, angle_rad: float = 0.0) -> FloatArray:
@@ -151,7 +154,7 @@ def blur_image(image: ArrayLike, length_px: float, *, angle_rad: float = 0.0) ->
     grey = _grey(image)
     if length_px == 0:
         return grey
-    kernel = linear_psf(length_px, angle_rad).astype(np.float64)
+    kernel = _trim_symmetric(linear_psf(length_px, angle_rad).astype(np.float64))
     # filter2D correlates; flip for the convolution B = Σ k[d] I(x - d).
     return np.asarray(
         cv2.filter2D(grey, cv2.CV_64F, kernel[::-1, ::-1], borderType=cv2.BORDER_REFLECT_101)
@@ -325,6 +328,20 @@ def blur_direction_rad(image: ArrayLike, *, reference: ArrayLike) -> float:
 
 
 # --- internals -----------------------------------------------------------------------------------
+
+
+def _trim_symmetric(kernel: FloatArray) -> FloatArray:
+    """Drop all-zero rows and columns in equal numbers from opposite sides (centre kept).
+
+    A linear PSF of angle 0 is one row of a square kernel: trimmed, filter2D filters with a
+    1 × (L + 1) kernel directly instead of a DFT of the square one (10× faster, same result).
+    """
+    rows = np.flatnonzero(kernel.any(axis=1))
+    cols = np.flatnonzero(kernel.any(axis=0))
+    h, w = kernel.shape
+    dr = min(int(rows[0]), h - 1 - int(rows[-1]))
+    dc = min(int(cols[0]), w - 1 - int(cols[-1]))
+    return kernel[dr : h - dr, dc : w - dc]
 
 
 def _grey(image: ArrayLike) -> FloatArray:

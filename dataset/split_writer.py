@@ -10,11 +10,14 @@ never leaves a file that looks complete::
         w.add_sequence("Sp05-000", attrs={...}, blurred=frames, t_exposure=t, ...)
 """
 
+import collections
+import concurrent.futures
 import itertools
 import json
 import logging
 import os
 import re
+import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
@@ -32,6 +35,8 @@ from lbds.schemas.errors import SplitError
 log = logging.getLogger(__name__)
 
 GZIP_LEVEL = 4
+#: Frames and kernels: deflate level 1, as fast as 4 compresses a camera's noisy frames.
+FRAME_GZIP_LEVEL = 1
 _SMALL = 4096  # arrays with fewer elements are stored contiguous, without filters
 SEQUENCE_ATTRS: dict[str, type] = {
     "scene": str,
@@ -386,22 +391,32 @@ class SplitWriter:
         out_kernels = psf.create_dataset(
             "kernels", shape=(n, *k_shape), dtype=np.float32, **_compressed((), (1, *k_shape))
         )
+        outputs = [out_blurred, out_kernels] + ([out_sharp] if out_sharp is not None else [])
+
+        def checked() -> Iterator[list[NDArray[Any]]]:
+            """Each frame's chunks (blurred, kernels[, sharp]), checked, in order."""
+            for done, (image, kernel) in enumerate(itertools.zip_longest(blurred_it, kernel_it)):
+                if image is None or kernel is None or done >= n:
+                    raise SplitError(f"{where}: blurred and kernels must both give {n} frames")
+                image = np.asarray(image)
+                if image.shape != shape or image.dtype != np.uint8:
+                    raise SplitError(
+                        f"{where}: blurred frame {done} is {image.dtype} {image.shape}"
+                    )
+                k = np.asarray(kernel, dtype=np.float32)
+                _check_kernels(where, k, k_shape, done)
+                chunks = [image, k]
+                if out_sharp is not None:
+                    reference = next(sharp_it, None)
+                    if reference is None or np.shape(reference) != shape:
+                        raise SplitError(f"{where}: sharp frame {done} is missing or not {shape}")
+                    chunks.append(np.asarray(reference, dtype=np.uint8))
+                yield chunks
+
         done = 0
-        for image, kernel in itertools.zip_longest(blurred_it, kernel_it):
-            if image is None or kernel is None or done >= n:
-                raise SplitError(f"{where}: blurred and kernels must both give {n} frames")
-            image = np.asarray(image)
-            if image.shape != shape or image.dtype != np.uint8:
-                raise SplitError(f"{where}: blurred frame {done} is {image.dtype} {image.shape}")
-            out_blurred[done] = image
-            if out_sharp is not None:
-                reference = next(sharp_it, None)
-                if reference is None or np.shape(reference) != shape:
-                    raise SplitError(f"{where}: sharp frame {done} is missing or not {shape}")
-                out_sharp[done] = reference
-            k = np.asarray(kernel, dtype=np.float32)
-            _check_kernels(where, k, k_shape, done)
-            out_kernels[done] = k
+        for compressed in _compressed_in_threads(checked()):
+            for dataset, chunk in zip(outputs, compressed, strict=True):
+                dataset.id.write_direct_chunk((done,) + (0,) * (dataset.ndim - 1), chunk)
             done += 1
             if progress is not None:
                 progress(done, n)
@@ -409,6 +424,34 @@ class SplitWriter:
             raise SplitError(f"{where}: got {done} frames, but t_exposure has {n}")
         if out_sharp is not None and next(sharp_it, None) is not None:
             raise SplitError(f"{where}: sharp gave more than {n} frames")
+
+
+def _deflated(chunk: NDArray[Any]) -> bytes:
+    """One chunk as HDF5's shuffle and deflate filters store it (for ``write_direct_chunk``)."""
+    raw = np.ascontiguousarray(chunk)
+    if raw.itemsize > 1:  # shuffle: the elements' first bytes, then their second bytes, …
+        raw = np.ascontiguousarray(raw.reshape(-1).view(np.uint8).reshape(-1, raw.itemsize).T)
+    return zlib.compress(raw.tobytes(), FRAME_GZIP_LEVEL)
+
+
+def _deflated_all(chunks: list[NDArray[Any]]) -> list[bytes]:
+    return [_deflated(chunk) for chunk in chunks]
+
+
+def _compressed_in_threads(frames: Iterator[list[NDArray[Any]]]) -> Iterator[list[bytes]]:
+    """Each frame's chunks deflated on a pool of threads (zlib releases the GIL), in order.
+
+    At most two frames per thread are in flight, so memory stays bounded.
+    """
+    workers = max(1, min(4, os.cpu_count() or 1))
+    pending: collections.deque[concurrent.futures.Future[list[bytes]]] = collections.deque()
+    with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="deflate") as pool:
+        for chunks in frames:
+            pending.append(pool.submit(_deflated_all, chunks))
+            if len(pending) >= 2 * workers:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 def _sequence_attrs(where: str, attrs: Mapping[str, Any]) -> dict[str, Any]:

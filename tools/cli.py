@@ -19,7 +19,7 @@ from rich.table import Table
 from lbds.dataset.recording import Recording, describe
 from lbds.dataset.virtual_rig.scenarios import SCENARIOS, SCENES, scenario
 from lbds.schemas import lbds_version
-from lbds.schemas.errors import LbdsError
+from lbds.schemas.errors import ConfigError, LbdsError
 
 app = typer.Typer(
     help="Acquire, synchronise and publish the legged-robot motion-blur benchmark.",
@@ -513,21 +513,105 @@ def bench_command(
     )
 
 
-def _not_implemented(name: str, issue: str) -> None:
-    def command() -> None:
-        raise LbdsError(f"`lbds {name}` is not implemented yet ({issue})")
+def _parse_grid(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        gy, gx = (int(v) for v in text.lower().split("x"))
+    except ValueError as err:
+        raise ConfigError(f"--grid {text!r}: give rows x columns, e.g. 5x7") from err
+    if not (1 <= gy <= 64 and 1 <= gx <= 64):
+        raise ConfigError(f"--grid {text!r}: give 1 to 64 rows and columns")
+    return gy, gx
 
-    command.__doc__ = f"Not implemented yet: {issue}."
-    app.command(name, context_settings={"ignore_unknown_options": True, "allow_extra_args": True})(
-        command
+
+class _Bars:
+    """One rich progress bar per step name, for the library's ``progress(step, done, total)``."""
+
+    def __init__(self, progress: Progress) -> None:
+        self.progress = progress
+        self.tasks: dict[str, Any] = {}
+
+    def __call__(self, step: str, done: int, total: int) -> None:
+        if step not in self.tasks:
+            self.tasks[step] = self.progress.add_task(step, total=total or None)
+        self.progress.update(self.tasks[step], completed=done, total=total or None)
+
+
+@app.command("export")
+def export_command(
+    recordings: Annotated[
+        list[Path], typer.Argument(help="Recordings (.mcap), one sequence each.")
+    ],
+    split: Annotated[str, typer.Option(help="The split's name: Sp02 … Sp13, zoom, SensoRHex.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The split file to write (.h5).")],
+    grid: Annotated[
+        str | None,
+        typer.Option(help="PSF grid, rows x columns (default 5x7; 1x1 for a sideways rail set)."),
+    ] = None,
+    sync: Annotated[
+        list[Path] | None,
+        typer.Option(help="Sync result per recording (default RUN.sync.json, else computed)."),
+    ] = None,
+) -> None:
+    """Export recordings to a benchmark split: frames, exposures, PSF grids, corners, motion."""
+    from lbds.dataset.export import export_split
+
+    if sync and len(sync) != len(recordings):
+        raise ConfigError(f"give one --sync per recording ({len(recordings)}), or none")
+    with _progress() as progress:
+        summary = export_split(
+            recordings,
+            split=split,
+            out=out,
+            grid=_parse_grid(grid),
+            sync_paths=list(sync) if sync else None,
+            progress=_Bars(progress),
+        )
+    frames = sum(summary.sequences.values())
+    table = Table("sequence", "frames", "left out", title=f"{out} ({split})")
+    for name, count in summary.sequences.items():
+        table.add_row(name, str(count), str(summary.skipped[name]))
+    console.print(table)
+    console.print(
+        f"{out}: {frames} frames in {summary.seconds:.1f} s "
+        f"({frames / max(summary.seconds, 1e-9):.1f} frames/s)"
     )
 
 
-for _name, _issue in (
-    ("export", "HDF5 split export, post-processing issue"),
-    ("build-benchmark", "all splits in one command, post-processing issue"),
-):
-    _not_implemented(_name, _issue)
+@app.command("build-benchmark")
+def build_benchmark_command(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the splits.")] = Path(
+        "splits"
+    ),
+    seed: Annotated[int, typer.Option(help="Random seed of every simulation.")] = 0,
+    splits: Annotated[
+        str | None, typer.Option(help="Comma-separated subset, e.g. Sp02,Sp05 (default all).")
+    ] = None,
+    scenes: Annotated[
+        str | None,
+        typer.Option(help="Rail scenes, comma-separated (default checkerboard,pebble,prismatic)."),
+    ] = None,
+    robot_duration: Annotated[
+        float | None, typer.Option(help="Cut every robot run to this many seconds.")
+    ] = None,
+) -> None:
+    """Simulate, sync and export every split (Sp02 … Sp13, zoom, SensoRHex); resumable."""
+    from lbds.dataset.benchmark_build import SPLITS, build_benchmark
+
+    start = time.perf_counter()
+    with _progress() as progress:
+        written = build_benchmark(
+            out,
+            seed=seed,
+            splits=splits.split(",") if splits else SPLITS,
+            scenes=scenes.split(",") if scenes else None,
+            robot_duration_s=robot_duration,
+            progress=_Bars(progress),
+        )
+    for path in written:
+        console.print(f"{path}: {path.stat().st_size / 2**20:.0f} MiB")
+    console.print(f"{len(written)} splits in {out}/ after {time.perf_counter() - start:.0f} s")
 
 
 @app.command("view")

@@ -389,11 +389,18 @@ def _rig_record(run: VirtualRun) -> dict[str, Any]:
     return {"devices": devices}
 
 
-def calibration_record(scenario: Scenario) -> dict[str, Any]:
+def calibration_record(
+    scenario: Scenario, scene: scenes.PlanarScene | None = None
+) -> dict[str, Any]:
     """The lbds.calibration record: what a rig owner measures once (camera, mounting, targets).
 
-    A rail set also states the target plate's distance and the cart's direction of travel in
-    camera axes, which turn encoder travel into image motion (f · d / Z).
+    A rail set also states the target plate's distance (along the optical axis, at encoder
+    position 0) and the cart's direction of travel in camera axes, which turn encoder travel into
+    image motion (f · d / Z). A robot run, given its ``scene``, states the wall as the rig owner
+    surveys it in the mocap world (markers on the board): ``target`` with the plane's texel-origin
+    ``origin_w``, its unit axes ``axis_u_w``/``axis_v_w``, the pattern's corners ``corners_uv``
+    (M, 2) in plane metres and ``period_m`` (w, h) when the pattern repeats (else null). The
+    mocap rigid body's pivot is the camera's optical centre (set so in Motive).
     """
     camera = scenario.camera
     record: dict[str, Any] = {
@@ -407,6 +414,15 @@ def calibration_record(scenario: Scenario) -> dict[str, Any]:
     if isinstance(scenario, RailScenario):
         record["target_distance_m"] = scenario.distance_m
         record["rail_direction_camera"] = [0.0, 0.0, 1.0] if scenario.zoom else [1.0, 0.0, 0.0]
+    elif scene is not None:
+        record["target"] = {
+            "scene": scene.name,
+            "origin_w": scene.origin_w.tolist(),
+            "axis_u_w": scene.axis_u_w.tolist(),
+            "axis_v_w": scene.axis_v_w.tolist(),
+            "corners_uv": np.round(scene.corners_uv, 7).tolist(),
+            "period_m": list(scene.size_m) if scene.tile else None,
+        }
     return record
 
 
@@ -545,7 +561,7 @@ def _write_truth(
             "model": asdict(camera),
         },
         "frames": frames,
-        "calibration": calibration_record(s),
+        "calibration": calibration_record(s, run.scene),
         "scene": {
             "name": s.scene,
             "texel_m": run.scene.texel_m,
@@ -635,7 +651,7 @@ def simulate(
             },
         )
         writer.add_metadata(topics.META_RIG, _rig_record(run))
-        writer.add_metadata(topics.META_CALIBRATION, calibration_record(scenario))
+        writer.add_metadata(topics.META_CALIBRATION, calibration_record(scenario, run.scene))
         pending = _merge(stream_iters, _diagnostics(run, origin_ns, end_s), camera_ns)
         for kind, payload in pending:
             if kind == "camera":

@@ -18,19 +18,23 @@ def lbds(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str
 
 def test_version_and_help_on_every_command() -> None:
     assert lbds("--version").stdout.startswith("lbds ")
-    for command in ("simulate", "info", "demo", "record", "sync", "export", "bench", "view"):
+    commands = ("simulate", "info", "demo", "emulate", "record", "recover", "sync", "export")
+    for command in (*commands, "build-benchmark", "validate", "bench", "view"):
         result = lbds(command, "--help")
         assert result.returncode == 0 and "Usage" in result.stdout, command
 
 
-def test_later_commands_say_they_are_not_implemented() -> None:
-    result = lbds("export", "run.mcap", "--split", "Sp05", "--out", "x.h5")
+def test_export_errors_are_one_line(tmp_path: Path) -> None:
+    missing = tmp_path / "run.mcap"
+    result = lbds("export", str(missing), "--split", "Sp05", "--out", str(tmp_path / "x.h5"))
+    assert result.returncode == 1 and result.stdout == ""
+    assert result.stderr.strip().splitlines() == [f"lbds: error: {missing}: no such recording"]
+    result = lbds("export", str(missing), "--split", "Sp05", "--out", "x.h5", "--grid", "5by7")
     assert result.returncode == 1
     assert result.stderr.strip().splitlines() == [
-        "lbds: error: `lbds export` is not implemented yet (HDF5 split export, "
-        "post-processing issue)"
+        "lbds: error: --grid '5by7': give rows x columns, e.g. 5x7"
     ]
-    assert result.stdout == ""
+    assert not (tmp_path / "x.h5").exists()
 
 
 def test_sync_on_a_missing_recording_fails_with_one_line(tmp_path: Path) -> None:

@@ -1,0 +1,161 @@
+"""Ground-truth corners of a benchmark frame (pure numpy / OpenCV).
+
+Two sources, as the thesis's two rigs allow:
+
+* **Found on the sharp reference** (rail sets, :func:`reference_corners`): the cart stood still
+  at the trigger position, so its frame is sharp; Shi–Tomasi corners refined to sub-pixel
+  accuracy (``cv2.goodFeaturesToTrack`` + ``cv2.cornerSubPix``) are the truth of the blurred
+  frame taken at the same position (its kernels map the reference onto it).
+* **Projected from the pattern geometry** (the robot, :func:`projected_corners`): the wall's
+  pattern corners, surveyed in the mocap world (the calibration record's ``target``), projected
+  with the camera's pose at mid-exposure.
+"""
+
+# K, R are matrices, as in the thesis.
+# ruff: noqa: N803, N806
+
+from collections.abc import Mapping
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+#: Shi–Tomasi settings for the sharp references: strong corners, at least 8 px apart.
+MAX_CORNERS = 4000
+QUALITY_LEVEL = 0.05
+MIN_DISTANCE_PX = 8
+#: A corner closer than this to the image border is left out (the detectors' own margin).
+BORDER_PX = 8
+
+
+def reference_corners(
+    image: NDArray[Any],
+    *,
+    max_corners: int = MAX_CORNERS,
+    quality_level: float = QUALITY_LEVEL,
+    min_distance_px: float = MIN_DISTANCE_PX,
+    border_px: float = BORDER_PX,
+) -> FloatArray:
+    """Sub-pixel Shi–Tomasi corners of a sharp frame.
+
+    Args:
+        image: (H, W) or (H, W, 3) uint8.
+
+    Returns:
+        (M, 2) pixel (x, y), strongest first.
+    """
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    found = cv2.goodFeaturesToTrack(
+        grey, maxCorners=max_corners, qualityLevel=quality_level, minDistance=min_distance_px
+    )
+    if found is None:
+        return np.zeros((0, 2))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 0.01)
+    refined = cv2.cornerSubPix(grey, found.astype(np.float32), (5, 5), (-1, -1), criteria)
+    points = refined.reshape(-1, 2).astype(np.float64)
+    h, w = grey.shape[:2]
+    return points[_inside(points, (w, h), border_px)]
+
+
+def projected_corners(
+    K: ArrayLike,
+    R_wc: ArrayLike,
+    p_wc: ArrayLike,
+    target: Mapping[str, Any],
+    image_size: tuple[int, int],
+    *,
+    border_px: float = BORDER_PX,
+) -> FloatArray:
+    """The pattern's corners seen by a camera at a pose.
+
+    Args:
+        K: (3, 3) intrinsics; ``R_wc`` (3, 3) and ``p_wc`` (3,) the camera pose (world).
+        target: ``origin_w``, ``axis_u_w``, ``axis_v_w`` (3,), ``corners_uv`` (M, 2) plane
+            metres and ``period_m`` ((w, h) of a repeating pattern, or None), the calibration
+            record's ``target``.
+        image_size: (width, height).
+
+    Returns:
+        (M', 2) pixel (x, y) of the corners in front of the camera and inside the image, in
+        row-major order of the pattern (v, then u).
+    """
+    K_ = np.asarray(K, dtype=np.float64)
+    R = np.asarray(R_wc, dtype=np.float64)
+    p = np.asarray(p_wc, dtype=np.float64)
+    origin = np.asarray(target["origin_w"], dtype=np.float64)
+    u_axis = np.asarray(target["axis_u_w"], dtype=np.float64)
+    v_axis = np.asarray(target["axis_v_w"], dtype=np.float64)
+    uv = np.asarray(target["corners_uv"], dtype=np.float64).reshape(-1, 2)
+    if uv.size == 0 or not np.all(np.isfinite(R)):
+        return np.zeros((0, 2))
+    period = target.get("period_m")
+    if period is not None:
+        uv = _tiled(uv, np.asarray(period, float), _visible_uv(K_, R, p, origin, u_axis, v_axis,
+                                                                image_size))  # fmt: skip
+    points_w = origin + uv[:, :1] * u_axis + uv[:, 1:] * v_axis
+    points_c = (points_w - p) @ R  # R_wcᵀ (X − p), as row vectors
+    in_front = points_c[:, 2] > 1e-6
+    projected = points_c[in_front] @ K_.T
+    pixels = projected[:, :2] / projected[:, 2:]
+    order = np.lexsort((uv[in_front, 0], uv[in_front, 1]))
+    pixels = pixels[order]
+    return pixels[_inside(pixels, image_size, border_px)]
+
+
+def _inside(points: FloatArray, image_size: tuple[int, int], border_px: float) -> NDArray[Any]:
+    w, h = image_size
+    x, y = points[:, 0], points[:, 1]
+    return (x >= border_px) & (x <= w - 1 - border_px) & (y >= border_px) & (y <= h - 1 - border_px)
+
+
+def _visible_uv(
+    K: FloatArray,
+    R: FloatArray,
+    p: FloatArray,
+    origin: FloatArray,
+    u_axis: FloatArray,
+    v_axis: FloatArray,
+    image_size: tuple[int, int],
+) -> FloatArray | None:
+    """(2, 2) [[u_min, v_min], [u_max, v_max]] of the plane seen in the image, or None."""
+    w, h = image_size
+    edge = np.linspace(0.0, 1.0, 9)
+    border = np.concatenate(
+        [
+            np.column_stack([edge * (w - 1), np.zeros_like(edge)]),
+            np.column_stack([edge * (w - 1), np.full_like(edge, h - 1)]),
+            np.column_stack([np.zeros_like(edge), edge * (h - 1)]),
+            np.column_stack([np.full_like(edge, w - 1), edge * (h - 1)]),
+        ]
+    )
+    rays_w = (np.column_stack([border, np.ones(len(border))]) @ np.linalg.inv(K).T) @ R.T
+    normal = np.cross(u_axis, v_axis)
+    along = rays_w @ normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = ((origin - p) @ normal) / along
+    hits = np.isfinite(s) & (s > 0)
+    if not hits.any():
+        return None
+    if not hits.all():  # the horizon is in view: the plane's visible part is unbounded
+        s = np.where(hits, s, np.nanmax(np.where(hits, s, np.nan)) * 10.0)
+    points = p + s[:, None] * rays_w - origin
+    uv = np.column_stack([points @ u_axis, points @ v_axis])
+    return np.array([uv.min(axis=0), uv.max(axis=0)])
+
+
+def _tiled(uv: FloatArray, period: FloatArray, box: FloatArray | None) -> FloatArray:
+    """One period's corners repeated over the box (plus one period of margin), de-duplicated."""
+    if box is None:
+        return np.zeros((0, 2))
+    lo = np.floor((box[0] - uv.max(axis=0)) / period).astype(int) - 1
+    hi = np.ceil((box[1] - uv.min(axis=0)) / period).astype(int) + 1
+    iu, iv = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
+    shifts = np.column_stack([iu.ravel(), iv.ravel()]) * period
+    if len(shifts) * len(uv) > 5_000_000:
+        raise ValueError("the visible part of the pattern is too large to enumerate its corners")
+    tiled = (uv[None, :, :] + shifts[:, None, :]).reshape(-1, 2)
+    keep = np.all((tiled >= box[0] - 1e-9) & (tiled <= box[1] + 1e-9), axis=1)
+    return np.unique(np.round(tiled[keep], 9), axis=0)

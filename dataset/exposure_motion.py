@@ -1,0 +1,264 @@
+"""The camera's motion during each exposure, from the synchronised motion streams (pure numpy).
+
+These functions turn the samples of :class:`lbds.dataset.timeline.Timeline` into what
+:func:`lbds.dataset.psf.psf_grid` takes: rotations (and translations) of S sub-instants of one
+exposure relative to a *reference instant* (thesis §2.3.1, §2.4).
+
+* The robot (:func:`robot_exposure_motion`): the rotation from the FOG's rates (600 Hz, the most
+  precise rotation sensor of the rig), the translation from the mocap positions, the absolute
+  orientation (which the PSF does not need, but the scene depth and the projected corners do)
+  from the mocap orientations carried to the instant by the FOG (:func:`camera_orientations`).
+  The reference instant is mid-exposure.
+* The rail (:func:`rail_exposure_motion`): a pure translation along the rail's direction, from
+  the encoder; the reference is the cart's position when the sharp reference frame of the same
+  trigger position was taken, so the kernel maps the sharp frame onto the blurred one.
+
+Conventions as in :mod:`lbds.dataset.psf`; ``R_wc`` (3, 3) maps camera axes to world axes and
+``p_wc`` (3,) is the camera centre in the world (mocap) frame.
+"""
+
+# K, R are matrices, as in the thesis.
+# ruff: noqa: N803, N806
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from lbds.dataset import psf
+
+FloatArray = NDArray[np.float64]
+
+#: Sub-instants per exposure (odd, so the middle one is mid-exposure).
+SUB_INSTANTS = 65
+#: Mocap samples within this of an instant carry its orientation (± seconds).
+ORIENTATION_WINDOW_S = 0.1
+#: A mocap orientation further than this from the robust mean of its window is a glitch.
+ORIENTATION_OUTLIER_RAD = np.deg2rad(0.5)
+
+
+@dataclass(frozen=True)
+class ExposureMotion:
+    """One exposure's motion, as :func:`lbds.dataset.psf.psf_grid` takes it.
+
+    Attributes:
+        t: (S,) the sub-instants, seconds on the rig timeline.
+        rotations_c0: (S, 3, 3) camera orientation relative to the reference instant.
+        translations_c0: (S, 3) camera centre relative to the reference, in reference camera
+            axes, metres; None where unknown (rotation only).
+        R_wc: (3, 3) the camera's orientation at the reference instant, or None.
+        p_wc: (3,) its centre at the reference instant, or None.
+    """
+
+    t: FloatArray
+    rotations_c0: FloatArray
+    translations_c0: FloatArray | None
+    R_wc: FloatArray | None
+    p_wc: FloatArray | None
+
+
+def gyro_rates_camera(
+    t: ArrayLike, angle_rad: ArrayLike, R_camera_fog: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """The FOG's integrated angles → angular rates in camera axes.
+
+    Args:
+        t: (T,) sample times, seconds (sorted; repeated times are dropped).
+        angle_rad: (T, 3) integrated angles about the FOG's axes.
+        R_camera_fog: (3, 3) FOG axes → camera axes.
+
+    Returns:
+        ``t`` (T',) strictly increasing and ``omega_c`` (T', 3) rad/s.
+    """
+    times = np.asarray(t, dtype=np.float64)
+    angles = np.asarray(angle_rad, dtype=np.float64) @ np.asarray(R_camera_fog, dtype=float).T
+    keep = np.concatenate([[True], np.diff(times) > 0])
+    times, angles = times[keep], angles[keep]
+    if times.size < 2:
+        raise ValueError("need at least two FOG samples")
+    return times, np.gradient(angles, times, axis=0)
+
+
+def sub_instants(t_exposure: ArrayLike, samples: int = SUB_INSTANTS) -> FloatArray:
+    """(S,) evenly spaced instants from exposure start to end (the middle one mid-exposure)."""
+    start, end = (float(v) for v in np.asarray(t_exposure, dtype=np.float64))
+    return np.linspace(start, end, samples)
+
+
+def interpolate_positions(t_query: ArrayLike, t: ArrayLike, positions: ArrayLike) -> FloatArray:
+    """Positions (T, 3) at ``t`` → (Q, 3) at ``t_query``, linear (held beyond the ends)."""
+    tq = np.asarray(t_query, dtype=np.float64)
+    ts = np.asarray(t, dtype=np.float64)
+    p = np.asarray(positions, dtype=np.float64)
+    return np.column_stack([np.interp(tq, ts, p[:, k]) for k in range(3)])
+
+
+def camera_orientations(
+    t_query: ArrayLike,
+    *,
+    mocap_t: ArrayLike,
+    orientation_xyzw: ArrayLike,
+    valid: ArrayLike,
+    R_camera_body: ArrayLike,
+    gyro_t: FloatArray,
+    omega_c: FloatArray,
+    window_s: float = ORIENTATION_WINDOW_S,
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """The camera's absolute orientation at instants, from mocap carried by the gyro.
+
+    Each valid mocap sample within ``window_s`` of an instant gives one estimate of ``R_wc`` at
+    that instant: its own orientation (rigid body → camera by ``R_camera_body``) rotated on by
+    the gyro's relative rotation between the two instants. The estimates' robust mean (glitches
+    such as marker swaps, §4.4, rejected) averages the mocap's noise down.
+
+    Args:
+        t_query: (Q,) instants, seconds.
+        mocap_t: (T,) mocap sample times; ``orientation_xyzw`` (T, 4) rigid body → world;
+            ``valid`` (T,) its tracking-valid flags.
+        R_camera_body: (3, 3) rigid-body axes → camera axes.
+        gyro_t, omega_c: the gyro's (G,) times and (G, 3) rates in camera axes.
+        window_s: half-width of the window of mocap samples per instant.
+
+    Returns:
+        ``R_wc`` (Q, 3, 3) (NaN where no sample is near) and the number of samples used (Q,).
+    """
+    tq = np.atleast_1d(np.asarray(t_query, dtype=np.float64))
+    tm = np.asarray(mocap_t, dtype=np.float64)
+    q = np.asarray(orientation_xyzw, dtype=np.float64)
+    ok = np.asarray(valid, dtype=bool) & np.all(np.isfinite(q), axis=1)
+    tm, q = tm[ok], q[ok]
+    R_bc = np.asarray(R_camera_body, dtype=np.float64).T
+    out = np.full((tq.size, 3, 3), np.nan)
+    used = np.zeros(tq.size, dtype=np.int64)
+    lo_t, hi_t = gyro_t[0], gyro_t[-1]
+    for i, t in enumerate(tq):
+        near = np.flatnonzero((np.abs(tm - t) <= window_s) & (tm >= lo_t) & (tm <= hi_t))
+        if near.size == 0 or not lo_t <= t <= hi_t:
+            continue
+        # orientation at each mocap instant in the camera coordinates of t
+        relative = psf.rotations_from_rates(gyro_t, omega_c, float(t), tm[near])
+        R_wc_k = Rotation.from_quat(q[near]).as_matrix() @ R_bc
+        estimates = Rotation.from_matrix(R_wc_k @ np.transpose(relative, (0, 2, 1)))
+        keep = _inliers(estimates)
+        out[i] = estimates[keep].mean().as_matrix()
+        used[i] = int(keep.sum())
+    return out, used
+
+
+def _inliers(estimates: Rotation) -> NDArray[np.bool_]:
+    """Estimates within :data:`ORIENTATION_OUTLIER_RAD` of their robust (medoid-seeded) mean."""
+    n = len(estimates)
+    if n <= 2:
+        return np.ones(n, dtype=bool)
+    rotvecs = estimates.as_rotvec()
+    centre = Rotation.from_rotvec(np.median(rotvecs, axis=0))
+    angles = (centre.inv() * estimates).magnitude()
+    keep = angles <= max(ORIENTATION_OUTLIER_RAD, 3.0 * float(np.median(angles)))
+    mean = estimates[keep].mean()
+    keep = (mean.inv() * estimates).magnitude() <= ORIENTATION_OUTLIER_RAD
+    return keep if keep.any() else np.ones(n, dtype=bool)
+
+
+def robot_exposure_motion(
+    t_exposure: ArrayLike,
+    *,
+    gyro_t: FloatArray,
+    omega_c: FloatArray,
+    mocap: Mapping[str, NDArray[Any]] | None,
+    R_camera_body: ArrayLike,
+    samples: int = SUB_INSTANTS,
+) -> ExposureMotion:
+    """One robot exposure: gyro rotation, mocap translation and pose, reference mid-exposure.
+
+    Args:
+        t_exposure: (2,) exposure start and end, seconds.
+        gyro_t, omega_c: (G,) times and (G, 3) rates in camera axes (:func:`gyro_rates_camera`).
+        mocap: the timeline's mocap stream (``t``, ``position_m``, ``orientation_xyzw``,
+            ``tracking_valid``), or None (rotation only, no pose).
+        R_camera_body: (3, 3) rigid-body axes → camera axes.
+        samples: S, sub-instants.
+
+    Raises:
+        ValueError: the exposure lies outside the gyro's samples.
+    """
+    t = sub_instants(t_exposure, samples)
+    mid = float(t[samples // 2])
+    rotations = psf.rotations_from_rates(gyro_t, omega_c, mid, t)
+    if mocap is None or mocap["t"].size < 2:
+        return ExposureMotion(t, rotations, None, None, None)
+    valid = mocap["tracking_valid"] & np.all(np.isfinite(mocap["position_m"]), axis=1)
+    R_wc, used = camera_orientations(
+        [mid],
+        mocap_t=mocap["t"],
+        orientation_xyzw=mocap["orientation_xyzw"],
+        valid=valid,
+        R_camera_body=R_camera_body,
+        gyro_t=gyro_t,
+        omega_c=omega_c,
+    )
+    if used[0] == 0 or valid.sum() < 2:
+        return ExposureMotion(t, rotations, None, None, None)
+    positions = interpolate_positions(t, mocap["t"][valid], mocap["position_m"][valid])
+    p_mid = positions[samples // 2]
+    translations = (positions - p_mid) @ R_wc[0]  # R_wcᵀ (p_s − p_mid), as row vectors
+    return ExposureMotion(t, rotations, translations, R_wc[0], p_mid)
+
+
+def rail_exposure_motion(
+    t_exposure: ArrayLike,
+    *,
+    rail_t: ArrayLike,
+    position_m: ArrayLike,
+    reference_position_m: float,
+    direction_camera: ArrayLike,
+    samples: int = SUB_INSTANTS,
+) -> ExposureMotion:
+    """One rail exposure: the cart's travel along the rail relative to the sharp reference.
+
+    Args:
+        t_exposure: (2,) exposure start and end, seconds.
+        rail_t, position_m: (T,) the encoder's times and positions along the rail, metres.
+        reference_position_m: the cart's position during the sharp reference frame.
+        direction_camera: (3,) the rail's direction of travel in camera axes.
+        samples: S, sub-instants.
+    """
+    t = sub_instants(t_exposure, samples)
+    travel = np.interp(t, np.asarray(rail_t, float), np.asarray(position_m, float))
+    direction = np.asarray(direction_camera, dtype=np.float64)
+    direction = direction / np.linalg.norm(direction)
+    translations = (travel - reference_position_m)[:, None] * direction[None]
+    rotations = np.broadcast_to(np.eye(3), (samples, 3, 3)).copy()
+    return ExposureMotion(t, rotations, translations, None, None)
+
+
+def plane_depths(
+    K: ArrayLike,
+    R_wc: ArrayLike,
+    p_wc: ArrayLike,
+    pixels: ArrayLike,
+    *,
+    origin_w: ArrayLike,
+    normal_w: ArrayLike,
+) -> FloatArray:
+    """Depth (z in camera axes, metres) of a plane along the rays of pixels.
+
+    Args:
+        K: (3, 3) intrinsics; ``R_wc`` (3, 3) and ``p_wc`` (3,) the camera pose.
+        pixels: (P, 2) pixel (x, y).
+        origin_w, normal_w: (3,) a point of the plane and its normal, world.
+
+    Returns:
+        (P,) depths; NaN where a ray is parallel to the plane or meets it behind the camera.
+    """
+    xy = np.asarray(pixels, dtype=np.float64)
+    rays_c = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(np.asarray(K, float)).T
+    rays_w = rays_c @ np.asarray(R_wc, float).T
+    n = np.asarray(normal_w, dtype=np.float64)
+    along = rays_w @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = ((np.asarray(origin_w, float) - np.asarray(p_wc, float)) @ n) / along
+    depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
+    return depth

@@ -1,0 +1,274 @@
+"""A recording's streams on the rig timeline, by the clock maps of its sync result.
+
+``lbds sync`` writes each stream's map ``t_host_s = rate · t_device_s + offset_s`` and the camera's
+exposure timing (``run.sync.json``, :meth:`lbds.dataset.camera_sync.SyncResult.to_json`). This
+module reads a recording's samples once (everything but the images) and places them on that
+timeline (seconds from the run's ``time_origin_ns``), with the device times the sync used
+(module docstring of :mod:`lbds.dataset.camera_sync`). The images are read separately, in order
+and one at a time (:func:`iter_images`), so that a sequence never has to be in memory whole.
+"""
+
+import logging
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lbds.dataset.recording import Recording
+from lbds.schemas.errors import RecordingError
+from lbds.schemas.topics import (
+    CAMERA_IMAGE,
+    CAMERA_INFO,
+    FOG,
+    IMU,
+    META_CALIBRATION,
+    META_RIG,
+    META_RUN,
+    MOCAP_FRAME,
+    RAIL,
+)
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+Streams = dict[str, dict[str, NDArray[Any]]]
+
+FOG_RATE_HZ = 600.0
+GX1_TICK_S = 0.0065536
+
+
+@dataclass(frozen=True)
+class CameraFrames:
+    """The camera's frames, in recording order.
+
+    Attributes:
+        frame_id: (N,) the camera's frame counter.
+        t_exposure: (N, 2) exposure start and end on the rig timeline, seconds.
+        log_time_ns: (N,) host receive time.
+    """
+
+    frame_id: NDArray[np.int64]
+    t_exposure: FloatArray
+    log_time_ns: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """What a recording holds, on the rig timeline.
+
+    Attributes:
+        frames: the camera's frames and their exposure windows.
+        motion: per stream (``fog``, ``imu``, ``mocap``, ``rail``), ``t`` (T,) seconds and fields:
+            fog ``angle_rad`` (T, 3) in FOG axes, ``counter``; imu ``angular_velocity_rad_s``,
+            ``acceleration_g``, ``magnetic_field_gauss`` (T, 3) in IMU axes, ``timer_ticks``;
+            mocap ``position_m`` (T, 3), ``orientation_xyzw`` (T, 4) (rigid body in the mocap
+            world), ``tracking_valid`` (T,), ``frame_number``; rail ``position_m``,
+            ``velocity_setpoint_m_s``, ``trigger_count``, ``sample_index``. Sorted by ``t``.
+        metadata: the recording's metadata records by name.
+        sync: the sync result (JSON form) the times come from.
+    """
+
+    frames: CameraFrames
+    motion: Streams
+    metadata: dict[str, dict[str, Any]]
+    sync: dict[str, Any]
+
+    @property
+    def calibration(self) -> dict[str, Any]:
+        return self.metadata.get(META_CALIBRATION, {})
+
+    @property
+    def devices(self) -> dict[str, Any]:
+        devices: dict[str, Any] = self.metadata.get(META_RIG, {}).get("devices", {})
+        return devices
+
+
+def host_time(device_s: NDArray[Any], clock: Mapping[str, float]) -> FloatArray:
+    """``rate · t_device_s + offset_s`` (the sync's map of one stream)."""
+    return float(clock["rate"]) * np.asarray(device_s, dtype=np.float64) + float(clock["offset_s"])
+
+
+def _clock(sync: Mapping[str, Any], name: str, path: Path) -> Mapping[str, float]:
+    clocks = sync.get("clocks", {})
+    if name not in clocks:
+        raise RecordingError(
+            f"{path}: the sync result has no clock map for {name!r}; run `lbds sync` on it again"
+        )
+    clock: Mapping[str, float] = clocks[name]
+    return clock
+
+
+#: Fields read of each topic: message attribute → column name.
+_FIELDS: dict[str, dict[str, str]] = {
+    CAMERA_INFO.name: {
+        "frame_id": "frame_id",
+        "device_timestamp": "device_timestamp",
+        "timestamp_tick_hz": "tick_hz",
+    },
+    FOG.name: {"counter_unwrapped": "counter", "angle_rad": "angle_rad"},
+    IMU.name: {
+        "timer_ticks_unwrapped": "timer_ticks",
+        "angular_velocity_rad_s": "angular_velocity_rad_s",
+        "acceleration_g": "acceleration_g",
+        "magnetic_field_gauss": "magnetic_field_gauss",
+    },
+    MOCAP_FRAME.name: {
+        "frame_number": "frame_number",
+        "stamp_camera_mid_exposure": "stamp",
+        "hires_clock_hz": "hires_clock_hz",
+    },
+    RAIL.name: {
+        "sample_index": "sample_index",
+        "position_m": "position_m",
+        "velocity_setpoint_m_s": "velocity_setpoint_m_s",
+        "trigger_count": "trigger_count",
+    },
+}
+
+
+def read_timeline(
+    path: str | Path, sync: Mapping[str, Any], *, body: str | None = None
+) -> Timeline:
+    """Read every non-image sample of a recording and place it on the rig timeline.
+
+    Args:
+        path: the ``.mcap``.
+        sync: its sync result (``run.sync.json`` as a dict).
+        body: the mocap rigid body to take (default: the first one of each frame).
+
+    Raises:
+        RecordingError: not a complete recording, no camera frames, or a map is missing.
+    """
+    path = Path(path)
+    with Recording(path) as rec:
+        metadata = rec.metadata()
+        present = [name for name in _FIELDS if name in rec.topics]
+        columns: dict[str, dict[str, list[Any]]] = {
+            name: {key: [] for key in ("log_time_ns", *_FIELDS[name].values())} for name in present
+        }
+        if MOCAP_FRAME.name in columns:
+            columns[MOCAP_FRAME.name] |= {"position_m": [], "orientation_xyzw": [], "valid": []}
+        for item in rec.messages(present):
+            col = columns[item.topic]
+            col["log_time_ns"].append(item.log_time_ns)
+            msg = item.message
+            for attr, key in _FIELDS[item.topic].items():
+                col[key].append(getattr(msg, attr))
+            if item.topic == MOCAP_FRAME.name:
+                _append_body(col, msg.rigid_bodies, body)
+    arrays = {
+        name: {key: np.asarray(values) for key, values in col.items()}
+        for name, col in columns.items()
+    }
+    info = arrays.get(CAMERA_INFO.name)
+    if info is None or info["frame_id"].size == 0:
+        raise RecordingError(f"{path}: no camera frames (/camera/frame_info) to export")
+    camera = sync.get("camera", {})
+    device_s = info["device_timestamp"].astype(np.float64) / info["tick_hz"].astype(np.float64)
+    start = host_time(device_s, _clock(sync, "camera", path)) + float(
+        camera.get("exposure_start_offset_s", 0.0)
+    )
+    frames = CameraFrames(
+        frame_id=info["frame_id"].astype(np.int64),
+        t_exposure=np.column_stack([start, start + float(camera["exposure_s"])]),
+        log_time_ns=info["log_time_ns"].astype(np.int64),
+    )
+    devices = metadata.get(META_RIG, {}).get("devices", {})
+    motion = _motion(arrays, devices, sync, path)
+    if META_RUN not in metadata:
+        log.warning("%s: no lbds.run record; times count from the sync result's origin", path)
+    return Timeline(frames=frames, motion=motion, metadata=metadata, sync=dict(sync))
+
+
+def _append_body(col: dict[str, list[Any]], bodies: Any, name: str | None) -> None:
+    chosen = next((b for b in bodies if name is None or b.name == name), None)
+    if chosen is None:
+        col["position_m"].append([np.nan] * 3)
+        col["orientation_xyzw"].append([np.nan] * 4)
+        col["valid"].append(False)
+        return
+    p, q = chosen.position, chosen.orientation
+    col["position_m"].append([p.x, p.y, p.z])
+    col["orientation_xyzw"].append([q.x, q.y, q.z, q.w])
+    col["valid"].append(bool(chosen.tracking_valid))
+
+
+def _motion(
+    arrays: dict[str, dict[str, NDArray[Any]]],
+    devices: Mapping[str, Any],
+    sync: Mapping[str, Any],
+    path: Path,
+) -> Streams:
+    """Each motion stream with ``t`` from its device time and map, sorted by ``t``."""
+    motion: Streams = {}
+    fog = arrays.get(FOG.name)
+    if fog is not None and fog["counter"].size:
+        hz = float(devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ))
+        motion["fog"] = {
+            "t": host_time(fog["counter"].astype(np.float64) / hz, _clock(sync, "fog", path)),
+            "angle_rad": fog["angle_rad"].astype(np.float64).reshape(-1, 3),
+            "counter": fog["counter"].astype(np.int64),
+        }
+    imu = arrays.get(IMU.name)
+    if imu is not None and imu["timer_ticks"].size:
+        tick = float(devices.get("imu", {}).get("timer_tick_s", GX1_TICK_S))
+        motion["imu"] = {
+            "t": host_time(imu["timer_ticks"].astype(np.float64) * tick, _clock(sync, "imu", path)),
+            "angular_velocity_rad_s": imu["angular_velocity_rad_s"].astype(np.float64),
+            "acceleration_g": imu["acceleration_g"].astype(np.float64),
+            "magnetic_field_gauss": imu["magnetic_field_gauss"].astype(np.float64),
+            "timer_ticks": imu["timer_ticks"].astype(np.int64),
+        }
+    mocap = arrays.get(MOCAP_FRAME.name)
+    if mocap is not None and mocap["stamp"].size:
+        clock_hz = mocap["hires_clock_hz"].astype(np.float64)
+        ok = clock_hz > 0
+        motion["mocap"] = {
+            "t": host_time(mocap["stamp"][ok] / clock_hz[ok], _clock(sync, "mocap", path)),
+            "position_m": mocap["position_m"][ok].astype(np.float64),
+            "orientation_xyzw": mocap["orientation_xyzw"][ok].astype(np.float64),
+            "tracking_valid": mocap["valid"][ok].astype(bool),
+            "frame_number": mocap["frame_number"][ok].astype(np.int64),
+        }
+    rail = arrays.get(RAIL.name)
+    if rail is not None and rail["sample_index"].size:
+        hz = float(devices.get("rail", {}).get("rate_hz", 1000.0))
+        motion["rail"] = {
+            "t": host_time(rail["sample_index"] / hz, _clock(sync, "rail", path)),
+            "position_m": rail["position_m"].astype(np.float64),
+            "velocity_setpoint_m_s": rail["velocity_setpoint_m_s"].astype(np.float64),
+            "trigger_count": rail["trigger_count"].astype(np.int64),
+            "sample_index": rail["sample_index"].astype(np.int64),
+        }
+    for fields in motion.values():
+        order = np.argsort(fields["t"], kind="stable")
+        for key in fields:
+            fields[key] = fields[key][order]
+    return motion
+
+
+def iter_images(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8]]]:
+    """``(frame_id, image)`` of every camera frame in recording order; mono8 (H, W) or RGB.
+
+    The image's MCAP sequence number is its frame id (the recorder's contract).
+    """
+    with Recording(path) as rec:
+        for item in rec.messages([CAMERA_IMAGE.name]):
+            yield int(item.sequence), image_array(item.message)
+
+
+def image_array(msg: Any) -> NDArray[np.uint8]:
+    """A ``sensor_msgs/Image`` as (H, W) (mono8) or (H, W, 3) (rgb8/bgr8) uint8, rows unpadded."""
+    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    if msg.encoding in ("mono8", "8UC1"):
+        return data.reshape(msg.height, msg.step)[:, : msg.width]
+    if msg.encoding in ("rgb8", "bgr8"):
+        image = data.reshape(msg.height, msg.step)[:, : 3 * msg.width]
+        image = image.reshape(msg.height, msg.width, 3)
+        return image[..., ::-1] if msg.encoding == "bgr8" else image
+    raise RecordingError(
+        f"camera encoding {msg.encoding!r} is not supported for export; record mono8 or rgb8"
+    )

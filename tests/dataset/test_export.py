@@ -1,0 +1,163 @@
+"""``lbds export``: virtual-rig recordings → splits, checked against the rig's ground truth."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import scipy.signal
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation, Slerp
+
+from lbds.dataset.benchmark_build import build_benchmark
+from lbds.dataset.corners import projected_corners
+from lbds.dataset.export import export_split, load_sync
+from lbds.dataset.split import open_split
+from lbds.dataset.validate import validate_split
+from lbds.schemas.errors import RecordingError, SplitError
+
+LBDS = str(Path(sys.executable).with_name("lbds"))
+
+
+@pytest.fixture(scope="module")
+def robot_split(robot_run, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("split") / "SensoRHex.h5"
+    result = subprocess.run(
+        [LBDS, "export", str(robot_run.recording), "--split", "SensoRHex", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "frames/s" in result.stdout
+    return out
+
+
+@pytest.fixture(scope="module")
+def rail_split(rail_run, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("split") / "Sp05.h5"
+    export_split([rail_run.recording], split="Sp05", out=out)
+    return out
+
+
+def _true_pose(robot_run, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    a = robot_run.arrays
+    rotation = Slerp(a["t_s"], Rotation.from_quat(a["q_wc_xyzw"]))([t_s]).as_matrix()[0]
+    position = np.array([np.interp(t_s, a["t_s"], a["p_wc"][:, k]) for k in range(3)])
+    return rotation, position
+
+
+def test_robot_split_follows_the_layout_and_plain_h5py_reads_it(robot_split: Path) -> None:
+    assert validate_split(robot_split) == []
+    with h5py.File(robot_split, "r") as f:
+        assert f.attrs["split"] == "SensoRHex" and f.attrs["source"] == "simulated"
+        (name,) = list(f["sequences"])
+        g = f["sequences"][name]
+        blurred = g["frames/blurred"]
+        kernels = g["psf/kernels"]
+        n = blurred.shape[0]
+        assert blurred.dtype == np.uint8 and blurred.shape[1:] == (960, 1280)
+        assert blurred.chunks == (1, 960, 1280) and blurred.compression == "gzip"
+        assert kernels.shape[:3] == (n, 5, 7) and kernels.chunks == (1, *kernels.shape[1:])
+        k = kernels[()]
+        assert k.min() >= 0.0
+        np.testing.assert_allclose(k.sum(axis=(3, 4)), 1.0, atol=1e-5)
+        assert "sharp" not in g["frames"] and "trigger_index" not in g["frames"]
+        assert set(g["motion"]) == {"fog", "imu", "mocap"}
+        assert g.attrs["psf_reference"] == "mid_exposure"
+        assert json.loads(g["sync"].attrs["clocks"])["camera"]["rate"] > 0.99
+
+
+def test_robot_exposures_kernels_and_corners_match_the_truth(robot_run, robot_split) -> None:
+    truth_frames = {int(f["frame_id"]): f for f in robot_run.truth["frames"]}
+    split = open_split(robot_split)
+    (sequence,) = split
+    n = len(sequence)
+    # the exported frames are the recording's frames in order: those the FOG covers
+    assert n >= len(truth_frames) - 2
+    ids = sorted(truth_frames)[-n:] if n < len(truth_frames) else sorted(truth_frames)
+    true_windows = np.array([truth_frames[i]["t_exposure_s"] for i in ids])
+    errors = sequence.t_exposure - true_windows
+    assert np.max(np.abs(errors)) < 0.001  # the sync's camera offset, within 1 ms
+
+    true_blur = np.array([truth_frames[i]["blur_px"] for i in ids])
+    blur = split.file[f"sequences/{sequence.name}/frames/blur_px"][()]
+    assert np.median(np.abs(blur - true_blur)) < 1.0
+    assert np.corrcoef(blur, true_blur)[0, 1] > 0.9
+
+    K = split.calibration["camera_matrix"]
+    target = json.loads(json.dumps(robot_run.truth["calibration"]["target"]))
+    distances = []
+    for i in range(0, n, max(1, n // 8)):
+        frame = sequence[i]
+        R, p = _true_pose(robot_run, float(true_windows[i].mean()))
+        expected = projected_corners(K, R, p, target, (1280, 960))
+        assert abs(len(frame.corners) - len(expected)) <= 0.05 * len(expected) + 20
+        d, _ = cKDTree(expected).query(frame.corners)
+        distances.append(np.median(d))
+        assert frame.psf.shape[:2] == (5, 7) and frame.motion["fog"]["t"].size > 5
+    assert np.median(distances) < 1.5  # pixels: the mocap pose, averaged over its window
+
+
+def test_rail_split_pairs_each_blurred_frame_with_its_sharp_reference(rail_run, rail_split):
+    assert validate_split(rail_split) == []
+    with h5py.File(rail_split, "r") as f:
+        g = f["sequences"][rail_run.recording.stem]
+        trigger = g["frames/trigger_index"][()]
+        assert trigger.tolist() == list(range(15))
+        assert g.attrs["psf_reference"] == "sharp_reference"
+        np.testing.assert_allclose(g["frames/blur_px"][()], 50.0, atol=1.0)
+        estimates = g["frames/blur_estimate_px"][()]
+        assert np.all(np.abs(estimates - 50.0) < 6.0)  # the §3.3 measure against the reference
+        kernels = g["psf/kernels"]
+        assert kernels.shape[1:3] == (1, 1)
+        offsets = g["corners/offsets"][()]
+        counts = np.diff(offsets)
+        assert counts.min() > 50
+        for i in (0, 7, 14):
+            blurred = g["frames/blurred"][i].astype(float)
+            sharp = g["frames/sharp"][i].astype(float)
+            predicted = scipy.signal.fftconvolve(sharp, kernels[i, 0, 0], mode="same")
+            inner = (slice(100, -100), slice(200, -200))
+            residual = np.sqrt(np.mean((blurred - predicted)[inner] ** 2))
+            unblurred = np.sqrt(np.mean((blurred - sharp)[inner] ** 2))
+            assert residual < 0.1 * unblurred, (i, residual, unblurred)
+
+
+def test_export_errors_name_the_problem(robot_run, tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="no such recording"):
+        export_split([tmp_path / "none.mcap"], split="S", out=tmp_path / "x.h5")
+    bad_sync = tmp_path / "run.sync.json"
+    bad_sync.write_text("{not json")
+    with pytest.raises(RecordingError, match="not a sync result"):
+        load_sync(robot_run.recording, bad_sync)
+    copy = tmp_path / "again" / robot_run.recording.name
+    copy.parent.mkdir()
+    shutil.copy(robot_run.recording, copy)
+    with pytest.raises(SplitError, match="same sequence name"):
+        export_split([robot_run.recording, copy], split="S", out=tmp_path / "x.h5")
+    assert not (tmp_path / "x.h5").exists() and not (tmp_path / "x.h5.partial").exists()
+
+
+def test_build_benchmark_resumes_without_redoing_anything(tmp_path: Path) -> None:
+    calls: list[str] = []
+
+    def progress(step: str, done: int, total: int) -> None:
+        calls.append(step)
+
+    (split,) = build_benchmark(tmp_path, splits=["Sp13"], scenes=["pebble"], progress=progress)
+    assert any(step.startswith("simulating Sp13-pebble") for step in calls)
+    assert validate_split(split) == []
+    stamps = {p.name: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
+    calls.clear()
+    (again,) = build_benchmark(tmp_path, splits=["Sp13"], scenes=["pebble"], progress=progress)
+    assert again == split
+    assert calls == ["Sp13: Sp13-pebble ready"]  # nothing simulated, synchronised or exported
+    assert {p.name: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()} == stamps
+    with h5py.File(split, "r") as f:
+        assert list(f["sequences"]) == ["Sp13-pebble"]
+        assert f["sequences/Sp13-pebble/frames/sharp"].shape[0] == 15
