@@ -538,7 +538,9 @@
     $("pane-sharp").hidden = !S.data.has_sharp;
     document.querySelector("#pane-blurred figcaption").textContent =
       S.info.kind === "split" ? "blurred" : "frame";
-    const attrs = Object.entries(S.data.attrs).map(([k, v]) => `${k} ${v}`).join(" · ");
+    const attrs = Object.entries(S.data.attrs)
+      .filter(([k]) => k !== "source_checksum")
+      .map(([k, v]) => `${k} ${v}`).join(" · ");
     $("subtitle").textContent = `${S.info.kind} · ${S.data.name} · ${attrs}`;
     for (const img of document.querySelectorAll("img.frame")) {
       delete img.dataset.loadedIndex;
