@@ -23,6 +23,8 @@ log = logging.getLogger(__name__)
 MAX_CHARTS = 8
 #: Fields with more columns than this are not plotted.
 MAX_COLUMNS = 4
+#: Small plots beside the frame (the first streams' fields: fog angle, imu rates, …).
+MAX_EXPOSURE_CHARTS = 3
 BLUR_STREAM = "frames"
 
 
@@ -113,7 +115,7 @@ class SplitSource(Source):
             key: np.asarray(seq.dataset(f"frames/{key}")[()], dtype=float)
             for key in ("blur_px", "blur_estimate_px")
         }
-        exposure_charts = list(charts)
+        exposure_charts = charts[:MAX_EXPOSURE_CHARTS]
         mid = exposure.mean(axis=1)
         order = np.argsort(mid, kind="stable")
         streams[BLUR_STREAM] = Stream(
