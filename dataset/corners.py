@@ -150,6 +150,10 @@ def _tiled(uv: FloatArray, period: FloatArray, box: FloatArray | None) -> FloatA
     """One period's corners repeated over the box (plus one period of margin), de-duplicated."""
     if box is None:
         return np.zeros((0, 2))
+    # a period's corners may include both of its edges: fold them into one period first
+    folded = np.round(np.mod(uv - uv.min(axis=0), period), 9)
+    folded[np.isclose(folded, period[None], atol=1e-9)] = 0.0
+    uv = np.unique(folded, axis=0) + uv.min(axis=0)
     lo = np.floor((box[0] - uv.max(axis=0)) / period).astype(int) - 1
     hi = np.ceil((box[1] - uv.min(axis=0)) / period).astype(int) + 1
     iu, iv = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
@@ -158,4 +162,4 @@ def _tiled(uv: FloatArray, period: FloatArray, box: FloatArray | None) -> FloatA
         raise ValueError("the visible part of the pattern is too large to enumerate its corners")
     tiled = (uv[None, :, :] + shifts[:, None, :]).reshape(-1, 2)
     keep = np.all((tiled >= box[0] - 1e-9) & (tiled <= box[1] + 1e-9), axis=1)
-    return np.unique(np.round(tiled[keep], 9), axis=0)
+    return tiled[keep]

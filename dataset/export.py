@@ -52,6 +52,7 @@ from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.corners import projected_corners, reference_corners
 from lbds.dataset.exposure_motion import (
     ExposureMotion,
+    GyroTrack,
     gyro_rates_camera,
     plane_depths,
     rail_exposure_motion,
@@ -243,7 +244,7 @@ def _plan_robot(
     fog = timeline.motion["fog"]
     R_camera_fog = np.asarray(calibration.get("R_camera_fog", np.eye(3)), dtype=np.float64)
     R_camera_body = np.asarray(calibration.get("R_camera_body", np.eye(3)), dtype=np.float64)
-    gyro_t, omega_c = gyro_rates_camera(fog["t"], fog["angle_rad"], R_camera_fog)
+    gyro = GyroTrack.from_rates(*gyro_rates_camera(fog["t"], fog["angle_rad"], R_camera_fog))
     mocap = timeline.motion.get("mocap")
     target = calibration.get("target")
     notes: list[str] = []
@@ -254,14 +255,13 @@ def _plan_robot(
     centers = psf.tile_centers(image_size, grid or DEFAULT_GRID)
     pixels = centers.reshape(-1, 2)
     frames = timeline.frames
-    covered = (frames.t_exposure[:, 0] >= gyro_t[0]) & (frames.t_exposure[:, 1] <= gyro_t[-1])
+    covered = (frames.t_exposure[:, 0] >= gyro.t[0]) & (frames.t_exposure[:, 1] <= gyro.t[-1])
     index = np.flatnonzero(covered)
     paths, corners = [], []
     for done, i in enumerate(index, start=1):
         motion = robot_exposure_motion(
             frames.t_exposure[i],
-            gyro_t=gyro_t,
-            omega_c=omega_c,
+            gyro=gyro,
             mocap=mocap,
             R_camera_body=R_camera_body,
         )

@@ -21,12 +21,12 @@ Conventions as in :mod:`lbds.dataset.psf`; ``R_wc`` (3, 3) maps camera axes to w
 # ruff: noqa: N803, N806
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from lbds.dataset import psf
 
@@ -58,6 +58,53 @@ class ExposureMotion:
     translations_c0: FloatArray | None
     R_wc: FloatArray | None
     p_wc: FloatArray | None
+
+
+@dataclass(frozen=True)
+class GyroTrack:
+    """The camera's orientation integrated from gyro rates once for a whole run.
+
+    Each step between samples is the exact rotation of the step's mean rate (trapezoid rule, as
+    :func:`lbds.dataset.psf.rotations_from_rates`); between samples the orientation is slerped.
+    Relative rotations between any two instants then cost no integration.
+
+    Attributes:
+        t: (G,) sample times, seconds, strictly increasing.
+        orientation: (G,) the camera's orientation at each sample in the camera axes of ``t[0]``.
+    """
+
+    t: FloatArray
+    orientation: Rotation
+    _slerp: Slerp = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_slerp", Slerp(self.t, self.orientation))
+
+    @classmethod
+    def from_rates(cls, t: ArrayLike, omega_c: ArrayLike) -> "GyroTrack":
+        """Args: t (G,) strictly increasing seconds; omega_c (G, 3) rates in camera axes."""
+        times = np.asarray(t, dtype=np.float64)
+        w = np.asarray(omega_c, dtype=np.float64)
+        steps = 0.5 * (w[1:] + w[:-1]) * np.diff(times)[:, None]
+        return cls(times, psf.cumulative_rotations(steps))
+
+    def covers(self, t_s: ArrayLike) -> bool:
+        values = np.asarray(t_s, dtype=np.float64)
+        return bool(values.min() >= self.t[0] and values.max() <= self.t[-1])
+
+    def relative(self, t_ref_s: float, t_eval_s: ArrayLike) -> FloatArray:
+        """(S, 3, 3) the orientation at each ``t_eval_s`` in the camera axes of ``t_ref_s``.
+
+        Raises:
+            ValueError: an instant outside the samples.
+        """
+        t_eval = np.atleast_1d(np.asarray(t_eval_s, dtype=np.float64))
+        if not self.covers(np.append(t_eval, t_ref_s)):
+            raise ValueError(
+                f"instants outside the gyro samples [{self.t[0]:.6f}, {self.t[-1]:.6f}] s"
+            )
+        at = self._slerp(np.append(t_eval, t_ref_s))
+        return (at[-1].inv() * at[:-1]).as_matrix()
 
 
 def gyro_rates_camera(
@@ -103,8 +150,7 @@ def camera_orientations(
     orientation_xyzw: ArrayLike,
     valid: ArrayLike,
     R_camera_body: ArrayLike,
-    gyro_t: FloatArray,
-    omega_c: FloatArray,
+    gyro: GyroTrack,
     window_s: float = ORIENTATION_WINDOW_S,
 ) -> tuple[FloatArray, NDArray[np.int64]]:
     """The camera's absolute orientation at instants, from mocap carried by the gyro.
@@ -119,7 +165,7 @@ def camera_orientations(
         mocap_t: (T,) mocap sample times; ``orientation_xyzw`` (T, 4) rigid body → world;
             ``valid`` (T,) its tracking-valid flags.
         R_camera_body: (3, 3) rigid-body axes → camera axes.
-        gyro_t, omega_c: the gyro's (G,) times and (G, 3) rates in camera axes.
+        gyro: the gyro's orientation track.
         window_s: half-width of the window of mocap samples per instant.
 
     Returns:
@@ -133,13 +179,12 @@ def camera_orientations(
     R_bc = np.asarray(R_camera_body, dtype=np.float64).T
     out = np.full((tq.size, 3, 3), np.nan)
     used = np.zeros(tq.size, dtype=np.int64)
-    lo_t, hi_t = gyro_t[0], gyro_t[-1]
+    lo_t, hi_t = gyro.t[0], gyro.t[-1]
     for i, t in enumerate(tq):
         near = np.flatnonzero((np.abs(tm - t) <= window_s) & (tm >= lo_t) & (tm <= hi_t))
         if near.size == 0 or not lo_t <= t <= hi_t:
             continue
-        # orientation at each mocap instant in the camera coordinates of t
-        relative = psf.rotations_from_rates(gyro_t, omega_c, float(t), tm[near])
+        relative = gyro.relative(float(t), tm[near])  # each mocap instant in the axes of t
         R_wc_k = Rotation.from_quat(q[near]).as_matrix() @ R_bc
         estimates = Rotation.from_matrix(R_wc_k @ np.transpose(relative, (0, 2, 1)))
         keep = _inliers(estimates)
@@ -165,8 +210,7 @@ def _inliers(estimates: Rotation) -> NDArray[np.bool_]:
 def robot_exposure_motion(
     t_exposure: ArrayLike,
     *,
-    gyro_t: FloatArray,
-    omega_c: FloatArray,
+    gyro: GyroTrack,
     mocap: Mapping[str, NDArray[Any]] | None,
     R_camera_body: ArrayLike,
     samples: int = SUB_INSTANTS,
@@ -175,7 +219,7 @@ def robot_exposure_motion(
 
     Args:
         t_exposure: (2,) exposure start and end, seconds.
-        gyro_t, omega_c: (G,) times and (G, 3) rates in camera axes (:func:`gyro_rates_camera`).
+        gyro: the gyro's orientation track (:class:`GyroTrack`).
         mocap: the timeline's mocap stream (``t``, ``position_m``, ``orientation_xyzw``,
             ``tracking_valid``), or None (rotation only, no pose).
         R_camera_body: (3, 3) rigid-body axes → camera axes.
@@ -186,7 +230,7 @@ def robot_exposure_motion(
     """
     t = sub_instants(t_exposure, samples)
     mid = float(t[samples // 2])
-    rotations = psf.rotations_from_rates(gyro_t, omega_c, mid, t)
+    rotations = gyro.relative(mid, t)
     if mocap is None or mocap["t"].size < 2:
         return ExposureMotion(t, rotations, None, None, None)
     valid = mocap["tracking_valid"] & np.all(np.isfinite(mocap["position_m"]), axis=1)
@@ -196,8 +240,7 @@ def robot_exposure_motion(
         orientation_xyzw=mocap["orientation_xyzw"],
         valid=valid,
         R_camera_body=R_camera_body,
-        gyro_t=gyro_t,
-        omega_c=omega_c,
+        gyro=gyro,
     )
     if used[0] == 0 or valid.sum() < 2:
         return ExposureMotion(t, rotations, None, None, None)

@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_MAX_SIZE",
     "MAX_STEP_PX",
     "blur_extent_px",
+    "cumulative_rotations",
     "kernel_size_for",
     "linear_psf",
     "pixel_paths",
@@ -186,7 +187,7 @@ def rotations_from_rates(
     grid = np.unique(np.concatenate([t[(t > lo) & (t < hi)], queries]))
     rates = np.column_stack([np.interp(grid, t, w[:, k]) for k in range(3)])
     steps = 0.5 * (rates[1:] + rates[:-1]) * np.diff(grid)[:, None]  # (G - 1, 3) rotation vectors
-    absolute = _cumulative_rotations(steps)  # (G,) orientation at each grid time w.r.t. grid[0]
+    absolute = cumulative_rotations(steps)  # (G,) orientation at each grid time w.r.t. grid[0]
     ref = absolute[np.searchsorted(grid, float(t_ref_s))]
     at = absolute[np.searchsorted(grid, t_eval)]
     return (ref.inv() * at).as_matrix()
@@ -427,8 +428,15 @@ def _splat(
     return (kernels / total[:, None, None]).astype(np.float32)
 
 
-def _cumulative_rotations(steps: FloatArray) -> Rotation:
-    """Orientations after each step (body-frame rotation vectors), starting from identity."""
+def cumulative_rotations(steps: FloatArray) -> Rotation:
+    """Orientations after each step, starting from identity.
+
+    Args:
+        steps: (G - 1, 3) rotation vectors, each in the body frame of the orientation before it.
+
+    Returns:
+        (G,) orientations relative to the first.
+    """
     quats = Rotation.from_rotvec(steps).as_quat()  # (G - 1, 4) x, y, z, w
     out = np.empty((len(steps) + 1, 4))
     out[0] = (0.0, 0.0, 0.0, 1.0)

@@ -151,7 +151,7 @@ def read_timeline(
         }
         if MOCAP_FRAME.name in columns:
             columns[MOCAP_FRAME.name] |= {"position_m": [], "orientation_xyzw": [], "valid": []}
-        for item in rec.messages(present):
+        for item in rec.messages(present, in_log_time_order=False):  # sorted by t below
             col = columns[item.topic]
             col["log_time_ns"].append(item.log_time_ns)
             msg = item.message

@@ -215,8 +215,11 @@ def demo_command(
         "demo-out"
     ),
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    view: Annotated[
+        bool, typer.Option("--view", help="Then open the viewer on the demo's recording.")
+    ] = False,
 ) -> None:
-    """Run the whole chain that exists so far on the virtual rig; outputs go to one folder."""
+    """Run the whole chain on the virtual rig (emulate → record → sync → export → bench)."""
     import threading
 
     from lbds.acquire.emulate import start_emulation
@@ -226,13 +229,15 @@ def demo_command(
 
     out.mkdir(parents=True, exist_ok=True)
     recording_path = out / "sensorhex-22.mcap"
-    console.print("1/5 lbds emulate: 8 s of SensoRHex at 22 cm/s on ptys, NatNet and TCP")
+    sync_path = out / "sensorhex-22.sync.json"
+    split_path = out / "SensoRHex.h5"
+    console.print("1/7 lbds emulate: 8 s of SensoRHex at 22 cm/s on ptys, NatNet and TCP")
     emulation = start_emulation(
         scenario("sensorhex-22", duration_s=8.0), seed=seed, natnet_ports=(0, 0)
     )
     try:
         save_rig(emulation.rig, out / "rig.yaml")
-        console.print(f"2/5 lbds record --rig {out / 'rig.yaml'} --out {recording_path}")
+        console.print(f"2/7 lbds record --rig {out / 'rig.yaml'} --out {recording_path}")
         recorder = Recorder(emulation.rig, recording_path, duration_s=30.0)  # a safety cap
 
         def stop_after_the_run() -> None:
@@ -246,22 +251,36 @@ def demo_command(
     finally:
         emulation.stop()
     console.print(f"   emulators sent: {json.dumps(emulation.counts())}")
-    console.print("3/5 lbds info")
+    console.print("3/7 lbds info")
     with Recording(recording_path) as recording:
         info = describe(recording)
         (out / "info.json").write_text(json.dumps(info, indent=1))
         _info_table(info)
-        console.print("4/5 contact sheet and motion plot")
+        console.print("4/7 contact sheet and motion plot")
         sheet = contact_sheet(recording, out / "contact_sheet.png")
         plot = motion_plot(recording, out / "motion.png")
+    console.print(f"5/7 lbds sync {recording_path} --out {sync_path} --plot {out / 'sync.png'}")
+    sync_command(recording_path, sync_path, plot=out / "sync.png")
+    console.print(f"6/7 lbds export {recording_path} --split SensoRHex --out {split_path}")
+    export_command([recording_path], split="SensoRHex", out=split_path)
+    validate_command(split_path)
+    report = out / "report"
     console.print(
-        f"5/5 lbds sync {recording_path} --out {out / 'sync.json'} --plot {out / 'sync.png'}"
+        f"7/7 lbds bench {split_path} --methods none,wiener,mid --detectors harris,fast "
+        f"--frames 6 --out {report}"
     )
-    sync_command(recording_path, out / "sync.json", plot=out / "sync.png")
+    bench_command(
+        [split_path], report, methods="none,wiener,mid", detectors="harris,fast", frames=6
+    )
     console.print(
         f"demo outputs in {out}/: rig.yaml, {recording_path.name}, info.json, {sheet.name}, "
-        f"{plot.name}, sync.json, sync.png"
+        f"{plot.name}, {sync_path.name}, sync.png; the split: {split_path}; "
+        f"the bench report: {report / 'index.html'}"
     )
+    if view:
+        from lbds.tools.viewer import serve
+
+        serve(recording_path, port=0, open_browser=True, announce=console.print)
 
 
 def _status_table(statuses: list[Any], bytes_written: int, elapsed_s: float) -> Table:
