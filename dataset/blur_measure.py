@@ -48,6 +48,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from lbds.dataset.psf import linear_psf
+from lbds.schemas.errors import InputError
 
 logger = logging.getLogger(__name__)
 
@@ -179,7 +180,7 @@ def std_blur_curve(
     """
     lengths = np.asarray(lengths_px, dtype=np.float64).ravel()
     if lengths.size < 2 or np.unique(lengths).size < 2 or np.any(lengths < 0):
-        raise ValueError("lengths_px needs at least two distinct lengths ≥ 0")
+        raise InputError("lengths_px needs at least two distinct lengths ≥ 0")
     grey = _grey(reference).astype(np.float32)  # float32 filtering: half the time, same σ to 1e-6
     stds = np.empty(lengths.size)
     for i, length in enumerate(lengths):
@@ -209,13 +210,13 @@ def fit_blur_function(
     lengths = np.asarray(lengths_px, dtype=np.float64).ravel()
     sigma = np.asarray(stds, dtype=np.float64).ravel()
     if lengths.shape != sigma.shape or lengths.size < 2:
-        raise ValueError("lengths_px and stds must be (M,) with M ≥ 2")
+        raise InputError("lengths_px and stds must be (M,) with M ≥ 2")
     if fit not in ("linear", "interpolate"):
-        raise ValueError(f"fit must be 'linear' or 'interpolate', got {fit!r}")
+        raise InputError(f"fit must be 'linear' or 'interpolate', got {fit!r}")
     slope, intercept = np.polyfit(lengths, sigma, 1)
     span = float(sigma.max() - sigma.min())
     if not slope < 0 or span <= 1e-6 * max(1.0, float(sigma.max())):
-        raise ValueError(
+        raise InputError(
             "σ does not fall with blur on this reference (flat or textureless image?); "
             "the §3.3 measure needs texture"
         )
@@ -251,7 +252,7 @@ def blur_estimate_px(
     """
     if blur_function is None:
         if reference is None:
-            raise ValueError("give the window's reference frame or a fitted blur_function")
+            raise InputError("give the window's reference frame or a fitted blur_function")
         lengths, stds = std_blur_curve(reference, lengths_px=lengths_px, angle_rad=angle_rad)
         blur_function = fit_blur_function(lengths, stds, fit=fit)
     estimate = float(blur_function(image_std(image)))
@@ -266,7 +267,7 @@ def select_reference(frames: ArrayLike) -> int:
     """
     stack = np.asarray(frames)
     if stack.ndim not in (3, 4) or len(stack) == 0:
-        raise ValueError(f"frames must be (n, H, W[, 3]) with n ≥ 1, got {stack.shape}")
+        raise InputError(f"frames must be (n, H, W[, 3]) with n ≥ 1, got {stack.shape}")
     return int(np.argmax([image_std(frame) for frame in stack]))
 
 
@@ -295,11 +296,11 @@ def blur_estimates_sequence(
     """
     stack = np.asarray(frames)
     if stack.ndim not in (3, 4) or len(stack) == 0:
-        raise ValueError(f"frames must be (N, H, W[, 3]) with N ≥ 1, got {stack.shape}")
+        raise InputError(f"frames must be (N, H, W[, 3]) with N ≥ 1, got {stack.shape}")
     if window < 1:
-        raise ValueError(f"window must be ≥ 1, got {window}")
+        raise InputError(f"window must be ≥ 1, got {window}")
     if windowing not in ("blocks", "sliding"):
-        raise ValueError(f"windowing must be 'blocks' or 'sliding', got {windowing!r}")
+        raise InputError(f"windowing must be 'blocks' or 'sliding', got {windowing!r}")
     stds = np.array([image_std(frame) for frame in stack])
     references = _references(stds, window, windowing)
     functions: dict[int, BlurFunction] = {}
@@ -357,7 +358,7 @@ def _grey(image: ArrayLike) -> FloatArray:
     if array.ndim == 3 and array.shape[2] == 3:
         array = array.astype(np.float64) @ np.array([0.299, 0.587, 0.114])
     if array.ndim != 2 or array.size == 0:
-        raise ValueError(f"image must be (H, W) or (H, W, 3), got {np.shape(image)}")
+        raise InputError(f"image must be (H, W) or (H, W, 3), got {np.shape(image)}")
     return np.ascontiguousarray(array, dtype=np.float64)
 
 

@@ -21,6 +21,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lbds.schemas.errors import InputError
+
 FloatArray = NDArray[np.float64]
 
 #: Shi–Tomasi settings for the sharp references: strong corners, at least 8 px apart.
@@ -159,7 +161,7 @@ def _tiled(uv: FloatArray, period: FloatArray, box: FloatArray | None) -> FloatA
     iu, iv = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
     shifts = np.column_stack([iu.ravel(), iv.ravel()]) * period
     if len(shifts) * len(uv) > 5_000_000:
-        raise ValueError("the visible part of the pattern is too large to enumerate its corners")
+        raise InputError("the visible part of the pattern is too large to enumerate its corners")
     tiled = (uv[None, :, :] + shifts[:, None, :]).reshape(-1, 2)
     keep = np.all((tiled >= box[0] - 1e-9) & (tiled <= box[1] + 1e-9), axis=1)
     return tiled[keep]

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from lbds.dataset import psf
+from lbds.schemas.errors import InputError
 
 FloatArray = NDArray[np.float64]
 
@@ -96,11 +97,11 @@ class GyroTrack:
         """(S, 3, 3) the orientation at each ``t_eval_s`` in the camera axes of ``t_ref_s``.
 
         Raises:
-            ValueError: an instant outside the samples.
+            InputError: an instant outside the samples.
         """
         t_eval = np.atleast_1d(np.asarray(t_eval_s, dtype=np.float64))
         if not self.covers(np.append(t_eval, t_ref_s)):
-            raise ValueError(
+            raise InputError(
                 f"instants outside the gyro samples [{self.t[0]:.6f}, {self.t[-1]:.6f}] s"
             )
         at = self._slerp(np.append(t_eval, t_ref_s))
@@ -125,7 +126,7 @@ def gyro_rates_camera(
     keep = np.concatenate([[True], np.diff(times) > 0])
     times, angles = times[keep], angles[keep]
     if times.size < 2:
-        raise ValueError("need at least two FOG samples")
+        raise InputError("need at least two FOG samples")
     return times, np.gradient(angles, times, axis=0)
 
 
@@ -226,7 +227,7 @@ def robot_exposure_motion(
         samples: S, sub-instants.
 
     Raises:
-        ValueError: the exposure lies outside the gyro's samples.
+        InputError: the exposure lies outside the gyro's samples.
     """
     t = sub_instants(t_exposure, samples)
     mid = float(t[samples // 2])

@@ -39,6 +39,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from lbds.schemas.errors import InputError
+
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
@@ -87,14 +89,14 @@ def relative_poses(
     Rs = _as_rotations(R_wc, "R_wc")
     n = len(Rs)
     if not -n <= reference_index < n:
-        raise ValueError(f"reference_index {reference_index} out of range for {n} poses")
+        raise InputError(f"reference_index {reference_index} out of range for {n} poses")
     R0 = Rs[reference_index]
     rotations = np.einsum("ji,sjk->sik", R0, Rs)
     if p_wc is None:
         return rotations, None
     ps = np.asarray(p_wc, dtype=np.float64)
     if ps.shape != (n, 3):
-        raise ValueError(f"p_wc must have shape ({n}, 3), got {ps.shape}")
+        raise InputError(f"p_wc must have shape ({n}, 3), got {ps.shape}")
     return rotations, (ps - ps[reference_index]) @ R0
 
 
@@ -129,14 +131,14 @@ def pixel_paths(
     Rs = _as_rotations(rotations_c0, "rotations_c0")
     xy = np.asarray(pixels, dtype=np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2:
-        raise ValueError(f"pixels must have shape (P, 2), got {xy.shape}")
+        raise InputError(f"pixels must have shape (P, 2), got {xy.shape}")
     rays = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K_).T  # (P, 3), z = 1
     if translations_c0 is None:
         points_s = np.einsum("sji,pj->spi", Rs, rays)  # R_sᵀ X, X on the z = 1 plane
     else:
         ts = np.asarray(translations_c0, dtype=np.float64)
         if ts.shape != (len(Rs), 3):
-            raise ValueError(f"translations_c0 must have shape ({len(Rs)}, 3), got {ts.shape}")
+            raise InputError(f"translations_c0 must have shape ({len(Rs)}, 3), got {ts.shape}")
         depth = _depths(depth_m, len(xy))
         points_c0 = rays * depth[:, None]
         points_s = np.einsum("sji,spj->spi", Rs, points_c0[None] - ts[:, None])
@@ -172,14 +174,14 @@ def rotations_from_rates(
     w = np.asarray(omega_c, dtype=np.float64)
     t_eval = np.atleast_1d(np.asarray(t_eval_s, dtype=np.float64))
     if t.ndim != 1 or t.size < 2 or w.shape != (t.size, 3):
-        raise ValueError(f"need t_s (N,) with N ≥ 2 and omega_c (N, 3); got {t.shape}, {w.shape}")
+        raise InputError(f"need t_s (N,) with N ≥ 2 and omega_c (N, 3); got {t.shape}, {w.shape}")
     if np.any(np.diff(t) <= 0.0):
-        raise ValueError("t_s must be strictly increasing")
+        raise InputError("t_s must be strictly increasing")
     if t_eval.ndim != 1:
-        raise ValueError(f"t_eval_s must be (S,), got {t_eval.shape}")
+        raise InputError(f"t_eval_s must be (S,), got {t_eval.shape}")
     queries = np.append(t_eval, float(t_ref_s))
     if queries.min() < t[0] or queries.max() > t[-1]:
-        raise ValueError(
+        raise InputError(
             f"instants [{queries.min():.6f}, {queries.max():.6f}] s lie outside the rate samples "
             f"[{t[0]:.6f}, {t[-1]:.6f}] s"
         )
@@ -227,7 +229,7 @@ def rasterise(path: ArrayLike, *, size: int | None = None) -> Kernel:
     """
     p = np.asarray(path, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
-        raise ValueError(f"path must have shape (S, 2) with S ≥ 1, got {p.shape}")
+        raise InputError(f"path must have shape (S, 2) with S ≥ 1, got {p.shape}")
     return rasterise_many(p[:, None, :], size=size)[0]
 
 
@@ -243,9 +245,9 @@ def rasterise_many(paths: ArrayLike, *, size: int | None = None) -> Kernel:
     """
     p = np.asarray(paths, dtype=np.float64)
     if p.ndim != 3 or p.shape[2] != 2 or p.shape[0] == 0:
-        raise ValueError(f"paths must have shape (S, P, 2) with S ≥ 1, got {p.shape}")
+        raise InputError(f"paths must have shape (S, P, 2) with S ≥ 1, got {p.shape}")
     if not np.all(np.isfinite(p)):
-        raise ValueError("paths contain NaN or infinite offsets (point behind the camera?)")
+        raise InputError("paths contain NaN or infinite offsets (point behind the camera?)")
     k = kernel_size_for(p) if size is None else _check_size(size)
     points, weights, owner = _densify(p)
     return _splat(points, weights, owner, n_paths=p.shape[1], size=k)
@@ -265,7 +267,7 @@ def linear_psf(length_px: float, angle_rad: float, *, size: int | None = None) -
         (size, size) float32 kernel.
     """
     if not np.isfinite(length_px) or length_px < 0:
-        raise ValueError(f"length_px must be finite and ≥ 0, got {length_px}")
+        raise InputError(f"length_px must be finite and ≥ 0, got {length_px}")
     half = 0.5 * float(length_px) * np.array([np.cos(angle_rad), np.sin(angle_rad)])
     return rasterise(np.stack([-half, half]), size=size)
 
@@ -351,7 +353,7 @@ def blur_extent_px(path: ArrayLike) -> float | FloatArray:
     if single:
         p = p[:, None, :]
     if p.ndim != 3 or p.shape[2] != 2 or p.shape[0] == 0:
-        raise ValueError(f"path must have shape (S, 2) or (S, P, 2), got {np.shape(path)}")
+        raise InputError(f"path must have shape (S, 2) or (S, P, 2), got {np.shape(path)}")
     n_samples, n_paths = p.shape[:2]
     extent = np.empty(n_paths)
     chunk = max(1, 2**21 // (n_samples * n_samples))
@@ -421,7 +423,7 @@ def _splat(
     kernels = kernels.reshape(n_paths, size, size)
     total = kernels.sum(axis=(1, 2))
     if np.any(total <= 0.0):
-        raise ValueError(f"a path lies entirely outside the {size}×{size} kernel")
+        raise InputError(f"a path lies entirely outside the {size}×{size} kernel")
     dropped = 1.0 - total.min()
     if dropped > 1e-9:
         logger.warning("%.1f %% of a PSF fell outside the %d-px kernel", 100 * dropped, size)
@@ -464,41 +466,41 @@ def _quat_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
 def _as_matrix(K: ArrayLike) -> FloatArray:
     K_ = np.asarray(K, dtype=np.float64)
     if K_.shape != (3, 3):
-        raise ValueError(f"K must be (3, 3), got {K_.shape}")
+        raise InputError(f"K must be (3, 3), got {K_.shape}")
     return K_
 
 
 def _as_rotations(R: ArrayLike, name: str) -> FloatArray:
     Rs = np.asarray(R, dtype=np.float64)
     if Rs.ndim != 3 or Rs.shape[1:] != (3, 3) or len(Rs) == 0:
-        raise ValueError(f"{name} must have shape (S, 3, 3) with S ≥ 1, got {Rs.shape}")
+        raise InputError(f"{name} must have shape (S, 3, 3) with S ≥ 1, got {Rs.shape}")
     return Rs
 
 
 def _depths(depth_m: float | ArrayLike | None, n: int) -> FloatArray:
     if depth_m is None:
-        raise ValueError("translations_c0 needs depth_m (a scene depth, scalar or per pixel)")
+        raise InputError("translations_c0 needs depth_m (a scene depth, scalar or per pixel)")
     depth = np.broadcast_to(np.asarray(depth_m, dtype=np.float64), (n,))
     if not np.all(np.isfinite(depth)) or np.any(depth <= 0.0):
-        raise ValueError("depth_m must be finite and > 0")
+        raise InputError("depth_m must be finite and > 0")
     return depth
 
 
 def _check_size(size: int) -> int:
     if int(size) != size or size < 1 or size % 2 == 0:
-        raise ValueError(f"kernel size must be a positive odd integer, got {size}")
+        raise InputError(f"kernel size must be a positive odd integer, got {size}")
     return int(size)
 
 
 def _check_image_size(image_size: tuple[int, int]) -> tuple[int, int]:
     w, h = image_size
     if w < 1 or h < 1:
-        raise ValueError(f"image_size must be (width, height) ≥ 1, got {image_size}")
+        raise InputError(f"image_size must be (width, height) ≥ 1, got {image_size}")
     return int(w), int(h)
 
 
 def _check_grid(grid: tuple[int, int]) -> tuple[int, int]:
     gy, gx = grid
     if gy < 1 or gx < 1:
-        raise ValueError(f"grid must be (Gy, Gx) ≥ 1, got {grid}")
+        raise InputError(f"grid must be (Gy, Gx) ≥ 1, got {grid}")
     return int(gy), int(gx)

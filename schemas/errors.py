@@ -23,3 +23,10 @@ class DeviceError(LbdsError):
 
 class SplitError(LbdsError):
     """A benchmark split (HDF5 file) is missing, broken, or does not follow the layout."""
+
+
+class InputError(LbdsError, ValueError):
+    """An argument of a library function is outside its domain (shape, range, type).
+
+    Also a :class:`ValueError`, so code written against numpy-style functions keeps working.
+    """

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lbds.dataset.virtual_rig.scenes import PlanarScene
+from lbds.schemas.errors import InputError
 
 logger = logging.getLogger(__name__)
 
@@ -106,7 +107,7 @@ def render_exposure(
     if out is None:
         out = np.zeros((height, width), dtype=np.float32)
     elif out.shape != (height, width) or out.dtype != np.float32:
-        raise ValueError(f"out must be float32 of shape {(height, width)}")
+        raise InputError(f"out must be float32 of shape {(height, width)}")
     else:
         out.fill(0.0)
     warped = np.empty_like(out)
@@ -365,7 +366,7 @@ def _as_poses(poses_R: ArrayLike, poses_p: ArrayLike) -> tuple[FloatArray, Float
     Rs = np.asarray(poses_R, dtype=np.float64).reshape(-1, 3, 3)
     ps = np.asarray(poses_p, dtype=np.float64).reshape(-1, 3)
     if len(Rs) != len(ps) or len(Rs) == 0:
-        raise ValueError(f"need S >= 1 matching poses, got {len(Rs)} rotations, {len(ps)} centres")
+        raise InputError(f"need S >= 1 matching poses, got {len(Rs)} rotations, {len(ps)} centres")
     return Rs, ps
 
 

@@ -19,6 +19,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.schemas.errors import InputError
+
 FloatArray = NDArray[np.float64]
 
 #: Camera orientation of the walking robot at rest, in OptiTrack's y-up world.
@@ -173,7 +175,7 @@ class RailCart:
         start = int(np.searchsorted(self.t_grid, after_s))
         ahead = np.nonzero(self.position[start:] >= distance_m)[0]
         if ahead.size == 0:
-            raise ValueError(f"the cart never reaches {distance_m} m after {after_s} s")
+            raise InputError(f"the cart never reaches {distance_m} m after {after_s} s")
         i = start + int(ahead[0])
         x0, x1 = self.position[i - 1], self.position[i]
         return float(self.t_grid[i - 1] + (distance_m - x0) / (x1 - x0) / self.grid_hz)

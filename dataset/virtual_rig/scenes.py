@@ -27,6 +27,8 @@ import numpy as np
 import skimage.data
 from numpy.typing import ArrayLike, NDArray
 
+from lbds.schemas.errors import InputError
+
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
@@ -202,13 +204,13 @@ def make_scene(
         The scene, its pyramid built.
 
     Raises:
-        ValueError: unknown name, degenerate axes or a plane too small for the pattern.
+        InputError: unknown name, degenerate axes or a plane too small for the pattern.
     """
     if name not in SCENE_NAMES:
-        raise ValueError(f"unknown scene {name!r}; expected one of {SCENE_NAMES}")
+        raise InputError(f"unknown scene {name!r}; expected one of {SCENE_NAMES}")
     height_m = 0.75 * width_m if height_m is None else height_m
     if min(width_m, height_m, texel_m) <= 0.0:
-        raise ValueError("width_m, height_m and texel_m must be positive")
+        raise InputError("width_m, height_m and texel_m must be positive")
     axis_u, axis_v = _plane_axes(normal_w, up_w)
     rng = np.random.default_rng(seed)
     width_px = max(1, round(width_m / texel_m))
@@ -264,7 +266,7 @@ def _plane_axes(normal_w: ArrayLike, up_w: ArrayLike) -> tuple[FloatArray, Float
     up_in_plane = up - (up @ normal) * normal
     norm = float(np.linalg.norm(up_in_plane))
     if not math.isfinite(norm) or norm <= 1e-9 * float(np.linalg.norm(up)):
-        raise ValueError("up_w must not be parallel to normal_w")
+        raise InputError("up_w must not be parallel to normal_w")
     axis_v = -up_in_plane / norm
     axis_u = np.cross(normal, axis_v)
     return axis_u, axis_v
@@ -297,7 +299,7 @@ def _checkerboard_texture(
         n_cols = math.floor(width_px * texel_m / square_m + 1e-9) - 2
         n_rows = math.floor(height_px * texel_m / square_m + 1e-9) - 2
         if min(n_cols, n_rows) < 2:
-            raise ValueError("plane too small for a checkerboard with a one-square quiet zone")
+            raise InputError("plane too small for a checkerboard with a one-square quiet zone")
         board_left_m = (width_px * texel_m - n_cols * square_m) / 2
         board_top_m = (height_px * texel_m - n_rows * square_m) / 2
         inner = slice(1, None)
@@ -446,7 +448,7 @@ def _grey_photograph(name: str) -> Texture:
     elif name == "office":
         srgb = skimage.data.coffee()
     else:
-        raise ValueError(f"no photograph for scene {name!r}")
+        raise InputError(f"no photograph for scene {name!r}")
     linear = _srgb_to_linear(np.asarray(srgb, dtype=np.float32) / 255.0)
     if linear.ndim == 3:
         linear = linear[..., :3] @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
@@ -521,20 +523,20 @@ def _build_pyramid(texture: Texture, *, tile: bool) -> tuple[Texture, ...]:
 def _check_scene(scene: PlanarScene) -> None:
     texture = scene.texture
     if texture.ndim != 2 or texture.dtype != np.float32:
-        raise ValueError(
+        raise InputError(
             f"texture must be a 2-D float32 array, got {texture.dtype} {texture.shape}"
         )
     if max(texture.shape) > _MAX_TEXTURE_SIDE:
-        raise ValueError(f"texture side above {_MAX_TEXTURE_SIDE} texels: {texture.shape}")
+        raise InputError(f"texture side above {_MAX_TEXTURE_SIDE} texels: {texture.shape}")
     if not (np.all(np.isfinite(texture)) and texture.min() >= 0.0 and texture.max() <= 1.0):
-        raise ValueError("texture radiance must be finite and in [0, 1]")
+        raise InputError("texture radiance must be finite and in [0, 1]")
     if scene.texel_m <= 0.0:
-        raise ValueError("texel_m must be positive")
+        raise InputError("texel_m must be positive")
     u, v = scene.axis_u_w, scene.axis_v_w
     if not (np.isclose(u @ u, 1.0) and np.isclose(v @ v, 1.0) and abs(u @ v) < 1e-9):
-        raise ValueError("axis_u_w and axis_v_w must be orthonormal")
+        raise InputError("axis_u_w and axis_v_w must be orthonormal")
     if scene.corners_uv.ndim != 2 or scene.corners_uv.shape[1] != 2:
-        raise ValueError("corners_uv must be (M, 2)")
+        raise InputError("corners_uv must be (M, 2)")
 
 
 def _cross2(a: FloatArray, b: FloatArray) -> float:
