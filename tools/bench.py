@@ -630,65 +630,108 @@ def run_unit(unit: Unit) -> dict[str, Any]:
 
     Returns:
         A JSON-ready dict: the unit's identity, per frame its scores (``fd_aroc``, ``min_dist``,
-        ``fpr`` and ``tpr`` at :func:`detector_thresholds` per detector; ``psnr``, ``ssim``,
-        ``ncc`` where a sharp reference exists; ``seconds``), and thumbnails if asked for.
+        ``fpr`` and ``tpr`` per detector; ``psnr``, ``ssim``, ``ncc`` where a sharp reference
+        exists; ``seconds``), and thumbnails if asked for.
     """
-    split = open_split(unit.path)
-    seq = split.sequences[unit.sequence]
-    params = dict(unit.params)
-    fixed = {d: detector_thresholds(d, unit.n_thresholds) for d in unit.detectors}
-    frames_out: list[dict[str, Any]] = []
-    sample: dict[str, str | None] | None = None
-    for index in unit.frames:
+    return run_units([unit])[0]
+
+
+def group_units(units: Sequence[Unit]) -> list[list[Unit]]:
+    """The units that share a split, sequence and frames (one per method), in plan order."""
+    groups: dict[tuple[str, str, tuple[int, ...]], list[Unit]] = {}
+    for unit in units:
+        groups.setdefault((unit.path, unit.sequence, unit.frames), []).append(unit)
+    return list(groups.values())
+
+
+def _score_detectors(
+    unit: Unit,
+    restored: npt.NDArray[np.float32],
+    corners: npt.NDArray[np.float64],
+    blur_px: float,
+    fixed: Mapping[str, npt.NDArray[np.float64]],
+) -> dict[str, Any]:
+    scores: dict[str, Any] = {}
+    for detector in unit.detectors:
+        if len(corners) == 0:
+            scores[detector] = None
+            continue
+        curve = fdaroc.roc_curve(
+            restored,
+            corners,
+            blur_px=blur_px,
+            detector=detector,
+            n_thresholds=unit.n_thresholds,
+            thresholds=fixed[detector] if unit.thresholds == "fixed" else None,
+        )
+        scores[detector] = {
+            "fd_aroc": curve.fd_aroc,
+            "min_dist": curve.min_dist,
+            "fpr": curve.fpr.round(6).tolist(),
+            "tpr": curve.tpr.round(6).tolist(),
+        }
+    return scores
+
+
+def run_units(units: Sequence[Unit]) -> list[dict[str, Any]]:
+    """:func:`run_unit` for units of one split, sequence and frames (:func:`group_units`).
+
+    Each frame (its sharp reference, corners and the reference's SSIM statistics) is read and
+    prepared once and then restored by every unit's method, so a group costs one read per frame
+    instead of one per method. The results are the same as running the units one by one.
+
+    Returns:
+        One result per unit, in order.
+    """
+    if not units:
+        return []
+    first = units[0]
+    if any(
+        (u.path, u.sequence, u.frames) != (first.path, first.sequence, first.frames) for u in units
+    ):
+        raise ConfigError("run_units: units of one group must share split, sequence and frames")
+    split = open_split(first.path)
+    seq = split.sequences[first.sequence]
+    fixed = {d: detector_thresholds(d, u.n_thresholds) for u in units for d in u.detectors}
+    rows: list[list[dict[str, Any]]] = [[] for _ in units]
+    samples: list[dict[str, str | None] | None] = [None for _ in units]
+    for index in first.frames:
         frame = seq[index]
-        start = time.perf_counter()
-        if unit.method == "mid":
-            restored = _deblur_mid(unit, split, frame, params)
-        else:
-            restored = _deblur_single(unit.method, frame, params)
-        seconds = time.perf_counter() - start
-        restored = np.clip(restored, 0.0, 1.0).astype(np.float32, copy=False)
-        row: dict[str, Any] = {"index": index, "blur_px": frame.blur_px, "seconds": seconds}
-        if frame.sharp is not None:
-            row["psnr"] = _finite(quality.psnr(frame.sharp, restored))
-            row["ssim"] = quality.ssim(frame.sharp, restored)
-            row["ncc"] = quality.ncc(frame.sharp, restored)
-        scores: dict[str, Any] = {}
-        corners = np.asarray(frame.corners)
-        for detector in unit.detectors:
-            if len(corners) == 0:
-                scores[detector] = None
-                continue
-            curve = fdaroc.roc_curve(
-                restored,
-                corners,
-                blur_px=frame.blur_px,
-                detector=detector,
-                n_thresholds=unit.n_thresholds,
-                thresholds=fixed[detector] if unit.thresholds == "fixed" else None,
-            )
-            scores[detector] = {
-                "fd_aroc": curve.fd_aroc,
-                "min_dist": curve.min_dist,
-                "fpr": curve.fpr.round(6).tolist(),
-                "tpr": curve.tpr.round(6).tolist(),
-            }
-        row["detectors"] = scores
-        frames_out.append(row)
-        if unit.sample and sample is None:
-            sample = {
-                "blurred": _thumbnail(frame.blurred),
-                "restored": _thumbnail(restored),
-                "sharp": _thumbnail(frame.sharp) if frame.sharp is not None else None,
-            }
-    return {
-        "key": unit.key,
-        "split": unit.split,
-        "sequence": unit.sequence,
-        "method": unit.method,
-        "frames": frames_out,
-        "sample": sample,
-    }
+        corners = np.asarray(frame.corners, dtype=np.float64).reshape(-1, 2)
+        reference = quality.SsimReference(frame.sharp) if frame.sharp is not None else None
+        for u, unit in enumerate(units):
+            params = dict(unit.params)
+            start = time.perf_counter()
+            if unit.method == "mid":
+                restored = _deblur_mid(unit, split, frame, params)
+            else:
+                restored = _deblur_single(unit.method, frame, params)
+            seconds = time.perf_counter() - start
+            restored = np.clip(restored, 0.0, 1.0).astype(np.float32, copy=False)
+            row: dict[str, Any] = {"index": index, "blur_px": frame.blur_px, "seconds": seconds}
+            if frame.sharp is not None and reference is not None:
+                row["psnr"] = _finite(quality.psnr(frame.sharp, restored))
+                row["ssim"] = reference.score(restored)
+                row["ncc"] = quality.ncc(frame.sharp, restored)
+            row["detectors"] = _score_detectors(unit, restored, corners, frame.blur_px, fixed)
+            rows[u].append(row)
+            if unit.sample and samples[u] is None:
+                samples[u] = {
+                    "blurred": _thumbnail(frame.blurred),
+                    "restored": _thumbnail(restored),
+                    "sharp": _thumbnail(frame.sharp) if frame.sharp is not None else None,
+                }
+    return [
+        {
+            "key": unit.key,
+            "split": unit.split,
+            "sequence": unit.sequence,
+            "method": unit.method,
+            "frames": rows[u],
+            "sample": samples[u],
+        }
+        for u, unit in enumerate(units)
+    ]
 
 
 # --------------------------------------------------------------------------------------------
@@ -738,9 +781,11 @@ def _execute(
     """Run the units; returns the scheduler's description for the run info."""
     if not todo:
         return {"scheduler": scheduler or "local", "workers": 0}
+    groups = group_units(todo)
     if scheduler == SYNCHRONOUS:
-        for unit in todo:
-            on_result(run_unit(unit))
+        for group in groups:
+            for result in run_units(group):
+                on_result(result)
         return {"scheduler": SYNCHRONOUS, "workers": 1}
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -763,9 +808,12 @@ def _execute(
         described = {"scheduler": scheduler, "workers": len(client.scheduler_info()["workers"])}
     try:
         client.run(_worker_setup)
-        futures = [client.submit(run_unit, u, key=f"lbds-unit-{u.key}", pure=False) for u in todo]
+        futures = [
+            client.submit(run_units, g, key=f"lbds-units-{g[0].key}", pure=False) for g in groups
+        ]
         for future in as_completed(futures):
-            on_result(future.result())
+            for result in future.result():
+                on_result(result)
     finally:
         client.close()
         if cluster is not None:

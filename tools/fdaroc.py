@@ -73,6 +73,7 @@ the end points are not measured points and are not included.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -205,7 +206,7 @@ _FAST_CIRCLE = (
     (0, -3), (-1, -3), (-2, -2), (-3, -1), (-3, 0), (-3, 1), (-2, 2), (-1, 3),
 )  # fmt: skip
 _FAST_ARC = 9
-_FAST_BAND = 64  # rows per block, to bound memory
+_FAST_BAND = 48  # rows per block, to bound memory (and stay in cache)
 
 
 def fast_response(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
@@ -220,11 +221,36 @@ def fast_response(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
     Returns:
         ``(H, W)`` float32 scores in 8-bit intensity units (0 ... 254).
     """
-    u = _to_uint8(image).astype(np.int16)
+    u = _to_uint8(image)
     h, w = u.shape
     out = np.zeros((h, w), dtype=np.float32)
     if h < 7 or w < 7:
         return out
+    n = len(_FAST_CIRCLE)
+    # saturating uint8 differences: a negative d_k only ever makes an arc's minimum <= 0, i.e.
+    # a score of 0 after the final "- 1" and clamp, so clamping each d_k at 0 changes nothing
+    for r0 in range(3, h - 3, _FAST_BAND):
+        r1 = min(r0 + _FAST_BAND, h - 3)
+        centre = u[r0:r1, 3 : w - 3]
+        e = np.empty((n + _FAST_ARC - 1, r1 - r0, w - 6), dtype=np.uint8)
+        best: npt.NDArray[np.uint8] | None = None
+        for darker in (False, True):
+            for k, (dx, dy) in enumerate(_FAST_CIRCLE):
+                ring = u[r0 + dy : r1 + dy, 3 + dx : w - 3 + dx]
+                if darker:
+                    cv2.subtract(ring, centre, dst=e[k])
+                else:
+                    cv2.subtract(centre, ring, dst=e[k])
+            e[n:] = e[: _FAST_ARC - 1]  # wrap around the circle
+            m2 = np.minimum(e[:-1], e[1:])
+            m4 = np.minimum(m2[:-2], m2[2:])
+            m8 = np.minimum(m4[:-4], m4[4:])
+            m9 = np.minimum(m8[:n], e[_FAST_ARC - 1 : _FAST_ARC - 1 + n])
+            arc_best = m9.max(axis=0)
+            best = arc_best if best is None else np.maximum(best, arc_best)
+        assert best is not None
+        out[r0:r1, 3 : w - 3] = np.asarray(cv2.subtract(best, 1), dtype=np.float32)
+    return out
     n = len(_FAST_CIRCLE)
     for r0 in range(3, h - 3, _FAST_BAND):
         r1 = min(r0 + _FAST_BAND, h - 3)
@@ -418,16 +444,49 @@ def _pair_graph(
     detections: npt.NDArray[np.float64], corners: npt.NDArray[np.float64], radius: float
 ) -> csr_matrix:
     """Biadjacency (detections x corners) of the pairs at distance <= radius."""
+    near, graph = _near_pair_graph(detections, corners, radius)
+    full = csr_matrix((len(detections), len(corners)), dtype=np.int8)
+    if len(near) == 0:
+        return full
+    rows = np.repeat(near, np.diff(graph.indptr))
+    return csr_matrix(
+        (graph.data, (rows, graph.indices)), shape=(len(detections), len(corners)), dtype=np.int8
+    )
+
+
+def _near_pair_graph(
+    detections: npt.NDArray[np.float64], corners: npt.NDArray[np.float64], radius: float
+) -> tuple[npt.NDArray[np.intp], csr_matrix]:
+    """The detections with a corner within ``radius`` and their biadjacency to the corners.
+
+    Returns:
+        ``near`` ``(N,)`` indices of those detections (increasing) and the ``(N, M)`` graph
+        whose row ``i`` is detection ``near[i]``. The other detections can never be matched.
+    """
     k, m = len(detections), len(corners)
     if k == 0 or m == 0:
-        return csr_matrix((k, m), dtype=np.int8)
-    pairs = cKDTree(detections).sparse_distance_matrix(
+        return np.zeros(0, dtype=np.intp), csr_matrix((0, m), dtype=np.int8)
+    # a conservative raster of the discs first (cheap), then exact distances on what it keeps
+    reach = math.ceil(radius) + 2
+    origin = np.floor(np.minimum(detections.min(axis=0), corners.min(axis=0))) - reach
+    size = np.ceil(np.maximum(detections.max(axis=0), corners.max(axis=0)) - origin) + reach + 1
+    mask = np.zeros((int(size[1]), int(size[0])), dtype=np.uint8)
+    for x, y in np.rint(corners - origin).astype(np.int64):
+        cv2.circle(mask, (int(x), int(y)), reach, 1, thickness=-1)
+    pix = np.rint(detections - origin).astype(np.int64)
+    near = np.flatnonzero(mask[pix[:, 1], pix[:, 0]])
+    if len(near) == 0:
+        return near, csr_matrix((0, m), dtype=np.int8)
+    pairs = cKDTree(detections[near]).sparse_distance_matrix(
         cKDTree(corners), radius, output_type="ndarray"
     )
-    rows, cols = pairs["i"], pairs["j"]
-    return csr_matrix(
-        (np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(k, m), dtype=np.int8
+    keep = np.unique(pairs["i"])
+    rows = np.searchsorted(keep, pairs["i"])
+    near = near[keep]
+    graph = csr_matrix(
+        (np.ones(len(rows), dtype=np.int8), (rows, pairs["j"])), shape=(len(near), m), dtype=np.int8
     )
+    return near, graph
 
 
 def _matching_size(graph: csr_matrix) -> int:
@@ -435,6 +494,42 @@ def _matching_size(graph: csr_matrix) -> int:
         return 0
     match = maximum_bipartite_matching(graph, perm_type="column")
     return int(np.count_nonzero(match >= 0))
+
+
+def _prefix_matching_sizes(
+    graph: csr_matrix, prefixes: npt.NDArray[np.intp]
+) -> npt.NDArray[np.intp]:
+    """Maximum matching size of the first ``p`` rows of ``graph`` for every ``p`` in ``prefixes``.
+
+    The size ``TP(p)`` is non-decreasing in ``p`` and grows by at most 1 per added row, so
+    between two computed prefixes ``a < b``: ``TP(a) == TP(b)`` fixes every prefix between them
+    to that value, and ``TP(b) - TP(a) == b - a`` fixes them to ``TP(a) + (p - a)``. Only the
+    other intervals are bisected, which needs far fewer matchings than one per prefix.
+    """
+    unique = np.unique(np.asarray(prefixes, dtype=np.intp))
+    sizes: dict[int, int] = {}
+
+    def size(p: int) -> int:
+        if p not in sizes:
+            sizes[p] = _matching_size(graph[:p]) if p > 0 else 0
+        return sizes[p]
+
+    stack = [(0, len(unique) - 1)] if len(unique) else []
+    while stack:
+        lo, hi = stack.pop()
+        a, b = int(unique[lo]), int(unique[hi])
+        ta, tb = size(a), size(b)
+        if hi - lo <= 1:
+            continue
+        if ta == tb or tb - ta == b - a:
+            for i in range(lo + 1, hi):
+                p = int(unique[i])
+                sizes[p] = ta if ta == tb else ta + (p - a)
+            continue
+        mid = (lo + hi) // 2
+        stack.append((lo, mid))
+        stack.append((mid, hi))
+    return np.array([sizes[int(p)] for p in prefixes], dtype=np.intp)
 
 
 def match_one_to_one(
@@ -523,16 +618,12 @@ def roc_from_candidates(
         raise ValueError("thresholds must be a non-empty array without NaN")
     order = np.argsort(-resp, kind="stable")
     pts, resp = pts[order], resp[order]
-    graph = _pair_graph(pts, gt, float(radius))
+    near, graph = _near_pair_graph(pts, gt, float(radius))
     # number of candidates with response >= t (responses are sorted in decreasing order)
     counts = np.searchsorted(-resp, -th, side="right").astype(np.int64)
-    tp = np.zeros(len(th), dtype=np.int64)
-    cache: dict[int, int] = {}
-    for i, c in enumerate(counts):
-        c_int = int(c)
-        if c_int not in cache:
-            cache[c_int] = _matching_size(graph[:c_int]) if c_int else 0
-        tp[i] = cache[c_int]
+    # of those, the ones with a corner within the radius (only they can be true positives)
+    near_counts = np.searchsorted(near, counts, side="left")
+    tp = _prefix_matching_sizes(graph, near_counts).astype(np.int64)
     m = len(gt)
     with np.errstate(divide="ignore", invalid="ignore"):
         fpr = np.where(counts > 0, (counts - tp) / np.maximum(counts, 1), 0.0)

@@ -53,6 +53,7 @@ import numpy.typing as npt
 from lbds.tools.fdaroc import harris_response
 
 __all__ = [
+    "SsimReference",
     "cornerness",
     "mae",
     "mse",
@@ -166,9 +167,82 @@ def ncc(reference: npt.NDArray[Any], test: npt.NDArray[Any], *, zero_mean: bool 
     return float(np.sum(x * y) / energy)
 
 
-def _gaussian_filter(image: F64, kernel: F64) -> F64:
-    out = cv2.sepFilter2D(image, cv2.CV_64F, kernel, kernel, borderType=cv2.BORDER_REFLECT)
-    return np.asarray(out, dtype=np.float64)
+class SsimReference:
+    """The reference's half of :func:`ssim`, computed once to score many test images.
+
+    The local means and variances of the reference do not depend on the test image; the
+    benchmark scores every method's output against one sharp frame, so they are filtered once.
+    Computed in float32 (the result agrees with the float64 formula to about 1e-5).
+
+    Args:
+        reference: sharp image ``(H, W)`` or ``(H, W, C)``; each side >= the window size.
+        data_range, sigma, k1, k2: as :func:`ssim`.
+    """
+
+    def __init__(
+        self,
+        reference: npt.NDArray[Any],
+        *,
+        data_range: float = 1.0,
+        sigma: float = 1.5,
+        k1: float = 0.01,
+        k2: float = 0.03,
+    ) -> None:
+        peak = _check_range(data_range)
+        if not sigma > 0:
+            raise ValueError(f"sigma must be > 0, got {sigma}")
+        x = _to_unit32(reference, "reference")
+        self.radius = int(3.5 * sigma + 0.5)
+        win = 2 * self.radius + 1
+        if x.shape[0] < win or x.shape[1] < win:
+            raise ValueError(f"images of shape {x.shape} are smaller than the {win}x{win} window")
+        kernel = cv2.getGaussianKernel(win, sigma, cv2.CV_64F)
+        self.kernel = (kernel / kernel.sum()).astype(np.float32)
+        self.c1 = np.float32((k1 * peak) ** 2)
+        self.c2 = np.float32((k2 * peak) ** 2)
+        self.shape = x.shape
+        channels = [x] if x.ndim == 2 else [x[..., c] for c in range(x.shape[2])]
+        self._x = [np.ascontiguousarray(c) for c in channels]
+        self._ux = [self._filter(c) for c in self._x]
+        self._vx = [self._filter(c * c) - u * u for c, u in zip(self._x, self._ux, strict=True)]
+
+    def _filter(self, image: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        out = cv2.sepFilter2D(
+            image, cv2.CV_32F, self.kernel, self.kernel, borderType=cv2.BORDER_REFLECT
+        )
+        return np.asarray(out, dtype=np.float32)
+
+    def score(self, test: npt.NDArray[Any]) -> float:
+        """Mean SSIM of ``test`` (same shape as the reference) against the reference."""
+        y = _to_unit32(test, "test")
+        if y.shape != self.shape:
+            raise ValueError(f"reference {self.shape} and test {y.shape} differ in shape")
+        ys = [y] if y.ndim == 2 else [y[..., c] for c in range(y.shape[2])]
+        r = self.radius
+        values = []
+        for x, ux, vx, yc in zip(self._x, self._ux, self._vx, ys, strict=True):
+            yc = np.ascontiguousarray(yc)
+            uy = self._filter(yc)
+            vy = self._filter(yc * yc) - uy * uy
+            vxy = self._filter(x * yc) - ux * uy
+            num = (2 * ux * uy + self.c1) * (2 * vxy + self.c2)
+            den = (ux * ux + uy * uy + self.c1) * (vx + vy + self.c2)
+            s = num / den
+            values.append(float(s[r : s.shape[0] - r, r : s.shape[1] - r].mean(dtype=np.float64)))
+        return float(np.mean(values))
+
+
+def _to_unit32(image: npt.NDArray[Any], name: str) -> npt.NDArray[np.float32]:
+    arr = np.asarray(image)
+    if arr.ndim not in (2, 3) or arr.size == 0:
+        raise ValueError(f"{name} must be a non-empty (H, W) or (H, W, C) image, got {arr.shape}")
+    if np.issubdtype(arr.dtype, np.integer):
+        return arr.astype(np.float32) * np.float32(1.0 / np.iinfo(arr.dtype).max)
+    if arr.dtype != np.float32:
+        return np.asarray(_to_unit(arr, name), dtype=np.float32)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return arr
 
 
 def ssim(
@@ -191,45 +265,10 @@ def ssim(
         k1, k2: the constants of ``C1 = (k1 L)^2`` and ``C2 = (k2 L)^2``.
 
     Returns:
-        Mean SSIM in ``[-1, 1]``.
+        Mean SSIM in ``[-1, 1]`` (float32 arithmetic, see :class:`SsimReference`).
     """
-    peak = _check_range(data_range)
-    if not sigma > 0:
-        raise ValueError(f"sigma must be > 0, got {sigma}")
-    x, y = _pair(reference, test)
-    radius = int(3.5 * sigma + 0.5)
-    win = 2 * radius + 1
-    if x.shape[0] < win or x.shape[1] < win:
-        raise ValueError(f"images of shape {x.shape} are smaller than the {win}x{win} window")
-    kernel = cv2.getGaussianKernel(win, sigma, cv2.CV_64F).astype(np.float64)
-    kernel /= kernel.sum()
-    c1 = (k1 * peak) ** 2
-    c2 = (k2 * peak) ** 2
-    if x.ndim == 3:
-        return float(
-            np.mean(
-                [_ssim_2d(x[..., c], y[..., c], kernel, c1, c2, radius) for c in range(x.shape[2])]
-            )
-        )
-    return _ssim_2d(x, y, kernel, c1, c2, radius)
-
-
-def _ssim_2d(x: F64, y: F64, kernel: F64, c1: float, c2: float, radius: int) -> float:
-    x = np.ascontiguousarray(x)
-    y = np.ascontiguousarray(y)
-    ux = _gaussian_filter(x, kernel)
-    uy = _gaussian_filter(y, kernel)
-    uxx = _gaussian_filter(x * x, kernel)
-    uyy = _gaussian_filter(y * y, kernel)
-    uxy = _gaussian_filter(x * y, kernel)
-    vx = uxx - ux * ux
-    vy = uyy - uy * uy
-    vxy = uxy - ux * uy
-    num = (2 * ux * uy + c1) * (2 * vxy + c2)
-    den = (ux * ux + uy * uy + c1) * (vx + vy + c2)
-    s = num / den
-    r = radius
-    return float(s[r : s.shape[0] - r, r : s.shape[1] - r].mean())
+    ref = SsimReference(reference, data_range=data_range, sigma=sigma, k1=k1, k2=k2)
+    return ref.score(test)
 
 
 # --------------------------------------------------------------------------------------------
