@@ -249,26 +249,7 @@ def fast_response(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
             arc_best = m9.max(axis=0)
             best = arc_best if best is None else np.maximum(best, arc_best)
         assert best is not None
-        out[r0:r1, 3 : w - 3] = np.asarray(cv2.subtract(best, 1), dtype=np.float32)
-    return out
-    n = len(_FAST_CIRCLE)
-    for r0 in range(3, h - 3, _FAST_BAND):
-        r1 = min(r0 + _FAST_BAND, h - 3)
-        centre = u[r0:r1, 3 : w - 3]
-        d = np.empty((n + _FAST_ARC - 1, r1 - r0, w - 6), dtype=np.int16)
-        for k, (dx, dy) in enumerate(_FAST_CIRCLE):
-            np.subtract(centre, u[r0 + dy : r1 + dy, 3 + dx : w - 3 + dx], out=d[k])
-        d[n:] = d[: _FAST_ARC - 1]  # wrap around the circle
-        best: npt.NDArray[np.int16] | None = None
-        for e in (d, np.negative(d)):
-            m2 = np.minimum(e[:-1], e[1:])
-            m4 = np.minimum(m2[:-2], m2[2:])
-            m8 = np.minimum(m4[:-4], m4[4:])
-            m9 = np.minimum(m8[:n], e[_FAST_ARC - 1 : _FAST_ARC - 1 + n])
-            arc_best = m9.max(axis=0)
-            best = arc_best if best is None else np.maximum(best, arc_best)
-        assert best is not None
-        out[r0:r1, 3 : w - 3] = np.maximum(best - 1, 0)
+        out[r0:r1, 3 : w - 3] = np.maximum(best, 1) - 1  # uint8: no wrap-around
     return out
 
 
