@@ -1,29 +1,25 @@
-"""Accuracy of the PSFs estimated from the synchronised FOG, and of the §3.3 std blur measure.
+"""Accuracy of the PSFs ``lbds export`` writes, and of its §3.3 std blur estimates.
 
     .venv/bin/python bench/psf_accuracy.py [--speeds 08,48] [--seeds 1] [--duration 12]
                                             [--grid 5x7]
 
 For every SensoRHex speed and seed: simulate a run of the virtual rig (cut to ``--duration``
 seconds, default 12 s to keep the bench affordable; ``0`` keeps Table 4.3's), synchronise it
-(:func:`lbds.dataset.camera_sync.synchronise`) and, per frame, on a Gy × Gx grid of tiles:
+(:func:`lbds.dataset.camera_sync.synchronise`) and plan its sequence exactly as ``lbds export``
+does (:func:`lbds.dataset.export.plan_sequence`: FOG rotation, mocap translation, wall depth from
+the calibration's target, mid-exposure reference, on a Gy × Gx grid of tiles). Per frame and tile:
 
-* the *estimated* PSFs, as the pipeline can make them: the recorded FOG angles, turned into camera
-  axes with the calibration's ``R_camera_fog`` and differentiated into rates, on the host
-  timeline of the sync result's FOG map; the frame's exposure window from the sync result's
-  camera map (``offset_s + exposure_start_offset_s``) and ``exposure_s``;
-  :func:`~lbds.dataset.psf.rotations_from_rates` and :func:`~lbds.dataset.psf.psf_grid`
-  (rotation only, mid-exposure reference);
-* the *true* PSFs: the exact pixel trajectories of the tile centres
+* the *estimated* trajectory: the plan's (the kernels the split stores are its rasters);
+* the *true* trajectory: the exact pixel path of the tile centre
   (:func:`lbds.dataset.virtual_rig.imaging.pixel_trajectories`, full 6-D motion, the textured
-  wall) over the frame's TRUE exposure window, rasterised by
-  :func:`~lbds.dataset.psf.rasterise_many` with the same kernel size.
+  wall) over the frame's TRUE exposure window, mid-exposure reference;
 
-Per frame and tile: the normalised cross-correlation of the two kernels (both centred on their
-own mid-exposure point, so a timing error shows as a shift) and the blur-length error
-``|blur_extent(estimated) − blur_extent(true)|`` px. Per frame: the §3.3 std measure
-(:func:`lbds.dataset.blur_measure.blur_estimates_sequence`, thesis defaults: blocks of 10
-frames, linear fit) against the truth's ``frames[i].blur_px`` (the thesis: 1.26 px mean error,
-2.90 px standard deviation). Targets: median NCC ≥ 0.9, median blur-length error ≤ 1 px.
+both rasterised by :func:`~lbds.dataset.psf.rasterise_many` with the same kernel size. Figures:
+the normalised cross-correlation of the two kernels (a timing error shows as a shift) and the
+blur-length error ``|blur_extent(estimated) − blur_extent(true)|`` px. Per frame: the plan's §3.3
+estimate (blocks of 10 frames, linear fit) against the truth's ``frames[i].blur_px`` (the
+thesis: 1.26 px mean error, 2.90 px standard deviation). Targets: median NCC ≥ 0.9, median
+blur-length error ≤ 1 px.
 """
 
 # K is a matrix, as in the thesis.
@@ -35,19 +31,16 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset import psf
-from lbds.dataset.blur_measure import blur_estimates_sequence
-from lbds.dataset.camera_sync import SyncResult, synchronise
-from lbds.dataset.recording import Recording
+from lbds.dataset.camera_sync import synchronise
+from lbds.dataset.export import plan_sequence
 from lbds.dataset.virtual_rig import imaging
 from lbds.dataset.virtual_rig.scenarios import SCENARIOS, scenario
-from lbds.dataset.virtual_rig.simulate import VirtualRun, build_run, simulate, truth_paths
-from lbds.schemas.topics import CAMERA_IMAGE, CAMERA_INFO, FOG, META_CALIBRATION, META_RIG
+from lbds.dataset.virtual_rig.simulate import build_run, simulate, truth_paths
 
 FloatArray = NDArray[np.float64]
 
@@ -56,20 +49,6 @@ SAMPLES = 65  # sub-instants per exposure, odd so the middle one is mid-exposure
 NCC_TARGET = 0.9
 BLUR_ERROR_TARGET_PX = 1.0
 THESIS_MEAN_PX, THESIS_STD_PX = 1.26, 2.90
-
-
-@dataclass(frozen=True)
-class Recorded:
-    """What the pipeline reads of a recording for the PSFs and the blur measure."""
-
-    frame_ids: NDArray[np.int64]
-    camera_device_s: FloatArray
-    images: NDArray[np.uint8]
-    fog_device_s: FloatArray
-    fog_angle_rad: FloatArray
-    camera_matrix: FloatArray
-    image_size: tuple[int, int]
-    r_camera_fog: FloatArray
 
 
 @dataclass(frozen=True)
@@ -84,50 +63,6 @@ class RunResult:
     seconds: float
 
 
-def read_recording(path: Path) -> Recorded:
-    """Frame info, images and FOG samples of a recording, and its calibration."""
-    with Recording(path) as rec:
-        meta = rec.metadata()
-        calibration = meta[META_CALIBRATION]
-        fog_hz = float(meta.get(META_RIG, {}).get("devices", {}).get("fog", {}).get("rate_hz", 600))
-        info: dict[int, float] = {}
-        images: dict[int, NDArray[np.uint8]] = {}
-        fog_counter: list[int] = []
-        fog_angle: list[Any] = []
-        for item in rec.messages([CAMERA_INFO.name, CAMERA_IMAGE.name, FOG.name]):
-            msg = item.message
-            if item.topic == CAMERA_INFO.name:
-                info[int(msg.frame_id)] = msg.device_timestamp / msg.timestamp_tick_hz
-            elif item.topic == CAMERA_IMAGE.name:
-                data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
-                images[int(item.sequence)] = data.reshape(msg.height, msg.step)[:, : msg.width]
-            else:
-                fog_counter.append(int(msg.counter_unwrapped))
-                fog_angle.append(msg.angle_rad)
-    ids = np.array(sorted(set(info) & set(images)), dtype=np.int64)
-    order = np.argsort(fog_counter)
-    width, height = calibration["image_size"]
-    return Recorded(
-        frame_ids=ids,
-        camera_device_s=np.array([info[int(i)] for i in ids]),
-        images=np.stack([images[int(i)] for i in ids]),
-        fog_device_s=np.asarray(fog_counter, dtype=float)[order] / fog_hz,
-        fog_angle_rad=np.asarray(fog_angle, dtype=float)[order],
-        camera_matrix=np.asarray(calibration["camera_matrix"], dtype=float),
-        image_size=(int(width), int(height)),
-        r_camera_fog=np.asarray(calibration["R_camera_fog"], dtype=float),
-    )
-
-
-def fog_rates(recorded: Recorded, sync: SyncResult) -> tuple[FloatArray, FloatArray]:
-    """FOG rates in camera axes (N, 3) on the synchronised host timeline (N,)."""
-    t = sync.clocks["fog"].host_time(recorded.fog_device_s)
-    angle_c = recorded.fog_angle_rad @ recorded.r_camera_fog.T
-    keep = np.concatenate([[True], np.diff(t) > 0])
-    t, angle_c = t[keep], angle_c[keep]
-    return t, np.gradient(angle_c, t, axis=0)
-
-
 def ncc(a: FloatArray, b: FloatArray) -> FloatArray:
     """Normalised cross-correlation (zero lag) of kernel stacks (P, k, k) → (P,)."""
     a = a.reshape(len(a), -1) - a.reshape(len(a), -1).mean(axis=1, keepdims=True)
@@ -137,46 +72,10 @@ def ncc(a: FloatArray, b: FloatArray) -> FloatArray:
         return (a * b).sum(axis=1) / denominator
 
 
-def frame_psfs(
-    run: VirtualRun,
-    recorded: Recorded,
-    sync: SyncResult,
-    t_fog: FloatArray,
-    omega_c: FloatArray,
-    index: int,
-    true_window_s: tuple[float, float],
-    grid: tuple[int, int],
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """One frame: NCC (P,), |blur-length error| (P,) and true blur length (P,) per tile."""
-    K = recorded.camera_matrix
-    camera = sync.clocks["camera"]
-    start = float(camera.host_time(recorded.camera_device_s[index])) + sync.exposure_start_offset_s
-    t_eval = np.linspace(start, start + sync.exposure_s, SAMPLES)
-    rotations = psf.rotations_from_rates(t_fog, omega_c, t_eval[SAMPLES // 2], t_eval)
-    centers = psf.tile_centers(recorded.image_size, grid).reshape(-1, 2)
-    est_paths = psf.pixel_paths(K, rotations, centers)
-
-    t_true = np.linspace(true_window_s[0], true_window_s[1], SAMPLES)
-    p_wc, r_wc = run.motion.pose(t_true)
-    true_paths = imaging.pixel_trajectories(
-        run.scene, K, r_wc, p_wc, centers, reference_index=SAMPLES // 2
-    )
-    valid = np.all(np.isfinite(true_paths), axis=(0, 2)) & np.all(np.isfinite(est_paths), (0, 2))
-    est_off = (est_paths - centers[None])[:, valid]
-    true_off = (true_paths - centers[None])[:, valid]
-    size = min(psf.kernel_size_for(np.concatenate([est_off, true_off])), psf.DEFAULT_MAX_SIZE)
-    estimated, _ = psf.psf_grid(K, recorded.image_size, rotations, grid=grid, size=size)
-    estimated = estimated.reshape(-1, size, size)[valid]
-    true = psf.rasterise_many(true_off, size=size)
-    true_len = np.asarray(psf.blur_extent_px(true_paths[:, valid]))
-    est_len = np.asarray(psf.blur_extent_px(est_paths[:, valid]))
-    return ncc(estimated.astype(float), true.astype(float)), np.abs(est_len - true_len), true_len
-
-
 def run_one(
     name: str, seed: int, duration_s: float, grid: tuple[int, int], folder: Path
 ) -> RunResult:
-    """Simulate, synchronise and evaluate one run; its files are deleted afterwards."""
+    """Simulate, synchronise, plan and evaluate one run; its files are deleted afterwards."""
     chosen = scenario(name, duration_s=duration_s or None)
     out = folder / f"{name}-{seed}.mcap"
     began = time.perf_counter()
@@ -184,34 +83,39 @@ def run_one(
     json_path, npz_path = truth_paths(out)
     try:
         truth = json.loads(json_path.read_text())
-        sync = synchronise(out)
-        recorded = read_recording(out)
+        plan = plan_sequence(out, synchronise(out).to_json(), grid=grid)
     finally:
         for path in (out, json_path, npz_path):
             path.unlink(missing_ok=True)
     run = build_run(chosen, seed)  # the exact motion and scene (deterministic in the seed)
-    windows = {int(f["frame_id"]): f["t_exposure_s"] for f in truth["frames"]}
-    true_blur = {int(f["frame_id"]): float(f["blur_px"]) for f in truth["frames"]}
-    t_fog, omega_c = fog_rates(recorded, sync)
+    frames = {int(f["frame_id"]): f for f in truth["frames"]}
+    K = np.asarray(truth["calibration"]["camera_matrix"], dtype=float)
+    centers = plan.centers.reshape(-1, 2)
     nccs, errors, lengths = [], [], []
-    for index, frame_id in enumerate(recorded.frame_ids):
-        window = windows[int(frame_id)]
-        n, e, length = frame_psfs(
-            run, recorded, sync, t_fog, omega_c, index, (window[0], window[1]), grid
+    for estimated_offsets, frame_id in zip(plan.paths, plan.frame_ids, strict=True):
+        start, end = frames[int(frame_id)]["t_exposure_s"]
+        t_true = np.linspace(start, end, SAMPLES)
+        p_wc, r_wc = run.motion.pose(t_true)
+        true_paths = imaging.pixel_trajectories(
+            run.scene, K, r_wc, p_wc, centers, reference_index=SAMPLES // 2
         )
-        nccs.append(n)
-        errors.append(e)
-        lengths.append(length)
-    std = blur_estimates_sequence(recorded.images)
-    std_error = std.blur_px - np.array([true_blur[int(i)] for i in recorded.frame_ids])
+        true_offsets = true_paths - centers[None]
+        valid = np.all(np.isfinite(true_offsets), axis=(0, 2))
+        est, tru = estimated_offsets[:, valid], true_offsets[:, valid]
+        size = min(psf.kernel_size_for(np.concatenate([est, tru])), psf.DEFAULT_MAX_SIZE)
+        nccs.append(ncc(psf.rasterise_many(est, size=size), psf.rasterise_many(tru, size=size)))
+        true_len = np.asarray(psf.blur_extent_px(tru))
+        errors.append(np.abs(np.asarray(psf.blur_extent_px(est)) - true_len))
+        lengths.append(true_len)
+    true_blur = np.array([frames[int(i)]["blur_px"] for i in plan.frame_ids])
     return RunResult(
         name=name,
         seed=seed,
-        frames=len(recorded.frame_ids),
+        frames=len(plan.frame_ids),
         ncc=np.concatenate(nccs),
         blur_error_px=np.concatenate(errors),
         true_blur_px=np.concatenate(lengths),
-        std_error_px=std_error,
+        std_error_px=plan.blur_estimate_px - true_blur,
         seconds=time.perf_counter() - began,
     )
 
@@ -259,7 +163,7 @@ def main() -> None:
     duration = f"{args.duration:g} s" if args.duration else "Table 4.3 durations"
     print(
         f"{len(names) * len(seeds)} runs ({duration} each), {grid[0]}x{grid[1]} tiles, "
-        f"{SAMPLES} sub-instants per exposure; PSFs from the synchronised FOG, rotation only",
+        f"{SAMPLES} sub-instants per exposure; PSFs as lbds export plans them",
         flush=True,
     )
     print(HEADER, flush=True)
