@@ -36,7 +36,7 @@ camera_exposure_start_offset_s`) is the quantity to compare with the truth's
 """
 
 import logging
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,7 +46,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.clock_fit import ClockFit, fit_clock
+from lbds.dataset.rail_sync import RailCameraFit, rail_camera
 from lbds.dataset.recording import Recording
+from lbds.schemas.errors import RecordingError
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,
@@ -56,6 +58,7 @@ from lbds.schemas.topics import (
     META_RIG,
     META_RUN,
     MOCAP_FRAME,
+    RAIL,
 )
 
 log = logging.getLogger(__name__)
@@ -142,6 +145,10 @@ class SyncResult:
     #: timeline and the rotation (rad) the images show and the gyro predicts before and after
     #: the alignment: keys t_s, image, gyro_before, gyro_after, each (N − 1, 3) but t_s.
     curves: dict[str, FloatArray] = field(default_factory=dict)
+    #: A rail set: the camera placed from the controller's triggers (None otherwise).
+    rail: RailCameraFit | None = None
+    #: Exposure start − the camera's stamp event as measured (rail: the trigger), NaN if unseen.
+    trigger_to_exposure_s: float = float("nan")
 
     @property
     def camera_exposure_start_offset_s(self) -> float:
@@ -160,6 +167,16 @@ class SyncResult:
             for name, f in self.fits.items()
         }
         shift = None if self.shift is None else self.shift.__dict__
+        rail = None
+        if self.rail is not None:
+            d = self.rail.delay
+            rail = {
+                "trigger_rms_s": self.rail.trigger_rms_s,
+                "n_triggers": self.rail.n_triggers,
+                "trigger_to_exposure_s": self.trigger_to_exposure_s,
+                "delay_std_s": float("nan") if d is None else d.delay_std_s,
+                "delay_frames": 0 if d is None else d.n_frames,
+            }
         return {
             "time_origin_ns": self.time_origin_ns,
             "clocks": {name: c.to_json() for name, c in self.clocks.items()},
@@ -172,7 +189,7 @@ class SyncResult:
                 "nominal_frame_rate_hz": self.nominal_frame_rate_hz,
                 "latency_s": self.camera_latency_s,
             },
-            "quality": {"fits": fits, "shift": shift},
+            "quality": {"fits": fits, "shift": shift, "rail": rail},
             "notes": self.notes,
         }
 
@@ -533,26 +550,27 @@ _FIELDS: dict[str, tuple[str, ...]] = {
     IMU.name: ("timer_ticks_unwrapped",),
     MOCAP_FRAME.name: ("stamp_transmit", "stamp_camera_mid_exposure", "hires_clock_hz"),
     CAMERA_INFO.name: ("device_timestamp", "timestamp_tick_hz", "exposure_s", "frame_rate_hz"),
+    RAIL.name: ("sample_index", "position_m", "velocity_setpoint_m_s", "trigger_count"),
 }
 
 
 def read_streams(
-    recording: Recording, tracker: RotationTracker | None
+    recording: Recording, on_image: Callable[[NDArray[Any]], None] | None
 ) -> dict[str, dict[str, NDArray[Any]]]:
-    """One pass over a recording: the columns of :data:`_FIELDS`, images fed to ``tracker``.
+    """One pass over a recording: the columns of :data:`_FIELDS`, images fed to ``on_image``.
 
     Returns:
         Per topic present, ``log_time_ns`` (N,) and each field (N, ...), in log-time order.
     """
     present = [name for name in _FIELDS if name in recording.topics]
-    wanted = present + ([CAMERA_IMAGE.name] if tracker is not None else [])
+    wanted = present + ([CAMERA_IMAGE.name] if on_image is not None else [])
     columns: dict[str, dict[str, list[Any]]] = {
         name: {key: [] for key in ("log_time_ns", *_FIELDS[name])} for name in present
     }
     for item in recording.messages(wanted):
         if item.topic == CAMERA_IMAGE.name:
-            assert tracker is not None
-            tracker.add(_gray(item.message))
+            assert on_image is not None
+            on_image(_gray(item.message))
             continue
         col = columns[item.topic]
         col["log_time_ns"].append(item.log_time_ns)
@@ -643,28 +661,43 @@ def synchronise(
         ValueError: it has no camera frame info.
     """
     notes: list[str] = []
+    images: list[NDArray[Any]] = []
     with Recording(recording_path) as rec:
         meta = rec.metadata()
         origin_ns = int(meta.get(META_RUN, {}).get("time_origin_ns", rec.start_ns))
         devices: dict[str, Any] = meta.get(META_RIG, {}).get("devices", {})
         calibration = meta.get(META_CALIBRATION, {})
+        is_rail = RAIL.name in rec.topics
         usable = "camera_matrix" in calibration and "R_camera_fog" in calibration
         tracker = (
             RotationTracker(np.asarray(calibration["camera_matrix"], float), scale=image_scale)
-            if usable and FOG.name in rec.topics and CAMERA_IMAGE.name in rec.topics
+            if not is_rail and usable and FOG.name in rec.topics and CAMERA_IMAGE.name in rec.topics
             else None
         )
-        streams = read_streams(rec, tracker)
+        sink: Callable[[NDArray[Any]], None] | None = tracker.add if tracker is not None else None
+        if is_rail and CAMERA_IMAGE.name in rec.topics and _rail_px_per_m(calibration):
+            sink = images.append
+        streams = read_streams(rec, sink)
     fits = fit_sensor_clocks(streams, devices, origin_ns, notes)
     info = streams.get(CAMERA_INFO.name)
     if info is None or info["log_time_ns"].size < 2:
-        raise ValueError(f"{recording_path}: no camera frame info to synchronise")
+        found = 0 if info is None else int(info["log_time_ns"].size)
+        raise RecordingError(
+            f"{recording_path}: {CAMERA_INFO.name} has {found} message(s); synchronising needs "
+            "the camera's frame info (device stamps) of at least two frames"
+        )
     cam_dev = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
     cam_host = _seconds(info["log_time_ns"], origin_ns)
     cam = fits["camera"] = fit_clock(cam_dev, cam_host)
     exposure = float(np.median(info["exposure_s"]))
     nominal_fps = float(np.median(info["frame_rate_hz"]))
     fps = float(1.0 / (np.median(np.diff(np.sort(cam_dev))) * cam.rate))
+    if is_rail:
+        return _synchronise_rail(
+            recording_path, streams, fits, devices, calibration, images, origin_ns, notes,
+            cam_dev=cam_dev, cam_host=cam_host, exposure=exposure,
+            exposure_start_offset_s=exposure_start_offset_s,
+        )  # fmt: skip
     if nominal_fps > 0 and abs(fps - nominal_fps) > 0.01 * nominal_fps:
         notes.append(f"camera runs at {fps:.3f} fps, configured {nominal_fps:.3f}")
         log.warning("camera runs at %.3f fps where %.3f are configured", fps, nominal_fps)
@@ -733,5 +766,96 @@ def synchronise(
         curves=curves,
     )
     log.info("synchronised %s: camera exposure start offset %.6f s", recording_path,
+             result.camera_exposure_start_offset_s)  # fmt: skip
+    return result
+
+
+def _rail_px_per_m(calibration: dict[str, Any]) -> float | None:
+    """Image displacement per metre of cart travel along the rail (signed), sideways sets only.
+
+    The content moves by ``−f_x / Z`` px per metre the camera moves along its +x axis; a rail
+    that moves the camera along its optical axis (a zoom set) has no such single displacement.
+    """
+    direction = np.asarray(calibration.get("rail_direction_camera", [np.nan] * 3), float)
+    distance = float(calibration.get("target_distance_m", np.nan))
+    if "camera_matrix" not in calibration or not np.isfinite(distance) or distance <= 0:
+        return None
+    if not np.all(np.isfinite(direction)) or abs(direction[0]) < 0.99 * np.linalg.norm(direction):
+        return None
+    fx = float(np.asarray(calibration["camera_matrix"], float)[0, 0])
+    return float(-np.sign(direction[0]) * fx / distance)
+
+
+def _synchronise_rail(
+    recording_path: str | Path,
+    streams: dict[str, dict[str, NDArray[Any]]],
+    fits: dict[str, ClockFit],
+    devices: dict[str, Any],
+    calibration: dict[str, Any],
+    images: list[NDArray[Any]],
+    origin_ns: int,
+    notes: list[str],
+    *,
+    cam_dev: FloatArray,
+    cam_host: FloatArray,
+    exposure: float,
+    exposure_start_offset_s: float,
+) -> SyncResult:
+    """A rail set: controller clock, camera from the triggers, exposure delay from the images."""
+    enc = streams[RAIL.name]
+    rate_hz = float(devices.get("rail", {}).get("rate_hz", 0) or 0)
+    if rate_hz <= 0 or enc["log_time_ns"].size < 2:
+        raise RecordingError(
+            f"{recording_path}: the rail needs its controller rate (lbds.rig devices.rail.rate_hz)"
+            f" and at least two {RAIL.name} samples; found rate {rate_hz}, "
+            f"{enc['log_time_ns'].size} sample(s)"
+        )
+    rail_dev = enc["sample_index"].astype(float) / rate_hz
+    rail = fits["rail"] = fit_clock(rail_dev, _seconds(enc["log_time_ns"], origin_ns))
+    try:
+        placed: RailCameraFit = rail_camera(
+            camera_device_s=cam_dev,
+            encoder_host_s=rail.host_time(rail_dev),
+            sample_index=enc["sample_index"],
+            trigger_count=enc["trigger_count"],
+            position_m=enc["position_m"].astype(float),
+            setpoint_m_s=enc["velocity_setpoint_m_s"].astype(float),
+            rate_hz=rate_hz,
+            rail_map=(rail.rate, rail.offset_s),
+            images=images or None,
+            exposure_s=exposure,
+            px_per_m=_rail_px_per_m(calibration),
+            notes=notes,
+        )
+    except ValueError as err:
+        raise RecordingError(f"{recording_path}: {err}; check {RAIL.name} trigger_count") from err
+    delay = placed.delay
+    if delay is not None and np.isfinite(delay.delay_s):
+        start_offset = placed.offset_s + delay.delay_s
+        stamp_to_exposure = delay.delay_s
+    else:
+        start_offset = placed.offset_s + exposure_start_offset_s
+        stamp_to_exposure = float("nan")
+        notes.append("rail: exposure start = trigger + the given exposure start offset")
+    clocks = {name: StreamClock(f.offset_s, f.rate) for name, f in fits.items()}
+    clocks["camera"] = StreamClock(start_offset - exposure_start_offset_s, placed.rate)
+    ends = placed.rate * cam_dev + start_offset + exposure
+    result = SyncResult(
+        clocks=clocks,
+        exposure_start_offset_s=exposure_start_offset_s,
+        exposure_s=exposure,
+        exposure_s_reported=exposure,
+        exposure_s_estimated=float("nan"),
+        frame_rate_hz=0.0,
+        nominal_frame_rate_hz=0.0,
+        camera_latency_s=float(np.min(cam_host - ends)),
+        fits=fits,
+        shift=None,
+        time_origin_ns=origin_ns,
+        notes=notes,
+        rail=placed,
+        trigger_to_exposure_s=stamp_to_exposure,
+    )
+    log.info("synchronised rail set %s: camera exposure start offset %.6f s", recording_path,
              result.camera_exposure_start_offset_s)  # fmt: skip
     return result

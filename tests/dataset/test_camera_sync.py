@@ -99,3 +99,28 @@ def test_align_shift_finds_a_known_shift_with_outliers() -> None:
     assert fit.start_offset_s == pytest.approx(-0.1234, abs=2e-4)
     assert fit.correlation > 0.9
     assert fit.n_pairs < 139
+
+
+@pytest.fixture(scope="module")
+def rail_synced(tmp_path_factory: pytest.TempPathFactory) -> tuple[SyncResult, dict[str, Any]]:
+    out = tmp_path_factory.mktemp("rail") / "r.mcap"
+    result = simulate(scenario("Sp05"), out=out, seed=1)
+    truth = json.loads(Path(result.truth).read_text())
+    return synchronise(out), truth
+
+
+def test_rail_camera_exposure_start_and_rail_map(
+    rail_synced: tuple[SyncResult, dict[str, Any]],
+) -> None:
+    result, truth = rail_synced
+    assert result.rail is not None
+    assert result.rail.n_triggers == len(truth["frames"]) == 30
+    assert _map_error_s(result, truth, "camera") < 0.0005
+    assert abs(result.clocks["camera"].rate - truth["clocks"]["camera"]["rate"]) < 20e-6
+    assert _map_error_s(result, truth, "rail") < 0.001
+    # The images see the exposure delay after the trigger (the virtual camera's 3 ms).
+    delay = truth["camera"]["exposure_start_offset_s"]
+    assert result.trigger_to_exposure_s == pytest.approx(delay, abs=0.0005)
+    out = json.loads(json.dumps(result.to_json()))
+    assert set(out["clocks"]) == {"camera", "rail"}
+    assert out["quality"]["rail"]["delay_frames"] == 15
