@@ -58,7 +58,7 @@ from lbds.acquire.device import Device, Sample, host_now_ns, register
 from lbds.schemas.errors import ConfigError, DeviceError
 
 if TYPE_CHECKING:  # the backend (client) needs none of the virtual rig
-    from lbds.dataset.virtual_rig.simulate import VirtualRun
+    from lbds.dataset.virtual_rig.runs import VirtualRun
 
 log = logging.getLogger(__name__)
 
@@ -295,10 +295,10 @@ class VirtualCameraServer:
         if self.workers > 1:  # spawned, not forked (see simulate.rendered_frames)
             context = multiprocessing.get_context("spawn")
             pool = context.Pool(
-                self.workers, initializer=simulate._init_worker, initargs=(self.run,)
+                self.workers, initializer=simulate.init_render_worker, initargs=(self.run,)
             )
         else:
-            simulate._init_worker(self.run)
+            simulate.init_render_worker(self.run)
         pending: collections.deque[tuple[int, Any]] = collections.deque()
         next_index, total = 0, len(self.headers)
         try:
@@ -307,9 +307,9 @@ class VirtualCameraServer:
                     if self._overdue(next_index):
                         job = None  # a real camera's frame the host could not take in time
                     elif pool is None:
-                        job = simulate._render(next_index)[0]
+                        job = simulate.render_frame(next_index)[0]
                     else:
-                        job = pool.apply_async(simulate._render, (next_index,))
+                        job = pool.apply_async(simulate.render_frame, (next_index,))
                     pending.append((next_index, job))
                     next_index += 1
                 if not pending:

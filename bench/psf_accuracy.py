@@ -39,8 +39,9 @@ from lbds.dataset import psf
 from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.export import plan_sequence
 from lbds.dataset.virtual_rig import imaging
+from lbds.dataset.virtual_rig.runs import build_run
 from lbds.dataset.virtual_rig.scenarios import SCENARIOS, scenario
-from lbds.dataset.virtual_rig.simulate import build_run, simulate, truth_paths
+from lbds.dataset.virtual_rig.simulate import simulate, truth_paths
 
 FloatArray = NDArray[np.float64]
 

@@ -11,9 +11,8 @@ import heapq
 import json
 import logging
 import multiprocessing
-import zlib
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,37 +23,12 @@ from scipy.spatial.transform import Rotation
 
 from lbds.acquire import messages
 from lbds.acquire.writer import RecordingWriter
-from lbds.dataset.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
-from lbds.dataset.virtual_rig import imaging, scenes
-from lbds.dataset.virtual_rig.camera import (
-    Exposure,
-    exposure_poses,
-    free_running,
-    triggered,
-    true_blur_px,
-)
-from lbds.dataset.virtual_rig.clocks import DeviceClock, Latency, draw_clock
-from lbds.dataset.virtual_rig.motion import (
-    CART_CONTROL_HZ,
-    Motion,
-    RailCart,
-    RailSegment,
-    WalkingRobot,
-)
-from lbds.dataset.virtual_rig.scenarios import RailScenario, RobotScenario, Scenario
-from lbds.dataset.virtual_rig.sensors import (
-    ENCODER_M_PER_COUNT,
-    GX1_TICK_S,
-    FogModel,
-    Gx1Model,
-    MocapModel,
-    SensorSamples,
-    marker_layout,
-    simulate_fog,
-    simulate_gx1,
-    simulate_mocap,
-    simulate_rail_encoder,
-)
+from lbds.dataset.virtual_rig import imaging
+from lbds.dataset.virtual_rig.camera import exposure_poses, true_blur_px
+from lbds.dataset.virtual_rig.records import calibration_record, rig_record
+from lbds.dataset.virtual_rig.runs import VirtualRun, build_run
+from lbds.dataset.virtual_rig.scenarios import RailScenario, Scenario
+from lbds.dataset.virtual_rig.sensors import MocapModel, SensorSamples
 from lbds.schemas import lbds_version, topics
 from lbds.schemas.errors import ConfigError
 
@@ -66,9 +40,6 @@ Progress = Callable[[str, int, int], None]
 #: Host wall-clock time of the run's origin: 2013-05-20 08:00 UTC plus one day per seed.
 TIME_ORIGIN_NS = 1_369_036_800_000_000_000
 TRUTH_POSE_HZ = 1000.0
-REFERENCE_SPEED_M_S = 0.05  # the stop-and-go pass that takes the sharp references
-RETURN_SPEED_M_S = -0.10
-SETTLE_S = 0.3
 
 
 def truth_paths(recording: Path) -> tuple[Path, Path]:
@@ -77,211 +48,18 @@ def truth_paths(recording: Path) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".truth.json"), stem.with_name(stem.name + ".truth.npz")
 
 
-# --- the rig of one scenario ------------------------------------------------------------------
-
-
-@dataclass
-class VirtualRun:
-    """Everything a scenario's run is made of, before it is written."""
-
-    scenario: Scenario
-    seed: int
-    motion: Motion
-    scene: scenes.PlanarScene
-    exposures: list[Exposure]
-    camera_clock: DeviceClock
-    camera_host_s: FloatArray
-    streams: dict[str, SensorSamples]
-    truth_extra: dict[str, Any] = field(default_factory=dict)
-
-
-def _rngs(seed: int, name: str) -> dict[str, np.random.Generator]:
-    """Independent generators per part, so changing one part leaves the others' draws alone."""
-    parts = ("motion", "clocks", "camera", "fog", "imu", "mocap", "rail", "render")
-    seq = np.random.SeedSequence([seed, zlib.crc32(name.encode())])
-    return {
-        part: np.random.default_rng(child)
-        for part, child in zip(parts, seq.spawn(len(parts)), strict=False)
-    }
-
-
-def _camera_host_times(
-    scenario: Scenario, exposures: list[Exposure], rng: np.random.Generator
-) -> FloatArray:
-    ends = np.array([e.end_s for e in exposures])
-    return Latency(min_s=scenario.camera.transfer_s, jitter_s=0.002).receive_times(rng, ends)
-
-
-def build_robot_run(s: RobotScenario, seed: int) -> VirtualRun:
-    """A SensoRHex run: the walking camera, its FOG, IMU and OptiTrack."""
-    rng = _rngs(seed, s.name)
-    motion = WalkingRobot(s.speed_m_s, s.duration_s, seed=int(rng["motion"].integers(2**31)))
-    start_height = float(motion.start_w[1])
-    wall = scenes.robot_wall_placement(
-        s.speed_m_s * s.duration_s + s.final_distance_m, center_height_m=start_height
-    )
-    scene = scenes.make_scene(
-        s.scene, **wall, width_m=2.0, texel_m=0.0005, tile=True, square_m=0.04, seed=seed
-    )
-    c = rng["clocks"]
-    clocks = {
-        "camera": draw_clock(c, device_time_at_origin_s=c.uniform(100, 5000), drift_ppm=30),
-        "fog": draw_clock(c, device_time_at_origin_s=c.uniform(5, 500), drift_ppm=20),
-        "imu": draw_clock(c, device_time_at_origin_s=c.uniform(5, 1500), drift_ppm=50),
-        "mocap": draw_clock(c, device_time_at_origin_s=c.uniform(60, 3000), drift_ppm=10),
-    }
-    camera = s.camera
-    exposures = free_running(
-        camera, first_stamp_s=float(rng["camera"].uniform(0.05, 0.12)), until_s=s.duration_s
-    )
-    serial_poll_s = 0.001  # a USB serial adapter's latency timer
-    fog = simulate_fog(
-        motion,
-        clocks["fog"],
-        Latency(min_s=17 * 10 / 115200, jitter_s=0.0001, poll_s=serial_poll_s),
-        rng["fog"],
-    )
-    imu = simulate_gx1(
-        motion,
-        clocks["imu"],
-        Latency(min_s=23 * 10 / 115200, jitter_s=0.0001, poll_s=serial_poll_s),
-        rng["imu"],
-    )
-    mocap, mocap_truth = simulate_mocap(
-        motion,
-        clocks["mocap"],
-        Latency(min_s=0.00015, jitter_s=0.0002),
-        rng["mocap"],
-        model=MocapModel(loss=s.mocap_loss),
-    )
-    return VirtualRun(
-        scenario=s,
-        seed=seed,
-        motion=motion,
-        scene=scene,
-        exposures=exposures,
-        camera_clock=clocks["camera"],
-        camera_host_s=_camera_host_times(s, exposures, rng["camera"]),
-        streams={"fog": fog, "imu": imu, "mocap": mocap},
-        truth_extra={"mocap": mocap_truth},
-    )
-
-
-def rail_programme(s: RailScenario) -> tuple[list[RailSegment], list[float], float]:
-    """The controller's set-points for one rail set.
-
-    Returns:
-        The segments; the times at which the stop-and-go pass triggers its sharp references (the
-        cart at rest at each trigger position); the start of the constant-speed pass.
-    """
-    exposure_span = s.camera.exposure_delay_s + s.camera.exposure_s + 0.15
-    segments = [RailSegment(0.0, 0.5)]
-    reference_times: list[float] = []
-    t = 0.5
-    for k in range(s.frames):
-        step = s.run_up_m if k == 0 else s.trigger_spacing_m
-        segments.append(RailSegment(REFERENCE_SPEED_M_S, step / REFERENCE_SPEED_M_S))
-        t += step / REFERENCE_SPEED_M_S
-        segments.append(RailSegment(0.0, SETTLE_S + exposure_span))
-        reference_times.append(t + SETTLE_S)
-        t += SETTLE_S + exposure_span
-    last = s.run_up_m + (s.frames - 1) * s.trigger_spacing_m
-    segments += [RailSegment(RETURN_SPEED_M_S, last / -RETURN_SPEED_M_S), RailSegment(0.0, 0.6)]
-    t += last / -RETURN_SPEED_M_S + 0.6
-    pass_start = t
-    travel = last + s.camera.exposure_s * s.speed_m_s + 0.01
-    segments += [RailSegment(s.speed_m_s, travel / s.speed_m_s), RailSegment(0.0, 0.5)]
-    return segments, reference_times, pass_start
-
-
-def build_rail_run(s: RailScenario, seed: int) -> VirtualRun:
-    """A rail set: stop-and-go references, then the constant-speed pass, with the encoder."""
-    rng = _rngs(seed, s.name)
-    segments, reference_times, pass_start = rail_programme(s)
-    direction = np.array([0.0, 0.0, 1.0]) if s.zoom else np.array([1.0, 0.0, 0.0])
-    cart = RailCart(segments, direction=direction, seed=int(rng["motion"].integers(2**31)))
-    plate = scenes.rail_plate_placement(s.distance_m)
-    travel = s.run_up_m + (s.frames - 1) * s.trigger_spacing_m
-    if s.zoom:  # the pattern fills the view from the farthest trigger position
-        size, texel = (0.5, 0.4), 0.0001
-    else:  # a strip covering the sideways travel, centred on it
-        plate["center_w"] = plate["center_w"] + direction * travel / 2
-        size, texel = (travel + 0.25, 0.16), 0.00005
-    scene = scenes.make_scene(
-        s.scene,
-        **plate,
-        width_m=size[0],
-        height_m=size[1],
-        texel_m=texel,
-        square_m=0.008,
-        seed=seed,
-    )
-    c = rng["clocks"]
-    clocks = {
-        "camera": draw_clock(c, device_time_at_origin_s=c.uniform(100, 5000), drift_ppm=30),
-        "rail": draw_clock(c, device_time_at_origin_s=c.uniform(1, 10), drift_ppm=20),
-    }
-    controller = clocks["rail"]
-    first = int(np.ceil(controller.device_time(np.array([0.0]))[0] * CART_CONTROL_HZ))
-    last = int(np.floor(controller.device_time(np.array([cart.duration_s]))[0] * CART_CONTROL_HZ))
-    ticks = np.arange(first, last + 1, dtype=np.int64)
-    tick_host = controller.host_time(ticks / CART_CONTROL_HZ)
-
-    def next_tick(t_host: float) -> int:
-        return int(ticks[np.searchsorted(tick_host, t_host)])
-
-    trigger_ticks = [next_tick(t) for t in reference_times]
-    for k in range(s.frames):
-        position = s.run_up_m + k * s.trigger_spacing_m
-        trigger_ticks.append(next_tick(cart.crossing_time(position, after_s=pass_start)))
-    trigger_ticks_arr = np.asarray(trigger_ticks, dtype=np.int64)
-    exposures = triggered(
-        s.camera,
-        controller.host_time(trigger_ticks_arr / CART_CONTROL_HZ),
-        reference=[True] * s.frames + [False] * s.frames,
-        index=list(range(s.frames)) * 2,
-    )
-    encoder = simulate_rail_encoder(
-        ticks,
-        cart.travel(tick_host),
-        cart.speed_setpoint(tick_host),
-        trigger_ticks_arr,
-        controller,
-        Latency(min_s=0.0003, jitter_s=0.0003),
-        rng["rail"],
-        rate_hz=CART_CONTROL_HZ,
-    )
-    return VirtualRun(
-        scenario=s,
-        seed=seed,
-        motion=cart,
-        scene=scene,
-        exposures=exposures,
-        camera_clock=clocks["camera"],
-        camera_host_s=_camera_host_times(s, exposures, rng["camera"]),
-        streams={"rail": encoder},
-        truth_extra={"rail": {"trigger_ticks": trigger_ticks_arr.tolist()}},
-    )
-
-
-def build_run(scenario: Scenario, seed: int) -> VirtualRun:
-    if isinstance(scenario, RailScenario):
-        return build_rail_run(scenario, seed)
-    return build_robot_run(scenario, seed)
-
-
 # --- rendering, in worker processes ---------------------------------------------------------
 
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(run: VirtualRun) -> None:
+def init_render_worker(run: VirtualRun) -> None:
     cv2.setNumThreads(1)  # one process per core; OpenCV's own threads would oversubscribe
     _WORKER["run"] = run
 
 
-def _render(index: int) -> tuple[bytes, float]:
-    """Render frame ``index`` of the run set up by ``_init_worker``; returns (mono8, blur_px)."""
+def render_frame(index: int) -> tuple[bytes, float]:
+    """Frame ``index`` of the run set up by ``init_render_worker``: (mono8 bytes, blur_px)."""
     run: VirtualRun = _WORKER["run"]
     camera = run.scenario.camera
     exposure = run.exposures[index]
@@ -309,121 +87,14 @@ def rendered_frames(run: VirtualRun, *, workers: int) -> Iterator[tuple[bytes, f
     indices = range(len(run.exposures))
     if workers <= 1:
         _WORKER["run"] = run
-        yield from map(_render, indices)
+        yield from map(render_frame, indices)
         return
     context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_init_worker, initargs=(run,)) as pool:
-        yield from pool.imap(_render, indices, chunksize=1)
+    with context.Pool(workers, initializer=init_render_worker, initargs=(run,)) as pool:
+        yield from pool.imap(render_frame, indices, chunksize=1)
 
 
 # --- writing -------------------------------------------------------------------------------------
-
-
-def _rig_record(run: VirtualRun) -> dict[str, Any]:
-    s = run.scenario
-    camera = s.camera
-    devices: dict[str, Any] = {
-        "camera": {
-            "backend": "simulated",
-            "model": "Point Grey Flea2 (virtual, GenICam view)",
-            "width": camera.width,
-            "height": camera.height,
-            "pixel_format": camera.pixel_format,
-            "exposure_s": camera.exposure_s,
-            "gain_db": camera.gain_db,
-            "nominal_frame_rate_hz": camera.nominal_fps,
-            "trigger_mode": "hardware" if camera.triggered else "free_run",
-            "timestamp_tick_hz": camera.tick_hz,
-        }
-    }
-    if isinstance(s, RobotScenario):
-        fog, gx1, mocap = FogModel(), Gx1Model(), MocapModel(loss=s.mocap_loss)
-        devices["fog"] = {
-            "backend": "simulated",
-            "model": "Fizoptika VG941-3MD",
-            "port": "virtual",
-            "baud": 115200,
-            "rate_hz": fog.rate_hz,
-            "frame_spec": "fog_vg941_3md",
-            "angle_lsb_rad": fog.angle_lsb_rad,
-        }
-        devices["imu"] = {
-            "backend": "simulated",
-            "model": "MicroStrain 3DM-GX1",
-            "port": "virtual",
-            "baud": 115200,
-            "firmware": gx1.firmware,
-            "serial_number": gx1.serial_number,
-            "command": "0x01 raw sensor, continuous",
-            "period_s": gx1.period_s,
-            "timer_tick_s": GX1_TICK_S,
-            "gain_scales": {
-                "gyro": gx1.gain_scale_gyro,
-                "accel": gx1.gain_scale_accel,
-                "mag": gx1.gain_scale_mag,
-            },
-        }
-        devices["mocap"] = {
-            "backend": "simulated",
-            "model": "OptiTrack S250e, Motive",
-            "server": "virtual",
-            "natnet_version": mocap.natnet_version,
-            "rate_hz": mocap.rate_hz,
-            "hires_clock_hz": mocap.hires_clock_hz,
-            "rigid_bodies": [
-                {
-                    "id": mocap.body_id,
-                    "name": mocap.body_name,
-                    "markers_body_m": marker_layout(np.random.default_rng(7)).round(5).tolist(),
-                }
-            ],
-        }
-    else:
-        devices["rail"] = {
-            "backend": "simulated",
-            "model": "Quanser IP02 cart, Simulink speed controller",
-            "rate_hz": CART_CONTROL_HZ,
-            "encoder_m_per_count": ENCODER_M_PER_COUNT,
-            "trigger_spacing_m": s.trigger_spacing_m,
-        }
-    return {"devices": devices}
-
-
-def calibration_record(
-    scenario: Scenario, scene: scenes.PlanarScene | None = None
-) -> dict[str, Any]:
-    """The lbds.calibration record: what a rig owner measures once (camera, mounting, targets).
-
-    A rail set also states the target plate's distance (along the optical axis, at encoder
-    position 0) and the cart's direction of travel in camera axes, which turn encoder travel into
-    image motion (f · d / Z). A robot run, given its ``scene``, states the wall as the rig owner
-    surveys it in the mocap world (markers on the board): ``target`` with the plane's texel-origin
-    ``origin_w``, its unit axes ``axis_u_w``/``axis_v_w``, the pattern's corners ``corners_uv``
-    (M, 2) in plane metres and ``period_m`` (w, h) when the pattern repeats (else null). The
-    mocap rigid body's pivot is the camera's optical centre (set so in Motive).
-    """
-    camera = scenario.camera
-    record: dict[str, Any] = {
-        "camera_matrix": camera.camera_matrix.tolist(),
-        "distortion": [0.0, 0.0, 0.0, 0.0, 0.0],
-        "image_size": [camera.width, camera.height],
-        "R_camera_fog": R_CAMERA_FOG.tolist(),
-        "R_camera_imu": R_CAMERA_IMU.tolist(),
-        "R_camera_body": R_CAMERA_BODY.tolist(),
-    }
-    if isinstance(scenario, RailScenario):
-        record["target_distance_m"] = scenario.distance_m
-        record["rail_direction_camera"] = [0.0, 0.0, 1.0] if scenario.zoom else [1.0, 0.0, 0.0]
-    elif scene is not None:
-        record["target"] = {
-            "scene": scene.name,
-            "origin_w": scene.origin_w.tolist(),
-            "axis_u_w": scene.axis_u_w.tolist(),
-            "axis_v_w": scene.axis_v_w.tolist(),
-            "corners_uv": np.round(scene.corners_uv, 7).tolist(),
-            "period_m": list(scene.size_m) if scene.tile else None,
-        }
-    return record
 
 
 #: Streams whose wire fields map one to one onto their message builder: builder, topic, sequence.
@@ -650,7 +321,7 @@ def simulate(
                 "lbds_version": lbds_version(),
             },
         )
-        writer.add_metadata(topics.META_RIG, _rig_record(run))
+        writer.add_metadata(topics.META_RIG, rig_record(run))
         writer.add_metadata(topics.META_CALIBRATION, calibration_record(scenario, run.scene))
         pending = _merge(stream_iters, _diagnostics(run, origin_ns, end_s), camera_ns)
         for kind, payload in pending:

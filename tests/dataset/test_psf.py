@@ -12,8 +12,8 @@ from scipy.spatial.transform import Rotation
 from lbds.dataset import psf
 from lbds.dataset.virtual_rig import imaging
 from lbds.dataset.virtual_rig.motion import angular_velocity
+from lbds.dataset.virtual_rig.runs import VirtualRun, build_run
 from lbds.dataset.virtual_rig.scenarios import scenario
-from lbds.dataset.virtual_rig.simulate import VirtualRun, build_run
 
 F_PX = 1720.0
 IMAGE_SIZE = (1280, 960)
