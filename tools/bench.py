@@ -32,16 +32,31 @@ Conventions (the README's "lbds bench" section repeats them for users):
   frames moves a kernel by a fraction of a grid cell).
 * **Restored frame.** Clipped to ``[0, 1]`` (what a saved 8-bit frame would keep) before the
   detectors and the quality metrics see it.
-* **Thresholds.** ``"sweep"`` (default): every restored frame gets the same rule,
-  :func:`lbds.tools.fdaroc.sweep_thresholds` (``n_thresholds`` thresholds from the strongest
-  candidate to all of them, the detection count growing geometrically), so each method's ROC is
-  resolved equally well, whatever the range of its responses. ``"fixed"``: literally the same
-  thresholds for every method, frame and split of a detector (:func:`detector_thresholds`:
-  geometric over the range of the detector's responses on ``[0, 1]`` images, then ``-inf``);
-  this under-resolves the knee of the ROC where responses are nearly tied (a sharp synthetic
-  checkerboard scores 0.75 instead of 1.0 with Harris), hence not the default. FD-AROC and
-  MinDist are computed per frame (:mod:`lbds.tools.fdaroc`) and averaged over the frames; the
-  ROC plotted is the mean (FPR, TPR) over the frames at each step of the sweep.
+* **Thresholds** (the rule, ``thresholds="fixed"``, the default). DESIGN.md compares methods "on
+  the same frames, detectors and thresholds" and the thesis (§3.4.1) sweeps the detector's
+  sensitivity parameter over one set of values, so every method, frame and split of a detector
+  is scored at literally the same thresholds (:func:`detector_thresholds`): Harris (and
+  Shi-Tomasi, ORB, SIFT) ``n_thresholds - 1`` values spaced geometrically over
+  :data:`THRESHOLD_RANGES` (Harris ``1e-1`` down to ``1e-12`` in OpenCV's units for a ``[0, 1]``
+  frame; 100 thresholds = a factor 1.29 per step), then ``-inf`` (every candidate); FAST every
+  integer score from 254 down to 1 (all of its operating points on an 8-bit frame; a threshold
+  between two integers detects the same set), then ``-inf``. A geometric grid treats every
+  response scale alike: scaling a method's responses by ``c`` shifts its curve along the same
+  grid. ``"sweep"`` (optional) gives each restored frame its own thresholds
+  (:func:`lbds.tools.fdaroc.sweep_thresholds`, the detection count growing geometrically from
+  1 to all candidates): not the same thresholds across methods, and with 50 000+ candidates
+  per 1280×960 frame its 100 steps are coarse where it matters (Sp05 checkerboard, R-L, Harris:
+  0.62 against 0.81 with the shared grid and 0.82 with 2000 steps). FD-AROC and MinDist are
+  computed per frame (:mod:`lbds.tools.fdaroc`, points sorted by FPR, closed by ``(0, 0)`` and
+  ``(1, TPR_max)``) and averaged over the frames; the ROC plotted is the mean (FPR, TPR) over
+  the frames at each threshold.
+* **Matching radius.** The circle's diameter is the frame's blur extent (§3.4.1), at least
+  3 px, and (``cap_radius=True``, the default) at most the median spacing of the frame's
+  ground-truth corners (:func:`lbds.tools.fdaroc.corner_spacing`): ``radius = max(1.5,
+  min(blur_px / 2, spacing / 2))``. Without the cap the pebble scene's Shi-Tomasi ground truth
+  (about 3900 corners, 10 px apart) is matched by any detection once the blur passes 20 px and
+  its No-DB FD-AROC *rises* with blur (0.61 at Sp02, 0.97 at Sp05); the checkerboard (80 px
+  squares) is capped only from 80 px of blur on.
 * **Quality.** PSNR, SSIM and NCC (:mod:`lbds.tools.quality`) against the sharp reference where
   the split has one, else absent; ``seconds_per_frame`` is the deblurring time alone (partner
   registration included, reading and detectors excluded).
@@ -123,10 +138,10 @@ THRESHOLD_RANGES: dict[str, tuple[float, float]] = {
     "sift": (1.0, 1e-5),
 }
 #: Bumped when a unit's result changes meaning, so old cache entries are not reused.
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 THUMBNAIL_WIDTH = 320
 SYNCHRONOUS = "synchronous"
-THRESHOLD_MODES = ("sweep", "fixed")
+THRESHOLD_MODES = ("fixed", "sweep")
 
 Progress = Callable[[int, int], None]
 
@@ -213,18 +228,19 @@ def detector_thresholds(detector: str, n: int = 100) -> npt.NDArray[np.float64]:
     """The fixed thresholds of a detector, shared by every method, frame and split.
 
     ``n - 1`` thresholds spaced geometrically from the largest to the smallest value of
-    :data:`THRESHOLD_RANGES` (FAST: rounded to its integer scores, duplicates removed), then
-    ``-inf`` (every candidate detected).
+    :data:`THRESHOLD_RANGES`, then ``-inf`` (every candidate detected). FAST: every integer
+    score 254, 253, ..., 1, then ``-inf``, whatever ``n`` (its scores are integers, so these are
+    all its operating points).
 
     Returns:
-        ``(T,)`` decreasing thresholds, ``T <= n``.
+        ``(T,)`` decreasing thresholds.
     """
     if n < 2:
         raise ConfigError(f"--thresholds {n}: need at least 2")
     hi, lo = THRESHOLD_RANGES[detector]
     values = np.geomspace(hi, lo, n - 1)
     if detector == "fast":
-        values = np.unique(np.rint(values))[::-1]
+        values = np.arange(254.0, 0.0, -1.0)  # every integer score: all its operating points
     return np.append(values, -np.inf)
 
 
@@ -249,6 +265,7 @@ class Unit:
         thresholds: ``"sweep"`` (per frame and method, :func:`lbds.tools.fdaroc.sweep_thresholds`)
             or ``"fixed"`` (:func:`detector_thresholds`, shared by every frame and method).
         partner_path: ``mid`` on rail frames: the partner split file.
+        cap_radius: cap the matching radius at half the corner spacing (module docstring).
         sample: whether to return thumbnails of the first frame.
         key: the cache key.
     """
@@ -264,6 +281,7 @@ class Unit:
     thresholds: str
     partner_path: str | None
     sample: bool
+    cap_radius: bool = True
     key: str = ""
 
 
@@ -300,6 +318,7 @@ def _unit_key(unit: Unit, identities: Mapping[str, dict[str, Any]]) -> str:
         "detectors": list(unit.detectors),
         "n_thresholds": unit.n_thresholds,
         "thresholds": unit.thresholds,
+        "cap_radius": unit.cap_radius,
         "sample": unit.sample,
     }
     text = json.dumps(document, sort_keys=True, default=str)
@@ -345,7 +364,8 @@ def plan_units(
     frames: int | None = None,
     batch: int = 4,
     n_thresholds: int = 100,
-    thresholds: str = "sweep",
+    thresholds: str = "fixed",
+    cap_radius: bool = True,
 ) -> tuple[list[Unit], dict[str, dict[str, Any]]]:
     """Open the splits, resolve the multi-image partners, and cut the work into units.
 
@@ -356,7 +376,8 @@ def plan_units(
         frames: at most this many frames per sequence, evenly spaced; None = all.
         batch: frames per unit.
         n_thresholds: thresholds per detector.
-        thresholds: ``"sweep"`` or ``"fixed"`` (:class:`Unit`).
+        thresholds: ``"fixed"`` or ``"sweep"`` (:class:`Unit`).
+        cap_radius: cap the matching radius at half the corner spacing.
 
     Returns:
         The units, and per split label its information (path, sequences, frames, blur).
@@ -417,6 +438,7 @@ def plan_units(
                         detectors=tuple(detectors),
                         n_thresholds=n_thresholds,
                         thresholds=thresholds,
+                        cap_radius=cap_radius,
                         partner_path=str(partner.path) if rail_mid and partner else None,
                         sample=b == 0 and len(sequences) == 1,  # the split's first frames
                     )
@@ -652,6 +674,7 @@ def _score_detectors(
     fixed: Mapping[str, npt.NDArray[np.float64]],
 ) -> dict[str, Any]:
     scores: dict[str, Any] = {}
+    cap = 0.5 * fdaroc.corner_spacing(corners) if unit.cap_radius and len(corners) else math.inf
     for detector in unit.detectors:
         if len(corners) == 0:
             scores[detector] = None
@@ -660,6 +683,7 @@ def _score_detectors(
             restored,
             corners,
             blur_px=blur_px,
+            max_radius=cap if math.isfinite(cap) else None,
             detector=detector,
             n_thresholds=unit.n_thresholds,
             thresholds=fixed[detector] if unit.thresholds == "fixed" else None,
@@ -852,7 +876,8 @@ def run_bench(
     frames: int | None = None,
     batch: int = 4,
     n_thresholds: int = 100,
-    thresholds: str = "sweep",
+    thresholds: str = "fixed",
+    cap_radius: bool = True,
     progress: Progress | None = None,
 ) -> BenchRun:
     """Run the benchmark and write the report (:mod:`lbds.tools.report`) into ``out``.
@@ -868,8 +893,10 @@ def run_bench(
         frames: at most this many frames per sequence, evenly spaced; None = all.
         batch: frames per work unit.
         n_thresholds: thresholds per detector.
-        thresholds: ``"sweep"`` (per frame and method) or ``"fixed"`` (shared), see the module
-            docstring.
+        thresholds: ``"fixed"`` (shared by every method, frame and split; the default) or
+            ``"sweep"`` (per frame and method), see the module docstring.
+        cap_radius: cap the matching radius at half the ground-truth corner spacing (module
+            docstring); False = the blur alone sets it.
         progress: called as ``progress(done, total)`` as units finish (cached ones first).
 
     Raises:
@@ -894,6 +921,7 @@ def run_bench(
         batch=batch,
         n_thresholds=n_thresholds,
         thresholds=thresholds,
+        cap_radius=cap_radius,
     )
     out_dir = Path(out)
     cache = out_dir / ".cache"
@@ -932,6 +960,11 @@ def run_bench(
         "detectors": list(chosen_detectors),
         "n_thresholds": n_thresholds,
         "threshold_mode": thresholds,
+        "matching_radius": (
+            "max(1.5, min(blur_px / 2, corner_spacing / 2))"
+            if cap_radius
+            else "max(1.5, blur_px / 2)"
+        ),
         "thresholds": (
             {
                 d: [t if math.isfinite(t) else None for t in detector_thresholds(d, n_thresholds)]

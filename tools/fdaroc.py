@@ -44,9 +44,16 @@ the thresholds once (e.g. on the blurred frame) and pass them as ``thresholds=``
 **Matching.** A detection is a true positive when it is matched one-to-one to a ground-truth
 corner within ``radius``: the circle's *diameter* is the frame's largest blur extent (§3.4.1),
 so ``radius = max(blur_px / 2, min_radius)`` with ``min_radius = 1.5`` px so that sharp frames
-still tolerate the detectors' pixel-level localisation. The assignment is a *maximum-cardinality*
-bipartite matching (Hopcroft-Karp) on the detection-corner pairs at distance ``<= radius``: TP is
-the largest number of corners that can be given distinct detections. Detections left over --
+still tolerate the detectors' pixel-level localisation. Optionally the radius is capped,
+``radius = max(min(blur_px / 2, max_radius), min_radius)``: the thesis's circle presumes corners
+farther apart than the blur (its checkerboard); with dense ground truth (e.g. Shi-Tomasi corners
+of a textured scene, ~10 px apart) a 25 px circle covers the whole frame, every detection finds
+some corner and FD-AROC tends to 1 as the blur *grows*. ``max_radius = corner_spacing / 2``
+(:func:`corner_spacing`, the median nearest-neighbour distance) keeps neighbouring circles
+apart; ``lbds bench`` uses that cap, :func:`roc_curve` applies none unless asked.
+The assignment is a *maximum-cardinality* bipartite matching (Hopcroft-Karp) on the
+detection-corner pairs at distance ``<= radius``: TP is the largest number of corners that can
+be given distinct detections. Detections left over --
 including a second detection near an already matched corner (the "diplopia" effect) -- are false
 positives; corners left over are false negatives.
 
@@ -91,6 +98,7 @@ __all__ = [
     "SPACINGS",
     "RocCurve",
     "candidates",
+    "corner_spacing",
     "detect",
     "fast_response",
     "fd_aroc",
@@ -413,12 +421,29 @@ def sweep_thresholds(
 # --------------------------------------------------------------------------------------------
 
 
-def _radius(blur_px: float, min_radius: float) -> float:
+def _radius(blur_px: float, min_radius: float, max_radius: float | None = None) -> float:
     if not np.isfinite(blur_px) or blur_px < 0:
         raise ValueError(f"blur_px must be finite and >= 0, got {blur_px}")
     if not np.isfinite(min_radius) or min_radius < 0:
         raise ValueError(f"min_radius must be finite and >= 0, got {min_radius}")
-    return max(0.5 * float(blur_px), float(min_radius))
+    radius = 0.5 * float(blur_px)
+    if max_radius is not None:
+        if not max_radius > 0:
+            raise ValueError(f"max_radius must be > 0, got {max_radius}")
+        radius = min(radius, float(max_radius))
+    return max(radius, float(min_radius))
+
+
+def corner_spacing(corners: npt.NDArray[Any]) -> float:
+    """Median distance from a ground-truth corner to its nearest other corner, in pixels.
+
+    Half of it is the ``max_radius`` of :func:`roc_curve` that keeps neighbouring corners'
+    matching circles apart (module docstring, "Matching"); ``inf`` for fewer than 2 corners.
+    """
+    gt = _check_points(corners, "corners")
+    if len(gt) < 2:
+        return math.inf
+    return float(np.median(cKDTree(gt).query(gt, k=2)[0][:, 1]))
 
 
 def _pair_graph(
@@ -630,6 +655,7 @@ def roc_curve(
     thresholds: npt.NDArray[Any] | None = None,
     spacing: Spacing = "geometric",
     min_radius: float = MIN_RADIUS_PX,
+    max_radius: float | None = None,
     **options: Any,
 ) -> RocCurve:
     """Feature-detection ROC of one frame (§3.4.1; conventions in the module docstring).
@@ -643,12 +669,14 @@ def roc_curve(
         thresholds: explicit thresholds, overriding the sweep (to share them across methods).
         spacing: spacing of the default sweep.
         min_radius: smallest matching radius in pixels.
+        max_radius: largest matching radius in pixels (None: no cap, the blur alone sets it);
+            e.g. ``corner_spacing(corners) / 2`` (module docstring, "Matching").
         **options: detector settings (:func:`candidates`).
 
     Returns:
         The :class:`RocCurve`.
     """
-    radius = _radius(blur_px, min_radius)
+    radius = _radius(blur_px, min_radius, max_radius)
     pts, resp = candidates(image, detector, **options)
     th = (
         _thresholds_from_responses(resp, n_thresholds, spacing)
@@ -676,6 +704,7 @@ def roc_points(
     n_thresholds: int = 100,
     thresholds: npt.NDArray[Any] | None = None,
     min_radius: float = MIN_RADIUS_PX,
+    max_radius: float | None = None,
     **options: Any,
 ) -> npt.NDArray[np.float64]:
     """``(T, 2)`` ``(fpr, tpr)`` points of :func:`roc_curve`, in threshold order."""
@@ -687,6 +716,7 @@ def roc_points(
         n_thresholds=n_thresholds,
         thresholds=thresholds,
         min_radius=min_radius,
+        max_radius=max_radius,
         **options,
     ).points
 

@@ -119,7 +119,9 @@ def test_local_cluster_writes_the_report_and_no_db_falls_with_blur(rail: Path, t
                 assert 0 < cell["fd_aroc"] <= 1 and 0 <= cell["min_dist"] <= 2**0.5
                 assert cell["psnr"] > 10 and 0 < cell["ssim"] <= 1 and cell["ncc"] > 0.5
                 assert cell["seconds_per_frame"] >= 0 and cell["frames"] == 3
-                assert len(cell["roc"]["fpr"]) == len(cell["roc"]["tpr"]) == 100
+                # the shared thresholds: 99 geometric + -inf (Harris), 254 integers + -inf (FAST)
+                steps = 100 if detector == "harris" else 255
+                assert len(cell["roc"]["fpr"]) == len(cell["roc"]["tpr"]) == steps
     harris = {
         s: document["splits"][s]["detectors"]["harris"]["none"]["fd_aroc"] for s in ("Sp02", "Sp05")
     }
