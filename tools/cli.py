@@ -501,8 +501,8 @@ def bench_command(
     frames: Annotated[int | None, typer.Option(help="At most N frames per sequence.")] = None,
     batch: Annotated[int, typer.Option(help="Frames per work unit.")] = 4,
     thresholds: Annotated[
-        str, typer.Option(help="'sweep' (per frame) or 'fixed' (shared).")
-    ] = "sweep",
+        str, typer.Option(help="'fixed' (shared by every method and frame) or 'sweep' (per frame).")
+    ] = "fixed",
 ) -> None:
     """Deblur every split with every method, score every detector: FD-AROC tables and a report."""
     from lbds.tools.bench import parse_param, run_bench
