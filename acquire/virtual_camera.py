@@ -414,7 +414,7 @@ class VirtualCameraServer:
                 client, peer = listener.accept()
         except (TimeoutError, BlockingIOError):
             return False
-        except OSError:  # the listener was closed by stop()
+        except (OSError, ValueError):  # the listener was closed by stop() (its fd is then -1)
             return False
         client.settimeout(5.0)
         client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

@@ -46,6 +46,7 @@ import functools
 import logging
 import math
 import os
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from typing import Any, Literal, NamedTuple
 
@@ -55,6 +56,7 @@ import scipy.fft as sfft
 
 __all__ = [
     "blur",
+    "clear_filter_cache",
     "krishnan_fergus",
     "linear_psf",
     "multi_image",
@@ -341,6 +343,55 @@ def _crop(x: FloatArray, shape: tuple[int, ...], dtype: npt.DTypeLike) -> FloatA
     return np.ascontiguousarray(x[: shape[0], : shape[1]], dtype=dtype)
 
 
+#: Filters (transfer functions and what is derived from them) of the last few PSFs and FFT
+#: grids: a sequence deblurred frame by frame with one kernel computes them once.
+_FILTER_CACHE: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+_FILTER_CACHE_SIZE = 8
+
+
+def _memo(key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+    """``make()``, remembered under ``key`` in a small LRU cache (results are read-only)."""
+    hit = _FILTER_CACHE.get(key)
+    if hit is not None:
+        _FILTER_CACHE.move_to_end(key)
+        return hit
+    value = make()
+    _FILTER_CACHE[key] = value
+    while len(_FILTER_CACHE) > _FILTER_CACHE_SIZE:
+        _FILTER_CACHE.popitem(last=False)
+    return value
+
+
+def clear_filter_cache() -> None:
+    """Forget the cached filters (e.g. to time the first call on a new PSF)."""
+    _FILTER_CACHE.clear()
+
+
+def _psf_key(k: _Psf) -> tuple[Any, ...]:
+    return (k.values.dtype.str, k.values.shape, k.center, k.values.tobytes())
+
+
+def _otf(k: _Psf, shape: tuple[int, int]) -> npt.NDArray[np.complexfloating[Any, Any]]:
+    """:func:`psf_to_otf` (half spectrum) of a prepared PSF; a few-row kernel without a 2-D FFT.
+
+    For ``kh`` rows the transform is ``Σ_y exp(-2πi u (y - cy) / Ny) R_y(v)`` with ``R_y`` the
+    1-D real FFT of row ``y`` shifted by ``cx``: ``kh`` row FFTs and a ``(Ny, kh)`` product,
+    cheaper than a full-grid FFT for ``kh <= 8`` (a horizontal line PSF has ``kh = 1``).
+    """
+    kh, kw = k.shape
+    if kh > 8 or kh > shape[0] or kw > shape[1]:
+        return psf_to_otf(k.values, shape, center=k.center)
+    cy, cx = k.center
+    rows = np.zeros((kh, shape[1]), dtype=k.values.dtype)
+    rows[:, :kw] = k.values
+    rows = np.roll(rows, -cx, axis=1)
+    spectra = sfft.rfft(rows, axis=1)
+    u = np.fft.fftfreq(shape[0])[:, None]
+    phase = np.exp(-2j * np.pi * u * (np.arange(kh)[None, :] - cy))
+    out = phase.astype(spectra.dtype) @ spectra
+    return np.ascontiguousarray(out)
+
+
 # --------------------------------------------------------------------------------------------
 # PSF helper and forward model
 # --------------------------------------------------------------------------------------------
@@ -481,15 +532,23 @@ def wiener(
     img = _as_float_image(blurred)
     k = _prepare_psf(psf, img.dtype)
     shape = _fft_shape(img.shape[:2], k.shape, boundary)
-    otf = psf_to_otf(k.values, shape, center=k.center)
-    power = (otf.real**2 + otf.imag**2).astype(img.dtype)
-    denom = power + img.dtype.type(nsr)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        filt = np.where(denom > 0, np.conj(otf) / denom, 0).astype(otf.dtype)
+
+    def make() -> npt.NDArray[np.complexfloating[Any, Any]]:
+        otf = _otf(k, shape)
+        power = (otf.real**2 + otf.imag**2).astype(img.dtype)
+        denom = power + img.dtype.type(nsr)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(denom > 0, np.conj(otf) / denom, 0).astype(otf.dtype)
+        out.setflags(write=False)
+        return out
+
+    filt = _memo(("wiener", _psf_key(k), shape, float(nsr)), make)
 
     def one(ch: FloatArray) -> FloatArray:
         g = sfft.rfft2(_pad_image(ch, shape), workers=_WORKERS)
-        return _crop(sfft.irfft2(g * filt, s=shape, workers=_WORKERS), ch.shape, ch.dtype)
+        g *= filt
+        out = sfft.irfft2(g, s=shape, workers=_WORKERS, overwrite_x=True)
+        return _crop(out, ch.shape, ch.dtype)
 
     return _per_channel(one, img)
 
@@ -804,35 +863,44 @@ def multi_image(
     kernels = [_prepare_psf(p, dtype, f"psfs[{i}]") for i, p in enumerate(psfs)]
     kmax = (max(k.shape[0] for k in kernels), max(k.shape[1] for k in kernels))
     shape = _fft_shape(frames[0].shape[:2], kmax, boundary)
-    otfs = np.stack([psf_to_otf(k.values, shape, center=k.center) for k in kernels])
-    power = (otfs.real**2 + otfs.imag**2).astype(dtype)
-    nsr_t = dtype.type(nsr)
-    if mode == "select":
-        best = np.argmax(power, axis=0)
-        h = np.take_along_axis(otfs, best[None], axis=0)[0]
-        p = np.take_along_axis(power, best[None], axis=0)[0]
-        denom = p + nsr_t
-        with np.errstate(divide="ignore", invalid="ignore"):
-            filt_sel = np.where(denom > 0, np.conj(h) / denom, 0).astype(otfs.dtype)
-    else:
-        denom = power.sum(axis=0) + nsr_t
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = np.where(denom > 0, 1 / denom, 0).astype(dtype)
-        filt_reg = np.conj(otfs) * inv
+
+    def make() -> npt.NDArray[np.complexfloating[Any, Any]]:
+        otfs = np.stack([_otf(k, shape) for k in kernels])
+        power = (otfs.real**2 + otfs.imag**2).astype(dtype)
+        nsr_t = dtype.type(nsr)
+        if mode == "select":
+            # one filter per frame: the windowed inverse where that frame's |H_i| is largest
+            best = np.argmax(power, axis=0)
+            p = np.take_along_axis(power, best[None], axis=0)[0]
+            denom = p + nsr_t
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = np.where(denom > 0, 1 / denom, 0).astype(dtype)
+            window = best[None] == np.arange(len(kernels))[:, None, None]
+            out = np.where(window, np.conj(otfs) * inv, 0).astype(otfs.dtype)
+        else:
+            denom = power.sum(axis=0) + nsr_t
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = np.where(denom > 0, 1 / denom, 0).astype(dtype)
+            out = (np.conj(otfs) * inv).astype(otfs.dtype)
+        out.setflags(write=False)
+        return out
+
+    key = ("multi", mode, tuple(_psf_key(k) for k in kernels), shape, float(nsr))
+    filters = _memo(key, make)
 
     def one(channels: list[FloatArray]) -> FloatArray:
         out_shape = channels[0].shape
-        if mode == "select":
-            spec = np.zeros_like(otfs[0])
-            for i, ch in enumerate(channels):
-                g = sfft.rfft2(_pad_image(ch, shape), workers=_WORKERS)
-                sel = best == i
-                spec[sel] = g[sel] * filt_sel[sel]
-        else:
-            spec = np.zeros_like(otfs[0])
-            for i, ch in enumerate(channels):
-                spec += sfft.rfft2(_pad_image(ch, shape), workers=_WORKERS) * filt_reg[i]
-        return _crop(sfft.irfft2(spec, s=shape, workers=_WORKERS), out_shape, dtype)
+        spec: npt.NDArray[Any] | None = None
+        for i, ch in enumerate(channels):
+            g = sfft.rfft2(_pad_image(ch, shape), workers=_WORKERS)
+            if spec is None:
+                spec = np.multiply(g, filters[i], out=g)
+            else:
+                g *= filters[i]
+                spec += g
+        assert spec is not None
+        out = sfft.irfft2(spec, s=shape, workers=_WORKERS, overwrite_x=True)
+        return _crop(out, out_shape, dtype)
 
     if frames[0].ndim == 2:
         return one(frames)
