@@ -369,18 +369,20 @@ def _cost(
 ) -> FloatArray:
     """Weighted mean squared rotation residual for each candidate shift, (S,).
 
-    With ``fit_gain`` each axis of the prediction is scaled by its least-squares gain first, so a
-    systematic under-estimate of the image rotation (parallax, blur) does not bias the shift.
+    ``weights`` is per pair (N − 1,) or per pair and axis (N − 1, 3). With ``fit_gain`` each
+    axis of the prediction is scaled by its least-squares gain first, so a systematic
+    under-estimate of the image rotation (parallax, blur) does not bias the shift.
     """
     out = np.empty(shifts_s.shape[0])
-    w = weights[:, None]
+    w = weights if weights.ndim == 2 else weights[:, None]
+    total = max(float(np.sum(w)), 1e-300)
     for k, shift in enumerate(shifts_s):
         pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
         if fit_gain:
             gain = np.sum(w * measured * pred, 0) / np.maximum(np.sum(w * pred * pred, 0), 1e-30)
             pred = pred * np.clip(gain, 0.0, None)
         r = measured - pred
-        out[k] = float(np.sum(w * r * r) / np.sum(weights))
+        out[k] = float(np.sum(w * r * r) / total)
     return out
 
 
@@ -392,35 +394,40 @@ def _parabola_vertex(x: FloatArray, y: FloatArray) -> float:
     return float(np.clip(x[0] - c1 / (2 * c2), x[0], x[-1]))
 
 
-def inlier_weights(
+def pair_weights(
     gyro: GyroTrack,
     measured: FloatArray,
     starts_s: FloatArray,
     *,
     exposure_s: float,
     sigmas: float = 3.0,
-    max_blur_rad: float = 0.004,
-    min_fraction: float = 0.4,
+    blur_scale_rad: float = 0.0025,
 ) -> FloatArray:
-    """1 for frame pairs whose residual is within ``sigmas`` robust sigmas, else 0, (N − 1,).
+    """Inverse-variance weights per frame pair and axis, (N − 1, 3); 0 for outliers.
 
-    Tracking failures (NaN) and pairs the rotation-only model cannot explain are dropped, and so
-    are pairs whose frames the gyro says are blurred by more than ``max_blur_rad`` of rotation
-    during the exposure (but never more than ``1 − min_fraction`` of the inliers).
+    The axes are not equally well measured: the camera's translation (a walking robot's bounce)
+    shifts the image like a rotation about the camera's x and y axes, never like one about its
+    optical axis, so x and y residuals can be an order of magnitude larger. Each axis' noise is
+    its robust residual spread, and each pair's grows with the blur the gyro predicts within
+    its two exposures (tracking in blurred frames is both noisier and biased):
+    ``σ² = σ_axis² · (1 + (blur / blur_scale)²)``. Pairs whose normalised residual exceeds
+    ``sigmas`` (tracking failures, NaN) get weight 0.
     """
     valid = np.all(np.isfinite(measured), axis=1)
     meas = np.where(valid[:, None], measured, 0.0)
-    r = np.linalg.norm(meas - predicted_rotations(gyro, starts_s, exposure_s), axis=1)
-    sigma = 1.4826 * np.median(r[valid]) + 1e-9
-    keep = valid & (r < sigmas * sigma * np.sqrt(3))
-    # Blur within each exposure (rotation start → end): heavily blurred pairs track worst.
-    blur = np.linalg.norm(gyro.window_mean(starts_s + exposure_s, 0.0) - gyro.window_mean(
-        starts_s, 0.0), axis=1)  # fmt: skip
-    pair_blur = np.maximum(blur[1:], blur[:-1])
-    limit = (
-        max(max_blur_rad, float(np.quantile(pair_blur[keep], min_fraction))) if keep.any() else 0
+    if not valid.any():
+        return np.zeros_like(meas)
+    r = meas - predicted_rotations(gyro, starts_s, exposure_s)
+    blur = np.linalg.norm(
+        gyro.window_mean(starts_s + exposure_s, 0.0) - gyro.window_mean(starts_s, 0.0), axis=1
     )
-    return (keep & (pair_blur <= limit)).astype(float)
+    pair_blur = np.maximum(blur[1:], blur[:-1])
+    inflate = 1.0 + (pair_blur / blur_scale_rad) ** 2
+    scaled = r / np.sqrt(inflate)[:, None]
+    sigma = 1.4826 * np.median(np.abs(scaled[valid]), axis=0) + 1e-7
+    norm = np.linalg.norm(scaled / sigma, axis=1)
+    keep = valid & (norm < sigmas * np.sqrt(3))
+    return np.asarray(keep[:, None] / (sigma[None, :] ** 2 * inflate[:, None]), dtype=float)
 
 
 def align_shift(
@@ -445,7 +452,8 @@ def align_shift(
         coarse_step_s: grid step of the coarse search.
         frame_period_s: used to judge the peak's sharpness (second-best minimum ≥ ¼ frame away).
         inlier_sigmas: pairs with residuals beyond this many robust sigmas are dropped after the
-            coarse search (tracking failures, translation-dominated pairs).
+            coarse search (tracking failures); the rest are weighted per axis and by their blur
+            (:func:`pair_weights`) and the coarse search is repeated with those weights.
 
     Returns:
         The fit; ``start_offset_s`` is the shift.
@@ -456,8 +464,15 @@ def align_shift(
     shifts = np.arange(-search_s, search_s + coarse_step_s / 2, coarse_step_s)
     coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, weights)
     best = float(shifts[np.argmin(coarse)])
+    # Weigh the axes and pairs by their noise around that first optimum, search again.
+    for _ in range(2):
+        weights = pair_weights(
+            gyro, measured, base_starts_s + best, exposure_s=exposure_s, sigmas=inlier_sigmas
+        )
+        coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, weights)
+        best = float(shifts[np.argmin(coarse)])
 
-    weights = inlier_weights(
+    weights = pair_weights(
         gyro, measured, base_starts_s + best, exposure_s=exposure_s, sigmas=inlier_sigmas
     )
     local = np.arange(best - 3 * coarse_step_s, best + 3 * coarse_step_s + 1e-12, 1e-4)
@@ -467,7 +482,7 @@ def align_shift(
     shift = _parabola_vertex(local[near], fine[near])
 
     pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
-    w = weights > 0
+    w = np.any(weights > 0, axis=1)
     res = meas[w] - pred[w]
     rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
     corr = float(np.sum(meas[w] * pred[w]) / np.sqrt(np.sum(meas[w] ** 2) * np.sum(pred[w] ** 2)))
@@ -476,11 +491,13 @@ def align_shift(
     best_cost = float(_cost(gyro, meas, base_starts_s, np.array([shift]), exposure_s, weights)[0])
     h = 1e-4
     jac = (
-        predicted_rotations(gyro, base_starts_s + shift + h, exposure_s)[w]
-        - predicted_rotations(gyro, base_starts_s + shift - h, exposure_s)[w]
+        predicted_rotations(gyro, base_starts_s + shift + h, exposure_s)
+        - predicted_rotations(gyro, base_starts_s + shift - h, exposure_s)
     ) / (2 * h)
-    dof = max(res.size - 1, 1)
-    shift_std = float(np.sqrt(np.sum(res * res) / dof / max(np.sum(jac * jac), 1e-30)))
+    full_res = meas - pred
+    dof = max(int(np.count_nonzero(weights)) - 1, 1)
+    chi2 = float(np.sum(weights * full_res**2)) / dof
+    shift_std = float(np.sqrt(chi2 / max(float(np.sum(weights * jac**2)), 1e-30)))
     return ShiftFit(
         start_offset_s=shift,
         exposure_s=exposure_s,
@@ -506,13 +523,16 @@ def estimate_exposure(
     Args:
         centre_shift_s: the fitted exposure centroid is ``base_starts_s + centre_shift_s``.
         candidates_s: (E,) exposure lengths to try.
-        weights: (N − 1,) pair weights (the inliers of :func:`align_shift`); all valid when None.
+        weights: (N − 1,) or (N − 1, 3) pair weights (:func:`pair_weights`); all valid when None.
 
     Returns:
         The best length (parabolic refinement) and the cost of each candidate (E,).
     """
     valid = np.all(np.isfinite(measured), axis=1)
-    weights = valid.astype(float) if weights is None else weights * valid
+    if weights is None:
+        weights = valid.astype(float)
+    else:
+        weights = weights * (valid[:, None] if weights.ndim == 2 else valid)
     meas = np.where(valid[:, None], measured, 0.0)
     costs = np.array(
         [
@@ -725,7 +745,7 @@ def synchronise(
             frame_period_s=1.0 / fps,
         )  # fmt: skip
         candidates = np.linspace(0.0, min(2 * exposure + 0.01, 0.9 / fps), 41)
-        weights = inlier_weights(
+        weights = pair_weights(
             gyro, measured, starts + shift_fit.start_offset_s, exposure_s=exposure
         )
         exposure_est, _ = estimate_exposure(
