@@ -15,8 +15,8 @@ horizontal linear PSF and, as the second case, a 30 px oblique (30°) one, plus 
 * our :func:`richardson_lucy` (30 iterations) vs ``skimage.restoration.richardson_lucy``
   (``num_iter=30``);
 * our :func:`krishnan_fergus` with ``alpha`` 2/3 and 1/2 (``lam=2000``);
-* our :func:`multi_image` on two frames (the 20 px and the 30 px blur), ``mode="select"`` and
-  ``mode="regularised"``.
+* our :func:`multi_image` on two frames (the 20 px and the 30 px blur), ``mode="select"``,
+  ``mode="regularised"`` and ``mode="rl"`` (30 iterations; no target, it is iterative).
 
 Krishnan-Fergus has no reference column: "the fastest public Python port" named by the issue is
 not installed here (we found none on PyPI), so KF is compared against its 0.5 s target only.
@@ -260,6 +260,12 @@ def main() -> None:
                 t <= FFT_FACTOR_TARGET * fft_s,
             )
         )
+    # multi-frame Richardson-Lucy (lbds bench's default mid): iterative, so no FFT-factor target
+    t, ours = median_time(
+        functools.partial(multi_image, [g20, g30], [psf20, psf30], mode="rl", iterations=30),
+        args.repeats,
+    )
+    multi_rows.append(Row("multi", "multi_image rl (30 iterations)", t, psnr(sharp, ours)))
     print_table(
         "case: multi-image, frames blurred by 20 px horizontal + 30 px oblique", multi_rows, fft_s
     )

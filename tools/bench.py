@@ -19,8 +19,12 @@ Conventions (the README's "lbds bench" section repeats them for users):
   non-blind with the split's PSFs: a 1×1 PSF grid runs the plain method, a larger grid its
   tiled spatially varying version (:mod:`lbds.tools.deblur`). Parameters: :data:`DEFAULT_PARAMS`,
   overridden per method by ``params``.
-* **Multi-image.** ``mid`` defaults to the regularised (multi-frame Wiener) variant with
-  ``nsr=0.003``; ``mode="select"`` is the thesis's per-frequency selection (eqs. 2.15–2.18).
+* **Multi-image.** ``mid`` defaults to multi-frame Richardson–Lucy (``mode="rl"``, 30
+  iterations, :func:`lbds.tools.deblur.multi_image`): the thesis's two frames, R-L's positivity
+  as the regulariser. ``mode="select"`` is the thesis's own per-frequency selection (eqs.
+  2.15–2.18) and ``mode="regularised"`` the multi-frame Wiener filter, both with ``nsr``
+  (``--param mid.mode=select``). On the rail splits both linear variants beat Wiener but not
+  R-L (their ringing at the pair's shared zeros costs corners); see docs/reproduction.md.
 * **Multi-image partner.** Rail frames (``trigger_index >= 0``): the frame with the same trigger
   index in the same scene of the next speed's split (:data:`RAIL_SPLITS`: Sp02 with Sp03, Sp03
   with Sp05, …, Sp11 with Sp13; the last, Sp13, with Sp11), found beside the split by file name
@@ -116,7 +120,7 @@ DEFAULT_PARAMS: dict[str, dict[str, Any]] = {
     "wiener": {"nsr": 0.01},
     "rl": {"iterations": 30},
     "krishnan": {"lam": 2000.0, "alpha": 2.0 / 3.0},
-    "mid": {"nsr": 0.003, "mode": "regularised"},
+    "mid": {"mode": "rl", "iterations": 30, "nsr": 0.003},
 }
 METHODS: tuple[str, ...] = tuple(DEFAULT_PARAMS)
 #: Display names, as the thesis's tables spell them.
@@ -604,8 +608,8 @@ def _deblur_mid(
             )
     else:
         j = frame.index + 1 if frame.index + 1 < len(seq) else frame.index - 1
-        if j < 0:
-            return _deblur_single("wiener", frame, {"nsr": params.get("nsr", 0.01)})
+        if j < 0:  # a one-frame sequence: the method on that frame alone
+            return _multi_image([image], [np.asarray(frame.psf)], frame, params)
         other = seq[j]
         second = _register_by_rotation(
             _as_unit_float(other.blurred),
@@ -620,11 +624,19 @@ def _deblur_mid(
             f"{split.path}: {frame.sequence} frame {frame.index} has a {psf_a.shape[:2]} PSF grid, "
             f"its mid partner {psf_b.shape[:2]}; mid needs the same grid in both"
         )
-    if psf_a.shape[:2] == (1, 1):
-        return deblur.multi_image([image, second], [psf_a[0, 0], psf_b[0, 0]], **params)
-    return deblur.spatially_varying_multi(
-        [image, second], [psf_a, psf_b], frame.psf_centers, **params
-    )
+    return _multi_image([image, second], [psf_a, psf_b], frame, params)
+
+
+def _multi_image(
+    images: Sequence[npt.NDArray[np.floating[Any]]],
+    psf_grids: Sequence[npt.NDArray[Any]],
+    frame: Frame,
+    params: Mapping[str, Any],
+) -> npt.NDArray[np.floating[Any]]:
+    """Multi-image deblurring of registered frames with their PSF grids (Gy, Gx, kh, kw)."""
+    if psf_grids[0].shape[:2] == (1, 1):
+        return deblur.multi_image(images, [g[0, 0] for g in psf_grids], **params)
+    return deblur.spatially_varying_multi(images, psf_grids, frame.psf_centers, **params)
 
 
 def _thumbnail(image: npt.NDArray[Any]) -> str:
@@ -813,6 +825,8 @@ def _execute(
         return {"scheduler": SYNCHRONOUS, "workers": 1}
     from dask.distributed import Client, LocalCluster, as_completed
 
+    if not log.isEnabledFor(logging.INFO):  # Dask logs every worker's start at INFO
+        logging.getLogger("distributed").setLevel(logging.WARNING)
     cluster: LocalCluster | None = None
     if scheduler is None:
         n = workers or os.cpu_count() or 1

@@ -590,38 +590,65 @@ def richardson_lucy(
         raise ValueError(f"eps must be > 0, got {eps}")
     img = _as_float_image(blurred)
     k = _prepare_psf(psf, img.dtype)
-    transpose = k.shape[1] == 1 and k.shape[0] > 1
-    if transpose:  # a vertical PSF: run the row-wise path on the transposed frame
-        k = _Psf(np.ascontiguousarray(k.values.T), (k.center[1], k.center[0]))
-    rows_only = k.shape[0] == 1
-    image_shape = (img.shape[1], img.shape[0]) if transpose else img.shape[:2]
-    shape = _fft_shape(image_shape, k.shape, boundary, pad_factor=1)
-    otf = psf_to_otf(k.values, (1, shape[1]) if rows_only else shape, center=k.center)
-    # fold the inverse FFT's 1 / N into the transfer functions
-    otf = otf * (1.0 / (shape[1] if rows_only else shape[0] * shape[1]))
-    otf_conj = np.conj(otf)
-    floor = img.dtype.type(eps)
+    return _per_channel(
+        lambda ch: _richardson_lucy_frames(
+            [ch], [k], iterations=iterations, eps=eps, boundary=boundary
+        ),
+        img,
+    )
 
-    def one(ch: FloatArray) -> FloatArray:
-        if transpose:
-            ch = np.ascontiguousarray(ch.T)
-        g = np.maximum(_pad_image(ch, shape), 0)
-        f = g.copy()
-        fft = _RFFT2(shape, g.dtype, rows_only=rows_only, normalise=False)
-        for _ in range(iterations):
-            spec = fft.forward(f)
-            spec *= otf
+
+def _richardson_lucy_frames(
+    frames: Sequence[FloatArray],
+    kernels: Sequence[_Psf],
+    *,
+    iterations: int,
+    eps: float,
+    boundary: Boundary,
+) -> FloatArray:
+    """Richardson-Lucy from ``n`` registered single-channel frames ``(H, W)`` of one scene.
+
+    ``f <- f · (1/n) Σ_i h_i* ⋆ (g_i / (h_i ⊗ f))``, the multiplicative update of the Poisson
+    likelihood of all frames (one frame: eq. 1.1), starting from the frames' mean. When every
+    PSF is a single row (column) the transforms run along rows (columns) only.
+    """
+    dtype = frames[0].dtype
+    transpose = all(k.shape[1] == 1 for k in kernels) and any(k.shape[0] > 1 for k in kernels)
+    if transpose:  # vertical PSFs: run the row-wise path on the transposed frames
+        kernels = [
+            _Psf(np.ascontiguousarray(k.values.T), (k.center[1], k.center[0])) for k in kernels
+        ]
+        frames = [np.ascontiguousarray(f.T) for f in frames]
+    rows_only = all(k.shape[0] == 1 for k in kernels)
+    kmax = (max(k.shape[0] for k in kernels), max(k.shape[1] for k in kernels))
+    shape = _fft_shape(frames[0].shape, kmax, boundary, pad_factor=1)
+    otf_shape = (1, shape[1]) if rows_only else shape
+    # fold the inverse FFT's 1 / N (and the mean over the frames) into the transfer functions
+    scale = 1.0 / (shape[1] if rows_only else shape[0] * shape[1])
+    otfs = [psf_to_otf(k.values, otf_shape, center=k.center) * scale for k in kernels]
+    otf_conjs = [np.conj(otf) / len(kernels) for otf in otfs]
+    floor = dtype.type(eps)
+    gs = [np.maximum(_pad_image(f, shape), 0) for f in frames]
+    f: FloatArray = np.array(gs[0] if len(gs) == 1 else np.mean(gs, axis=0, dtype=dtype))
+    fft = _RFFT2(shape, dtype, rows_only=rows_only, normalise=False)
+    update = np.empty_like(f)
+    for _ in range(iterations):
+        spec_f = fft.forward(f).copy() if len(gs) > 1 else fft.forward(f)
+        for i, (g, otf, otf_conj) in enumerate(zip(gs, otfs, otf_conjs, strict=True)):
+            spec = spec_f * otf if len(gs) > 1 else np.multiply(spec_f, otf, out=spec_f)
             reblur = fft.inverse(spec)
             np.maximum(reblur, floor, out=reblur)
             np.divide(g, reblur, out=reblur)
             spec = fft.forward(reblur)
             spec *= otf_conj
-            f *= fft.inverse(spec)
-            np.maximum(f, 0, out=f)
-        out = _crop(f, ch.shape, ch.dtype)
-        return np.ascontiguousarray(out.T) if transpose else out
-
-    return _per_channel(one, img)
+            if i == 0:
+                np.copyto(update, fft.inverse(spec))
+            else:
+                update += fft.inverse(spec)
+        f *= update
+        np.maximum(f, 0, out=f)
+    out = _crop(f, frames[0].shape, dtype)
+    return np.ascontiguousarray(out.T) if transpose else out
 
 
 # --------------------------------------------------------------------------------------------
@@ -819,7 +846,8 @@ def multi_image(
     psfs: Sequence[npt.NDArray[Any]],
     *,
     nsr: float = 1e-3,
-    mode: Literal["select", "regularised"] = "select",
+    mode: Literal["select", "regularised", "rl"] = "select",
+    iterations: int = 30,
     boundary: Boundary = "pad",
 ) -> FloatArray:
     """Multi-image deblurring of registered frames of one scene with different PSFs (§2.2).
@@ -834,6 +862,13 @@ def multi_image(
     ``F = Σ conj(H_i) G_i / (Σ |H_i|^2 + nsr)``, which uses every frame at every frequency and
     does not amplify noise near the PSFs' shared zeros.
 
+    ``mode="rl"`` is multi-frame Richardson-Lucy: ``iterations`` multiplicative updates
+    ``f <- f · (1/n) Σ_i h_i* ⋆ (g_i / (h_i ⊗ f))`` of the Poisson likelihood of all frames,
+    from their mean (``nsr`` is not used). Like :func:`richardson_lucy` it keeps the estimate
+    >= 0 and stops early instead of dividing by the shared near-zeros; each frame fills in the
+    frequencies the other's PSF removes. Twice the cost of :func:`richardson_lucy` for two
+    frames.
+
     Works for any number of frames (one frame reduces to :func:`wiener`) and any PSFs (linear
     or nonlinear). The frames must already be registered (same scene position) by the caller.
 
@@ -841,7 +876,8 @@ def multi_image(
         blurred_frames: ``n`` frames, all ``(H, W)`` or all ``(H, W, C)`` of one shape.
         psfs: ``n`` PSFs ``(kh_i, kw_i)``, one per frame (sizes may differ).
         nsr: noise-to-signal power ratio, >= 0.
-        mode: ``"select"`` or ``"regularised"``.
+        mode: ``"select"``, ``"regularised"`` or ``"rl"``.
+        iterations: updates of ``mode="rl"`` (>= 0).
         boundary: ``"pad"`` or ``"periodic"`` (module docstring).
 
     Returns:
@@ -851,8 +887,10 @@ def multi_image(
         raise ValueError("blurred_frames must not be empty")
     if len(psfs) != len(blurred_frames):
         raise ValueError(f"psfs has {len(psfs)} kernels for {len(blurred_frames)} blurred_frames")
-    if mode not in ("select", "regularised"):
-        raise ValueError(f"mode must be 'select' or 'regularised', got {mode!r}")
+    if mode not in ("select", "regularised", "rl"):
+        raise ValueError(f"mode must be 'select', 'regularised' or 'rl', got {mode!r}")
+    if iterations < 0:
+        raise ValueError(f"iterations must be >= 0, got {iterations}")
     if not math.isfinite(nsr) or nsr < 0:
         raise ValueError(f"nsr must be finite and >= 0, got {nsr}")
     frames = [_as_float_image(f, f"blurred_frames[{i}]") for i, f in enumerate(blurred_frames)]
@@ -861,6 +899,17 @@ def multi_image(
     dtype = np.result_type(*frames)
     frames = [f.astype(dtype, copy=False) for f in frames]
     kernels = [_prepare_psf(p, dtype, f"psfs[{i}]") for i, p in enumerate(psfs)]
+    if mode == "rl":
+
+        def one_rl(channels: list[FloatArray]) -> FloatArray:
+            return _richardson_lucy_frames(
+                channels, kernels, iterations=iterations, eps=1e-7, boundary=boundary
+            )
+
+        if frames[0].ndim == 2:
+            return one_rl(frames)
+        channels = range(frames[0].shape[2])
+        return np.stack([one_rl([f[..., c] for f in frames]) for c in channels], axis=-1)
     kmax = (max(k.shape[0] for k in kernels), max(k.shape[1] for k in kernels))
     shape = _fft_shape(frames[0].shape[:2], kmax, boundary)
 
@@ -1050,7 +1099,8 @@ def spatially_varying_multi(
         centers: ``(Gy, Gx, 2)`` ``(x, y)`` centres shared by all grids (see
             :func:`spatially_varying`).
         overlap: context margin in pixels; default twice the largest kernel size.
-        **params: forwarded to :func:`multi_image` (``nsr``, ``mode``, ``boundary``).
+        **params: forwarded to :func:`multi_image` (``nsr``, ``mode``, ``iterations``,
+            ``boundary``).
 
     Returns:
         Restored image of the frames' shape.

@@ -260,6 +260,34 @@ def test_multi_image_recovers_a_zero_of_one_psf(
     assert psnr(img, np.clip(out, 0, 1)) > psnr(img, np.clip(single, 0, 1)) + 3.0
 
 
+def test_multi_image_rl_recovers_a_zero_of_one_psf(
+    box_pair: tuple[np.ndarray, list[np.ndarray], list[np.ndarray]],
+) -> None:
+    img, frames, psfs = box_pair
+    u = 240 // 20  # a zero of the 20 px box, not of the 30 px box
+    truth = np.fft.rfft2(img)[:, u]
+
+    def rel_error(x: np.ndarray) -> float:
+        return float(np.linalg.norm(np.fft.rfft2(x)[:, u] - truth) / np.linalg.norm(truth))
+
+    out = d.multi_image(frames, psfs, mode="rl", iterations=300, boundary="periodic")
+    singles = [
+        d.richardson_lucy(f, k, iterations=300, boundary="periodic")
+        for f, k in zip(frames, psfs, strict=True)
+    ]
+    assert rel_error(out) < 0.05
+    assert rel_error(singles[0]) > 0.8
+    assert psnr(img, np.clip(out, 0, 1)) > max(psnr(img, np.clip(s, 0, 1)) for s in singles) + 1.0
+
+
+def test_multi_image_rl_of_one_scene_twice_is_richardson_lucy(
+    blurred: np.ndarray, psf: np.ndarray
+) -> None:
+    out = d.multi_image([blurred, blurred], [psf, psf], mode="rl", iterations=12)
+    np.testing.assert_allclose(out, d.richardson_lucy(blurred, psf, iterations=12), atol=2e-6)
+    assert out.dtype == np.float32 and np.all(out >= 0)
+
+
 def test_multi_image_shared_zero_is_not_blown_up(
     box_pair: tuple[np.ndarray, list[np.ndarray], list[np.ndarray]],
 ) -> None:
