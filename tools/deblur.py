@@ -631,22 +631,31 @@ def _richardson_lucy_frames(
     gs = [np.maximum(_pad_image(f, shape), 0) for f in frames]
     f: FloatArray = np.array(gs[0] if len(gs) == 1 else np.mean(gs, axis=0, dtype=dtype))
     fft = _RFFT2(shape, dtype, rows_only=rows_only, normalise=False)
-    update = np.empty_like(f)
-    for _ in range(iterations):
-        spec_f = fft.forward(f).copy() if len(gs) > 1 else fft.forward(f)
-        for i, (g, otf, otf_conj) in enumerate(zip(gs, otfs, otf_conjs, strict=True)):
-            spec = spec_f * otf if len(gs) > 1 else np.multiply(spec_f, otf, out=spec_f)
+    if len(gs) == 1:  # four transforms per iteration, all into the reused buffers
+        (g,), (otf,), (otf_conj,) = gs, otfs, otf_conjs
+        for _ in range(iterations):
+            spec = fft.forward(f)
+            spec *= otf
             reblur = fft.inverse(spec)
             np.maximum(reblur, floor, out=reblur)
             np.divide(g, reblur, out=reblur)
             spec = fft.forward(reblur)
             spec *= otf_conj
-            if i == 0:
-                np.copyto(update, fft.inverse(spec))
-            else:
-                update += fft.inverse(spec)
-        f *= update
-        np.maximum(f, 0, out=f)
+            f *= fft.inverse(spec)
+            np.maximum(f, 0, out=f)
+    else:  # 2n + 2 transforms: the corrections are summed as spectra, one inverse
+        for _ in range(iterations):
+            spec_f = fft.forward(f).copy()
+            correction = np.zeros_like(spec_f)
+            for g, otf, otf_conj in zip(gs, otfs, otf_conjs, strict=True):
+                reblur = fft.inverse(spec_f * otf)
+                np.maximum(reblur, floor, out=reblur)
+                np.divide(g, reblur, out=reblur)
+                spec = fft.forward(reblur)
+                spec *= otf_conj
+                correction += spec
+            f *= fft.inverse(correction)
+            np.maximum(f, 0, out=f)
     out = _crop(f, frames[0].shape, dtype)
     return np.ascontiguousarray(out.T) if transpose else out
 
