@@ -265,7 +265,7 @@ def main() -> None:
         functools.partial(multi_image, [g20, g30], [psf20, psf30], mode="rl", iterations=30),
         args.repeats,
     )
-    multi_rows.append(Row("multi", "multi_image rl (30 iterations)", t, psnr(sharp, ours)))
+    multi_rows.append(Row("multi", "multi_image rl 30 it", t, psnr(sharp, ours)))
     print_table(
         "case: multi-image, frames blurred by 20 px horizontal + 30 px oblique", multi_rows, fft_s
     )
