@@ -54,6 +54,8 @@ import numpy as np
 import numpy.typing as npt
 import scipy.fft as sfft
 
+from lbds.schemas.errors import InputError
+
 __all__ = [
     "blur",
     "clear_filter_cache",
@@ -85,9 +87,9 @@ def _as_float_image(image: npt.NDArray[Any], name: str = "blurred") -> FloatArra
     """Return ``image`` as float32/float64 following the module's dtype rules."""
     arr = np.asarray(image)
     if arr.ndim not in (2, 3):
-        raise ValueError(f"{name} must be (H, W) or (H, W, C), got shape {arr.shape}")
+        raise InputError(f"{name} must be (H, W) or (H, W, C), got shape {arr.shape}")
     if arr.shape[0] < 1 or arr.shape[1] < 1:
-        raise ValueError(f"{name} must not be empty, got shape {arr.shape}")
+        raise InputError(f"{name} must not be empty, got shape {arr.shape}")
     if arr.dtype == np.float32 or arr.dtype == np.float64:
         out = arr
     elif arr.dtype == np.bool_:
@@ -97,9 +99,9 @@ def _as_float_image(image: npt.NDArray[Any], name: str = "blurred") -> FloatArra
     elif np.issubdtype(arr.dtype, np.floating):
         out = arr.astype(np.float32)
     else:
-        raise ValueError(f"{name} has unsupported dtype {arr.dtype}")
+        raise InputError(f"{name} has unsupported dtype {arr.dtype}")
     if not np.all(np.isfinite(out)):
-        raise ValueError(f"{name} contains NaN or infinite values")
+        raise InputError(f"{name} contains NaN or infinite values")
     return out
 
 
@@ -107,14 +109,14 @@ def _check_psf(psf: npt.NDArray[Any], dtype: npt.DTypeLike, name: str = "psf") -
     """Validate a PSF (2-D, finite, non-negative, positive sum) and normalise it to sum 1."""
     k = np.asarray(psf, dtype=np.float64)
     if k.ndim != 2 or k.size == 0:
-        raise ValueError(f"{name} must be a non-empty (kh, kw) array, got shape {k.shape}")
+        raise InputError(f"{name} must be a non-empty (kh, kw) array, got shape {k.shape}")
     if not np.all(np.isfinite(k)):
-        raise ValueError(f"{name} contains NaN or infinite values")
+        raise InputError(f"{name} contains NaN or infinite values")
     peak = float(np.max(np.abs(k)))
     if peak == 0.0:
-        raise ValueError(f"{name} is all zeros")
+        raise InputError(f"{name} is all zeros")
     if float(k.min()) < -1e-6 * peak:
-        raise ValueError(f"{name} has negative values (min {k.min():.3g}); a PSF is >= 0")
+        raise InputError(f"{name} has negative values (min {k.min():.3g}); a PSF is >= 0")
     k = np.clip(k, 0.0, None)
     return (k / k.sum()).astype(dtype)
 
@@ -264,10 +266,10 @@ def _fft_shape(
 ) -> tuple[int, int]:
     """FFT grid: the image, plus (``"pad"``) ``pad_factor`` kernel sizes on every axis it blurs."""
     if boundary not in ("pad", "periodic"):
-        raise ValueError(f"boundary must be 'pad' or 'periodic', got {boundary!r}")
+        raise InputError(f"boundary must be 'pad' or 'periodic', got {boundary!r}")
     if boundary == "periodic":
         if kernel_shape[0] > image_shape[0] or kernel_shape[1] > image_shape[1]:
-            raise ValueError(f"psf support {kernel_shape} is larger than the image {image_shape}")
+            raise InputError(f"psf support {kernel_shape} is larger than the image {image_shape}")
         return image_shape
     out = []
     for n, k in zip(image_shape, kernel_shape, strict=True):
@@ -326,10 +328,10 @@ def psf_to_otf(
     """
     k = np.asarray(psf)
     if k.ndim != 2:
-        raise ValueError(f"psf must be (kh, kw), got shape {k.shape}")
+        raise InputError(f"psf must be (kh, kw), got shape {k.shape}")
     kh, kw = k.shape
     if kh > shape[0] or kw > shape[1]:
-        raise ValueError(f"psf of shape {k.shape} is larger than the FFT grid {shape}")
+        raise InputError(f"psf of shape {k.shape} is larger than the FFT grid {shape}")
     cy, cx = (kh // 2, kw // 2) if center is None else center
     padded = np.zeros(shape, dtype=k.dtype if k.dtype == np.float32 else np.float64)
     padded[:kh, :kw] = k
@@ -413,25 +415,25 @@ def linear_psf(
         angle_rad: direction, counter-clockwise from the +x axis as the image is displayed
             (rows grow downward, like MATLAB ``fspecial('motion')``).
         size: odd-or-even side ``k`` of the square kernel; default the smallest odd size that
-            holds the segment. Too small a size raises ``ValueError``.
+            holds the segment. Too small a size raises :class:`~lbds.schemas.errors.InputError`.
         oversample: samples per pixel of length.
 
     Returns:
         ``(k, k)`` float64 kernel, >= 0, summing to 1, centre at ``(k // 2, k // 2)``.
     """
     if not math.isfinite(length_px) or length_px < 0:
-        raise ValueError(f"length_px must be finite and >= 0, got {length_px}")
+        raise InputError(f"length_px must be finite and >= 0, got {length_px}")
     if not math.isfinite(angle_rad):
-        raise ValueError(f"angle_rad must be finite, got {angle_rad}")
+        raise InputError(f"angle_rad must be finite, got {angle_rad}")
     if oversample < 1:
-        raise ValueError(f"oversample must be >= 1, got {oversample}")
+        raise InputError(f"oversample must be >= 1, got {oversample}")
     dx, dy = math.cos(angle_rad), -math.sin(angle_rad)
     extent = 0.5 * length_px * max(abs(dx), abs(dy))
     half = max(0, math.ceil(extent - 1e-9))
     needed = 2 * half + 1
     k = needed if size is None else int(size)
     if k < 1:
-        raise ValueError(f"size must be >= 1, got {size}")
+        raise InputError(f"size must be >= 1, got {size}")
     c = k // 2
     n = max(1, math.ceil(length_px * oversample))
     t = ((np.arange(n) + 0.5) / n - 0.5) * length_px
@@ -451,7 +453,7 @@ def linear_psf(
         yy, xx = y0 + oy, x0 + ox
         inside = (yy >= 0) & (yy < k) & (xx >= 0) & (xx < k)
         if np.any(~inside & (wgt > 1e-12)):
-            raise ValueError(f"size={size} is too small for a {length_px} px line (need {needed})")
+            raise InputError(f"size={size} is too small for a {length_px} px line (need {needed})")
         np.add.at(kernel, (yy[inside], xx[inside]), wgt[inside])
     kernel = np.clip(kernel, 0.0, None)
     return kernel / kernel.sum()
@@ -481,13 +483,13 @@ def blur(
     def one(ch: FloatArray) -> FloatArray:
         if boundary == "periodic":
             if kh > ch.shape[0] or kw > ch.shape[1]:
-                raise ValueError(f"psf {k.shape} larger than image {ch.shape}")
+                raise InputError(f"psf {k.shape} larger than image {ch.shape}")
             otf = psf_to_otf(k, ch.shape)
             return sfft.irfft2(
                 sfft.rfft2(ch, workers=_WORKERS) * otf, s=ch.shape, workers=_WORKERS
             ).astype(ch.dtype)
         if boundary != "symmetric":
-            raise ValueError(f"boundary must be 'symmetric' or 'periodic', got {boundary!r}")
+            raise InputError(f"boundary must be 'symmetric' or 'periodic', got {boundary!r}")
         py, px = kh, kw
         padded = np.pad(ch, ((py, py), (px, px)), mode="symmetric")
         shape = (
@@ -528,7 +530,7 @@ def wiener(
         Restored image, same shape and float dtype as ``blurred`` after conversion.
     """
     if not math.isfinite(nsr) or nsr < 0:
-        raise ValueError(f"nsr must be finite and >= 0, got {nsr}")
+        raise InputError(f"nsr must be finite and >= 0, got {nsr}")
     img = _as_float_image(blurred)
     k = _prepare_psf(psf, img.dtype)
     shape = _fft_shape(img.shape[:2], k.shape, boundary)
@@ -585,9 +587,9 @@ def richardson_lucy(
         Restored image, same shape and float dtype as ``blurred`` after conversion.
     """
     if iterations < 0:
-        raise ValueError(f"iterations must be >= 0, got {iterations}")
+        raise InputError(f"iterations must be >= 0, got {iterations}")
     if not eps > 0:
-        raise ValueError(f"eps must be > 0, got {eps}")
+        raise InputError(f"eps must be > 0, got {eps}")
     img = _as_float_image(blurred)
     k = _prepare_psf(psf, img.dtype)
     return _per_channel(
@@ -781,15 +783,15 @@ def krishnan_fergus(
         Restored image, same shape and float dtype as ``blurred`` after conversion.
     """
     if not (0 < alpha <= 1):
-        raise ValueError(f"alpha must be in (0, 1], got {alpha}")
+        raise InputError(f"alpha must be in (0, 1], got {alpha}")
     if not (math.isfinite(lam) and lam > 0):
-        raise ValueError(f"lam must be finite and > 0, got {lam}")
+        raise InputError(f"lam must be finite and > 0, got {lam}")
     if not (beta0 > 0 and beta_rate > 1 and beta_max > 0):
-        raise ValueError(
+        raise InputError(
             f"need beta0 > 0, beta_rate > 1, beta_max > 0; got {beta0}, {beta_rate}, {beta_max}"
         )
     if inner_iterations < 1:
-        raise ValueError(f"inner_iterations must be >= 1, got {inner_iterations}")
+        raise InputError(f"inner_iterations must be >= 1, got {inner_iterations}")
     img = _as_float_image(blurred)
     dtype = img.dtype
     k = _prepare_psf(psf, dtype)
@@ -893,18 +895,18 @@ def multi_image(
         Restored image of the frames' shape; float32 unless every frame is float64.
     """
     if len(blurred_frames) == 0:
-        raise ValueError("blurred_frames must not be empty")
+        raise InputError("blurred_frames must not be empty")
     if len(psfs) != len(blurred_frames):
-        raise ValueError(f"psfs has {len(psfs)} kernels for {len(blurred_frames)} blurred_frames")
+        raise InputError(f"psfs has {len(psfs)} kernels for {len(blurred_frames)} blurred_frames")
     if mode not in ("select", "regularised", "rl"):
-        raise ValueError(f"mode must be 'select', 'regularised' or 'rl', got {mode!r}")
+        raise InputError(f"mode must be 'select', 'regularised' or 'rl', got {mode!r}")
     if iterations < 0:
-        raise ValueError(f"iterations must be >= 0, got {iterations}")
+        raise InputError(f"iterations must be >= 0, got {iterations}")
     if not math.isfinite(nsr) or nsr < 0:
-        raise ValueError(f"nsr must be finite and >= 0, got {nsr}")
+        raise InputError(f"nsr must be finite and >= 0, got {nsr}")
     frames = [_as_float_image(f, f"blurred_frames[{i}]") for i, f in enumerate(blurred_frames)]
     if any(f.shape != frames[0].shape for f in frames):
-        raise ValueError(f"blurred_frames differ in shape: {[f.shape for f in frames]}")
+        raise InputError(f"blurred_frames differ in shape: {[f.shape for f in frames]}")
     dtype = np.result_type(*frames)
     frames = [f.astype(dtype, copy=False) for f in frames]
     kernels = [_prepare_psf(p, dtype, f"psfs[{i}]") for i, p in enumerate(psfs)]
@@ -982,16 +984,16 @@ def _grid_axes(
     c = np.asarray(centers, dtype=np.float64)
     gy, gx = grid_shape
     if c.shape != (gy, gx, 2):
-        raise ValueError(f"centers must have shape {(gy, gx, 2)}, got {c.shape}")
+        raise InputError(f"centers must have shape {(gy, gx, 2)}, got {c.shape}")
     xs = c[0, :, 0]
     ys = c[:, 0, 1]
     if (
         np.max(np.abs(c[..., 0] - xs[None, :])) > 0.5
         or np.max(np.abs(c[..., 1] - ys[:, None])) > 0.5
     ):
-        raise ValueError("centers must form a rectilinear grid (same x per column, y per row)")
+        raise InputError("centers must form a rectilinear grid (same x per column, y per row)")
     if np.any(np.diff(xs) <= 0) or np.any(np.diff(ys) <= 0):
-        raise ValueError("centers must increase along the grid (x along columns, y along rows)")
+        raise InputError("centers must increase along the grid (x along columns, y along rows)")
     return ys, xs
 
 
@@ -1011,10 +1013,10 @@ def _tiled(
 ) -> FloatArray:
     grid0 = np.asarray(grids[0])
     if grid0.ndim != 4:
-        raise ValueError(f"psf_grid must be (Gy, Gx, kh, kw), got shape {grid0.shape}")
+        raise InputError(f"psf_grid must be (Gy, Gx, kh, kw), got shape {grid0.shape}")
     for i, g in enumerate(grids):
         if np.asarray(g).shape[:2] != grid0.shape[:2]:
-            raise ValueError(
+            raise InputError(
                 f"psf_grids[{i}] has grid {np.asarray(g).shape[:2]}, expected {grid0.shape[:2]}"
             )
     gy, gx = grid0.shape[:2]
@@ -1022,7 +1024,7 @@ def _tiled(
     kmax = max(max(np.asarray(g).shape[2], np.asarray(g).shape[3]) for g in grids)
     margin = 2 * kmax if overlap is None else int(overlap)
     if margin < 0:
-        raise ValueError(f"overlap must be >= 0, got {overlap}")
+        raise InputError(f"overlap must be >= 0, got {overlap}")
     if gy == 1 and gx == 1:
         return deblur_tile(images, [np.asarray(g)[0, 0] for g in grids])
     ys, xs = _grid_axes(centers, (gy, gx))
@@ -1115,13 +1117,13 @@ def spatially_varying_multi(
         Restored image of the frames' shape.
     """
     if len(blurred_frames) == 0 or len(psf_grids) != len(blurred_frames):
-        raise ValueError(
+        raise InputError(
             f"need one psf grid per frame: {len(psf_grids)} psf_grids, "
             f"{len(blurred_frames)} blurred_frames"
         )
     frames = [_as_float_image(f, f"blurred_frames[{i}]") for i, f in enumerate(blurred_frames)]
     if any(f.shape != frames[0].shape for f in frames):
-        raise ValueError(f"blurred_frames differ in shape: {[f.shape for f in frames]}")
+        raise InputError(f"blurred_frames differ in shape: {[f.shape for f in frames]}")
     grids = [np.asarray(g) for g in psf_grids]
     return _tiled(lambda ims, ks: multi_image(ims, ks, **params), frames, grids, centers, overlap)
 
@@ -1132,6 +1134,6 @@ def _resolve_method(method: str | DeblurFn) -> DeblurFn:
     try:
         return _METHODS[method]
     except KeyError:
-        raise ValueError(
+        raise InputError(
             f"method must be one of {sorted(_METHODS)} or a callable, got {method!r}"
         ) from None

@@ -92,6 +92,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 from scipy.spatial import cKDTree
 
+from lbds.schemas.errors import InputError
+
 __all__ = [
     "DETECTORS",
     "MIN_RADIUS_PX",
@@ -134,9 +136,9 @@ def _grey(image: npt.NDArray[Any]) -> npt.NDArray[Any]:
             arr = arr.astype(np.float32)
         return cv2.cvtColor(arr, cv2.COLOR_RGB2GRAY)
     if arr.ndim != 2:
-        raise ValueError(f"image must be (H, W) or (H, W, 3), got shape {arr.shape}")
+        raise InputError(f"image must be (H, W) or (H, W, 3), got shape {arr.shape}")
     if arr.size == 0:
-        raise ValueError("image must not be empty")
+        raise InputError("image must not be empty")
     return arr
 
 
@@ -148,9 +150,9 @@ def _to_float01(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
     if arr.dtype == np.bool_ or np.issubdtype(arr.dtype, np.floating):
         out = np.ascontiguousarray(arr, dtype=np.float32)
         if not np.all(np.isfinite(out)):
-            raise ValueError("image contains NaN or infinite values")
+            raise InputError("image contains NaN or infinite values")
         return out
-    raise ValueError(f"image has unsupported dtype {arr.dtype}")
+    raise InputError(f"image has unsupported dtype {arr.dtype}")
 
 
 def _to_uint8(image: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
@@ -167,9 +169,9 @@ def _check_points(points: npt.NDArray[Any], name: str) -> npt.NDArray[np.float64
     if p.size == 0:
         return np.zeros((0, 2), dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2:
-        raise ValueError(f"{name} must be (K, 2) (x, y) points, got shape {p.shape}")
+        raise InputError(f"{name} must be (K, 2) (x, y) points, got shape {p.shape}")
     if not np.all(np.isfinite(p)):
-        raise ValueError(f"{name} contains NaN or infinite values")
+        raise InputError(f"{name} contains NaN or infinite values")
     return p
 
 
@@ -280,7 +282,7 @@ def _map_maxima(
     checkerboard corner that falls between pixel centres) is one candidate at its centroid.
     """
     if nms_radius < 0:
-        raise ValueError(f"nms_radius must be >= 0, got {nms_radius}")
+        raise InputError(f"nms_radius must be >= 0, got {nms_radius}")
     size = 2 * nms_radius + 1
     dilated = cv2.dilate(response, np.ones((size, size), np.uint8))
     mask = (response >= dilated) & (response > 0)
@@ -324,7 +326,7 @@ def candidates(
     elif detector == "fast":
         nms_radius = int(options.pop("nms_radius", 1))
         if options:
-            raise ValueError(f"fast takes only nms_radius, got {sorted(options)}")
+            raise InputError(f"fast takes only nms_radius, got {sorted(options)}")
         pts, resp = _map_maxima(fast_response(image), nms_radius)
     elif detector == "orb":
         params: dict[str, Any] = {"nfeatures": 200000, "fastThreshold": 1}
@@ -335,7 +337,7 @@ def candidates(
         params.update(options)
         pts, resp = _keypoints_to_arrays(cv2.SIFT.create(**params).detect(_to_uint8(image)))
     else:
-        raise ValueError(f"detector must be one of {DETECTORS}, got {detector!r}")
+        raise InputError(f"detector must be one of {DETECTORS}, got {detector!r}")
     if len(pts) and detector in ("orb", "sift"):
         pts, resp = _merge_duplicates(pts, resp)
     order = np.argsort(-resp, kind="stable")
@@ -376,9 +378,9 @@ def _thresholds_from_responses(
     responses: FloatArray, n: int, spacing: str
 ) -> npt.NDArray[np.float64]:
     if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
+        raise InputError(f"n must be >= 1, got {n}")
     if spacing not in SPACINGS:
-        raise ValueError(f"spacing must be one of {SPACINGS}, got {spacing!r}")
+        raise InputError(f"spacing must be one of {SPACINGS}, got {spacing!r}")
     if len(responses) == 0:
         return np.full(n, np.inf)
     desc = np.sort(np.asarray(responses, dtype=np.float64))[::-1]
@@ -423,13 +425,13 @@ def sweep_thresholds(
 
 def _radius(blur_px: float, min_radius: float, max_radius: float | None = None) -> float:
     if not np.isfinite(blur_px) or blur_px < 0:
-        raise ValueError(f"blur_px must be finite and >= 0, got {blur_px}")
+        raise InputError(f"blur_px must be finite and >= 0, got {blur_px}")
     if not np.isfinite(min_radius) or min_radius < 0:
-        raise ValueError(f"min_radius must be finite and >= 0, got {min_radius}")
+        raise InputError(f"min_radius must be finite and >= 0, got {min_radius}")
     radius = 0.5 * float(blur_px)
     if max_radius is not None:
         if not max_radius > 0:
-            raise ValueError(f"max_radius must be > 0, got {max_radius}")
+            raise InputError(f"max_radius must be > 0, got {max_radius}")
         radius = min(radius, float(max_radius))
     return max(radius, float(min_radius))
 
@@ -552,7 +554,7 @@ def match_one_to_one(
         TP, between 0 and ``min(K, M)``; ``K - TP`` detections are false positives.
     """
     if not np.isfinite(radius) or radius < 0:
-        raise ValueError(f"radius must be finite and >= 0, got {radius}")
+        raise InputError(f"radius must be finite and >= 0, got {radius}")
     det = _check_points(detections, "detections")
     gt = _check_points(corners, "corners")
     return _matching_size(_pair_graph(det, gt, float(radius)))
@@ -615,13 +617,13 @@ def roc_from_candidates(
     pts = _check_points(points, "points")
     resp = np.asarray(responses, dtype=np.float64).reshape(-1)
     if len(resp) != len(pts):
-        raise ValueError(f"{len(pts)} points but {len(resp)} responses")
+        raise InputError(f"{len(pts)} points but {len(resp)} responses")
     gt = _check_points(corners, "corners")
     if len(gt) == 0:
-        raise ValueError("corners must not be empty: TPR = TP / (TP + FN) is undefined")
+        raise InputError("corners must not be empty: TPR = TP / (TP + FN) is undefined")
     th = np.asarray(thresholds, dtype=np.float64).reshape(-1)
     if th.size == 0 or np.any(np.isnan(th)):
-        raise ValueError("thresholds must be a non-empty array without NaN")
+        raise InputError("thresholds must be a non-empty array without NaN")
     order = np.argsort(-resp, kind="stable")
     pts, resp = pts[order], resp[order]
     near, graph = _near_pair_graph(pts, gt, float(radius))
@@ -729,9 +731,9 @@ def roc_points(
 def _check_roc(points: npt.NDArray[Any]) -> npt.NDArray[np.float64]:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] == 0:
-        raise ValueError(f"points must be a non-empty (T, 2) (fpr, tpr) array, got {p.shape}")
+        raise InputError(f"points must be a non-empty (T, 2) (fpr, tpr) array, got {p.shape}")
     if not np.all(np.isfinite(p)) or p.min() < 0 or p.max() > 1:
-        raise ValueError("points must be finite (fpr, tpr) rates in [0, 1]")
+        raise InputError("points must be finite (fpr, tpr) rates in [0, 1]")
     return p
 
 

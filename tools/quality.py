@@ -50,6 +50,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from lbds.schemas.errors import InputError
 from lbds.tools.fdaroc import harris_response
 
 __all__ = [
@@ -74,7 +75,7 @@ F64 = npt.NDArray[np.float64]
 def _to_unit(image: npt.NDArray[Any], name: str) -> F64:
     arr = np.asarray(image)
     if arr.ndim not in (2, 3) or arr.size == 0:
-        raise ValueError(f"{name} must be a non-empty (H, W) or (H, W, C) image, got {arr.shape}")
+        raise InputError(f"{name} must be a non-empty (H, W) or (H, W, C) image, got {arr.shape}")
     if arr.dtype == np.bool_:
         out = arr.astype(np.float64)
     elif np.issubdtype(arr.dtype, np.integer):
@@ -82,9 +83,9 @@ def _to_unit(image: npt.NDArray[Any], name: str) -> F64:
     elif np.issubdtype(arr.dtype, np.floating):
         out = arr.astype(np.float64)
     else:
-        raise ValueError(f"{name} has unsupported dtype {arr.dtype}")
+        raise InputError(f"{name} has unsupported dtype {arr.dtype}")
     if not np.all(np.isfinite(out)):
-        raise ValueError(f"{name} contains NaN or infinite values")
+        raise InputError(f"{name} contains NaN or infinite values")
     return out
 
 
@@ -92,13 +93,13 @@ def _pair(reference: npt.NDArray[Any], test: npt.NDArray[Any]) -> tuple[F64, F64
     x = _to_unit(reference, "reference")
     y = _to_unit(test, "test")
     if x.shape != y.shape:
-        raise ValueError(f"reference {x.shape} and test {y.shape} differ in shape")
+        raise InputError(f"reference {x.shape} and test {y.shape} differ in shape")
     return x, y
 
 
 def _check_range(data_range: float) -> float:
     if not np.isfinite(data_range) or data_range <= 0:
-        raise ValueError(f"data_range must be finite and > 0, got {data_range}")
+        raise InputError(f"data_range must be finite and > 0, got {data_range}")
     return float(data_range)
 
 
@@ -119,7 +120,7 @@ def nrmse(reference: npt.NDArray[Any], test: npt.NDArray[Any]) -> float:
     x, y = _pair(reference, test)
     span = float(x.max() - x.min())
     if span == 0:
-        raise ValueError("reference is constant: NRMSE is undefined")
+        raise InputError("reference is constant: NRMSE is undefined")
     return float(np.sqrt(np.mean((x - y) ** 2)) / span)
 
 
@@ -159,11 +160,11 @@ def ncc(reference: npt.NDArray[Any], test: npt.NDArray[Any], *, zero_mean: bool 
         yc = y - y.mean()
         denom = float(np.sqrt(np.sum(xc * xc) * np.sum(yc * yc)))
         if denom == 0:
-            raise ValueError("an image is constant: zero-mean NCC is undefined")
+            raise InputError("an image is constant: zero-mean NCC is undefined")
         return float(np.sum(xc * yc) / denom)
     energy = float(np.sum(x * x))
     if energy == 0:
-        raise ValueError("reference is all zeros: NCC (eq. 3.3) is undefined")
+        raise InputError("reference is all zeros: NCC (eq. 3.3) is undefined")
     return float(np.sum(x * y) / energy)
 
 
@@ -190,12 +191,12 @@ class SsimReference:
     ) -> None:
         peak = _check_range(data_range)
         if not sigma > 0:
-            raise ValueError(f"sigma must be > 0, got {sigma}")
+            raise InputError(f"sigma must be > 0, got {sigma}")
         x = _to_unit32(reference, "reference")
         self.radius = int(3.5 * sigma + 0.5)
         win = 2 * self.radius + 1
         if x.shape[0] < win or x.shape[1] < win:
-            raise ValueError(f"images of shape {x.shape} are smaller than the {win}x{win} window")
+            raise InputError(f"images of shape {x.shape} are smaller than the {win}x{win} window")
         kernel = cv2.getGaussianKernel(win, sigma, cv2.CV_64F)
         self.kernel = (kernel / kernel.sum()).astype(np.float32)
         self.c1 = np.float32((k1 * peak) ** 2)
@@ -216,7 +217,7 @@ class SsimReference:
         """Mean SSIM of ``test`` (same shape as the reference) against the reference."""
         y = _to_unit32(test, "test")
         if y.shape != self.shape:
-            raise ValueError(f"reference {self.shape} and test {y.shape} differ in shape")
+            raise InputError(f"reference {self.shape} and test {y.shape} differ in shape")
         ys = [y] if y.ndim == 2 else [y[..., c] for c in range(y.shape[2])]
         r = self.radius
         values = []
@@ -235,13 +236,13 @@ class SsimReference:
 def _to_unit32(image: npt.NDArray[Any], name: str) -> npt.NDArray[np.float32]:
     arr = np.asarray(image)
     if arr.ndim not in (2, 3) or arr.size == 0:
-        raise ValueError(f"{name} must be a non-empty (H, W) or (H, W, C) image, got {arr.shape}")
+        raise InputError(f"{name} must be a non-empty (H, W) or (H, W, C) image, got {arr.shape}")
     if np.issubdtype(arr.dtype, np.integer):
         return arr.astype(np.float32) * np.float32(1.0 / np.iinfo(arr.dtype).max)
     if arr.dtype != np.float32:
         return np.asarray(_to_unit(arr, name), dtype=np.float32)
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or infinite values")
+        raise InputError(f"{name} contains NaN or infinite values")
     return arr
 
 
@@ -282,7 +283,7 @@ def _uint8_grey(image: npt.NDArray[Any], name: str) -> npt.NDArray[np.uint8]:
         unit = _to_unit(arr, name).astype(np.float32)
         arr = cv2.cvtColor(unit, cv2.COLOR_RGB2GRAY)
     elif arr.ndim != 2:
-        raise ValueError(f"{name} must be (H, W) or (H, W, 3), got shape {arr.shape}")
+        raise InputError(f"{name} must be (H, W) or (H, W, 3), got shape {arr.shape}")
     if arr.dtype == np.uint8:
         return np.ascontiguousarray(arr)
     return np.rint(np.clip(_to_unit(arr, name), 0.0, 1.0) * 255.0).astype(np.uint8)
@@ -347,9 +348,9 @@ def sift_descriptor_distances(
         keypoint (module docstring).
     """
     if not 0 < ratio <= 1:
-        raise ValueError(f"ratio must be in (0, 1], got {ratio}")
+        raise InputError(f"ratio must be in (0, 1], got {ratio}")
     if max_displacement is not None and not max_displacement >= 0:
-        raise ValueError(f"max_displacement must be >= 0, got {max_displacement}")
+        raise InputError(f"max_displacement must be >= 0, got {max_displacement}")
     ps, ds = _sift(sharp, "sharp", options)
     pt, dt = _sift(test, "test", options)
     if len(ds) < 2 or len(dt) == 0:
@@ -425,13 +426,13 @@ def cornerness(
     """
     pts = np.asarray(corners, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
-        raise ValueError(f"corners must be a non-empty (M, 2) array, got shape {pts.shape}")
+        raise InputError(f"corners must be a non-empty (M, 2) array, got shape {pts.shape}")
     if not np.all(np.isfinite(pts)):
-        raise ValueError("corners contains NaN or infinite values")
+        raise InputError("corners contains NaN or infinite values")
     resp = harris_response(image, block_size=block_size, ksize=ksize, k=k)
     cols = np.rint(pts[:, 0]).astype(np.intp)
     rows = np.rint(pts[:, 1]).astype(np.intp)
     inside = (rows >= 0) & (rows < resp.shape[0]) & (cols >= 0) & (cols < resp.shape[1])
     if not np.any(inside):
-        raise ValueError("no corner lies inside the image")
+        raise InputError("no corner lies inside the image")
     return float(resp[rows[inside], cols[inside]].mean())
