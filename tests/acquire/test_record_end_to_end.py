@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -18,6 +19,7 @@ from lbds.acquire.recorder import Recorder
 from lbds.acquire.recover import recover
 from lbds.acquire.rig import save_rig
 from lbds.dataset.virtual_rig.scenarios import scenario
+from lbds.schemas.errors import RecordingError
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
 
@@ -65,10 +67,30 @@ def test_every_sample_an_emulator_sent_is_recorded(emulation: Emulation, tmp_pat
     assert abs(fog_rate / 600 - 1) < 0.02
 
 
+STREAMS = ("/fog", "/imu/raw", "/mocap/frame", "/camera/image_raw")
+
+
+def _streams_on_disk(path: Path, scratch: Path) -> set[str]:
+    """The topics with at least one message in the complete chunks of a growing recording."""
+    if not path.exists():
+        return set()
+    snapshot = scratch / "snapshot.mcap"
+    shutil.copyfile(path, snapshot)
+    try:
+        report = recover(snapshot, scratch / "snapshot-fixed.mcap")
+    except RecordingError:  # the header is not written yet
+        return set()
+    return {topic for topic, count in report.messages.items() if count}
+
+
 def test_sigkill_after_10s_leaves_9s_of_every_stream(tmp_path: Path) -> None:
     """The issue's check: SIGKILL the recorder after 10 s; recover keeps ≥ 9 s of each stream."""
+    # 1024x768 frames: rendering them in real time is the emulation's heaviest load, and what
+    # is tested here is the recorder's durability, not the camera's resolution.
     emulation = start_emulation(
-        scenario("sensorhex-08", duration_s=25.0), seed=6, natnet_ports=(0, 0)
+        scenario("sensorhex-08", duration_s=25.0, camera_mode="1024x768"),
+        seed=6,
+        natnet_ports=(0, 0),
     )
     rig = tmp_path / "rig.yaml"
     save_rig(emulation.rig, rig)
@@ -79,11 +101,13 @@ def test_sigkill_after_10s_leaves_9s_of_every_stream(tmp_path: Path) -> None:
         stderr=subprocess.DEVNULL,
     )
     try:
-        # The 10 s count from the recorder's first data on disk: starting Python and opening
-        # four devices takes a few seconds of its own on a loaded machine.
+        # The 10 s count from the moment every stream has data on disk: starting Python and
+        # opening four devices one after the other takes seconds of its own on a loaded machine.
+        scratch = tmp_path / "scratch"
+        scratch.mkdir()
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 100_000):
-            time.sleep(0.05)
+        while time.monotonic() < deadline and not set(STREAMS) <= _streams_on_disk(out, scratch):
+            time.sleep(0.1)
         time.sleep(10.0)
         os.kill(process.pid, signal.SIGKILL)
         process.wait(timeout=10)
@@ -91,7 +115,7 @@ def test_sigkill_after_10s_leaves_9s_of_every_stream(tmp_path: Path) -> None:
         emulation.stop()
     fixed = tmp_path / "fixed.mcap"
     report = recover(out, fixed)
-    for topic in ("/fog", "/imu/raw", "/mocap/frame", "/camera/image_raw"):
+    for topic in STREAMS:
         assert report.covered_s(topic) >= 9.0, (topic, report.covered_s(topic))
     times = _counts(fixed)
     assert np.all(np.diff(times["/fog"]) >= 0)
