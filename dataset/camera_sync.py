@@ -11,7 +11,8 @@ Steps (:func:`synchronise` runs them on a recording; every other function is pur
    serial frames' transmission time is known and removed), so these maps are the answer. For the
    camera the envelope gives the rate and an offset that still contains exposure + transfer.
 2. The camera's absolute timing from the images: the rotation between consecutive frames is
-   measured from feature tracks (a RANSAC homography ``H``, rotation from ``K⁻¹ H K``) and
+   measured from feature tracks (a RANSAC homography ``H``, rotation from ``K⁻¹ H K``; the
+   shallowest LK pyramid that tracks, :func:`pair_homography`, as fine texture aliases) and
    compared with the rotation the FOG predicts between the two exposures' centroids (the image
    "position" of a blurred frame is its orientation averaged over the exposure window). A coarse
    search of the shift over ±0.5 s, then a sub-millisecond parabolic refinement, aligns them.
@@ -231,33 +232,55 @@ def pair_homography(
     max_features: int = 400,
     ransac_px: float = 1.5,
     min_inliers: int = 20,
+    pyramid_levels: tuple[int, ...] = (1, 4),
+    enough_inliers: float = 0.5,
 ) -> FloatArray | None:
     """Homography from ``previous`` to ``current`` by tracked corners (LK, forward-backward check).
 
+    The corners are tracked with the shallowest image pyramid of ``pyramid_levels`` first; a
+    deeper one is tried only when fewer than ``enough_inliers`` of the corners agree with the
+    homography, and the depth with the most inliers wins. A coarse pyramid level reaches
+    further but aliases fine texture (a checkerboard's squares shrink below a pixel: the level
+    is flat grey and LK starts the finer levels periods off), so a deep pyramid alone loses the
+    sharp frames of a fine pattern to the forward-backward check and leaves the blurred,
+    noisier ones. A shallow one tracks a few pixels between frames (at half size, depth 1
+    about 10 px, 10 mrad at the SensoRHex camera's focal length, depth 4 some 40 px); beyond
+    its reach only a part of the corners agrees.
+
     Args:
         previous, current: (H, W) uint8 images.
+        max_features, ransac_px, min_inliers: corners tracked, RANSAC threshold (px), and the
+            fewest consistent corners accepted.
+        pyramid_levels: LK pyramid depths (``maxLevel``) to try, in order.
+        enough_inliers: fraction of the corners that ends the search at a depth.
 
     Returns:
-        (3, 3) homography, or None when too few features survive.
+        (3, 3) homography, or None when too few corners agree at every depth.
     """
     p0 = cv2.goodFeaturesToTrack(previous, max_features, 0.01, 12, blockSize=7)
     if p0 is None or len(p0) < min_inliers:
         return None
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-    p1, st1, _ = cv2.calcOpticalFlowPyrLK(
-        previous, current, p0, None, winSize=(21, 21), maxLevel=4, criteria=criteria
-    )
-    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(
-        current, previous, p1, None, winSize=(21, 21), maxLevel=4, criteria=criteria
-    )
-    good = (st1.ravel() == 1) & (st2.ravel() == 1)
-    good &= np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1) < 0.5
-    if np.count_nonzero(good) < min_inliers:
-        return None
-    h, inliers = cv2.findHomography(p0[good], p1[good], cv2.RANSAC, ransac_px)
-    if h is None or inliers is None or int(inliers.sum()) < min_inliers:
-        return None
-    return np.asarray(h, dtype=float)
+    best: FloatArray | None = None
+    best_inliers = min_inliers - 1
+    for level in pyramid_levels:
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(
+            previous, current, p0, None, winSize=(21, 21), maxLevel=level, criteria=criteria
+        )
+        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(
+            current, previous, p1, None, winSize=(21, 21), maxLevel=level, criteria=criteria
+        )
+        good = (st1.ravel() == 1) & (st2.ravel() == 1)
+        good &= np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1) < 0.5
+        if np.count_nonzero(good) <= best_inliers:
+            continue
+        h, inliers = cv2.findHomography(p0[good], p1[good], cv2.RANSAC, ransac_px)
+        count = 0 if h is None or inliers is None else int(inliers.sum())
+        if count > best_inliers:
+            best, best_inliers = np.asarray(h, dtype=float), count
+        if best_inliers >= enough_inliers * len(p0):
+            break
+    return best
 
 
 class RotationTracker:
@@ -366,15 +389,23 @@ def _cost(
     weights: FloatArray,
     *,
     fit_gain: bool = False,
+    robust_chi2: float | None = None,
 ) -> FloatArray:
     """Weighted mean squared rotation residual for each candidate shift, (S,).
 
     ``weights`` is per pair (N − 1,) or per pair and axis (N − 1, 3). With ``fit_gain`` each
     axis of the prediction is scaled by its least-squares gain first, so a systematic
     under-estimate of the image rotation (parallax, blur) does not bias the shift.
+
+    With ``robust_chi2`` the weights are inverse variances and each pair's normalised squared
+    residual ``q = Σ w r²`` enters through Tukey's biweight, ``ρ(q) = c²/3 · (1 − (1 − q/c²)³)``
+    for ``q < c² = robust_chi2`` and ``c²/3`` beyond: a pair is an outlier or not at each shift
+    by its own residual there, not by a mask decided at another shift. The result is then the
+    mean ρ over the weighted pairs.
     """
     out = np.empty(shifts_s.shape[0])
     w = weights if weights.ndim == 2 else weights[:, None]
+    used = np.any(w > 0, axis=1)
     total = max(float(np.sum(w)), 1e-300)
     for k, shift in enumerate(shifts_s):
         pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
@@ -382,7 +413,11 @@ def _cost(
             gain = np.sum(w * measured * pred, 0) / np.maximum(np.sum(w * pred * pred, 0), 1e-30)
             pred = pred * np.clip(gain, 0.0, None)
         r = measured - pred
-        out[k] = float(np.sum(w * r * r) / total)
+        if robust_chi2 is None:
+            out[k] = float(np.sum(w * r * r) / total)
+            continue
+        q = np.minimum(np.sum(w * r * r, axis=1)[used] / robust_chi2, 1.0)
+        out[k] = float(robust_chi2 / 3 * np.mean(1.0 - (1.0 - q) ** 3)) if q.size else 0.0
     return out
 
 
@@ -394,24 +429,22 @@ def _parabola_vertex(x: FloatArray, y: FloatArray) -> float:
     return float(np.clip(x[0] - c1 / (2 * c2), x[0], x[-1]))
 
 
-def pair_weights(
+def pair_noise_weights(
     gyro: GyroTrack,
     measured: FloatArray,
     starts_s: FloatArray,
     *,
     exposure_s: float,
-    sigmas: float = 3.0,
     blur_scale_rad: float = 0.0025,
 ) -> FloatArray:
-    """Inverse-variance weights per frame pair and axis, (N − 1, 3); 0 for outliers.
+    """Inverse variances of the rotation residual per frame pair and axis, (N − 1, 3); 0 if NaN.
 
     The axes are not equally well measured: the camera's translation (a walking robot's bounce)
     shifts the image like a rotation about the camera's x and y axes, never like one about its
     optical axis, so x and y residuals can be an order of magnitude larger. Each axis' noise is
-    its robust residual spread, and each pair's grows with the blur the gyro predicts within
-    its two exposures (tracking in blurred frames is both noisier and biased):
-    ``σ² = σ_axis² · (1 + (blur / blur_scale)²)``. Pairs whose normalised residual exceeds
-    ``sigmas`` (tracking failures, NaN) get weight 0.
+    its robust residual spread at ``starts_s``, and each pair's grows with the blur the gyro
+    predicts within its two exposures (tracking in blurred frames is both noisier and biased):
+    ``σ² = σ_axis² · (1 + (blur / blur_scale)²)``.
     """
     valid = np.all(np.isfinite(measured), axis=1)
     meas = np.where(valid[:, None], measured, 0.0)
@@ -423,11 +456,31 @@ def pair_weights(
     )
     pair_blur = np.maximum(blur[1:], blur[:-1])
     inflate = 1.0 + (pair_blur / blur_scale_rad) ** 2
-    scaled = r / np.sqrt(inflate)[:, None]
-    sigma = 1.4826 * np.median(np.abs(scaled[valid]), axis=0) + 1e-7
-    norm = np.linalg.norm(scaled / sigma, axis=1)
-    keep = valid & (norm < sigmas * np.sqrt(3))
-    return np.asarray(keep[:, None] / (sigma[None, :] ** 2 * inflate[:, None]), dtype=float)
+    sigma = 1.4826 * np.median(np.abs(r[valid] / np.sqrt(inflate[valid, None])), axis=0) + 1e-7
+    return np.asarray(valid[:, None] / (sigma[None, :] ** 2 * inflate[:, None]), dtype=float)
+
+
+def pair_weights(
+    gyro: GyroTrack,
+    measured: FloatArray,
+    starts_s: FloatArray,
+    *,
+    exposure_s: float,
+    sigmas: float = 3.0,
+    blur_scale_rad: float = 0.0025,
+) -> FloatArray:
+    """:func:`pair_noise_weights`, 0 for outliers at ``starts_s``, (N − 1, 3).
+
+    Pairs whose normalised residual exceeds ``sigmas`` per axis (``√(Σ w r²) ≥ sigmas · √3``:
+    tracking failures, NaN) get weight 0.
+    """
+    weights = pair_noise_weights(
+        gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad
+    )
+    meas = np.where(np.isfinite(measured), measured, 0.0)
+    r = meas - predicted_rotations(gyro, starts_s, exposure_s)
+    keep = np.sum(weights * r * r, axis=1) < 3 * sigmas**2
+    return np.asarray(weights * keep[:, None], dtype=float)
 
 
 def align_shift(
@@ -440,6 +493,7 @@ def align_shift(
     coarse_step_s: float = 0.001,
     frame_period_s: float = 1 / 15,
     inlier_sigmas: float = 3.0,
+    biweight_sigmas: float = 4.685,
 ) -> ShiftFit:
     """Shift of the exposure starts that best aligns image and gyro rotations.
 
@@ -451,9 +505,17 @@ def align_shift(
         exposure_s: exposure length, s.
         coarse_step_s: grid step of the coarse search.
         frame_period_s: used to judge the peak's sharpness (second-best minimum ≥ ¼ frame away).
-        inlier_sigmas: pairs with residuals beyond this many robust sigmas are dropped after the
-            coarse search (tracking failures); the rest are weighted per axis and by their blur
-            (:func:`pair_weights`) and the coarse search is repeated with those weights.
+        inlier_sigmas: pairs with residuals beyond this many robust sigmas per axis at the
+            optimum are outliers for the quality figures (``n_pairs``, RMS, peak ratio, standard
+            error).
+        biweight_sigmas: after a first, unweighted coarse search the pairs are weighted per
+            axis and by their blur (:func:`pair_noise_weights`) and the searches repeated with
+            a robust cost, Tukey's biweight with this tuning constant per axis (4.685: 95 %
+            efficiency for Gaussian noise): each pair is judged by its residual at each
+            candidate shift, and tracking failures get no weight. Rejecting outliers once, at
+            the coarse optimum, made the answer depend on where the 1 ms grid fell (up to
+            0.8 ms on a simulated run): the pairs that disagree with that grid point, the
+            most informative ones, are dropped and the grid point is kept.
 
     Returns:
         The fit; ``start_offset_s`` is the shift.
@@ -464,22 +526,23 @@ def align_shift(
     shifts = np.arange(-search_s, search_s + coarse_step_s / 2, coarse_step_s)
     coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, weights)
     best = float(shifts[np.argmin(coarse)])
-    # Weigh the axes and pairs by their noise around that first optimum, search again.
+    # Weigh the axes and pairs by their noise around that first optimum, search again with a
+    # robust cost that judges each pair by its residual at every candidate shift.
+    cut = 3 * biweight_sigmas**2
     for _ in range(2):
-        weights = pair_weights(
-            gyro, measured, base_starts_s + best, exposure_s=exposure_s, sigmas=inlier_sigmas
-        )
-        coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, weights)
+        noise = pair_noise_weights(gyro, measured, base_starts_s + best, exposure_s=exposure_s)
+        coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, noise, robust_chi2=cut)
         best = float(shifts[np.argmin(coarse)])
 
-    weights = pair_weights(
-        gyro, measured, base_starts_s + best, exposure_s=exposure_s, sigmas=inlier_sigmas
-    )
+    noise = pair_noise_weights(gyro, measured, base_starts_s + best, exposure_s=exposure_s)
     local = np.arange(best - 3 * coarse_step_s, best + 3 * coarse_step_s + 1e-12, 1e-4)
-    fine = _cost(gyro, meas, base_starts_s, local, exposure_s, weights)
+    fine = _cost(gyro, meas, base_starts_s, local, exposure_s, noise, robust_chi2=cut)
     centre = float(local[np.argmin(fine)])
     near = np.abs(local - centre) <= 0.0008
     shift = _parabola_vertex(local[near], fine[near])
+    weights = pair_weights(
+        gyro, measured, base_starts_s + shift, exposure_s=exposure_s, sigmas=inlier_sigmas
+    )
 
     pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
     w = np.any(weights > 0, axis=1)

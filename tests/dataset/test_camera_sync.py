@@ -10,20 +10,31 @@ import pytest
 
 from lbds.dataset.camera_sync import (
     GyroTrack,
+    RotationTracker,
     SyncResult,
     align_shift,
+    fit_sensor_clocks,
     homography_rotation,
+    pair_homography,
+    read_streams,
     synchronise,
 )
+from lbds.dataset.recording import Recording
 from lbds.dataset.virtual_rig.scenarios import scenario
 from lbds.dataset.virtual_rig.simulate import simulate
+from lbds.schemas.topics import CAMERA_INFO, FOG, META_RIG, META_RUN
 
 
 @pytest.fixture(scope="module")
-def synced(tmp_path_factory: pytest.TempPathFactory) -> tuple[SyncResult, dict[str, Any]]:
+def simulated(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("sync") / "r.mcap"
     result = simulate(scenario("sensorhex-35", duration_s=10.0), out=out, seed=3)
-    truth = json.loads(Path(result.truth).read_text())
+    return out, json.loads(Path(result.truth).read_text())
+
+
+@pytest.fixture(scope="module")
+def synced(simulated: tuple[Path, dict[str, Any]]) -> tuple[SyncResult, dict[str, Any]]:
+    out, truth = simulated
     return synchronise(out), truth
 
 
@@ -82,6 +93,65 @@ def test_homography_of_a_small_rotation_gives_it_back() -> None:
     np.testing.assert_allclose(homography_rotation(2.0 * h, k), delta, atol=1e-6)
 
 
+_K_HALF = np.array([[860.0, 0, 319.5], [0, 860.0, 239.5], [0, 0, 1]])  # half-size SensoRHex
+
+
+def _rotated_pair(
+    texture: Any, delta: np.ndarray, rng: np.random.Generator, noise: float = 2.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """(480, 640) uint8 views of ``texture(u, v)`` before and after the camera turns by delta."""
+    r_21, _ = cv2.Rodrigues(-delta)
+    views = []
+    for h in (np.eye(3), _K_HALF @ r_21 @ np.linalg.inv(_K_HALF)):
+        ys, xs = np.mgrid[0:480, 0:640].astype(float)
+        acc = np.zeros((480, 640))
+        for oy in range(4):  # 4 × 4 supersampling: the sensor integrates each pixel
+            for ox in range(4):
+                pts = np.stack([xs + (ox + 0.5) / 4 - 0.5, ys + (oy + 0.5) / 4 - 0.5, 1 + 0 * xs])
+                src = np.einsum("ij,jhw->ihw", np.linalg.inv(h), pts)
+                acc += texture(src[0] / src[2], src[1] / src[2])
+        image = acc / 16 + rng.normal(0.0, noise, acc.shape)
+        views.append(np.clip(image, 0, 255).astype(np.uint8))
+    return views[0], views[1]
+
+
+def test_pair_homography_tracks_a_sharp_fine_checkerboard() -> None:
+    # 10.5 px squares (the simulated SensoRHex board at half size): a deep pyramid's coarse
+    # levels are flat grey and start LK periods off, so it loses such sharp frames (with depth
+    # 4 alone, sensorhex-22 seed 2 at 14 fps lost 38 % of its pairs, the start was 0.8 ms off).
+    def board(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return 20.0 + 180.0 * ((np.floor(u / 10.5) + np.floor(v / 10.5)) % 2)
+
+    rng = np.random.default_rng(0)
+    for delta in (np.array([1.1e-3, -1.8e-3, -3.7e-3]), np.array([-2.5e-3, 3.6e-3, 3.8e-3])):
+        previous, current = _rotated_pair(board, delta, rng)
+        h = pair_homography(previous, current)
+        assert h is not None
+        np.testing.assert_allclose(homography_rotation(h, _K_HALF), delta, atol=2e-4)
+        deep = pair_homography(previous, current, pyramid_levels=(4,))
+        assert deep is None or np.max(np.abs(homography_rotation(deep, _K_HALF) - delta)) > 1e-3
+
+
+def test_pair_homography_falls_back_to_a_deep_pyramid_for_fast_motion() -> None:
+    # 39 px between frames on a random texture: beyond a shallow pyramid, within a deep one.
+    field = cv2.GaussianBlur(np.random.default_rng(2).uniform(0, 255, (128, 128)), (0, 0), 1.0)
+    field = ((field - field.min()) / np.ptp(field) * 200 + 20).astype(np.float32)
+
+    def texture(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        cells = (u / 6).astype(np.float32), (v / 6).astype(np.float32)
+        return np.asarray(
+            cv2.remap(field, *cells, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP), dtype=float
+        )
+
+    delta = np.array([0.0, 0.045, 0.002])
+    previous, current = _rotated_pair(texture, delta, np.random.default_rng(3))
+    shallow = pair_homography(previous, current, pyramid_levels=(1,))
+    assert shallow is None or np.max(np.abs(homography_rotation(shallow, _K_HALF) - delta)) > 3e-4
+    h = pair_homography(previous, current)
+    assert h is not None
+    np.testing.assert_allclose(homography_rotation(h, _K_HALF), delta, atol=2e-4)
+
+
 def test_align_shift_finds_a_known_shift_with_outliers() -> None:
     rng = np.random.default_rng(1)
     t = np.arange(0.0, 12.0, 1 / 600)
@@ -99,6 +169,42 @@ def test_align_shift_finds_a_known_shift_with_outliers() -> None:
     assert fit.start_offset_s == pytest.approx(-0.1234, abs=2e-4)
     assert fit.correlation > 0.9
     assert fit.n_pairs < 139
+
+
+def test_align_shift_does_not_depend_on_the_coarse_grid(
+    simulated: tuple[Path, dict[str, Any]],
+) -> None:
+    # The image rotations and gyro of the simulated run, as synchronise() aligns them; the first
+    # guess is moved by fractions of the 1 ms coarse step. Outliers decided once at the coarse
+    # optimum made the answer jump with the grid's phase (here by 0.14 ms; in sensorhex-08
+    # seed 3 at 14 fps by 0.8 ms, two orders of magnitude above its standard error).
+    out, truth = simulated
+    with Recording(out) as rec:
+        meta = rec.metadata()
+        tracker = RotationTracker(np.asarray(truth["calibration"]["camera_matrix"], float))
+        streams = read_streams(rec, tracker.add)
+    fog_fit = fit_sensor_clocks(
+        streams, meta[META_RIG]["devices"], int(meta[META_RUN]["time_origin_ns"]), []
+    )["fog"]
+    gyro = GyroTrack.from_fog(
+        fog_fit.host_time(streams[FOG.name]["counter_unwrapped"].astype(float) / 600.0),
+        np.asarray(streams[FOG.name]["angle_rad"], float),
+        np.asarray(truth["calibration"]["R_camera_fog"], float),
+    )
+    measured = tracker.result()
+    info = streams[CAMERA_INFO.name]
+    cam_s = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
+    clock = truth["clocks"]["camera"]
+    true_starts = (
+        clock["rate"] * cam_s + clock["offset_s"] + truth["camera"]["exposure_start_offset_s"]
+    )
+    errors = []
+    for k in range(10):
+        guess = true_starts[: measured.shape[0] + 1] + 0.02 + k * 1e-4
+        fit = align_shift(gyro, measured, guess, exposure_s=0.03, frame_period_s=1 / 15)
+        errors.append(0.02 + k * 1e-4 + fit.start_offset_s)
+    assert np.ptp(errors) < 1e-4
+    assert np.max(np.abs(errors)) < 5e-4
 
 
 @pytest.fixture(scope="module")
