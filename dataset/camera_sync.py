@@ -446,18 +446,33 @@ def pair_noise_weights(
     predicts within its two exposures (tracking in blurred frames is both noisier and biased):
     ``σ² = σ_axis² · (1 + (blur / blur_scale)²)``.
     """
+    return _residuals_and_noise_weights(
+        gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad
+    )[1]
+
+
+def _residuals_and_noise_weights(
+    gyro: GyroTrack,
+    measured: FloatArray,
+    starts_s: FloatArray,
+    *,
+    exposure_s: float,
+    blur_scale_rad: float,
+) -> tuple[FloatArray, FloatArray]:
+    """The rotation residuals (N − 1, 3; 0 where NaN) and :func:`pair_noise_weights`."""
     valid = np.all(np.isfinite(measured), axis=1)
     meas = np.where(valid[:, None], measured, 0.0)
-    if not valid.any():
-        return np.zeros_like(meas)
     r = meas - predicted_rotations(gyro, starts_s, exposure_s)
+    if not valid.any():
+        return r, np.zeros_like(meas)
     blur = np.linalg.norm(
         gyro.window_mean(starts_s + exposure_s, 0.0) - gyro.window_mean(starts_s, 0.0), axis=1
     )
     pair_blur = np.maximum(blur[1:], blur[:-1])
     inflate = 1.0 + (pair_blur / blur_scale_rad) ** 2
     sigma = 1.4826 * np.median(np.abs(r[valid] / np.sqrt(inflate[valid, None])), axis=0) + 1e-7
-    return np.asarray(valid[:, None] / (sigma[None, :] ** 2 * inflate[:, None]), dtype=float)
+    weights = valid[:, None] / (sigma[None, :] ** 2 * inflate[:, None])
+    return r, np.asarray(weights, dtype=float)
 
 
 def pair_weights(
@@ -474,11 +489,9 @@ def pair_weights(
     Pairs whose normalised residual exceeds ``sigmas`` per axis (``√(Σ w r²) ≥ sigmas · √3``:
     tracking failures, NaN) get weight 0.
     """
-    weights = pair_noise_weights(
+    r, weights = _residuals_and_noise_weights(
         gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad
     )
-    meas = np.where(np.isfinite(measured), measured, 0.0)
-    r = meas - predicted_rotations(gyro, starts_s, exposure_s)
     keep = np.sum(weights * r * r, axis=1) < 3 * sigmas**2
     return np.asarray(weights * keep[:, None], dtype=float)
 

@@ -154,6 +154,16 @@ def _per_channel(fn: Callable[[FloatArray], FloatArray], image: FloatArray) -> F
     return np.stack([fn(image[..., c]) for c in range(image.shape[2])], axis=-1)
 
 
+def _per_channel_frames(
+    fn: Callable[[list[FloatArray]], FloatArray], frames: Sequence[FloatArray]
+) -> FloatArray:
+    """:func:`_per_channel` for ``n`` frames of one shape: ``fn`` gets one channel of each."""
+    if frames[0].ndim == 2:
+        return fn(list(frames))
+    channels = range(frames[0].shape[2])
+    return np.stack([fn([f[..., c] for f in frames]) for c in channels], axis=-1)
+
+
 # --------------------------------------------------------------------------------------------
 # FFT plumbing
 # --------------------------------------------------------------------------------------------
@@ -917,10 +927,7 @@ def multi_image(
                 channels, kernels, iterations=iterations, eps=1e-7, boundary=boundary
             )
 
-        if frames[0].ndim == 2:
-            return one_rl(frames)
-        channels = range(frames[0].shape[2])
-        return np.stack([one_rl([f[..., c] for f in frames]) for c in channels], axis=-1)
+        return _per_channel_frames(one_rl, frames)
     kmax = (max(k.shape[0] for k in kernels), max(k.shape[1] for k in kernels))
     shape = _fft_shape(frames[0].shape[:2], kmax, boundary)
 
@@ -949,22 +956,15 @@ def multi_image(
     filters = _memo(key, make)
 
     def one(channels: list[FloatArray]) -> FloatArray:
-        out_shape = channels[0].shape
-        spec: npt.NDArray[Any] | None = None
-        for i, ch in enumerate(channels):
+        spec = np.zeros(filters.shape[1:], dtype=filters.dtype)
+        for ch, filt in zip(channels, filters, strict=True):
             g = sfft.rfft2(_pad_image(ch, shape), workers=_WORKERS)
-            if spec is None:
-                spec = np.multiply(g, filters[i], out=g)
-            else:
-                g *= filters[i]
-                spec += g
-        assert spec is not None
+            g *= filt
+            spec += g
         out = sfft.irfft2(spec, s=shape, workers=_WORKERS, overwrite_x=True)
-        return _crop(out, out_shape, dtype)
+        return _crop(out, channels[0].shape, dtype)
 
-    if frames[0].ndim == 2:
-        return one(frames)
-    return np.stack([one([f[..., c] for f in frames]) for c in range(frames[0].shape[2])], axis=-1)
+    return _per_channel_frames(one, frames)
 
 
 # --------------------------------------------------------------------------------------------
