@@ -123,4 +123,10 @@ def create(name: str, config: dict[str, Any]) -> Device:
     if backend not in BACKENDS:
         known = ", ".join(sorted(BACKENDS)) or "none registered"
         raise ConfigError(f"device {name!r}: unknown backend {backend!r} (known: {known})")
-    return BACKENDS[backend](name, settings)
+    try:
+        return BACKENDS[backend](name, settings)
+    except (TypeError, ValueError, KeyError) as err:  # e.g. ``baud: fast``, a missing ``port``
+        detail = f"missing setting {err}" if isinstance(err, KeyError) else str(err)
+        raise ConfigError(
+            f"device {name!r} ({backend}): bad settings ({detail}); fix them in the rig file"
+        ) from err

@@ -9,6 +9,7 @@ reported and reopened while the others keep recording.
 """
 
 import logging
+import os
 import queue
 import socket
 import threading
@@ -23,7 +24,8 @@ from lbds.acquire.device import Device, Sample, create, host_now_ns
 from lbds.acquire.rig import Rig
 from lbds.acquire.writer import RecordingWriter
 from lbds.schemas import lbds_version, topics
-from lbds.schemas.errors import LbdsError
+from lbds.schemas.errors import LbdsError, OutputError
+from lbds.schemas.outputs import os_error, temporary_path
 
 log = logging.getLogger(__name__)
 
@@ -140,14 +142,32 @@ class DeviceReader(threading.Thread):
 class Recorder:
     """Records a rig into ``out``.
 
+    A new ``out`` is written in place, so that after a crash (even SIGKILL) it holds every
+    finished chunk for ``lbds recover``. An existing ``out`` is replaced only with ``overwrite``,
+    and only when the new recording has data: until then it goes to a hidden temporary file
+    beside ``out`` (which a crash leaves for ``lbds recover``), and the old file stays as it was.
+
     Args:
         rig: the devices to read (from :func:`lbds.acquire.rig.load_rig`).
         out: the ``.mcap`` file to write.
         duration_s: stop after this long (None: until :meth:`stop`).
+        overwrite: replace an existing ``out`` (when the new recording has data).
+
+    Raises:
+        OutputError: ``out`` exists and ``overwrite`` is not given.
     """
 
-    def __init__(self, rig: Rig, out: Path, *, duration_s: float | None = None) -> None:
+    def __init__(
+        self, rig: Rig, out: Path, *, duration_s: float | None = None, overwrite: bool = False
+    ) -> None:
         backends.load_all()
+        if out.exists() and not overwrite:
+            raise OutputError(
+                f"--out {out}: exists; give a new name, or --overwrite to replace it once the new "
+                "recording has data"
+            )
+        if out.is_dir():
+            raise OutputError(f"--out {out}: is a folder; give a file name (.mcap)")
         self.rig = rig
         self.out = out
         self.duration_s = duration_s
@@ -214,9 +234,47 @@ class Recorder:
     def run(
         self, *, on_status: Callable[[list[DeviceStatus], int], None] | None = None
     ) -> list[DeviceStatus]:
-        """Record until the duration is over or :meth:`stop` is called; returns final status."""
+        """Record until the duration is over or :meth:`stop` is called; returns final status.
+
+        Raises:
+            OutputError: the disk filled up (the file up to there is kept for ``lbds recover``),
+                or no device delivered anything (nothing is kept; an existing ``out`` stays).
+        """
+        target = temporary_path(self.out) if self.out.exists() else self.out
+        try:
+            writer = RecordingWriter(target)
+        except LbdsError:
+            if target != self.out:
+                target.unlink(missing_ok=True)
+            raise
+        try:
+            final = self._record(writer, on_status)
+        except OSError as err:  # the disk is full or vanished: keep what is on it
+            self._stop.set()
+            for reader in self.readers:
+                reader.join(timeout=2.0)
+            raise OutputError(
+                f"{os_error(err, self.out)}; the recording so far is in {target}: "
+                f"`lbds recover {target} --out fixed.mcap` makes it whole"
+            ) from err
+        except BaseException:
+            self._stop.set()
+            raise
+        if sum(s.samples for s in final) == 0:
+            target.unlink(missing_ok=True)
+            kept = f"; {self.out} is left as it was" if target != self.out else ""
+            raise OutputError(f"{self.out}: no device delivered any data, nothing recorded{kept}")
+        if target != self.out:
+            os.replace(target, self.out)
+        return final
+
+    def _record(
+        self,
+        writer: RecordingWriter,
+        on_status: Callable[[list[DeviceStatus], int], None] | None,
+    ) -> list[DeviceStatus]:
         started_ns = host_now_ns()
-        with RecordingWriter(self.out) as writer:
+        with writer:
             writer.add_metadata(
                 topics.META_RUN,
                 {

@@ -18,7 +18,8 @@ from typing import Any
 
 import yaml
 
-from lbds.schemas.errors import ConfigError
+from lbds.schemas.errors import ConfigError, OutputError
+from lbds.schemas.outputs import write_text
 
 
 @dataclass(frozen=True)
@@ -38,9 +39,11 @@ def load_rig(path: Path) -> Rig:
         ConfigError: the file is missing, not YAML, or a device lacks a backend.
     """
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as err:
         raise ConfigError(f"rig file {path}: cannot read ({err.strerror})") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"rig file {path}: not a text file (YAML); give a rig file") from err
     except yaml.YAMLError as err:
         raise ConfigError(f"rig file {path}: not valid YAML ({err})".replace("\n", " ")) from err
     if not isinstance(data, dict) or not isinstance(data.get("devices"), dict):
@@ -58,11 +61,31 @@ def load_rig(path: Path) -> Rig:
     return Rig(str(data.get("name", path.stem)), devices, calibration, str(path))
 
 
+def check_rig_output(path: Path, *, option: str = "--rig-out") -> None:
+    """Refuse to write a rig file over anything but a ``.yaml`` rig file.
+
+    Raises:
+        OutputError: the name does not end in ``.yaml``/``.yml``, or the file exists and is not a
+            rig file (a recording, say), which writing would destroy.
+    """
+    if path.suffix not in (".yaml", ".yml"):
+        raise OutputError(f"{option} {path}: a rig file ends in .yaml; give such a name")
+    if path.exists():
+        try:
+            load_rig(path)
+        except ConfigError as err:
+            raise OutputError(
+                f"{option} {path}: exists and is not a rig file; remove it or choose another name"
+            ) from err
+
+
 def save_rig(rig: Rig, path: Path) -> None:
-    """Write a rig file (what ``lbds emulate --rig-out`` does)."""
+    """Write a rig file (what ``lbds emulate --rig-out`` does), all at once.
+
+    A recorder waiting for the file never reads half of it
+    (:func:`~lbds.schemas.outputs.write_text`).
+    """
     body: dict[str, Any] = {"name": rig.name, "devices": rig.devices}
     if rig.calibration:
         body["calibration"] = rig.calibration
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(yaml.safe_dump(body, sort_keys=False))
-    partial.replace(path)  # atomic: a recorder waiting for the file never reads half of it
+    write_text(path, yaml.safe_dump(body, sort_keys=False), option="--rig-out")

@@ -15,7 +15,7 @@ from mcap.writer import CompressionType, Writer
 
 from lbds.schemas import lbds_version, msg_definition
 from lbds.schemas.cdr import encode
-from lbds.schemas.errors import RecordingError
+from lbds.schemas.outputs import os_error
 from lbds.schemas.topics import Topic
 
 log = logging.getLogger(__name__)
@@ -65,8 +65,12 @@ class RecordingWriter:
     """Writes one MCAP recording.
 
     Args:
-        path: the file to create (overwritten).
+        path: the file to create (overwritten: callers check first, see
+            :mod:`lbds.schemas.outputs`).
         chunk_bytes: uncompressed chunk size; smaller chunks lose less in a crash.
+
+    Raises:
+        OutputError: the file cannot be created.
     """
 
     def __init__(self, path: str | Path, *, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> None:
@@ -74,7 +78,8 @@ class RecordingWriter:
         try:
             self._file = _WriteThrough(self.path)
         except OSError as err:
-            raise RecordingError(f"{self.path}: cannot create the recording ({err})") from err
+            raise os_error(err, self.path) from err
+        self._closed = False
         self._writer = Writer(
             cast(IO[Any], self._file), chunk_size=chunk_bytes, compression=CompressionType.ZSTD
         )
@@ -127,9 +132,14 @@ class RecordingWriter:
         return int(self._file.tell())
 
     def close(self) -> None:
-        """Write the summary and close the file."""
-        self._writer.finish()
-        self._file.close()
+        """Write the summary and close the file (once; a second call does nothing)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
         log.info("wrote %s (%d messages)", self.path, sum(self.message_counts.values()))
 
     def __enter__(self) -> Self:
@@ -141,4 +151,10 @@ class RecordingWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        self.close()
+        if exc is None:
+            self.close()
+            return
+        try:  # finish what can be finished, without hiding the error that ended the block
+            self.close()
+        except OSError as err:
+            log.warning("%s: could not write the summary (%s); `lbds recover` it", self.path, err)

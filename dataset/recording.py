@@ -19,8 +19,9 @@ from mcap.summary import Summary
 from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
+from lbds.schemas.calibration import check_calibration
 from lbds.schemas.errors import RecordingError
-from lbds.schemas.topics import Topic
+from lbds.schemas.topics import META_CALIBRATION, Topic
 
 log = logging.getLogger(__name__)
 
@@ -110,13 +111,33 @@ class Recording:
         assert self.summary.statistics is not None
         return int(self.summary.statistics.message_end_time)
 
-    def metadata(self) -> dict[str, dict[str, Any]]:
-        """The metadata records, by name, with their JSON values decoded."""
+    def metadata(self, *, checked: bool = True) -> dict[str, dict[str, Any]]:
+        """The metadata records, by name, with their JSON values decoded.
+
+        Args:
+            checked: raise on a value that is not JSON and on an unsound calibration record
+                (:func:`~lbds.schemas.calibration.check_calibration`); when False, a value that
+                is not JSON is returned as its text (what ``lbds info`` shows).
+
+        Raises:
+            RecordingError: naming the record and key at fault (``checked`` only).
+        """
         records: dict[str, dict[str, Any]] = {}
         for record in self._reader.iter_metadata():
-            records[record.name] = {
-                key: json.loads(value) for key, value in record.metadata.items()
-            }
+            values: dict[str, Any] = {}
+            for key, value in record.metadata.items():
+                try:
+                    values[key] = json.loads(value)
+                except ValueError as err:
+                    if checked:
+                        raise RecordingError(
+                            f"{self.path}: metadata {record.name}.{key} is not JSON ({err}); "
+                            "rewrite that record"
+                        ) from err
+                    values[key] = value
+            records[record.name] = values
+        if checked and META_CALIBRATION in records:
+            check_calibration(records[META_CALIBRATION], source=str(self.path))
         return records
 
     def messages(
@@ -206,5 +227,5 @@ def describe(recording: Recording) -> dict[str, Any]:
         "messages": sum(t["messages"] for t in topics_out),
         "chunks": recording.summary.statistics.chunk_count if recording.summary.statistics else 0,
         "topics": topics_out,
-        "metadata": recording.metadata(),
+        "metadata": recording.metadata(checked=False),
     }

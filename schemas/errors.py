@@ -30,3 +30,7 @@ class InputError(LbdsError, ValueError):
 
     Also a :class:`ValueError`, so code written against numpy-style functions keeps working.
     """
+
+
+class OutputError(LbdsError):
+    """An output cannot be written: it is an input, its disk is full, or its folder is read-only."""

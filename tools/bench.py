@@ -95,8 +95,10 @@ from scipy.spatial import cKDTree
 
 from lbds.dataset.psf import rotations_from_rates
 from lbds.dataset.split import Frame, Split, open_split
+from lbds.dataset.validate import validate_split
 from lbds.schemas import lbds_version
 from lbds.schemas.errors import ConfigError, SplitError
+from lbds.schemas.outputs import create_folder, write_text
 from lbds.tools import deblur, fdaroc, quality
 
 __all__ = [
@@ -207,8 +209,43 @@ def method_params(
                 raise ConfigError(
                     f"--param {method}.{key}: {method} has no parameter {key!r} (it takes {known})"
                 )
-            out[method][key] = value
+            out[method][key] = check_param(method, key, value)
     return out
+
+
+#: The type and range of every method parameter: (int|float, lowest, highest) or the choices.
+#: The bounds keep the work bounded (iterations) and the filters defined (nsr, lam > 0).
+PARAM_RANGES: dict[tuple[str, str], tuple[type, float, float] | tuple[str, ...]] = {
+    ("wiener", "nsr"): (float, 1e-8, 10.0),
+    ("rl", "iterations"): (int, 1, 1000),
+    ("krishnan", "lam"): (float, 1e-3, 1e7),
+    ("krishnan", "alpha"): (float, 0.1, 2.0),
+    ("mid", "mode"): ("rl", "select", "regularised"),
+    ("mid", "iterations"): (int, 1, 1000),
+    ("mid", "nsr"): (float, 1e-8, 10.0),
+}
+
+
+def check_param(method: str, key: str, value: Any) -> Any:
+    """A method parameter of the right type and within :data:`PARAM_RANGES`.
+
+    Raises:
+        ConfigError: naming the parameter, the value and what it must be.
+    """
+    spec = PARAM_RANGES[(method, key)]
+    name = f"--param {method}.{key}={value!r}"
+    if isinstance(spec[0], str):
+        if value not in spec:
+            raise ConfigError(f"{name}: choose one of {', '.join(map(str, spec))}")
+        return value
+    kind, low, high = spec
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{name}: give a number ({kind.__name__}) from {low:g} to {high:g}")
+    if kind is int and not float(value).is_integer():
+        raise ConfigError(f"{name}: give a whole number from {low:g} to {high:g}")
+    if not (math.isfinite(value) and low <= value <= high):
+        raise ConfigError(f"{name}: give a value from {low:g} to {high:g}")
+    return kind(value)
 
 
 def parse_param(text: str) -> tuple[str, str, Any]:
@@ -223,7 +260,7 @@ def parse_param(text: str) -> tuple[str, str, Any]:
         raise ConfigError(f"--param {text!r}: write METHOD.KEY=VALUE, e.g. wiener.nsr=0.005")
     try:
         value: Any = json.loads(raw)
-    except ValueError:
+    except ValueError:  # a bare word such as ``select``
         value = raw.strip()
     return method, key.strip(), value
 
@@ -401,7 +438,7 @@ def plan_units(
     seen: dict[Path, str] = {}
     for raw in paths:
         path = Path(raw)
-        split = open_split(path)
+        split = checked_split(path)
         resolved = path.resolve()
         if resolved in seen:
             continue
@@ -465,7 +502,25 @@ def _open_partner(path: Path) -> Split:
             f"{partner_path}: missing; mid pairs {path.name} with the {partner_name} split "
             f"beside it (build it with lbds build-benchmark) or drop mid from --methods"
         )
-    return open_split(partner_path)
+    return checked_split(partner_path)
+
+
+def checked_split(path: Path) -> Split:
+    """Open a split that passes ``lbds validate``; the bench refuses one that does not.
+
+    A corrupted ``corners/offsets`` or a kernel that does not sum to 1 would silently change
+    FD-AROC, so every split (and multi-image partner) is validated before any work is planned.
+
+    Raises:
+        SplitError: naming the split, the number of problems and the first of them.
+    """
+    problems = validate_split(path)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise SplitError(
+            f"{path}: fails `lbds validate`: {problems[0]}{more}; re-export it or fix the file"
+        )
+    return open_split(path)
 
 
 def _check_partner_frames(
@@ -801,10 +856,7 @@ def _load_cached(cache: Path, unit: Unit) -> dict[str, Any] | None:
 
 
 def _store(cache: Path, result: dict[str, Any]) -> None:
-    path = _cache_path(cache, result["key"])
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result))
-    os.replace(tmp, path)
+    write_text(_cache_path(cache, result["key"]), json.dumps(result), option="cache")
 
 
 def _execute(
@@ -938,11 +990,7 @@ def run_bench(
         cap_radius=cap_radius,
     )
     out_dir = Path(out)
-    cache = out_dir / ".cache"
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError(f"--out {out_dir}: cannot create the folder ({err})") from err
+    cache = create_folder(out_dir / ".cache")
     results: dict[str, dict[str, Any]] = {}
     todo: list[Unit] = []
     for unit in units:

@@ -6,8 +6,10 @@ Every command is a thin edge over the library: it parses options, shows progress
 
 import json
 import logging
+import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -19,7 +21,8 @@ from rich.table import Table
 from lbds.dataset.recording import Recording, describe
 from lbds.dataset.virtual_rig.scenarios import SCENARIOS, SCENES, scenario
 from lbds.schemas import lbds_version
-from lbds.schemas.errors import ConfigError, LbdsError
+from lbds.schemas.errors import ConfigError, LbdsError, OutputError
+from lbds.schemas.outputs import create_folder, os_error, refuse_inputs, write_text
 
 app = typer.Typer(
     help="Acquire, synchronise and publish the legged-robot motion-blur benchmark.",
@@ -29,6 +32,65 @@ app = typer.Typer(
 )
 console = Console()
 err_console = Console(stderr=True)
+
+
+# --- option checks: every numeric option is range-checked, every output path vetted ---------------
+
+SEED_MAX = 2**32 - 1
+
+
+def _seed(value: int) -> int:
+    if not 0 <= value <= SEED_MAX:
+        raise typer.BadParameter(f"{value} is outside 0 … {SEED_MAX}")
+    return value
+
+
+def _positive(unit: str, *, most: float = math.inf) -> Callable[[float | None], float | None]:
+    """A check for a positive, finite option (None passes: the default applies)."""
+
+    def check(value: float | None) -> float | None:
+        if value is not None and not (math.isfinite(value) and 0 < value <= most):
+            bound = f" up to {most:g}" if math.isfinite(most) else ""
+            raise typer.BadParameter(f"{value} is not a positive finite number of {unit}{bound}")
+        return value
+
+    return check
+
+
+def _fraction(value: float | None) -> float | None:
+    if value is not None and not (math.isfinite(value) and 0.0 <= value < 1.0):
+        raise typer.BadParameter(f"{value} is not a fraction from 0 to below 1")
+    return value
+
+
+def _offset_s(value: float) -> float:
+    if not (math.isfinite(value) and abs(value) <= 1.0):
+        raise typer.BadParameter(f"{value} is not a finite number of seconds within ±1")
+    return value
+
+
+def _port(value: int) -> int:
+    if not 0 <= value <= 65535:
+        raise typer.BadParameter(f"{value} is not a port (1 … 65535, or 0 for a free one)")
+    return value
+
+
+def _count(value: int | None) -> int | None:
+    if value is not None and value < 1:
+        raise typer.BadParameter(f"{value}: give 1 or more")
+    return value
+
+
+def _output(
+    path: Path, *, option: str, suffixes: tuple[str, ...], inputs: tuple[Path | None, ...] = ()
+) -> Path:
+    """Check an output file's name and that it is none of the inputs (by file identity)."""
+    if path.suffix.lower() not in suffixes:
+        raise OutputError(f"{option} {path}: give a file name ending in {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise OutputError(f"{option} {path}: is a folder; give a file name")
+    refuse_inputs(path, inputs, option=option)
+    return path
 
 
 def _version(value: bool) -> None:
@@ -97,24 +159,35 @@ def simulate_command(
         str, typer.Argument(metavar="SCENARIO", help=f"One of: {', '.join(SCENARIOS)}.")
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
-    seed: Annotated[int, typer.Option(help="Random seed; same seed, same recording.")] = 0,
+    seed: Annotated[
+        int,
+        typer.Option(help="Random seed (0 … 2³²−1); same seed, same recording.", callback=_seed),
+    ] = 0,
     duration: Annotated[
         float | None,
-        typer.Option(help="Seconds of robot walk (sensorhex only; default Table 4.3)."),
+        typer.Option(
+            help="Seconds of robot walk (sensorhex only; default Table 4.3).",
+            callback=_positive("seconds", most=3600),
+        ),
     ] = None,
     scene: Annotated[str | None, typer.Option(help=f"One of: {', '.join(SCENES)}.")] = None,
     camera_mode: Annotated[str | None, typer.Option(help="1280x960 (default) or 1024x768.")] = None,
     true_fps: Annotated[
         float | None,
         typer.Option(
-            help="True camera frame rate (sensorhex; default 14.98 of nominal 15; thesis: 14)."
+            help="True camera frame rate (sensorhex; default 14.98 of nominal 15; thesis: 14).",
+            callback=_positive("frames per second", most=200),
         ),
     ] = None,
     mocap_loss: Annotated[
-        float | None, typer.Option(help="Fraction of mocap frames lost (sensorhex; default 0.1).")
+        float | None,
+        typer.Option(
+            help="Fraction of mocap frames lost (sensorhex; default 0.1).", callback=_fraction
+        ),
     ] = None,
 ) -> None:
     """Record a run of the virtual rig: OUT.mcap, plus OUT.truth.json/.npz (ground truth)."""
+    _output(out, option="--out", suffixes=(".mcap",))
     start = time.perf_counter()
     result = run_simulation(
         scenario_name,
@@ -182,6 +255,8 @@ def info_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
 ) -> None:
     """Summarise a recording (topics, counts, rates, metadata) or a split (its sequences)."""
+    if file.is_dir():
+        raise ConfigError(f"{file}: is a folder; give a recording (.mcap) or a split (.h5)")
     if file.suffix in (".h5", ".hdf5"):
         split_info = _describe_split(file)
         if as_json:
@@ -214,7 +289,7 @@ def demo_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for every output.")] = Path(
         "demo-out"
     ),
-    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    seed: Annotated[int, typer.Option(help="Random seed (0 … 2³²−1).", callback=_seed)] = 0,
     view: Annotated[
         bool, typer.Option("--view", help="Then open the viewer on the demo's recording.")
     ] = False,
@@ -227,7 +302,7 @@ def demo_command(
     from lbds.acquire.rig import save_rig
     from lbds.tools.plots import contact_sheet, motion_plot
 
-    out.mkdir(parents=True, exist_ok=True)
+    create_folder(out)
     recording_path = out / "sensorhex-22.mcap"
     sync_path = out / "sensorhex-22.sync.json"
     split_path = out / "SensoRHex.h5"
@@ -238,7 +313,9 @@ def demo_command(
     try:
         save_rig(emulation.rig, out / "rig.yaml")
         console.print(f"2/7 lbds record --rig {out / 'rig.yaml'} --out {recording_path}")
-        recorder = Recorder(emulation.rig, recording_path, duration_s=30.0)  # a safety cap
+        recorder = Recorder(  # a rerun of the demo replaces its recording
+            emulation.rig, recording_path, duration_s=30.0, overwrite=True
+        )
 
         def stop_after_the_run() -> None:
             while not emulation.finished:
@@ -254,7 +331,7 @@ def demo_command(
     console.print("3/7 lbds info")
     with Recording(recording_path) as recording:
         info = describe(recording)
-        (out / "info.json").write_text(json.dumps(info, indent=1))
+        write_text(out / "info.json", json.dumps(info, indent=1))
         _info_table(info)
         console.print("4/7 contact sheet and motion plot")
         sheet = contact_sheet(recording, out / "contact_sheet.png")
@@ -316,8 +393,17 @@ def record_command(
     rig: Annotated[Path, typer.Option("--rig", help="The rig file (YAML).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
     duration: Annotated[
-        float | None, typer.Option(help="Stop after this many seconds (default: Ctrl-C).")
+        float | None,
+        typer.Option(
+            help="Stop after this many seconds (default: Ctrl-C).", callback=_positive("seconds")
+        ),
     ] = None,
+    overwrite: Annotated[
+        bool,
+        typer.Option(
+            "--overwrite", help="Replace an existing --out, once the new recording has data."
+        ),
+    ] = False,
 ) -> None:
     """Record every device of a rig into one MCAP file; Ctrl-C or SIGTERM finalise it."""
     import signal
@@ -325,10 +411,9 @@ def record_command(
     from lbds.acquire.recorder import Recorder
     from lbds.acquire.rig import load_rig
 
-    if out.suffix != ".mcap":
-        raise LbdsError(f"--out {out}: the recording must be a .mcap file")
+    _output(out, option="--out", suffixes=(".mcap",), inputs=(rig,))
     _wait_for(rig, seconds=RIG_WAIT_S)
-    recorder = Recorder(load_rig(rig), out, duration_s=duration)
+    recorder = Recorder(load_rig(rig), out, duration_s=duration, overwrite=overwrite)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: recorder.stop())
     _record_with_live_view(recorder, out)
@@ -358,7 +443,7 @@ def _record_with_live_view(recorder: Any, out: Path) -> None:
             live.update(_status_table(statuses, bytes_written, time.monotonic() - start))
 
         final = recorder.run(on_status=show)
-        show(final, out.stat().st_size)  # rates over the whole recording
+        show(final, recorder.bytes_written)  # rates over the whole recording
     dropped = sum(s.recorder_dropped for s in final)
     console.print(
         f"{out}: {sum(s.samples for s in final)} samples from {len(final)} devices, "
@@ -374,14 +459,27 @@ def emulate_command(
         str, typer.Argument(metavar="SCENARIO", help="A sensorhex-* scenario.")
     ],
     rig_out: Annotated[Path, typer.Option("--rig-out", help="The rig file to write (YAML).")],
-    seed: Annotated[int, typer.Option(help="Random seed of the virtual run.")] = 0,
-    duration: Annotated[float | None, typer.Option(help="Seconds of walk to serve.")] = None,
-    mocap_loss: Annotated[
-        float | None, typer.Option(help="Fraction of NatNet frames the server drops.")
+    seed: Annotated[
+        int, typer.Option(help="Random seed of the virtual run (0 … 2³²−1).", callback=_seed)
+    ] = 0,
+    duration: Annotated[
+        float | None,
+        typer.Option(help="Seconds of walk to serve.", callback=_positive("seconds", most=3600)),
     ] = None,
-    natnet_port: Annotated[int, typer.Option(help="Motive's command port (data: +1).")] = 1510,
+    mocap_loss: Annotated[
+        float | None,
+        typer.Option(help="Fraction of NatNet frames the server drops.", callback=_fraction),
+    ] = None,
+    natnet_port: Annotated[
+        int,
+        typer.Option(help="Motive's command port (data: +1; 0: free ports).", callback=_port),
+    ] = 1510,
     true_fps: Annotated[
-        float | None, typer.Option(help="The camera's true frame rate (default 14.98; thesis: 14).")
+        float | None,
+        typer.Option(
+            help="The camera's true frame rate (default 14.98; thesis: 14).",
+            callback=_positive("frames per second", most=200),
+        ),
     ] = None,
 ) -> None:
     """Serve a virtual SensoRHex on real transports (ptys, NatNet on 127.0.0.1) for lbds record."""
@@ -389,8 +487,13 @@ def emulate_command(
     import threading
 
     from lbds.acquire.emulate import start_emulation
-    from lbds.acquire.rig import save_rig
+    from lbds.acquire.rig import check_rig_output, save_rig
 
+    if natnet_port == 65535:
+        raise ConfigError(
+            "--natnet-port 65535: the data port (+1) would be 65536; give a lower one"
+        )
+    check_rig_output(rig_out)
     chosen = scenario(scenario_name, duration_s=duration, mocap_loss=mocap_loss, true_fps=true_fps)
     emulation = start_emulation(
         chosen, seed=seed, natnet_ports=(natnet_port, natnet_port + 1 if natnet_port else 0)
@@ -419,6 +522,7 @@ def recover_command(
     """Rewrite a truncated recording (crash, kill, full disk) keeping every complete chunk."""
     from lbds.acquire.recover import recover
 
+    _output(out, option="--out", suffixes=(".mcap",), inputs=(broken,))
     report = recover(broken, out)
     table = Table("topic", "messages kept", "seconds kept")
     for topic, count in report.messages.items():
@@ -433,7 +537,10 @@ def sync_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="The clock maps to write (.json).")],
     exposure_start_offset: Annotated[
         float,
-        typer.Option(help="Seconds from the camera's timestamp to its exposure start (datasheet)."),
+        typer.Option(
+            help="Seconds from the camera's timestamp to its exposure start (datasheet).",
+            callback=_offset_s,
+        ),
     ] = 0.0,
     plot: Annotated[
         Path | None, typer.Option(help="Also plot image vs gyro rotation before/after (PNG).")
@@ -442,10 +549,13 @@ def sync_command(
     """Map every stream's clock onto the host timeline and time the camera's exposures."""
     from lbds.dataset.camera_sync import synchronise
 
+    _output(out, option="--out", suffixes=(".json",), inputs=(recording,))
+    if plot is not None:
+        _output(plot, option="--plot", suffixes=(".png", ".svg", ".pdf"), inputs=(recording, out))
     start = time.perf_counter()
     result = synchronise(recording, exposure_start_offset_s=exposure_start_offset)
     document = result.to_json()
-    out.write_text(json.dumps(document, indent=1))
+    write_text(out, json.dumps(document, indent=1), inputs=(recording,))
     table = Table("stream", "rate", "offset [s]", title=f"{recording.name} → {out}")
     for name, clock in document["clocks"].items():
         table.add_row(name, f"{clock['rate']:.9f}", f"{clock['offset_s']:.6f}")
@@ -469,6 +579,8 @@ def validate_command(
     """Check a split against the layout in schemas/split_layout.json; exit 1 naming each problem."""
     from lbds.dataset.validate import validate_split
 
+    if file.is_dir():
+        raise ConfigError(f"{file}: is a folder; give a split file (.h5)")
     problems = validate_split(file)
     for problem in problems:
         err_console.print(f"{file}: {problem}", highlight=False, soft_wrap=True)
@@ -496,10 +608,12 @@ def bench_command(
         typer.Option(help="tcp://host:port of a Dask scheduler, or 'synchronous' (no Dask)."),
     ] = None,
     workers: Annotated[
-        int | None, typer.Option(help="Local cluster workers (default: cores).")
+        int | None, typer.Option(help="Local cluster workers (default: cores).", callback=_count)
     ] = None,
-    frames: Annotated[int | None, typer.Option(help="At most N frames per sequence.")] = None,
-    batch: Annotated[int, typer.Option(help="Frames per work unit.")] = 4,
+    frames: Annotated[
+        int | None, typer.Option(help="At most N frames per sequence.", callback=_count)
+    ] = None,
+    batch: Annotated[int, typer.Option(help="Frames per work unit.", callback=_count)] = 4,
     thresholds: Annotated[
         str, typer.Option(help="'fixed' (shared by every method and frame) or 'sweep' (per frame).")
     ] = "fixed",
@@ -507,6 +621,9 @@ def bench_command(
     """Deblur every split with every method, score every detector: FD-AROC tables and a report."""
     from lbds.tools.bench import parse_param, run_bench
 
+    for split_path in splits:
+        refuse_inputs(out, [split_path])
+    create_folder(out)
     overrides: dict[str, dict[str, Any]] = {}
     for text in param or []:
         method, key, value = parse_param(text)
@@ -576,6 +693,7 @@ def export_command(
     """Export recordings to a benchmark split: frames, exposures, PSF grids, corners, motion."""
     from lbds.dataset.export import export_split
 
+    _output(out, option="--out", suffixes=(".h5", ".hdf5"), inputs=(*recordings, *(sync or [])))
     if sync and len(sync) != len(recordings):
         raise ConfigError(f"give one --sync per recording ({len(recordings)}), or none")
     with _progress() as progress:
@@ -603,7 +721,9 @@ def build_benchmark_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the splits.")] = Path(
         "splits"
     ),
-    seed: Annotated[int, typer.Option(help="Random seed of every simulation.")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Random seed of every simulation (0 … 2³²−1).", callback=_seed)
+    ] = 0,
     splits: Annotated[
         str | None, typer.Option(help="Comma-separated subset, e.g. Sp02,Sp05 (default all).")
     ] = None,
@@ -612,12 +732,17 @@ def build_benchmark_command(
         typer.Option(help="Rail scenes, comma-separated (default checkerboard,pebble,prismatic)."),
     ] = None,
     robot_duration: Annotated[
-        float | None, typer.Option(help="Cut every robot run to this many seconds.")
+        float | None,
+        typer.Option(
+            help="Cut every robot run to this many seconds.",
+            callback=_positive("seconds", most=3600),
+        ),
     ] = None,
 ) -> None:
     """Simulate, sync and export every split (Sp02 … Sp13, zoom, SensoRHex); resumable."""
     from lbds.dataset.benchmark_build import SPLITS, build_benchmark
 
+    create_folder(out)
     start = time.perf_counter()
     with _progress() as progress:
         written = build_benchmark(
@@ -636,7 +761,9 @@ def build_benchmark_command(
 @app.command("view")
 def view_command(
     file: Annotated[Path, typer.Argument(help="A recording (.mcap) or a split (.h5).")],
-    port: Annotated[int, typer.Option(help="Port on 127.0.0.1; 0 picks a free one.")] = 0,
+    port: Annotated[
+        int, typer.Option(help="Port on 127.0.0.1; 0 picks a free one.", callback=_port)
+    ] = 0,
     no_browser: Annotated[
         bool, typer.Option("--no-browser", help="Only print the address.")
     ] = False,
@@ -647,16 +774,31 @@ def view_command(
     """Open the data-analysis page (Fig. 4.14) of a recording or split in the browser."""
     from lbds.tools.viewer import serve
 
+    if sync is not None:
+        refuse_inputs(sync, [file], option="--sync")
     serve(file, port=port, open_browser=not no_browser, sync_path=sync, announce=console.print)
 
 
+def _fail(message: str) -> None:
+    """One line on stderr, exit status 1."""
+    line = " ".join(str(message).split())
+    err_console.print(f"lbds: error: {line}", highlight=False, soft_wrap=True, markup=False)
+    sys.exit(1)
+
+
 def main() -> None:
-    """Entry point of the ``lbds`` script."""
+    """Entry point of the ``lbds`` script: every error is one line on stderr and exit status 1."""
     try:
-        app()
+        app(standalone_mode=False)
     except LbdsError as err:
-        err_console.print(f"lbds: error: {err}", highlight=False, soft_wrap=True)
-        sys.exit(1)
+        _fail(str(err))
+    except typer.exceptions.TyperException as err:  # a bad option or argument (click's errors)
+        message = err.format_message() if hasattr(err, "format_message") else str(err)
+        if not message:  # "lbds" alone: the help was shown
+            sys.exit(getattr(err, "exit_code", 2))
+        _fail(f"{message} (see lbds --help)")
+    except OSError as err:  # the net under the checks above: still one line, with the path
+        _fail(str(os_error(err, err.filename or "the output")))
     except KeyboardInterrupt:
         err_console.print("lbds: interrupted")
         sys.exit(130)

@@ -5,6 +5,7 @@ Matplotlib with the Agg backend (no display needed); every function writes one P
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -16,9 +17,27 @@ from scipy.spatial.transform import Rotation
 
 from lbds.dataset.recording import Recording, stream_arrays
 from lbds.schemas import topics
-from lbds.schemas.errors import RecordingError
+from lbds.schemas.errors import OutputError, RecordingError
+from lbds.schemas.outputs import atomic_output
 
 log = logging.getLogger(__name__)
+
+
+def save_figure(fig: Any, out: Path, *, option: str = "--plot", **options: Any) -> None:
+    """Save and close a matplotlib figure all at once (:func:`~lbds.schemas.outputs.atomic_output`).
+
+    Raises:
+        OutputError: the format is unknown, or the file cannot be written.
+    """
+    fmt = out.suffix.lstrip(".").lower() or "png"
+    if fmt not in fig.canvas.get_supported_filetypes():
+        plt.close(fig)
+        raise OutputError(f"{option} {out}: unknown image format .{fmt}; give a .png or .svg name")
+    try:
+        with atomic_output(out, option=option) as temporary:
+            fig.savefig(temporary, format=fmt, **({"dpi": 110} | options))
+    finally:
+        plt.close(fig)
 
 
 def contact_sheet(recording: Recording, out: Path, *, frames: int = 12, columns: int = 4) -> Path:
@@ -44,7 +63,11 @@ def contact_sheet(recording: Recording, out: Path, *, frames: int = 12, columns:
     while len(tiles) % columns:
         tiles.append(np.zeros_like(tiles[0]))
     rows = [np.hstack(tiles[i : i + columns]) for i in range(0, len(tiles), columns)]
-    cv2.imwrite(str(out), np.vstack(rows))
+    ok, encoded = cv2.imencode(out.suffix or ".png", np.vstack(rows))
+    if not ok:
+        raise OutputError(f"{out}: OpenCV cannot write this image type; give a .png or .jpg name")
+    with atomic_output(out, option="contact sheet") as temporary:
+        temporary.write_bytes(encoded.tobytes())
     return out
 
 
@@ -106,8 +129,7 @@ def motion_plot(recording: Recording, out: Path) -> Path:
     axes[-1, 0].set_xlabel("host time since the first message [s]  (grey: camera frames received)")
     fig.suptitle(str(recording.path.name))
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    save_figure(fig, out)
     return out
 
 
@@ -135,6 +157,5 @@ def sync_plot(curves: dict[str, np.ndarray], out: Path, *, title: str) -> Path:
     axes[-1].set_xlabel("host time [s]")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    save_figure(fig, out)
     return out

@@ -35,6 +35,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from lbds.schemas.outputs import atomic_output, create_folder, write_text
+from lbds.tools.plots import save_figure
+
 __all__ = ["build_results", "markdown_tables", "write_report"]
 
 log = logging.getLogger(__name__)
@@ -218,14 +221,13 @@ def _plot_roc(document: Mapping[str, Any], label: str, detector: str, path: Path
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path, option="report", dpi=100)
 
 
 def _write_samples(units: Sequence[Mapping[str, Any]], out: Path) -> dict[str, dict[str, str]]:
     """Thumbnails as PNG files; per split label, {"blurred"|"sharp"|method: relative path}."""
     folder = out / "samples"
-    folder.mkdir(parents=True, exist_ok=True)
+    create_folder(folder)
     samples: dict[str, dict[str, str]] = {}
     for unit in units:
         sample = unit.get("sample")
@@ -240,7 +242,8 @@ def _write_samples(units: Sequence[Mapping[str, Any]], out: Path) -> dict[str, d
             pictures["sharp"] = sample["sharp"]
         for name, data in pictures.items():
             path = folder / f"{label}_{name}.png"
-            path.write_bytes(base64.b64decode(data))
+            with atomic_output(path, option="report") as temporary:
+                temporary.write_bytes(base64.b64decode(data))
             entry[name] = f"samples/{path.name}"
     return samples
 
@@ -312,11 +315,11 @@ def write_report(
     Returns:
         The files written.
     """
-    out.mkdir(parents=True, exist_ok=True)
+    create_folder(out)
     files = [out / "results.json", out / "tables.md"]
-    files[0].write_text(json.dumps(document, indent=1))
-    files[1].write_text(markdown_tables(document))
-    (out / "roc").mkdir(exist_ok=True)
+    write_text(files[0], json.dumps(document, indent=1), option="report")
+    write_text(files[1], markdown_tables(document), option="report")
+    create_folder(out / "roc")
     plots: dict[str, list[str]] = {}
     for label in document["splits"]:
         for detector in document["run"]["detectors"]:
@@ -327,7 +330,7 @@ def write_report(
     samples = _write_samples(units, out)
     files += [out / p for entry in samples.values() for p in entry.values()]
     index = out / "index.html"
-    index.write_text(_index_html(document, plots, samples))
+    write_text(index, _index_html(document, plots, samples), option="report")
     files.append(index)
     log.info("report: %d files in %s", len(files), out)
     return files

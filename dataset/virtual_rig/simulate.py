@@ -31,6 +31,7 @@ from lbds.dataset.virtual_rig.scenarios import RailScenario, Scenario
 from lbds.dataset.virtual_rig.sensors import MocapModel, SensorSamples
 from lbds.schemas import lbds_version, topics
 from lbds.schemas.errors import ConfigError
+from lbds.schemas.outputs import atomic_output, create_folder, write_text
 
 log = logging.getLogger(__name__)
 
@@ -252,7 +253,7 @@ def _write_truth(
             "zoom": s.zoom,
             "nominal_blur_px": 0.0 if s.zoom else s.blur_px,
         }
-    json_path.write_text(json.dumps(truth, indent=1))
+    write_text(json_path, json.dumps(truth, indent=1))
     t = np.arange(0.0, run.motion.duration_s, 1.0 / TRUTH_POSE_HZ)
     p, r = run.motion.pose(t)
     corners = run.scene.corners_uv
@@ -261,13 +262,10 @@ def _write_truth(
         + corners[:, :1] * run.scene.axis_u_w
         + corners[:, 1:] * run.scene.axis_v_w
     )
-    np.savez_compressed(
-        npz_path,
-        t_s=t,
-        p_wc=p,
-        q_wc_xyzw=Rotation.from_matrix(r).as_quat(),
-        corners_w=corners_w,
-    )
+    with atomic_output(npz_path) as temporary, temporary.open("wb") as sink:
+        np.savez_compressed(
+            sink, t_s=t, p_wc=p, q_wc_xyzw=Rotation.from_matrix(r).as_quat(), corners_w=corners_w
+        )
 
 
 @dataclass(frozen=True)
@@ -300,21 +298,43 @@ def simulate(
         raise ConfigError(f"--out {out}: the recording must be a .mcap file")
     run = build_run(scenario, seed)
     origin_ns = TIME_ORIGIN_NS + seed * 86_400_000_000_000
-    camera = scenario.camera
     end_s = float(run.motion.duration_s)
 
     camera_ns = origin_ns + np.round(run.camera_host_s * 1e9).astype(np.int64)
     stream_iters = {name: _stream_messages(name, s, origin_ns) for name, s in run.streams.items()}
     truth_frames: list[dict[str, Any]] = []
-    out.parent.mkdir(parents=True, exist_ok=True)
+    create_folder(out.parent)
     frames = rendered_frames(run, workers=workers)
-    with RecordingWriter(out) as writer:
+    with atomic_output(out) as partial:  # renamed once the truth files are written too
+        counts = _write_recording(partial, run, origin_ns, frames, camera_ns, stream_iters,
+                                  truth_frames, progress)  # fmt: skip
+        truth_json, truth_npz = truth_paths(out)
+        _write_truth(run, origin_ns, truth_frames, truth_json, truth_npz)
+    log.info("simulated %s: %d frames over %.1f s", scenario.name, len(truth_frames), end_s)
+    return SimulationResult(out, truth_json, len(truth_frames), end_s, counts)
+
+
+def _write_recording(
+    path: Path,
+    run: VirtualRun,
+    origin_ns: int,
+    frames: Iterator[tuple[bytes, float]],
+    camera_ns: NDArray[np.int64],
+    stream_iters: dict[str, Iterator[tuple[int, topics.Topic, dict[str, Any], int, int]]],
+    truth_frames: list[dict[str, Any]],
+    progress: Progress | None,
+) -> dict[str, int]:
+    """The recording of a run; each frame's truth appended to ``truth_frames``."""
+    scenario = run.scenario
+    camera = scenario.camera
+    end_s = float(run.motion.duration_s)
+    with RecordingWriter(path) as writer:
         writer.add_metadata(
             topics.META_RUN,
             {
                 "scenario": scenario.name,
                 "source": "simulated",
-                "seed": seed,
+                "seed": run.seed,
                 "scene": scenario.scene,
                 "speed_m_s": scenario.speed_m_s,
                 "time_origin_ns": origin_ns,
@@ -381,9 +401,4 @@ def simulate(
                 writer.write(
                     topic, msg, log_time_ns=log_ns, publish_time_ns=publish_ns, sequence=seq
                 )
-        counts = dict(writer.message_counts)
-
-    truth_json, truth_npz = truth_paths(out)
-    _write_truth(run, origin_ns, truth_frames, truth_json, truth_npz)
-    log.info("simulated %s: %d frames over %.1f s", scenario.name, len(truth_frames), end_s)
-    return SimulationResult(out, truth_json, len(truth_frames), end_s, counts)
+        return dict(writer.message_counts)

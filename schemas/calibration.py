@@ -1,0 +1,92 @@
+"""The calibration record (``lbds.calibration``): what it must hold before anything computes on it.
+
+A recording's calibration comes from a rig file, a calibration tool or a hand edit, so it may be
+wrong in every way a text can be: a 2×2 or all-zero camera matrix, NaN in a rotation, an image size
+of ``[0, "a"]``. :func:`check_calibration` checks each field that is present (none is required
+here; a stage that needs a field says so) and raises one line naming the field and what is wrong,
+instead of a ``LinAlgError`` deep inside a stage.
+"""
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from lbds.schemas.errors import RecordingError
+
+#: A rotation's ``R Rᵀ`` may differ from the identity by this much (rounded YAML values).
+ROTATION_TOLERANCE = 1e-3
+
+
+def _matrix(record: Mapping[str, Any], key: str, shape: tuple[int, ...], source: str) -> Any:
+    try:
+        value = np.asarray(record[key], dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise RecordingError(f"{source}: calibration {key} is not numeric ({err})") from err
+    if value.shape != shape:
+        raise RecordingError(
+            f"{source}: calibration {key} has shape {value.shape}, expected {shape}; fix the "
+            "calibration record (lbds export --calibration FILE overrides it)"
+        )
+    if not np.all(np.isfinite(value)):
+        raise RecordingError(f"{source}: calibration {key} holds NaN or infinity")
+    return value
+
+
+def _is_pixel_count(value: Any) -> bool:
+    return isinstance(value, int | float) and float(value).is_integer() and value > 0
+
+
+def check_calibration(record: Mapping[str, Any], *, source: str) -> dict[str, Any]:
+    """Check a calibration record's fields; return it unchanged (as a dict) when they are sound.
+
+    Checked when present: ``camera_matrix`` (3, 3) finite with positive focal lengths and last row
+    ``[0, 0, 1]``; ``distortion`` finite, 4, 5, 8, 12 or 14 values; ``image_size`` two positive
+    integers; every ``R_camera_*`` a finite (3, 3) rotation (orthonormal, determinant +1).
+
+    Args:
+        record: the decoded ``lbds.calibration`` record.
+        source: the file it came from, for messages.
+
+    Raises:
+        RecordingError: naming the field and what is wrong with it.
+    """
+    if not isinstance(record, Mapping):
+        raise RecordingError(f"{source}: the calibration record is not a mapping of fields")
+    if "camera_matrix" in record:
+        k = _matrix(record, "camera_matrix", (3, 3), source)
+        if not (k[0, 0] > 0 and k[1, 1] > 0) or not np.allclose(k[2], [0.0, 0.0, 1.0]):
+            raise RecordingError(
+                f"{source}: calibration camera_matrix {k.tolist()} is not a camera matrix "
+                "(needs fx > 0, fy > 0 and last row [0, 0, 1])"
+            )
+    if "distortion" in record and record["distortion"] is not None:
+        d = np.asarray(record["distortion"], dtype=object).ravel()
+        size = d.size
+        _matrix({"distortion": list(d)}, "distortion", (size,), source)
+        if size not in (0, 4, 5, 8, 12, 14):
+            raise RecordingError(
+                f"{source}: calibration distortion has {size} coefficients; give 4 (EuRoC), "
+                "5, 8, 12 or 14 (OpenCV)"
+            )
+    if "image_size" in record:
+        size_value = record["image_size"]
+        ok = (
+            isinstance(size_value, list | tuple)
+            and len(size_value) == 2
+            and all(
+                isinstance(v, int | float) and float(v).is_integer() and v > 0 for v in size_value
+            )
+        )
+        if not ok:
+            raise RecordingError(
+                f"{source}: calibration image_size {size_value!r} is not [width, height] in pixels"
+            )
+    for key in record:
+        if key.startswith("R_camera_"):
+            r = _matrix(record, key, (3, 3), source)
+            if not np.allclose(r @ r.T, np.eye(3), atol=ROTATION_TOLERANCE) or np.linalg.det(r) < 0:
+                raise RecordingError(
+                    f"{source}: calibration {key} is not a rotation matrix (R Rᵀ ≠ I or det < 0)"
+                )
+    return dict(record)

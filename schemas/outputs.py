@@ -1,0 +1,152 @@
+"""Writing outputs without ever harming an input: the one home of lbds's file-safety rules.
+
+Every command that writes a file keeps three promises (as rosbag2, ``mcap recover`` and SQLite do):
+
+1. **No output is an input.** :func:`refuse_inputs` compares files by identity (device and
+   inode), so a symlink, a hard link or ``./x`` for ``x`` counts as the same file.
+2. **Either the old file or the new one, never half of one.** :func:`atomic_output` hands out a
+   temporary path in the output's folder and renames it over the output only when the block ends
+   without an exception; on any failure (or a signal that ends the block with an exception) the
+   temporary file is removed and an existing output is left as it was.
+3. **One line on failure.** :func:`os_error` turns an ``OSError`` into an :class:`OutputError`
+   that names the path and says what to do ("no space left on …", "cannot write …").
+"""
+
+import contextlib
+import errno
+import os
+import tempfile
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from lbds.schemas.errors import OutputError
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def file_identity(path: str | os.PathLike[str]) -> tuple[int, int] | None:
+    """``(device, inode)`` of an existing file (symlinks followed), or None when there is none."""
+    try:
+        status = os.stat(path)
+    except OSError:
+        return None
+    return status.st_dev, status.st_ino
+
+
+def refuse_inputs(
+    output: str | os.PathLike[str],
+    inputs: Iterable[str | os.PathLike[str] | None],
+    *,
+    option: str = "--out",
+) -> None:
+    """Raise when ``output`` is (by identity, or by path where it does not exist yet) an input.
+
+    Raises:
+        OutputError: naming the option, the output and the input it would destroy.
+    """
+    out_id = file_identity(output)
+    out_path = Path(os.path.abspath(output))
+    for source in inputs:
+        if source is None:
+            continue
+        same = (out_id is not None and out_id == file_identity(source)) or (
+            out_path == Path(os.path.abspath(source))
+        )
+        if same:
+            raise OutputError(
+                f"{option} {output}: that is the input {source}; write the output to another file"
+            )
+
+
+def os_error(err: OSError, path: str | os.PathLike[str]) -> OutputError:
+    """The one-line :class:`OutputError` for an ``OSError`` met while writing ``path``."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return OutputError(f"no space left on {path}; free some space or write elsewhere")
+    if err.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return OutputError(
+            f"cannot write {path}: {err.strerror or 'permission denied'}; choose another folder"
+        )
+    if err.errno == errno.ENOENT:
+        return OutputError(f"cannot write {path}: its folder does not exist; create it first")
+    if err.errno == errno.EISDIR:
+        return OutputError(f"cannot write {path}: it is a folder; give a file name")
+    return OutputError(f"cannot write {path}: {err.strerror or err}")
+
+
+def temporary_path(path: str | os.PathLike[str]) -> Path:
+    """A new, empty, hidden file beside ``path`` (same folder, so a rename is atomic).
+
+    Raises:
+        OutputError: the folder cannot be written.
+    """
+    target = Path(path)
+    try:
+        handle, name = tempfile.mkstemp(
+            prefix=f".{target.name}.", suffix=".partial", dir=target.parent
+        )
+    except OSError as err:
+        raise os_error(err, target) from err
+    os.close(handle)
+    os.chmod(name, 0o666 & ~_UMASK)  # mkstemp's 0600 would outlive the rename
+    return Path(name)
+
+
+@contextlib.contextmanager
+def atomic_output(
+    path: str | os.PathLike[str],
+    *,
+    inputs: Iterable[str | os.PathLike[str] | None] = (),
+    option: str = "--out",
+) -> Iterator[Path]:
+    """Write a file all at once: yields a temporary path, renamed to ``path`` on success.
+
+    Args:
+        path: the output.
+        inputs: files the output must not be (:func:`refuse_inputs`).
+        option: the command-line option that named ``path``, for messages.
+
+    Raises:
+        OutputError: the output is an input, or it cannot be written (disk full, no permission);
+            the temporary file is removed and an existing ``path`` is untouched.
+    """
+    target = Path(path)
+    refuse_inputs(target, inputs, option=option)
+    if target.is_dir():
+        raise OutputError(f"{option} {target}: is a folder; give a file name")
+    temporary = temporary_path(target)
+    try:
+        yield temporary
+        os.replace(temporary, target)
+    except OSError as err:
+        temporary.unlink(missing_ok=True)
+        raise os_error(err, target) from err
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def write_text(
+    path: str | os.PathLike[str],
+    text: str,
+    *,
+    inputs: Iterable[str | os.PathLike[str] | None] = (),
+    option: str = "--out",
+) -> None:
+    """Write a text file atomically (:func:`atomic_output`)."""
+    with atomic_output(path, inputs=inputs, option=option) as temporary:
+        temporary.write_text(text)
+
+
+def create_folder(path: str | os.PathLike[str], *, option: str = "--out") -> Path:
+    """Make an output folder (and its parents), or say in one line why it cannot be made."""
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"{option} {folder}: exists and is not a folder; give a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise os_error(err, folder) from err
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write {folder}: permission denied; choose another folder")
+    return folder
