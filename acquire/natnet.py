@@ -27,7 +27,9 @@ labeled markers (2.3+)    count; each: id ``u32`` (model id << 16 | marker id), 
                           (3.0+)
 force plates (2.9+)       count; each: id, channel count, per channel: frame count, ``f32`` values
 devices (2.11+)           as force plates
-latency (below 3.0)       ``f32`` seconds
+"latency" (below 3.0)     ``f32`` seconds: OptiTrack's 2.x samples call it the frame latency, but
+                          real Motive 2.5 / 2.7 frames carry Motive's software timestamp there
+                          (775 s, 3426 s), so lbds names it ``legacy_timestamp_s``
 timecode                  ``u32`` SMPTE timecode, ``u32`` subframe
 timestamp (2.6+)          ``f32`` in 2.6, ``f64`` from 2.7: Motive's software clock, seconds
 hi-res stamps (3.0+)      ``u64`` camera mid-exposure, data received, transmit (ticks of the
@@ -154,7 +156,7 @@ class Layout:
     residual: bool  # labeled-marker residual (3.0+)
     force_plates: bool  # 2.9+
     devices: bool  # 2.11+
-    latency: bool  # frame latency float (below 3.0)
+    latency: bool  # the f32 "latency" before the timecode (below 3.0): Motive's timestamp
     timestamp: str  # "none" (2.5), "f32" (2.6), "f64" (2.7+)
     frame_params: bool  # 2.6+
     hires_stamps: bool  # 3.0+
@@ -453,7 +455,9 @@ class Frame:
     labeled_markers: tuple[LabeledMarker, ...] = ()
     force_plates: tuple[AnalogData, ...] = ()
     devices: tuple[AnalogData, ...] = ()
-    latency_s: float = 0.0
+    #: The ``f32`` before the timecode below NatNet 3.0, "latency" in OptiTrack's 2.x samples;
+    #: real Motive 2.5/2.7 frames hold Motive's software timestamp in it (not a latency).
+    legacy_timestamp_s: float = 0.0
     timecode: int = 0
     timecode_subframe: int = 0
     timestamp_s: float = 0.0
@@ -894,7 +898,7 @@ def _decode_frame(payload: bytes, lay: Layout | None) -> Frame:
     markers = _section(r, lay, "labeled marker", _marker_bytes(lay), _read_labeled_marker)
     plates = _section(r, lay, "force plate", 8, _read_analog) if lay.force_plates else ()
     devices = _section(r, lay, "device", 8, _read_analog) if lay.devices else ()
-    latency = r.f32() if lay.latency else 0.0
+    legacy_stamp = r.f32() if lay.latency else 0.0
     timecode, subframe = r.u32(), r.u32()
     timestamp = {"none": lambda: 0.0, "f32": r.f32, "f64": r.f64}[lay.timestamp]()
     mid = received = transmit = 0
@@ -912,7 +916,7 @@ def _decode_frame(payload: bytes, lay: Layout | None) -> Frame:
         raise r.fail(f"{r.left} bytes left over after the frame (another NatNet version?)")
     return Frame(
         frame_number, marker_sets, other, bodies, skeletons, assets, markers, plates, devices,
-        latency, timecode, subframe, timestamp, mid, received, transmit, precision_s,
+        legacy_stamp, timecode, subframe, timestamp, mid, received, transmit, precision_s,
         precision_frac, params,
     )  # fmt: skip
 
@@ -1209,7 +1213,7 @@ def _encode_frame(f: Frame, lay: Layout | None) -> bytes:
     if lay.devices:
         _write_section(w, lay, f.devices, _write_analog)
     if lay.latency:
-        w.f32(f.latency_s)
+        w.f32(f.legacy_timestamp_s)
     w.u32(f.timecode)
     w.u32(f.timecode_subframe)
     if lay.timestamp == "f32":

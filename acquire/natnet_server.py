@@ -298,7 +298,7 @@ class NatNetServer:
                 )
                 for i, p in enumerate(markers)
             ),
-            latency_s=(transmit - mid) / self.model.hires_clock_hz,
+            legacy_timestamp_s=float(f["timestamp_s"][k]),  # what Motive 2.x puts there
             timestamp_s=float(f["timestamp_s"][k]),
             stamp_camera_mid_exposure=mid,
             stamp_data_received=int(f["stamp_data_received"][k]),

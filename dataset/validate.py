@@ -324,6 +324,18 @@ def _check_nonnegative(w: _Walker, group: h5py.Group, check: dict[str, Any]) -> 
         w.add(ds.name, f"frame {i}: value {v[i]} must be finite and ≥ 0")
 
 
+def _check_finite(w: _Walker, group: h5py.Group, check: dict[str, Any]) -> None:
+    ds = group[check["dataset"]]
+    bad = ~np.isfinite(ds[()])
+    if bad.any():
+        index = np.unravel_index(int(np.argmax(bad)), bad.shape)
+        w.add(
+            ds.name,
+            f"{int(bad.sum())} value(s) NaN or infinite (first at {tuple(map(int, index))}); "
+            f"every value must be finite: {_REWRITE}",
+        )
+
+
 def _check_nondecreasing(w: _Walker, group: h5py.Group, check: dict[str, Any]) -> None:
     ds = group[check["dataset"]]
     t = ds[()]
@@ -355,6 +367,7 @@ _CHECKS: dict[str, Callable[[_Walker, h5py.Group, dict[str, Any]], None]] = {
     "interval": _check_interval,
     "nonnegative": _check_nonnegative,
     "nondecreasing": _check_nondecreasing,
+    "finite": _check_finite,
     "rotation": _check_rotation,
     "image_size": _check_image_size,
 }

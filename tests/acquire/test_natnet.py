@@ -362,7 +362,7 @@ REFERENCE = nn.Frame(
     ),
     force_plates=(nn.AnalogData(1, ((1.0, 2.0, 3.0),)),),
     devices=(nn.AnalogData(2, ((4.0, 5.0, 6.0),)),),
-    latency_s=0.5,
+    legacy_timestamp_s=0.5,
     timecode=0x01020304,
     timecode_subframe=5,
     timestamp_s=12.5,
@@ -409,7 +409,7 @@ def as_in(frame: nn.Frame, version: nn.Version) -> nn.Frame:
         labeled_markers=tuple(marker(m) for m in frame.labeled_markers),
         force_plates=frame.force_plates if lay.force_plates else (),
         devices=frame.devices if lay.devices else (),
-        latency_s=frame.latency_s if lay.latency else 0.0,
+        legacy_timestamp_s=frame.legacy_timestamp_s if lay.latency else 0.0,
         timestamp_s={"none": 0.0, "f32": struct.unpack("<f", struct.pack("<f", ts))[0]}.get(
             lay.timestamp, ts
         ),
@@ -656,7 +656,7 @@ def frames(draw: st.DrawFn, version: nn.Version) -> nn.Frame:
         labeled_markers=tuple(draw(st.lists(labeled(lay), max_size=5))),
         force_plates=draw(analog) if lay.force_plates else (),
         devices=draw(analog) if lay.devices else (),
-        latency_s=draw(f32) if lay.latency else 0.0,
+        legacy_timestamp_s=draw(f32) if lay.latency else 0.0,
         timecode=draw(u32),
         timecode_subframe=draw(u32),
         timestamp_s=draw(timestamp),

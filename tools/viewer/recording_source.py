@@ -69,7 +69,7 @@ def load_sync(path: Path, recording: Path) -> dict[str, Any]:
     Raises:
         RecordingError: unreadable, not JSON, or without the camera's clock and exposure.
     """
-    redo = f"rerun `lbds sync {recording} --out {path}`"
+    redo = f"make it with `lbds sync {recording} --out {sync_path_for(recording)}`"
     try:
         document = json.loads(path.read_text())
     except OSError as err:

@@ -261,6 +261,10 @@ class Viewer:
         }
 
 
+#: The widest picture or plot the page may ask for, pixels.
+MAX_WIDTH = 16384
+
+
 def _int(request: Request, key: str, default: int | None = None) -> int:
     raw = request.query_params.get(key)
     if raw is None or raw == "":
@@ -271,6 +275,16 @@ def _int(request: Request, key: str, default: int | None = None) -> int:
         return int(raw)
     except ValueError as err:
         raise ViewerError(f"{key}={raw!r} is not an integer") from err
+
+
+def _width(request: Request, default: int | None) -> int | None:
+    """The ``width`` parameter: pixels from 1 to :data:`MAX_WIDTH`, or ``default`` when absent."""
+    if not request.query_params.get("width"):
+        return default
+    width = _int(request, "width")
+    if not 1 <= width <= MAX_WIDTH:
+        raise ViewerError(f"width={width} is outside 1 … {MAX_WIDTH} pixels")
+    return width
 
 
 def _float(request: Request, key: str) -> float:
@@ -302,7 +316,7 @@ def build_app(source: Source) -> Starlette:
         return JSONResponse(viewer.sequence(seq(request)))
 
     def series(request: Request) -> Response:
-        width = _int(request, "width", 1000)
+        width = _width(request, None) or 1000
         return JSONResponse(
             viewer.series(seq(request), _float(request, "t0"), _float(request, "t1"), width)
         )
@@ -312,8 +326,7 @@ def build_app(source: Source) -> Starlette:
 
     def frame(request: Request) -> Response:
         fmt = request.query_params.get("format", "png")
-        raw_width = request.query_params.get("width")
-        width = _int(request, "width") if raw_width else None
+        width = _width(request, None)
         which = request.query_params.get("which", "blurred")
         return image_response(
             viewer.frame(seq(request), _int(request, "i"), which, width, fmt), fmt
