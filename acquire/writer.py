@@ -157,4 +157,4 @@ class RecordingWriter:
         try:  # finish what can be finished, without hiding the error that ended the block
             self.close()
         except OSError as err:
-            log.warning("%s: could not write the summary (%s); `lbds recover` it", self.path, err)
+            log.debug("%s: could not write the summary (%s)", self.path, err)

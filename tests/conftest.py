@@ -1,6 +1,7 @@
 """Recordings of the virtual rig shared by the tests (simulated once per session)."""
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,3 +38,54 @@ def robot_run(tmp_path_factory: pytest.TempPathFactory) -> SimulatedRun:
 def rail_run(tmp_path_factory: pytest.TempPathFactory) -> SimulatedRun:
     """The Sp05 rail set on the checkerboard."""
     return _simulate(tmp_path_factory.mktemp("rail"), "Sp05", seed=2, scene="checkerboard")
+
+
+def copy_recording(
+    source: Path,
+    target: Path,
+    *,
+    metadata: dict[str, dict[str, str]] | None = None,
+    keep: Callable[[str, int], bool] | None = None,
+    payload: Callable[[str, bytes], bytes] | None = None,
+) -> Path:
+    """A copy of a recording with some of it changed, written with mcap's own writer (raw CDR).
+
+    Args:
+        metadata: records to replace, name → {key: raw text} (the text need not be JSON).
+        keep: ``keep(topic, sequence)``; False drops the message.
+        payload: ``payload(topic, cdr_bytes)`` → the bytes to store instead.
+    """
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    with source.open("rb") as src, target.open("wb") as dst:
+        reader = make_reader(src)
+        writer = Writer(dst, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="lbds tests")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, (metadata or {}).get(record.name, record.metadata))
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(
+                    schema.name, schema.encoding, schema.data
+                )
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schemas.get(channel.schema_id, 0)
+                )
+            if keep is not None and not keep(channel.topic, message.sequence):
+                continue
+            data = message.data if payload is None else payload(channel.topic, message.data)
+            writer.add_message(
+                channels[channel.id], message.log_time, data, message.publish_time, message.sequence
+            )
+        writer.finish()
+    return target
+
+
+@pytest.fixture
+def rewrite_recording() -> Callable[..., Path]:
+    """:func:`copy_recording`, for tests that make damaged or altered recordings."""
+    return copy_recording

@@ -167,7 +167,7 @@ def simulate_command(
         float | None,
         typer.Option(
             help="Seconds of robot walk (sensorhex only; default Table 4.3).",
-            callback=_positive("seconds", most=3600),
+            callback=_positive("seconds"),
         ),
     ] = None,
     scene: Annotated[str | None, typer.Option(help=f"One of: {', '.join(SCENES)}.")] = None,
@@ -278,10 +278,11 @@ def info_command(
         return
     with Recording(file) as recording:
         info = describe(recording)
-    if as_json:
-        sys.stdout.write(json.dumps(info, indent=1) + "\n")
-    else:
-        _info_table(info)
+        if as_json:
+            sys.stdout.write(json.dumps(info, indent=1) + "\n")
+        else:
+            _info_table(info)
+        recording.metadata()  # shown as stored above; now say what is wrong with it, if anything
 
 
 @app.command("demo")
@@ -442,7 +443,12 @@ def _record_with_live_view(recorder: Any, out: Path) -> None:
         def show(statuses: list[Any], bytes_written: int) -> None:
             live.update(_status_table(statuses, bytes_written, time.monotonic() - start))
 
-        final = recorder.run(on_status=show)
+        try:
+            final = recorder.run(on_status=show)
+        except LbdsError:
+            live.stop()
+            err_console.line()  # the error's one line after the table, not on its last row
+            raise
         show(final, recorder.bytes_written)  # rates over the whole recording
     dropped = sum(s.recorder_dropped for s in final)
     console.print(
@@ -464,7 +470,7 @@ def emulate_command(
     ] = 0,
     duration: Annotated[
         float | None,
-        typer.Option(help="Seconds of walk to serve.", callback=_positive("seconds", most=3600)),
+        typer.Option(help="Seconds of walk to serve.", callback=_positive("seconds")),
     ] = None,
     mocap_loss: Annotated[
         float | None,
@@ -735,7 +741,7 @@ def build_benchmark_command(
         float | None,
         typer.Option(
             help="Cut every robot run to this many seconds.",
-            callback=_positive("seconds", most=3600),
+            callback=_positive("seconds"),
         ),
     ] = None,
 ) -> None:

@@ -40,6 +40,10 @@ Progress = Callable[[str, int, int], None]
 
 #: Host wall-clock time of the run's origin: 2013-05-20 08:00 UTC plus one day per seed.
 TIME_ORIGIN_NS = 1_369_036_800_000_000_000
+DAY_NS = 86_400_000_000_000
+#: A run's origin is one day later per seed, modulo this many days (about 27 years), so that
+#: every seed up to 2³²−1 gives a time that int64 nanoseconds hold.
+ORIGIN_DAYS = 10_000
 TRUTH_POSE_HZ = 1000.0
 
 
@@ -297,7 +301,7 @@ def simulate(
     if out.suffix != ".mcap":
         raise ConfigError(f"--out {out}: the recording must be a .mcap file")
     run = build_run(scenario, seed)
-    origin_ns = TIME_ORIGIN_NS + seed * 86_400_000_000_000
+    origin_ns = TIME_ORIGIN_NS + (seed % ORIGIN_DAYS) * DAY_NS
     end_s = float(run.motion.duration_s)
 
     camera_ns = origin_ns + np.round(run.camera_host_s * 1e9).astype(np.int64)

@@ -197,6 +197,10 @@ def test_api_series_frames_corners_and_errors(recording: Path) -> None:
         assert status == 404 and "out of range" in json.loads(body)["error"]
         status, body = _get(viewer.url + "api/corners?i=1&method=sift")
         assert status == 400 and "harris" in json.loads(body)["error"]
+        for width in ("0", "-5", "99999"):
+            for api in ("frame?i=1&", f"series?t0={t0}&t1={t1}&"):
+                status, body = _get(viewer.url + f"api/{api}width={width}")
+                assert status == 400 and "width=" in json.loads(body)["error"], (api, width)
 
 
 def _lbds(*args: str) -> subprocess.CompletedProcess[str]:
