@@ -1,33 +1,100 @@
-"""``lbds recover``: rewrite a truncated recording (a crash, a kill, a full disk) into a valid one.
+"""``lbds recover``: rewrite a damaged recording into a valid one, keeping every intact chunk.
 
-The recorder writes zstd chunks of a few MiB, so a crash loses at most the chunk being filled.
-Recovery reads the file front to back, keeps every record up to the first one that is cut off or
-fails its CRC, and writes them into a new file with a proper summary section.
+A crash, a kill or a full disk cut a recording off (the recorder writes zstd chunks of a few MiB,
+so at most the chunk being filled is lost); a bad sector or a faulty copy damages bytes in the
+middle. Recovery reads the file record by record (:mod:`lbds.acquire.mcap_scan`), keeps every chunk
+that decompresses and passes its CRC, every metadata record and attachment, skips the damaged
+ranges around them (resynchronising on the summary's indexes or on the next valid record), and
+writes a new file with a proper summary section. The :class:`RecoveryReport` says what was kept
+and, per damaged byte range, why it was skipped and how many messages per topic it held.
+
+The output is written beside ``out`` under a temporary name and renamed only when complete
+(:func:`lbds.schemas.outputs.atomic_output`); an output that is the input is refused first.
 """
 
+import contextlib
 import logging
+import mmap
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, Self, cast
 
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.writer import CompressionType, Writer
 
+from lbds.acquire import mcap_records, mcap_scan
 from lbds.acquire.writer import DEFAULT_CHUNK_BYTES
 from lbds.schemas import lbds_version
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.outputs import atomic_output
 
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True)
+class DamagedRange:
+    """Bytes ``[start, end)`` of the broken file that were skipped.
+
+    Attributes:
+        reason: what was wrong where the range starts.
+        lost: messages the range held per topic (``"channel N"`` when its definition is lost
+            too); None when no index survived to tell.
+        exact: ``lost`` is the whole count; False: a lower bound (counted from message indexes
+            found after the range, without a summary to confirm them).
+    """
+
+    start: int
+    end: int
+    reason: str
+    lost: dict[str, int] | None
+    exact: bool = True
+
+    def line(self) -> str:
+        """One line for people: the range, its size, the reason and the messages lost."""
+        if self.lost is None:
+            lost = "messages lost: unknown (no index survived)"
+        elif not self.lost:
+            lost = "no messages lost"
+        else:
+            counts = ", ".join(f"{topic} {count}" for topic, count in sorted(self.lost.items()))
+            lost = f"messages lost{'' if self.exact else ' (at least)'}: {counts}"
+        size = self.end - self.start
+        return (
+            f"bytes {self.start}-{self.end} ({size} byte{'' if size == 1 else 's'}) skipped: "
+            f"{self.reason}; {lost}"
+        )
+
+
 @dataclass
 class RecoveryReport:
-    """What was kept of a broken recording."""
+    """What was kept of a broken recording, and what was not.
+
+    Attributes:
+        messages: messages kept per topic (0 for a topic whose every message was lost).
+        first_ns, last_ns: log times of each topic's first and last kept message.
+        metadata, attachments, chunks: records kept.
+        damaged: every skipped byte range, in file order.
+        unnamed: messages dropped, by channel id, because no intact record defines their
+            channel (the chunk with its definition is lost and no summary survived).
+        size_bytes: size of the broken file.
+        summary: the state of its summary section: "intact", "damaged" (its CRC does not
+            match; used only as hints) or "missing" (the new file gets a new one either way).
+        stopped_at: where the readable part ended: "end of file", or the byte at which the file
+            is cut off and why.
+    """
 
     messages: dict[str, int] = field(default_factory=dict)
     first_ns: dict[str, int] = field(default_factory=dict)
     last_ns: dict[str, int] = field(default_factory=dict)
     metadata: int = 0
+    attachments: int = 0
+    chunks: int = 0
+    damaged: list[DamagedRange] = field(default_factory=list)
+    unnamed: dict[int, int] = field(default_factory=dict)
+    size_bytes: int = 0
+    summary: str = "intact"
     stopped_at: str = "end of file"
 
     def span_s(self, topic: str) -> float:
@@ -39,71 +106,255 @@ class RecoveryReport:
         count = self.messages[topic]
         return self.span_s(topic) * count / (count - 1) if count > 1 else 0.0
 
+    @property
+    def intact(self) -> bool:
+        """Nothing was skipped."""
+        return not self.damaged and not self.unnamed
+
+    def lost(self) -> dict[str, int]:
+        """Messages lost per topic over every damaged range whose losses are known."""
+        total: dict[str, int] = {}
+        for damage in self.damaged:
+            for topic, count in (damage.lost or {}).items():
+                total[topic] = total.get(topic, 0) + count
+        return total
+
+    def lines(self) -> list[str]:
+        """What ``lbds recover`` prints after its table: one line per fact, damage first."""
+        out = [damage.line() for damage in self.damaged]
+        out += [
+            f"channel {channel_id}: {count} messages dropped (its definition is lost)"
+            for channel_id, count in sorted(self.unnamed.items())
+        ]
+        kept = sum(self.messages.values())
+        out.append(
+            f"kept {kept} messages in {self.chunks} chunks, {self.metadata} metadata records, "
+            f"{self.attachments} attachments; {len(self.damaged)} damaged ranges "
+            f"({sum(d.end - d.start for d in self.damaged)} of {self.size_bytes} bytes)"
+        )
+        if self.summary != "intact":
+            out.append(f"summary section {self.summary}; the new file has a new one")
+        out.append(f"the readable part ended at: {self.stopped_at}")
+        return out
+
+    def text(self) -> str:
+        """:meth:`lines` as one text."""
+        return "\n".join(self.lines())
+
+
+class _Sink:
+    """The file being written: buffered, flushed and fsynced when closed (before the rename)."""
+
+    def __init__(self, path: Path) -> None:
+        self._file = path.open("wb")
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        return self._file.write(data)
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        try:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc is None:
+            self.close()
+        else:  # the temporary file is removed anyway; keep the first error
+            with contextlib.suppress(OSError):
+                self._file.close()
+
+
+class _Copy:
+    """Copies scanned records into a new recording, renumbering schemas and channels."""
+
+    def __init__(self, writer: Writer, summary: mcap_records.SummaryIndex | None) -> None:
+        self.writer = writer
+        self.report = RecoveryReport()
+        self.schemas: dict[int, Schema] = dict(summary.schemas) if summary else {}
+        self.channels: dict[int, Channel] = dict(summary.channels) if summary else {}
+        self.schema_ids: dict[int, int] = {}
+        self.channel_ids: dict[int, int] = {}
+        self.topics: dict[int, str] = {}
+        self.kept: dict[int, int] = {}  # messages written, by source channel id
+        self.damaged: list[mcap_scan.Damage] = []
+        if summary is not None and summary.verified:
+            for channel_id in sorted(self.channels):
+                self.register(channel_id)
+
+    def register(self, channel_id: int) -> bool:
+        """Write the channel (and its schema) once; False when it is not defined anywhere."""
+        if channel_id in self.channel_ids:
+            return True
+        channel = self.channels.get(channel_id)
+        if channel is None:
+            return False
+        schema_id = 0
+        schema = self.schemas.get(channel.schema_id)
+        if schema is not None:
+            if schema.id not in self.schema_ids:
+                self.schema_ids[schema.id] = self.writer.register_schema(
+                    schema.name, schema.encoding, schema.data
+                )
+            schema_id = self.schema_ids[schema.id]
+        self.channel_ids[channel_id] = self.writer.register_channel(
+            channel.topic, channel.message_encoding, schema_id, channel.metadata
+        )
+        self.topics[channel_id] = channel.topic
+        self.report.messages.setdefault(channel.topic, 0)
+        return True
+
+    def add(self, item: mcap_scan.Item) -> None:
+        """Write one scanned item (a damaged range is only noted)."""
+        report = self.report
+        if isinstance(item, mcap_records.ChunkRecords):
+            for record in item.records:
+                self.add(record)
+            report.chunks += 1
+        elif isinstance(item, Schema):
+            self.schemas.setdefault(item.id, item)
+        elif isinstance(item, Channel):
+            self.channels.setdefault(item.id, item)
+            self.register(item.id)
+        elif isinstance(item, Message):
+            self.message(item)
+        elif isinstance(item, Metadata):
+            self.writer.add_metadata(item.name, item.metadata)
+            report.metadata += 1
+        elif isinstance(item, Attachment):
+            self.writer.add_attachment(
+                item.create_time, item.log_time, item.name, item.media_type, item.data
+            )
+            report.attachments += 1
+        elif isinstance(item, mcap_scan.Damage):
+            self.damaged.append(item)
+
+    def message(self, message: Message) -> None:
+        """Write a message on its renumbered channel, or count it as unnamed."""
+        if not self.register(message.channel_id):
+            unnamed = self.report.unnamed
+            unnamed[message.channel_id] = unnamed.get(message.channel_id, 0) + 1
+            return
+        self.writer.add_message(
+            self.channel_ids[message.channel_id],
+            message.log_time,
+            message.data,
+            message.publish_time,
+            message.sequence,
+        )
+        self.kept[message.channel_id] = self.kept.get(message.channel_id, 0) + 1
+        topic = self.topics[message.channel_id]
+        report = self.report
+        report.messages[topic] += 1
+        report.first_ns[topic] = min(report.first_ns.get(topic, message.log_time), message.log_time)
+        report.last_ns[topic] = max(report.last_ns.get(topic, message.log_time), message.log_time)
+
+    def topic(self, channel_id: int) -> str:
+        """The topic of a source channel, or ``"channel N"`` when its definition is lost."""
+        channel = self.channels.get(channel_id)
+        return channel.topic if channel is not None else f"channel {channel_id}"
+
+
+def _damage_report(copy: _Copy, summary: mcap_records.SummaryIndex | None) -> list[DamagedRange]:
+    """The scan's damaged ranges with topics; one unknown range's losses from the statistics."""
+    ranges = copy.damaged
+    stats = summary.statistics if summary is not None and summary.verified else None
+    unknown = [d for d in ranges if d.lost is None]
+    if stats is not None and len(unknown) == 1:
+        # The summary counts every message: what is neither kept nor in another range is here.
+        remainder = dict(stats.channel_message_counts)
+        for channel_id, count in copy.kept.items():
+            remainder[channel_id] = remainder.get(channel_id, 0) - count
+        for damage in ranges:
+            for channel_id, count in (damage.lost or {}).items():
+                remainder[channel_id] = remainder.get(channel_id, 0) - count
+        if all(count >= 0 for count in remainder.values()):
+            unknown[0].lost = {cid: n for cid, n in remainder.items() if n > 0}
+            unknown[0].exact = True
+    out = []
+    for damage in ranges:
+        lost: dict[str, int] | None = None
+        if damage.lost is not None:
+            lost = {}
+            for channel_id, count in damage.lost.items():
+                topic = copy.topic(channel_id)
+                lost[topic] = lost.get(topic, 0) + count
+        out.append(DamagedRange(damage.start, damage.end, damage.reason, lost, damage.exact))
+    return out
+
 
 def recover(broken: Path, out: Path) -> RecoveryReport:
-    """Copy every complete record of ``broken`` into a new, valid recording ``out``.
+    """Copy every intact record of ``broken`` into a new, valid recording ``out``.
+
+    Args:
+        broken: the damaged or truncated recording (only read).
+        out: the recording to write; replaced only when the new one is complete.
+
+    Returns:
+        What was kept, and every damaged range with its reason and losses.
 
     Raises:
-        RecordingError: ``broken`` is not an MCAP file at all, or ``out`` is ``broken``.
+        RecordingError: ``broken`` cannot be read, is not an MCAP file, or holds nothing
+            recoverable.
+        OutputError: ``out`` is ``broken`` (by path, symlink or hard link), or it cannot be
+            written (no space left, no permission); no partial output is left behind.
     """
-    if broken.resolve() == out.resolve():
-        raise RecordingError(f"{out}: write the recovered file somewhere else than the input")
     try:
         source = broken.open("rb")
     except OSError as err:
         raise RecordingError(f"{broken}: cannot open ({err.strerror})") from err
     with source:
-        if source.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
-            raise RecordingError(
-                f"{broken}: not an MCAP file (wrong magic bytes); nothing to recover"
-            )
-    report = RecoveryReport()
-    with broken.open("rb") as source, out.open("wb") as sink:
-        writer = Writer(sink, chunk_size=DEFAULT_CHUNK_BYTES, compression=CompressionType.ZSTD)
-        writer.start(profile="ros2", library=f"lbds {lbds_version()} (recovered)")
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        topics: dict[int, str] = {}
-        records = StreamReader(source, validate_crcs=True).records
-        try:
-            for record in records:
-                if isinstance(record, Schema):
-                    if record.id not in schemas:
-                        schemas[record.id] = writer.register_schema(
-                            record.name, record.encoding, record.data
-                        )
-                elif isinstance(record, Channel):
-                    if record.id not in channels:
-                        channels[record.id] = writer.register_channel(
-                            record.topic,
-                            record.message_encoding,
-                            schemas.get(record.schema_id, 0),
-                            record.metadata,
-                        )
-                        topics[record.id] = record.topic
-                elif isinstance(record, Message) and record.channel_id in channels:
-                    writer.add_message(
-                        channels[record.channel_id],
-                        record.log_time,
-                        record.data,
-                        record.publish_time,
-                        record.sequence,
-                    )
-                    topic = topics[record.channel_id]
-                    report.messages[topic] = report.messages.get(topic, 0) + 1
-                    report.first_ns.setdefault(topic, record.log_time)
-                    report.last_ns[topic] = max(report.last_ns.get(topic, 0), record.log_time)
-                elif isinstance(record, Metadata):
-                    writer.add_metadata(record.name, record.metadata)
-                    report.metadata += 1
-        except Exception as err:
-            if not schemas and not channels and not report.messages:
-                out.unlink(missing_ok=True)
+        if os.fstat(source.fileno()).st_size < len(mcap_records.MAGIC):
+            raise RecordingError(f"{broken}: not an MCAP file (too short); nothing to recover")
+        with mmap.mmap(source.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            if not mcap_scan.looks_like_mcap(data):
                 raise RecordingError(
-                    f"{broken}: nothing recoverable (not an MCAP recording: {err})"
-                ) from err
-            detail = str(err) or "a record cut off"
-            report.stopped_at = f"byte {source.tell()} of {broken.stat().st_size} ({detail})"
-            log.info("%s: readable part ends here: %s", broken, report.stopped_at)
+                    f"{broken}: not an MCAP file (wrong magic bytes); nothing to recover"
+                )
+            with atomic_output(out, inputs=[broken], option="--out") as temporary:
+                report = _rewrite(data, temporary, broken)
+    log.info("%s: recovered into %s (%d damaged ranges)", broken, out, len(report.damaged))
+    return report
+
+
+def _rewrite(data: mmap.mmap, temporary: Path, broken: Path) -> RecoveryReport:
+    summary = mcap_records.read_summary(data)
+    if summary is None:
+        log.info("%s: no summary section; resynchronising on the records themselves", broken)
+    with _Sink(temporary) as sink:
+        writer = Writer(
+            cast(IO[Any], sink), chunk_size=DEFAULT_CHUNK_BYTES, compression=CompressionType.ZSTD
+        )
+        writer.start(profile="ros2", library=f"lbds {lbds_version()} (recovered)")
+        copy = _Copy(writer, summary)
+        for item in mcap_scan.scan(data, summary):
+            copy.add(item)
+        report = copy.report
+        if not report.chunks and not report.metadata and not any(report.messages.values()):
+            reason = copy.damaged[0].reason if copy.damaged else "no records"
+            raise RecordingError(f"{broken}: nothing recoverable ({reason})")
         writer.finish()
+    report.size_bytes = len(data)
+    report.summary = "missing" if summary is None else "intact" if summary.verified else "damaged"
+    report.damaged = _damage_report(copy, summary)
+    last = report.damaged[-1] if report.damaged else None
+    if last is not None and last.end == len(data):
+        report.stopped_at = f"byte {last.start} of {len(data)} ({last.reason})"
+    for damage in report.damaged:
+        log.info("%s: %s", broken, damage.line())
     return report

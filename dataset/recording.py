@@ -2,10 +2,15 @@
 
 :class:`Recording` checks that a file is a complete MCAP recording before anything else reads it,
 so a truncated or foreign file fails with one clear line instead of a stack trace deep in a stage.
+A chunk found damaged while reading (it does not decompress, fails its CRC, or its records do not
+parse) fails the same way (:func:`damage_as_error`), naming its byte offset and ``lbds recover``.
 """
 
+import contextlib
 import json
 import logging
+import mmap
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,19 +18,82 @@ from types import TracebackType
 from typing import Any, Self
 
 import numpy as np
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.summary import Summary
 from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
+from lbds.acquire.mcap_records import chunk_problem
 from lbds.schemas.calibration import check_calibration
-from lbds.schemas.errors import RecordingError
+from lbds.schemas.errors import LbdsError, RecordingError
 from lbds.schemas.topics import META_CALIBRATION, Topic
 
 log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+READ_ERRORS: tuple[type[Exception], ...] = (
+    McapError,
+    zstandard.ZstdError,
+    struct.error,
+    EOFError,
+    ValueError,  # also mcap's CRCValidationError and UnicodeDecodeError
+    KeyError,
+    IndexError,
+    RuntimeError,  # lz4's errors
+)
+"""What the mcap reader and the CDR decoder raise on damaged bytes."""
+
+
+def damaged_chunk(path: Path, summary: Summary | None) -> tuple[int, str] | None:
+    """The first chunk the summary indexes (in file order) that cannot be read, and why.
+
+    Returns:
+        ``(byte offset, reason)``, or None when every indexed chunk reads (or there is no index).
+    """
+    if summary is None:
+        return None
+    indexes = sorted(summary.chunk_indexes, key=lambda index: index.chunk_start_offset)
+    try:
+        with path.open("rb") as file, mmap.mmap(file.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            for index in indexes:
+                problem = chunk_problem(data, index.chunk_start_offset)
+                if problem is not None:
+                    return index.chunk_start_offset, problem
+    except (OSError, ValueError) as err:
+        log.info("%s: chunks not checked (%s)", path, err)
+    return None
+
+
+def read_error(path: Path, summary: Summary | None, err: BaseException) -> RecordingError:
+    """The one-line error for ``err``, met while reading messages of ``path``."""
+    fix = f"`lbds recover {path} --out fixed.mcap` keeps every intact chunk"
+    found = damaged_chunk(path, summary)
+    if found is not None:
+        offset, reason = found
+        return RecordingError(f"{path}: damaged chunk at byte {offset} ({reason}); {fix}")
+    detail = " ".join(str(err).split()) or type(err).__name__
+    return RecordingError(f"{path}: unreadable message data ({detail}); {fix}")
+
+
+@contextlib.contextmanager
+def damage_as_error(path: Path, summary: Summary | None) -> Iterator[None]:
+    """Turn what a damaged chunk raises inside the block into one :class:`RecordingError`.
+
+    Args:
+        path: the recording being read.
+        summary: its summary, whose chunk indexes locate the damaged chunk.
+
+    Raises:
+        RecordingError: "<path>: damaged chunk at byte N (<reason>); `lbds recover …`".
+    """
+    try:
+        yield
+    except LbdsError:
+        raise
+    except READ_ERRORS as err:
+        raise read_error(path, summary, err) from err
 
 
 @dataclass(frozen=True)
@@ -68,7 +136,9 @@ class Recording:
             if self._file.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise RecordingError(f"{self.path}: not an MCAP file (wrong magic bytes)")
             self._file.seek(0)
-            self._reader = SeekingReader(self._file, decoder_factories=[DecoderFactory()])
+            self._reader = SeekingReader(
+                self._file, validate_crcs=True, decoder_factories=[DecoderFactory()]
+            )
             summary = self._reader.get_summary()
         except RecordingError:
             self._file.close()
@@ -143,21 +213,34 @@ class Recording:
     def messages(
         self, topics: Iterable[Topic | str] | None = None, *, in_log_time_order: bool = True
     ) -> Iterator[RecordedMessage]:
-        """Decoded messages of the given topics (all when None)."""
+        """Decoded messages of the given topics (all when None).
+
+        Raises:
+            RecordingError: a chunk is damaged (naming its byte offset and ``lbds recover``).
+        """
         names = None if topics is None else [t.name if isinstance(t, Topic) else t for t in topics]
-        for _schema, channel, message, decoded in self._reader.iter_decoded_messages(
-            topics=names, log_time_order=in_log_time_order
-        ):
-            yield RecordedMessage(
-                channel.topic, message.log_time, message.publish_time, message.sequence, decoded
-            )
+        with damage_as_error(self.path, self.summary):
+            for _schema, channel, message, decoded in self._reader.iter_decoded_messages(
+                topics=names, log_time_order=in_log_time_order
+            ):
+                yield RecordedMessage(
+                    channel.topic, message.log_time, message.publish_time, message.sequence, decoded
+                )
 
     def log_times(self) -> dict[str, NDArray[np.int64]]:
-        """Host receive times (ns) of every topic's messages, sorted, without decoding them."""
+        """Host receive times (ns) of every topic's messages, sorted, without decoding them.
+
+        Returns:
+            (N,) int64 arrays by topic.
+
+        Raises:
+            RecordingError: a chunk is damaged (naming its byte offset and ``lbds recover``).
+        """
         times: dict[str, list[int]] = {name: [] for name in self.topics}
         channels = self.summary.channels
-        for _schema, channel, message in self._reader.iter_messages(log_time_order=False):
-            times[channels[channel.id].topic].append(message.log_time)
+        with damage_as_error(self.path, self.summary):
+            for _schema, channel, message in self._reader.iter_messages(log_time_order=False):
+                times[channels[channel.id].topic].append(message.log_time)
         return {name: np.sort(np.asarray(t, dtype=np.int64)) for name, t in times.items()}
 
     def close(self) -> None:

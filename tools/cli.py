@@ -525,16 +525,20 @@ def recover_command(
     broken: Annotated[Path, typer.Argument(help="A truncated or damaged recording.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The valid recording to write.")],
 ) -> None:
-    """Rewrite a truncated recording (crash, kill, full disk) keeping every complete chunk."""
+    """Rewrite a truncated or damaged recording, keeping every intact chunk around the damage."""
     from lbds.acquire.recover import recover
 
     _output(out, option="--out", suffixes=(".mcap",), inputs=(broken,))
     report = recover(broken, out)
-    table = Table("topic", "messages kept", "seconds kept")
+    lost = report.lost()
+    table = Table("topic", "messages kept", "seconds kept", "messages lost")
     for topic, count in report.messages.items():
-        table.add_row(topic, str(count), f"{report.covered_s(topic):.2f}")
+        table.add_row(topic, str(count), f"{report.covered_s(topic):.2f}", str(lost.get(topic, 0)))
     console.print(table)
-    console.print(f"{out}: recovered; the readable part of {broken} ended at: {report.stopped_at}")
+    for line in report.lines():
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
+    damage = "" if report.intact else f" around {len(report.damaged)} damaged range(s)"
+    console.print(f"{out}: recovered{damage}")
 
 
 @app.command("sync")

@@ -25,7 +25,7 @@ from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
 from lbds.dataset.psf import blur_extent_px, pixel_paths, psf_grid, rotations_from_rates
-from lbds.dataset.recording import Recording
+from lbds.dataset.recording import Recording, damage_as_error
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
@@ -134,7 +134,9 @@ class RecordingSource(Source):
             self._meta = self._recording.metadata()
             self._lock = threading.Lock()
             self._image_file = self.path.open("rb")
-            self._images = SeekingReader(self._image_file, decoder_factories=[DecoderFactory()])
+            self._images = SeekingReader(
+                self._image_file, validate_crcs=True, decoder_factories=[DecoderFactory()]
+            )
             self._frames: OrderedDict[int, NDArray[np.uint8]] = OrderedDict()
             self._sequence = self._index()
         except BaseException:
@@ -169,7 +171,7 @@ class RecordingSource(Source):
             for key in fields[item.topic]:
                 col[key].append(getattr(item.message, key))
         if CAMERA_IMAGE.name in present:
-            with self._lock:
+            with self._lock, damage_as_error(self.path, self._recording.summary):
                 for _schema, _channel, message in self._images.iter_messages(
                     topics=[CAMERA_IMAGE.name]
                 ):
@@ -383,11 +385,12 @@ class RecordingSource(Source):
             t = int(self._image_times[index])
             wanted = int(self._image_sequences[index])
             image = None
-            for _s, _c, message, decoded in self._images.iter_decoded_messages(
-                topics=[CAMERA_IMAGE.name], starting_at=t, ending_before=t + 1
-            ):
-                if message.sequence == wanted or image is None:
-                    image = _image_array(decoded)
+            with damage_as_error(self.path, self._recording.summary):
+                for _s, _c, message, decoded in self._images.iter_decoded_messages(
+                    topics=[CAMERA_IMAGE.name], starting_at=t, ending_before=t + 1
+                ):
+                    if message.sequence == wanted or image is None:
+                        image = _image_array(decoded)
             if image is None:
                 raise RecordingError(f"{self.path}: frame {index} is no longer readable")
             self._frames[index] = image
