@@ -1,5 +1,6 @@
 """The NatNet codec: real Motive 2.1 traffic, SampleClient's decoding of it, layouts, fuzzing."""
 
+import ast
 import contextlib
 import importlib.util
 import itertools
@@ -588,6 +589,89 @@ def test_model_definitions_of_41_skip_unknown_descriptions_by_their_size() -> No
     assert isinstance(got, nn.ModelDefinitions) and got.descriptions[0] == defs.descriptions[0]
     with pytest.raises(nn.MalformedPacketError, match="unknown description type 6"):
         nn.decode(nn.encode(defs, V3), V3)
+
+
+def _cstrs(*texts: str) -> bytes:
+    return b"".join(text.encode() + b"\0" for text in texts)
+
+
+# Descriptions lbds does not use, as NatNet below 4.1 sends them (kind, then the body it skips).
+_PLATE = struct.pack("<ii", 3, 1) + _cstrs("SN1") + bytes(4 * 161 + 8)
+_PLATE += struct.pack("<i", 2) + _cstrs("Fx", "Fy")
+_DEVICE = struct.pack("<ii", 4, 2) + _cstrs("daq", "SN2") + bytes(8) + struct.pack("<i", 1)
+_DEVICE += _cstrs("ch1")
+_CAMERA = struct.pack("<i", 5) + _cstrs("cam") + bytes(28)
+
+
+@pytest.mark.parametrize("version", [nn.Version(2, 5), V3, nn.Version(4, 0)], ids=str)
+def test_model_definitions_below_41_skip_force_plates_devices_and_cameras(
+    version: nn.Version,
+) -> None:
+    defs = _defs()
+    payload = nn.encode(defs, version)[4:]
+    count = struct.unpack_from("<i", payload)[0]
+    payload = struct.pack("<i", count + 3) + payload[4:] + _PLATE + _DEVICE + _CAMERA
+    got = nn.decode(nn.encode_packet(nn.MessageId.MODELDEF, payload), version)
+    assert isinstance(got, nn.ModelDefinitions)
+    assert got.descriptions[count:] == tuple(
+        nn.OpaqueDescription(raw[0], raw[4:]) for raw in (_PLATE, _DEVICE, _CAMERA)
+    )
+    assert nn.encode(got, version)[4:] == payload
+    for cut in range(len(payload) - len(_PLATE + _DEVICE + _CAMERA), len(payload)):
+        with pytest.raises(nn.MalformedPacketError):
+            nn.decode(nn.encode_packet(nn.MessageId.MODELDEF, payload[:cut]), version)
+
+
+# --- the package --------------------------------------------------------------------------------
+
+
+def _imported(tree: ast.AST) -> set[str]:
+    """The top-level packages a module imports."""
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+    return {name.split(".")[0] for name in names}
+
+
+def test_the_package_offers_its_api_and_its_codecs_do_no_io() -> None:
+    for name in nn.__all__:
+        assert hasattr(nn, name), name
+    for module, name in (("decoding", "decode"), ("encoding", "encode"), ("layouts", "layout")):
+        assert getattr(nn, name) is getattr(sys.modules[f"lbds.acquire.natnet.{module}"], name)
+    sources = sorted(Path(nn.__file__ or "").parent.glob("*.py"))
+    assert len(sources) == 7
+    for source in sources:
+        text = source.read_text()
+        tree = ast.parse(text)
+        assert not _imported(tree) & {"socket", "select", "os", "io", "pathlib", "asyncio"}
+        calls = {
+            node.func.id
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+        }
+        assert "open" not in calls, source.name
+        assert len(text.splitlines()) < 700, source.name
+
+
+def test_a_layout_is_computed_once_a_version() -> None:
+    lay = nn.layout(V3)
+    assert nn.layout("3.0") is lay and nn.layout((3, 0, 0, 0)) is lay
+    assert lay.rigid_body_bytes == 4 + 12 + 16 + 4 + 2
+    assert lay.labeled_marker_bytes == 4 + 12 + 4 + 2 + 4
+    assert [f.name for f in nn.layout((2, 5)).frame_tail] == [
+        "legacy_timestamp_s",
+        "timecode",
+        "timecode_subframe",
+    ]
+    assert nn.layout((4, 1)).frame_sections[-4:] == (
+        "assets",
+        "labeled_markers",
+        "force_plates",
+        "devices",
+    )
 
 
 # --- property tests -----------------------------------------------------------------------------
