@@ -10,12 +10,15 @@ Steps (:func:`synchronise` runs them on a recording; every other function is pur
    (:mod:`lbds.dataset.clock_fit`). For the FOG, IMU and mocap the latency floor is small (and the
    serial frames' transmission time is known and removed), so these maps are the answer. For the
    camera the envelope gives the rate and an offset that still contains exposure + transfer.
-2. The camera's absolute timing from the images: the rotation between consecutive frames is
-   measured from feature tracks (a RANSAC homography ``H``, rotation from ``K⁻¹ H K``; the
-   shallowest LK pyramid that tracks, :func:`pair_homography`, as fine texture aliases) and
-   compared with the rotation the FOG predicts between the two exposures' centroids (the image
-   "position" of a blurred frame is its orientation averaged over the exposure window). A coarse
-   search of the shift over ±0.5 s, then a sub-millisecond parabolic refinement, aligns them.
+2. The camera's absolute timing from the images: images and frame info are paired by frame id
+   (:mod:`lbds.dataset.frame_match`; frames lacking one are left out and counted), the rotation
+   between frames consecutive in the camera's sequence is measured from feature tracks
+   (:mod:`lbds.dataset.image_rotations`) and compared with the rotation the FOG predicts between
+   the two exposures' centroids (the image "position" of a blurred frame is its orientation
+   averaged over the exposure window). A coarse search of the shift over ±0.5 s, then a
+   sub-millisecond parabolic refinement, aligns them. Without evidence for one shift (too few
+   tracked pairs, no distinct minimum, an optimum at the window's edge) synchronising refuses
+   (:mod:`lbds.dataset.sync_checks`) rather than return a guess.
 
 Timeline: host seconds ``t_host_s = (host_ns − time_origin_ns) / 1e9`` with ``time_origin_ns`` of
 the ``lbds.run`` record (the first message when the record has none), as in a simulated run's
@@ -37,7 +40,7 @@ camera_exposure_start_offset_s`) is the quantity to compare with the truth's
 """
 
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,8 +50,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.clock_fit import ClockFit, fit_clock
+from lbds.dataset.frame_match import consecutive, match_frames
+from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.rail_sync import RailCameraFit, rail_camera
 from lbds.dataset.recording import Recording
+from lbds.dataset.sync_checks import check_pairs, check_shift, refuse_without_images
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
@@ -150,6 +156,14 @@ class SyncResult:
     rail: RailCameraFit | None = None
     #: Exposure start − the camera's stamp event as measured (rail: the trigger), NaN if unseen.
     trigger_to_exposure_s: float = float("nan")
+    #: Frames matched by id and left out (:mod:`lbds.dataset.frame_match`): matched, left_out,
+    #: info_without_image, image_without_info, repeated_ids, pairs, pairs_tracked (those known).
+    frames: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def frames_left_out(self) -> int:
+        """Frames left out of the image alignment for a missing image or frame info."""
+        return int(self.frames.get("left_out", 0))
 
     @property
     def camera_exposure_start_offset_s(self) -> float:
@@ -190,148 +204,10 @@ class SyncResult:
                 "nominal_frame_rate_hz": self.nominal_frame_rate_hz,
                 "latency_s": self.camera_latency_s,
             },
-            "quality": {"fits": fits, "shift": shift, "rail": rail},
+            "frames_left_out": self.frames_left_out,
+            "quality": {"fits": fits, "shift": shift, "rail": rail, "frames": self.frames},
             "notes": self.notes,
         }
-
-
-# --- image rotations ------------------------------------------------------------------------------
-
-
-def homography_rotation(h: FloatArray, camera_matrix: FloatArray) -> FloatArray:
-    """Rotation increment of the camera implied by an inter-frame homography (rotation-only model).
-
-    For a rotating camera ``x₂ = K R₂ᵀ R₁ K⁻¹ x₁`` with ``R`` camera-to-world; with
-    ``R₂ = R₁ exp([δ])`` the homography is ``K exp(−[δ]) K⁻¹``, so ``δ = −log(K⁻¹ H K)`` after
-    normalising the determinant and projecting onto SO(3).
-
-    Args:
-        h: (3, 3) homography mapping pixels of frame 1 to frame 2.
-        camera_matrix: (3, 3) K of those pixels.
-
-    Returns:
-        (3,) rotation increment δ in camera axes, rad.
-    """
-    m = np.linalg.inv(camera_matrix) @ h @ camera_matrix
-    det = np.linalg.det(m)
-    if det <= 0:
-        return np.full(3, np.nan)
-    m = m / np.cbrt(det)
-    u, _, vt = np.linalg.svd(m)
-    r = u @ vt
-    if np.linalg.det(r) < 0:
-        return np.full(3, np.nan)
-    rotvec, _ = cv2.Rodrigues(r)
-    return -np.asarray(rotvec, dtype=float).ravel()
-
-
-def pair_homography(
-    previous: NDArray[Any],
-    current: NDArray[Any],
-    *,
-    max_features: int = 400,
-    ransac_px: float = 1.5,
-    min_inliers: int = 20,
-    pyramid_levels: tuple[int, ...] = (1, 4),
-    enough_inliers: float = 0.5,
-) -> FloatArray | None:
-    """Homography from ``previous`` to ``current`` by tracked corners (LK, forward-backward check).
-
-    The corners are tracked with the shallowest image pyramid of ``pyramid_levels`` first; a
-    deeper one is tried only when fewer than ``enough_inliers`` of the corners agree with the
-    homography, and the depth with the most inliers wins. A coarse pyramid level reaches
-    further but aliases fine texture (a checkerboard's squares shrink below a pixel: the level
-    is flat grey and LK starts the finer levels periods off), so a deep pyramid alone loses the
-    sharp frames of a fine pattern to the forward-backward check and leaves the blurred,
-    noisier ones. A shallow one tracks a few pixels between frames (at half size, depth 1
-    about 10 px, 10 mrad at the SensoRHex camera's focal length, depth 4 some 40 px); beyond
-    its reach only a part of the corners agrees.
-
-    Args:
-        previous, current: (H, W) uint8 images.
-        max_features, ransac_px, min_inliers: corners tracked, RANSAC threshold (px), and the
-            fewest consistent corners accepted.
-        pyramid_levels: LK pyramid depths (``maxLevel``) to try, in order.
-        enough_inliers: fraction of the corners that ends the search at a depth.
-
-    Returns:
-        (3, 3) homography, or None when too few corners agree at every depth.
-    """
-    p0 = cv2.goodFeaturesToTrack(previous, max_features, 0.01, 12, blockSize=7)
-    if p0 is None or len(p0) < min_inliers:
-        return None
-    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-    best: FloatArray | None = None
-    best_inliers = min_inliers - 1
-    for level in pyramid_levels:
-        p1, st1, _ = cv2.calcOpticalFlowPyrLK(
-            previous, current, p0, None, winSize=(21, 21), maxLevel=level, criteria=criteria
-        )
-        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(
-            current, previous, p1, None, winSize=(21, 21), maxLevel=level, criteria=criteria
-        )
-        good = (st1.ravel() == 1) & (st2.ravel() == 1)
-        good &= np.linalg.norm((p0 - p0r).reshape(-1, 2), axis=1) < 0.5
-        if np.count_nonzero(good) <= best_inliers:
-            continue
-        h, inliers = cv2.findHomography(p0[good], p1[good], cv2.RANSAC, ransac_px)
-        count = 0 if h is None or inliers is None else int(inliers.sum())
-        if count > best_inliers:
-            best, best_inliers = np.asarray(h, dtype=float), count
-        if best_inliers >= enough_inliers * len(p0):
-            break
-    return best
-
-
-class RotationTracker:
-    """Rotation increments between consecutive images, fed one image at a time.
-
-    Args:
-        camera_matrix: (3, 3) K of the full-size images.
-        scale: images are resized by this factor before tracking.
-    """
-
-    def __init__(self, camera_matrix: FloatArray, *, scale: float = 0.5) -> None:
-        k = np.diag([scale, scale, 1.0]) @ np.asarray(camera_matrix, dtype=float)
-        k[0, 2] = (camera_matrix[0, 2] + 0.5) * scale - 0.5
-        k[1, 2] = (camera_matrix[1, 2] + 0.5) * scale - 0.5
-        self.camera_matrix = k
-        self.scale = scale
-        self.rotations: list[FloatArray] = []
-        self._previous: NDArray[Any] | None = None
-
-    def add(self, image: NDArray[Any]) -> None:
-        """Track one (H, W) uint8 image against the previous one."""
-        small = cv2.resize(image, None, fx=self.scale, fy=self.scale, interpolation=cv2.INTER_AREA)
-        if self._previous is not None:
-            h = pair_homography(self._previous, small)
-            rot = np.full(3, np.nan) if h is None else homography_rotation(h, self.camera_matrix)
-            self.rotations.append(rot)
-        self._previous = small
-
-    def result(self) -> FloatArray:
-        """(N − 1, 3) rotation from frame i to i + 1 in camera axes, rad; NaN where lost."""
-        return np.asarray(self.rotations, dtype=float).reshape(-1, 3)
-
-
-def image_rotations(
-    images: Iterable[NDArray[Any]], camera_matrix: FloatArray, *, scale: float = 0.5
-) -> FloatArray:
-    """Rotation increments between consecutive images.
-
-    Args:
-        images: N (H, W) uint8 frames in order (consumed once; a generator is fine).
-        camera_matrix: (3, 3) K of the full-size images.
-        scale: images are resized by this factor before tracking.
-
-    Returns:
-        (N − 1, 3) rotation from frame i to i + 1 in camera axes, rad; NaN rows where tracking
-        failed.
-    """
-    tracker = RotationTracker(camera_matrix, scale=scale)
-    for image in images:
-        tracker.add(image)
-    return tracker.result()
 
 
 # --- gyro prediction and alignment ----------------------------------------------------------------
@@ -645,31 +521,47 @@ _FIELDS: dict[str, tuple[str, ...]] = {
     FOG.name: ("counter_unwrapped", "angle_rad"),
     IMU.name: ("timer_ticks_unwrapped",),
     MOCAP_FRAME.name: ("stamp_transmit", "stamp_camera_mid_exposure", "hires_clock_hz"),
-    CAMERA_INFO.name: ("device_timestamp", "timestamp_tick_hz", "exposure_s", "frame_rate_hz"),
+    CAMERA_INFO.name: (
+        "frame_id",
+        "device_timestamp",
+        "timestamp_tick_hz",
+        "exposure_s",
+        "frame_rate_hz",
+    ),
     RAIL.name: ("sample_index", "position_m", "velocity_setpoint_m_s", "trigger_count"),
 }
 
 
 def read_streams(
-    recording: Recording, on_image: Callable[[NDArray[Any]], None] | None
+    recording: Recording, on_image: Callable[[NDArray[Any], int], None] | None
 ) -> dict[str, dict[str, NDArray[Any]]]:
     """One pass over a recording: the columns of :data:`_FIELDS`, images fed to ``on_image``.
 
+    Args:
+        recording: the open recording.
+        on_image: called as ``on_image(image, frame_id)`` with each (H, W) uint8 image and its
+            MCAP sequence (the camera's frame id), in log-time order; None: images not read.
+
     Returns:
-        Per topic present, ``log_time_ns`` (N,) and each field (N, ...), in log-time order.
+        Per topic present, ``log_time_ns`` (N,) and each field (N, ...), in log-time order; with
+        ``on_image``, also the images' ``log_time_ns`` and ``frame_id`` (M,).
     """
     present = [name for name in _FIELDS if name in recording.topics]
-    wanted = present + ([CAMERA_IMAGE.name] if on_image is not None else [])
+    with_images = on_image is not None and CAMERA_IMAGE.name in recording.topics
+    wanted = present + ([CAMERA_IMAGE.name] if with_images else [])
     columns: dict[str, dict[str, list[Any]]] = {
         name: {key: [] for key in ("log_time_ns", *_FIELDS[name])} for name in present
     }
+    if with_images:
+        columns[CAMERA_IMAGE.name] = {"log_time_ns": [], "frame_id": []}
     for item in recording.messages(wanted):
-        if item.topic == CAMERA_IMAGE.name:
-            assert on_image is not None
-            on_image(_gray(item.message))
-            continue
         col = columns[item.topic]
         col["log_time_ns"].append(item.log_time_ns)
+        if item.topic == CAMERA_IMAGE.name:
+            assert on_image is not None
+            col["frame_id"].append(item.sequence)
+            on_image(_gray(item.message), int(item.sequence))
+            continue
         for key in _FIELDS[item.topic]:
             col[key].append(getattr(item.message, key))
     return {
@@ -740,6 +632,10 @@ def synchronise(
 ) -> SyncResult:
     """Synchronise a recording: every stream's clock map and the camera's exposure timing.
 
+    Images are matched with their frame info by frame id (:mod:`lbds.dataset.frame_match`);
+    frames that lack one of the two are left out and counted (``frames_left_out``, a note).
+    Without any FOG the camera's offset comes from its receive envelope (a note says so).
+
     Args:
         recording_path: the ``.mcap``.
         exposure_start_offset_s: delay from the camera's timestamp event to the exposure start
@@ -753,26 +649,27 @@ def synchronise(
         The maps and timing.
 
     Raises:
-        RecordingError: the file is not a complete recording.
-        ValueError: it has no camera frame info.
+        RecordingError: the file is not a complete recording, has fewer than two frame infos,
+            or has FOG samples but the images do not fix the camera's timing (none, flat, too
+            few tracked pairs, no distinct minimum: :mod:`lbds.dataset.sync_checks`).
     """
     notes: list[str] = []
-    images: list[NDArray[Any]] = []
+    rail_images: dict[int, NDArray[Any]] = {}
     with Recording(recording_path) as rec:
         meta = rec.metadata()
         origin_ns = int(meta.get(META_RUN, {}).get("time_origin_ns", rec.start_ns))
         devices: dict[str, Any] = meta.get(META_RIG, {}).get("devices", {})
         calibration = meta.get(META_CALIBRATION, {})
         is_rail = RAIL.name in rec.topics
-        usable = "camera_matrix" in calibration and "R_camera_fog" in calibration
-        tracker = (
-            RotationTracker(np.asarray(calibration["camera_matrix"], float), scale=image_scale)
-            if not is_rail and usable and FOG.name in rec.topics and CAMERA_IMAGE.name in rec.topics
-            else None
-        )
-        sink: Callable[[NDArray[Any]], None] | None = tracker.add if tracker is not None else None
-        if is_rail and CAMERA_IMAGE.name in rec.topics and _rail_px_per_m(calibration):
-            sink = images.append
+        tracker = None if is_rail else _tracker(recording_path, rec, calibration, image_scale)
+        sink: Callable[[NDArray[Any], int], None] | None = None
+        if tracker is not None:
+            sink = tracker.add
+        elif is_rail and CAMERA_IMAGE.name in rec.topics and _rail_px_per_m(calibration):
+
+            def sink(image: NDArray[Any], frame_id: int) -> None:
+                rail_images[frame_id] = image
+
         streams = read_streams(rec, sink)
     fits = fit_sensor_clocks(streams, devices, origin_ns, notes)
     info = streams.get(CAMERA_INFO.name)
@@ -789,10 +686,11 @@ def synchronise(
     nominal_fps = float(np.median(info["frame_rate_hz"]))
     fps = float(1.0 / (np.median(np.diff(np.sort(cam_dev))) * cam.rate))
     if is_rail:
+        images, counts = _rail_frames(info["frame_id"], rail_images, notes)
         return _synchronise_rail(
             recording_path, streams, fits, devices, calibration, images, origin_ns, notes,
             cam_dev=cam_dev, cam_host=cam_host, exposure=exposure,
-            exposure_start_offset_s=exposure_start_offset_s,
+            exposure_start_offset_s=exposure_start_offset_s, frames=counts,
         )  # fmt: skip
     if nominal_fps > 0 and abs(fps - nominal_fps) > 0.01 * nominal_fps:
         notes.append(f"camera runs at {fps:.3f} fps, configured {nominal_fps:.3f}")
@@ -800,48 +698,22 @@ def synchronise(
 
     # First guess: the exposure ends as the frame arrives (zero transfer); the shift finds the rest.
     base_starts = cam.host_time(cam_dev) - exposure
-    shift_fit: ShiftFit | None = None
-    curves: dict[str, FloatArray] = {}
-    exposure_est = float("nan")
     start_offset = cam.offset_s - exposure
+    aligned = _Alignment()
     if tracker is not None and "fog" in fits:
-        fog = streams[FOG.name]
-        gyro = GyroTrack.from_fog(
-            fits["fog"].host_time(
-                fog["counter_unwrapped"].astype(float)
-                / float(devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ))
-            ),
-            np.asarray(fog["angle_rad"], dtype=float),
-            np.asarray(calibration["R_camera_fog"], dtype=float),
-        )
-        measured = tracker.result()
-        starts = base_starts[: measured.shape[0] + 1]
-        shift_fit = align_shift(
-            gyro, measured, starts, exposure_s=exposure, search_s=search_s,
-            frame_period_s=1.0 / fps,
+        aligned = _align_images(
+            recording_path, tracker, streams, fits["fog"], devices, calibration, base_starts,
+            exposure=exposure, fps=fps, search_s=search_s, notes=notes,
         )  # fmt: skip
-        candidates = np.linspace(0.0, min(2 * exposure + 0.01, 0.9 / fps), 41)
-        weights = pair_weights(
-            gyro, measured, starts + shift_fit.start_offset_s, exposure_s=exposure
-        )
-        exposure_est, _ = estimate_exposure(
-            gyro, measured, starts, centre_shift_s=shift_fit.start_offset_s + exposure / 2,
-            candidates_s=candidates, weights=weights,
-        )  # fmt: skip
-        if abs(exposure_est - exposure) > exposure_tolerance_s:
+        if abs(aligned.exposure_s - exposure) > exposure_tolerance_s:
             notes.append(
-                f"images suggest {exposure_est * 1e3:.1f} ms exposure, camera reports "
+                f"images suggest {aligned.exposure_s * 1e3:.1f} ms exposure, camera reports "
                 f"{exposure * 1e3:.1f} ms; keeping the report"
             )
-        start_offset += shift_fit.start_offset_s
-        curves = {
-            "t_s": 0.5 * (starts[1:] + starts[:-1]) + shift_fit.start_offset_s + exposure / 2,
-            "image": measured,
-            "gyro_before": predicted_rotations(gyro, starts, exposure),
-            "gyro_after": predicted_rotations(gyro, starts + shift_fit.start_offset_s, exposure),
-        }
+        assert aligned.shift is not None
+        start_offset += aligned.shift.start_offset_s
     else:
-        notes.append("no FOG, images or calibration: camera offset from the receive envelope")
+        notes.append("no FOG: camera offset from the receive envelope (exposure ends on arrival)")
 
     clocks = {name: StreamClock(f.offset_s, f.rate) for name, f in fits.items()}
     clocks["camera"] = StreamClock(start_offset - exposure_start_offset_s, cam.rate)
@@ -851,19 +723,145 @@ def synchronise(
         exposure_start_offset_s=exposure_start_offset_s,
         exposure_s=exposure,
         exposure_s_reported=exposure,
-        exposure_s_estimated=exposure_est,
+        exposure_s_estimated=aligned.exposure_s,
         frame_rate_hz=fps,
         nominal_frame_rate_hz=nominal_fps,
         camera_latency_s=float(np.min(cam_host - ends)),
         fits=fits,
-        shift=shift_fit,
+        shift=aligned.shift,
         time_origin_ns=origin_ns,
         notes=notes,
-        curves=curves,
+        curves=aligned.curves,
+        frames=aligned.frames,
     )
     log.info("synchronised %s: camera exposure start offset %.6f s", recording_path,
              result.camera_exposure_start_offset_s)  # fmt: skip
     return result
+
+
+def _tracker(
+    path: str | Path, rec: Recording, calibration: dict[str, Any], image_scale: float
+) -> RotationTracker | None:
+    """The image tracker of a robot recording with FOG, None without FOG (envelope fallback).
+
+    Raises:
+        RecordingError: FOG and frame info, but no images or no calibration to compare them by.
+    """
+    counts = {name: topic.message_count for name, topic in rec.topics.items()}
+    frames = counts.get(CAMERA_INFO.name, 0)
+    if counts.get(FOG.name, 0) < 2 or frames < 2:
+        return None
+    if counts.get(CAMERA_IMAGE.name, 0) == 0:
+        raise refuse_without_images(path, frames, f"no {CAMERA_IMAGE.name} messages")
+    missing = [key for key in ("camera_matrix", "R_camera_fog") if key not in calibration]
+    if missing:
+        raise RecordingError(
+            f"{path}: has FOG samples and images, but its {META_CALIBRATION} record has no "
+            f"{' or '.join(missing)}, without which the images cannot be compared with the FOG; "
+            "add the calibration to the rig file (or the recording's metadata) and record again"
+        )
+    return RotationTracker(np.asarray(calibration["camera_matrix"], float), scale=image_scale)
+
+
+def _rail_frames(
+    info_ids: NDArray[Any], images: dict[int, NDArray[Any]], notes: list[str]
+) -> tuple[list[NDArray[Any] | None] | None, dict[str, int]]:
+    """The rail set's images in frame-info order by frame id (None where missing), and counts.
+
+    Every frame info places a trigger, so none is dropped; a frame without its image only
+    takes no part in the exposure delay. None (and no counts) when no image was read.
+    """
+    if not images:
+        return None, {}
+    match = match_frames(info_ids, list(images))
+    notes.extend(f"rail: {note}" for note in match.notes())
+    counts = {"matched": int(match.frame_ids.size), "left_out": match.left_out}
+    return [images.get(int(i)) for i in np.asarray(info_ids)], counts
+
+
+@dataclass(frozen=True)
+class _Alignment:
+    """What the images add to the camera's timing (empty: the envelope fallback)."""
+
+    shift: ShiftFit | None = None
+    exposure_s: float = float("nan")
+    curves: dict[str, FloatArray] = field(default_factory=dict)
+    frames: dict[str, int] = field(default_factory=dict)
+
+
+def _align_images(
+    path: str | Path,
+    tracker: RotationTracker,
+    streams: dict[str, dict[str, NDArray[Any]]],
+    fog_fit: ClockFit,
+    devices: dict[str, Any],
+    calibration: dict[str, Any],
+    base_starts: FloatArray,
+    *,
+    exposure: float,
+    fps: float,
+    search_s: float,
+    notes: list[str],
+) -> _Alignment:
+    """Match images to frame info, align their rotations with the FOG's, estimate the exposure.
+
+    Args:
+        base_starts: (N,) first guess of each frame-info row's exposure start, host s.
+
+    Raises:
+        RecordingError: the images do not fix the timing (:mod:`lbds.dataset.sync_checks`).
+    """
+    info_ids = streams[CAMERA_INFO.name]["frame_id"]
+    image_ids = streams.get(CAMERA_IMAGE.name, {}).get("frame_id", np.zeros(0, np.int64))
+    match = match_frames(info_ids, image_ids)
+    for note in match.notes():
+        notes.append(note)
+        log.warning("%s: %s", path, note)
+    measured = tracker.rotations_between(match.frame_ids)
+    gaps = int(np.count_nonzero(~consecutive(match.frame_ids)))
+    tracked = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
+    frames = {
+        "matched": int(match.frame_ids.size),
+        "left_out": match.left_out,
+        "info_without_image": int(match.info_without_image.size),
+        "image_without_info": int(match.image_without_info.size),
+        "repeated_ids": int(match.repeated.size),
+        "pairs": int(measured.shape[0]) - gaps,
+        "pairs_tracked": tracked,
+    }
+    check_pairs(
+        path, tracked=tracked, pairs=frames["pairs"], spread=tracker.spread,
+        left_out=match.left_out,
+    )  # fmt: skip
+    fog = streams[FOG.name]
+    gyro = GyroTrack.from_fog(
+        fog_fit.host_time(
+            fog["counter_unwrapped"].astype(float)
+            / float(devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ))
+        ),
+        np.asarray(fog["angle_rad"], dtype=float),
+        np.asarray(calibration["R_camera_fog"], dtype=float),
+    )
+    starts = base_starts[match.info_index]
+    shift = align_shift(
+        gyro, measured, starts, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps
+    )
+    check_shift(
+        path, shift_s=shift.start_offset_s, search_s=search_s, peak_ratio=shift.peak_ratio,
+        correlation=shift.correlation, n_pairs=shift.n_pairs,
+    )  # fmt: skip
+    weights = pair_weights(gyro, measured, starts + shift.start_offset_s, exposure_s=exposure)
+    exposure_est, _ = estimate_exposure(
+        gyro, measured, starts, centre_shift_s=shift.start_offset_s + exposure / 2,
+        candidates_s=np.linspace(0.0, min(2 * exposure + 0.01, 0.9 / fps), 41), weights=weights,
+    )  # fmt: skip
+    curves = {
+        "t_s": 0.5 * (starts[1:] + starts[:-1]) + shift.start_offset_s + exposure / 2,
+        "image": measured,
+        "gyro_before": predicted_rotations(gyro, starts, exposure),
+        "gyro_after": predicted_rotations(gyro, starts + shift.start_offset_s, exposure),
+    }
+    return _Alignment(shift, exposure_est, curves, frames)
 
 
 def _rail_px_per_m(calibration: dict[str, Any]) -> float | None:
@@ -888,7 +886,7 @@ def _synchronise_rail(
     fits: dict[str, ClockFit],
     devices: dict[str, Any],
     calibration: dict[str, Any],
-    images: list[NDArray[Any]],
+    images: list[NDArray[Any] | None] | None,
     origin_ns: int,
     notes: list[str],
     *,
@@ -896,6 +894,7 @@ def _synchronise_rail(
     cam_host: FloatArray,
     exposure: float,
     exposure_start_offset_s: float,
+    frames: dict[str, int],
 ) -> SyncResult:
     """A rail set: controller clock, camera from the triggers, exposure delay from the images."""
     enc = streams[RAIL.name]
@@ -918,7 +917,7 @@ def _synchronise_rail(
             setpoint_m_s=enc["velocity_setpoint_m_s"].astype(float),
             rate_hz=rate_hz,
             rail_map=(rail.rate, rail.offset_s),
-            images=images or None,
+            images=images,
             exposure_s=exposure,
             px_per_m=_rail_px_per_m(calibration),
             notes=notes,
@@ -951,6 +950,7 @@ def _synchronise_rail(
         notes=notes,
         rail=placed,
         trigger_to_exposure_s=stamp_to_exposure,
+        frames=frames,
     )
     log.info("synchronised rail set %s: camera exposure start offset %.6f s", recording_path,
              result.camera_exposure_start_offset_s)  # fmt: skip

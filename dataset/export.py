@@ -23,6 +23,9 @@ The two rigs differ (the module docstring of :mod:`lbds.dataset.exposure_motion`
   (``frames/trigger_index``); kernels are referenced to the reference frame's view, so
   ``blurred = kernel ∗ sharp`` and the corners found on the reference are the blurred frame's
   truth; the §3.3 estimate uses the frame's own reference.
+* Either rig: a frame without its image or its frame info (the end of a recovered recording) is
+  left out and counted (``ExportSummary.skipped``, the sequence's ``sync`` notes); images and
+  frame info are paired by frame id (:mod:`lbds.dataset.frame_match`).
 
 Two passes over the images (3 ms a frame to decode): the first computes what the writer needs
 up front (blur estimates, the references' corners), the second streams the frames into the file.
@@ -60,7 +63,8 @@ from lbds.dataset.exposure_motion import (
 )
 from lbds.dataset.split_writer import SplitWriter
 from lbds.dataset.timeline import Timeline, iter_images, read_timeline
-from lbds.schemas.errors import RecordingError, SplitError
+from lbds.schemas.errors import ConfigError, RecordingError, SplitError
+from lbds.schemas.outputs import refuse_inputs
 from lbds.schemas.topics import META_RUN
 
 log = logging.getLogger(__name__)
@@ -79,6 +83,9 @@ REST_TRAVEL_M = 2e-5
 MOTION_MARGIN_S = 0.5
 #: The §3.3 estimate's blocks (the thesis: 10 frames).
 BLUR_WINDOW = 10
+#: The benchmark's splits (DESIGN.md; ``lbds.dataset.benchmark_build.SPLITS`` builds them all):
+#: the rail sets at 2 … 13 cm/s, the zoom set and the robot.
+SPLIT_NAMES = ("Sp02", "Sp03", "Sp05", "Sp06", "Sp07", "Sp09", "Sp11", "Sp13", "zoom", "SensoRHex")
 
 
 @dataclass
@@ -114,15 +121,29 @@ class ExportSummary:
     sequences: dict[str, int]  # name → frames
     skipped: dict[str, int]  # name → frames left out
     seconds: float
+    notes: dict[str, list[str]] = field(default_factory=dict)  # name → what to know about it
 
 
-def load_sync(recording: Path, sync_path: Path | None = None) -> dict[str, Any]:
+def default_sync_path(recording: Path) -> Path:
+    """``RUN.sync.json`` beside ``RUN.mcap`` (where ``lbds sync`` is told to write it)."""
+    return recording.with_name(recording.stem + ".sync.json")
+
+
+def load_sync(
+    recording: Path, sync_path: Path | None = None, *, progress: Progress | None = None
+) -> dict[str, Any]:
     """The recording's sync result: ``sync_path``, else ``RUN.sync.json`` beside it, else computed.
 
+    A sync computed here is a visible stage of the export: a progress step
+    (``synchronising RUN.mcap``), a log line, and a note in its result (and so in the sequence's
+    ``sync`` notes and the export's summary). It is not kept; a later export computes it again,
+    so run ``lbds sync`` first to keep one.
+
     Raises:
-        RecordingError: the sync file cannot be read.
+        RecordingError: the sync file cannot be read, or the computed sync refuses
+            (:func:`~lbds.dataset.camera_sync.synchronise`).
     """
-    candidate = sync_path or recording.with_name(recording.stem + ".sync.json")
+    candidate = sync_path or default_sync_path(recording)
     if candidate.exists():
         try:
             sync: dict[str, Any] = json.loads(candidate.read_text())
@@ -136,8 +157,21 @@ def load_sync(recording: Path, sync_path: Path | None = None) -> dict[str, Any]:
         return sync
     if sync_path is not None:
         raise RecordingError(f"{sync_path}: no such sync file; run `lbds sync` first")
-    log.info("%s: no sync result beside it; synchronising", recording)
-    return synchronise(recording).to_json()
+    log.info(
+        "%s: no sync result %s beside it; synchronising it now (run `lbds sync %s --out %s` "
+        "to keep one)", recording, candidate.name, recording, candidate,
+    )  # fmt: skip
+    step = f"synchronising {recording.name} (no {candidate.name})"
+    if progress is not None:
+        progress(step, 0, 1)
+    computed = synchronise(recording).to_json()
+    if progress is not None:
+        progress(step, 1, 1)
+    computed["notes"] = [
+        *computed.get("notes", []),
+        f"sync computed during export: no {candidate.name} beside the recording",
+    ]
+    return computed
 
 
 def sequence_name(recording: Path) -> str:
@@ -283,6 +317,7 @@ def _plan_robot(
         raise RecordingError(f"{recording}: no frame's exposure lies within the FOG's samples")
     if index.size < len(frames.frame_id):
         notes.append(f"{len(frames.frame_id) - index.size} frames outside the FOG's samples")
+    notes.extend(frames.notes)
     path_array = np.stack(paths)
     t_exposure = frames.t_exposure[index]
     frame_ids = frames.frame_id[index]
@@ -302,7 +337,7 @@ def _plan_robot(
         motion=_motion_slice(timeline, t_exposure),
         sync=timeline.sync,
         calibration=calibration,
-        skipped=len(frames.frame_id) - index.size,
+        skipped=len(frames.frame_id) - index.size + frames.left_out,
         notes=notes,
     )
 
@@ -386,7 +421,7 @@ def _plan_rail(
     nearest = np.abs(start[moving, None] - reference_position[None]).argmin(axis=1)
     gap = np.abs(start[moving] - reference_position[nearest])
     paired = gap < 0.25 * spacing
-    notes = []
+    notes = list(frames.notes)
     if not paired.all():
         notes.append(f"{int((~paired).sum())} moving frames far from every trigger position")
     moving, nearest = moving[paired], nearest[paired]
@@ -432,7 +467,7 @@ def _plan_rail(
         calibration=calibration,
         sharp_ids=sharp_ids,
         trigger_index=nearest.astype(np.int64),
-        skipped=int((~at_rest).sum()) - moving.size,
+        skipped=int((~at_rest).sum()) - moving.size + frames.left_out,
         notes=notes,
     )
 
@@ -488,9 +523,16 @@ def _blur_px(paths: FloatArray) -> FloatArray:
 
 
 def _frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]]:
+    """The plan's images, checked to come in the plan's (frame-id) order."""
     wanted = {int(f) for f in plan.frame_ids}
+    expected = iter(plan.frame_ids.tolist())
     for frame_id, image in iter_images(plan.recording):
         if frame_id in wanted:
+            if frame_id != next(expected):
+                raise RecordingError(
+                    f"{plan.recording}: image {frame_id} is out of frame-id order; rewrite the "
+                    "recording with its images in the camera's order"
+                )
             yield image
 
 
@@ -554,18 +596,25 @@ def export_split(
 
     Args:
         recordings: the ``.mcap`` files, one sequence each.
-        split: the split's name (``Sp05``, ``SensoRHex``, ``zoom``, …).
-        out: the ``.h5`` to write (replaced; written as ``.partial`` and renamed at the end).
+        split: the split's name, one of :data:`SPLIT_NAMES`.
+        out: the ``.h5`` to write (replaced; written to a hidden temporary file beside it and
+            renamed at the end); never one of the recordings or sync files (by file identity).
         grid: PSF grid (Gy, Gx); None: :data:`DEFAULT_GRID`, 1 × 1 for a sideways rail set.
-        sync_paths: per recording its sync result, or None for ``RUN.sync.json`` / computed.
+        sync_paths: per recording its sync result, or None for ``RUN.sync.json`` / computed
+            (:func:`load_sync`).
         names: sequence names; default from the file names.
         description: stored in the file's root attributes.
         progress: ``progress(what, done, total)``.
 
     Raises:
-        LbdsError: a recording cannot be exported, or the file cannot be written.
+        ConfigError: an unknown split name (the message lists the names).
+        OutputError: ``out`` is an input, or cannot be written (disk full: "no space left on");
+            nothing is left behind and an existing ``out`` is untouched.
+        LbdsError: a recording cannot be exported.
     """
     began = time.perf_counter()
+    if split not in SPLIT_NAMES:
+        raise ConfigError(f"unknown split {split!r}; choose from {', '.join(SPLIT_NAMES)}")
     paths = [Path(r) for r in recordings]
     if not paths:
         raise SplitError("give at least one recording to export")
@@ -578,9 +627,11 @@ def export_split(
     for path in paths:
         if not path.exists():
             raise RecordingError(f"{path}: no such recording")
+    beside = [default_sync_path(p) for p in paths]
+    refuse_inputs(out, [*paths, *syncs, *beside])
     plans: list[SequencePlan] = []
     for path, sync_path, label in zip(paths, syncs, labels, strict=True):
-        sync = load_sync(path, None if sync_path is None else Path(sync_path))
+        sync = load_sync(path, None if sync_path is None else Path(sync_path), progress=progress)
         plans.append(plan_sequence(path, sync, name=label, grid=grid, progress=progress))
     sources = {plan.attrs["recording_source"] for plan in plans}
     source = "simulated" if sources == {"simulated"} else "recorded"
@@ -600,14 +651,21 @@ def export_split(
             write_sequence(writer, plan, progress)
     for plan in plans:
         for note in plan.notes:
-            log.warning("%s: %s", plan.name, note)
+            log.info("%s: %s", plan.name, note)
     return ExportSummary(
         path=Path(out),
         split=split,
         sequences={plan.name: len(plan.frame_ids) for plan in plans},
         skipped={plan.name: plan.skipped for plan in plans},
         seconds=time.perf_counter() - began,
+        notes={plan.name: _export_notes(plan) for plan in plans},
     )
+
+
+def _export_notes(plan: SequencePlan) -> list[str]:
+    """What a user should read about one sequence: frames left out, a sync computed here."""
+    computed = [n for n in plan.sync.get("notes", []) if n.startswith("sync computed")]
+    return computed + plan.notes
 
 
 def _check_same_camera(plans: list[SequencePlan]) -> None:

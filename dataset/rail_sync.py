@@ -242,7 +242,7 @@ def rail_camera(
     setpoint_m_s: FloatArray,
     rate_hz: float,
     rail_map: tuple[float, float],
-    images: list[NDArray[Any]] | None,
+    images: list[NDArray[Any] | None] | None,
     exposure_s: float,
     px_per_m: float | None,
     notes: list[str],
@@ -255,7 +255,8 @@ def rail_camera(
         sample_index, trigger_count, position_m, setpoint_m_s: (M,) encoder fields.
         rate_hz: the controller's sample rate.
         rail_map: (rate, offset_s) of the controller clock on host time.
-        images: the N frames (H, W) in frame order, or None to skip the delay.
+        images: the N frames (H, W) in frame order (None for a frame without its image), or
+            None to skip the delay.
         exposure_s: exposure length, s.
         px_per_m: image displacement per metre of travel along camera +x (signed), or None
             when the rail does not move the camera sideways.
@@ -295,7 +296,7 @@ def _delay_from_images(
     sample_index: NDArray[Any],
     position_m: FloatArray,
     setpoint_m_s: FloatArray,
-    images: list[NDArray[Any]],
+    images: list[NDArray[Any] | None],
     exposure_s: float,
     px_per_m: float,
     rate_hz: float,
@@ -307,13 +308,15 @@ def _delay_from_images(
     trig_pos = enc_p[at]
     trig_speed = np.asarray(setpoint_m_s, float)[order][at]
     pairs = pair_references(trig_pos, trig_speed)
-    if not pairs:
-        return None
-    per_frame = np.array(
-        [
+    per_frame = []
+    for j, k in pairs:
+        reference, moving = images[frames[j]], images[frames[k]]
+        if reference is None or moving is None:  # a frame without its image (recovered file)
+            continue
+        per_frame.append(
             frame_delay(
-                images[frames[j]],
-                images[frames[k]],
+                reference,
+                moving,
                 reference_position_m=float(trig_pos[j]),
                 trigger_host_s=float(trigger_host[k]),
                 encoder_host_s=enc_t,
@@ -321,10 +324,10 @@ def _delay_from_images(
                 exposure_s=exposure_s,
                 px_per_m=px_per_m,
             )
-            for j, k in pairs
-        ]
-    )
-    fit = DelayFit.from_frames(per_frame)
+        )
+    if not per_frame:
+        return None
+    fit = DelayFit.from_frames(np.asarray(per_frame, dtype=float))
     log.info("rail: exposure delay %.3f ms ± %.3f over %d frames", fit.delay_s * 1e3,
              fit.delay_std_s * 1e3, fit.n_frames)  # fmt: skip
     return fit

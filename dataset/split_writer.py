@@ -2,8 +2,12 @@
 
 Frames and kernels are written one frame at a time (one HDF5 chunk per frame, gzip level 4 with
 shuffle), so a sequence of 1280×960 frames never has to be in memory whole: pass iterators. The
-file is written as ``<path>.partial`` and renamed when the writer closes without error, so a crash
-never leaves a file that looks complete::
+file is written to a hidden temporary file beside ``path``
+(:func:`lbds.schemas.outputs.temporary_path`) and renamed when the writer closes without error,
+so a crash never leaves a file that looks complete and an existing ``path`` stays as it was until
+then. A write that fails (a full disk: h5py raises ``OSError``, or ``RuntimeError`` when closing)
+removes the temporary file and raises :class:`~lbds.schemas.errors.OutputError` ("no space left
+on …")::
 
     with SplitWriter("Sp05.h5", split="Sp05", source="simulated", description="…") as w:
         w.write_calibration(camera_matrix=K, distortion=d, image_size=(1280, 960), ...)
@@ -12,6 +16,7 @@ never leaves a file that looks complete::
 
 import collections
 import concurrent.futures
+import contextlib
 import itertools
 import json
 import logging
@@ -31,6 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 from lbds.dataset.split import FORMAT, format_version, split_layout
 from lbds.schemas import lbds_version
 from lbds.schemas.errors import SplitError
+from lbds.schemas.outputs import os_error, temporary_path
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +128,8 @@ class SplitWriter:
         description: free text stored in the root attributes.
 
     Raises:
-        SplitError: a bad option, or the file cannot be created.
+        SplitError: a bad option.
+        OutputError: the file cannot be created or written (its folder, a full disk).
     """
 
     def __init__(
@@ -132,26 +139,35 @@ class SplitWriter:
         if source not in allowed:
             raise SplitError(f"{path}: source {source!r} is not one of {', '.join(allowed)}")
         self.path = Path(path)
-        self._partial = self.path.with_name(self.path.name + ".partial")
+        self._partial = temporary_path(self.path)
         self._names: list[str] = []
         self._calibrated = False
+        self._file: h5py.File | None = None
+        with self._disk():
+            self._file = h5py.File(self._partial, "w", track_order=True)
+            attrs = self._file.attrs
+            attrs["format"] = FORMAT
+            attrs["format_version"] = np.int64(format_version())
+            attrs["split"] = split
+            attrs["source"] = source
+            attrs["lbds_version"] = lbds_version()
+            attrs["created"] = (
+                datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+            )
+            attrs["description"] = description
+            self._file.create_group("sequences", track_order=True)
+
+    @contextlib.contextmanager
+    def _disk(self) -> Iterator[None]:
+        """Turn a failed write into :class:`OutputError`, removing the unfinished file."""
         try:
-            self._file: h5py.File | None = h5py.File(self._partial, "w", track_order=True)
-        except OSError as err:
-            raise SplitError(
-                f"{self._partial}: cannot create it ({err}); check the folder"
-            ) from err
-        attrs = self._file.attrs
-        attrs["format"] = FORMAT
-        attrs["format_version"] = np.int64(format_version())
-        attrs["split"] = split
-        attrs["source"] = source
-        attrs["lbds_version"] = lbds_version()
-        attrs["created"] = (
-            datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
-        )
-        attrs["description"] = description
-        self._file.create_group("sequences", track_order=True)
+            yield
+        except (OSError, RuntimeError) as err:
+            cause = _os_error_of(err)
+            if cause is None:
+                raise
+            self.abort()
+            raise os_error(cause, self.path) from err
 
     @property
     def file(self) -> h5py.File:
@@ -178,6 +194,8 @@ class SplitWriter:
 
         Raises:
             SplitError: no calibration or no sequence was written (the partial file is removed).
+            OutputError: the file cannot be finished (a full disk); it is removed and an
+                existing ``path`` is untouched.
         """
         if self._file is None:
             return
@@ -194,15 +212,23 @@ class SplitWriter:
             raise SplitError(
                 f"{self.path}: not written: call {' and '.join(missing)} before closing"
             )
-        self._file.close()
-        self._file = None
-        os.replace(self._partial, self.path)
+        try:
+            with self._disk():
+                self._file.close()
+                self._file = None
+                os.replace(self._partial, self.path)
+        except BaseException:  # whatever it was, the unfinished file must not stay
+            self.abort()
+            raise
         log.info("wrote split %s: %d sequences", self.path, len(self._names))
 
     def abort(self) -> None:
-        """Close and delete the unfinished file."""
+        """Close and delete the unfinished file (a close that fails, a full disk, is ignored)."""
         if self._file is not None:
-            self._file.close()
+            try:
+                self._file.close()
+            except (OSError, RuntimeError) as err:
+                log.debug("%s: closing the unfinished file failed: %s", self._partial, err)
             self._file = None
         self._partial.unlink(missing_ok=True)
 
@@ -235,7 +261,7 @@ class SplitWriter:
         }
         if self._calibrated:
             raise SplitError(f"{self.path}: write_calibration() called twice")
-        group = self.file.create_group("calibration")
+        arrays = {}
         for name, value in values.items():
             shape, dtype = CALIBRATION_SHAPES[name]
             array = np.asarray(value)
@@ -243,7 +269,11 @@ class SplitWriter:
                 raise SplitError(
                     f"{self.path}: calibration {name} has shape {array.shape}, need {shape}"
                 )
-            group.create_dataset(name, data=array.astype(dtype))
+            arrays[name] = array.astype(dtype)
+        with self._disk():
+            group = self.file.create_group("calibration")
+            for name, array in arrays.items():
+                group.create_dataset(name, data=array)
         self._calibrated = True
 
     def add_sequence(
@@ -291,7 +321,37 @@ class SplitWriter:
 
         Raises:
             SplitError: an input does not follow the layout (the message names it).
+            OutputError: the file cannot be written (a full disk); it is removed.
         """
+        with self._disk():
+            self._add_sequence(
+                name, attrs=attrs, blurred=blurred, sharp=sharp, t_exposure=t_exposure,
+                blur_px=blur_px, blur_estimate_px=blur_estimate_px, kernels=kernels,
+                centers=centers, corners_points=corners_points, corners_offsets=corners_offsets,
+                motion=motion, trigger_index=trigger_index, sync_attrs=sync_attrs,
+                progress=progress,
+            )  # fmt: skip
+
+    def _add_sequence(
+        self,
+        name: str,
+        *,
+        attrs: Mapping[str, Any],
+        blurred: Frames,
+        sharp: Frames | None,
+        t_exposure: ArrayLike,
+        blur_px: ArrayLike,
+        blur_estimate_px: ArrayLike,
+        kernels: NDArray[np.floating[Any]] | Iterable[NDArray[np.floating[Any]]],
+        centers: ArrayLike,
+        corners_points: ArrayLike,
+        corners_offsets: ArrayLike,
+        motion: Mapping[str, Mapping[str, ArrayLike]],
+        trigger_index: ArrayLike | None,
+        sync_attrs: Mapping[str, Any] | None,
+        progress: Progress | None,
+    ) -> None:
+        """:meth:`add_sequence` without the translation of write errors."""
         where = f"{self.path}: sequence {name}"
         if not _sequence_name_pattern().match(name):
             raise SplitError(f"{where}: bad name; use letters, digits and _ . + - only")
@@ -348,7 +408,8 @@ class SplitWriter:
         try:
             self._write_frames(where, frames, psf, n, blurred, sharp, kernels, centers_a, progress)
         except BaseException:
-            del self.file["sequences"][name]  # no half-written sequence stays in the file
+            with contextlib.suppress(OSError, RuntimeError, KeyError):  # a full disk: abort()
+                del self.file["sequences"][name]  # no half-written sequence stays in the file
             raise
         self._names.append(name)
         log.info("%s: wrote %d frames", where, n)
@@ -424,6 +485,21 @@ class SplitWriter:
             raise SplitError(f"{where}: got {done} frames, but t_exposure has {n}")
         if out_sharp is not None and next(sharp_it, None) is not None:
             raise SplitError(f"{where}: sharp gave more than {n} frames")
+
+
+def _os_error_of(err: OSError | RuntimeError) -> OSError | None:
+    """The operating system's error behind an h5py error, None when there is none.
+
+    h5py raises ``OSError`` (with ``errno``) when a write fails, but ``RuntimeError`` when closing
+    the file fails; HDF5's message then says ``errno = 28, error message = 'No space left …'``.
+    """
+    if isinstance(err, OSError):
+        return err
+    found = re.search(r"errno = (\d+)", str(err))
+    if found is None:
+        return None
+    code = int(found.group(1))
+    return OSError(code, os.strerror(code))
 
 
 def _deflated(chunk: NDArray[Any]) -> bytes:

@@ -2,8 +2,8 @@
 
 ``lbds sync`` writes each stream's map ``t_host_s = rate · t_device_s + offset_s`` and the camera's
 exposure timing (``run.sync.json``, :meth:`lbds.dataset.camera_sync.SyncResult.to_json`). This
-module reads a recording's samples once (everything but the images) and places them on that
-timeline (seconds from the run's ``time_origin_ns``), with the device times the sync used
+module reads a recording's samples once (of the images only their frame ids) and places them on
+that timeline (seconds from the run's ``time_origin_ns``), with the device times the sync used
 (module docstring of :mod:`lbds.dataset.camera_sync`). The images are read separately, in order
 and one at a time (:func:`iter_images`), so that a sequence never has to be in memory whole.
 """
@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.dataset.frame_match import match_frames
 from lbds.dataset.recording import Recording
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.topics import (
@@ -42,17 +43,21 @@ GX1_TICK_S = 0.0065536
 
 @dataclass(frozen=True)
 class CameraFrames:
-    """The camera's frames, in recording order.
+    """The camera's frames that have both an image and frame info, in frame-id order.
 
     Attributes:
-        frame_id: (N,) the camera's frame counter.
+        frame_id: (N,) the camera's frame counter, ascending.
         t_exposure: (N, 2) exposure start and end on the rig timeline, seconds.
-        log_time_ns: (N,) host receive time.
+        log_time_ns: (N,) host receive time of the frame info.
+        left_out: frames left out for a missing image or frame info (a recovered recording).
+        notes: what was left out, one line per kind.
     """
 
     frame_id: NDArray[np.int64]
     t_exposure: FloatArray
     log_time_ns: NDArray[np.int64]
+    left_out: int = 0
+    notes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -139,10 +144,14 @@ def read_timeline(
         sync: its sync result (``run.sync.json`` as a dict).
         body: the mocap rigid body to take (default: the first one of each frame).
 
+    Frames are those with both an image and frame info, matched by frame id (the image's MCAP
+    sequence, :mod:`lbds.dataset.frame_match`); the others are left out and counted.
+
     Raises:
         RecordingError: not a complete recording, no camera frames, or a map is missing.
     """
     path = Path(path)
+    image_ids: list[int] = []
     with Recording(path) as rec:
         metadata = rec.metadata()
         present = [name for name in _FIELDS if name in rec.topics]
@@ -151,7 +160,11 @@ def read_timeline(
         }
         if MOCAP_FRAME.name in columns:
             columns[MOCAP_FRAME.name] |= {"position_m": [], "orientation_xyzw": [], "valid": []}
-        for item in rec.messages(present, in_log_time_order=False):  # sorted by t below
+        topics = present + [CAMERA_IMAGE.name] * (CAMERA_IMAGE.name in rec.topics)
+        for item in rec.messages(topics, in_log_time_order=False):  # sorted by t below
+            if item.topic == CAMERA_IMAGE.name:
+                image_ids.append(item.sequence)
+                continue
             col = columns[item.topic]
             col["log_time_ns"].append(item.log_time_ns)
             msg = item.message
@@ -166,15 +179,28 @@ def read_timeline(
     info = arrays.get(CAMERA_INFO.name)
     if info is None or info["frame_id"].size == 0:
         raise RecordingError(f"{path}: no camera frames (/camera/frame_info) to export")
+    match = match_frames(info["frame_id"], image_ids)
+    for note in match.notes():  # the export logs them as warnings with its other notes
+        log.info("%s: %s", path, note)
+    if match.frame_ids.size == 0:
+        raise RecordingError(
+            f"{path}: no camera frame has both an image and frame info "
+            f"({info['frame_id'].size} frame infos, {len(image_ids)} images); nothing to export"
+        )
+    row = match.info_index
     camera = sync.get("camera", {})
-    device_s = info["device_timestamp"].astype(np.float64) / info["tick_hz"].astype(np.float64)
+    device_s = info["device_timestamp"][row].astype(np.float64) / info["tick_hz"][row].astype(
+        np.float64
+    )
     start = host_time(device_s, _clock(sync, "camera", path)) + float(
         camera.get("exposure_start_offset_s", 0.0)
     )
     frames = CameraFrames(
-        frame_id=info["frame_id"].astype(np.int64),
+        frame_id=match.frame_ids,
         t_exposure=np.column_stack([start, start + float(camera["exposure_s"])]),
-        log_time_ns=info["log_time_ns"].astype(np.int64),
+        log_time_ns=info["log_time_ns"][row].astype(np.int64),
+        left_out=match.left_out,
+        notes=tuple(match.notes()),
     )
     devices = metadata.get(META_RIG, {}).get("devices", {})
     motion = _motion(arrays, devices, sync, path)

@@ -720,6 +720,9 @@ def export_command(
     for name, count in summary.sequences.items():
         table.add_row(name, str(count), str(summary.skipped[name]))
     console.print(table)
+    for name, notes in summary.notes.items():
+        for note in notes:
+            console.print(f"note: {name}: {note}", markup=False, highlight=False)
     console.print(
         f"{out}: {frames} frames in {summary.seconds:.1f} s "
         f"({frames / max(summary.seconds, 1e-9):.1f} frames/s)"

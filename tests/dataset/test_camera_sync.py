@@ -10,15 +10,13 @@ import pytest
 
 from lbds.dataset.camera_sync import (
     GyroTrack,
-    RotationTracker,
     SyncResult,
     align_shift,
     fit_sensor_clocks,
-    homography_rotation,
-    pair_homography,
     read_streams,
     synchronise,
 )
+from lbds.dataset.image_rotations import RotationTracker, homography_rotation, pair_homography
 from lbds.dataset.recording import Recording
 from lbds.dataset.virtual_rig.scenarios import scenario
 from lbds.dataset.virtual_rig.simulate import simulate

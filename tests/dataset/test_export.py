@@ -1,6 +1,9 @@
 """``lbds export``: virtual-rig recordings → splits, checked against the rig's ground truth."""
 
+import errno
 import json
+import logging
+import os
 import shutil
 import subprocess
 import sys
@@ -10,15 +13,19 @@ import h5py
 import numpy as np
 import pytest
 import scipy.signal
+from mcap.reader import make_reader
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
-from lbds.dataset.benchmark_build import build_benchmark
+from lbds.acquire.recover import recover
+from lbds.dataset.benchmark_build import SPLITS, build_benchmark
 from lbds.dataset.corners import projected_corners
-from lbds.dataset.export import export_split, load_sync
+from lbds.dataset.export import SPLIT_NAMES, export_split, load_sync, sha256_of
+from lbds.dataset.recording import Recording
 from lbds.dataset.split import open_split
 from lbds.dataset.validate import validate_split
-from lbds.schemas.errors import RecordingError, SplitError
+from lbds.schemas.errors import ConfigError, OutputError, RecordingError, SplitError
+from lbds.schemas.topics import CAMERA_IMAGE, CAMERA_INFO
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
 
@@ -130,7 +137,7 @@ def test_rail_split_pairs_each_blurred_frame_with_its_sharp_reference(rail_run, 
 
 def test_export_errors_name_the_problem(robot_run, tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="no such recording"):
-        export_split([tmp_path / "none.mcap"], split="S", out=tmp_path / "x.h5")
+        export_split([tmp_path / "none.mcap"], split="SensoRHex", out=tmp_path / "x.h5")
     bad_sync = tmp_path / "run.sync.json"
     bad_sync.write_text("{not json")
     with pytest.raises(RecordingError, match="not a sync result"):
@@ -139,8 +146,85 @@ def test_export_errors_name_the_problem(robot_run, tmp_path: Path) -> None:
     copy.parent.mkdir()
     shutil.copy(robot_run.recording, copy)
     with pytest.raises(SplitError, match="same sequence name"):
-        export_split([robot_run.recording, copy], split="S", out=tmp_path / "x.h5")
-    assert not (tmp_path / "x.h5").exists() and not (tmp_path / "x.h5.partial").exists()
+        export_split([robot_run.recording, copy], split="SensoRHex", out=tmp_path / "x.h5")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["again", "run.sync.json"]
+
+
+def test_an_unknown_split_name_lists_the_choices(robot_run, tmp_path: Path) -> None:
+    assert SPLIT_NAMES == SPLITS  # the names build-benchmark builds
+    with pytest.raises(ConfigError) as caught:
+        export_split([robot_run.recording], split="Bogus", out=tmp_path / "x.h5")
+    assert str(caught.value) == (
+        "unknown split 'Bogus'; choose from Sp02, Sp03, Sp05, Sp06, Sp07, Sp09, Sp11, Sp13, zoom, "
+        "SensoRHex"
+    )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_refuses_to_write_onto_its_own_input(robot_run, tmp_path: Path) -> None:
+    before = sha256_of(robot_run.recording)
+    link = tmp_path / "split.h5"
+    os.link(robot_run.recording, link)  # the same file under another name
+    with pytest.raises(OutputError, match=f"--out {link}: that is the input"):
+        export_split([robot_run.recording], split="SensoRHex", out=link)
+    sync = tmp_path / "run.sync.json"
+    sync.write_text("{}")
+    with pytest.raises(OutputError, match=f"that is the input {sync}"):
+        export_split([robot_run.recording], split="SensoRHex", out=sync, sync_paths=[sync])
+    assert sync.read_text() == "{}"
+    assert sha256_of(robot_run.recording) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.sync.json", "split.h5"]
+
+
+def test_export_on_a_full_disk_keeps_the_old_split(
+    rail_run, rail_split: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "Sp05.h5"
+    shutil.copy(rail_split, out)
+    before = sha256_of(out)
+
+    def replace(source: object, target: object) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr("lbds.dataset.split_writer.os.replace", replace)
+    with pytest.raises(OutputError, match=f"^no space left on {out}; free some space"):
+        export_split([rail_run.recording], split="Sp05", out=out)
+    assert sha256_of(out) == before
+    assert [p.name for p in tmp_path.iterdir()] == ["Sp05.h5"]  # no temporary file left
+
+
+def test_recovered_recording_exports_without_the_frames_the_cut_separated(
+    robot_run, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    data = robot_run.recording.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.45)])
+    fixed = tmp_path / "fixed.mcap"
+    recover(cut, fixed)
+    with Recording(fixed) as rec:
+        infos = {m.message.frame_id for m in rec.messages([CAMERA_INFO.name])}
+    with fixed.open("rb") as f:
+        images = {m.sequence for _, _, m in make_reader(f).iter_messages([CAMERA_IMAGE.name])}
+    separated = images ^ infos
+    assert len(separated) >= 1
+    out = tmp_path / "SensoRHex.h5"
+    with caplog.at_level(logging.INFO):
+        summary = export_split([fixed], split="SensoRHex", out=out)  # no fixed.sync.json
+    assert any("synchronising it now" in r.getMessage() for r in caplog.records)
+    assert not (tmp_path / "fixed.sync.json").exists()
+    assert validate_split(out) == []
+    (name,) = summary.sequences
+    # every frame is exported or counted as left out (a cut one, or one the FOG does not cover)
+    assert summary.sequences[name] + summary.skipped[name] == len(images | infos)
+    assert summary.skipped[name] >= len(separated)
+    with h5py.File(out, "r") as f:
+        notes = json.loads(f[f"sequences/{name}/sync"].attrs["notes"])
+        n = f[f"sequences/{name}/frames/blurred"].shape[0]
+    assert n == summary.sequences[name] <= len(images & infos)
+    assert "sync computed during export: no fixed.sync.json beside the recording" in notes
+    assert any(note.startswith("sync computed") for note in summary.notes[name])
+    ids = ", ".join(str(i) for i in sorted(separated))
+    assert any(n.startswith("left out") and n.endswith(f"(frame ids {ids})") for n in notes)
 
 
 def test_build_benchmark_resumes_without_redoing_anything(tmp_path: Path) -> None:

@@ -1,8 +1,10 @@
 """Benchmark splits (HDF5): writer, plain-h5py reading, loader, validator."""
 
+import errno
 import json
 import multiprocessing
 import operator
+import os
 import pickle
 import subprocess
 import sys
@@ -17,7 +19,7 @@ from lbds.dataset.split import Frame, open_split
 from lbds.dataset.split_writer import SplitWriter
 from lbds.dataset.validate import validate_split
 from lbds.schemas import SCHEMA_DIR
-from lbds.schemas.errors import SplitError
+from lbds.schemas.errors import OutputError, SplitError
 
 H, W, GY, GX, KH, KW = 48, 64, 2, 3, 9, 9
 SEQUENCES = {"rail-a": 5, "rail-b": 3}
@@ -115,7 +117,7 @@ def test_writer_streams_iterators_and_reports_progress(tmp_path: Path, data: Any
     calls = _write(path, data, iterators=True)
     assert calls == [(i, 5) for i in range(1, 6)] + [(i, 3) for i in range(1, 4)]
     assert validate_split(path) == []
-    assert not path.with_name("it.h5.partial").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["it.h5"]  # no temporary file left
     with h5py.File(path) as f:
         np.testing.assert_array_equal(
             f["sequences/rail-a/frames/blurred"][()], data["rail-a"]["blurred"]
@@ -295,7 +297,7 @@ def test_writer_rejects_bad_input(tmp_path: Path, data: Any) -> None:
     with pytest.raises(SplitError, match=r"kernel \(0, 1\) of frame 2"), writer:
         writer.write_calibration(**_calibration())
         writer.add_sequence("s", **seq)
-    assert not path.exists() and not path.with_name("w.h5.partial").exists()
+    assert list(tmp_path.iterdir()) == []  # neither the split nor its temporary file
     with SplitWriter(path, split="x", source="simulated", description="") as writer:
         writer.write_calibration(**_calibration())
         with pytest.raises(SplitError, match="source_checksum"):
@@ -310,6 +312,62 @@ def test_writer_rejects_bad_input(tmp_path: Path, data: Any) -> None:
     empty = SplitWriter(path, split="x", source="simulated", description="")
     with pytest.raises(SplitError, match="write_calibration"), empty:
         pass
+
+
+def _leftovers(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.endswith(".partial"))
+
+
+def test_writer_uses_a_hidden_temporary_file_beside_the_output(tmp_path: Path, data: Any) -> None:
+    path = tmp_path / "Sp05.h5"
+    with SplitWriter(path, split="Sp05", source="simulated") as writer:
+        (temporary,) = _leftovers(tmp_path)
+        assert temporary.startswith(".Sp05.h5.") and not path.exists()
+        writer.write_calibration(**_calibration())
+        writer.add_sequence("rail-b", **data["rail-b"])
+    assert _leftovers(tmp_path) == [] and validate_split(path) == []
+    assert path.stat().st_mode & 0o044 == 0o044  # readable like any new file, not 0600
+
+
+@pytest.mark.parametrize("where", ["create_dataset", "close", "replace"])
+def test_full_disk_gives_one_line_and_leaves_the_old_output(
+    tmp_path: Path, data: Any, monkeypatch: pytest.MonkeyPatch, where: str
+) -> None:
+    path = tmp_path / "Sp05.h5"
+    path.write_bytes(b"the previous split")
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    if where == "create_dataset":  # h5py raises OSError(28) when a write fails
+
+        def create_dataset(self: h5py.Group, name: str, *args: Any, **kwargs: Any) -> None:
+            raise full
+
+        monkeypatch.setattr(h5py.Group, "create_dataset", create_dataset)
+    elif where == "close":  # and RuntimeError, errno only in HDF5's message, when closing
+        close = h5py.File.close
+
+        def failing_close(self: h5py.File) -> None:
+            close(self)
+            raise RuntimeError(
+                "Disable slist on flush dest failure failed (file write failed: "
+                "errno = 28, error message = 'No space left on device')"
+            )
+
+        monkeypatch.setattr(h5py.File, "close", failing_close)
+    else:  # the rename onto the output
+
+        def replace(source: Any, target: Any) -> None:
+            raise full
+
+        monkeypatch.setattr("lbds.dataset.split_writer.os.replace", replace)
+    with (
+        pytest.raises(OutputError) as caught,
+        SplitWriter(path, split="Sp05", source="simulated") as writer,
+    ):
+        writer.write_calibration(**_calibration())
+        writer.add_sequence("rail-b", **data["rail-b"])
+    assert str(caught.value) == f"no space left on {path}; free some space or write elsewhere"
+    assert _leftovers(tmp_path) == []
+    assert path.read_bytes() == b"the previous split"
 
 
 def test_schema_is_json_with_the_contract() -> None:

@@ -1,0 +1,144 @@
+"""When the camera's exposure timing has no evidence, ``lbds sync`` refuses instead of guessing.
+
+The images fix the camera's absolute time only if enough frame pairs were tracked and their
+rotations, compared with the FOG's, single out one shift (:func:`lbds.dataset.camera_sync.
+align_shift`). Without that (a lens cap, darkness, a robot that stands still, no images at all)
+the search would still return its least-bad grid point, often at the edge of the ±0.5 s window,
+and the benchmark's exposure windows would be wrong by up to half a second without a sign. Each
+check here raises :class:`~lbds.schemas.errors.RecordingError` with one line stating the measured
+figures and the threshold.
+
+The thresholds sit far below every honest run of the virtual rig and above the dishonest cases
+tried (figures from ``ShiftFit``, measured 2026-12-16):
+
+* honest: 36 runs of 12 s (every SensoRHex speed, seeds 1–3, the default and the 14 fps camera)
+  and 24 of 4 s (8, 22, 35, 48 cm/s): peak ratio ≥ 40.7 (48 cm/s), correlation ≥ 0.972,
+  ≥ 53 tracked and ≥ 39 inlier pairs, optimum at −27.5 … −28.6 ms (the transfer latency);
+* dishonest, a 4 s sensorhex-08 run with its images or calibration spoiled: identity
+  ``R_camera_fog`` peak ratio 2.2 (correlation 0.96 over the few pairs that agree); images of
+  another run of the same gait peak ratio 44 but correlation 0.44; images in reverse order
+  correlation 0.45; two camera axes flipped correlation −0.88; flat grey images 0 tracked pairs;
+  a still camera (gyro noise only) peak ratio about 1.
+
+The peak ratio alone is not enough (a periodic gait gives another run's images a distinct
+minimum), nor the correlation alone (it is taken over the pairs that agree at the optimum).
+"""
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from lbds.schemas.errors import RecordingError
+
+#: Fewest tracked frame pairs. The shift is one number, but 20 pairs at 15 fps span 1.3 s, more
+#: than the ±0.5 s search window, so every candidate shift moves the gyro's pattern along a
+#: different stretch of the images; and the per-axis noise weights are median absolute
+#: deviations, whose relative standard error is about 1.17 / √n (26 % at 20 pairs). Measured: a
+#: 1.8 s snippet of a 4 s sensorhex-08 run (25 tracked, 20 inlier pairs) is within 0.50 ms of the
+#: truth, the whole run (58 pairs) within 0.37 ms.
+MIN_PAIRS = 20
+#: Fewest inlier pairs at the optimum (those the fit rests on): honest runs keep two thirds of
+#: their tracked pairs or more (at 48 cm/s, where blur spoils tracks), so 20 tracked give 13.
+MIN_INLIER_PAIRS = 12
+#: Least ratio of the cost at the best shift more than a quarter frame away to the cost at the
+#: optimum (``ShiftFit.peak_ratio``): below it the cost has no distinct minimum. Honest ≥ 40.7.
+MIN_PEAK_RATIO = 5.0
+#: Least correlation of the image rotations with the gyro's at the optimum. Honest ≥ 0.972.
+MIN_CORRELATION = 0.7
+#: The optimum must lie this far inside the search window (two steps of the 1 ms coarse grid, so
+#: that the grid has points on both sides of it): at the edge the minimum may lie beyond it.
+EDGE_MARGIN_S = 0.002
+
+#: A median grey-level standard deviation below this (of 255) is called flat in the message (a
+#: uniform image has 0, the virtual rig's scenes some 90).
+FLAT_SPREAD = 3.0
+
+UNTIMED = "the camera's exposure timing cannot be measured without textured images"
+
+
+def refuse_without_images(source: str | Path, frames: int, reason: str) -> RecordingError:
+    """The error for a recording with FOG and frame info but nothing to track.
+
+    Args:
+        source: the recording.
+        frames: frame-info messages in it.
+        reason: what is missing, e.g. ``"no /camera/image_raw messages"``.
+    """
+    return RecordingError(
+        f"{source}: has FOG samples and {frames} camera frame infos but {reason}; {UNTIMED}"
+    )
+
+
+def check_pairs(
+    source: str | Path, *, tracked: int, pairs: int, spread: Sequence[float], left_out: int
+) -> None:
+    """Refuse when fewer than :data:`MIN_PAIRS` frame pairs were tracked.
+
+    Args:
+        source: the recording.
+        tracked: pairs of consecutive frames whose rotation the images gave.
+        pairs: pairs of consecutive matched frames.
+        spread: (M,) each image's grey-level standard deviation.
+        left_out: frames left out for a missing image or frame info.
+
+    Raises:
+        RecordingError: too few pairs; the message gives the counts, the minimum and the images'
+            median grey-level spread.
+    """
+    if tracked >= MIN_PAIRS:
+        return
+    median = float(np.median(spread)) if len(spread) else math.nan
+    flat = ", flat (lens cap, darkness?)" if median < FLAT_SPREAD else ""
+    raise RecordingError(
+        f"{source}: only {tracked} of {pairs} consecutive frame pairs could be tracked, at least "
+        f"{MIN_PAIRS} are needed; the {len(spread)} images' median grey-level spread is "
+        f"{median:.1f} of 255{flat}; {left_out} frames left out for a missing image or frame "
+        f"info; {UNTIMED}"
+    )
+
+
+def check_shift(
+    source: str | Path,
+    *,
+    shift_s: float,
+    search_s: float,
+    peak_ratio: float,
+    correlation: float,
+    n_pairs: int,
+) -> None:
+    """Refuse an image/gyro alignment without a distinct, interior minimum.
+
+    Args:
+        source: the recording.
+        shift_s: the optimum shift (``ShiftFit.start_offset_s``), s.
+        search_s: half-width of the search window, s.
+        peak_ratio: ``ShiftFit.peak_ratio``.
+        correlation: ``ShiftFit.correlation``.
+        n_pairs: inlier pairs at the optimum.
+
+    Raises:
+        RecordingError: too few inlier pairs, no distinct minimum, or the optimum at the edge of
+            the search; the message gives the figures and the thresholds.
+    """
+    figures = (
+        f"shift {shift_s * 1e3:+.1f} ms of ±{search_s * 1e3:.0f} ms, peak ratio {peak_ratio:.2f}, "
+        f"correlation {correlation:.2f}, {n_pairs} inlier pairs"
+    )
+    problems = []
+    if n_pairs < MIN_INLIER_PAIRS:
+        problems.append(f"fewer than {MIN_INLIER_PAIRS} inlier pairs")
+    if not peak_ratio >= MIN_PEAK_RATIO:  # NaN refuses too
+        problems.append(f"no distinct minimum (peak ratio below {MIN_PEAK_RATIO:g})")
+    if not correlation >= MIN_CORRELATION:
+        problems.append(
+            f"image and gyro rotations disagree (correlation below {MIN_CORRELATION:g})"
+        )
+    if not abs(shift_s) <= search_s - EDGE_MARGIN_S:
+        problems.append(f"optimum within {EDGE_MARGIN_S * 1e3:g} ms of the search's edge")
+    if problems:
+        raise RecordingError(
+            f"{source}: the images do not fix the camera's timing: {'; '.join(problems)} "
+            f"({figures}); is the camera moving with the FOG, and is R_camera_fog right?"
+        )
