@@ -16,10 +16,10 @@ from lbds.acquire.natnet_server import NatNetServer
 from lbds.acquire.rig import Rig
 from lbds.acquire.serial_emulators import FogEmulator, Gx1Emulator
 from lbds.acquire.virtual_camera import VirtualCameraServer
-from lbds.dataset.virtual_rig.records import calibration_record
-from lbds.dataset.virtual_rig.runs import build_robot_run
-from lbds.dataset.virtual_rig.scenarios import RobotScenario, Scenario
-from lbds.dataset.virtual_rig.sensors import Gx1Model, MocapModel
+from lbds.acquire.virtual_rig.records import calibration_record
+from lbds.acquire.virtual_rig.runs import build_robot_run
+from lbds.acquire.virtual_rig.scenarios import RobotScenario, Scenario
+from lbds.acquire.virtual_rig.sensors import Gx1Model, MocapModel
 from lbds.schemas.errors import ConfigError
 
 log = logging.getLogger(__name__)

@@ -8,7 +8,7 @@ one are the same bytes for the same samples. Messages are plain dicts in the sha
 from collections.abc import Sequence
 from typing import Any
 
-from lbds.acquire.writer import header
+from lbds.schemas.recording.writer import header
 
 Vector3 = Sequence[float]
 

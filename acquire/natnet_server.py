@@ -24,7 +24,7 @@ from typing import Self
 import numpy as np
 
 from lbds.acquire import natnet as nn
-from lbds.dataset.virtual_rig.sensors import (
+from lbds.acquire.virtual_rig.sensors import (
     MocapModel,
     SensorSamples,
     _burst_losses,  # the virtual rig's own Gilbert loss process

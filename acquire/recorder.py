@@ -22,10 +22,10 @@ from typing import Any
 from lbds.acquire import backends, messages
 from lbds.acquire.device import Device, Sample, create, host_now_ns
 from lbds.acquire.rig import Rig
-from lbds.acquire.writer import RecordingWriter
 from lbds.schemas import lbds_version, topics
 from lbds.schemas.errors import LbdsError, OutputError
 from lbds.schemas.outputs import os_error, temporary_path
+from lbds.schemas.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
 

@@ -2,7 +2,7 @@
 
 Each emulator opens a pty pair, serves the device's side on the master in a daemon thread and
 hands out the slave path (``/dev/pts/N``), which a backend opens like any serial port. Both
-replay :class:`~lbds.dataset.virtual_rig.sensors.SensorSamples` from the virtual rig in real
+replay :class:`~lbds.acquire.virtual_rig.sensors.SensorSamples` from the virtual rig in real
 time: the FOG writes frame k at ``t0 + device_s[k] - device_s[0]``; the GX1 samples every
 ``model.period_s`` (its own 333 Hz, finer than its 6.5536 ms timer) and, in continuous mode,
 writes sample k at ``t0 + k · period_s``.
@@ -44,7 +44,7 @@ import numpy as np
 
 from lbds.acquire import gx1
 from lbds.acquire.fog import DEFAULT_SPEC, FrameCodec, FrameSpec, encode_fog_frame
-from lbds.dataset.virtual_rig.sensors import Gx1Model, SensorSamples
+from lbds.acquire.virtual_rig.sensors import Gx1Model, SensorSamples
 
 log = logging.getLogger(__name__)
 

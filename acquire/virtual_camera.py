@@ -58,7 +58,7 @@ from lbds.acquire.device import Device, Sample, host_now_ns, register
 from lbds.schemas.errors import ConfigError, DeviceError
 
 if TYPE_CHECKING:  # the backend (client) needs none of the virtual rig
-    from lbds.dataset.virtual_rig.runs import VirtualRun
+    from lbds.acquire.virtual_rig.runs import VirtualRun
 
 log = logging.getLogger(__name__)
 
@@ -289,7 +289,7 @@ class VirtualCameraServer:
 
     def _render(self) -> None:
         """Render frames in order, ``workers`` at a time, skipping those already overdue."""
-        from lbds.dataset.virtual_rig import simulate
+        from lbds.acquire.virtual_rig import simulate
 
         pool: Any = None
         if self.workers > 1:  # spawned, not forked (see simulate.rendered_frames)

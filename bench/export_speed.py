@@ -20,11 +20,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from lbds.acquire.virtual_rig.scenarios import scenario
+from lbds.acquire.virtual_rig.simulate import simulate
 from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.export import export_split
 from lbds.dataset.timeline import iter_images
-from lbds.dataset.virtual_rig.scenarios import scenario
-from lbds.dataset.virtual_rig.simulate import simulate
 
 TARGET_FPS = 20.0
 

@@ -11,7 +11,7 @@ the calibration's target, mid-exposure reference, on a Gy × Gx grid of tiles). 
 
 * the *estimated* trajectory: the plan's (the kernels the split stores are its rasters);
 * the *true* trajectory: the exact pixel path of the tile centre
-  (:func:`lbds.dataset.virtual_rig.imaging.pixel_trajectories`, full 6-D motion, the textured
+  (:func:`lbds.acquire.virtual_rig.imaging.pixel_trajectories`, full 6-D motion, the textured
   wall) over the frame's TRUE exposure window, mid-exposure reference;
 
 both rasterised by :func:`~lbds.dataset.psf.rasterise_many` with the same kernel size. Figures:
@@ -35,13 +35,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.acquire.virtual_rig import imaging
+from lbds.acquire.virtual_rig.runs import build_run
+from lbds.acquire.virtual_rig.scenarios import SCENARIOS, scenario
+from lbds.acquire.virtual_rig.simulate import simulate, truth_paths
 from lbds.dataset import psf
 from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.export import plan_sequence
-from lbds.dataset.virtual_rig import imaging
-from lbds.dataset.virtual_rig.runs import build_run
-from lbds.dataset.virtual_rig.scenarios import SCENARIOS, scenario
-from lbds.dataset.virtual_rig.simulate import simulate, truth_paths
 
 FloatArray = NDArray[np.float64]
 

@@ -29,9 +29,9 @@ from rosbags.highlevel import AnyReader
 from lbds.acquire.natnet_server import NatNetServer
 from lbds.acquire.rig import Rig, save_rig
 from lbds.acquire.serial_emulators import FogEmulator, Gx1Emulator
-from lbds.dataset.virtual_rig.clocks import Latency, draw_clock
-from lbds.dataset.virtual_rig.motion import WalkingRobot
-from lbds.dataset.virtual_rig.sensors import (
+from lbds.acquire.virtual_rig.clocks import Latency, draw_clock
+from lbds.acquire.virtual_rig.motion import WalkingRobot
+from lbds.acquire.virtual_rig.sensors import (
     FogModel,
     Gx1Model,
     MocapModel,

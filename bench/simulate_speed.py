@@ -11,8 +11,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from lbds.dataset.virtual_rig.scenarios import SCENARIOS, scenario
-from lbds.dataset.virtual_rig.simulate import simulate
+from lbds.acquire.virtual_rig.scenarios import SCENARIOS, scenario
+from lbds.acquire.virtual_rig.simulate import simulate
 
 
 def main() -> None:

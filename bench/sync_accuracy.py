@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
+from lbds.acquire.virtual_rig.scenarios import SCENARIOS, scenario
+from lbds.acquire.virtual_rig.simulate import simulate, truth_paths
 from lbds.dataset.camera_sync import SyncResult, synchronise
-from lbds.dataset.virtual_rig.scenarios import SCENARIOS, scenario
-from lbds.dataset.virtual_rig.simulate import simulate, truth_paths
 
 SPEEDS = tuple(name.removeprefix("sensorhex-") for name in SCENARIOS if name.startswith("sensor"))
 SENSORS = ("fog", "imu", "mocap")

@@ -19,12 +19,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from lbds.acquire.virtual_rig.scenarios import scenario
+from lbds.acquire.virtual_rig.simulate import simulate, truth_paths
 from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.export import export_split
-from lbds.dataset.recording import Recording
-from lbds.dataset.virtual_rig.scenarios import scenario
-from lbds.dataset.virtual_rig.simulate import simulate, truth_paths
 from lbds.schemas.errors import ConfigError, LbdsError
+from lbds.schemas.recording.reader import Recording
 
 log = logging.getLogger(__name__)
 

@@ -53,9 +53,9 @@ from lbds.dataset.clock_fit import ClockFit, fit_clock
 from lbds.dataset.frame_match import consecutive, match_frames
 from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.rail_sync import RailCameraFit, rail_camera
-from lbds.dataset.recording import Recording
 from lbds.dataset.sync_checks import check_pairs, check_shift, refuse_without_images
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,

@@ -18,8 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.frame_match import match_frames
-from lbds.dataset.recording import Recording
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,

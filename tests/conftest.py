@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from lbds.dataset.virtual_rig.scenarios import scenario
-from lbds.dataset.virtual_rig.simulate import simulate
+from lbds.acquire.virtual_rig.scenarios import scenario
+from lbds.acquire.virtual_rig.simulate import simulate
 
 
 @dataclass(frozen=True)

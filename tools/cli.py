@@ -18,11 +18,11 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from lbds.dataset.recording import Recording, describe
-from lbds.dataset.virtual_rig.scenarios import SCENARIOS, SCENES, scenario
+from lbds.acquire.virtual_rig.scenarios import SCENARIOS, SCENES, scenario
 from lbds.schemas import lbds_version
 from lbds.schemas.errors import ConfigError, LbdsError, OutputError
 from lbds.schemas.outputs import create_folder, os_error, refuse_inputs, write_text
+from lbds.schemas.recording.reader import Recording, describe
 
 app = typer.Typer(
     help="Acquire, synchronise and publish the legged-robot motion-blur benchmark.",
@@ -148,7 +148,7 @@ def run_simulation(
         def report(_stage: str, done: int, total: int) -> None:
             progress.update(task, completed=done, total=total)
 
-        from lbds.dataset.virtual_rig.simulate import simulate
+        from lbds.acquire.virtual_rig.simulate import simulate
 
         return simulate(chosen, out=out, seed=seed, progress=report)
 
@@ -526,7 +526,7 @@ def recover_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="The valid recording to write.")],
 ) -> None:
     """Rewrite a truncated or damaged recording, keeping every intact chunk around the damage."""
-    from lbds.acquire.recover import recover
+    from lbds.schemas.recording.recover import recover
 
     _output(out, option="--out", suffixes=(".mcap",), inputs=(broken,))
     report = recover(broken, out)
@@ -570,6 +570,18 @@ def sync_command(
     for name, clock in document["clocks"].items():
         table.add_row(name, f"{clock['rate']:.9f}", f"{clock['offset_s']:.6f}")
     console.print(table)
+    quality = document.get("quality", {})
+    if frames := quality.get("frames"):
+        console.print(
+            f"frames: {frames['matched']} matched, {frames['left_out']} left out; "
+            f"{frames['pairs']} pairs, {frames['pairs_tracked']} tracked"
+        )
+    if shift := quality.get("shift"):
+        console.print(
+            f"image/gyro shift {shift['start_offset_s'] * 1e3:.1f} ms "
+            f"(± {shift['shift_std_s'] * 1e3:.2f}), peak ratio {shift['peak_ratio']:.1f}, "
+            f"correlation {shift['correlation']:.3f}, {shift['n_pairs']} pairs"
+        )
     for note in document.get("notes", []):
         console.print(f"note: {note}")
     if plot is not None:
@@ -629,7 +641,7 @@ def bench_command(
     ] = "fixed",
 ) -> None:
     """Deblur every split with every method, score every detector: FD-AROC tables and a report."""
-    from lbds.tools.bench import parse_param, run_bench
+    from lbds.tools.benchmark import parse_param, run_bench
 
     for split_path in splits:
         refuse_inputs(out, [split_path])

@@ -15,10 +15,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lbds.dataset.recording import Recording, stream_arrays
 from lbds.schemas import topics
 from lbds.schemas.errors import OutputError, RecordingError
 from lbds.schemas.outputs import atomic_output
+from lbds.schemas.recording.reader import Recording, stream_arrays
 
 log = logging.getLogger(__name__)
 

@@ -14,9 +14,9 @@ from lbds.acquire import natnet as nn
 from lbds.acquire.device import Sample, create, host_now_ns
 from lbds.acquire.natnet_client import NatNetClient, topic_token
 from lbds.acquire.natnet_server import NatNetServer
-from lbds.dataset.virtual_rig.clocks import DeviceClock, Latency
-from lbds.dataset.virtual_rig.motion import WalkingRobot
-from lbds.dataset.virtual_rig.sensors import MocapModel, SensorSamples, simulate_mocap
+from lbds.acquire.virtual_rig.clocks import DeviceClock, Latency
+from lbds.acquire.virtual_rig.motion import WalkingRobot
+from lbds.acquire.virtual_rig.sensors import MocapModel, SensorSamples, simulate_mocap
 from lbds.schemas import topics
 from lbds.schemas.errors import ConfigError, DeviceError
 

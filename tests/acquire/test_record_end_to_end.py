@@ -16,10 +16,10 @@ from rosbags.highlevel import AnyReader
 
 from lbds.acquire.emulate import Emulation, start_emulation
 from lbds.acquire.recorder import Recorder
-from lbds.acquire.recover import recover
 from lbds.acquire.rig import save_rig
-from lbds.dataset.virtual_rig.scenarios import scenario
+from lbds.acquire.virtual_rig.scenarios import scenario
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.recording.recover import recover
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
 

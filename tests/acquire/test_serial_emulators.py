@@ -12,9 +12,9 @@ from lbds.acquire.fog import FogDevice, ticks_to_ns
 from lbds.acquire.gx1 import Gx1Device
 from lbds.acquire.serial_emulators import FogEmulator, Gx1Emulator
 from lbds.acquire.serial_port import SerialPort
-from lbds.dataset.virtual_rig.clocks import Latency, draw_clock
-from lbds.dataset.virtual_rig.motion import WalkingRobot
-from lbds.dataset.virtual_rig.sensors import (
+from lbds.acquire.virtual_rig.clocks import Latency, draw_clock
+from lbds.acquire.virtual_rig.motion import WalkingRobot
+from lbds.acquire.virtual_rig.sensors import (
     Gx1Model,
     SensorSamples,
     simulate_fog,

@@ -17,9 +17,9 @@ from lbds.acquire.virtual_camera import (
     VirtualCameraServer,
     frame_headers,
 )
-from lbds.dataset.virtual_rig.runs import VirtualRun, build_run
-from lbds.dataset.virtual_rig.scenarios import scenario
-from lbds.dataset.virtual_rig.simulate import rendered_frames
+from lbds.acquire.virtual_rig.runs import VirtualRun, build_run
+from lbds.acquire.virtual_rig.scenarios import scenario
+from lbds.acquire.virtual_rig.simulate import rendered_frames
 from lbds.schemas import topics
 from lbds.schemas.errors import ConfigError, DeviceError
 

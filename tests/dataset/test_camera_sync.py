@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
+from lbds.acquire.virtual_rig.scenarios import scenario
+from lbds.acquire.virtual_rig.simulate import simulate
 from lbds.dataset.camera_sync import (
     GyroTrack,
     SyncResult,
@@ -17,9 +19,7 @@ from lbds.dataset.camera_sync import (
     synchronise,
 )
 from lbds.dataset.image_rotations import RotationTracker, homography_rotation, pair_homography
-from lbds.dataset.recording import Recording
-from lbds.dataset.virtual_rig.scenarios import scenario
-from lbds.dataset.virtual_rig.simulate import simulate
+from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import CAMERA_INFO, FOG, META_RIG, META_RUN
 
 

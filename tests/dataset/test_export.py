@@ -17,14 +17,14 @@ from mcap.reader import make_reader
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
-from lbds.acquire.recover import recover
 from lbds.dataset.benchmark_build import SPLITS, build_benchmark
 from lbds.dataset.corners import projected_corners
 from lbds.dataset.export import SPLIT_NAMES, export_split, load_sync, sha256_of
-from lbds.dataset.recording import Recording
 from lbds.dataset.split import open_split
 from lbds.dataset.validate import validate_split
 from lbds.schemas.errors import ConfigError, OutputError, RecordingError, SplitError
+from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.recover import recover
 from lbds.schemas.topics import CAMERA_IMAGE, CAMERA_INFO
 
 LBDS = str(Path(sys.executable).with_name("lbds"))

@@ -16,14 +16,14 @@ from mcap.records import Message
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
-from lbds.acquire.recover import recover
-from lbds.acquire.writer import DEFAULT_CHUNK_BYTES
 from lbds.dataset.camera_sync import GyroTrack, SyncResult, align_shift, synchronise
 from lbds.dataset.frame_match import consecutive, match_frames
 from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.sync_checks import EDGE_MARGIN_S, MIN_PAIRS, MIN_PEAK_RATIO, check_shift
 from lbds.dataset.timeline import read_timeline
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.recording.recover import recover
+from lbds.schemas.recording.writer import DEFAULT_CHUNK_BYTES
 from lbds.schemas.topics import CAMERA_IMAGE, CAMERA_INFO, META_CALIBRATION
 
 #: ``edit(topic, message)``: the message's new data, or None to drop it.

@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 import pytest
 
-from lbds.dataset.recording import Recording
+from lbds.schemas.recording.reader import Recording
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
 

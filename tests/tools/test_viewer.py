@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 import pytest
 
-from lbds.dataset.recording import Recording, stream_arrays
 from lbds.schemas.errors import LbdsError
+from lbds.schemas.recording.reader import Recording, stream_arrays
 from lbds.schemas.topics import CAMERA_IMAGE, CAMERA_INFO, META_RUN
 from lbds.tools.viewer import BackgroundViewer, open_source
 from lbds.tools.viewer.imaging import detect_corners

@@ -25,8 +25,8 @@ from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
 from lbds.dataset.psf import blur_extent_px, pixel_paths, psf_grid, rotations_from_rates
-from lbds.dataset.recording import Recording, damage_as_error
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.recording.reader import Recording, damage_as_error
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,

@@ -11,9 +11,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from lbds.dataset.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
-from lbds.dataset.virtual_rig.clocks import DeviceClock, Latency
-from lbds.dataset.virtual_rig.motion import Motion, acceleration, angular_velocity
+from lbds.acquire.virtual_rig.clocks import DeviceClock, Latency
+from lbds.acquire.virtual_rig.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
+from lbds.acquire.virtual_rig.motion import Motion, acceleration, angular_velocity
 from lbds.schemas import frame_spec
 
 FloatArray = NDArray[np.float64]

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from lbds.dataset.recording import Recording, describe
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.recording.reader import Recording, describe
 
 EXPECTED_TYPES = {
     "/camera/image_raw": "sensor_msgs/msg/Image",

@@ -3,9 +3,9 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lbds.dataset.frames import R_CAMERA_FOG
-from lbds.dataset.recording import Recording, stream_arrays
+from lbds.acquire.virtual_rig.frames import R_CAMERA_FOG
 from lbds.schemas import topics
+from lbds.schemas.recording.reader import Recording, stream_arrays
 
 
 def _arrays(run, topic, fields):

@@ -3,7 +3,7 @@
 :func:`build_run` assembles, deterministically from the seed, everything a run is made of
 before anything is rendered or written: the true motion, the scene, the camera's exposures and
 its clock, and every sensor's samples as the devices would put them on the wire.
-:mod:`lbds.dataset.virtual_rig.simulate` renders and writes it; the emulators serve it live.
+:mod:`lbds.acquire.virtual_rig.simulate` renders and writes it; the emulators serve it live.
 """
 
 import zlib
@@ -13,18 +13,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lbds.dataset.virtual_rig import scenes
-from lbds.dataset.virtual_rig.camera import Exposure, free_running, triggered
-from lbds.dataset.virtual_rig.clocks import DeviceClock, Latency, draw_clock
-from lbds.dataset.virtual_rig.motion import (
+from lbds.acquire.virtual_rig import scenes
+from lbds.acquire.virtual_rig.camera import Exposure, free_running, triggered
+from lbds.acquire.virtual_rig.clocks import DeviceClock, Latency, draw_clock
+from lbds.acquire.virtual_rig.motion import (
     CART_CONTROL_HZ,
     Motion,
     RailCart,
     RailSegment,
     WalkingRobot,
 )
-from lbds.dataset.virtual_rig.scenarios import RailScenario, RobotScenario, Scenario
-from lbds.dataset.virtual_rig.sensors import (
+from lbds.acquire.virtual_rig.scenarios import RailScenario, RobotScenario, Scenario
+from lbds.acquire.virtual_rig.sensors import (
     MocapModel,
     SensorSamples,
     simulate_fog,

@@ -1,12 +1,12 @@
 """``lbds recover``: rewrite a damaged recording into a valid one, keeping every intact chunk.
 
-A crash, a kill or a full disk cut a recording off (the recorder writes zstd chunks of a few MiB,
-so at most the chunk being filled is lost); a bad sector or a faulty copy damages bytes in the
-middle. Recovery reads the file record by record (:mod:`lbds.acquire.mcap_scan`), keeps every chunk
-that decompresses and passes its CRC, every metadata record and attachment, skips the damaged
-ranges around them (resynchronising on the summary's indexes or on the next valid record), and
-writes a new file with a proper summary section. The :class:`RecoveryReport` says what was kept
-and, per damaged byte range, why it was skipped and how many messages per topic it held.
+A crash, a kill or a full disk cut a recording off (the recorder writes zstd chunks of a few MiB, so
+at most the chunk being filled is lost); a bad sector or a faulty copy damages bytes in the middle.
+Recovery reads the file record by record (:mod:`lbds.schemas.recording.scan`), keeps every chunk
+that decompresses and passes its CRC, every metadata record and attachment, skips the damaged ranges
+around them (resynchronising on the summary's indexes or on the next valid record), and writes a new
+file with a proper summary section. The :class:`RecoveryReport` says what was kept and, per damaged
+byte range, why it was skipped and how many messages per topic it held.
 
 The output is written beside ``out`` under a temporary name and renamed only when complete
 (:func:`lbds.schemas.outputs.atomic_output`); an output that is the input is refused first.
@@ -24,11 +24,11 @@ from typing import IO, Any, Self, cast
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from lbds.acquire import mcap_records, mcap_scan
-from lbds.acquire.writer import DEFAULT_CHUNK_BYTES
 from lbds.schemas import lbds_version
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.outputs import atomic_output
+from lbds.schemas.recording import records, scan
+from lbds.schemas.recording.writer import DEFAULT_CHUNK_BYTES
 
 log = logging.getLogger(__name__)
 
@@ -183,7 +183,7 @@ class _Sink:
 class _Copy:
     """Copies scanned records into a new recording, renumbering schemas and channels."""
 
-    def __init__(self, writer: Writer, summary: mcap_records.SummaryIndex | None) -> None:
+    def __init__(self, writer: Writer, summary: records.SummaryIndex | None) -> None:
         self.writer = writer
         self.report = RecoveryReport()
         self.schemas: dict[int, Schema] = dict(summary.schemas) if summary else {}
@@ -192,7 +192,7 @@ class _Copy:
         self.channel_ids: dict[int, int] = {}
         self.topics: dict[int, str] = {}
         self.kept: dict[int, int] = {}  # messages written, by source channel id
-        self.damaged: list[mcap_scan.Damage] = []
+        self.damaged: list[scan.Damage] = []
         if summary is not None and summary.verified:
             for channel_id in sorted(self.channels):
                 self.register(channel_id)
@@ -219,10 +219,10 @@ class _Copy:
         self.report.messages.setdefault(channel.topic, 0)
         return True
 
-    def add(self, item: mcap_scan.Item) -> None:
+    def add(self, item: scan.Item) -> None:
         """Write one scanned item (a damaged range is only noted)."""
         report = self.report
-        if isinstance(item, mcap_records.ChunkRecords):
+        if isinstance(item, records.ChunkRecords):
             for record in item.records:
                 self.add(record)
             report.chunks += 1
@@ -241,7 +241,7 @@ class _Copy:
                 item.create_time, item.log_time, item.name, item.media_type, item.data
             )
             report.attachments += 1
-        elif isinstance(item, mcap_scan.Damage):
+        elif isinstance(item, scan.Damage):
             self.damaged.append(item)
 
     def message(self, message: Message) -> None:
@@ -270,7 +270,7 @@ class _Copy:
         return channel.topic if channel is not None else f"channel {channel_id}"
 
 
-def _damage_report(copy: _Copy, summary: mcap_records.SummaryIndex | None) -> list[DamagedRange]:
+def _damage_report(copy: _Copy, summary: records.SummaryIndex | None) -> list[DamagedRange]:
     """The scan's damaged ranges with topics; one unknown range's losses from the statistics."""
     ranges = copy.damaged
     stats = summary.statistics if summary is not None and summary.verified else None
@@ -319,10 +319,10 @@ def recover(broken: Path, out: Path) -> RecoveryReport:
     except OSError as err:
         raise RecordingError(f"{broken}: cannot open ({err.strerror})") from err
     with source:
-        if os.fstat(source.fileno()).st_size < len(mcap_records.MAGIC):
+        if os.fstat(source.fileno()).st_size < len(records.MAGIC):
             raise RecordingError(f"{broken}: not an MCAP file (too short); nothing to recover")
         with mmap.mmap(source.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            if not mcap_scan.looks_like_mcap(data):
+            if not scan.looks_like_mcap(data):
                 raise RecordingError(
                     f"{broken}: not an MCAP file (wrong magic bytes); nothing to recover"
                 )
@@ -333,7 +333,7 @@ def recover(broken: Path, out: Path) -> RecoveryReport:
 
 
 def _rewrite(data: mmap.mmap, temporary: Path, broken: Path) -> RecoveryReport:
-    summary = mcap_records.read_summary(data)
+    summary = records.read_summary(data)
     if summary is None:
         log.info("%s: no summary section; resynchronising on the records themselves", broken)
     with _Sink(temporary) as sink:
@@ -342,7 +342,7 @@ def _rewrite(data: mmap.mmap, temporary: Path, broken: Path) -> RecoveryReport:
         )
         writer.start(profile="ros2", library=f"lbds {lbds_version()} (recovered)")
         copy = _Copy(writer, summary)
-        for item in mcap_scan.scan(data, summary):
+        for item in scan.scan(data, summary):
             copy.add(item)
         report = copy.report
         if not report.chunks and not report.metadata and not any(report.messages.values()):

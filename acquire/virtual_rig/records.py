@@ -8,12 +8,12 @@ from typing import Any
 
 import numpy as np
 
-from lbds.dataset.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
-from lbds.dataset.virtual_rig import scenes
-from lbds.dataset.virtual_rig.motion import CART_CONTROL_HZ
-from lbds.dataset.virtual_rig.runs import VirtualRun
-from lbds.dataset.virtual_rig.scenarios import RailScenario, RobotScenario, Scenario
-from lbds.dataset.virtual_rig.sensors import (
+from lbds.acquire.virtual_rig import scenes
+from lbds.acquire.virtual_rig.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
+from lbds.acquire.virtual_rig.motion import CART_CONTROL_HZ
+from lbds.acquire.virtual_rig.runs import VirtualRun
+from lbds.acquire.virtual_rig.scenarios import RailScenario, RobotScenario, Scenario
+from lbds.acquire.virtual_rig.sensors import (
     ENCODER_M_PER_COUNT,
     GX1_TICK_S,
     FogModel,

@@ -4,11 +4,11 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lbds.dataset.recording import Recording
-from lbds.dataset.virtual_rig.motion import RailCart, RailSegment
-from lbds.dataset.virtual_rig.scenarios import SCENARIOS, RailScenario
+from lbds.acquire.virtual_rig.motion import RailCart, RailSegment
+from lbds.acquire.virtual_rig.scenarios import SCENARIOS, RailScenario
+from lbds.dataset.psf import linear_psf
 from lbds.schemas import topics
-from lbds.tools.deblur import linear_psf
+from lbds.schemas.recording.reader import Recording
 
 
 def _frames(recording_path) -> list[np.ndarray]:

@@ -4,7 +4,7 @@ Every target of the thesis is a textured plane: the checkerboard glass plate and
 pebble stone, prismatic objects and an office scene in front of the rail camera (§4.2, Fig. 4.4),
 and the checkerboard placed in front of the walking robot (§4.4, Fig. 4.8). A plane seen by a
 pinhole camera in any 6-D pose is an exact homography of its texture, which is what
-:mod:`lbds.dataset.virtual_rig.imaging` renders.
+:mod:`lbds.acquire.virtual_rig.imaging` renders.
 
 Texture coordinates: texel ``(col, row)`` of pyramid level 0 has its centre at the world point
 ``origin_w + texel_m * (col * axis_u_w + row * axis_v_w)``; plane metres ``(u, v)`` are measured

@@ -4,7 +4,7 @@ Exposure timing (thesis §4.2, §4.5.3): the camera timestamps an event (a trigg
 a free-running frame) on its own clock, and the exposure starts a fixed delay after that stamp.
 A free-running camera's true frame rate may differ from its nominal one (the thesis found 14 fps
 where 15 were configured). Images integrate the scene over the exposure along the true camera
-trajectory (:mod:`lbds.dataset.virtual_rig.imaging`).
+trajectory (:mod:`lbds.acquire.virtual_rig.imaging`).
 """
 
 from dataclasses import dataclass
@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from lbds.dataset.virtual_rig import imaging
-from lbds.dataset.virtual_rig.motion import Motion
-from lbds.dataset.virtual_rig.scenarios import CameraModel
-from lbds.dataset.virtual_rig.scenes import PlanarScene
+from lbds.acquire.virtual_rig import imaging
+from lbds.acquire.virtual_rig.motion import Motion
+from lbds.acquire.virtual_rig.scenarios import CameraModel
+from lbds.acquire.virtual_rig.scenes import PlanarScene
 
 FloatArray = NDArray[np.float64]
 

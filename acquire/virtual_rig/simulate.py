@@ -22,16 +22,16 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from lbds.acquire import messages
-from lbds.acquire.writer import RecordingWriter
-from lbds.dataset.virtual_rig import imaging
-from lbds.dataset.virtual_rig.camera import exposure_poses, true_blur_px
-from lbds.dataset.virtual_rig.records import calibration_record, rig_record
-from lbds.dataset.virtual_rig.runs import VirtualRun, build_run
-from lbds.dataset.virtual_rig.scenarios import RailScenario, Scenario
-from lbds.dataset.virtual_rig.sensors import MocapModel, SensorSamples
+from lbds.acquire.virtual_rig import imaging
+from lbds.acquire.virtual_rig.camera import exposure_poses, true_blur_px
+from lbds.acquire.virtual_rig.records import calibration_record, rig_record
+from lbds.acquire.virtual_rig.runs import VirtualRun, build_run
+from lbds.acquire.virtual_rig.scenarios import RailScenario, Scenario
+from lbds.acquire.virtual_rig.sensors import MocapModel, SensorSamples
 from lbds.schemas import lbds_version, topics
 from lbds.schemas.errors import ConfigError
 from lbds.schemas.outputs import atomic_output, create_folder, write_text
+from lbds.schemas.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
 
@@ -292,7 +292,7 @@ def simulate(
     """Simulate one scenario and write ``out`` (MCAP) and its truth files.
 
     Args:
-        scenario: from :func:`lbds.dataset.virtual_rig.scenarios.scenario`.
+        scenario: from :func:`lbds.acquire.virtual_rig.scenarios.scenario`.
         out: the ``.mcap`` to write; the truth goes beside it.
         seed: everything random follows from it (and the scenario's name).
         workers: processes that render frames.

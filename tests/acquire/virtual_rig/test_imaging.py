@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from lbds.dataset.virtual_rig import imaging, scenes
+from lbds.acquire.virtual_rig import imaging, scenes
 
 F_PX = 1720.43
 IMAGE_SIZE = (1280, 960)

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lbds.dataset.virtual_rig.scenes import PlanarScene
+from lbds.acquire.virtual_rig.scenes import PlanarScene
 from lbds.schemas.errors import InputError
 
 logger = logging.getLogger(__name__)

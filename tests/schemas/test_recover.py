@@ -25,14 +25,14 @@ from mcap.stream_reader import breakup_chunk
 from mcap.writer import Writer
 from rosbags.highlevel import AnyReader
 
-from lbds.acquire import mcap_scan
 from lbds.acquire import messages as msgs
-from lbds.acquire import recover as recover_module
-from lbds.acquire.mcap_records import ChunkRecords, read_summary
-from lbds.acquire.recover import recover
-from lbds.acquire.writer import RecordingWriter
-from lbds.dataset.recording import Recording, describe
 from lbds.schemas.errors import OutputError, RecordingError
+from lbds.schemas.recording import recover as recover_module
+from lbds.schemas.recording import scan as mcap_scan
+from lbds.schemas.recording.reader import Recording, describe
+from lbds.schemas.recording.records import ChunkRecords, read_summary
+from lbds.schemas.recording.recover import recover
+from lbds.schemas.recording.writer import RecordingWriter
 from lbds.schemas.topics import FOG, IMU
 
 LBDS = str(Path(sys.executable).with_name("lbds"))

@@ -25,9 +25,9 @@ from mcap.summary import Summary
 from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
-from lbds.acquire.mcap_records import chunk_problem
 from lbds.schemas.calibration import check_calibration
 from lbds.schemas.errors import LbdsError, RecordingError
+from lbds.schemas.recording.records import chunk_problem
 from lbds.schemas.topics import META_CALIBRATION, Topic
 
 log = logging.getLogger(__name__)

@@ -1,15 +1,15 @@
 """Walking an MCAP file's data section around damage: the byte-level half of ``lbds recover``.
 
-:func:`scan` walks the data section record by record (:mod:`lbds.acquire.mcap_records`). It yields
-what is intact (a chunk's Schemas, Channels and Messages once it decompresses and its CRC matches;
-Metadata; Attachments whose CRC matches) and, for every stretch of bytes that is not, one
-:class:`Damage` with its byte range, its reason and, where indexes say so, the messages it held
-per channel. A chunk whose header is consistent but whose data is damaged is skipped by its own
-length; a chunk whose opcode byte alone is damaged is kept (its header, data and CRC check out).
-When the framing itself is lost (a garbage length, a destroyed header), the walk resynchronises:
-with a summary section whose CRC matches it goes to the next record its indexes name; otherwise
-it scans forward for the next position that frames as a valid chunk, message index, metadata,
-attachment or DataEnd record (the chunk is then decompressed and CRC-checked like any other).
+:func:`scan` walks the data section record by record (:mod:`lbds.schemas.recording.records`). It
+yields what is intact (a chunk's Schemas, Channels and Messages once it decompresses and its CRC
+matches; Metadata; Attachments whose CRC matches) and, for every stretch of bytes that is not, one
+:class:`Damage` with its byte range, its reason and, where indexes say so, the messages it held per
+channel. A chunk whose header is consistent but whose data is damaged is skipped by its own length;
+a chunk whose opcode byte alone is damaged is kept (its header, data and CRC check out). When the
+framing itself is lost (a garbage length, a destroyed header), the walk resynchronises: with a
+summary section whose CRC matches it goes to the next record its indexes name; otherwise it scans
+forward for the next position that frames as a valid chunk, message index, metadata, attachment or
+DataEnd record (the chunk is then decompressed and CRC-checked like any other).
 
 Everything here works on bytes (or an ``mmap``) alone, so it is tested without files.
 """
@@ -24,8 +24,8 @@ from typing import TypeAlias
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
-from lbds.acquire import mcap_records as rec
-from lbds.acquire.mcap_records import (
+from lbds.schemas.recording import records as rec
+from lbds.schemas.recording.records import (
     MAGIC,
     RECORD_HEADER,
     ChunkRecords,
@@ -323,7 +323,7 @@ def scan(data: Data, summary: SummaryIndex | None = None) -> Iterator[Item]:
 
     Args:
         data: the whole file (its first 8 bytes must be the MCAP magic).
-        summary: its summary (:func:`~lbds.acquire.mcap_records.read_summary`), or None.
+        summary: its summary (:func:`~lbds.schemas.recording.records.read_summary`), or None.
 
     Yields:
         :class:`ChunkRecords` for each intact chunk; Schema, Channel, Message (outside chunks),
