@@ -30,6 +30,7 @@ from typing import Any
 from lbds.acquire import messages
 from lbds.acquire.device import Device, DeviceCounters, Sample, register
 from lbds.acquire.serial_port import FrameScanner, SerialPort, Unwrapper
+from lbds.schemas.devices import GX1_TICK_NS, gx1_counts_per_unit
 from lbds.schemas.errors import ConfigError, DeviceError
 from lbds.schemas.topics import IMU
 
@@ -67,8 +68,7 @@ VECTOR_COMMANDS = (CMD_RAW_SENSOR, CMD_GYRO_VECTORS, CMD_INSTANT_VECTORS)
 EEPROM_GAIN_GYRO = 130
 EEPROM_GAIN_ACCEL = 230
 EEPROM_GAIN_MAG = 232
-COUNTS_SCALE = 32_768_000  # physical = counts ÷ (COUNTS_SCALE / gain scale)
-TICK_NS = 6_553_600  # one timer tick, 6.5536 ms
+TICK_NS = GX1_TICK_NS  # one timer tick, 6.5536 ms
 STOP_CONTINUOUS = bytes([CMD_CONTINUOUS, 0x00, 0x00])
 DEFAULT_BAUD = 115_200
 SILENCE_S = 1.0
@@ -194,11 +194,6 @@ def firmware_number(text: str) -> int:
     return major * 1000 + minor * 100 + build
 
 
-def counts_per_unit(gain_scale: int) -> float:
-    """Counts per rad/s, g or gauss for an EEPROM gain scale (8500 → 3855.06 counts per rad/s)."""
-    return COUNTS_SCALE / gain_scale
-
-
 @dataclass(frozen=True)
 class GainScales:
     """The three EEPROM gain scales (130 gyro, 230 accel, 232 mag)."""
@@ -210,9 +205,9 @@ class GainScales:
     def physical(self, v: Vectors) -> tuple[list[float], list[float], list[float]]:
         """(gauss, g, rad/s), each (3,), of a vectors reply."""
         return (
-            [c / counts_per_unit(self.mag) for c in v.mag],
-            [c / counts_per_unit(self.accel) for c in v.accel],
-            [c / counts_per_unit(self.gyro) for c in v.gyro],
+            [c / gx1_counts_per_unit(self.mag) for c in v.mag],
+            [c / gx1_counts_per_unit(self.accel) for c in v.accel],
+            [c / gx1_counts_per_unit(self.gyro) for c in v.gyro],
         )
 
     def as_dict(self) -> dict[str, int]:

@@ -45,77 +45,42 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.clock_fit import ClockFit, fit_clock
 from lbds.dataset.frame_match import consecutive, match_frames
+from lbds.dataset.gyro_alignment import (
+    AngleTrack,
+    ShiftFit,
+    align_shift,
+    estimate_exposure,
+    pair_weights,
+    predicted_rotations,
+)
 from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.rail_sync import RailCameraFit, rail_camera
 from lbds.dataset.sync_checks import check_pairs, check_shift, refuse_without_images
+from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams, seconds_since
+from lbds.schemas.clock import ClockMap
+from lbds.schemas.devices import (
+    FOG_RATE_HZ,
+)
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,
     FOG,
-    IMU,
     META_CALIBRATION,
     META_RIG,
     META_RUN,
-    MOCAP_FRAME,
     RAIL,
 )
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-
-FOG_RATE_HZ = 600.0
-GX1_TICK_S = 0.0065536
-GX1_RAW_REPLY_BYTES = 23
-SERIAL_BITS_PER_BYTE = 10  # 8N1
-
-
-@dataclass(frozen=True)
-class StreamClock:
-    """``t_host_s = rate · t_device_s + offset_s`` for one stream (keys as in the truth file)."""
-
-    offset_s: float
-    rate: float
-
-    def host_time(self, t_device_s: FloatArray) -> FloatArray:
-        """Host seconds of device seconds, same shape."""
-        return self.rate * np.asarray(t_device_s, dtype=float) + self.offset_s
-
-    def to_json(self) -> dict[str, float]:
-        return {"offset_s": self.offset_s, "rate": self.rate}
-
-
-@dataclass(frozen=True)
-class ShiftFit:
-    """Alignment of the image rotations with the gyro's.
-
-    Attributes:
-        start_offset_s: host time of the exposure start of device time 0 relative to the camera's
-            envelope map: ``t_start = rate · t_device + envelope_offset + start_offset_s``.
-        exposure_s: exposure length used in the model, s.
-        rms_rad: RMS residual of the per-pair rotation (rad) at the optimum, inlier pairs.
-        correlation: normalised correlation of measured and predicted rotations at the optimum.
-        peak_ratio: cost of the best shift outside ±(a quarter frame) over the optimum (> 1; the
-            larger, the sharper and less ambiguous the alignment).
-        shift_std_s: Gauss-Newton standard error of the shift, s.
-        n_pairs: frame pairs used (inliers).
-    """
-
-    start_offset_s: float
-    exposure_s: float
-    rms_rad: float
-    correlation: float
-    peak_ratio: float
-    shift_std_s: float
-    n_pairs: int
 
 
 @dataclass(frozen=True)
@@ -136,7 +101,7 @@ class SyncResult:
         time_origin_ns: host ns of ``t_host_s = 0``.
     """
 
-    clocks: dict[str, StreamClock]
+    clocks: dict[str, ClockMap]
     exposure_start_offset_s: float
     exposure_s: float
     exposure_s_reported: float
@@ -210,416 +175,7 @@ class SyncResult:
         }
 
 
-# --- gyro prediction and alignment ----------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class GyroTrack:
-    """The FOG's integrated rotation in camera axes on host time, prepared for window means.
-
-    Attributes:
-        t_s: (M,) host seconds, ascending.
-        angle: (M, 3) integrated rotation about the camera's x, y, z, rad.
-        cumulative: (M, 3) ∫ angle dt from t_s[0], rad·s.
-    """
-
-    t_s: FloatArray
-    angle: FloatArray
-    cumulative: FloatArray
-
-    @classmethod
-    def from_fog(
-        cls, t_host_s: FloatArray, angle_rad: FloatArray, r_camera_fog: FloatArray
-    ) -> "GyroTrack":
-        """From FOG samples: host times (M,), integrated angles about the FOG axes (M, 3)."""
-        order = np.argsort(t_host_s)
-        t = np.asarray(t_host_s, dtype=float)[order]
-        angle = np.asarray(angle_rad, dtype=float)[order] @ np.asarray(r_camera_fog).T
-        steps = 0.5 * (angle[1:] + angle[:-1]) * np.diff(t)[:, None]
-        cumulative = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
-        return cls(t, angle, cumulative)
-
-    def window_mean(self, start_s: FloatArray, length_s: float) -> FloatArray:
-        """Mean integrated rotation over windows ``[start, start + length]``, (N, 3)."""
-        if length_s <= 1e-6:
-            return np.stack([np.interp(start_s, self.t_s, self.angle[:, i]) for i in range(3)], 1)
-        a = np.stack([np.interp(start_s, self.t_s, self.cumulative[:, i]) for i in range(3)], 1)
-        b = np.stack(
-            [np.interp(start_s + length_s, self.t_s, self.cumulative[:, i]) for i in range(3)], 1
-        )
-        return (b - a) / length_s
-
-
-def predicted_rotations(gyro: GyroTrack, starts_s: FloatArray, exposure_s: float) -> FloatArray:
-    """Rotation between consecutive exposure centroids as the gyro sees it, (N − 1, 3)."""
-    mean = gyro.window_mean(starts_s, exposure_s)
-    return mean[1:] - mean[:-1]
-
-
-def _cost(
-    gyro: GyroTrack,
-    measured: FloatArray,
-    base_starts_s: FloatArray,
-    shifts_s: FloatArray,
-    exposure_s: float,
-    weights: FloatArray,
-    *,
-    fit_gain: bool = False,
-    robust_chi2: float | None = None,
-) -> FloatArray:
-    """Weighted mean squared rotation residual for each candidate shift, (S,).
-
-    ``weights`` is per pair (N − 1,) or per pair and axis (N − 1, 3). With ``fit_gain`` each
-    axis of the prediction is scaled by its least-squares gain first, so a systematic
-    under-estimate of the image rotation (parallax, blur) does not bias the shift.
-
-    With ``robust_chi2`` the weights are inverse variances and each pair's normalised squared
-    residual ``q = Σ w r²`` enters through Tukey's biweight, ``ρ(q) = c²/3 · (1 − (1 − q/c²)³)``
-    for ``q < c² = robust_chi2`` and ``c²/3`` beyond: a pair is an outlier or not at each shift
-    by its own residual there, not by a mask decided at another shift. The result is then the
-    mean ρ over the weighted pairs.
-    """
-    out = np.empty(shifts_s.shape[0])
-    w = weights if weights.ndim == 2 else weights[:, None]
-    used = np.any(w > 0, axis=1)
-    total = max(float(np.sum(w)), 1e-300)
-    for k, shift in enumerate(shifts_s):
-        pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
-        if fit_gain:
-            gain = np.sum(w * measured * pred, 0) / np.maximum(np.sum(w * pred * pred, 0), 1e-30)
-            pred = pred * np.clip(gain, 0.0, None)
-        r = measured - pred
-        if robust_chi2 is None:
-            out[k] = float(np.sum(w * r * r) / total)
-            continue
-        q = np.minimum(np.sum(w * r * r, axis=1)[used] / robust_chi2, 1.0)
-        out[k] = float(robust_chi2 / 3 * np.mean(1.0 - (1.0 - q) ** 3)) if q.size else 0.0
-    return out
-
-
-def _parabola_vertex(x: FloatArray, y: FloatArray) -> float:
-    """Abscissa of the vertex of the least-squares parabola through (x, y); argmin if not convex."""
-    c2, c1, _ = np.polyfit(x - x[0], y, 2)
-    if c2 <= 0:
-        return float(x[np.argmin(y)])
-    return float(np.clip(x[0] - c1 / (2 * c2), x[0], x[-1]))
-
-
-def pair_noise_weights(
-    gyro: GyroTrack,
-    measured: FloatArray,
-    starts_s: FloatArray,
-    *,
-    exposure_s: float,
-    blur_scale_rad: float = 0.0025,
-) -> FloatArray:
-    """Inverse variances of the rotation residual per frame pair and axis, (N − 1, 3); 0 if NaN.
-
-    The axes are not equally well measured: the camera's translation (a walking robot's bounce)
-    shifts the image like a rotation about the camera's x and y axes, never like one about its
-    optical axis, so x and y residuals can be an order of magnitude larger. Each axis' noise is
-    its robust residual spread at ``starts_s``, and each pair's grows with the blur the gyro
-    predicts within its two exposures (tracking in blurred frames is both noisier and biased):
-    ``σ² = σ_axis² · (1 + (blur / blur_scale)²)``.
-    """
-    return _residuals_and_noise_weights(
-        gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad
-    )[1]
-
-
-def _residuals_and_noise_weights(
-    gyro: GyroTrack,
-    measured: FloatArray,
-    starts_s: FloatArray,
-    *,
-    exposure_s: float,
-    blur_scale_rad: float,
-) -> tuple[FloatArray, FloatArray]:
-    """The rotation residuals (N − 1, 3; 0 where NaN) and :func:`pair_noise_weights`."""
-    valid = np.all(np.isfinite(measured), axis=1)
-    meas = np.where(valid[:, None], measured, 0.0)
-    r = meas - predicted_rotations(gyro, starts_s, exposure_s)
-    if not valid.any():
-        return r, np.zeros_like(meas)
-    blur = np.linalg.norm(
-        gyro.window_mean(starts_s + exposure_s, 0.0) - gyro.window_mean(starts_s, 0.0), axis=1
-    )
-    pair_blur = np.maximum(blur[1:], blur[:-1])
-    inflate = 1.0 + (pair_blur / blur_scale_rad) ** 2
-    sigma = 1.4826 * np.median(np.abs(r[valid] / np.sqrt(inflate[valid, None])), axis=0) + 1e-7
-    weights = valid[:, None] / (sigma[None, :] ** 2 * inflate[:, None])
-    return r, np.asarray(weights, dtype=float)
-
-
-def pair_weights(
-    gyro: GyroTrack,
-    measured: FloatArray,
-    starts_s: FloatArray,
-    *,
-    exposure_s: float,
-    sigmas: float = 3.0,
-    blur_scale_rad: float = 0.0025,
-) -> FloatArray:
-    """:func:`pair_noise_weights`, 0 for outliers at ``starts_s``, (N − 1, 3).
-
-    Pairs whose normalised residual exceeds ``sigmas`` per axis (``√(Σ w r²) ≥ sigmas · √3``:
-    tracking failures, NaN) get weight 0.
-    """
-    r, weights = _residuals_and_noise_weights(
-        gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad
-    )
-    keep = np.sum(weights * r * r, axis=1) < 3 * sigmas**2
-    return np.asarray(weights * keep[:, None], dtype=float)
-
-
-def align_shift(
-    gyro: GyroTrack,
-    measured: FloatArray,
-    base_starts_s: FloatArray,
-    *,
-    exposure_s: float,
-    search_s: float = 0.5,
-    coarse_step_s: float = 0.001,
-    frame_period_s: float = 1 / 15,
-    inlier_sigmas: float = 3.0,
-    biweight_sigmas: float = 4.685,
-) -> ShiftFit:
-    """Shift of the exposure starts that best aligns image and gyro rotations.
-
-    Args:
-        gyro: the FOG track on host time.
-        measured: (N − 1, 3) image rotation increments (NaN rows are skipped).
-        base_starts_s: (N,) first guess of each exposure start on host time; the true starts are
-            ``base_starts_s + shift`` with ``|shift| ≤ search_s``.
-        exposure_s: exposure length, s.
-        coarse_step_s: grid step of the coarse search.
-        frame_period_s: used to judge the peak's sharpness (second-best minimum ≥ ¼ frame away).
-        inlier_sigmas: pairs with residuals beyond this many robust sigmas per axis at the
-            optimum are outliers for the quality figures (``n_pairs``, RMS, peak ratio, standard
-            error).
-        biweight_sigmas: after a first, unweighted coarse search the pairs are weighted per
-            axis and by their blur (:func:`pair_noise_weights`) and the searches repeated with
-            a robust cost, Tukey's biweight with this tuning constant per axis (4.685: 95 %
-            efficiency for Gaussian noise): each pair is judged by its residual at each
-            candidate shift, and tracking failures get no weight. Rejecting outliers once, at
-            the coarse optimum, made the answer depend on where the 1 ms grid fell (up to
-            0.8 ms on a simulated run): the pairs that disagree with that grid point, the
-            most informative ones, are dropped and the grid point is kept.
-
-    Returns:
-        The fit; ``start_offset_s`` is the shift.
-    """
-    valid = np.all(np.isfinite(measured), axis=1)
-    weights = valid.astype(float)
-    meas = np.where(valid[:, None], measured, 0.0)
-    shifts = np.arange(-search_s, search_s + coarse_step_s / 2, coarse_step_s)
-    coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, weights)
-    best = float(shifts[np.argmin(coarse)])
-    # Weigh the axes and pairs by their noise around that first optimum, search again with a
-    # robust cost that judges each pair by its residual at every candidate shift.
-    cut = 3 * biweight_sigmas**2
-    for _ in range(2):
-        noise = pair_noise_weights(gyro, measured, base_starts_s + best, exposure_s=exposure_s)
-        coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, noise, robust_chi2=cut)
-        best = float(shifts[np.argmin(coarse)])
-
-    noise = pair_noise_weights(gyro, measured, base_starts_s + best, exposure_s=exposure_s)
-    local = np.arange(best - 3 * coarse_step_s, best + 3 * coarse_step_s + 1e-12, 1e-4)
-    fine = _cost(gyro, meas, base_starts_s, local, exposure_s, noise, robust_chi2=cut)
-    centre = float(local[np.argmin(fine)])
-    near = np.abs(local - centre) <= 0.0008
-    shift = _parabola_vertex(local[near], fine[near])
-    weights = pair_weights(
-        gyro, measured, base_starts_s + shift, exposure_s=exposure_s, sigmas=inlier_sigmas
-    )
-
-    pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
-    w = np.any(weights > 0, axis=1)
-    res = meas[w] - pred[w]
-    rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
-    corr = float(np.sum(meas[w] * pred[w]) / np.sqrt(np.sum(meas[w] ** 2) * np.sum(pred[w] ** 2)))
-    far = np.abs(shifts - shift) > frame_period_s / 4
-    coarse_w = _cost(gyro, meas, base_starts_s, shifts[far], exposure_s, weights)
-    best_cost = float(_cost(gyro, meas, base_starts_s, np.array([shift]), exposure_s, weights)[0])
-    h = 1e-4
-    jac = (
-        predicted_rotations(gyro, base_starts_s + shift + h, exposure_s)
-        - predicted_rotations(gyro, base_starts_s + shift - h, exposure_s)
-    ) / (2 * h)
-    full_res = meas - pred
-    dof = max(int(np.count_nonzero(weights)) - 1, 1)
-    chi2 = float(np.sum(weights * full_res**2)) / dof
-    shift_std = float(np.sqrt(chi2 / max(float(np.sum(weights * jac**2)), 1e-30)))
-    return ShiftFit(
-        start_offset_s=shift,
-        exposure_s=exposure_s,
-        rms_rad=rms,
-        correlation=corr,
-        peak_ratio=float(np.min(coarse_w) / max(best_cost, 1e-30)) if coarse_w.size else np.inf,
-        shift_std_s=shift_std,
-        n_pairs=int(np.count_nonzero(w)),
-    )
-
-
-def estimate_exposure(
-    gyro: GyroTrack,
-    measured: FloatArray,
-    base_starts_s: FloatArray,
-    *,
-    centre_shift_s: float,
-    candidates_s: FloatArray,
-    weights: FloatArray | None = None,
-) -> tuple[float, FloatArray]:
-    """Exposure length that best explains the image rotations, the exposure centroid held fixed.
-
-    Args:
-        centre_shift_s: the fitted exposure centroid is ``base_starts_s + centre_shift_s``.
-        candidates_s: (E,) exposure lengths to try.
-        weights: (N − 1,) or (N − 1, 3) pair weights (:func:`pair_weights`); all valid when None.
-
-    Returns:
-        The best length (parabolic refinement) and the cost of each candidate (E,).
-    """
-    valid = np.all(np.isfinite(measured), axis=1)
-    if weights is None:
-        weights = valid.astype(float)
-    else:
-        weights = weights * (valid[:, None] if weights.ndim == 2 else valid)
-    meas = np.where(valid[:, None], measured, 0.0)
-    costs = np.array(
-        [
-            _cost(gyro, meas, base_starts_s, np.array([centre_shift_s - e / 2]), e, weights)[0]
-            for e in candidates_s
-        ]
-    )
-    k = int(np.argmin(costs))
-    lo, hi = max(k - 2, 0), min(k + 3, candidates_s.size)
-    if hi - lo >= 3:
-        return _parabola_vertex(candidates_s[lo:hi], costs[lo:hi]), costs
-    return float(candidates_s[k]), costs
-
-
-# --- the whole recording --------------------------------------------------------------------------
-
-
-def _seconds(ns: NDArray[Any], origin_ns: int) -> FloatArray:
-    return (np.asarray(ns, dtype=np.int64) - np.int64(origin_ns)).astype(float) / 1e9
-
-
-def _gray(msg: Any) -> NDArray[Any]:
-    """A sensor_msgs/Image as an (H, W) uint8 array."""
-    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
-    if msg.encoding in ("mono8", "8UC1"):
-        return data.reshape(msg.height, msg.step)[:, : msg.width]
-    channels = msg.step // msg.width
-    image = data.reshape(msg.height, msg.width, channels)
-    return np.asarray(cv2.cvtColor(image[..., :3], cv2.COLOR_RGB2GRAY))
-
-
-#: Fields read of each topic in the one pass over a recording.
-_FIELDS: dict[str, tuple[str, ...]] = {
-    FOG.name: ("counter_unwrapped", "angle_rad"),
-    IMU.name: ("timer_ticks_unwrapped",),
-    MOCAP_FRAME.name: ("stamp_transmit", "stamp_camera_mid_exposure", "hires_clock_hz"),
-    CAMERA_INFO.name: (
-        "frame_id",
-        "device_timestamp",
-        "timestamp_tick_hz",
-        "exposure_s",
-        "frame_rate_hz",
-    ),
-    RAIL.name: ("sample_index", "position_m", "velocity_setpoint_m_s", "trigger_count"),
-}
-
-
-def read_streams(
-    recording: Recording, on_image: Callable[[NDArray[Any], int], None] | None
-) -> dict[str, dict[str, NDArray[Any]]]:
-    """One pass over a recording: the columns of :data:`_FIELDS`, images fed to ``on_image``.
-
-    Args:
-        recording: the open recording.
-        on_image: called as ``on_image(image, frame_id)`` with each (H, W) uint8 image and its
-            MCAP sequence (the camera's frame id), in log-time order; None: images not read.
-
-    Returns:
-        Per topic present, ``log_time_ns`` (N,) and each field (N, ...), in log-time order; with
-        ``on_image``, also the images' ``log_time_ns`` and ``frame_id`` (M,).
-    """
-    present = [name for name in _FIELDS if name in recording.topics]
-    with_images = on_image is not None and CAMERA_IMAGE.name in recording.topics
-    wanted = present + ([CAMERA_IMAGE.name] if with_images else [])
-    columns: dict[str, dict[str, list[Any]]] = {
-        name: {key: [] for key in ("log_time_ns", *_FIELDS[name])} for name in present
-    }
-    if with_images:
-        columns[CAMERA_IMAGE.name] = {"log_time_ns": [], "frame_id": []}
-    for item in recording.messages(wanted):
-        col = columns[item.topic]
-        col["log_time_ns"].append(item.log_time_ns)
-        if item.topic == CAMERA_IMAGE.name:
-            assert on_image is not None
-            col["frame_id"].append(item.sequence)
-            on_image(_gray(item.message), int(item.sequence))
-            continue
-        for key in _FIELDS[item.topic]:
-            col[key].append(getattr(item.message, key))
-    return {
-        name: {key: np.asarray(values) for key, values in col.items()}
-        for name, col in columns.items()
-    }
-
-
-def _serial_latency_s(device: dict[str, Any], frame_bytes: int) -> float:
-    baud = float(device.get("baud", 0) or 0)
-    return frame_bytes * SERIAL_BITS_PER_BYTE / baud if baud > 0 else 0.0
-
-
-def _fog_frame_bytes(device: dict[str, Any]) -> int:
-    try:
-        from lbds.schemas import frame_spec
-
-        return int(frame_spec(str(device.get("frame_spec", "fog_vg941_3md")))["length"])
-    except Exception:  # an unknown spec only costs the latency floor
-        log.warning("FOG frame spec unknown; its transmission time is not removed")
-        return 0
-
-
-def fit_sensor_clocks(
-    streams: dict[str, dict[str, NDArray[Any]]],
-    devices: dict[str, Any],
-    origin_ns: int,
-    notes: list[str],
-) -> dict[str, ClockFit]:
-    """Envelope fits of the FOG, IMU and mocap streams that are present (module docstring)."""
-    fits: dict[str, ClockFit] = {}
-    fog = streams.get(FOG.name)
-    if fog is not None and fog["log_time_ns"].size > 1:
-        device = devices.get("fog", {})
-        fits["fog"] = fit_clock(
-            fog["counter_unwrapped"].astype(float) / float(device.get("rate_hz", FOG_RATE_HZ)),
-            _seconds(fog["log_time_ns"], origin_ns),
-            min_latency_s=_serial_latency_s(device, _fog_frame_bytes(device)),
-        )
-    imu = streams.get(IMU.name)
-    if imu is not None and imu["log_time_ns"].size > 1:
-        device = devices.get("imu", {})
-        fits["imu"] = fit_clock(
-            imu["timer_ticks_unwrapped"].astype(float)
-            * float(device.get("timer_tick_s", GX1_TICK_S)),
-            _seconds(imu["log_time_ns"], origin_ns),
-            min_latency_s=_serial_latency_s(device, GX1_RAW_REPLY_BYTES),
-        )
-    mocap = streams.get(MOCAP_FRAME.name)
-    if mocap is not None and mocap["log_time_ns"].size > 1:
-        hz = mocap["hires_clock_hz"].astype(float)
-        ticks = mocap["stamp_transmit"].astype(float)
-        if np.any(ticks <= 0):
-            ticks = mocap["stamp_camera_mid_exposure"].astype(float)
-            notes.append("mocap: no transmit stamps; fitted on mid-exposure stamps")
-        ok = hz > 0
-        fits["mocap"] = fit_clock(ticks[ok] / hz[ok], _seconds(mocap["log_time_ns"][ok], origin_ns))
-    return fits
+# --- the whole recording ------------------------------------------------------------------------
 
 
 def synchronise(
@@ -680,7 +236,7 @@ def synchronise(
             "the camera's frame info (device stamps) of at least two frames"
         )
     cam_dev = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
-    cam_host = _seconds(info["log_time_ns"], origin_ns)
+    cam_host = seconds_since(info["log_time_ns"], origin_ns)
     cam = fits["camera"] = fit_clock(cam_dev, cam_host)
     exposure = float(np.median(info["exposure_s"]))
     nominal_fps = float(np.median(info["frame_rate_hz"]))
@@ -715,8 +271,8 @@ def synchronise(
     else:
         notes.append("no FOG: camera offset from the receive envelope (exposure ends on arrival)")
 
-    clocks = {name: StreamClock(f.offset_s, f.rate) for name, f in fits.items()}
-    clocks["camera"] = StreamClock(start_offset - exposure_start_offset_s, cam.rate)
+    clocks = {name: ClockMap(f.rate, f.offset_s) for name, f in fits.items()}
+    clocks["camera"] = ClockMap(cam.rate, start_offset - exposure_start_offset_s)
     ends = cam.rate * cam_dev + start_offset + exposure
     result = SyncResult(
         clocks=clocks,
@@ -834,7 +390,7 @@ def _align_images(
         left_out=match.left_out,
     )  # fmt: skip
     fog = streams[FOG.name]
-    gyro = GyroTrack.from_fog(
+    gyro = AngleTrack.from_fog(
         fog_fit.host_time(
             fog["counter_unwrapped"].astype(float)
             / float(devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ))
@@ -906,7 +462,7 @@ def _synchronise_rail(
             f"{enc['log_time_ns'].size} sample(s)"
         )
     rail_dev = enc["sample_index"].astype(float) / rate_hz
-    rail = fits["rail"] = fit_clock(rail_dev, _seconds(enc["log_time_ns"], origin_ns))
+    rail = fits["rail"] = fit_clock(rail_dev, seconds_since(enc["log_time_ns"], origin_ns))
     try:
         placed: RailCameraFit = rail_camera(
             camera_device_s=cam_dev,
@@ -932,8 +488,8 @@ def _synchronise_rail(
         start_offset = placed.offset_s + exposure_start_offset_s
         stamp_to_exposure = float("nan")
         notes.append("rail: exposure start = trigger + the given exposure start offset")
-    clocks = {name: StreamClock(f.offset_s, f.rate) for name, f in fits.items()}
-    clocks["camera"] = StreamClock(start_offset - exposure_start_offset_s, placed.rate)
+    clocks = {name: ClockMap(f.rate, f.offset_s) for name, f in fits.items()}
+    clocks["camera"] = ClockMap(placed.rate, start_offset - exposure_start_offset_s)
     ends = placed.rate * cam_dev + start_offset + exposure
     result = SyncResult(
         clocks=clocks,

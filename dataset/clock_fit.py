@@ -24,14 +24,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lbds.schemas.clock import ClockMap
+
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class ClockFit:
-    """A device clock on host time: ``t_host_s = rate · t_device_s + offset_s``.
+class ClockFit(ClockMap):
+    """A fitted clock map (``t_host_s = rate · t_device_s + offset_s``) and how it was found.
 
     Attributes:
         rate: host seconds per device second.
@@ -45,26 +47,12 @@ class ClockFit:
         support: device times (2,) of the two hull vertices that define the line.
     """
 
-    rate: float
-    offset_s: float
     latency_median_s: float
     latency_p95_s: float
     n_points: int
     n_rejected: int
     span_s: float
     support: tuple[float, float]
-
-    def host_time(self, t_device_s: ArrayLike) -> FloatArray:
-        """Host seconds of device seconds, same shape."""
-        return self.rate * np.asarray(t_device_s, dtype=float) + self.offset_s
-
-    def device_time(self, t_host_s: ArrayLike) -> FloatArray:
-        """Device seconds of host seconds, same shape."""
-        return (np.asarray(t_host_s, dtype=float) - self.offset_s) / self.rate
-
-    def to_json(self) -> dict[str, float]:
-        """``{"offset_s", "rate"}``, as in a simulated run's truth file."""
-        return {"offset_s": self.offset_s, "rate": self.rate}
 
 
 def lower_hull(x: FloatArray, y: FloatArray) -> NDArray[np.intp]:

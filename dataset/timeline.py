@@ -18,7 +18,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.frame_match import match_frames
+from lbds.schemas.clock import ClockMap
+from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.images import image_array
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
@@ -36,9 +39,6 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 Streams = dict[str, dict[str, NDArray[Any]]]
-
-FOG_RATE_HZ = 600.0
-GX1_TICK_S = 0.0065536
 
 
 @dataclass(frozen=True)
@@ -91,19 +91,13 @@ class Timeline:
         return devices
 
 
-def host_time(device_s: NDArray[Any], clock: Mapping[str, float]) -> FloatArray:
-    """``rate · t_device_s + offset_s`` (the sync's map of one stream)."""
-    return float(clock["rate"]) * np.asarray(device_s, dtype=np.float64) + float(clock["offset_s"])
-
-
-def _clock(sync: Mapping[str, Any], name: str, path: Path) -> Mapping[str, float]:
+def _clock(sync: Mapping[str, Any], name: str, path: Path) -> ClockMap:
     clocks = sync.get("clocks", {})
     if name not in clocks:
         raise RecordingError(
             f"{path}: the sync result has no clock map for {name!r}; run `lbds sync` on it again"
         )
-    clock: Mapping[str, float] = clocks[name]
-    return clock
+    return ClockMap.from_json(clocks[name])
 
 
 #: Fields read of each topic: message attribute → column name.
@@ -192,7 +186,7 @@ def read_timeline(
     device_s = info["device_timestamp"][row].astype(np.float64) / info["tick_hz"][row].astype(
         np.float64
     )
-    start = host_time(device_s, _clock(sync, "camera", path)) + float(
+    start = _clock(sync, "camera", path).host_time(device_s) + float(
         camera.get("exposure_start_offset_s", 0.0)
     )
     frames = CameraFrames(
@@ -234,7 +228,7 @@ def _motion(
     if fog is not None and fog["counter"].size:
         hz = float(devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ))
         motion["fog"] = {
-            "t": host_time(fog["counter"].astype(np.float64) / hz, _clock(sync, "fog", path)),
+            "t": _clock(sync, "fog", path).host_time(fog["counter"].astype(np.float64) / hz),
             "angle_rad": fog["angle_rad"].astype(np.float64).reshape(-1, 3),
             "counter": fog["counter"].astype(np.int64),
         }
@@ -242,7 +236,7 @@ def _motion(
     if imu is not None and imu["timer_ticks"].size:
         tick = float(devices.get("imu", {}).get("timer_tick_s", GX1_TICK_S))
         motion["imu"] = {
-            "t": host_time(imu["timer_ticks"].astype(np.float64) * tick, _clock(sync, "imu", path)),
+            "t": _clock(sync, "imu", path).host_time(imu["timer_ticks"].astype(np.float64) * tick),
             "angular_velocity_rad_s": imu["angular_velocity_rad_s"].astype(np.float64),
             "acceleration_g": imu["acceleration_g"].astype(np.float64),
             "magnetic_field_gauss": imu["magnetic_field_gauss"].astype(np.float64),
@@ -253,7 +247,7 @@ def _motion(
         clock_hz = mocap["hires_clock_hz"].astype(np.float64)
         ok = clock_hz > 0
         motion["mocap"] = {
-            "t": host_time(mocap["stamp"][ok] / clock_hz[ok], _clock(sync, "mocap", path)),
+            "t": _clock(sync, "mocap", path).host_time(mocap["stamp"][ok] / clock_hz[ok]),
             "position_m": mocap["position_m"][ok].astype(np.float64),
             "orientation_xyzw": mocap["orientation_xyzw"][ok].astype(np.float64),
             "tracking_valid": mocap["valid"][ok].astype(bool),
@@ -263,7 +257,7 @@ def _motion(
     if rail is not None and rail["sample_index"].size:
         hz = float(devices.get("rail", {}).get("rate_hz", 1000.0))
         motion["rail"] = {
-            "t": host_time(rail["sample_index"] / hz, _clock(sync, "rail", path)),
+            "t": _clock(sync, "rail", path).host_time(rail["sample_index"] / hz),
             "position_m": rail["position_m"].astype(np.float64),
             "velocity_setpoint_m_s": rail["velocity_setpoint_m_s"].astype(np.float64),
             "trigger_count": rail["trigger_count"].astype(np.int64),
@@ -284,17 +278,3 @@ def iter_images(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8]]]:
     with Recording(path) as rec:
         for item in rec.messages([CAMERA_IMAGE.name]):
             yield int(item.sequence), image_array(item.message)
-
-
-def image_array(msg: Any) -> NDArray[np.uint8]:
-    """A ``sensor_msgs/Image`` as (H, W) (mono8) or (H, W, 3) (rgb8/bgr8) uint8, rows unpadded."""
-    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
-    if msg.encoding in ("mono8", "8UC1"):
-        return data.reshape(msg.height, msg.step)[:, : msg.width]
-    if msg.encoding in ("rgb8", "bgr8"):
-        image = data.reshape(msg.height, msg.step)[:, : 3 * msg.width]
-        image = image.reshape(msg.height, msg.width, 3)
-        return image[..., ::-1] if msg.encoding == "bgr8" else image
-    raise RecordingError(
-        f"camera encoding {msg.encoding!r} is not supported for export; record mono8 or rgb8"
-    )

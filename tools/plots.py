@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from lbds.schemas import topics
 from lbds.schemas.errors import OutputError, RecordingError
+from lbds.schemas.images import image_array
 from lbds.schemas.outputs import atomic_output
 from lbds.schemas.recording.reader import Recording, stream_arrays
 
@@ -51,10 +52,10 @@ def contact_sheet(recording: Recording, out: Path, *, frames: int = 12, columns:
         if index not in wanted:
             continue
         msg = item.message
-        image = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.width, -1)
+        image = image_array(msg)
         tile = cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA)
-        if tile.ndim == 2:
-            tile = cv2.cvtColor(tile, cv2.COLOR_GRAY2BGR)
+        code = cv2.COLOR_GRAY2BGR if tile.ndim == 2 else cv2.COLOR_RGB2BGR
+        tile = cv2.cvtColor(tile, code)
         t = (item.log_time_ns - recording.start_ns) / 1e9
         label = f"#{item.sequence}  t={t:.2f}s"
         cv2.putText(tile, label, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3)

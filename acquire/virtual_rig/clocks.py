@@ -10,46 +10,21 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.schemas.clock import ClockMap
+
 FloatArray = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class DeviceClock:
-    """A device's clock mapped onto the host timeline: ``t_host = rate · t_device + offset_s``.
-
-    Host seconds count from the run's time origin (``time_origin_ns`` of the run record); device
-    seconds are the device's native stamp converted with its nominal rate.
-    """
-
-    rate: float
-    offset_s: float
-
-    def host_time(self, t_device_s: FloatArray) -> FloatArray:
-        """Host seconds of device times, (N,)."""
-        return self.rate * np.asarray(t_device_s, dtype=float) + self.offset_s
-
-    def device_time(self, t_host_s: FloatArray) -> FloatArray:
-        """Device seconds of host times, (N,)."""
-        return (np.asarray(t_host_s, dtype=float) - self.offset_s) / self.rate
-
-    def shifted(self, device_shift_s: float) -> "DeviceClock":
-        """The same clock for device times counted ``device_shift_s`` later (t' = t - shift)."""
-        return DeviceClock(rate=self.rate, offset_s=self.offset_s + self.rate * device_shift_s)
-
-    def to_json(self) -> dict[str, float]:
-        return {"offset_s": self.offset_s, "rate": self.rate}
 
 
 def draw_clock(
     rng: np.random.Generator, *, device_time_at_origin_s: float, drift_ppm: float
-) -> DeviceClock:
+) -> ClockMap:
     """A clock that read ``device_time_at_origin_s`` at host time 0 and runs off by a drift.
 
     Args:
         drift_ppm: standard deviation of the frequency error, parts per million.
     """
     rate = 1.0 + rng.normal(0.0, drift_ppm) * 1e-6
-    return DeviceClock(rate=rate, offset_s=-rate * device_time_at_origin_s)
+    return ClockMap(rate=rate, offset_s=-rate * device_time_at_origin_s)
 
 
 @dataclass(frozen=True)

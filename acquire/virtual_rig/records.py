@@ -15,12 +15,12 @@ from lbds.acquire.virtual_rig.runs import VirtualRun
 from lbds.acquire.virtual_rig.scenarios import RailScenario, RobotScenario, Scenario
 from lbds.acquire.virtual_rig.sensors import (
     ENCODER_M_PER_COUNT,
-    GX1_TICK_S,
     FogModel,
     Gx1Model,
     MocapModel,
     marker_layout,
 )
+from lbds.schemas.devices import GX1_TICK_S
 
 
 def rig_record(run: VirtualRun) -> dict[str, Any]:

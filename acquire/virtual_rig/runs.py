@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from lbds.acquire.virtual_rig import scenes
 from lbds.acquire.virtual_rig.camera import Exposure, free_running, triggered
-from lbds.acquire.virtual_rig.clocks import DeviceClock, Latency, draw_clock
+from lbds.acquire.virtual_rig.clocks import Latency, draw_clock
 from lbds.acquire.virtual_rig.motion import (
     CART_CONTROL_HZ,
     Motion,
@@ -32,6 +32,7 @@ from lbds.acquire.virtual_rig.sensors import (
     simulate_mocap,
     simulate_rail_encoder,
 )
+from lbds.schemas.clock import ClockMap
 
 FloatArray = NDArray[np.float64]
 
@@ -49,7 +50,7 @@ class VirtualRun:
     motion: Motion
     scene: scenes.PlanarScene
     exposures: list[Exposure]
-    camera_clock: DeviceClock
+    camera_clock: ClockMap
     camera_host_s: FloatArray
     streams: dict[str, SensorSamples]
     truth_extra: dict[str, Any] = field(default_factory=dict)

@@ -11,10 +11,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from lbds.acquire.virtual_rig.clocks import DeviceClock, Latency
+from lbds.acquire.virtual_rig.clocks import Latency
 from lbds.acquire.virtual_rig.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
 from lbds.acquire.virtual_rig.motion import Motion, acceleration, angular_velocity
 from lbds.schemas import frame_spec
+from lbds.schemas.clock import ClockMap
+from lbds.schemas.devices import GX1_TICK_S, gx1_counts_per_unit
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -38,14 +40,14 @@ class SensorSamples:
 
     host_s: FloatArray
     device_s: FloatArray
-    clock: DeviceClock
+    clock: ClockMap
     fields: dict[str, NDArray[np.generic]] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.host_s.shape[0])
 
 
-def _sample_times(clock: DeviceClock, rate_hz: float, t_end_s: float, first_index: int) -> IntArray:
+def _sample_times(clock: ClockMap, rate_hz: float, t_end_s: float, first_index: int) -> IntArray:
     """Indices k ≥ first_index of device ticks k / rate_hz that fall inside host [0, t_end]."""
     k0 = int(np.ceil(clock.device_time(np.array([0.0]))[0] * rate_hz))
     k1 = int(np.floor(clock.device_time(np.array([t_end_s]))[0] * rate_hz))
@@ -76,7 +78,7 @@ class FogModel:
 
 def simulate_fog(
     motion: Motion,
-    clock: DeviceClock,
+    clock: ClockMap,
     latency: Latency,
     rng: np.random.Generator,
     *,
@@ -107,8 +109,6 @@ def simulate_fog(
 
 # --- MicroStrain 3DM-GX1, raw sensor replies at 333 Hz ------------------------------------------
 
-GX1_TICK_S = 0.0065536
-
 
 @dataclass(frozen=True)
 class Gx1Model:
@@ -129,14 +129,9 @@ class Gx1Model:
     serial_number: int = 2310
 
 
-def counts_per_unit(gain_scale: int) -> float:
-    """The GX1's conversion: physical = counts ÷ (32768000 / gain_scale)."""
-    return 32768000.0 / gain_scale
-
-
 def simulate_gx1(
     motion: Motion,
-    clock: DeviceClock,
+    clock: ClockMap,
     latency: Latency,
     rng: np.random.Generator,
     *,
@@ -161,8 +156,10 @@ def simulate_gx1(
 
     def quantise(values: FloatArray, scale: int, full_range: float) -> NDArray[np.int64]:
         """Counts of the int16 words; the sensor saturates at its measuring range."""
-        limit = min(np.floor(full_range * counts_per_unit(scale)), 32767)
-        return np.clip(np.round(values * counts_per_unit(scale)), -limit, limit).astype(np.int64)
+        limit = min(np.floor(full_range * gx1_counts_per_unit(scale)), 32767)
+        return np.clip(np.round(values * gx1_counts_per_unit(scale)), -limit, limit).astype(
+            np.int64
+        )
 
     gyro_c = quantise(gyro, model.gain_scale_gyro, model.gyro_range_rad_s)
     accel_c = quantise(accel, model.gain_scale_accel, model.accel_range_g)
@@ -178,9 +175,9 @@ def simulate_gx1(
             "gyro_counts": gyro_c,
             "accel_counts": accel_c,
             "mag_counts": mag_c,
-            "angular_velocity_rad_s": gyro_c / counts_per_unit(model.gain_scale_gyro),
-            "acceleration_g": accel_c / counts_per_unit(model.gain_scale_accel),
-            "magnetic_field_gauss": mag_c / counts_per_unit(model.gain_scale_mag),
+            "angular_velocity_rad_s": gyro_c / gx1_counts_per_unit(model.gain_scale_gyro),
+            "acceleration_g": accel_c / gx1_counts_per_unit(model.gain_scale_accel),
+            "magnetic_field_gauss": mag_c / gx1_counts_per_unit(model.gain_scale_mag),
         },
     )
 
@@ -228,7 +225,7 @@ def _burst_losses(
 
 def simulate_mocap(
     motion: Motion,
-    clock: DeviceClock,
+    clock: ClockMap,
     latency: Latency,
     rng: np.random.Generator,
     *,
@@ -308,7 +305,7 @@ def simulate_rail_encoder(
     travel_m: FloatArray,
     setpoint_m_s: FloatArray,
     trigger_ticks: IntArray,
-    clock: DeviceClock,
+    clock: ClockMap,
     latency: Latency,
     rng: np.random.Generator,
     *,

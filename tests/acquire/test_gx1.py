@@ -63,7 +63,7 @@ def test_firmware_numbers_read_as_major_minor_build() -> None:
 
 
 def test_eeprom_gain_scales_convert_counts_to_physical_units() -> None:
-    assert gx1.counts_per_unit(8500) == pytest.approx(3855.0588235, rel=1e-9)
+    assert gx1.gx1_counts_per_unit(8500) == pytest.approx(3855.0588235, rel=1e-9)
     scales = GainScales(gyro=8500, accel=7000, mag=2000)
     v = gx1.decode_vectors(
         gx1.encode_vectors(mag=(16384, 0, 0), accel=(4681, 0, 0), gyro=(3855, 0, 0), timer_ticks=0)

@@ -14,10 +14,11 @@ from lbds.acquire import natnet as nn
 from lbds.acquire.device import Sample, create, host_now_ns
 from lbds.acquire.natnet_client import NatNetClient, topic_token
 from lbds.acquire.natnet_server import NatNetServer
-from lbds.acquire.virtual_rig.clocks import DeviceClock, Latency
+from lbds.acquire.virtual_rig.clocks import Latency
 from lbds.acquire.virtual_rig.motion import WalkingRobot
 from lbds.acquire.virtual_rig.sensors import MocapModel, SensorSamples, simulate_mocap
 from lbds.schemas import topics
+from lbds.schemas.clock import ClockMap
 from lbds.schemas.errors import ConfigError, DeviceError
 
 MODEL = MocapModel(loss=0.0)
@@ -29,7 +30,7 @@ def frames() -> SensorSamples:
     """1 s of every mocap frame of a SensoRHex walk (the server drops its own)."""
     samples, truth = simulate_mocap(
         WalkingRobot(0.22, 1.0, seed=5),
-        DeviceClock(rate=1.0, offset_s=-250.0),
+        ClockMap(rate=1.0, offset_s=-250.0),
         Latency(min_s=0.00015, jitter_s=0.0002),
         np.random.default_rng(11),
         model=MODEL,

@@ -10,15 +10,10 @@ import pytest
 
 from lbds.acquire.virtual_rig.scenarios import scenario
 from lbds.acquire.virtual_rig.simulate import simulate
-from lbds.dataset.camera_sync import (
-    GyroTrack,
-    SyncResult,
-    align_shift,
-    fit_sensor_clocks,
-    read_streams,
-    synchronise,
-)
+from lbds.dataset.camera_sync import SyncResult, synchronise
+from lbds.dataset.gyro_alignment import AngleTrack, align_shift
 from lbds.dataset.image_rotations import RotationTracker, homography_rotation, pair_homography
+from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import CAMERA_INFO, FOG, META_RIG, META_RUN
 
@@ -157,7 +152,7 @@ def test_align_shift_finds_a_known_shift_with_outliers() -> None:
         [0.02 * np.sin(2 * np.pi * f * t + p) for f, p in ((5.0, 0.0), (7.0, 1.0), (9.0, 2.0))],
         axis=1,
     )
-    gyro = GyroTrack.from_fog(t, angle, np.eye(3))
+    gyro = AngleTrack.from_fog(t, angle, np.eye(3))
     true_starts = 1.0 + np.arange(140) / 14.0
     measured = gyro.window_mean(true_starts, 0.03)
     measured = np.diff(measured, axis=0) + rng.normal(0, 2e-4, (139, 3))
@@ -184,7 +179,7 @@ def test_align_shift_does_not_depend_on_the_coarse_grid(
     fog_fit = fit_sensor_clocks(
         streams, meta[META_RIG]["devices"], int(meta[META_RUN]["time_origin_ns"]), []
     )["fog"]
-    gyro = GyroTrack.from_fog(
+    gyro = AngleTrack.from_fog(
         fog_fit.host_time(streams[FOG.name]["counter_unwrapped"].astype(float) / 600.0),
         np.asarray(streams[FOG.name]["angle_rad"], float),
         np.asarray(truth["calibration"]["R_camera_fog"], float),

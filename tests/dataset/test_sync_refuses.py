@@ -16,8 +16,9 @@ from mcap.records import Message
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
-from lbds.dataset.camera_sync import GyroTrack, SyncResult, align_shift, synchronise
+from lbds.dataset.camera_sync import SyncResult, synchronise
 from lbds.dataset.frame_match import consecutive, match_frames
+from lbds.dataset.gyro_alignment import AngleTrack, align_shift
 from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.sync_checks import EDGE_MARGIN_S, MIN_PAIRS, MIN_PEAK_RATIO, check_shift
 from lbds.dataset.timeline import read_timeline
@@ -215,7 +216,7 @@ def test_a_still_camera_gives_no_distinct_minimum_and_is_refused() -> None:
     # A robot that stands still: the gyro sees only noise, every shift explains the images alike.
     rng = np.random.default_rng(4)
     t = np.arange(0.0, 12.0, 1 / 600)
-    gyro = GyroTrack.from_fog(t, rng.normal(0.0, 1e-6, (t.size, 3)), np.eye(3))
+    gyro = AngleTrack.from_fog(t, rng.normal(0.0, 1e-6, (t.size, 3)), np.eye(3))
     starts = 1.0 + np.arange(140) / 15.0
     measured = rng.normal(0.0, 1e-4, (139, 3))
     fit = align_shift(gyro, measured, starts, exposure_s=0.03)

@@ -25,7 +25,10 @@ from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
 from lbds.dataset.psf import blur_extent_px, pixel_paths, psf_grid, rotations_from_rates
+from lbds.schemas.clock import ClockMap
+from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S, gx1_counts_per_unit
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.images import image_array
 from lbds.schemas.recording.reader import Recording, damage_as_error
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
@@ -50,7 +53,6 @@ from lbds.tools.viewer.series import (
 
 log = logging.getLogger(__name__)
 
-GX1_GYRO_DIVISOR = 32768000.0  # physical = counts / (32768000 / gain_scale)
 PSF_GRID = (3, 3)
 PSF_SUBSTEPS = 33
 AXES = ("x", "y", "z")
@@ -94,9 +96,7 @@ def load_sync(path: Path, recording: Path) -> dict[str, Any]:
 
 
 def _host_time(clock: dict[str, Any] | None, device_s: FloatArray) -> FloatArray | None:
-    if clock is None:
-        return None
-    return float(clock["rate"]) * device_s + float(clock["offset_s"])
+    return None if clock is None else ClockMap.from_json(clock).host_time(device_s)
 
 
 def _rotation(calibration: dict[str, Any], key: str) -> tuple[FloatArray, bool]:
@@ -258,7 +258,9 @@ class RecordingSource(Source):
         clock: dict[str, Any] | None,
         calibration: dict[str, Any],
     ) -> Stream:
-        device_s = np.asarray(col["counter_unwrapped"], float) / float(device.get("rate_hz", 600.0))
+        device_s = np.asarray(col["counter_unwrapped"], float) / float(
+            device.get("rate_hz", FOG_RATE_HZ)
+        )
         t = _host_time(clock, device_s)
         t = self._seconds(col["log_time_ns"]) if t is None else t
         r, _ = _rotation(calibration, "R_camera_fog")
@@ -274,12 +276,12 @@ class RecordingSource(Source):
         clock: dict[str, Any] | None,
         calibration: dict[str, Any],
     ) -> Stream:
-        tick_s = float(device.get("timer_tick_s", 0.0065536))
+        tick_s = float(device.get("timer_tick_s", GX1_TICK_S))
         t = _host_time(clock, np.asarray(col["timer_ticks_unwrapped"], float) * tick_s)
         t = self._seconds(col["log_time_ns"]) if t is None else t
         gain = float(device.get("gain_scales", {}).get("gyro", 0) or 0)
         if gain > 0:
-            rates = np.asarray(col["gyro_counts"], float).reshape(-1, 3) / (GX1_GYRO_DIVISOR / gain)
+            rates = np.asarray(col["gyro_counts"], float).reshape(-1, 3) / gx1_counts_per_unit(gain)
         else:
             rates = np.asarray(col["angular_velocity_rad_s"], float).reshape(-1, 3)
         r, _ = _rotation(calibration, "R_camera_imu")
@@ -342,15 +344,15 @@ class RecordingSource(Source):
         )
         if self.sync is not None:
             cam = self.sync["camera"]
-            clock = self.sync["clocks"]["camera"]
+            clock = ClockMap.from_json(self.sync["clocks"]["camera"])
             length = float(cam["exposure_s"])
-            offset = float(clock["offset_s"]) + float(cam.get("exposure_start_offset_s", 0.0))
+            delay = float(cam.get("exposure_start_offset_s", 0.0))
             starts = received - length  # frames without frame info: received at exposure end
             synced = 0
             for i, s in enumerate(self._image_sequences.tolist()):
                 stamp, hz, _ = by_sequence.get(int(s), (0, 0, 0.0))
                 if hz > 0:
-                    starts[i] = float(clock["rate"]) * (stamp / hz) + offset
+                    starts[i] = float(clock.host_time(stamp / hz)) + delay
                     synced += 1
             if synced < starts.size:
                 self.notes.append(f"{starts.size - synced} frames without frame info")
@@ -390,7 +392,7 @@ class RecordingSource(Source):
                     topics=[CAMERA_IMAGE.name], starting_at=t, ending_before=t + 1
                 ):
                     if message.sequence == wanted or image is None:
-                        image = _image_array(decoded)
+                        image = image_array(decoded)
             if image is None:
                 raise RecordingError(f"{self.path}: frame {index} is no longer readable")
             self._frames[index] = image
@@ -436,17 +438,3 @@ class RecordingSource(Source):
     def close(self) -> None:
         self._image_file.close()
         self._recording.close()
-
-
-def _image_array(message: Any) -> NDArray[np.uint8]:
-    """A sensor_msgs/Image as (H, W) or (H, W, 3) RGB uint8."""
-    data = np.frombuffer(bytes(message.data), dtype=np.uint8)
-    h, w, step = int(message.height), int(message.width), int(message.step)
-    encoding = str(message.encoding).lower()
-    if encoding in ("mono8", "8uc1"):
-        return data.reshape(h, step)[:, :w].copy()
-    if encoding in ("rgb8", "bgr8", "rgba8", "bgra8"):
-        channels = 4 if encoding.endswith("a8") else 3
-        image = data.reshape(h, step)[:, : w * channels].reshape(h, w, channels)[..., :3]
-        return np.ascontiguousarray(image[..., ::-1] if encoding.startswith("bgr") else image)
-    raise ViewerError(f"image encoding {message.encoding!r} is not shown; mono8 and rgb8/bgr8 are")
