@@ -273,7 +273,7 @@ def _broken_split(split: Path, target: Path, how: str) -> Path:
         sequence = next(iter(h5["sequences"].values()))
         if how == "offsets":
             offsets = sequence["corners/offsets"][()]
-            offsets[3] += 7
+            offsets[3] = offsets[-1] + 5  # past the last corner: frame 3's corners run off the end
             sequence["corners/offsets"][...] = offsets
         elif how == "no frames":
             del sequence["frames/blurred"]

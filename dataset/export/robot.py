@@ -1,0 +1,159 @@
+"""The plan of a robot sequence (FOG + mocap, a free-running camera): every frame is a benchmark
+frame, kernels are referenced to mid-exposure, corners are the wall pattern projected with the
+mid-exposure pose, the §3.3 estimate runs over blocks of 10 frames.
+"""
+
+# K, R are matrices, as in the thesis.
+# ruff: noqa: N806
+
+import concurrent.futures
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lbds.dataset import psf
+from lbds.dataset.blur_measure import blur_estimates_sequence
+from lbds.dataset.corners import projected_corners
+from lbds.dataset.export.plans import (
+    BLUR_WINDOW,
+    DEFAULT_GRID,
+    SequencePlan,
+    _blur_px,
+    _bounded,
+    _camera,
+    _kernel_size,
+    _motion_slice,
+    _run_attrs,
+    _trajectories,
+    sequence_name,
+)
+from lbds.dataset.exposure_motion import (
+    GyroTrack,
+    gyro_rates_camera,
+    plane_depths,
+    robot_exposure_motion,
+)
+from lbds.dataset.timeline import Timeline, iter_images
+from lbds.schemas.errors import RecordingError
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+#: ``progress(what, done, total)``
+Progress = Callable[[str, int, int], None]
+
+
+def _plan_robot(
+    recording: Path,
+    timeline: Timeline,
+    name: str | None,
+    grid: tuple[int, int] | None,
+    progress: Progress | None,
+) -> SequencePlan:
+    calibration = timeline.calibration
+    K, image_size = _camera(calibration)
+    fog = timeline.motion["fog"]
+    R_camera_fog = np.asarray(calibration.get("R_camera_fog", np.eye(3)), dtype=np.float64)
+    R_camera_body = np.asarray(calibration.get("R_camera_body", np.eye(3)), dtype=np.float64)
+    gyro = GyroTrack.from_rates(*gyro_rates_camera(fog["t"], fog["angle_rad"], R_camera_fog))
+    mocap = timeline.motion.get("mocap")
+    target = calibration.get("target")
+    notes: list[str] = []
+    if target is None:
+        notes.append("no target in the calibration: no ground-truth corners, depth unknown")
+    if mocap is None:
+        notes.append("no mocap: rotation-only PSFs, no ground-truth corners")
+    centers = psf.tile_centers(image_size, grid or DEFAULT_GRID)
+    pixels = centers.reshape(-1, 2)
+    frames = timeline.frames
+    covered = (frames.t_exposure[:, 0] >= gyro.t[0]) & (frames.t_exposure[:, 1] <= gyro.t[-1])
+    index = np.flatnonzero(covered)
+    paths, corners = [], []
+    for done, i in enumerate(index, start=1):
+        motion = robot_exposure_motion(
+            frames.t_exposure[i],
+            gyro=gyro,
+            mocap=mocap,
+            R_camera_body=R_camera_body,
+        )
+        depth: FloatArray | None = None
+        if motion.R_wc is not None and motion.p_wc is not None and target is not None:
+            u, v = np.asarray(target["axis_u_w"], float), np.asarray(target["axis_v_w"], float)
+            depth = plane_depths(
+                K, motion.R_wc, motion.p_wc, pixels,
+                origin_w=target["origin_w"], normal_w=np.cross(u, v),
+            )  # fmt: skip
+            depth = np.where(np.isfinite(depth), depth, 1e9)  # no plane: rotation only there
+            corners.append(projected_corners(K, motion.R_wc, motion.p_wc, target, image_size))
+        else:
+            corners.append(np.zeros((0, 2)))
+        paths.append(_trajectories(K, motion, pixels, depth))
+        if progress is not None and done % 10 == 0:
+            progress("PSFs", done, len(index))
+    if index.size == 0:
+        raise RecordingError(f"{recording}: no frame's exposure lies within the FOG's samples")
+    if index.size < len(frames.frame_id):
+        notes.append(f"{len(frames.frame_id) - index.size} frames outside the FOG's samples")
+    notes.extend(frames.notes)
+    path_array = np.stack(paths)
+    t_exposure = frames.t_exposure[index]
+    frame_ids = frames.frame_id[index]
+    estimates = _robot_blur_estimates(recording, frame_ids, progress)
+    return SequencePlan(
+        name=name or sequence_name(recording),
+        recording=recording,
+        frame_ids=frame_ids,
+        t_exposure=t_exposure,
+        paths=path_array,
+        centers=centers,
+        kernel_size=_kernel_size(path_array),
+        blur_px=_blur_px(path_array),
+        blur_estimate_px=estimates,
+        corners=corners,
+        attrs=_run_attrs(timeline, recording) | {"psf_reference": "mid_exposure"},
+        motion=_motion_slice(timeline, t_exposure),
+        sync=timeline.sync,
+        calibration=calibration,
+        skipped=len(frames.frame_id) - index.size + frames.left_out,
+        notes=notes,
+    )
+
+
+def _robot_blur_estimates(
+    recording: Path, frame_ids: NDArray[np.int64], progress: Progress | None
+) -> FloatArray:
+    """The §3.3 estimate of each exported frame, blocks of :data:`BLUR_WINDOW` frames.
+
+    Blocks are measured on a pool of threads (OpenCV releases the GIL) while the next ones are
+    decoded.
+    """
+    wanted = {int(f): i for i, f in enumerate(frame_ids)}
+    estimates = np.full(len(frame_ids), np.nan)
+    workers = max(1, os.cpu_count() or 1)
+
+    def measure(block: list[tuple[int, NDArray[np.uint8]]]) -> None:
+        result = blur_estimates_sequence(np.stack([image for _, image in block]))
+        for (i, _), value in zip(block, result.blur_px, strict=True):
+            estimates[i] = value
+
+    pending: list[concurrent.futures.Future[None]] = []
+    block: list[tuple[int, NDArray[np.uint8]]] = []
+    with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="blur") as pool:
+        for done, (frame_id, image) in enumerate(iter_images(recording), start=1):
+            if frame_id in wanted:
+                block.append((wanted[frame_id], image))
+                if len(block) == BLUR_WINDOW:
+                    pending.append(pool.submit(measure, block))
+                    block = []
+                    pending = _bounded(pending, 2 * workers)
+            if progress is not None and done % 10 == 0:
+                progress("blur estimates", done, len(frame_ids))
+        if block:
+            pending.append(pool.submit(measure, block))
+        for future in pending:
+            future.result()
+    return estimates

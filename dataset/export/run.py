@@ -1,0 +1,281 @@
+"""Recordings → one split: the sync result of each recording, its plan, and the writing."""
+
+# K, R are matrices, as in the thesis.
+
+import json
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lbds.dataset import psf
+from lbds.dataset.camera_sync import synchronise
+from lbds.dataset.export.plans import SPLIT_NAMES, SequencePlan, sequence_name
+from lbds.dataset.export.rail import _plan_rail
+from lbds.dataset.export.robot import _plan_robot
+from lbds.dataset.split_writer import SplitWriter
+from lbds.dataset.timeline import iter_images, read_timeline
+from lbds.schemas.errors import ConfigError, RecordingError, SplitError
+from lbds.schemas.outputs import refuse_inputs
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+#: ``progress(what, done, total)``
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    """What one export wrote."""
+
+    path: Path
+    split: str
+    sequences: dict[str, int]  # name → frames
+    skipped: dict[str, int]  # name → frames left out
+    seconds: float
+    notes: dict[str, list[str]] = field(default_factory=dict)  # name → what to know about it
+
+
+def default_sync_path(recording: Path) -> Path:
+    """``RUN.sync.json`` beside ``RUN.mcap`` (where ``lbds sync`` is told to write it)."""
+    return recording.with_name(recording.stem + ".sync.json")
+
+
+def load_sync(
+    recording: Path, sync_path: Path | None = None, *, progress: Progress | None = None
+) -> dict[str, Any]:
+    """The recording's sync result: ``sync_path``, else ``RUN.sync.json`` beside it, else computed.
+
+    A sync computed here is a visible stage of the export: a progress step
+    (``synchronising RUN.mcap``), a log line, and a note in its result (and so in the sequence's
+    ``sync`` notes and the export's summary). It is not kept; a later export computes it again,
+    so run ``lbds sync`` first to keep one.
+
+    Raises:
+        RecordingError: the sync file cannot be read, or the computed sync refuses
+            (:func:`~lbds.dataset.camera_sync.synchronise`).
+    """
+    candidate = sync_path or default_sync_path(recording)
+    if candidate.exists():
+        try:
+            sync: dict[str, Any] = json.loads(candidate.read_text())
+        except (OSError, ValueError) as err:
+            raise RecordingError(
+                f"{candidate}: not a sync result ({err}); rerun `lbds sync {recording}`"
+            ) from err
+        if "clocks" not in sync or "camera" not in sync:
+            raise RecordingError(f"{candidate}: no clocks or camera timing; rerun `lbds sync`")
+        log.info("%s: using the sync result %s", recording, candidate)
+        return sync
+    if sync_path is not None:
+        raise RecordingError(f"{sync_path}: no such sync file; run `lbds sync` first")
+    log.info(
+        "%s: no sync result %s beside it; synchronising it now (run `lbds sync %s --out %s` "
+        "to keep one)", recording, candidate.name, recording, candidate,
+    )  # fmt: skip
+    step = f"synchronising {recording.name} (no {candidate.name})"
+    if progress is not None:
+        progress(step, 0, 1)
+    computed = synchronise(recording).to_json()
+    if progress is not None:
+        progress(step, 1, 1)
+    computed["notes"] = [
+        *computed.get("notes", []),
+        f"sync computed during export: no {candidate.name} beside the recording",
+    ]
+    return computed
+
+
+def plan_sequence(
+    recording: Path,
+    sync: dict[str, Any],
+    *,
+    name: str | None = None,
+    grid: tuple[int, int] | None = None,
+    progress: Progress | None = None,
+) -> SequencePlan:
+    """Read a recording and compute everything of its sequence but the kernels' rasters.
+
+    Raises:
+        RecordingError: the recording lacks what its rig needs (FOG for the robot, the encoder
+            and references for the rail, the calibration).
+    """
+    timeline = read_timeline(recording, sync)
+    calibration = timeline.calibration
+    for key in ("camera_matrix", "image_size"):
+        if key not in calibration:
+            raise RecordingError(f"{recording}: the calibration record has no {key}")
+    if "rail" in timeline.motion:
+        return _plan_rail(recording, timeline, name, grid, progress)
+    if "fog" in timeline.motion:
+        return _plan_robot(recording, timeline, name, grid, progress)
+    raise RecordingError(
+        f"{recording}: neither FOG nor rail encoder samples; nothing gives the camera's motion"
+    )
+
+
+def _frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]]:
+    """The plan's images, checked to come in the plan's (frame-id) order."""
+    wanted = {int(f) for f in plan.frame_ids}
+    expected = iter(plan.frame_ids.tolist())
+    for frame_id, image in iter_images(plan.recording):
+        if frame_id in wanted:
+            if frame_id != next(expected):
+                raise RecordingError(
+                    f"{plan.recording}: image {frame_id} is out of frame-id order; rewrite the "
+                    "recording with its images in the camera's order"
+                )
+            yield image
+
+
+def _sharp_frames(plan: SequencePlan) -> list[NDArray[np.uint8]]:
+    assert plan.sharp_ids is not None
+    wanted = {int(f) for f in plan.sharp_ids}
+    images = {frame_id: image for frame_id, image in iter_images(plan.recording) if frame_id in
+              wanted}  # fmt: skip
+    return [images[int(f)] for f in plan.sharp_ids]
+
+
+def _kernels(plan: SequencePlan) -> Iterator[NDArray[np.float32]]:
+    gy, gx = plan.centers.shape[:2]
+    k = plan.kernel_size
+    for paths in plan.paths:
+        yield psf.rasterise_many(paths, size=k).reshape(gy, gx, k, k)
+
+
+def _corner_arrays(corners: list[FloatArray]) -> tuple[FloatArray, NDArray[np.int64]]:
+    counts = [len(c) for c in corners]
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    points = np.concatenate(corners) if corners else np.zeros((0, 2))
+    return points.reshape(-1, 2), offsets
+
+
+def write_sequence(writer: SplitWriter, plan: SequencePlan, progress: Progress | None) -> None:
+    points, offsets = _corner_arrays(plan.corners)
+    sync_attrs = {key: value for key, value in plan.sync.items() if key != "notes"}
+    sync_attrs["notes"] = list(plan.sync.get("notes", [])) + plan.notes
+    writer.add_sequence(
+        plan.name,
+        attrs=plan.attrs,
+        blurred=_frames(plan),
+        sharp=_sharp_frames(plan) if plan.sharp_ids is not None else None,
+        t_exposure=plan.t_exposure,
+        blur_px=plan.blur_px,
+        blur_estimate_px=plan.blur_estimate_px,
+        kernels=_kernels(plan),
+        centers=plan.centers,
+        corners_points=points,
+        corners_offsets=offsets,
+        motion=plan.motion,
+        trigger_index=plan.trigger_index,
+        sync_attrs=sync_attrs,
+        progress=None if progress is None else lambda d, n: progress(f"{plan.name} frames", d, n),
+    )
+
+
+def export_split(
+    recordings: Sequence[str | os.PathLike[str]],
+    *,
+    split: str,
+    out: str | os.PathLike[str],
+    grid: tuple[int, int] | None = None,
+    sync_paths: Sequence[str | os.PathLike[str] | None] | None = None,
+    names: Sequence[str] | None = None,
+    description: str = "",
+    progress: Progress | None = None,
+) -> ExportSummary:
+    """Export recordings as the sequences of one split file.
+
+    Args:
+        recordings: the ``.mcap`` files, one sequence each.
+        split: the split's name, one of :data:`SPLIT_NAMES`.
+        out: the ``.h5`` to write (replaced; written to a hidden temporary file beside it and
+            renamed at the end); never one of the recordings or sync files (by file identity).
+        grid: PSF grid (Gy, Gx); None: :data:`DEFAULT_GRID`, 1 × 1 for a sideways rail set.
+        sync_paths: per recording its sync result, or None for ``RUN.sync.json`` / computed
+            (:func:`load_sync`).
+        names: sequence names; default from the file names.
+        description: stored in the file's root attributes.
+        progress: ``progress(what, done, total)``.
+
+    Raises:
+        ConfigError: an unknown split name (the message lists the names).
+        OutputError: ``out`` is an input, or cannot be written (disk full: "no space left on");
+            nothing is left behind and an existing ``out`` is untouched.
+        LbdsError: a recording cannot be exported.
+    """
+    began = time.perf_counter()
+    if split not in SPLIT_NAMES:
+        raise ConfigError(f"unknown split {split!r}; choose from {', '.join(SPLIT_NAMES)}")
+    paths = [Path(r) for r in recordings]
+    if not paths:
+        raise SplitError("give at least one recording to export")
+    syncs = list(sync_paths) if sync_paths is not None else [None] * len(paths)
+    labels = list(names) if names is not None else [sequence_name(p) for p in paths]
+    if len(syncs) != len(paths) or len(labels) != len(paths):
+        raise SplitError("give one sync file and one name per recording (or none)")
+    if len(set(labels)) != len(labels):
+        raise SplitError(f"two recordings give the same sequence name: {labels}; rename one")
+    for path in paths:
+        if not path.exists():
+            raise RecordingError(f"{path}: no such recording")
+    beside = [default_sync_path(p) for p in paths]
+    refuse_inputs(out, [*paths, *syncs, *beside])
+    plans: list[SequencePlan] = []
+    for path, sync_path, label in zip(paths, syncs, labels, strict=True):
+        sync = load_sync(path, None if sync_path is None else Path(sync_path), progress=progress)
+        plans.append(plan_sequence(path, sync, name=label, grid=grid, progress=progress))
+    sources = {plan.attrs["recording_source"] for plan in plans}
+    source = "simulated" if sources == {"simulated"} else "recorded"
+    first = plans[0].calibration
+    _check_same_camera(plans)
+    with SplitWriter(out, split=split, source=source, description=description) as writer:
+        eye = np.eye(3).tolist()
+        writer.write_calibration(
+            camera_matrix=first["camera_matrix"],
+            distortion=first.get("distortion", [0.0] * 5),
+            image_size=first["image_size"],
+            R_camera_fog=first.get("R_camera_fog", eye),
+            R_camera_imu=first.get("R_camera_imu", eye),
+            R_camera_body=first.get("R_camera_body", eye),
+        )
+        for plan in plans:
+            write_sequence(writer, plan, progress)
+    for plan in plans:
+        for note in plan.notes:
+            log.info("%s: %s", plan.name, note)
+    return ExportSummary(
+        path=Path(out),
+        split=split,
+        sequences={plan.name: len(plan.frame_ids) for plan in plans},
+        skipped={plan.name: plan.skipped for plan in plans},
+        seconds=time.perf_counter() - began,
+        notes={plan.name: _export_notes(plan) for plan in plans},
+    )
+
+
+def _export_notes(plan: SequencePlan) -> list[str]:
+    """What a user should read about one sequence: frames left out, a sync computed here."""
+    computed = [n for n in plan.sync.get("notes", []) if n.startswith("sync computed")]
+    return computed + plan.notes
+
+
+def _check_same_camera(plans: list[SequencePlan]) -> None:
+    first = plans[0].calibration
+    for plan in plans[1:]:
+        other = plan.calibration
+        same = np.allclose(other["camera_matrix"], first["camera_matrix"]) and list(
+            other["image_size"]
+        ) == list(first["image_size"])
+        if not same:
+            raise SplitError(
+                f"{plan.recording}: another camera calibration than {plans[0].recording}; "
+                "export it to its own split"
+            )

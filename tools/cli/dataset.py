@@ -1,0 +1,188 @@
+"""Commands from recordings to splits: ``sync``, ``validate``, ``export``, ``build-benchmark``."""
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from lbds.schemas.errors import ConfigError, LbdsError
+from lbds.schemas.outputs import create_folder, write_text
+from lbds.tools.cli.app import _Bars, _progress, app, console, err_console
+from lbds.tools.cli.options import (
+    _offset_s,
+    _output,
+    _positive,
+    _seed,
+)
+
+
+@app.command("sync")
+def sync_command(
+    recording: Annotated[Path, typer.Argument(help="A recording (.mcap).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The clock maps to write (.json).")],
+    exposure_start_offset: Annotated[
+        float,
+        typer.Option(
+            help="Seconds from the camera's timestamp to its exposure start (datasheet).",
+            callback=_offset_s,
+        ),
+    ] = 0.0,
+    plot: Annotated[
+        Path | None, typer.Option(help="Also plot image vs gyro rotation before/after (PNG).")
+    ] = None,
+) -> None:
+    """Map every stream's clock onto the host timeline and time the camera's exposures."""
+    from lbds.dataset.camera_sync import synchronise
+
+    _output(out, option="--out", suffixes=(".json",), inputs=(recording,))
+    if plot is not None:
+        _output(plot, option="--plot", suffixes=(".png", ".svg", ".pdf"), inputs=(recording, out))
+    start = time.perf_counter()
+    result = synchronise(recording, exposure_start_offset_s=exposure_start_offset)
+    document = result.to_json()
+    write_text(out, json.dumps(document, indent=1), inputs=(recording,))
+    table = Table("stream", "rate", "offset [s]", title=f"{recording.name} → {out}")
+    for name, clock in document["clocks"].items():
+        table.add_row(name, f"{clock['rate']:.9f}", f"{clock['offset_s']:.6f}")
+    console.print(table)
+    quality = document.get("quality", {})
+    if frames := quality.get("frames"):
+        console.print(
+            f"frames: {frames['matched']} matched, {frames['left_out']} left out; "
+            f"{frames['pairs']} pairs, {frames['pairs_tracked']} tracked"
+        )
+    if shift := quality.get("shift"):
+        console.print(
+            f"image/gyro shift {shift['start_offset_s'] * 1e3:.1f} ms "
+            f"(± {shift['shift_std_s'] * 1e3:.2f}), peak ratio {shift['peak_ratio']:.1f}, "
+            f"correlation {shift['correlation']:.3f}, {shift['n_pairs']} pairs"
+        )
+    for note in document.get("notes", []):
+        console.print(f"note: {note}")
+    if plot is not None:
+        if not result.curves:
+            raise LbdsError(f"{recording}: no image/gyro curves to plot (no FOG or calibration)")
+        from lbds.tools.plots import sync_plot
+
+        sync_plot(result.curves, plot, title=f"{recording.name}: camera against FOG")
+        console.print(f"plot: {plot}")
+    console.print(f"synchronised in {time.perf_counter() - start:.1f} s")
+
+
+@app.command("validate")
+def validate_command(
+    file: Annotated[Path, typer.Argument(help="A split (.h5).")],
+) -> None:
+    """Check a split against the layout in schemas/split_layout.json; exit 1 naming each problem."""
+    from lbds.dataset.validate import validate_split
+
+    if file.is_dir():
+        raise ConfigError(f"{file}: is a folder; give a split file (.h5)")
+    problems = validate_split(file)
+    for problem in problems:
+        err_console.print(f"{file}: {problem}", highlight=False, soft_wrap=True)
+    if problems:
+        raise LbdsError(f"{file}: {len(problems)} problem(s) against the split layout")
+    console.print(f"{file}: valid lbds split")
+
+
+def _parse_grid(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        gy, gx = (int(v) for v in text.lower().split("x"))
+    except ValueError as err:
+        raise ConfigError(f"--grid {text!r}: give rows x columns, e.g. 5x7") from err
+    if not (1 <= gy <= 64 and 1 <= gx <= 64):
+        raise ConfigError(f"--grid {text!r}: give 1 to 64 rows and columns")
+    return gy, gx
+
+
+@app.command("export")
+def export_command(
+    recordings: Annotated[
+        list[Path], typer.Argument(help="Recordings (.mcap), one sequence each.")
+    ],
+    split: Annotated[str, typer.Option(help="The split's name: Sp02 … Sp13, zoom, SensoRHex.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The split file to write (.h5).")],
+    grid: Annotated[
+        str | None,
+        typer.Option(help="PSF grid, rows x columns (default 5x7; 1x1 for a sideways rail set)."),
+    ] = None,
+    sync: Annotated[
+        list[Path] | None,
+        typer.Option(help="Sync result per recording (default RUN.sync.json, else computed)."),
+    ] = None,
+) -> None:
+    """Export recordings to a benchmark split: frames, exposures, PSF grids, corners, motion."""
+    from lbds.dataset.export import export_split
+
+    _output(out, option="--out", suffixes=(".h5", ".hdf5"), inputs=(*recordings, *(sync or [])))
+    if sync and len(sync) != len(recordings):
+        raise ConfigError(f"give one --sync per recording ({len(recordings)}), or none")
+    with _progress() as progress:
+        summary = export_split(
+            recordings,
+            split=split,
+            out=out,
+            grid=_parse_grid(grid),
+            sync_paths=list(sync) if sync else None,
+            progress=_Bars(progress),
+        )
+    frames = sum(summary.sequences.values())
+    table = Table("sequence", "frames", "left out", title=f"{out} ({split})")
+    for name, count in summary.sequences.items():
+        table.add_row(name, str(count), str(summary.skipped[name]))
+    console.print(table)
+    for name, notes in summary.notes.items():
+        for note in notes:
+            console.print(f"note: {name}: {note}", markup=False, highlight=False)
+    console.print(
+        f"{out}: {frames} frames in {summary.seconds:.1f} s "
+        f"({frames / max(summary.seconds, 1e-9):.1f} frames/s)"
+    )
+
+
+@app.command("build-benchmark")
+def build_benchmark_command(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the splits.")] = Path(
+        "splits"
+    ),
+    seed: Annotated[
+        int, typer.Option(help="Random seed of every simulation (0 … 2³²−1).", callback=_seed)
+    ] = 0,
+    splits: Annotated[
+        str | None, typer.Option(help="Comma-separated subset, e.g. Sp02,Sp05 (default all).")
+    ] = None,
+    scenes: Annotated[
+        str | None,
+        typer.Option(help="Rail scenes, comma-separated (default checkerboard,pebble,prismatic)."),
+    ] = None,
+    robot_duration: Annotated[
+        float | None,
+        typer.Option(
+            help="Cut every robot run to this many seconds.",
+            callback=_positive("seconds"),
+        ),
+    ] = None,
+) -> None:
+    """Simulate, sync and export every split (Sp02 … Sp13, zoom, SensoRHex); resumable."""
+    from lbds.dataset.benchmark_build import SPLITS, build_benchmark
+
+    create_folder(out)
+    start = time.perf_counter()
+    with _progress() as progress:
+        written = build_benchmark(
+            out,
+            seed=seed,
+            splits=splits.split(",") if splits else SPLITS,
+            scenes=scenes.split(",") if scenes else None,
+            robot_duration_s=robot_duration,
+            progress=_Bars(progress),
+        )
+    for path in written:
+        console.print(f"{path}: {path.stat().st_size / 2**20:.0f} MiB")
+    console.print(f"{len(written)} splits in {out}/ after {time.perf_counter() - start:.0f} s")

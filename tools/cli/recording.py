@@ -1,0 +1,364 @@
+"""Commands on recordings: ``simulate``, ``info``, ``record``, ``emulate``, ``recover``."""
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from lbds.acquire.virtual_rig.scenarios import SCENARIOS, SCENES, scenario
+from lbds.schemas.errors import ConfigError, LbdsError
+from lbds.schemas.recording.reader import Recording, describe
+from lbds.tools.cli.app import _progress, app, console, err_console
+from lbds.tools.cli.options import (
+    _fraction,
+    _output,
+    _port,
+    _positive,
+    _seed,
+)
+
+
+def run_simulation(
+    name: str,
+    out: Path,
+    *,
+    seed: int,
+    duration: float | None = None,
+    scene: str | None = None,
+    camera_mode: str | None = None,
+    true_fps: float | None = None,
+    mocap_loss: float | None = None,
+) -> Any:
+    chosen = scenario(
+        name,
+        scene=scene,
+        duration_s=duration,
+        camera_mode=camera_mode,
+        true_fps=true_fps,
+        mocap_loss=mocap_loss,
+    )
+    with _progress() as progress:
+        task = progress.add_task(f"simulating {name}", total=None)
+
+        def report(_stage: str, done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        from lbds.acquire.virtual_rig.simulate import simulate
+
+        return simulate(chosen, out=out, seed=seed, progress=report)
+
+
+@app.command("simulate")
+def simulate_command(
+    scenario_name: Annotated[
+        str, typer.Argument(metavar="SCENARIO", help=f"One of: {', '.join(SCENARIOS)}.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
+    seed: Annotated[
+        int,
+        typer.Option(help="Random seed (0 … 2³²−1); same seed, same recording.", callback=_seed),
+    ] = 0,
+    duration: Annotated[
+        float | None,
+        typer.Option(
+            help="Seconds of robot walk (sensorhex only; default Table 4.3).",
+            callback=_positive("seconds"),
+        ),
+    ] = None,
+    scene: Annotated[str | None, typer.Option(help=f"One of: {', '.join(SCENES)}.")] = None,
+    camera_mode: Annotated[str | None, typer.Option(help="1280x960 (default) or 1024x768.")] = None,
+    true_fps: Annotated[
+        float | None,
+        typer.Option(
+            help="True camera frame rate (sensorhex; default 14.98 of nominal 15; thesis: 14).",
+            callback=_positive("frames per second", most=200),
+        ),
+    ] = None,
+    mocap_loss: Annotated[
+        float | None,
+        typer.Option(
+            help="Fraction of mocap frames lost (sensorhex; default 0.1).", callback=_fraction
+        ),
+    ] = None,
+) -> None:
+    """Record a run of the virtual rig: OUT.mcap, plus OUT.truth.json/.npz (ground truth)."""
+    _output(out, option="--out", suffixes=(".mcap",))
+    start = time.perf_counter()
+    result = run_simulation(
+        scenario_name,
+        out,
+        seed=seed,
+        duration=duration,
+        scene=scene,
+        camera_mode=camera_mode,
+        true_fps=true_fps,
+        mocap_loss=mocap_loss,
+    )
+    elapsed = time.perf_counter() - start
+    console.print(
+        f"{result.recording}: {result.frames} frames, {sum(result.message_counts.values())} "
+        f"messages, {result.duration_s:.1f} s simulated in {elapsed:.1f} s; truth: {result.truth}"
+    )
+
+
+def _info_table(info: dict[str, Any]) -> None:
+    console.print(
+        f"[bold]{info['file']}[/bold]  {info['size_bytes'] / 1e6:.1f} MB, "
+        f"{info['duration_s']:.2f} s, {info['messages']} messages in {info['chunks']} chunks"
+    )
+    table = Table("topic", "type", "messages", "rate [Hz]")
+    for t in info["topics"]:
+        table.add_row(t["topic"], t["type"], str(t["messages"]), f"{t['rate_hz']:.2f}")
+    console.print(table)
+    for name, record in info["metadata"].items():
+        console.print(f"[bold]{name}[/bold]")
+        for key, value in record.items():
+            text = json.dumps(value)
+            console.print(f"  {key}: {text if len(text) < 300 else text[:297] + '...'}")
+
+
+def _describe_split(path: Path) -> dict[str, Any]:
+    from lbds.dataset.split import open_split
+
+    with open_split(path) as split:
+        sequences = []
+        for name, sequence in split.sequences.items():
+            frames = sequence.dataset("frames/blurred")
+            kernels = sequence.dataset("psf/kernels")
+            sequences.append(
+                {
+                    "sequence": name,
+                    "frames": len(sequence),
+                    "frame_shape": list(frames.shape[1:]),
+                    "sharp": sequence.has_sharp,
+                    "psf_grid": list(kernels.shape[1:]),
+                    "motion": sequence.streams,
+                    "attrs": sequence.attrs,
+                }
+            )
+        return {
+            "file": str(path),
+            "size_bytes": path.stat().st_size,
+            "attrs": split.attrs,
+            "sequences": sequences,
+        }
+
+
+@app.command("info")
+def info_command(
+    file: Annotated[Path, typer.Argument(help="A recording (.mcap) or a split (.h5).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
+) -> None:
+    """Summarise a recording (topics, counts, rates, metadata) or a split (its sequences)."""
+    if file.is_dir():
+        raise ConfigError(f"{file}: is a folder; give a recording (.mcap) or a split (.h5)")
+    if file.suffix in (".h5", ".hdf5"):
+        split_info = _describe_split(file)
+        if as_json:
+            sys.stdout.write(json.dumps(split_info, indent=1, default=str) + "\n")
+            return
+        console.print(f"[bold]{file}[/bold]  {split_info['size_bytes'] / 1e6:.1f} MB")
+        console.print(json.dumps(split_info["attrs"], default=str))
+        table = Table("sequence", "frames", "frame shape", "sharp", "PSF grid", "motion")
+        for q in split_info["sequences"]:
+            table.add_row(
+                q["sequence"],
+                str(q["frames"]),
+                "×".join(map(str, q["frame_shape"])),
+                "yes" if q["sharp"] else "no",
+                "×".join(map(str, q["psf_grid"])),
+                ", ".join(q["motion"]),
+            )
+        console.print(table)
+        return
+    with Recording(file) as recording:
+        info = describe(recording)
+        if as_json:
+            sys.stdout.write(json.dumps(info, indent=1) + "\n")
+        else:
+            _info_table(info)
+        recording.metadata()  # shown as stored above; now say what is wrong with it, if anything
+
+
+def _status_table(statuses: list[Any], bytes_written: int, elapsed_s: float) -> Table:
+    table = Table(
+        "device",
+        "backend",
+        "state",
+        "Hz",
+        "samples",
+        "lost",
+        "bad sum",
+        "incompl.",
+        "dropped",
+        title=f"lbds record: {elapsed_s:.0f} s, {bytes_written / 1e6:.1f} MB written",
+    )
+    for s in statuses:
+        table.add_row(
+            s.name,
+            s.backend,
+            s.state,
+            f"{s.rate_hz:.1f}",
+            str(s.samples),
+            str(s.device_lost),
+            str(s.bad_checksums),
+            str(s.incomplete_frames),
+            f"[red]{s.recorder_dropped}[/red]" if s.recorder_dropped else "0",
+        )
+    return table
+
+
+@app.command("record")
+def record_command(
+    rig: Annotated[Path, typer.Option("--rig", help="The rig file (YAML).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
+    duration: Annotated[
+        float | None,
+        typer.Option(
+            help="Stop after this many seconds (default: Ctrl-C).", callback=_positive("seconds")
+        ),
+    ] = None,
+    overwrite: Annotated[
+        bool,
+        typer.Option(
+            "--overwrite", help="Replace an existing --out, once the new recording has data."
+        ),
+    ] = False,
+) -> None:
+    """Record every device of a rig into one MCAP file; Ctrl-C or SIGTERM finalise it."""
+    import signal
+
+    from lbds.acquire.recorder import Recorder
+    from lbds.acquire.rig import load_rig
+
+    _output(out, option="--out", suffixes=(".mcap",), inputs=(rig,))
+    _wait_for(rig, seconds=RIG_WAIT_S)
+    recorder = Recorder(load_rig(rig), out, duration_s=duration, overwrite=overwrite)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: recorder.stop())
+    _record_with_live_view(recorder, out)
+
+
+RIG_WAIT_S = 15.0
+
+
+def _wait_for(path: Path, *, seconds: float) -> None:
+    """Give a rig file that ``lbds emulate`` is about to write a few seconds to appear."""
+    if path.exists():
+        return
+    err_console.print(f"lbds record: waiting up to {seconds:.0f} s for {path} to appear")
+    deadline = time.monotonic() + seconds
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
+def _record_with_live_view(recorder: Any, out: Path) -> None:
+    """Run a recorder with the live table of rates and losses; fail if it dropped anything."""
+    from rich.live import Live
+
+    start = time.monotonic()
+    with Live(console=err_console, refresh_per_second=2, transient=False) as live:
+
+        def show(statuses: list[Any], bytes_written: int) -> None:
+            live.update(_status_table(statuses, bytes_written, time.monotonic() - start))
+
+        try:
+            final = recorder.run(on_status=show)
+        except LbdsError:
+            live.stop()
+            err_console.line()  # the error's one line after the table, not on its last row
+            raise
+        show(final, recorder.bytes_written)  # rates over the whole recording
+    dropped = sum(s.recorder_dropped for s in final)
+    console.print(
+        f"{out}: {sum(s.samples for s in final)} samples from {len(final)} devices, "
+        f"recorder-side losses: {dropped}"
+    )
+    if dropped:
+        raise LbdsError(f"{out}: the recorder dropped {dropped} samples (see /diagnostics)")
+
+
+@app.command("emulate")
+def emulate_command(
+    scenario_name: Annotated[
+        str, typer.Argument(metavar="SCENARIO", help="A sensorhex-* scenario.")
+    ],
+    rig_out: Annotated[Path, typer.Option("--rig-out", help="The rig file to write (YAML).")],
+    seed: Annotated[
+        int, typer.Option(help="Random seed of the virtual run (0 … 2³²−1).", callback=_seed)
+    ] = 0,
+    duration: Annotated[
+        float | None,
+        typer.Option(help="Seconds of walk to serve.", callback=_positive("seconds")),
+    ] = None,
+    mocap_loss: Annotated[
+        float | None,
+        typer.Option(help="Fraction of NatNet frames the server drops.", callback=_fraction),
+    ] = None,
+    natnet_port: Annotated[
+        int,
+        typer.Option(help="Motive's command port (data: +1; 0: free ports).", callback=_port),
+    ] = 1510,
+    true_fps: Annotated[
+        float | None,
+        typer.Option(
+            help="The camera's true frame rate (default 14.98; thesis: 14).",
+            callback=_positive("frames per second", most=200),
+        ),
+    ] = None,
+) -> None:
+    """Serve a virtual SensoRHex on real transports (ptys, NatNet on 127.0.0.1) for lbds record."""
+    import signal
+    import threading
+
+    from lbds.acquire.emulate import start_emulation
+    from lbds.acquire.rig import check_rig_output, save_rig
+
+    if natnet_port == 65535:
+        raise ConfigError(
+            "--natnet-port 65535: the data port (+1) would be 65536; give a lower one"
+        )
+    check_rig_output(rig_out)
+    chosen = scenario(scenario_name, duration_s=duration, mocap_loss=mocap_loss, true_fps=true_fps)
+    emulation = start_emulation(
+        chosen, seed=seed, natnet_ports=(natnet_port, natnet_port + 1 if natnet_port else 0)
+    )
+    save_rig(emulation.rig, rig_out)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    console.print(
+        f"emulating {scenario_name}: rig file {rig_out}; each device starts streaming when "
+        "lbds record opens it; Ctrl-C stops"
+    )
+    try:
+        while not stop.wait(0.5) and not emulation.finished:
+            pass
+    finally:
+        emulation.stop()
+    console.print(f"emulators stopped: {json.dumps(emulation.counts())}")
+
+
+@app.command("recover")
+def recover_command(
+    broken: Annotated[Path, typer.Argument(help="A truncated or damaged recording.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The valid recording to write.")],
+) -> None:
+    """Rewrite a truncated or damaged recording, keeping every intact chunk around the damage."""
+    from lbds.schemas.recording.recover import recover
+
+    _output(out, option="--out", suffixes=(".mcap",), inputs=(broken,))
+    report = recover(broken, out)
+    lost = report.lost()
+    table = Table("topic", "messages kept", "seconds kept", "messages lost")
+    for topic, count in report.messages.items():
+        table.add_row(topic, str(count), f"{report.covered_s(topic):.2f}", str(lost.get(topic, 0)))
+    console.print(table)
+    for line in report.lines():
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
+    damage = "" if report.intact else f" around {len(report.damaged)} damaged range(s)"
+    console.print(f"{out}: recovered{damage}")
