@@ -1,7 +1,7 @@
 """The MicroStrain 3DM-GX1: its command/reply codec and the ``gx1`` backend.
 
-Protocol (DESIGN.md "Devices", checked against MicroStrain's 3DM-G/3DM-GX1 interface code and
-the ROS ``microstrain_3dmgx1_imu`` driver, since the GX1 manual itself was not at hand):
+Protocol (docs/architecture.md, "Devices", checked against MicroStrain's 3DM-G/3DM-GX1 interface
+code and the ROS ``microstrain_3dmgx1_imu`` driver, since the GX1 manual itself was not at hand):
 
 * Commands are single bytes, some followed by arguments: continuous mode ``10 00 <cmd>`` (the
   ``00`` confirms intent; ``<cmd>`` = 0 stops it), EEPROM read ``28 <addr hi> <addr lo>``.

@@ -2,7 +2,7 @@
 
 A rig file or a recording's ``lbds.rig`` record may state other values for its own devices
 (``rate_hz``, ``timer_tick_s``, gain scales); these are the defaults and the fixed facts of the
-protocols (DESIGN's "Devices").
+protocols (docs/architecture.md, "Devices").
 """
 
 #: Fizoptika VG941-3MD output rate (thesis §4.4): its sample counter / this = device seconds.
