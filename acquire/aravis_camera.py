@@ -17,10 +17,10 @@ Rig-file settings (all optional)::
       lost_after_s: 2.0        # free_run: no buffer for this long → the camera vanished
 
 Time (docs/architecture.md, "Time"): the host stamp is the buffer's system timestamp, which Aravis
-takes with ``g_get_real_time`` (CLOCK_REALTIME, µs resolution) when the buffer completes. The device stamp is
-``arv_buffer_get_timestamp``: Aravis converts GigE Vision ticks to ns with the device's
-``GevTimestampTickFrequency`` (bootstrap register 0x093C/0x0940), and USB3 Vision stamps are ns,
-so frame info always carries ``timestamp_tick_hz = 1e9``; the device's own tick frequency is in
+takes with ``g_get_real_time`` (CLOCK_REALTIME, µs resolution) when the buffer completes. The device
+stamp is ``arv_buffer_get_timestamp``: Aravis converts GigE Vision ticks to ns with the device's
+``GevTimestampTickFrequency`` (bootstrap register 0x093C/0x0940), and USB3 Vision stamps are ns, so
+frame info always carries ``timestamp_tick_hz = 1e9``; the device's own tick frequency is in
 :meth:`AravisCamera.describe`.
 
 Incomplete buffers (status other than SUCCESS: missing packets, timeout …) are counted in
