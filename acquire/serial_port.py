@@ -1,10 +1,10 @@
 """Serial byte streams: the port itself, and the framing helpers the serial codecs share.
 
-:class:`SerialPort` is the transport of the FOG and 3DM-GX1 backends: a thin wrapper over
-pyserial that reads whatever arrived within a timeout and stamps it with the host clock when the
-read returns (docs/architecture.md, "Time": the read return is as close to the wire as a serial port lets
-user space get). It works on real ports (``/dev/ttyUSB0``) and on pseudo-terminal slaves
-(``/dev/pts/N``) such as the emulators in :mod:`lbds.acquire.serial_emulators` hand out.
+:class:`SerialPort` is the transport of the FOG and 3DM-GX1 backends: a thin wrapper over pyserial
+that reads whatever arrived within a timeout and stamps it with the host clock when the read returns
+(docs/architecture.md, "Time": the read return is as close to the wire as a serial port lets user
+space get). It works on real ports (``/dev/ttyUSB0``) and on pseudo-terminal slaves (``/dev/pts/N``)
+such as the emulators in :mod:`lbds.acquire.serial_emulators` hand out.
 
 :class:`FrameScanner` cuts fixed-length frames out of a byte stream that may contain garbage,
 truncated frames and corrupted frames, and resynchronises on the frame's sync (or header) bytes.
