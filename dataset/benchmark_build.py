@@ -1,4 +1,4 @@
-"""``lbds build-benchmark``: every split of docs/architecture.md ("Splits") from the virtual rig, in one command.
+"""``lbds build-benchmark``: every split (docs/architecture.md, "Splits") from the virtual rig.
 
 For each split, its recordings are simulated (``OUT/recordings/``), synchronised
 (``RUN.sync.json`` beside each) and exported (``OUT/<split>.h5``):
