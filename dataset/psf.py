@@ -253,23 +253,58 @@ def rasterise_many(paths: ArrayLike, *, size: int | None = None) -> Kernel:
     return _splat(points, weights, owner, n_paths=p.shape[1], size=k)
 
 
-def linear_psf(length_px: float, angle_rad: float, *, size: int | None = None) -> Kernel:
+def linear_psf(
+    length_px: float, angle_rad: float, *, size: int | None = None, oversample: int = 16
+) -> Kernel:
     """The 1-D linear motion PSF (thesis §2.3.1): a straight path of ``length_px`` centred on
-    the kernel centre, at ``angle_rad`` from the image x axis (towards +y, i.e. clockwise on
-    screen), rasterised by :func:`rasterise`.
+    the kernel centre, rasterised by :func:`rasterise`. The one linear PSF of lbds.
+
+    **Angle.** ``angle_rad`` is measured from the image x axis (columns, rightwards) towards +y
+    (rows, downwards): OpenCV's pixel coordinates, the ones of every kernel here (module
+    docstring), i.e. clockwise as the image is displayed. The path's end points are the offsets
+    ``±(L / 2) (cos a, sin a)`` from the centre; ``a`` and ``a + π`` give the same kernel. (A
+    mirror-image convention, counter-clockwise on screen as MATLAB's ``fspecial('motion')``,
+    is *not* used anywhere: blurring with one and deblurring with the other halves the PSNR of
+    an oblique blur.)
+
+    **Size.** Odd; by default the smallest that holds the path,
+    ``2 ceil((L / 2) max(|cos a|, |sin a|)) + 1`` (31 for 30 px horizontal, 27 for 30 px at
+    30°, 1 for L = 0). A given ``size`` must be odd and at least that.
+
+    **Sampling.** The path is cut into ``ceil(oversample · L)`` equal pieces whose midpoints
+    are splatted with bilinear weights: the continuous box of length L seen through the tent
+    pixel, so a horizontal line of integer length is exactly ``1/L`` on the L - 1 inner pixels
+    and ``1/(2L)`` on the two end pixels, and its spectrum keeps the box's zeros at
+    ``n / L`` cycles per pixel.
 
     Args:
         length_px: blur length L ≥ 0 (the path's diameter, :func:`blur_extent_px`).
-        angle_rad: direction of the motion.
+        angle_rad: direction of the motion (above).
         size: odd kernel size; None for the smallest that holds the path.
+        oversample: path pieces per pixel of length (≥ 1).
 
     Returns:
-        (size, size) float32 kernel.
+        (size, size) float32 kernel, ≥ 0, summing to 1, centre ``(size // 2, size // 2)``.
+
+    Raises:
+        InputError: a negative or non-finite length or angle, ``oversample < 1``, or a
+            ``size`` that is even or too small for the path.
     """
-    if not np.isfinite(length_px) or length_px < 0:
+    if not math.isfinite(length_px) or length_px < 0:
         raise InputError(f"length_px must be finite and ≥ 0, got {length_px}")
-    half = 0.5 * float(length_px) * np.array([np.cos(angle_rad), np.sin(angle_rad)])
-    return rasterise(np.stack([-half, half]), size=size)
+    if not math.isfinite(angle_rad):
+        raise InputError(f"angle_rad must be finite, got {angle_rad}")
+    if oversample < 1:
+        raise InputError(f"oversample must be ≥ 1, got {oversample}")
+    direction = np.array([math.cos(angle_rad), math.sin(angle_rad)])
+    extent = 0.5 * float(length_px) * float(np.abs(direction).max())
+    needed = 2 * max(0, math.ceil(extent - 1e-9)) + 1
+    k = needed if size is None else _check_size(size)
+    if k < needed:
+        raise InputError(f"size={size} is too small for a {length_px} px line (need {needed})")
+    pieces = max(1, math.ceil(float(length_px) * oversample))
+    half = 0.5 * float(length_px) * direction
+    return rasterise(np.linspace(-half, half, pieces + 1), size=k)
 
 
 def tile_centers(image_size: tuple[int, int], grid: tuple[int, int]) -> FloatArray:

@@ -18,7 +18,7 @@ import json
 import logging
 import os
 import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -235,6 +235,57 @@ class Sequence:
     def t_exposure(self) -> NDArray[np.float64]:
         """(N, 2) exposure windows of every frame, seconds on the rig timeline."""
         return self._cached("t_exposure", "frames/t_exposure")
+
+    @property
+    def blur_px(self) -> NDArray[np.float64]:
+        """(N,) every frame's largest blur extent from the PSF, pixels (``frames/blur_px``)."""
+        return np.asarray(self._cached("blur_px", "frames/blur_px"), dtype=np.float64)
+
+    @property
+    def trigger_indices(self) -> NDArray[np.int64]:
+        """(N,) every frame's trigger position (rail sets); all -1 where the camera ran free."""
+        if "trigger_index" not in self.group["frames"]:
+            return np.full(len(self), -1, dtype=np.int64)
+        return np.asarray(self._cached("trigger_index", "frames/trigger_index"), dtype=np.int64)
+
+    def motion_shapes(self, stream: str) -> dict[str, tuple[int, ...]]:
+        """The shape of every field of one motion stream (``t`` included), without reading it.
+
+        Raises:
+            SplitError: the sequence has no such stream.
+        """
+        return {name: tuple(ds.shape) for name, ds in self._motion_group(stream).items()}
+
+    def motion_stream(
+        self, stream: str, fields: Iterable[str] | None = None
+    ) -> dict[str, NDArray[Any]]:
+        """Every sample of one motion stream over the whole sequence (read once, then kept).
+
+        Args:
+            stream: a name of :attr:`streams` (fog, imu, mocap, rail, …).
+            fields: the fields to read; None for all. ``t`` is always included.
+
+        Returns:
+            per field, its (T, ...) samples, ``t`` (T,) seconds on the rig timeline.
+
+        Raises:
+            SplitError: the sequence has no such stream or field.
+        """
+        names = list(self._motion_group(stream)) if fields is None else ["t", *fields]
+        return {
+            name: self._cached(f"motion/{stream}/{name}", f"motion/{stream}/{name}")
+            for name in dict.fromkeys(names)
+        }
+
+    def _motion_group(self, stream: str) -> h5py.Group:
+        motion = self.group["motion"]
+        if stream not in motion:
+            raise SplitError(
+                f"{self._handle.path}: sequence {self.name} has no motion stream {stream!r} "
+                f"(it has {', '.join(motion) or 'none'})"
+            )
+        group: h5py.Group = motion[stream]
+        return group
 
     def __len__(self) -> int:
         return int(self.dataset("frames/t_exposure").shape[0])

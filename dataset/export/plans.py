@@ -41,8 +41,8 @@ REST_TRAVEL_M = 2e-5
 MOTION_MARGIN_S = 0.5
 #: The §3.3 estimate's blocks (the thesis: 10 frames).
 BLUR_WINDOW = 10
-#: The benchmark's splits (docs/architecture.md, "Splits"; ``lbds.dataset.benchmark_build.SPLITS`` builds them all):
-#: the rail sets at 2 … 13 cm/s, the zoom set and the robot.
+#: The benchmark's splits (docs/architecture.md, "Splits"; ``benchmark_build.SPLITS`` builds them
+#: all): the rail sets at 2 … 13 cm/s, the zoom set and the robot.
 SPLIT_NAMES = ("Sp02", "Sp03", "Sp05", "Sp06", "Sp07", "Sp09", "Sp11", "Sp13", "zoom", "SensoRHex")
 
 
