@@ -1,10 +1,9 @@
 """The topics of an lbds recording: one per stream, each with its ROS 2 message type.
 
-Every message has two stamps (docs/architecture.md, "Time"): MCAP ``log_time`` is the host receive time in
-integer nanoseconds on the recorder's one clock (also in ``header.stamp``); MCAP ``publish_time``
-is the device's own time converted with its nominal rate, in nanoseconds of device time. The raw
-device stamp (ticks, counters, frame numbers) stays in the message itself.
-"""
+Every message has two stamps (docs/architecture.md, "Time"): MCAP ``log_time`` is the host receive
+time in integer nanoseconds on the recorder's one clock (also in ``header.stamp``); MCAP
+``publish_time`` is the device's own time converted with its nominal rate, in nanoseconds of device
+time. The raw device stamp (ticks, counters, frame numbers) stays in the message itself."""
 
 from dataclasses import dataclass
 

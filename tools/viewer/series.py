@@ -1,7 +1,7 @@
 """Pure numpy helpers of the viewer: plotted series, their downsampling, frames at a time.
 
-Nothing here reads a file. Times are float seconds on the rig timeline (docs/architecture.md, "Time").
-"""
+Nothing here reads a file. Times are float seconds on the rig timeline (docs/architecture.md,
+"Time")."""
 
 from dataclasses import dataclass, field
 from typing import Any
