@@ -48,11 +48,11 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from lbds.dataset.psf import linear_psf
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
 
 logger = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 Fit = Literal["linear", "interpolate"]
 Windowing = Literal["blocks", "sliding"]
 

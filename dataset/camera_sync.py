@@ -62,6 +62,7 @@ from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.rail_sync import RailCameraFit, rail_camera
 from lbds.dataset.sync_checks import check_pairs, check_shift, refuse_without_images
 from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams, seconds_since
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.clock import ClockMap
 from lbds.schemas.devices import (
     FOG_RATE_HZ,
@@ -79,8 +80,6 @@ from lbds.schemas.topics import (
 )
 
 log = logging.getLogger(__name__)
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

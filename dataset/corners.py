@@ -21,9 +21,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
-
-FloatArray = NDArray[np.float64]
 
 #: Shi–Tomasi settings for the sharp references: strong corners, at least 8 px apart.
 MAX_CORNERS = 4000

@@ -29,9 +29,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from lbds.dataset import psf
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
-
-FloatArray = NDArray[np.float64]
 
 #: Sub-instants per exposure (odd, so the middle one is mid-exposure).
 SUB_INSTANTS = 65

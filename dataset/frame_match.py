@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-IntArray = NDArray[np.int64]
+from lbds.schemas.arrays import IntArray
 
 #: Frame ids listed in a note before it says "…".
 NOTE_IDS = 8

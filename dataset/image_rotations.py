@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from lbds.schemas.arrays import FloatArray
 
 
 def homography_rotation(h: FloatArray, camera_matrix: FloatArray) -> FloatArray:

@@ -27,9 +27,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-log = logging.getLogger(__name__)
+from lbds.schemas.arrays import FloatArray
 
-FloatArray = NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 
 def trigger_ticks(sample_index: NDArray[Any], trigger_count: NDArray[Any]) -> NDArray[np.int64]:

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.clock_fit import ClockFit, fit_clock
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.devices import (
     FOG_RATE_HZ,
     GX1_RAW_REPLY_BYTES,
@@ -25,8 +26,6 @@ from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import CAMERA_IMAGE, CAMERA_INFO, FOG, IMU, MOCAP_FRAME, RAIL
 
 log = logging.getLogger(__name__)
-
-FloatArray = NDArray[np.float64]
 
 
 def seconds_since(ns: NDArray[Any], origin_ns: int) -> FloatArray:

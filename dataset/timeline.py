@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.frame_match import match_frames
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.clock import ClockMap
 from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S
 from lbds.schemas.errors import RecordingError
@@ -37,7 +38,6 @@ from lbds.schemas.topics import (
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 Streams = dict[str, dict[str, NDArray[Any]]]
 
 

@@ -10,14 +10,12 @@ trajectory (:mod:`lbds.acquire.virtual_rig.imaging`).
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from lbds.acquire.virtual_rig import imaging
 from lbds.acquire.virtual_rig.motion import Motion
 from lbds.acquire.virtual_rig.scenarios import CameraModel
 from lbds.acquire.virtual_rig.scenes import PlanarScene
-
-FloatArray = NDArray[np.float64]
+from lbds.schemas.arrays import FloatArray
 
 #: Image points (as fractions of width and height) at which the true blur extent is measured.
 BLUR_GRID = (9, 7)

@@ -8,11 +8,9 @@ here; the truth file keeps the exact clock maps that ``lbds sync`` has to recove
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.clock import ClockMap
-
-FloatArray = NDArray[np.float64]
 
 
 def draw_clock(

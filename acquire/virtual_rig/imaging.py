@@ -27,11 +27,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lbds.acquire.virtual_rig.scenes import PlanarScene
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
 
 logger = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 Image = NDArray[np.float32]
 
 #: The level is floor(log2(texels per pixel) + this), so its texel spans (2**(this - 1), 2**this]

@@ -17,11 +17,9 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
-
-FloatArray = NDArray[np.float64]
 
 #: Camera orientation of the walking robot at rest, in OptiTrack's y-up world.
 ROBOT_CAMERA_AT_REST: FloatArray = np.diag([1.0, -1.0, -1.0])

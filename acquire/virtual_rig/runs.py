@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from lbds.acquire.virtual_rig import scenes
 from lbds.acquire.virtual_rig.camera import Exposure, free_running, triggered
@@ -32,9 +31,8 @@ from lbds.acquire.virtual_rig.sensors import (
     simulate_mocap,
     simulate_rail_encoder,
 )
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.clock import ClockMap
-
-FloatArray = NDArray[np.float64]
 
 REFERENCE_SPEED_M_S = 0.05  # the stop-and-go pass that takes the sharp references
 RETURN_SPEED_M_S = -0.10

@@ -27,11 +27,11 @@ import numpy as np
 import skimage.data
 from numpy.typing import ArrayLike, NDArray
 
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
 
 logger = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 Texture = NDArray[np.float32]
 SceneName = Literal["checkerboard", "pebble", "prismatic", "office"]
 

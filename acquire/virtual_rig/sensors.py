@@ -15,11 +15,9 @@ from lbds.acquire.virtual_rig.clocks import Latency
 from lbds.acquire.virtual_rig.frames import R_CAMERA_BODY, R_CAMERA_FOG, R_CAMERA_IMU
 from lbds.acquire.virtual_rig.motion import Motion, acceleration, angular_velocity
 from lbds.schemas import frame_spec
+from lbds.schemas.arrays import FloatArray, IntArray
 from lbds.schemas.clock import ClockMap
 from lbds.schemas.devices import GX1_TICK_S, gx1_counts_per_unit
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 GRAVITY_W = np.array([0.0, -9.80665, 0.0])  # OptiTrack world, y up
 EARTH_FIELD_W_GAUSS = np.array([0.05, -0.40, -0.24])

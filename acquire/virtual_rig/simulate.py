@@ -35,7 +35,6 @@ from lbds.schemas.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 Progress = Callable[[str, int, int], None]
 
 #: Host wall-clock time of the run's origin: 2013-05-20 08:00 UTC plus one day per seed.

@@ -22,11 +22,11 @@ from lbds.dataset.exposure_motion import (
     ExposureMotion,
 )
 from lbds.dataset.timeline import Timeline
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.topics import META_RUN
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 #: ``progress(what, done, total)``
 Progress = Callable[[str, int, int], None]
 

@@ -32,11 +32,11 @@ from lbds.dataset.exposure_motion import (
     rail_exposure_motion,
 )
 from lbds.dataset.timeline import Timeline, iter_images
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import RecordingError
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 #: ``progress(what, done, total)``
 Progress = Callable[[str, int, int], None]
 

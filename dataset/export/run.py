@@ -21,12 +21,12 @@ from lbds.dataset.export.rail import _plan_rail
 from lbds.dataset.export.robot import _plan_robot
 from lbds.dataset.split_writer import SplitWriter
 from lbds.dataset.timeline import iter_images, read_timeline
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import ConfigError, RecordingError, SplitError
 from lbds.schemas.outputs import refuse_inputs
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 #: ``progress(what, done, total)``
 Progress = Callable[[str, int, int], None]
 

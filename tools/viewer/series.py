@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-FloatArray = NDArray[np.float64]
+from lbds.schemas.arrays import FloatArray
 
 #: Points the page asks for at most, over every stream of a chart together.
 MAX_POINTS = 4000
