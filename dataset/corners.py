@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lbds.schemas.arrays import FloatArray
+from lbds.schemas.camera import project_points
 from lbds.schemas.errors import InputError
 
 #: Shi–Tomasi settings for the sharp references: strong corners, at least 8 px apart.
@@ -97,10 +98,8 @@ def projected_corners(
         uv = _tiled(uv, np.asarray(period, float), _visible_uv(K_, R, p, origin, u_axis, v_axis,
                                                                 image_size))  # fmt: skip
     points_w = origin + uv[:, :1] * u_axis + uv[:, 1:] * v_axis
-    points_c = (points_w - p) @ R  # R_wcᵀ (X − p), as row vectors
-    in_front = points_c[:, 2] > 1e-6
-    projected = points_c[in_front] @ K_.T
-    pixels = projected[:, :2] / projected[:, 2:]
+    projected, in_front = project_points(K_, R, p, points_w)
+    pixels = projected[in_front]
     order = np.lexsort((uv[in_front, 0], uv[in_front, 1]))
     pixels = pixels[order]
     return pixels[_inside(pixels, image_size, border_px)]

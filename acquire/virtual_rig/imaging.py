@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from lbds.acquire.virtual_rig.scenes import PlanarScene
 from lbds.schemas.arrays import FloatArray
+from lbds.schemas.camera import project_points
 from lbds.schemas.errors import InputError
 
 logger = logging.getLogger(__name__)
@@ -233,12 +234,7 @@ def project_corners(
         + scene.corners_uv[:, :1] * scene.axis_u_w
         + scene.corners_uv[:, 1:] * scene.axis_v_w
     )
-    R = np.asarray(R_wc, dtype=np.float64)
-    camera = (corners_w - np.asarray(p_wc, dtype=np.float64)) @ R  # rows: R.T @ (X_w - p)
-    projected = camera @ np.asarray(K, dtype=np.float64).T
-    in_front = projected[:, 2] > 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = np.where(in_front[:, None], projected[:, :2] / projected[:, 2:], np.nan)
+    xy, in_front = project_points(K, R_wc, p_wc, corners_w)
     width, height = image_size
     with np.errstate(invalid="ignore"):
         inside = (xy >= -0.5).all(axis=1) & (xy[:, 0] < width - 0.5) & (xy[:, 1] < height - 0.5)
