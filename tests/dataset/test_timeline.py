@@ -1,0 +1,51 @@
+"""A recording's streams on the rig timeline: with the true clocks, the true exposure windows."""
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from lbds.dataset.timeline import iter_images, read_timeline
+from lbds.schemas.errors import RecordingError
+
+
+def _true_sync(truth: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "time_origin_ns": truth["time_origin_ns"],
+        "clocks": truth["clocks"],
+        "camera": {
+            "exposure_s": truth["camera"]["exposure_s"],
+            "exposure_start_offset_s": truth["camera"]["exposure_start_offset_s"],
+        },
+    }
+
+
+def test_true_clocks_give_the_true_exposures_and_sorted_streams(robot_run: Any) -> None:
+    timeline = read_timeline(robot_run.recording, _true_sync(robot_run.truth))
+    true = np.array([f["t_exposure_s"] for f in robot_run.truth["frames"]])
+    ids = np.array([f["frame_id"] for f in robot_run.truth["frames"]])
+    np.testing.assert_array_equal(timeline.frames.frame_id, ids)
+    # the camera stamps ticks of 1 ns, so only rounding separates the two
+    np.testing.assert_allclose(timeline.frames.t_exposure, true, rtol=0, atol=2e-9)
+    assert set(timeline.motion) == {"fog", "imu", "mocap"}
+    for name, stream in timeline.motion.items():
+        assert np.all(np.diff(stream["t"]) >= 0), name
+    fog = timeline.motion["fog"]
+    assert fog["angle_rad"].shape == (fog["t"].size, 3)
+    assert abs(np.median(np.diff(fog["t"])) - 1 / 600) < 1e-6  # the FOG's 600 Hz, rig seconds
+
+
+def test_images_come_in_recording_order_with_their_frame_ids(robot_run: Any) -> None:
+    images = iter_images(robot_run.recording)
+    first = [next(images) for _ in range(5)]
+    assert first[0][1].shape == (960, 1280) and first[0][1].dtype == np.uint8
+    assert [i for i, _ in first] == [f["frame_id"] for f in robot_run.truth["frames"][:5]]
+
+
+def test_a_sync_result_without_a_stream_map_names_it(robot_run: Any, tmp_path: Path) -> None:
+    sync = _true_sync(robot_run.truth)
+    del sync["clocks"]["imu"]
+    with pytest.raises(RecordingError, match="no clock map for 'imu'"):
+        read_timeline(robot_run.recording, json.loads(json.dumps(sync)))
