@@ -9,18 +9,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.schemas.images import grey
+
 ImageFormat = Literal["png", "jpeg"]
 Detector = Literal["harris", "fast"]
 
 DETECTORS: tuple[str, ...] = ("harris", "fast")
 MAX_CORNERS = 1000
-
-
-def gray(image: NDArray[Any]) -> NDArray[np.uint8]:
-    """(H, W) or (H, W, 3) uint8 → (H, W) uint8."""
-    if image.ndim == 3:
-        return np.asarray(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), dtype=np.uint8)
-    return np.asarray(image, dtype=np.uint8)
 
 
 def resized(image: NDArray[Any], width: int | None) -> NDArray[Any]:
@@ -60,7 +55,7 @@ def detect_corners(
     Returns:
         (M, 2) pixel (x, y), strongest first.
     """
-    g = gray(image)
+    g = grey(np.asarray(image, dtype=np.uint8))
     if method == "harris":
         found = cv2.goodFeaturesToTrack(
             g, max_corners, 0.01, 8, blockSize=5, useHarrisDetector=True, k=0.04
