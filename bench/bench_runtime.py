@@ -17,14 +17,15 @@ from typing import Any
 import cv2
 import numpy as np
 
+from lbds.dataset.psf import linear_psf
 from lbds.dataset.split_writer import SplitWriter
-from lbds.tools import deblur
-from lbds.tools.bench import run_bench
+from lbds.tools import restoration
+from lbds.tools.benchmark import run_bench
 
 
 def write_split(path: Path, blur_px: float, width: int, height: int, frames: int) -> None:
     rng = np.random.default_rng(int(blur_px))
-    psf = deblur.linear_psf(blur_px, 0.0)
+    psf = linear_psf(blur_px, 0.0)
     square = max(8, width // 16)
     sharp, blurred, points, offsets = [], [], [], [0]
     for k in range(frames):
@@ -32,7 +33,7 @@ def write_split(path: Path, blur_px: float, width: int, height: int, frames: int
         yy, xx = np.mgrid[0:height, 0:width]
         v = ((np.floor((xx - ox) / square) + np.floor((yy - oy) / square)) % 2).astype(float)
         image = 0.15 + 0.7 * cv2.GaussianBlur(v, (0, 0), 0.8)
-        noisy = deblur.blur(image, psf) * 255 + rng.normal(0, 2.0, image.shape)
+        noisy = restoration.blur(image, psf) * 255 + rng.normal(0, 2.0, image.shape)
         sharp.append(np.rint(image * 255).astype(np.uint8))
         blurred.append(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
         cx, cy = np.meshgrid(ox + square * np.arange(1, width // square + 1),

@@ -3,10 +3,12 @@
     .venv/bin/python bench/deblur_speed.py [--repeats N]
 
 The sharp frame is ``skimage.data.camera()`` resized to 1280×960 and scaled to ``[0, 1]``
-(float32), blurred by :func:`lbds.tools.deblur.blur` (symmetric boundary) with a 20 px
-horizontal linear PSF and, as the second case, a 30 px oblique (30°) one, plus Gaussian noise
-(``--noise``, default σ = 0.005). Every figure is the median of ``--repeats`` (>= 5) timed calls
-(``time.perf_counter``) after one untimed warm-up call, all in one run:
+(float32), blurred by :func:`lbds.tools.restoration.blur` (symmetric boundary) with a 20 px
+horizontal linear PSF (:func:`lbds.dataset.psf.linear_psf`) and, as the second case, a 30 px
+oblique one rising at 30° to the right on screen (``angle_rad`` -30°: ``linear_psf`` measures
+angles towards +y, rows down), plus Gaussian noise (``--noise``, default σ = 0.005). Every
+figure is the median of ``--repeats`` (>= 5) timed calls (``time.perf_counter``) after one
+untimed warm-up call, all in one run:
 
 * one FFT round trip of the frame (``scipy.fft.rfft2`` + ``irfft2``, ``workers=-1``), the
   baseline the targets are expressed in;
@@ -50,10 +52,10 @@ from skimage import restoration
 from skimage.data import camera
 from skimage.metrics import peak_signal_noise_ratio
 
-from lbds.tools.deblur import (
+from lbds.dataset.psf import linear_psf
+from lbds.tools.restoration import (
     blur,
     krishnan_fergus,
-    linear_psf,
     multi_image,
     richardson_lucy,
     wiener,
@@ -200,8 +202,9 @@ def main() -> None:
     )
     rng = np.random.default_rng(args.seed)
     sharp = sharp_frame()
-    psf20 = linear_psf(20.0, 0.0)
-    psf30 = linear_psf(30.0, math.radians(30.0))
+    # float64, as scikit-image's reference gets them (linear_psf's kernels are float32)
+    psf20 = linear_psf(20.0, 0.0).astype(np.float64)
+    psf30 = linear_psf(30.0, math.radians(-30.0)).astype(np.float64)  # 30° up to the right
     g20 = blurred_frame(sharp, psf20, args.noise, rng)
     g30 = blurred_frame(sharp, psf30, args.noise, rng)
 

@@ -5,10 +5,11 @@ both detectors over 100 thresholds in <= 0.5 s per frame).
 
 Frames come from a split (its blurred frames with their ground-truth corners and blur) or, by
 default, from synthetic 1280×960 checkerboards blurred by 20…70 px. Each frame is scored as
-``lbds bench`` scores it (:func:`lbds.tools.bench.detector_thresholds`, the matching radius capped
-at half the corner spacing) and timed; the table gives the median seconds per frame of each
-detector, their sum against the target, and, as a baseline from the same run, one
-``cv2.cornerHarris`` of the frame (the detector's own cost, without the sweep and matching).
+``lbds bench`` scores it (:func:`lbds.tools.metrics.roc_curve` at its defaults with the shared
+thresholds, ``thresholds="fixed"``: the matching radius capped at half the corner spacing) and
+timed; the table gives the median seconds per frame of each detector, their sum against the
+target, and, as a baseline from the same run, one ``cv2.cornerHarris`` of the frame (the
+detector's own cost, without the sweep and matching).
 """
 
 import argparse
@@ -19,9 +20,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from lbds.dataset.psf import linear_psf
 from lbds.dataset.split import open_split
-from lbds.tools import deblur, fdaroc
-from lbds.tools.bench import detector_thresholds
+from lbds.tools import metrics, restoration
 
 TARGET_S = 0.5
 DETECTORS = ("harris", "fast")
@@ -36,7 +37,7 @@ def synthetic(n: int) -> list[tuple[npt.NDArray[np.float32], npt.NDArray[np.floa
         blur = 20.0 + 50.0 * k / max(n - 1, 1)
         ox, oy = 3.3 + 7 * k, 5.1
         board = ((np.floor((xx - ox) / 80) + np.floor((yy - oy) / 80)) % 2).astype(np.float32)
-        image = deblur.blur(0.15 + 0.7 * board, deblur.linear_psf(blur, 0.0))
+        image = restoration.blur(0.15 + 0.7 * board, linear_psf(blur, 0.0))
         image = np.clip(image + rng.normal(0, 0.01, image.shape), 0, 1).astype(np.float32)
         cx, cy = np.meshgrid(ox + 80 * np.arange(1, 16), oy + 80 * np.arange(1, 12))
         frames.append((image, np.column_stack([cx.ravel(), cy.ravel()]), blur))
@@ -65,23 +66,16 @@ def main() -> None:
     args = parser.parse_args()
     cv2.setNumThreads(1)  # as in a lbds bench worker
     frames = from_split(args.split, args.frames) if args.split else synthetic(args.frames)
-    thresholds = {d: detector_thresholds(d, 100) for d in DETECTORS}
     times: dict[str, list[float]] = {d: [] for d in (*DETECTORS, "cornerHarris")}
     for image, corners, blur in frames:
-        cap = 0.5 * fdaroc.corner_spacing(corners)
         for _ in range(args.repeats):
             start = time.perf_counter()
             cv2.cornerHarris(image, 3, 3, 0.04)
             times["cornerHarris"].append(time.perf_counter() - start)
             for detector in DETECTORS:
                 start = time.perf_counter()
-                fdaroc.roc_curve(
-                    image,
-                    corners,
-                    blur_px=blur,
-                    detector=detector,
-                    thresholds=thresholds[detector],
-                    max_radius=cap,
+                metrics.roc_curve(
+                    image, corners, blur_px=blur, detector=detector, thresholds="fixed"
                 )
                 times[detector].append(time.perf_counter() - start)
     source = args.split or "synthetic checkerboards"

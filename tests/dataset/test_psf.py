@@ -9,11 +9,11 @@ import pytest
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from lbds.acquire.virtual_rig import imaging
+from lbds.acquire.virtual_rig.motion import angular_velocity
+from lbds.acquire.virtual_rig.runs import VirtualRun, build_run
+from lbds.acquire.virtual_rig.scenarios import scenario
 from lbds.dataset import psf
-from lbds.dataset.virtual_rig import imaging
-from lbds.dataset.virtual_rig.motion import angular_velocity
-from lbds.dataset.virtual_rig.runs import VirtualRun, build_run
-from lbds.dataset.virtual_rig.scenarios import scenario
 
 F_PX = 1720.0
 IMAGE_SIZE = (1280, 960)
@@ -81,6 +81,52 @@ def test_linear_psf_diagonal_is_symmetric_and_centred() -> None:
     assert np.allclose(kernel, kernel.T, atol=1e-7)  # along the diagonal
     assert np.allclose(kernel, kernel[::-1, ::-1], atol=1e-7)  # point symmetric
     assert np.allclose(_first_moment(kernel), 0.0, atol=1e-5)
+
+
+def test_linear_psf_angle_is_towards_plus_y_as_the_split_kernels() -> None:
+    """One convention: angle a is the pixel path ±(L/2)(cos a, sin a), rows down, the very path
+    psf_grid rasterises for a camera whose image moves that way."""
+    angle = np.radians(30.0)
+    kernel = psf.linear_psf(30.0, angle)
+    half = 15.0 * np.array([np.cos(angle), np.sin(angle)])
+    np.testing.assert_allclose(
+        kernel, psf.rasterise(np.linspace(-half, half, 481), size=27), atol=1e-7
+    )
+    c = kernel.shape[0] // 2
+    assert kernel[c + 7, c + 12] > 0 and kernel[c - 7, c + 12] == 0  # down and to the right
+    # a rotation about an oblique axis in the image plane moves the image centre obliquely: its
+    # kernel is linear_psf at the path's angle atan2(dy, dx), not at the mirror angle
+    angles = np.linspace(-0.005, 0.005, 33)
+    rotations = Rotation.from_rotvec(np.outer(angles, [0.5, np.sqrt(0.75), 0.0])).as_matrix()
+    path = psf.pixel_paths(K, rotations, PRINCIPAL)[:, 0]
+    dx, dy = path[-1] - path[0]
+    assert abs(dx) > 5 and abs(dy) > 5
+    kernels, _ = psf.psf_grid(K, IMAGE_SIZE, rotations)
+    length, k = float(psf.blur_extent_px(path)), kernels.shape[-1]
+    same = psf.linear_psf(length, float(np.arctan2(dy, dx)), size=k)
+    mirror = psf.linear_psf(length, float(-np.arctan2(dy, dx)), size=k)
+    assert np.abs(kernels[0, 0] - same).sum() < 0.02 < 1.0 < np.abs(kernels[0, 0] - mirror).sum()
+
+
+@pytest.mark.parametrize(
+    ("length", "angle_deg", "size"),
+    [(0, 0, 1), (30, 0, 31), (30, 30, 27), (30, 90, 31), (10, 45, 9)],
+)
+def test_linear_psf_is_the_smallest_odd_kernel_that_holds_the_path(
+    length: float, angle_deg: float, size: int
+) -> None:
+    kernel = psf.linear_psf(length, np.radians(angle_deg))
+    assert kernel.shape == (size, size) and kernel.dtype == np.float32
+    assert abs(float(kernel.sum(dtype=np.float64)) - 1.0) < 1e-6
+    if size > 1:  # the outer ring holds part of the path: one size smaller would not
+        ring = np.ones_like(kernel, dtype=bool)
+        ring[1:-1, 1:-1] = False
+        assert kernel[ring].max() > 0
+    assert psf.linear_psf(length, np.radians(angle_deg), size=size + 4).shape == (size + 4,) * 2
+    with pytest.raises(ValueError, match="size"):
+        psf.linear_psf(length + 4, np.radians(angle_deg), size=size)
+    with pytest.raises(ValueError, match="size"):
+        psf.linear_psf(length, np.radians(angle_deg), size=size + 1)  # even
 
 
 def test_kernel_centre_is_reference_point_not_centroid() -> None:

@@ -11,11 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
-from lbds.dataset.split import Frame
+from lbds.dataset.psf import linear_psf
+from lbds.dataset.split import open_split
 from lbds.dataset.split_writer import SplitWriter
 from lbds.schemas.errors import ConfigError, SplitError
-from lbds.tools import bench, deblur
-from lbds.tools.bench import run_bench
+from lbds.tools import restoration
+from lbds.tools.benchmark import run_bench
+from lbds.tools.restoration import registration
 
 H, W, SQUARE = 96, 128, 12
 K = np.array([[100.0, 0.0, 64.0], [0.0, 100.0, 48.0], [0.0, 0.0, 1.0]])
@@ -43,11 +45,11 @@ def write_split(
 ) -> None:
     """A split of one checkerboard sequence blurred horizontally by ``blur_px`` (+ noise 2/255)."""
     rng = np.random.default_rng(seed)
-    psf = deblur.linear_psf(blur_px, 0.0)
+    psf = linear_psf(blur_px, 0.0)
     sharp, blurred, corners, offsets = [], [], [], [0]
     for k in range(frames):
         image, pts = checkerboard(2.3 + 1.7 * k, 3.1 + 0.6 * k)
-        noisy = deblur.blur(image, psf) * 255 + rng.normal(0, 2.0, image.shape)
+        noisy = restoration.blur(image, psf) * 255 + rng.normal(0, 2.0, image.shape)
         sharp.append(np.rint(image * 255).astype(np.uint8))
         blurred.append(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
         corners.append(pts)
@@ -195,17 +197,60 @@ def test_free_running_partner_is_registered_by_the_gyro_rotation() -> None:
     h = K @ rot.T @ np.linalg.inv(K)  # pixel of frame 0 -> pixel of frame 1
     seen_later = cv2.warpPerspective(image, h, (W, H), flags=cv2.INTER_LINEAR)  # at x1 = h x0
 
-    def frame(index: int, t0: float) -> Frame:
-        psf = np.ones((1, 1, 1, 1), np.float32)
-        return Frame("robot", index, image, None, psf, np.zeros((1, 1, 2)), np.zeros((0, 2)),
-                     np.array([t0, t0 + 0.02]), 0.0, np.nan)  # fmt: skip
-
     t = np.linspace(-1.0, 1.0, 400)
-    gyro = (t, np.tile([0.0, yaw_rate, 0.0], (400, 1)))
-    back = bench._register_by_rotation(seen_later, frame(0, 0.0), frame(1, 0.1), gyro, K)
+    rates = np.tile([0.0, yaw_rate, 0.0], (400, 1))
+    # frame 0 exposed over [0, 0.02] s, frame 1 over [0.1, 0.12] s: mid-exposures 0.01, 0.11
+    back = registration.register_by_rotation(seen_later, t, rates, 0.01, 0.11, K)
+    assert back is not None
     core = (slice(20, -20), slice(30, -30))
     assert np.abs(seen_later - image)[core].mean() > 0.1  # half a square apart before
     assert np.abs(back - image)[core].mean() < 0.02
+
+
+def test_rail_partner_is_registered_by_the_corner_shift() -> None:
+    image, corners = checkerboard(2.3, 3.1)
+    partner, partner_corners = checkerboard(4.3, 2.6)  # the same view, 2 px right, 0.5 px up
+    assert registration.corner_shift(corners, partner_corners) == pytest.approx((2.0, -0.5))
+    back = registration.register_by_corners(partner, corners, partner_corners)
+    core = (slice(10, -10), slice(10, -10))
+    assert np.abs(partner - image)[core].mean() > 0.05
+    assert np.abs(back - image)[core].mean() < 0.01
+    # no unambiguous partner corners (a shift of half a square): the frame is used as it is
+    far, far_corners = checkerboard(2.3 + SQUARE / 2, 3.1)
+    assert registration.corner_shift(corners, far_corners) == (0.0, 0.0)
+    assert registration.register_by_corners(far, corners, far_corners) is far
+
+
+def test_the_gyro_is_read_through_the_split_loader(tmp_path: Path) -> None:
+    write_split(tmp_path / "robot.h5", 10, rail=False)
+    write_split(tmp_path / "Sp02.h5", 10)
+    with open_split(tmp_path / "robot.h5") as split:
+        seq = split.sequences["robot-000"]
+        np.testing.assert_array_equal(seq.trigger_indices, [-1, -1, -1])
+        np.testing.assert_array_equal(seq.blur_px, [10.0, 10.0, 10.0])
+        shapes = seq.motion_shapes("imu")
+        assert shapes == {"angular_velocity_rad_s": (200, 3), "t": (200,)}
+        assert registration.rate_field({"imu": shapes}) == ("imu", "angular_velocity_rad_s")
+        samples = seq.motion_stream("imu", ["angular_velocity_rad_s"])
+        assert sorted(samples) == ["angular_velocity_rad_s", "t"] and samples["t"].shape == (200,)
+        with pytest.raises(SplitError, match="no motion stream 'fog'"):
+            seq.motion_stream("fog")
+    with open_split(tmp_path / "Sp02.h5") as split:
+        np.testing.assert_array_equal(split.sequences["Sp02-000"].trigger_indices, [0, 1, 2])
+    # the preferred streams first, then the others; rates rotated into camera axes
+    shapes_by_stream = {"mocap": {"t": (5,), "rate_rad_s": (5, 3)}, "fog": {"t": (5,)}}
+    assert registration.rate_field(shapes_by_stream) == ("mocap", "rate_rad_s")
+    assert registration.rate_field({"rail": {"t": (5,), "position_m": (5,)}}) is None
+    swap = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    rates = registration.to_camera_axes("fog", [[1.0, 2.0, 3.0]], {"R_camera_fog": swap})
+    np.testing.assert_array_equal(rates, [[2.0, 1.0, 3.0]])
+    body = registration.to_camera_axes("mocap", [[1.0, 2.0, 3.0]], {"R_camera_body": swap})
+    np.testing.assert_array_equal(body, [[2.0, 1.0, 3.0]])
+    # rates that do not cover both instants: no rotation, the caller uses the frame unregistered
+    t = np.linspace(0.0, 1.0, 10)
+    assert registration.rotation_between(t, np.zeros((10, 3)), 0.5, 1.5) is None
+    np.testing.assert_allclose(registration.rotation_between(t, np.zeros((10, 3)), 0.2, 0.7),
+                               np.eye(3), atol=1e-12)  # fmt: skip
 
 
 def test_free_running_split_runs_mid_with_the_next_frame(tmp_path: Path) -> None:

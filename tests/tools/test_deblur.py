@@ -1,4 +1,4 @@
-"""Tests of lbds.tools.deblur.
+"""Tests of lbds.tools.restoration.
 
 Restoration quality is measured as PSNR (dB, [0, 1] scale, result clipped to [0, 1]) against
 the sharp image over the whole frame, on skimage's camera image at 256x256.
@@ -14,8 +14,12 @@ import numpy as np
 import pytest
 from skimage import data
 
-from lbds.tools import deblur as d
-from lbds.tools.quality import psnr
+from lbds.dataset.psf import linear_psf
+from lbds.tools import restoration as d
+from lbds.tools.benchmark.methods import DEFAULT_PARAMS, SINGLE_FRAME
+from lbds.tools.metrics import psnr
+from lbds.tools.restoration import fft as restoration_fft
+from lbds.tools.restoration.krishnan_fergus import hyper_laplacian_shrinkage
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +30,7 @@ def sharp() -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def psf() -> np.ndarray:
-    return d.linear_psf(15.0, 0.3)
+    return linear_psf(15.0, 0.3)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +50,7 @@ def _score(sharp: np.ndarray, image: np.ndarray) -> float:
 
 
 def test_linear_psf_is_a_normalised_centred_line() -> None:
-    k = d.linear_psf(20.0, 0.0)
+    k = linear_psf(20.0, 0.0)
     assert k.shape[0] == k.shape[1] and k.shape[0] % 2 == 1
     assert k.min() >= 0 and k.sum() == pytest.approx(1.0)
     np.testing.assert_allclose(k, k[::-1, ::-1], atol=1e-12)  # centred
@@ -58,27 +62,58 @@ def test_linear_psf_is_a_normalised_centred_line() -> None:
 
 
 def test_linear_psf_angle_and_degenerate_cases() -> None:
-    horizontal = d.linear_psf(9.0, 0.0)
-    vertical = d.linear_psf(9.0, math.pi / 2)
+    horizontal = linear_psf(9.0, 0.0)
+    vertical = linear_psf(9.0, math.pi / 2)
     np.testing.assert_allclose(vertical, horizontal.T, atol=1e-12)
-    diag = d.linear_psf(10.0, math.pi / 4)  # counter-clockwise: up and to the right
+    diag = linear_psf(10.0, math.pi / 4)  # towards +y (rows down): down and to the right
     c = diag.shape[0] // 2
-    assert diag[c - 2, c + 2] > 0 and diag[c + 2, c + 2] == 0
-    delta = d.linear_psf(0.0, 1.0)
+    assert diag[c + 2, c + 2] > 0 and diag[c - 2, c + 2] == 0
+    delta = linear_psf(0.0, 1.0)
     assert delta.shape == (1, 1) and delta[0, 0] == 1.0
-    assert d.linear_psf(5.0, 0.0, size=11).shape == (11, 11)
+    assert linear_psf(5.0, 0.0, size=11).shape == (11, 11)
     with pytest.raises(ValueError, match="size"):
-        d.linear_psf(20.0, 0.0, size=5)
+        linear_psf(20.0, 0.0, size=5)
     with pytest.raises(ValueError, match="length_px"):
-        d.linear_psf(-1.0, 0.0)
+        linear_psf(-1.0, 0.0)
 
 
 def test_linear_psf_keeps_the_box_zeros() -> None:
-    k = d.linear_psf(20.0, 0.0).sum(axis=0)
+    k = linear_psf(20.0, 0.0).sum(axis=0)
     n = 200
     spectrum = np.abs(np.fft.rfft(k, n))
     assert spectrum[n // 20] < 1e-3  # f = 1 / 20 cycles per pixel
     assert spectrum[n // 40] > 0.5  # but not half-way
+
+
+@pytest.mark.parametrize("method", ["wiener", "rl", "krishnan", "mid"])
+def test_oblique_linear_psf_blurs_and_deblurs_consistently(sharp: np.ndarray, method: str) -> None:
+    """One kernel convention: a 30° blur made with linear_psf is undone by the bench's methods
+    (their default parameters) given the same kernel, and not by its mirror image (the second
+    convention lbds once had: Krishnan-Fergus fell from 24.9 to 12.7 dB with the two mixed)."""
+    kernel = linear_psf(30.0, math.radians(30.0))
+    mirror = linear_psf(30.0, math.radians(-30.0))
+    assert kernel.shape == (27, 27)  # the smallest odd size that holds the segment
+    c = kernel.shape[0] // 2
+    assert kernel[c + 7, c + 12] > 0 and kernel[c - 7, c + 12] == 0  # towards +y: rows down
+    rng = np.random.default_rng(3)
+    blurred = (d.blur(sharp, kernel) + rng.normal(0.0, 0.005, sharp.shape)).astype(np.float32)
+    params = DEFAULT_PARAMS[method]
+    if method == "mid":  # with a horizontal partner, as the rail pairs frames
+
+        def restore(k: np.ndarray) -> np.ndarray:
+            partner_kernel = linear_psf(20.0, 0.0)
+            partner = d.blur(sharp, partner_kernel).astype(np.float32)
+            return d.multi_image([blurred, partner], [k, partner_kernel], **params)
+
+    else:
+
+        def restore(k: np.ndarray) -> np.ndarray:
+            return getattr(d, SINGLE_FRAME[method])(blurred, k, **params)
+
+    consistent, mixed = _score(sharp, restore(kernel)), _score(sharp, restore(mirror))
+    assert consistent > _score(sharp, blurred) + 2.5
+    # mid: the partner's frequencies make up for part of the wrong kernel
+    assert consistent > mixed + (2.0 if method == "mid" else 4.0)
 
 
 def test_blur_periodic_matches_circular_convolution() -> None:
@@ -159,13 +194,13 @@ def test_richardson_lucy_identity_psf_and_transposed_path(sharp: np.ndarray) -> 
 def test_scipy_fft_fallback_gives_the_same_results(
     monkeypatch: pytest.MonkeyPatch, sharp: np.ndarray, blurred: np.ndarray, psf: np.ndarray
 ) -> None:
-    horizontal = d.linear_psf(9, 0.0)
+    horizontal = linear_psf(9, 0.0)
     fast = [
         d.richardson_lucy(blurred, psf, iterations=5),
         d.richardson_lucy(blurred, horizontal, iterations=5),
         d.krishnan_fergus(blurred, psf),
     ]
-    monkeypatch.setattr(d, "_POCKETFFT", None)
+    monkeypatch.setattr(restoration_fft, "_POCKETFFT", None)
     slow = [
         d.richardson_lucy(blurred, psf, iterations=5),
         d.richardson_lucy(blurred, horizontal, iterations=5),
@@ -208,7 +243,7 @@ def test_invalid_arguments(blurred: np.ndarray, psf: np.ndarray) -> None:
 def test_hyper_laplacian_shrinkage_is_the_exact_minimiser(alpha: float) -> None:
     v = np.linspace(0.0, 1.0, 41)
     for beta in (1.0, 8.0, 64.0, 181.0):
-        w = d._hyper_laplacian_shrinkage(v, alpha, beta)
+        w = hyper_laplacian_shrinkage(v, alpha, beta)
         grid = np.linspace(0.0, 1.0, 200001)
         cost = grid[None, :] ** alpha + 0.5 * beta * (grid[None, :] - v[:, None]) ** 2
         brute = grid[np.argmin(cost, axis=1)]
@@ -305,7 +340,7 @@ def test_multi_image_shared_zero_is_not_blown_up(
 def test_multi_image_pad_boundary_and_three_frames(
     sharp: np.ndarray,
 ) -> None:
-    psfs = [d.linear_psf(20, 0.0), d.linear_psf(30, 0.0), d.linear_psf(15, 1.2)]
+    psfs = [linear_psf(20, 0.0), linear_psf(30, 0.0), linear_psf(15, 1.2)]
     rng = np.random.default_rng(5)
     frames = [
         (d.blur(sharp, k) + rng.normal(0, 0.003, sharp.shape)).astype(np.float32) for k in psfs
@@ -320,7 +355,7 @@ def test_multi_image_pad_boundary_and_three_frames(
 
 
 def test_multi_image_invalid_arguments(sharp: np.ndarray) -> None:
-    k = d.linear_psf(5, 0)
+    k = linear_psf(5, 0)
     with pytest.raises(ValueError, match="psfs"):
         d.multi_image([sharp, sharp], [k])
     with pytest.raises(ValueError, match="shape"):
@@ -344,7 +379,7 @@ def _grid_centers(shape: tuple[int, ...], gy: int, gx: int) -> np.ndarray:
 
 
 def test_spatially_varying_blend_is_a_partition_of_unity(sharp: np.ndarray) -> None:
-    k = d.linear_psf(7, 0.0)
+    k = linear_psf(7, 0.0)
     grid = np.broadcast_to(k, (3, 4, *k.shape))
     centers = _grid_centers(sharp.shape, 3, 4)
     out = d.spatially_varying(lambda b, p: b, sharp, grid, centers)
@@ -363,7 +398,7 @@ def test_spatially_varying_with_one_kernel_matches_the_global_method(
 
 
 def test_spatially_varying_beats_a_single_kernel(sharp: np.ndarray) -> None:
-    left, right = d.linear_psf(15, 0.0), d.linear_psf(15, math.pi / 2)
+    left, right = linear_psf(15, 0.0), linear_psf(15, math.pi / 2)
     bl, br = d.blur(sharp, left), d.blur(sharp, right)
     x = np.arange(sharp.shape[1])
     blend = np.clip((x - 96) / 64, 0, 1)[None, :]  # left kernel up to x=96, right from x=160
@@ -384,7 +419,7 @@ def test_spatially_varying_beats_a_single_kernel(sharp: np.ndarray) -> None:
 
 
 def test_spatially_varying_multi(sharp: np.ndarray) -> None:
-    k1, k2 = d.linear_psf(20, 0.0), d.linear_psf(30, 0.0)
+    k1, k2 = linear_psf(20, 0.0), linear_psf(30, 0.0)
     frames = [d.blur(sharp, k1), d.blur(sharp, k2)]
     grids = [np.broadcast_to(k1, (2, 1, *k1.shape)), np.broadcast_to(k2, (2, 1, *k2.shape))]
     centers = _grid_centers(sharp.shape, 2, 1)
@@ -393,7 +428,7 @@ def test_spatially_varying_multi(sharp: np.ndarray) -> None:
 
 
 def test_spatially_varying_invalid_arguments(sharp: np.ndarray) -> None:
-    k = d.linear_psf(5, 0.0)
+    k = linear_psf(5, 0.0)
     grid = np.broadcast_to(k, (2, 2, *k.shape))
     bad = _grid_centers(sharp.shape, 2, 2)
     bad[0, 1, 1] += 5.0  # not rectilinear

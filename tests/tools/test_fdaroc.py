@@ -1,4 +1,4 @@
-"""Tests of lbds.tools.fdaroc (conventions in the module docstring)."""
+"""Tests of lbds.tools.metrics.fdaroc and .detectors (conventions in their docstrings)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from skimage import data
 
-from lbds.tools import deblur as d
-from lbds.tools import fdaroc as fd
+from lbds.dataset.psf import linear_psf
+from lbds.tools import metrics as fd
+from lbds.tools import restoration as d
 
 
 def _squares(
@@ -177,7 +178,7 @@ def test_checkerboard_corners_between_pixels_are_one_detection_each() -> None:
 
 def test_blur_lowers_the_score_and_the_radius_follows_the_blur() -> None:
     img, corners = _squares()
-    blurred = d.blur(img, d.linear_psf(12, 0.0))
+    blurred = d.blur(img, linear_psf(12, 0.0))
     sharp_score = fd.roc_curve(img, corners, blur_px=0, detector="harris").fd_aroc
     curve = fd.roc_curve(blurred, corners, blur_px=12, detector="harris")
     assert curve.radius == 6.0
@@ -221,6 +222,31 @@ def test_shared_thresholds_are_used_as_given() -> None:
     th = np.array([0.5, 0.05, 0.001])
     curve = fd.roc_curve(img, corners, blur_px=0, detector="harris", thresholds=th)
     np.testing.assert_array_equal(curve.thresholds, th)
+
+
+def test_roc_curve_defaults_are_the_bench_conventions_but_the_thresholds() -> None:
+    img, corners = _squares()
+    blurred = d.blur(img, linear_psf(12, 0.0))
+    fixed = fd.roc_curve(blurred, corners, blur_px=12, detector="harris", thresholds="fixed")
+    shared = fd.detector_thresholds("harris", 100)
+    np.testing.assert_array_equal(fixed.thresholds, shared)
+    given = fd.roc_curve(blurred, corners, blur_px=12, detector="harris", thresholds=shared)
+    assert fixed.fd_aroc == given.fd_aroc
+    fast = fd.roc_curve(blurred, corners, blur_px=12, detector="fast", thresholds="fixed")
+    assert len(fast.thresholds) == 255  # every integer score, then -inf
+    default = fd.roc_curve(blurred, corners, blur_px=12, detector="harris")
+    sweep = fd.roc_curve(blurred, corners, blur_px=12, detector="harris", thresholds="sweep")
+    np.testing.assert_array_equal(default.thresholds, sweep.thresholds)
+    np.testing.assert_array_equal(default.thresholds, fd.sweep_thresholds(blurred, "harris", n=100))
+    # the radius: half the blur, capped at half the corner spacing (19 px) unless asked not to
+    assert fd.corner_spacing(corners) == 19.0
+    assert fd.roc_curve(blurred, corners, blur_px=40, detector="harris").radius == 9.5
+    uncapped = fd.roc_curve(blurred, corners, blur_px=40, detector="harris", cap_radius=False)
+    assert uncapped.radius == 20.0
+    tighter = fd.roc_curve(blurred, corners, blur_px=40, detector="harris", max_radius=3.0)
+    assert tighter.radius == 3.0
+    with pytest.raises(ValueError, match="thresholds"):
+        fd.roc_curve(img, corners, blur_px=0, detector="harris", thresholds=cast(Any, "all"))
 
 
 def test_fast_response_matches_opencv_segment_test() -> None:

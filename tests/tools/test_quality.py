@@ -1,4 +1,4 @@
-"""Tests of lbds.tools.quality against skimage.metrics and by construction."""
+"""Tests of lbds.tools.metrics.quality against skimage.metrics and by construction."""
 
 from __future__ import annotations
 
@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from skimage import data, metrics
 
-from lbds.tools import deblur as d
-from lbds.tools import quality as q
-from lbds.tools.fdaroc import harris_response
+from lbds.dataset.psf import linear_psf
+from lbds.tools import restoration as d
+from lbds.tools.metrics import harris_response
+from lbds.tools.metrics import quality as q
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +57,7 @@ def test_ssim_matches_skimage(camera: np.ndarray, noisy: np.ndarray, kind: str) 
         a, b, extra = camera / 255.0, noisy / 255.0, {"data_range": 1.0}
     elif kind == "blurred":
         a = camera / 255.0
-        b = d.blur(a, d.linear_psf(11, 0.4))
+        b = d.blur(a, linear_psf(11, 0.4))
         extra = {"data_range": 1.0}
     else:
         a = cv2.resize(data.astronaut(), (128, 128), interpolation=cv2.INTER_AREA)
@@ -73,7 +74,7 @@ def test_ncc(camera: np.ndarray) -> None:
     assert q.ncc(a, a) == pytest.approx(1.0)
     assert q.ncc(a, 1.1 * a) == pytest.approx(1.1)  # eq. 3.3 is a gain ratio
     assert q.ncc(a, 0.5 * a + 0.2, zero_mean=True) == pytest.approx(1.0)
-    b = d.blur(a, d.linear_psf(15, 0.0))
+    b = d.blur(a, linear_psf(15, 0.0))
     r = float(np.corrcoef(a.ravel(), b.ravel())[0, 1])
     assert q.ncc(a, b, zero_mean=True) == pytest.approx(r)
     with pytest.raises(ValueError, match="constant"):
@@ -94,16 +95,16 @@ def test_shape_and_value_checks(camera: np.ndarray) -> None:
 def test_sift_keypoints_drop_with_blur(camera: np.ndarray) -> None:
     sharp = q.sift_keypoint_count(camera)
     assert 0 < q.sift_keypoint_count(camera, distinct_locations=True) <= sharp
-    mild = q.sift_keypoint_count(d.blur(camera, d.linear_psf(5, 0.0)))
-    strong = q.sift_keypoint_count(d.blur(camera, d.linear_psf(25, 0.0)))
+    mild = q.sift_keypoint_count(d.blur(camera, linear_psf(5, 0.0)))
+    strong = q.sift_keypoint_count(d.blur(camera, linear_psf(25, 0.0)))
     assert sharp > mild > strong >= 0
 
 
 def test_sift_descriptor_error(camera: np.ndarray, noisy: np.ndarray) -> None:
     assert q.sift_descriptor_error(camera, camera) == 0.0
     assert len(q.sift_descriptor_distances(camera, camera)) == q.sift_keypoint_count(camera)
-    mild = q.sift_descriptor_error(camera, d.blur(camera, d.linear_psf(3, 0.0)))
-    strong = q.sift_descriptor_error(camera, d.blur(camera, d.linear_psf(9, 0.0)))
+    mild = q.sift_descriptor_error(camera, d.blur(camera, linear_psf(3, 0.0)))
+    strong = q.sift_descriptor_error(camera, d.blur(camera, linear_psf(9, 0.0)))
     assert 0 < mild < strong < np.sqrt(2)
     dist = q.sift_descriptor_distances(camera, noisy, max_displacement=2.0)
     loose = q.sift_descriptor_distances(camera, noisy)
@@ -119,7 +120,7 @@ def test_cornerness_at_ground_truth_corners() -> None:
     sharp = q.cornerness(img, corners)
     resp = harris_response(img)
     assert sharp == pytest.approx(float(resp[[32, 32, 95, 95], [32, 95, 32, 95]].mean()))
-    blurred = q.cornerness(d.blur(img, d.linear_psf(15, 0.0)), corners)
+    blurred = q.cornerness(d.blur(img, linear_psf(15, 0.0)), corners)
     assert sharp > blurred
     assert sharp > 0
     assert q.cornerness((img * 255).astype(np.uint8), corners) == pytest.approx(sharp, rel=1e-3)

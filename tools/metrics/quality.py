@@ -51,7 +51,8 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
-from lbds.tools.fdaroc import harris_response
+from lbds.tools.arrays import Float64Array, as_unit_float
+from lbds.tools.metrics.detectors import harris_response
 
 __all__ = [
     "SsimReference",
@@ -69,27 +70,16 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-F64 = npt.NDArray[np.float64]
 
-
-def _to_unit(image: npt.NDArray[Any], name: str) -> F64:
+def _to_unit(image: npt.NDArray[Any], name: str) -> Float64Array:
+    """A non-empty ``(H, W)`` or ``(H, W, C)`` image as float64 on the ``[0, 1]`` scale."""
     arr = np.asarray(image)
     if arr.ndim not in (2, 3) or arr.size == 0:
         raise InputError(f"{name} must be a non-empty (H, W) or (H, W, C) image, got {arr.shape}")
-    if arr.dtype == np.bool_:
-        out = arr.astype(np.float64)
-    elif np.issubdtype(arr.dtype, np.integer):
-        out = arr.astype(np.float64) / float(np.iinfo(arr.dtype).max)
-    elif np.issubdtype(arr.dtype, np.floating):
-        out = arr.astype(np.float64)
-    else:
-        raise InputError(f"{name} has unsupported dtype {arr.dtype}")
-    if not np.all(np.isfinite(out)):
-        raise InputError(f"{name} contains NaN or infinite values")
-    return out
+    return as_unit_float(arr, name, dtype=np.float64)
 
 
-def _pair(reference: npt.NDArray[Any], test: npt.NDArray[Any]) -> tuple[F64, F64]:
+def _pair(reference: npt.NDArray[Any], test: npt.NDArray[Any]) -> tuple[Float64Array, Float64Array]:
     x = _to_unit(reference, "reference")
     y = _to_unit(test, "test")
     if x.shape != y.shape:
@@ -234,16 +224,13 @@ class SsimReference:
 
 
 def _to_unit32(image: npt.NDArray[Any], name: str) -> npt.NDArray[np.float32]:
+    """:func:`_to_unit` in float32 (integers scaled by the reciprocal of their maximum)."""
     arr = np.asarray(image)
     if arr.ndim not in (2, 3) or arr.size == 0:
         raise InputError(f"{name} must be a non-empty (H, W) or (H, W, C) image, got {arr.shape}")
     if np.issubdtype(arr.dtype, np.integer):
         return arr.astype(np.float32) * np.float32(1.0 / np.iinfo(arr.dtype).max)
-    if arr.dtype != np.float32:
-        return np.asarray(_to_unit(arr, name), dtype=np.float32)
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"{name} contains NaN or infinite values")
-    return arr
+    return np.asarray(as_unit_float(arr, name), dtype=np.float32)
 
 
 def ssim(

@@ -2,55 +2,51 @@
 
 A deblurring method is scored by how well a corner detector run on its output finds the
 ground-truth corners, over the detector's whole threshold range. Every convention is stated here
-once (DESIGN.md, "Benchmark definitions"):
+once (DESIGN.md, "Benchmark definitions"); those of the images, points, detectors and their
+candidates are in :mod:`lbds.tools.metrics.detectors`. ``lbds bench``
+(:mod:`lbds.tools.benchmark`) scores with :func:`roc_curve` at its defaults but for the
+thresholds (``thresholds="fixed"``, below).
 
-**Images.** ``(H, W)`` grey, or ``(H, W, 3)`` RGB (converted to grey with OpenCV's luma weights).
-Float images are taken to be in ``[0, 1]``; integer images are divided by their dtype's maximum.
-Harris and Shi-Tomasi run on the float32 ``[0, 1]`` image (overshoot of deblurred frames is kept);
-FAST, ORB and SIFT need 8 bits: ``round(clip(image, 0, 1) * 255)``.
+**Thresholds.** The detections at threshold ``t`` are the candidates with response ``>= t``.
+Two sets of thresholds (``thresholds=`` of :func:`roc_curve`):
 
-**Points.** Every point array is ``(K, 2)`` in pixel coordinates ``(x, y)`` = (column, row), the
-OpenCV keypoint convention, with ``(0, 0)`` the centre of the top-left pixel.
+* ``"fixed"`` (:func:`detector_thresholds`, what ``lbds bench`` uses): DESIGN.md compares
+  methods "on the same frames, detectors and thresholds" and the thesis (§3.4.1) sweeps the
+  detector's sensitivity parameter over one set of values, so every method, frame and split of
+  a detector is scored at literally the same thresholds: Harris (and Shi-Tomasi, ORB, SIFT)
+  ``n_thresholds - 1`` values spaced geometrically over :data:`THRESHOLD_RANGES` (Harris
+  ``1e-1`` down to ``1e-12`` in OpenCV's units for a ``[0, 1]`` frame; 100 thresholds = a
+  factor 1.29 per step), then ``-inf`` (every candidate); FAST every integer score from 254
+  down to 1 (all of its operating points on an 8-bit frame; a threshold between two integers
+  detects the same set), then ``-inf``, whatever ``n_thresholds``. A geometric grid treats
+  every response scale alike: scaling a method's responses by ``c`` shifts its curve along the
+  same grid.
+* ``"sweep"`` (:func:`sweep_thresholds`, :func:`roc_curve`'s default): each frame's own
+  thresholds, spanning its candidates' responses from the largest (one detection, "almost
+  nothing") to the smallest (every candidate). By default (``spacing="geometric"``) the number
+  of detections grows geometrically from 1 to all candidates, so the region where the
+  detections are about as many as the corners is resolved however many weak noise maxima
+  there are; ``"quantile"`` spaces the counts linearly and ``"linear"`` spaces the thresholds
+  evenly in response value. Not the same thresholds across methods, and with 50 000+
+  candidates per 1280×960 frame its 100 steps are coarse where it matters (Sp05 checkerboard,
+  R-L, Harris: 0.62 against 0.81 with the fixed grid and 0.82 with 2000 steps).
 
-**Detectors and thresholds.** Each detector yields *candidates*: locations with a response, after
-non-maximum suppression, computed once per image with the most permissive setting:
-
-* ``"harris"``: ``cv2.cornerHarris`` (``block_size=3, ksize=3, k=0.04``);
-* ``"shi-tomasi"``: ``cv2.cornerMinEigenVal`` (``block_size=3, ksize=3``);
-* ``"fast"``: the FAST-9/16 score map (:func:`fast_response`, equal to OpenCV's ``cornerScore``:
-  ``score >= t`` is exactly OpenCV's segment test at threshold ``t``);
-* ``"orb"``: ``cv2.ORB`` keypoints (``nfeatures=200000, fastThreshold=1``), response = its Harris
-  score (may be negative);
-* ``"sift"``: ``cv2.SIFT`` keypoints (``contrastThreshold=0``), response = DoG contrast.
-
-The three response maps are suppressed the same way: a candidate is a pixel with a response > 0
-that is >= every response in its ``(2 nms_radius + 1)^2`` window (``nms_radius=1``), and a plateau
-of such equal maxima (8-connected) is one candidate at the plateau's centroid -- e.g. the four
-tied pixels around an ideal checkerboard corner that falls between pixel centres. (OpenCV's own
-FAST suppression, a strict ``>``, drops such plateaus altogether, which loses many corners on
-synthetic images; otherwise the candidates are the same.) ORB and SIFT keypoints at the same
-location (to 1e-3 px; SIFT's extra orientations) are merged, keeping the largest response.
-
-The detections at threshold ``t`` are the candidates with response ``>= t``.
-:func:`sweep_thresholds` spans the candidates' response range from the largest response (one
-detection, "almost nothing") to the smallest (every candidate). By default
-(``spacing="geometric"``) the number of detections grows geometrically from 1 to all candidates,
-so the region where the detections are about as many as the corners is resolved however many
-weak noise maxima there are; ``"quantile"`` spaces the counts linearly and ``"linear"`` spaces the
-thresholds evenly in response value. To compare methods at the same thresholds (DESIGN.md), compute
-the thresholds once (e.g. on the blurred frame) and pass them as ``thresholds=`` to
-:func:`roc_curve` / :func:`roc_points`.
+Explicit thresholds (an array) are used as given, e.g. computed once and shared by methods.
 
 **Matching.** A detection is a true positive when it is matched one-to-one to a ground-truth
 corner within ``radius``: the circle's *diameter* is the frame's largest blur extent (§3.4.1),
 so ``radius = max(blur_px / 2, min_radius)`` with ``min_radius = 1.5`` px so that sharp frames
-still tolerate the detectors' pixel-level localisation. Optionally the radius is capped,
+still tolerate the detectors' pixel-level localisation. The radius is capped,
 ``radius = max(min(blur_px / 2, max_radius), min_radius)``: the thesis's circle presumes corners
 farther apart than the blur (its checkerboard); with dense ground truth (e.g. Shi-Tomasi corners
 of a textured scene, ~10 px apart) a 25 px circle covers the whole frame, every detection finds
-some corner and FD-AROC tends to 1 as the blur *grows*. ``max_radius = corner_spacing / 2``
-(:func:`corner_spacing`, the median nearest-neighbour distance) keeps neighbouring circles
-apart; ``lbds bench`` uses that cap, :func:`roc_curve` applies none unless asked.
+some corner and FD-AROC tends to 1 as the blur *grows* (the pebble scene's No-DB FD-AROC rose
+from 0.61 at Sp02 to 0.97 at Sp05 without the cap). :func:`roc_curve` caps at half the corner
+spacing by default (``cap_radius=True``: ``max_radius = corner_spacing / 2``,
+:func:`corner_spacing` being the median nearest-neighbour distance), which keeps neighbouring
+circles apart, as ``lbds bench`` does; the checkerboard (80 px squares) is capped only from
+80 px of blur on. ``cap_radius=False`` lets the blur alone set the radius (up to an explicit
+``max_radius``).
 The assignment is a *maximum-cardinality* bipartite matching (Hopcroft-Karp) on the
 detection-corner pairs at distance ``<= radius``: TP is the largest number of corners that can
 be given distinct detections. Detections left over --
@@ -81,7 +77,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -92,291 +87,74 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 from scipy.spatial import cKDTree
 
-from lbds.schemas.errors import InputError
+from lbds.schemas.errors import ConfigError, InputError
+from lbds.tools.arrays import Float64Array, FloatArray
+from lbds.tools.metrics.detectors import candidates
 
 __all__ = [
-    "DETECTORS",
     "MIN_RADIUS_PX",
     "SPACINGS",
+    "THRESHOLD_MODES",
+    "THRESHOLD_RANGES",
     "RocCurve",
-    "candidates",
     "corner_spacing",
-    "detect",
-    "fast_response",
+    "detector_thresholds",
     "fd_aroc",
-    "harris_response",
     "match_one_to_one",
     "min_dist",
     "roc_curve",
     "roc_from_candidates",
     "roc_points",
-    "shi_tomasi_response",
     "sweep_thresholds",
 ]
 
 logger = logging.getLogger(__name__)
 
-FloatArray = npt.NDArray[np.floating[Any]]
-Detector = Literal["harris", "shi-tomasi", "fast", "orb", "sift"]
 Spacing = Literal["geometric", "quantile", "linear"]
 SPACINGS: tuple[str, ...] = ("geometric", "quantile", "linear")
-DETECTORS: tuple[str, ...] = ("harris", "shi-tomasi", "fast", "orb", "sift")
 MIN_RADIUS_PX = 1.5
+#: The two threshold sets of :func:`roc_curve` (module docstring, "Thresholds").
+ThresholdMode = Literal["fixed", "sweep"]
+THRESHOLD_MODES: tuple[str, ...] = ("fixed", "sweep")
+#: Threshold range (largest, smallest) of each detector's responses on [0, 1] images.
+THRESHOLD_RANGES: dict[str, tuple[float, float]] = {
+    "harris": (1e-1, 1e-12),
+    "shi-tomasi": (1.0, 1e-8),
+    "fast": (254.0, 1.0),
+    "orb": (1e-1, 1e-10),
+    "sift": (1.0, 1e-5),
+}
 
 
 # --------------------------------------------------------------------------------------------
-# image conversion
+# thresholds
 # --------------------------------------------------------------------------------------------
 
 
-def _grey(image: npt.NDArray[Any]) -> npt.NDArray[Any]:
-    arr = np.asarray(image)
-    if arr.ndim == 3 and arr.shape[2] == 3:
-        if arr.dtype == np.float64 or arr.dtype == np.bool_:
-            arr = arr.astype(np.float32)
-        return cv2.cvtColor(arr, cv2.COLOR_RGB2GRAY)
-    if arr.ndim != 2:
-        raise InputError(f"image must be (H, W) or (H, W, 3), got shape {arr.shape}")
-    if arr.size == 0:
-        raise InputError("image must not be empty")
-    return arr
+def detector_thresholds(detector: str, n: int = 100) -> Float64Array:
+    """The fixed thresholds of a detector, shared by every method, frame and split.
 
-
-def _to_float01(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
-    """Grey float32 image, integer inputs scaled to [0, 1], float inputs as they are."""
-    arr = _grey(image)
-    if np.issubdtype(arr.dtype, np.integer):
-        return (arr.astype(np.float32) / np.float32(np.iinfo(arr.dtype).max)).astype(np.float32)
-    if arr.dtype == np.bool_ or np.issubdtype(arr.dtype, np.floating):
-        out = np.ascontiguousarray(arr, dtype=np.float32)
-        if not np.all(np.isfinite(out)):
-            raise InputError("image contains NaN or infinite values")
-        return out
-    raise InputError(f"image has unsupported dtype {arr.dtype}")
-
-
-def _to_uint8(image: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
-    """Grey uint8 image: uint8 as is, others through [0, 1] (clipped) times 255."""
-    arr = _grey(image)
-    if arr.dtype == np.uint8:
-        return np.ascontiguousarray(arr)
-    f = _to_float01(arr)
-    return np.rint(np.clip(f, 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
-def _check_points(points: npt.NDArray[Any], name: str) -> npt.NDArray[np.float64]:
-    p = np.asarray(points, dtype=np.float64)
-    if p.size == 0:
-        return np.zeros((0, 2), dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2:
-        raise InputError(f"{name} must be (K, 2) (x, y) points, got shape {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise InputError(f"{name} contains NaN or infinite values")
-    return p
-
-
-# --------------------------------------------------------------------------------------------
-# detector responses and candidates
-# --------------------------------------------------------------------------------------------
-
-
-def harris_response(
-    image: npt.NDArray[Any], *, block_size: int = 3, ksize: int = 3, k: float = 0.04
-) -> npt.NDArray[np.float32]:
-    """Harris cornerness ``det(M) - k trace(M)^2`` at every pixel (``cv2.cornerHarris``).
-
-    Args:
-        image: ``(H, W)`` or ``(H, W, 3)`` image (module conventions; float32 in [0, 1]).
-        block_size: side of the structure tensor's box window.
-        ksize: Sobel aperture.
-        k: Harris constant.
+    ``n - 1`` thresholds spaced geometrically from the largest to the smallest value of
+    :data:`THRESHOLD_RANGES`, then ``-inf`` (every candidate detected). FAST: every integer
+    score 254, 253, ..., 1, then ``-inf``, whatever ``n`` (its scores are integers, so these are
+    all its operating points).
 
     Returns:
-        ``(H, W)`` float32 response in OpenCV's units for a ``[0, 1]`` image.
+        ``(T,)`` decreasing thresholds.
+
+    Raises:
+        ConfigError: ``n < 2`` (named as the ``--thresholds`` option of ``lbds bench``).
     """
-    out = cv2.cornerHarris(_to_float01(image), block_size, ksize, k)
-    return np.asarray(out, dtype=np.float32)
+    if n < 2:
+        raise ConfigError(f"--thresholds {n}: need at least 2")
+    hi, lo = THRESHOLD_RANGES[detector]
+    values = np.geomspace(hi, lo, n - 1)
+    if detector == "fast":
+        values = np.arange(254.0, 0.0, -1.0)  # every integer score: all its operating points
+    return np.append(values, -np.inf)
 
 
-def shi_tomasi_response(
-    image: npt.NDArray[Any], *, block_size: int = 3, ksize: int = 3
-) -> npt.NDArray[np.float32]:
-    """Shi-Tomasi cornerness, the smaller structure-tensor eigenvalue (``cornerMinEigenVal``).
-
-    Returns:
-        ``(H, W)`` float32 response for the ``[0, 1]`` image.
-    """
-    out = cv2.cornerMinEigenVal(_to_float01(image), block_size, ksize=ksize)
-    return np.asarray(out, dtype=np.float32)
-
-
-# FAST's Bresenham circle of radius 3, as (dx, dy), in circular order
-_FAST_CIRCLE = (
-    (0, 3), (1, 3), (2, 2), (3, 1), (3, 0), (3, -1), (2, -2), (1, -3),
-    (0, -3), (-1, -3), (-2, -2), (-3, -1), (-3, 0), (-3, 1), (-2, 2), (-1, 3),
-)  # fmt: skip
-_FAST_ARC = 9
-_FAST_BAND = 48  # rows per block, to bound memory (and stay in cache)
-
-
-def fast_response(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
-    """FAST-9/16 score at every pixel, as OpenCV's ``cornerScore``.
-
-    With ``d_k = I(p) - I(circle_k)`` on the 8-bit image, the score is
-    ``max(max_arc min_{k in arc} d_k, max_arc min_{k in arc} -d_k) - 1`` over the 16 arcs of 9
-    contiguous circle pixels, so that ``score >= t`` exactly when OpenCV's segment test passes
-    at threshold ``t`` (9 contiguous pixels all darker, or all brighter, by more than ``t``).
-    The 3-pixel border, where the circle leaves the frame, is 0, as are negative scores.
-
-    Returns:
-        ``(H, W)`` float32 scores in 8-bit intensity units (0 ... 254).
-    """
-    u = _to_uint8(image)
-    h, w = u.shape
-    out = np.zeros((h, w), dtype=np.float32)
-    if h < 7 or w < 7:
-        return out
-    n = len(_FAST_CIRCLE)
-    # saturating uint8 differences: a negative d_k only ever makes an arc's minimum <= 0, i.e.
-    # a score of 0 after the final "- 1" and clamp, so clamping each d_k at 0 changes nothing
-    for r0 in range(3, h - 3, _FAST_BAND):
-        r1 = min(r0 + _FAST_BAND, h - 3)
-        centre = u[r0:r1, 3 : w - 3]
-        e = np.empty((n + _FAST_ARC - 1, r1 - r0, w - 6), dtype=np.uint8)
-        best: npt.NDArray[np.uint8] | None = None
-        for darker in (False, True):
-            for k, (dx, dy) in enumerate(_FAST_CIRCLE):
-                ring = u[r0 + dy : r1 + dy, 3 + dx : w - 3 + dx]
-                if darker:
-                    cv2.subtract(ring, centre, dst=e[k])
-                else:
-                    cv2.subtract(centre, ring, dst=e[k])
-            e[n:] = e[: _FAST_ARC - 1]  # wrap around the circle
-            m2 = np.minimum(e[:-1], e[1:])
-            m4 = np.minimum(m2[:-2], m2[2:])
-            m8 = np.minimum(m4[:-4], m4[4:])
-            m9 = np.minimum(m8[:n], e[_FAST_ARC - 1 : _FAST_ARC - 1 + n])
-            arc_best = m9.max(axis=0)
-            best = arc_best if best is None else np.maximum(best, arc_best)
-        assert best is not None
-        out[r0:r1, 3 : w - 3] = np.maximum(best, 1) - 1  # uint8: no wrap-around
-    return out
-
-
-def _keypoints_to_arrays(
-    keypoints: Sequence[cv2.KeyPoint],
-) -> tuple[npt.NDArray[np.float64], FloatArray]:
-    if len(keypoints) == 0:
-        return np.zeros((0, 2)), np.zeros(0)
-    pts = np.asarray(cv2.KeyPoint.convert(keypoints), dtype=np.float64).reshape(-1, 2)
-    resp = np.fromiter((kp.response for kp in keypoints), dtype=np.float64, count=len(keypoints))
-    return pts, resp
-
-
-def _map_maxima(
-    response: npt.NDArray[np.float32], nms_radius: int
-) -> tuple[npt.NDArray[np.float64], FloatArray]:
-    """Local maxima (> 0) of a response map over a ``(2 r + 1)^2`` window.
-
-    A plateau of equal maxima (8-connected pixels; e.g. the four pixels around an ideal
-    checkerboard corner that falls between pixel centres) is one candidate at its centroid.
-    """
-    if nms_radius < 0:
-        raise InputError(f"nms_radius must be >= 0, got {nms_radius}")
-    size = 2 * nms_radius + 1
-    dilated = cv2.dilate(response, np.ones((size, size), np.uint8))
-    mask = (response >= dilated) & (response > 0)
-    rows, cols = np.nonzero(mask)
-    if len(rows) == 0:
-        return np.zeros((0, 2)), np.zeros(0)
-    # only equal values can be adjacent maxima, so 8-connected maxima are plateaus
-    n_labels, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    lab = labels[rows, cols]
-    count = np.bincount(lab, minlength=n_labels)[1:]
-    cx = np.bincount(lab, weights=cols, minlength=n_labels)[1:] / count
-    cy = np.bincount(lab, weights=rows, minlength=n_labels)[1:] / count
-    value = np.zeros(n_labels)
-    value[lab] = response[rows, cols]
-    return np.column_stack([cx, cy]), value[1:]
-
-
-def candidates(
-    image: npt.NDArray[Any], detector: str, **options: Any
-) -> tuple[npt.NDArray[np.float64], FloatArray]:
-    """All candidate detections of a detector, strongest first (module docstring).
-
-    Args:
-        image: ``(H, W)`` or ``(H, W, 3)`` image.
-        detector: one of ``"harris"``, ``"shi-tomasi"``, ``"fast"``, ``"orb"``, ``"sift"``.
-        **options: detector settings: ``block_size``, ``ksize``, ``k`` (Harris),
-            ``nms_radius`` (Harris, Shi-Tomasi); for ORB and SIFT, keyword arguments of
-            ``cv2.ORB.create`` / ``cv2.SIFT.create`` overriding the permissive defaults.
-
-    Returns:
-        ``points`` ``(K, 2)`` float64 ``(x, y)`` and ``responses`` ``(K,)`` float64, sorted by
-        decreasing response.
-    """
-    if detector in ("harris", "shi-tomasi"):
-        nms_radius = int(options.pop("nms_radius", 1))
-        if detector == "harris":
-            resp_map = harris_response(image, **options)
-        else:
-            resp_map = shi_tomasi_response(image, **options)
-        pts, resp = _map_maxima(resp_map, nms_radius)
-    elif detector == "fast":
-        nms_radius = int(options.pop("nms_radius", 1))
-        if options:
-            raise InputError(f"fast takes only nms_radius, got {sorted(options)}")
-        pts, resp = _map_maxima(fast_response(image), nms_radius)
-    elif detector == "orb":
-        params: dict[str, Any] = {"nfeatures": 200000, "fastThreshold": 1}
-        params.update(options)
-        pts, resp = _keypoints_to_arrays(cv2.ORB.create(**params).detect(_to_uint8(image)))
-    elif detector == "sift":
-        params = {"contrastThreshold": 0.0}
-        params.update(options)
-        pts, resp = _keypoints_to_arrays(cv2.SIFT.create(**params).detect(_to_uint8(image)))
-    else:
-        raise InputError(f"detector must be one of {DETECTORS}, got {detector!r}")
-    if len(pts) and detector in ("orb", "sift"):
-        pts, resp = _merge_duplicates(pts, resp)
-    order = np.argsort(-resp, kind="stable")
-    return pts[order], resp[order]
-
-
-def _merge_duplicates(
-    pts: npt.NDArray[np.float64], resp: FloatArray
-) -> tuple[npt.NDArray[np.float64], FloatArray]:
-    key = np.round(pts * 1000.0).astype(np.int64)
-    order = np.lexsort((-resp, key[:, 1], key[:, 0]))
-    key_sorted = key[order]
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = np.any(key_sorted[1:] != key_sorted[:-1], axis=1)
-    keep = order[first]
-    return pts[keep], resp[keep]
-
-
-def detect(
-    image: npt.NDArray[Any], detector: str, threshold: float, **options: Any
-) -> npt.NDArray[np.float64]:
-    """Detections of ``detector`` at ``threshold``: the candidates with response >= threshold.
-
-    Args:
-        image: ``(H, W)`` or ``(H, W, 3)`` image.
-        detector: ``"harris"``, ``"shi-tomasi"``, ``"fast"``, ``"orb"`` or ``"sift"``.
-        threshold: in the detector's response units (FAST: 8-bit intensity difference).
-        **options: see :func:`candidates`.
-
-    Returns:
-        ``(K, 2)`` float64 ``(x, y)`` points, strongest first.
-    """
-    pts, resp = candidates(image, detector, **options)
-    return pts[resp >= threshold]
-
-
-def _thresholds_from_responses(
-    responses: FloatArray, n: int, spacing: str
-) -> npt.NDArray[np.float64]:
+def _thresholds_from_responses(responses: FloatArray, n: int, spacing: str) -> Float64Array:
     if n < 1:
         raise InputError(f"n must be >= 1, got {n}")
     if spacing not in SPACINGS:
@@ -400,7 +178,7 @@ def sweep_thresholds(
     n: int = 100,
     spacing: Spacing = "geometric",
     **options: Any,
-) -> npt.NDArray[np.float64]:
+) -> Float64Array:
     """``n`` thresholds spanning the detector's candidate responses on ``image``.
 
     From the largest response (a single detection) down to the smallest (every candidate
@@ -423,6 +201,18 @@ def sweep_thresholds(
 # --------------------------------------------------------------------------------------------
 
 
+def _check_points(points: npt.NDArray[Any], name: str) -> Float64Array:
+    """``(K, 2)`` finite float64 points (an empty input gives ``(0, 2)``)."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.size == 0:
+        return np.zeros((0, 2), dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise InputError(f"{name} must be (K, 2) (x, y) points, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError(f"{name} contains NaN or infinite values")
+    return p
+
+
 def _radius(blur_px: float, min_radius: float, max_radius: float | None = None) -> float:
     if not np.isfinite(blur_px) or blur_px < 0:
         raise InputError(f"blur_px must be finite and >= 0, got {blur_px}")
@@ -439,8 +229,8 @@ def _radius(blur_px: float, min_radius: float, max_radius: float | None = None) 
 def corner_spacing(corners: npt.NDArray[Any]) -> float:
     """Median distance from a ground-truth corner to its nearest other corner, in pixels.
 
-    Half of it is the ``max_radius`` of :func:`roc_curve` that keeps neighbouring corners'
-    matching circles apart (module docstring, "Matching"); ``inf`` for fewer than 2 corners.
+    Half of it is the cap on the matching radius that keeps neighbouring corners' matching
+    circles apart (module docstring, "Matching"); ``inf`` for fewer than 2 corners.
     """
     gt = _check_points(corners, "corners")
     if len(gt) < 2:
@@ -448,9 +238,7 @@ def corner_spacing(corners: npt.NDArray[Any]) -> float:
     return float(np.median(cKDTree(gt).query(gt, k=2)[0][:, 1]))
 
 
-def _pair_graph(
-    detections: npt.NDArray[np.float64], corners: npt.NDArray[np.float64], radius: float
-) -> csr_matrix:
+def _pair_graph(detections: Float64Array, corners: Float64Array, radius: float) -> csr_matrix:
     """Biadjacency (detections x corners) of the pairs at distance <= radius."""
     near, graph = _near_pair_graph(detections, corners, radius)
     full = csr_matrix((len(detections), len(corners)), dtype=np.int8)
@@ -463,7 +251,7 @@ def _pair_graph(
 
 
 def _near_pair_graph(
-    detections: npt.NDArray[np.float64], corners: npt.NDArray[np.float64], radius: float
+    detections: Float64Array, corners: Float64Array, radius: float
 ) -> tuple[npt.NDArray[np.intp], csr_matrix]:
     """The detections with a corner within ``radius`` and their biadjacency to the corners.
 
@@ -574,16 +362,16 @@ class RocCurve:
         tpr: ``(T,)`` ``TP / M``.
     """
 
-    thresholds: npt.NDArray[np.float64]
+    thresholds: Float64Array
     n_detections: npt.NDArray[np.int64]
     tp: npt.NDArray[np.int64]
     n_corners: int
     radius: float
-    fpr: npt.NDArray[np.float64]
-    tpr: npt.NDArray[np.float64]
+    fpr: Float64Array
+    tpr: Float64Array
 
     @property
-    def points(self) -> npt.NDArray[np.float64]:
+    def points(self) -> Float64Array:
         """``(T, 2)`` ``(fpr, tpr)``."""
         return np.column_stack([self.fpr, self.tpr])
 
@@ -654,10 +442,11 @@ def roc_curve(
     blur_px: float,
     detector: str,
     n_thresholds: int = 100,
-    thresholds: npt.NDArray[Any] | None = None,
+    thresholds: npt.ArrayLike | ThresholdMode | None = None,
     spacing: Spacing = "geometric",
     min_radius: float = MIN_RADIUS_PX,
     max_radius: float | None = None,
+    cap_radius: bool = True,
     **options: Any,
 ) -> RocCurve:
     """Feature-detection ROC of one frame (§3.4.1; conventions in the module docstring).
@@ -667,24 +456,36 @@ def roc_curve(
         corners: ``(M, 2)`` ground-truth ``(x, y)`` corners of this frame, ``M >= 1``.
         blur_px: the frame's largest blur extent in pixels (the matching circle's diameter).
         detector: ``"harris"``, ``"shi-tomasi"``, ``"fast"``, ``"orb"`` or ``"sift"``.
-        n_thresholds: thresholds of the default sweep (:func:`sweep_thresholds`).
-        thresholds: explicit thresholds, overriding the sweep (to share them across methods).
-        spacing: spacing of the default sweep.
+        n_thresholds: thresholds of the sweep or of the fixed set (FAST's fixed set always has
+            its 255).
+        thresholds: ``"sweep"`` or None (the default: :func:`sweep_thresholds` of this frame),
+            ``"fixed"`` (:func:`detector_thresholds`, shared by every frame and method, as
+            ``lbds bench`` scores), or explicit ``(T,)`` thresholds used as given.
+        spacing: spacing of the sweep.
         min_radius: smallest matching radius in pixels.
-        max_radius: largest matching radius in pixels (None: no cap, the blur alone sets it);
-            e.g. ``corner_spacing(corners) / 2`` (module docstring, "Matching").
-        **options: detector settings (:func:`candidates`).
+        max_radius: largest matching radius in pixels (None: no explicit cap).
+        cap_radius: cap the radius at half the :func:`corner_spacing` of ``corners`` as well
+            (module docstring, "Matching"); False: only ``max_radius`` caps it.
+        **options: detector settings (:func:`~lbds.tools.metrics.detectors.candidates`).
 
     Returns:
         The :class:`RocCurve`.
     """
-    radius = _radius(blur_px, min_radius, max_radius)
+    cap = max_radius
+    if cap_radius:
+        half_spacing = 0.5 * corner_spacing(corners)
+        if math.isfinite(half_spacing):
+            cap = half_spacing if cap is None else min(cap, half_spacing)
+    radius = _radius(blur_px, min_radius, cap)
     pts, resp = candidates(image, detector, **options)
-    th = (
-        _thresholds_from_responses(resp, n_thresholds, spacing)
-        if thresholds is None
-        else np.asarray(thresholds, dtype=np.float64)
-    )
+    if thresholds is None or (isinstance(thresholds, str) and thresholds == "sweep"):
+        th = _thresholds_from_responses(resp, n_thresholds, spacing)
+    elif isinstance(thresholds, str):
+        if thresholds != "fixed":
+            raise InputError(f"thresholds must be 'fixed', 'sweep' or an array, got {thresholds!r}")
+        th = detector_thresholds(detector, n_thresholds)
+    else:
+        th = np.asarray(thresholds, dtype=np.float64)
     curve = roc_from_candidates(pts, resp, corners, th, radius=radius)
     logger.debug(
         "%s: %d candidates, %d corners, radius %.2f px, FD-AROC %.4f",
@@ -703,24 +504,10 @@ def roc_points(
     *,
     blur_px: float,
     detector: str,
-    n_thresholds: int = 100,
-    thresholds: npt.NDArray[Any] | None = None,
-    min_radius: float = MIN_RADIUS_PX,
-    max_radius: float | None = None,
     **options: Any,
-) -> npt.NDArray[np.float64]:
-    """``(T, 2)`` ``(fpr, tpr)`` points of :func:`roc_curve`, in threshold order."""
-    return roc_curve(
-        image,
-        corners,
-        blur_px=blur_px,
-        detector=detector,
-        n_thresholds=n_thresholds,
-        thresholds=thresholds,
-        min_radius=min_radius,
-        max_radius=max_radius,
-        **options,
-    ).points
+) -> Float64Array:
+    """``(T, 2)`` ``(fpr, tpr)`` points of :func:`roc_curve` (same keywords), in threshold order."""
+    return roc_curve(image, corners, blur_px=blur_px, detector=detector, **options).points
 
 
 # --------------------------------------------------------------------------------------------
@@ -728,7 +515,7 @@ def roc_points(
 # --------------------------------------------------------------------------------------------
 
 
-def _check_roc(points: npt.NDArray[Any]) -> npt.NDArray[np.float64]:
+def _check_roc(points: npt.NDArray[Any]) -> Float64Array:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] == 0:
         raise InputError(f"points must be a non-empty (T, 2) (fpr, tpr) array, got {p.shape}")

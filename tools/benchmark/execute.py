@@ -1,0 +1,236 @@
+"""Executing a benchmark run: the plan, the cache, Dask or synchronous execution, the report.
+
+:func:`run_bench` is ``lbds bench``; the scheduler choices are the package docstring's.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+
+from lbds.schemas import lbds_version
+from lbds.schemas.errors import ConfigError
+from lbds.schemas.outputs import create_folder
+from lbds.tools import restoration
+from lbds.tools.benchmark.cache import load_cached, store
+from lbds.tools.benchmark.methods import (
+    METHOD_LABELS,
+    check_detectors,
+    check_methods,
+    method_params,
+)
+from lbds.tools.benchmark.plan import Unit, plan_units
+from lbds.tools.benchmark.units import group_units, run_units
+from lbds.tools.metrics.fdaroc import detector_thresholds
+
+__all__ = ["SYNCHRONOUS", "BenchRun", "Progress", "run_bench"]
+
+log = logging.getLogger(__name__)
+
+#: The ``scheduler`` that runs every unit in this process, one after the other.
+SYNCHRONOUS = "synchronous"
+
+Progress = Callable[[int, int], None]
+
+
+def _worker_setup() -> None:
+    """One thread per worker: OpenCV and the FFTs of :mod:`lbds.tools.restoration`."""
+    cv2.setNumThreads(1)
+    restoration.set_fft_threads(1)  # one process per core: no FFT threads
+
+
+def _execute(
+    todo: Sequence[Unit],
+    *,
+    scheduler: str | None,
+    workers: int | None,
+    on_result: Callable[[dict[str, Any]], None],
+) -> dict[str, Any]:
+    """Run the units; returns the scheduler's description for the run info."""
+    if not todo:
+        return {"scheduler": scheduler or "local", "workers": 0}
+    groups = group_units(todo)
+    if scheduler == SYNCHRONOUS:
+        for group in groups:
+            for result in run_units(group):
+                on_result(result)
+        return {"scheduler": SYNCHRONOUS, "workers": 1}
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    if not log.isEnabledFor(logging.INFO):  # Dask logs every worker's start at INFO
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+    cluster: LocalCluster | None = None
+    if scheduler is None:
+        n = workers or os.cpu_count() or 1
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+        )
+        client = Client(cluster)
+        described = {"scheduler": "local", "workers": n}
+    else:
+        try:
+            client = Client(scheduler, timeout=10)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise ConfigError(
+                f"--scheduler {scheduler}: cannot connect ({err}); start `dask scheduler` and "
+                f"workers there, or leave --scheduler out for a local cluster"
+            ) from err
+        described = {"scheduler": scheduler, "workers": len(client.scheduler_info()["workers"])}
+    try:
+        client.run(_worker_setup)
+        futures = [
+            client.submit(run_units, g, key=f"lbds-units-{g[0].key}", pure=False) for g in groups
+        ]
+        for future in as_completed(futures):
+            for result in future.result():
+                on_result(result)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return described
+
+
+@dataclass
+class BenchRun:
+    """What :func:`run_bench` did.
+
+    Attributes:
+        results: the ``results.json`` document.
+        units: work units in all.
+        computed: units computed (the rest came from the cache).
+        seconds: wall time of the run.
+        files: the report files written.
+    """
+
+    results: dict[str, Any]
+    units: int
+    computed: int
+    seconds: float
+    files: list[Path] = field(default_factory=list)
+
+
+def run_bench(
+    splits: Sequence[str | os.PathLike[str]],
+    *,
+    methods: Sequence[str],
+    detectors: Sequence[str],
+    out: str | os.PathLike[str],
+    params: Mapping[str, Mapping[str, Any]] | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    frames: int | None = None,
+    batch: int = 4,
+    n_thresholds: int = 100,
+    thresholds: str = "fixed",
+    cap_radius: bool = True,
+    progress: Progress | None = None,
+) -> BenchRun:
+    """Run the benchmark and write the report (:mod:`lbds.tools.report`) into ``out``.
+
+    Args:
+        splits: split files (``.h5``).
+        methods: names of :data:`lbds.tools.benchmark.METHODS`.
+        detectors: names of :data:`lbds.tools.metrics.DETECTORS`.
+        out: the report folder (created; ``out/.cache`` holds the unit results).
+        params: per method, parameters overriding :data:`lbds.tools.benchmark.DEFAULT_PARAMS`.
+        scheduler: None (local cluster), ``"tcp://…"`` or ``"synchronous"``.
+        workers: local cluster size; default the number of cores.
+        frames: at most this many frames per sequence, evenly spaced; None = all.
+        batch: frames per work unit.
+        n_thresholds: thresholds per detector.
+        thresholds: ``"fixed"`` (shared by every method, frame and split; the default) or
+            ``"sweep"`` (per frame and method), see the package docstring.
+        cap_radius: cap the matching radius at half the ground-truth corner spacing (package
+            docstring); False = the blur alone sets it.
+        progress: called as ``progress(done, total)`` as units finish (cached ones first).
+
+    Raises:
+        ConfigError: a bad option. SplitError: a missing or broken split or partner.
+    """
+    from lbds.tools import report
+
+    start = time.perf_counter()
+    if not splits:
+        raise ConfigError("no split given; name one or more split files (.h5)")
+    chosen_methods = check_methods(methods)
+    chosen_detectors = check_detectors(detectors)
+    all_params = method_params(chosen_methods, params)
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers {workers}: need at least 1")
+    units, info = plan_units(
+        [Path(p) for p in splits],
+        methods=chosen_methods,
+        detectors=chosen_detectors,
+        params=all_params,
+        frames=frames,
+        batch=batch,
+        n_thresholds=n_thresholds,
+        thresholds=thresholds,
+        cap_radius=cap_radius,
+    )
+    out_dir = Path(out)
+    cache = create_folder(out_dir / ".cache")
+    results: dict[str, dict[str, Any]] = {}
+    todo: list[Unit] = []
+    for unit in units:
+        cached = load_cached(cache, unit)
+        if cached is None:
+            todo.append(unit)
+        else:
+            results[unit.key] = cached
+    total = len(units)
+    if progress is not None:
+        progress(len(results), total)
+
+    def on_result(result: dict[str, Any]) -> None:
+        store(cache, result)
+        results[result["key"]] = result
+        if progress is not None:
+            progress(len(results), total)
+
+    log.info("bench: %d units, %d cached, %d to compute", total, total - len(todo), len(todo))
+    described = _execute(todo, scheduler=scheduler, workers=workers, on_result=on_result)
+    seconds = time.perf_counter() - start
+    run_info = {
+        "lbds_version": lbds_version(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "splits": [str(p) for p in splits],
+        "methods": list(chosen_methods),
+        "method_labels": {m: METHOD_LABELS[m] for m in chosen_methods},
+        "params": all_params,
+        "detectors": list(chosen_detectors),
+        "n_thresholds": n_thresholds,
+        "threshold_mode": thresholds,
+        "matching_radius": (
+            "max(1.5, min(blur_px / 2, corner_spacing / 2))"
+            if cap_radius
+            else "max(1.5, blur_px / 2)"
+        ),
+        "thresholds": (
+            {
+                d: [t if math.isfinite(t) else None for t in detector_thresholds(d, n_thresholds)]
+                for d in chosen_detectors
+            }
+            if thresholds == "fixed"
+            else None
+        ),
+        "frames_per_sequence": frames,
+        "batch": batch,
+        "units": total,
+        "units_computed": len(todo),
+        "units_cached": total - len(todo),
+        "seconds": round(seconds, 3),
+        **described,
+    }
+    document = report.build_results([results[u.key] for u in units], info, run_info)
+    files = report.write_report(document, [results[u.key] for u in units], out_dir)
+    return BenchRun(document, total, len(todo), time.perf_counter() - start, files)

@@ -1,0 +1,89 @@
+"""Non-blind motion deblurring: Wiener, Richardson-Lucy, Krishnan-Fergus and multi-image.
+
+Every function here takes the blurred frame(s) and the PSF(s) and returns the restored image;
+there is no I/O. The methods are the ones compared in the thesis's chapter 5::
+
+    import math
+
+    from lbds.dataset.psf import linear_psf
+    from lbds.tools.restoration import blur, krishnan_fergus
+
+    psf = linear_psf(30.0, math.radians(30.0))  # the kernel convention of the splits
+    restored = krishnan_fergus(blur(sharp, psf), psf)
+
+* :func:`wiener` -- eq. 1.2 with a constant noise-to-signal ratio.
+* :func:`richardson_lucy` -- eq. 1.1, with precomputed real FFTs (``scipy.fft``, all cores).
+* :func:`krishnan_fergus` -- Krishnan & Fergus (NIPS 2009), "Fast image deconvolution using
+  hyper-Laplacian priors": half-quadratic splitting with the beta continuation.
+* :func:`multi_image` -- the thesis's multi-image deblurring (§2.2, eqs 2.12-2.18) and a
+  regularised (multi-frame Wiener) variant.
+* :func:`spatially_varying` / :func:`spatially_varying_multi` -- the above applied on overlapping
+  tiles, one kernel per tile, blended with a bilinear partition of unity.
+* :func:`blur` -- the forward model the methods invert, to make test frames.
+* :mod:`~lbds.tools.restoration.registration` -- registration of a multi-image partner frame
+  (translation from corners, rotation from the gyro).
+
+Modules: ``inputs`` (image and PSF checks, per-channel dispatch), ``fft`` (the real-FFT engine,
+padding, transfer functions, the filter cache), ``forward``, ``wiener``, ``richardson_lucy``,
+``krishnan_fergus``, ``multi_image``, ``tiling``, ``registration``; as attributes of the package
+``wiener``, ``richardson_lucy``, ``krishnan_fergus`` and ``multi_image`` are the functions, so
+reach a module's other names by its full path (``from lbds.tools.restoration.krishnan_fergus
+import hyper_laplacian_shrinkage``). PSFs come from the split
+(``psf/kernels``) or from :mod:`lbds.dataset.psf` (e.g. :func:`lbds.dataset.psf.linear_psf`),
+whose kernel convention (below) is the one used here.
+
+Conventions shared by all functions:
+
+* **Images.** ``(H, W)`` grey or ``(H, W, C)`` (each channel is deblurred independently).
+  ``float32`` and ``float64`` inputs keep their dtype and are processed in that precision
+  (``float32`` is computed with ``complex64`` FFTs). Integer and boolean inputs are converted to
+  ``float32`` in ``[0, 1]`` (divided by the dtype's maximum, e.g. 255 for ``uint8``); ``float16``
+  becomes ``float32``. Float images are expected in ``[0, 1]`` (the default regularisation weights
+  assume it). Results are not clipped: ringing may leave values slightly outside ``[0, 1]``.
+* **PSFs.** ``(kh, kw)`` arrays, non-negative (eq. 2.5); each is normalised to sum to 1 (eq. 2.7).
+  The kernel centre is the pixel ``(kh // 2, kw // 2)`` (MATLAB ``psf2otf`` convention); for odd
+  sizes that is the middle pixel. The PSF is zero-padded to the FFT size and circularly shifted so
+  that this centre lands at ``(0, 0)``, so the result is not translated.
+* **Blur model.** ``g = h ⊗ f + n`` (eq. 2.4), a true convolution.
+* **Boundaries** (``boundary=``). FFT deconvolution assumes a periodic image; the frame's borders
+  are not periodic and the mismatch rings across the whole frame. ``"pad"`` (default) pads every
+  axis along which the PSF's support extends by twice the support's size (then up to a fast
+  FFT length; :func:`krishnan_fergus` pads both axes by at least 16 px because its gradient prior
+  couples both; :func:`richardson_lucy` pads by one support size, which saves FFT work and
+  restored as well in tests with 15-50 px blur, while Krishnan-Fergus lost up to 4 dB with it
+  on tiles whose far side did not fit the PSF) with a *symmetric reflection cross-faded by a
+  raised cosine* from the bottom/right edge into the top/left edge, so the padded frame is
+  periodic and continuous; the padding is cropped off afterwards. ``"periodic"`` uses the frame
+  as it is (exact when the blur really was circular, e.g. synthetic data and tests).
+* **Speed.** ``scipy.fft`` on all cores in the input's precision; the PSF's transform is computed
+  once per call. PSFs are cropped to their support first (keeping their centre), so a horizontal
+  line PSF costs no vertical padding, and :func:`richardson_lucy` then uses row-wise 1-D FFTs.
+  :func:`set_fft_threads` sets the FFTs' threads (one per Dask worker in ``lbds bench``).
+"""
+
+from lbds.tools.restoration import registration
+from lbds.tools.restoration.fft import clear_filter_cache, psf_to_otf
+from lbds.tools.restoration.fft import set_threads as set_fft_threads
+from lbds.tools.restoration.forward import blur
+from lbds.tools.restoration.inputs import Boundary
+from lbds.tools.restoration.krishnan_fergus import krishnan_fergus
+from lbds.tools.restoration.multi_image import multi_image
+from lbds.tools.restoration.richardson_lucy import richardson_lucy
+from lbds.tools.restoration.tiling import DeblurFn, spatially_varying, spatially_varying_multi
+from lbds.tools.restoration.wiener import wiener
+
+__all__ = [
+    "Boundary",
+    "DeblurFn",
+    "blur",
+    "clear_filter_cache",
+    "krishnan_fergus",
+    "multi_image",
+    "psf_to_otf",
+    "registration",
+    "richardson_lucy",
+    "set_fft_threads",
+    "spatially_varying",
+    "spatially_varying_multi",
+    "wiener",
+]

@@ -1,0 +1,118 @@
+"""Richardson-Lucy deconvolution (thesis eq. 1.1), single- and multi-frame."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from lbds.schemas.errors import InputError
+from lbds.tools.arrays import FloatArray
+from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, pad_image, psf_to_otf
+from lbds.tools.restoration.inputs import Boundary, Psf, as_float_image, per_channel, prepare_psf
+
+__all__ = ["richardson_lucy", "richardson_lucy_frames"]
+
+
+def richardson_lucy(
+    blurred: npt.NDArray[Any],
+    psf: npt.NDArray[Any],
+    *,
+    iterations: int = 30,
+    eps: float = 1e-7,
+    boundary: Boundary = "pad",
+) -> FloatArray:
+    """Richardson-Lucy deconvolution, eq. 1.1.
+
+    ``f <- f · (h* ⋆ (g / (h ⊗ f)))`` where ``h*`` is the flipped PSF (correlation), computed
+    with the PSF's real FFT precomputed once: four real FFTs of the padded frame per iteration,
+    into reused buffers. A PSF whose support is a single row (column), e.g. the rail's
+    horizontal blur, is applied with 1-D FFTs along rows (columns) only. The estimate starts
+    from the blurred frame (clamped to >= 0) and stays >= 0.
+
+    Args:
+        blurred: ``(H, W)`` or ``(H, W, C)`` blurred image, >= 0.
+        psf: ``(kh, kw)`` PSF.
+        iterations: number of multiplicative updates (>= 0).
+        eps: lower bound of the re-blurred estimate in the ratio ``g / (h ⊗ f)``.
+        boundary: ``"pad"`` or ``"periodic"`` (package docstring).
+
+    Returns:
+        Restored image, same shape and float dtype as ``blurred`` after conversion.
+    """
+    if iterations < 0:
+        raise InputError(f"iterations must be >= 0, got {iterations}")
+    if not eps > 0:
+        raise InputError(f"eps must be > 0, got {eps}")
+    img = as_float_image(blurred)
+    k = prepare_psf(psf, img.dtype)
+    return per_channel(
+        lambda ch: richardson_lucy_frames(
+            [ch], [k], iterations=iterations, eps=eps, boundary=boundary
+        ),
+        img,
+    )
+
+
+def richardson_lucy_frames(
+    frames: Sequence[FloatArray],
+    kernels: Sequence[Psf],
+    *,
+    iterations: int,
+    eps: float,
+    boundary: Boundary,
+) -> FloatArray:
+    """Richardson-Lucy from ``n`` registered single-channel frames ``(H, W)`` of one scene.
+
+    ``f <- f · (1/n) Σ_i h_i* ⋆ (g_i / (h_i ⊗ f))``, the multiplicative update of the Poisson
+    likelihood of all frames (one frame: eq. 1.1), starting from the frames' mean. When every
+    PSF is a single row (column) the transforms run along rows (columns) only.
+    """
+    dtype = frames[0].dtype
+    transpose = all(k.shape[1] == 1 for k in kernels) and any(k.shape[0] > 1 for k in kernels)
+    if transpose:  # vertical PSFs: run the row-wise path on the transposed frames
+        kernels = [
+            Psf(np.ascontiguousarray(k.values.T), (k.center[1], k.center[0])) for k in kernels
+        ]
+        frames = [np.ascontiguousarray(f.T) for f in frames]
+    rows_only = all(k.shape[0] == 1 for k in kernels)
+    kmax = (max(k.shape[0] for k in kernels), max(k.shape[1] for k in kernels))
+    shape = fft_shape(frames[0].shape, kmax, boundary, pad_factor=1)
+    otf_shape = (1, shape[1]) if rows_only else shape
+    # fold the inverse FFT's 1 / N (and the mean over the frames) into the transfer functions
+    scale = 1.0 / (shape[1] if rows_only else shape[0] * shape[1])
+    otfs = [psf_to_otf(k.values, otf_shape, center=k.center) * scale for k in kernels]
+    otf_conjs = [np.conj(otf) / len(kernels) for otf in otfs]
+    floor = dtype.type(eps)
+    gs = [np.maximum(pad_image(f, shape), 0) for f in frames]
+    f: FloatArray = np.array(gs[0] if len(gs) == 1 else np.mean(gs, axis=0, dtype=dtype))
+    fft = RFFT2(shape, dtype, rows_only=rows_only, normalise=False)
+    if len(gs) == 1:  # four transforms per iteration, all into the reused buffers
+        (g,), (otf,), (otf_conj,) = gs, otfs, otf_conjs
+        for _ in range(iterations):
+            spec = fft.forward(f)
+            spec *= otf
+            reblur = fft.inverse(spec)
+            np.maximum(reblur, floor, out=reblur)
+            np.divide(g, reblur, out=reblur)
+            spec = fft.forward(reblur)
+            spec *= otf_conj
+            f *= fft.inverse(spec)
+            np.maximum(f, 0, out=f)
+    else:  # 2n + 2 transforms: the corrections are summed as spectra, one inverse
+        for _ in range(iterations):
+            spec_f = fft.forward(f).copy()
+            correction = np.zeros_like(spec_f)
+            for g, otf, otf_conj in zip(gs, otfs, otf_conjs, strict=True):
+                reblur = fft.inverse(spec_f * otf)
+                np.maximum(reblur, floor, out=reblur)
+                np.divide(g, reblur, out=reblur)
+                spec = fft.forward(reblur)
+                spec *= otf_conj
+                correction += spec
+            f *= fft.inverse(correction)
+            np.maximum(f, 0, out=f)
+    out = crop(f, frames[0].shape, dtype)
+    return np.ascontiguousarray(out.T) if transpose else out

@@ -1,0 +1,71 @@
+"""Wiener deconvolution (thesis eq. 1.2) with a constant noise-to-signal ratio."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from lbds.tools.arrays import FloatArray
+from lbds.tools.restoration.fft import (
+    crop,
+    fft_shape,
+    irfft2,
+    memo,
+    pad_image,
+    psf_key,
+    rfft2,
+    transfer_function,
+)
+from lbds.tools.restoration.inputs import (
+    Boundary,
+    as_float_image,
+    check_nsr,
+    per_channel,
+    prepare_psf,
+)
+
+__all__ = ["wiener"]
+
+
+def wiener(
+    blurred: npt.NDArray[Any], psf: npt.NDArray[Any], *, nsr: float, boundary: Boundary = "pad"
+) -> FloatArray:
+    """Wiener deconvolution, eq. 1.2 with a constant noise-to-signal power ratio.
+
+    ``F = conj(H) G / (|H|^2 + nsr)`` where ``nsr = N / S`` of eq. 1.2. ``nsr = 0`` is the plain
+    inverse filter (eq. 2.9), with frequencies where ``H = 0`` set to 0.
+
+    Args:
+        blurred: ``(H, W)`` or ``(H, W, C)`` blurred image.
+        psf: ``(kh, kw)`` PSF.
+        nsr: noise-to-signal power ratio, >= 0 (typically 1e-3 ... 1e-2 for 8-bit frames).
+        boundary: ``"pad"`` or ``"periodic"`` (package docstring).
+
+    Returns:
+        Restored image, same shape and float dtype as ``blurred`` after conversion.
+    """
+    check_nsr(nsr)
+    img = as_float_image(blurred)
+    k = prepare_psf(psf, img.dtype)
+    shape = fft_shape(img.shape[:2], k.shape, boundary)
+
+    def make() -> npt.NDArray[np.complexfloating[Any, Any]]:
+        otf = transfer_function(k, shape)
+        power = (otf.real**2 + otf.imag**2).astype(img.dtype)
+        denom = power + img.dtype.type(nsr)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(denom > 0, np.conj(otf) / denom, 0).astype(otf.dtype)
+        out.setflags(write=False)
+        return out
+
+    filt = memo(("wiener", psf_key(k), shape, float(nsr)), make)
+
+    def one(ch: FloatArray) -> FloatArray:
+        g = rfft2(pad_image(ch, shape))
+        g *= filt
+        out = irfft2(g, s=shape, overwrite_x=True)
+        return crop(out, ch.shape, ch.dtype)
+
+    return per_channel(one, img)
