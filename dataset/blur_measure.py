@@ -47,11 +47,11 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from lbds.dataset.psf import linear_psf
+from lbds.dataset.psf import blur_with, linear_psf
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 Fit = Literal["linear", "interpolate"]
 Windowing = Literal["blocks", "sliding"]
@@ -156,10 +156,7 @@ def blur_image(image: ArrayLike, length_px: float, *, angle_rad: float = 0.0) ->
     if length_px == 0:
         return grey
     kernel = _trim_symmetric(linear_psf(length_px, angle_rad).astype(np.float64))
-    # filter2D correlates; flip for the convolution B = Σ k[d] I(x - d).
-    return np.asarray(
-        cv2.filter2D(grey, cv2.CV_64F, kernel[::-1, ::-1], borderType=cv2.BORDER_REFLECT_101)
-    )
+    return blur_with(grey, kernel)
 
 
 def std_blur_curve(
@@ -187,9 +184,7 @@ def std_blur_curve(
         blurred: NDArray[Any] = grey
         if length > 0:
             kernel = _trim_symmetric(linear_psf(float(length), angle_rad))
-            blurred = cv2.filter2D(
-                grey, cv2.CV_32F, kernel[::-1, ::-1], borderType=cv2.BORDER_REFLECT_101
-            )
+            blurred = blur_with(grey, kernel, dtype=np.float32)
         stds[i] = float(cv2.meanStdDev(blurred)[1][0, 0])
     return lengths, stds
 
@@ -221,7 +216,7 @@ def fit_blur_function(
             "the §3.3 measure needs texture"
         )
     function = BlurFunction(lengths, sigma, float(slope), float(intercept), fit)
-    logger.debug("σ(L) = %.4f L + %.3f, R² %.4f", slope, intercept, function.r_squared)
+    log.debug("σ(L) = %.4f L + %.3f, R² %.4f", slope, intercept, function.r_squared)
     return function
 
 

@@ -34,16 +34,18 @@ Conventions:
 
 import logging
 import math
+from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 Kernel = NDArray[np.float32]
 
 #: Largest distance (px) between consecutive points of a densified trajectory.
@@ -253,6 +255,31 @@ def rasterise_many(paths: ArrayLike, *, size: int | None = None) -> Kernel:
     return _splat(points, weights, owner, n_paths=p.shape[1], size=k)
 
 
+def blur_with(
+    image: ArrayLike,
+    kernel: ArrayLike,
+    *,
+    border: int = cv2.BORDER_REFLECT_101,
+    dtype: Any = np.float64,
+) -> NDArray[Any]:
+    """The blur forward model on the image grid: ``B(x) = Σ k[d] I(x − d)`` (module docstring).
+
+    Args:
+        image: (H, W) grey image.
+        kernel: (kh, kw) centred kernel (odd sizes; its centre is offset 0).
+        border: OpenCV's border mode (default: mirrored without repeating the edge pixel).
+        dtype: float64 or float32 result (float32 filters in half the time).
+
+    Returns:
+        (H, W) the blurred image.
+    """
+    depth = cv2.CV_32F if np.dtype(dtype) == np.float32 else cv2.CV_64F
+    flipped = np.ascontiguousarray(np.asarray(kernel)[::-1, ::-1], dtype=np.dtype(dtype))
+    # filter2D correlates; the flipped kernel makes it the convolution above.
+    return np.asarray(cv2.filter2D(np.asarray(image, dtype=np.dtype(dtype)), depth, flipped,
+                                   borderType=border))  # fmt: skip
+
+
 def linear_psf(
     length_px: float, angle_rad: float, *, size: int | None = None, oversample: int = 16
 ) -> Kernel:
@@ -360,7 +387,7 @@ def psf_grid(
     cap = _check_size(max_size)
     k = kernel_size_for(offsets) if size is None else _check_size(size)
     if k > cap:
-        logger.warning(
+        log.warning(
             "blur of %.1f px needs %d-px kernels; clipped to max_size %d (mass outside dropped)",
             float(np.nanmax(blur_extent_px(paths))),
             k,
@@ -461,7 +488,7 @@ def _splat(
         raise InputError(f"a path lies entirely outside the {size}×{size} kernel")
     dropped = 1.0 - total.min()
     if dropped > 1e-9:
-        logger.warning("%.1f %% of a PSF fell outside the %d-px kernel", 100 * dropped, size)
+        log.warning("%.1f %% of a PSF fell outside the %d-px kernel", 100 * dropped, size)
     return (kernels / total[:, None, None]).astype(np.float32)
 
 

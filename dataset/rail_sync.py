@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.dataset.psf import blur_with
 from lbds.schemas.arrays import FloatArray
 
 log = logging.getLogger(__name__)
@@ -88,17 +89,8 @@ def path_kernel(displacement_px: FloatArray) -> tuple[NDArray[np.float32], int]:
 
 def blur_along_path(image: NDArray[Any], displacement_px: FloatArray) -> NDArray[np.float32]:
     """``image`` (H, W) averaged over the horizontal displacement path (S,), (H, W) float32."""
-    kernel, m = path_kernel(displacement_px)
-    return np.asarray(
-        cv2.filter2D(
-            np.asarray(image, dtype=np.float32),
-            -1,
-            kernel,
-            anchor=(m, 0),
-            borderType=cv2.BORDER_REPLICATE,
-        ),
-        dtype=np.float32,
-    )
+    kernel, _ = path_kernel(displacement_px)  # a correlation kernel: flip it for blur_with
+    return blur_with(image, kernel[:, ::-1], border=cv2.BORDER_REPLICATE, dtype=np.float32)
 
 
 def frame_delay(

@@ -31,7 +31,7 @@ from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import project_points
 from lbds.schemas.errors import InputError
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 Image = NDArray[np.float32]
 
@@ -203,7 +203,7 @@ def max_displacement_px(
     trajectories = pixel_trajectories(scene, K, Rs, ps, grid, reference_index=len(Rs) // 2)
     steps = np.linalg.norm(np.diff(trajectories, axis=0), axis=-1)
     if not np.any(np.isfinite(steps)):
-        logger.debug("max_displacement_px: the plane is out of view")
+        log.debug("max_displacement_px: the plane is out of view")
         return 0.0
     return float(np.nanmax(steps))
 
@@ -468,7 +468,7 @@ def _warp_source(
     if col0 >= 0 and row0 >= 0 and col1 <= width and row1 <= height:
         return _WarpSource(texture, 0, 0, cv2.BORDER_WRAP)
     if (col1 - col0) * (row1 - row0) > _MAX_WINDOW_TEXELS:
-        logger.debug(
+        log.debug(
             "tiled view of %d x %d texels: warping with BORDER_WRAP", col1 - col0, row1 - row0
         )
         return _WarpSource(texture, 0, 0, cv2.BORDER_WRAP)

@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import InputError
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 Texture = NDArray[np.float32]
 SceneName = Literal["checkerboard", "pebble", "prismatic", "office"]
@@ -135,7 +135,7 @@ class PlanarScene:
         object.__setattr__(self, "pyramid", _build_pyramid(self.texture, tile=self.tile))
         nbytes = sum(level.nbytes for level in self.pyramid)
         if nbytes > _MEMORY_WARNING_BYTES:
-            logger.warning("scene %r holds %.0f MB of texture", self.name, nbytes / 2**20)
+            log.warning("scene %r holds %.0f MB of texture", self.name, nbytes / 2**20)
 
     @property
     def normal_w(self) -> FloatArray:
@@ -245,7 +245,7 @@ def make_scene(
         corners_uv=corners_uv,
         tile=tile,
     )
-    logger.debug(
+    log.debug(
         "scene %s: %dx%d texels of %.3g mm, %d corners, %d levels, tile=%s",
         name,
         width_px,

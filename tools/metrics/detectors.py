@@ -57,7 +57,7 @@ __all__ = [
     "shi_tomasi_response",
 ]
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 Detector = Literal["harris", "shi-tomasi", "fast", "orb", "sift"]
 DETECTORS: tuple[str, ...] = ("harris", "shi-tomasi", "fast", "orb", "sift")

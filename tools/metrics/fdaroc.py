@@ -108,7 +108,7 @@ __all__ = [
     "sweep_thresholds",
 ]
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 Spacing = Literal["geometric", "quantile", "linear"]
 SPACINGS: tuple[str, ...] = ("geometric", "quantile", "linear")
@@ -487,7 +487,7 @@ def roc_curve(
     else:
         th = np.asarray(thresholds, dtype=np.float64)
     curve = roc_from_candidates(pts, resp, corners, th, radius=radius)
-    logger.debug(
+    log.debug(
         "%s: %d candidates, %d corners, radius %.2f px, FD-AROC %.4f",
         detector,
         len(pts),

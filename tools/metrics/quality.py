@@ -68,7 +68,7 @@ __all__ = [
     "ssim",
 ]
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 
 def _to_unit(image: npt.NDArray[Any], name: str) -> Float64Array:
@@ -383,7 +383,7 @@ def sift_descriptor_error(
         sharp, test, ratio=ratio, max_displacement=max_displacement, **options
     )
     if len(dist) == 0:
-        logger.debug("no SIFT matches between sharp and test")
+        log.debug("no SIFT matches between sharp and test")
         return float("nan")
     return float(dist.mean())
 

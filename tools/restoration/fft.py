@@ -44,7 +44,7 @@ __all__ = [
     "transfer_function",
 ]
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 Spectrum = npt.NDArray[np.complexfloating[Any, Any]]
 

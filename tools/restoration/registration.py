@@ -47,7 +47,7 @@ __all__ = [
     "warp_by_rotation",
 ]
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 #: Motion streams searched first for gyro rates, in this order; then the others as stored.
 GYRO_STREAMS: tuple[str, ...] = ("imu", "fog")
