@@ -9,7 +9,7 @@ Layout of the report folder::
     samples/<split>_<m>.png the first frame of the split before (blurred, sharp) and after
                             each method
     index.html              the tables, plots and samples on one page (no external resources)
-    .cache/                 one JSON file per work unit (lbds.tools.bench)
+    .cache/                 one JSON file per work unit (lbds.tools.benchmark)
 
 ``results.json``: ``{"run": {...}, "splits": {split: {"path", "name", "source", "frames",
 "blur_px", "detectors": {detector: {method: {"fd_aroc", "fd_aroc_std", "min_dist", "psnr",
@@ -58,8 +58,8 @@ def build_results(
     """Aggregate unit results into the ``results.json`` document.
 
     Args:
-        units: the results of :func:`lbds.tools.bench.run_unit`.
-        info: per split label, the information :func:`lbds.tools.bench.plan_units` gathered.
+        units: the results of :func:`lbds.tools.benchmark.run_unit`.
+        info: per split label, the information :func:`lbds.tools.benchmark.plan_units` gathered.
         run: the run's information (methods, detectors, thresholds, …).
 
     Returns:
