@@ -1,4 +1,6 @@
-"""Array types and the image scale shared by the tools (restoration, metrics, benchmark).
+"""The image scale shared by the tools (restoration, metrics, benchmark).
+
+Their array aliases are :mod:`lbds.schemas.arrays`'s, re-exported here.
 
 One convention for every consumer of images: integer images are divided by their dtype's
 maximum (255 for ``uint8``), booleans become 0 and 1, float images are taken as they are
@@ -8,24 +10,18 @@ accepts first.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import numpy.typing as npt
 
+from lbds.schemas.arrays import AnyFloatArray, FloatArray
 from lbds.schemas.errors import InputError
 
-__all__ = ["Float64Array", "FloatArray", "as_unit_float"]
-
-#: An array of any float precision (float32 computations keep float32).
-FloatArray = npt.NDArray[np.floating[Any]]
-#: A float64 array.
-Float64Array = npt.NDArray[np.float64]
+__all__ = ["AnyFloatArray", "FloatArray", "as_unit_float"]
 
 
 def as_unit_float(
     image: npt.ArrayLike, name: str, *, dtype: npt.DTypeLike | None = None
-) -> FloatArray:
+) -> AnyFloatArray:
     """``image`` on the ``[0, 1]`` scale of the module docstring, as floats.
 
     Args:

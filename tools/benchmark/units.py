@@ -23,7 +23,7 @@ from lbds.dataset.split import Frame, Split, open_split
 from lbds.dataset.split import Sequence as SplitSequence
 from lbds.schemas.errors import ConfigError, SplitError
 from lbds.tools import restoration
-from lbds.tools.arrays import Float64Array, FloatArray, as_unit_float
+from lbds.tools.arrays import AnyFloatArray, FloatArray, as_unit_float
 from lbds.tools.benchmark.methods import SINGLE_FRAME
 from lbds.tools.benchmark.plan import Unit, partner_frame
 from lbds.tools.metrics import SsimReference, ncc, psnr, roc_curve
@@ -48,7 +48,7 @@ def _as_unit_float(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
     return out
 
 
-def _deblur_single(method: str, frame: Frame, params: Mapping[str, Any]) -> FloatArray:
+def _deblur_single(method: str, frame: Frame, params: Mapping[str, Any]) -> AnyFloatArray:
     """``frame`` restored by a single-frame method (``none``: the blurred frame itself)."""
     image = _as_unit_float(frame.blurred)
     if method == "none":
@@ -56,14 +56,14 @@ def _deblur_single(method: str, frame: Frame, params: Mapping[str, Any]) -> Floa
     name = SINGLE_FRAME[method]
     psf = np.asarray(frame.psf)
     if psf.shape[:2] == (1, 1):
-        fn: Callable[..., FloatArray] = getattr(restoration, name)
+        fn: Callable[..., AnyFloatArray] = getattr(restoration, name)
         return fn(image, psf[0, 0], **params)
     return restoration.spatially_varying(name, image, psf, frame.psf_centers, **params)
 
 
 def _gyro(
     seq: SplitSequence, calibration: Mapping[str, npt.NDArray[Any]]
-) -> tuple[Float64Array, Float64Array]:
+) -> tuple[FloatArray, FloatArray]:
     """The sequence's gyro samples ``t`` (T,) and rates in camera axes (T, 3); empty if none.
 
     The stream and field are :func:`lbds.tools.restoration.registration.rate_field`'s choice.
@@ -78,12 +78,12 @@ def _gyro(
 
 
 def _register_by_gyro(
-    image: FloatArray,
+    image: AnyFloatArray,
     frame: Frame,
     other: Frame,
     seq: SplitSequence,
     calibration: Mapping[str, npt.NDArray[Any]],
-) -> FloatArray:
+) -> AnyFloatArray:
     """``image`` (taken as ``other``) in ``frame``'s view, by the gyro's rotation between the
     two mid-exposure instants; unregistered (with a warning) where the gyro does not cover them.
     """
@@ -107,7 +107,7 @@ def _register_by_gyro(
     return warped
 
 
-def _deblur_mid(unit: Unit, split: Split, frame: Frame, params: Mapping[str, Any]) -> FloatArray:
+def _deblur_mid(unit: Unit, split: Split, frame: Frame, params: Mapping[str, Any]) -> AnyFloatArray:
     """``frame`` restored by multi-image deblurring with its partner (package docstring)."""
     image = _as_unit_float(frame.blurred)
     seq = split.sequences[frame.sequence]
@@ -136,11 +136,11 @@ def _deblur_mid(unit: Unit, split: Split, frame: Frame, params: Mapping[str, Any
 
 
 def _multi_image(
-    images: Sequence[FloatArray],
+    images: Sequence[AnyFloatArray],
     psf_grids: Sequence[npt.NDArray[Any]],
     frame: Frame,
     params: Mapping[str, Any],
-) -> FloatArray:
+) -> AnyFloatArray:
     """Multi-image deblurring of registered frames with their PSF grids (Gy, Gx, kh, kw)."""
     if psf_grids[0].shape[:2] == (1, 1):
         return restoration.multi_image(images, [g[0, 0] for g in psf_grids], **params)
@@ -174,7 +174,7 @@ def _finite(value: float) -> float | None:
 
 
 def _score_detectors(
-    unit: Unit, restored: npt.NDArray[np.float32], corners: Float64Array, blur_px: float
+    unit: Unit, restored: npt.NDArray[np.float32], corners: FloatArray, blur_px: float
 ) -> dict[str, Any]:
     """Per detector of the unit: FD-AROC, MinDist and the ROC; None without corners."""
     scores: dict[str, Any] = {}

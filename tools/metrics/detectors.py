@@ -45,7 +45,7 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import Float64Array, FloatArray, as_unit_float
+from lbds.tools.arrays import AnyFloatArray, FloatArray, as_unit_float
 
 __all__ = [
     "DETECTORS",
@@ -185,7 +185,7 @@ def fast_response(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
 
 def _keypoints_to_arrays(
     keypoints: Sequence[cv2.KeyPoint],
-) -> tuple[Float64Array, FloatArray]:
+) -> tuple[FloatArray, AnyFloatArray]:
     if len(keypoints) == 0:
         return np.zeros((0, 2)), np.zeros(0)
     pts = np.asarray(cv2.KeyPoint.convert(keypoints), dtype=np.float64).reshape(-1, 2)
@@ -195,7 +195,7 @@ def _keypoints_to_arrays(
 
 def _map_maxima(
     response: npt.NDArray[np.float32], nms_radius: int
-) -> tuple[Float64Array, FloatArray]:
+) -> tuple[FloatArray, AnyFloatArray]:
     """Local maxima (> 0) of a response map over a ``(2 r + 1)^2`` window.
 
     A plateau of equal maxima (8-connected pixels; e.g. the four pixels around an ideal
@@ -222,7 +222,7 @@ def _map_maxima(
 
 def candidates(
     image: npt.NDArray[Any], detector: str, **options: Any
-) -> tuple[Float64Array, FloatArray]:
+) -> tuple[FloatArray, AnyFloatArray]:
     """All candidate detections of a detector, strongest first (module docstring).
 
     Args:
@@ -264,7 +264,7 @@ def candidates(
     return pts[order], resp[order]
 
 
-def _merge_duplicates(pts: Float64Array, resp: FloatArray) -> tuple[Float64Array, FloatArray]:
+def _merge_duplicates(pts: FloatArray, resp: AnyFloatArray) -> tuple[FloatArray, AnyFloatArray]:
     key = np.round(pts * 1000.0).astype(np.int64)
     order = np.lexsort((-resp, key[:, 1], key[:, 0]))
     key_sorted = key[order]
@@ -274,9 +274,7 @@ def _merge_duplicates(pts: Float64Array, resp: FloatArray) -> tuple[Float64Array
     return pts[keep], resp[keep]
 
 
-def detect(
-    image: npt.NDArray[Any], detector: str, threshold: float, **options: Any
-) -> Float64Array:
+def detect(image: npt.NDArray[Any], detector: str, threshold: float, **options: Any) -> FloatArray:
     """Detections of ``detector`` at ``threshold``: the candidates with response >= threshold.
 
     Args:

@@ -88,7 +88,7 @@ from scipy.sparse.csgraph import maximum_bipartite_matching
 from scipy.spatial import cKDTree
 
 from lbds.schemas.errors import ConfigError, InputError
-from lbds.tools.arrays import Float64Array, FloatArray
+from lbds.tools.arrays import AnyFloatArray, FloatArray
 from lbds.tools.metrics.detectors import candidates
 
 __all__ = [
@@ -131,7 +131,7 @@ THRESHOLD_RANGES: dict[str, tuple[float, float]] = {
 # --------------------------------------------------------------------------------------------
 
 
-def detector_thresholds(detector: str, n: int = 100) -> Float64Array:
+def detector_thresholds(detector: str, n: int = 100) -> FloatArray:
     """The fixed thresholds of a detector, shared by every method, frame and split.
 
     ``n - 1`` thresholds spaced geometrically from the largest to the smallest value of
@@ -154,7 +154,7 @@ def detector_thresholds(detector: str, n: int = 100) -> Float64Array:
     return np.append(values, -np.inf)
 
 
-def _thresholds_from_responses(responses: FloatArray, n: int, spacing: str) -> Float64Array:
+def _thresholds_from_responses(responses: AnyFloatArray, n: int, spacing: str) -> FloatArray:
     if n < 1:
         raise InputError(f"n must be >= 1, got {n}")
     if spacing not in SPACINGS:
@@ -178,7 +178,7 @@ def sweep_thresholds(
     n: int = 100,
     spacing: Spacing = "geometric",
     **options: Any,
-) -> Float64Array:
+) -> FloatArray:
     """``n`` thresholds spanning the detector's candidate responses on ``image``.
 
     From the largest response (a single detection) down to the smallest (every candidate
@@ -201,7 +201,7 @@ def sweep_thresholds(
 # --------------------------------------------------------------------------------------------
 
 
-def _check_points(points: npt.NDArray[Any], name: str) -> Float64Array:
+def _check_points(points: npt.NDArray[Any], name: str) -> FloatArray:
     """``(K, 2)`` finite float64 points (an empty input gives ``(0, 2)``)."""
     p = np.asarray(points, dtype=np.float64)
     if p.size == 0:
@@ -238,7 +238,7 @@ def corner_spacing(corners: npt.NDArray[Any]) -> float:
     return float(np.median(cKDTree(gt).query(gt, k=2)[0][:, 1]))
 
 
-def _pair_graph(detections: Float64Array, corners: Float64Array, radius: float) -> csr_matrix:
+def _pair_graph(detections: FloatArray, corners: FloatArray, radius: float) -> csr_matrix:
     """Biadjacency (detections x corners) of the pairs at distance <= radius."""
     near, graph = _near_pair_graph(detections, corners, radius)
     full = csr_matrix((len(detections), len(corners)), dtype=np.int8)
@@ -251,7 +251,7 @@ def _pair_graph(detections: Float64Array, corners: Float64Array, radius: float) 
 
 
 def _near_pair_graph(
-    detections: Float64Array, corners: Float64Array, radius: float
+    detections: FloatArray, corners: FloatArray, radius: float
 ) -> tuple[npt.NDArray[np.intp], csr_matrix]:
     """The detections with a corner within ``radius`` and their biadjacency to the corners.
 
@@ -362,16 +362,16 @@ class RocCurve:
         tpr: ``(T,)`` ``TP / M``.
     """
 
-    thresholds: Float64Array
+    thresholds: FloatArray
     n_detections: npt.NDArray[np.int64]
     tp: npt.NDArray[np.int64]
     n_corners: int
     radius: float
-    fpr: Float64Array
-    tpr: Float64Array
+    fpr: FloatArray
+    tpr: FloatArray
 
     @property
-    def points(self) -> Float64Array:
+    def points(self) -> FloatArray:
         """``(T, 2)`` ``(fpr, tpr)``."""
         return np.column_stack([self.fpr, self.tpr])
 
@@ -505,7 +505,7 @@ def roc_points(
     blur_px: float,
     detector: str,
     **options: Any,
-) -> Float64Array:
+) -> FloatArray:
     """``(T, 2)`` ``(fpr, tpr)`` points of :func:`roc_curve` (same keywords), in threshold order."""
     return roc_curve(image, corners, blur_px=blur_px, detector=detector, **options).points
 
@@ -515,7 +515,7 @@ def roc_points(
 # --------------------------------------------------------------------------------------------
 
 
-def _check_roc(points: npt.NDArray[Any]) -> Float64Array:
+def _check_roc(points: npt.NDArray[Any]) -> FloatArray:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] == 0:
         raise InputError(f"points must be a non-empty (T, 2) (fpr, tpr) array, got {p.shape}")

@@ -51,7 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import Float64Array, as_unit_float
+from lbds.tools.arrays import FloatArray, as_unit_float
 from lbds.tools.metrics.detectors import harris_response
 
 __all__ = [
@@ -71,7 +71,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-def _to_unit(image: npt.NDArray[Any], name: str) -> Float64Array:
+def _to_unit(image: npt.NDArray[Any], name: str) -> FloatArray:
     """A non-empty ``(H, W)`` or ``(H, W, C)`` image as float64 on the ``[0, 1]`` scale."""
     arr = np.asarray(image)
     if arr.ndim not in (2, 3) or arr.size == 0:
@@ -79,7 +79,7 @@ def _to_unit(image: npt.NDArray[Any], name: str) -> Float64Array:
     return as_unit_float(arr, name, dtype=np.float64)
 
 
-def _pair(reference: npt.NDArray[Any], test: npt.NDArray[Any]) -> tuple[Float64Array, Float64Array]:
+def _pair(reference: npt.NDArray[Any], test: npt.NDArray[Any]) -> tuple[FloatArray, FloatArray]:
     x = _to_unit(reference, "reference")
     y = _to_unit(test, "test")
     if x.shape != y.shape:

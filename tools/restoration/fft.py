@@ -26,7 +26,7 @@ import numpy.typing as npt
 import scipy.fft as sfft
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import FloatArray
+from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.inputs import Boundary, Psf
 
 __all__ = [
@@ -65,15 +65,15 @@ def set_threads(n: int | None) -> None:
     _NTHREADS = (os.cpu_count() or 1) if n is None else int(n)
 
 
-def rfft2(x: FloatArray, s: tuple[int, int] | None = None) -> Spectrum:
+def rfft2(x: AnyFloatArray, s: tuple[int, int] | None = None) -> Spectrum:
     """``scipy.fft.rfft2(x, s)`` on the package's FFT threads."""
     out: Spectrum = sfft.rfft2(x, s=s, workers=_WORKERS)
     return out
 
 
-def irfft2(spec: Spectrum, s: tuple[int, ...], *, overwrite_x: bool = False) -> FloatArray:
+def irfft2(spec: Spectrum, s: tuple[int, ...], *, overwrite_x: bool = False) -> AnyFloatArray:
     """``scipy.fft.irfft2(spec, s)`` on the package's FFT threads."""
-    out: FloatArray = sfft.irfft2(spec, s=s, workers=_WORKERS, overwrite_x=overwrite_x)
+    out: AnyFloatArray = sfft.irfft2(spec, s=s, workers=_WORKERS, overwrite_x=overwrite_x)
     return out
 
 
@@ -106,7 +106,7 @@ class RFFT2:
         self.size = shape[1] if rows_only else shape[0] * shape[1]
         self.scale = 1.0 / self.size  # a Python float keeps the buffer's precision
 
-    def forward(self, x: FloatArray) -> npt.NDArray[np.complexfloating[Any, Any]]:
+    def forward(self, x: AnyFloatArray) -> npt.NDArray[np.complexfloating[Any, Any]]:
         """``rfft2(x)`` (``rfft`` of each row if ``rows_only``) into the shared spectrum buffer.
 
         The buffer is overwritten by the next call.
@@ -120,7 +120,7 @@ class RFFT2:
         _POCKETFFT.r2c(x, (1,) if self.rows_only else (0, 1), True, 0, self.spec, _NTHREADS)
         return self.spec
 
-    def inverse(self, spec: npt.NDArray[np.complexfloating[Any, Any]]) -> FloatArray:
+    def inverse(self, spec: npt.NDArray[np.complexfloating[Any, Any]]) -> AnyFloatArray:
         """The inverse of :meth:`forward` into the shared real buffer; ``spec`` is destroyed.
 
         Without ``normalise`` the result is ``self.size`` times the inverse transform (the
@@ -195,7 +195,7 @@ def fft_shape(
     return (out[0], out[1])
 
 
-def _pad_axis_periodic(image: FloatArray, target: int, axis: int) -> FloatArray:
+def _pad_axis_periodic(image: AnyFloatArray, target: int, axis: int) -> AnyFloatArray:
     """Extend ``image`` along ``axis`` to ``target`` samples, periodic and continuous.
 
     The appended samples cross-fade (raised cosine) from the symmetric reflection of the last
@@ -217,7 +217,7 @@ def _pad_axis_periodic(image: FloatArray, target: int, axis: int) -> FloatArray:
     return np.concatenate([image, fill], axis=axis)
 
 
-def pad_image(image: FloatArray, shape: tuple[int, int]) -> FloatArray:
+def pad_image(image: AnyFloatArray, shape: tuple[int, int]) -> AnyFloatArray:
     """Pad a 2-D image to ``shape`` (image at the top-left corner), periodic and smooth."""
     out = _pad_axis_periodic(image, shape[0], 0)
     return np.ascontiguousarray(_pad_axis_periodic(out, shape[1], 1))
@@ -258,7 +258,7 @@ def psf_to_otf(
     return sfft.fft2(padded, workers=_WORKERS)
 
 
-def crop(x: FloatArray, shape: tuple[int, ...], dtype: npt.DTypeLike) -> FloatArray:
+def crop(x: AnyFloatArray, shape: tuple[int, ...], dtype: npt.DTypeLike) -> AnyFloatArray:
     """The top-left ``shape[:2]`` of a padded result ``x``, contiguous, in ``dtype``."""
     return np.ascontiguousarray(x[: shape[0], : shape[1]], dtype=dtype)
 

@@ -16,7 +16,7 @@ import numpy.typing as npt
 import scipy.fft as sfft
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import FloatArray
+from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.fft import irfft2, psf_to_otf, rfft2
 from lbds.tools.restoration.inputs import as_float_image, check_psf, per_channel
 
@@ -28,7 +28,7 @@ def blur(
     psf: npt.NDArray[Any],
     *,
     boundary: Literal["symmetric", "periodic"] = "symmetric",
-) -> FloatArray:
+) -> AnyFloatArray:
     """Forward model ``g = h ⊗ f`` (eq. 2.4 without noise), by FFT.
 
     Args:
@@ -44,7 +44,7 @@ def blur(
     k = check_psf(psf, img.dtype)
     kh, kw = k.shape
 
-    def one(ch: FloatArray) -> FloatArray:
+    def one(ch: AnyFloatArray) -> AnyFloatArray:
         if boundary == "periodic":
             if kh > ch.shape[0] or kw > ch.shape[1]:
                 raise InputError(f"psf {k.shape} larger than image {ch.shape}")

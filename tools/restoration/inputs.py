@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import FloatArray, as_unit_float
+from lbds.tools.arrays import AnyFloatArray, as_unit_float
 
 __all__ = [
     "Boundary",
@@ -32,7 +32,7 @@ __all__ = [
 Boundary = Literal["pad", "periodic"]
 
 
-def as_float_image(image: npt.NDArray[Any], name: str = "blurred") -> FloatArray:
+def as_float_image(image: npt.NDArray[Any], name: str = "blurred") -> AnyFloatArray:
     """``image`` ``(H, W)`` or ``(H, W, C)`` as float32/float64 (the package's dtype rules).
 
     Raises:
@@ -46,7 +46,7 @@ def as_float_image(image: npt.NDArray[Any], name: str = "blurred") -> FloatArray
     return as_unit_float(arr, name)
 
 
-def as_float_frames(blurred_frames: Sequence[npt.NDArray[Any]]) -> list[FloatArray]:
+def as_float_frames(blurred_frames: Sequence[npt.NDArray[Any]]) -> list[AnyFloatArray]:
     """:func:`as_float_image` of each of ``n`` frames, which must share one shape.
 
     Raises:
@@ -64,7 +64,7 @@ def check_nsr(nsr: float) -> None:
         raise InputError(f"nsr must be finite and >= 0, got {nsr}")
 
 
-def check_psf(psf: npt.NDArray[Any], dtype: npt.DTypeLike, name: str = "psf") -> FloatArray:
+def check_psf(psf: npt.NDArray[Any], dtype: npt.DTypeLike, name: str = "psf") -> AnyFloatArray:
     """A PSF ``(kh, kw)``, checked (finite, >= 0, positive sum) and normalised to sum 1.
 
     Returns:
@@ -90,7 +90,7 @@ def check_psf(psf: npt.NDArray[Any], dtype: npt.DTypeLike, name: str = "psf") ->
 class Psf(NamedTuple):
     """A checked PSF cropped to its support: ``values`` with the centre pixel ``center``."""
 
-    values: FloatArray
+    values: AnyFloatArray
     center: tuple[int, int]
 
     @property
@@ -114,7 +114,9 @@ def prepare_psf(psf: npt.NDArray[Any], dtype: npt.DTypeLike, name: str = "psf") 
     return Psf(np.ascontiguousarray(k[r0:r1, c0:c1]), (cy - r0, cx - c0))
 
 
-def per_channel(fn: Callable[[FloatArray], FloatArray], image: FloatArray) -> FloatArray:
+def per_channel(
+    fn: Callable[[AnyFloatArray], AnyFloatArray], image: AnyFloatArray
+) -> AnyFloatArray:
     """``fn`` of a ``(H, W)`` image, or of each channel of a ``(H, W, C)`` one, stacked."""
     if image.ndim == 2:
         return fn(image)
@@ -122,8 +124,8 @@ def per_channel(fn: Callable[[FloatArray], FloatArray], image: FloatArray) -> Fl
 
 
 def per_channel_frames(
-    fn: Callable[[list[FloatArray]], FloatArray], frames: Sequence[FloatArray]
-) -> FloatArray:
+    fn: Callable[[list[AnyFloatArray]], AnyFloatArray], frames: Sequence[AnyFloatArray]
+) -> AnyFloatArray:
     """:func:`per_channel` for ``n`` frames of one shape: ``fn`` gets one channel of each."""
     if frames[0].ndim == 2:
         return fn(list(frames))

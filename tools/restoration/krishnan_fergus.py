@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import FloatArray
+from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, pad_image, psf_to_otf
 from lbds.tools.restoration.inputs import Boundary, as_float_image, per_channel, prepare_psf
 
@@ -49,7 +49,7 @@ def hyper_laplacian_shrinkage(
 
 
 @functools.lru_cache(maxsize=64)
-def _shrinkage_table(alpha: float, beta: float, vmax: float, n: int = 16384) -> FloatArray:
+def _shrinkage_table(alpha: float, beta: float, vmax: float, n: int = 16384) -> AnyFloatArray:
     """Exact w-subproblem solutions at ``n`` points of ``[0, vmax]`` plus one guard entry."""
     table = hyper_laplacian_shrinkage(np.linspace(0.0, vmax, n), alpha, beta)
     table = np.append(table, table[-1])
@@ -73,7 +73,7 @@ class _ShrinkageTable:
         self.table = table64.astype(dtype)
         self.slope = np.diff(table64).astype(dtype)
 
-    def __call__(self, v: FloatArray) -> FloatArray:
+    def __call__(self, v: AnyFloatArray) -> AnyFloatArray:
         mag = np.abs(v)
         pos = mag * self.scale
         idx = pos.astype(np.intp)
@@ -89,7 +89,9 @@ class _ShrinkageTable:
         return np.copysign(w, v)
 
 
-def _shrink(v: FloatArray, alpha: float, beta: float, table: _ShrinkageTable | None) -> FloatArray:
+def _shrink(
+    v: AnyFloatArray, alpha: float, beta: float, table: _ShrinkageTable | None
+) -> AnyFloatArray:
     if alpha == 1.0:
         t = v.dtype.type(1.0 / beta)
         return np.sign(v) * np.maximum(np.abs(v) - t, 0)
@@ -108,7 +110,7 @@ def krishnan_fergus(
     beta_max: float = 256.0,
     inner_iterations: int = 1,
     boundary: Boundary = "pad",
-) -> FloatArray:
+) -> AnyFloatArray:
     """Krishnan & Fergus (2009) non-blind deconvolution with a hyper-Laplacian gradient prior.
 
     Minimises ``lam/2 ||h ⊗ x - g||^2 + sum |∇x|^alpha`` by half-quadratic splitting: auxiliary
@@ -164,7 +166,7 @@ def krishnan_fergus(
         betas.append(beta)
         beta *= beta_rate
 
-    def one(ch: FloatArray) -> FloatArray:
+    def one(ch: AnyFloatArray) -> AnyFloatArray:
         g = pad_image(ch, shape)
         fft = RFFT2(shape, g.dtype)
         numer_data = np.conj(otf) * fft.forward(g)

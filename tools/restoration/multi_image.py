@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import FloatArray
+from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.fft import (
     crop,
     fft_shape,
@@ -40,7 +40,7 @@ def multi_image(
     mode: Literal["select", "regularised", "rl"] = "select",
     iterations: int = 30,
     boundary: Boundary = "pad",
-) -> FloatArray:
+) -> AnyFloatArray:
     """Multi-image deblurring of registered frames of one scene with different PSFs (§2.2).
 
     ``mode="select"`` is the thesis's method (eqs 2.15-2.18): at each frequency the frame whose
@@ -89,7 +89,7 @@ def multi_image(
     kernels = [prepare_psf(p, dtype, f"psfs[{i}]") for i, p in enumerate(psfs)]
     if mode == "rl":
 
-        def one_rl(channels: list[FloatArray]) -> FloatArray:
+        def one_rl(channels: list[AnyFloatArray]) -> AnyFloatArray:
             return richardson_lucy_frames(
                 channels, kernels, iterations=iterations, eps=1e-7, boundary=boundary
             )
@@ -122,7 +122,7 @@ def multi_image(
     key = ("multi", mode, tuple(psf_key(k) for k in kernels), shape, float(nsr))
     filters = memo(key, make)
 
-    def one(channels: list[FloatArray]) -> FloatArray:
+    def one(channels: list[AnyFloatArray]) -> AnyFloatArray:
         spec = np.zeros(filters.shape[1:], dtype=filters.dtype)
         for ch, filt in zip(channels, filters, strict=True):
             g = rfft2(pad_image(ch, shape))

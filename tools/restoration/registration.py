@@ -31,7 +31,7 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from lbds.dataset.psf import rotations_from_rates
-from lbds.tools.arrays import Float64Array, FloatArray
+from lbds.tools.arrays import AnyFloatArray, FloatArray
 
 __all__ = [
     "GYRO_STREAMS",
@@ -87,7 +87,7 @@ def corner_shift(corners: npt.ArrayLike, partner_corners: npt.ArrayLike) -> tupl
     return float(d[0]), float(d[1])
 
 
-def translate(image: FloatArray, dx: float, dy: float) -> FloatArray:
+def translate(image: AnyFloatArray, dx: float, dy: float) -> AnyFloatArray:
     """``image`` resampled so that its pixel ``(x + dx, y + dy)`` lands at ``(x, y)``.
 
     Args:
@@ -101,8 +101,8 @@ def translate(image: FloatArray, dx: float, dy: float) -> FloatArray:
 
 
 def register_by_corners(
-    partner_image: FloatArray, corners: npt.ArrayLike, partner_corners: npt.ArrayLike
-) -> FloatArray:
+    partner_image: AnyFloatArray, corners: npt.ArrayLike, partner_corners: npt.ArrayLike
+) -> AnyFloatArray:
     """The partner image in the frame's coordinates, by the corners' :func:`corner_shift`.
 
     Args:
@@ -152,7 +152,7 @@ def rate_field(shapes: Mapping[str, Mapping[str, tuple[int, ...]]]) -> tuple[str
 
 def to_camera_axes(
     stream: str, rates: npt.ArrayLike, calibration: Mapping[str, npt.NDArray[Any]]
-) -> Float64Array:
+) -> FloatArray:
     """Angular rates ``(T, 3)`` of ``stream`` rotated into camera axes.
 
     Args:
@@ -166,13 +166,13 @@ def to_camera_axes(
     """
     name = "R_camera_body" if stream == "mocap" else f"R_camera_{stream}"
     rot = calibration.get(name, np.eye(3))
-    out: Float64Array = np.asarray(rates, np.float64) @ rot.T
+    out: FloatArray = np.asarray(rates, np.float64) @ rot.T
     return out
 
 
 def rotation_between(
     t: npt.ArrayLike, rates: npt.ArrayLike, t_ref: float, t_eval: float
-) -> Float64Array | None:
+) -> FloatArray | None:
     """The camera rotation from ``t_ref`` to ``t_eval``, integrated from gyro rates.
 
     Samples whose time does not increase are dropped first;
@@ -193,11 +193,11 @@ def rotation_between(
     if len(ts) < 2 or min(t_ref, t_eval) < ts[0] or max(t_ref, t_eval) > ts[-1]:
         return None
     keep = np.concatenate([[True], np.diff(ts) > 0])
-    rotation: Float64Array = rotations_from_rates(ts[keep], w[keep], t_ref, [t_eval])[0]
+    rotation: FloatArray = rotations_from_rates(ts[keep], w[keep], t_ref, [t_eval])[0]
     return rotation
 
 
-def rotation_homography(camera_matrix: npt.ArrayLike, rotation: npt.ArrayLike) -> Float64Array:
+def rotation_homography(camera_matrix: npt.ArrayLike, rotation: npt.ArrayLike) -> FloatArray:
     """``K Rᵀ K⁻¹``: a pixel of the reference view to the same scene point's pixel in the other.
 
     Args:
@@ -208,13 +208,13 @@ def rotation_homography(camera_matrix: npt.ArrayLike, rotation: npt.ArrayLike) -
         ``(3, 3)`` homography.
     """
     k = np.asarray(camera_matrix, dtype=np.float64)
-    h: Float64Array = k @ np.asarray(rotation, dtype=np.float64).T @ np.linalg.inv(k)
+    h: FloatArray = k @ np.asarray(rotation, dtype=np.float64).T @ np.linalg.inv(k)
     return h
 
 
 def warp_by_rotation(
-    image: FloatArray, camera_matrix: npt.ArrayLike, rotation: npt.ArrayLike
-) -> FloatArray:
+    image: AnyFloatArray, camera_matrix: npt.ArrayLike, rotation: npt.ArrayLike
+) -> AnyFloatArray:
     """``image``, seen from the rotated camera, warped into the reference view.
 
     Args:
@@ -228,11 +228,11 @@ def warp_by_rotation(
     return _resample(cv2.warpPerspective, image, rotation_homography(camera_matrix, rotation))
 
 
-def _resample(warp: Callable[..., Any], image: FloatArray, matrix: Float64Array) -> FloatArray:
+def _resample(warp: Callable[..., Any], image: AnyFloatArray, matrix: FloatArray) -> AnyFloatArray:
     """``warp`` (``cv2.warpAffine`` or ``cv2.warpPerspective``) of ``image`` by the inverse map
     ``matrix`` (a reference pixel to the image's pixel), bilinear, mirrored borders."""
     height, width = image.shape[:2]
-    out: FloatArray = warp(
+    out: AnyFloatArray = warp(
         image,
         matrix,
         (width, height),
@@ -243,13 +243,13 @@ def _resample(warp: Callable[..., Any], image: FloatArray, matrix: Float64Array)
 
 
 def register_by_rotation(
-    image: FloatArray,
+    image: AnyFloatArray,
     t: npt.ArrayLike,
     rates: npt.ArrayLike,
     t_ref: float,
     t_eval: float,
     camera_matrix: npt.ArrayLike,
-) -> FloatArray | None:
+) -> AnyFloatArray | None:
     """:func:`warp_by_rotation` by the :func:`rotation_between` the two instants.
 
     Args:

@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import FloatArray
+from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, pad_image, psf_to_otf
 from lbds.tools.restoration.inputs import Boundary, Psf, as_float_image, per_channel, prepare_psf
 
@@ -23,7 +23,7 @@ def richardson_lucy(
     iterations: int = 30,
     eps: float = 1e-7,
     boundary: Boundary = "pad",
-) -> FloatArray:
+) -> AnyFloatArray:
     """Richardson-Lucy deconvolution, eq. 1.1.
 
     ``f <- f · (h* ⋆ (g / (h ⊗ f)))`` where ``h*`` is the flipped PSF (correlation), computed
@@ -57,13 +57,13 @@ def richardson_lucy(
 
 
 def richardson_lucy_frames(
-    frames: Sequence[FloatArray],
+    frames: Sequence[AnyFloatArray],
     kernels: Sequence[Psf],
     *,
     iterations: int,
     eps: float,
     boundary: Boundary,
-) -> FloatArray:
+) -> AnyFloatArray:
     """Richardson-Lucy from ``n`` registered single-channel frames ``(H, W)`` of one scene.
 
     ``f <- f · (1/n) Σ_i h_i* ⋆ (g_i / (h_i ⊗ f))``, the multiplicative update of the Poisson
@@ -87,7 +87,7 @@ def richardson_lucy_frames(
     otf_conjs = [np.conj(otf) / len(kernels) for otf in otfs]
     floor = dtype.type(eps)
     gs = [np.maximum(pad_image(f, shape), 0) for f in frames]
-    f: FloatArray = np.array(gs[0] if len(gs) == 1 else np.mean(gs, axis=0, dtype=dtype))
+    f: AnyFloatArray = np.array(gs[0] if len(gs) == 1 else np.mean(gs, axis=0, dtype=dtype))
     fft = RFFT2(shape, dtype, rows_only=rows_only, normalise=False)
     if len(gs) == 1:  # four transforms per iteration, all into the reused buffers
         (g,), (otf,), (otf_conj,) = gs, otfs, otf_conjs

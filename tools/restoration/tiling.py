@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
-from lbds.tools.arrays import FloatArray
+from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.inputs import as_float_frames, as_float_image
 from lbds.tools.restoration.krishnan_fergus import krishnan_fergus
 from lbds.tools.restoration.multi_image import multi_image
@@ -23,7 +23,7 @@ from lbds.tools.restoration.wiener import wiener
 __all__ = ["DeblurFn", "spatially_varying", "spatially_varying_multi"]
 
 #: A single-frame method: ``(blurred, psf, **params) -> restored``.
-DeblurFn = Callable[..., FloatArray]
+DeblurFn = Callable[..., AnyFloatArray]
 
 _METHODS: dict[str, DeblurFn] = {
     "wiener": wiener,
@@ -59,12 +59,12 @@ def _hat_weights(coords: npt.NDArray[np.float64], n: int) -> npt.NDArray[np.floa
 
 
 def _tiled(
-    deblur_tile: Callable[[list[FloatArray], list[FloatArray]], FloatArray],
-    images: list[FloatArray],
+    deblur_tile: Callable[[list[AnyFloatArray], list[AnyFloatArray]], AnyFloatArray],
+    images: list[AnyFloatArray],
     grids: list[npt.NDArray[Any]],
     centers: npt.NDArray[Any],
     overlap: int | None,
-) -> FloatArray:
+) -> AnyFloatArray:
     grid0 = np.asarray(grids[0])
     if grid0.ndim != 4:
         raise InputError(f"psf_grid must be (Gy, Gx, kh, kw), got shape {grid0.shape}")
@@ -84,7 +84,7 @@ def _tiled(
     ys, xs = _grid_axes(centers, (gy, gx))
     wy_all = _hat_weights(ys, h)
     wx_all = _hat_weights(xs, w)
-    out: FloatArray | None = None
+    out: AnyFloatArray | None = None
     for i in range(gy):
         rows = np.flatnonzero(wy_all[i] > 0)
         if rows.size == 0:
@@ -119,7 +119,7 @@ def spatially_varying(
     *,
     overlap: int | None = None,
     **params: Any,
-) -> FloatArray:
+) -> AnyFloatArray:
     """Deblur a spatially varying blur with one kernel per grid cell, without seams.
 
     Kernel ``psf_grid[i, j]`` is valid at pixel ``centers[i, j]``. Every cell's tile spans the
@@ -155,7 +155,7 @@ def spatially_varying_multi(
     *,
     overlap: int | None = None,
     **params: Any,
-) -> FloatArray:
+) -> AnyFloatArray:
     """:func:`multi_image` on overlapping tiles, for spatially varying blur.
 
     Args:

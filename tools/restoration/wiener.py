@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from lbds.tools.arrays import FloatArray
+from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.fft import (
     crop,
     fft_shape,
@@ -31,7 +31,7 @@ __all__ = ["wiener"]
 
 def wiener(
     blurred: npt.NDArray[Any], psf: npt.NDArray[Any], *, nsr: float, boundary: Boundary = "pad"
-) -> FloatArray:
+) -> AnyFloatArray:
     """Wiener deconvolution, eq. 1.2 with a constant noise-to-signal power ratio.
 
     ``F = conj(H) G / (|H|^2 + nsr)`` where ``nsr = N / S`` of eq. 1.2. ``nsr = 0`` is the plain
@@ -62,7 +62,7 @@ def wiener(
 
     filt = memo(("wiener", psf_key(k), shape, float(nsr)), make)
 
-    def one(ch: FloatArray) -> FloatArray:
+    def one(ch: AnyFloatArray) -> AnyFloatArray:
         g = rfft2(pad_image(ch, shape))
         g *= filt
         out = irfft2(g, s=shape, overwrite_x=True)
