@@ -12,7 +12,8 @@ from lbds.schemas.errors import RecordingError
 
 
 def _true_sync(truth: dict[str, Any]) -> dict[str, Any]:
-    return {
+    """A sync result with the true clocks: a copy, so a test may change it (the truth is shared)."""
+    document = {
         "time_origin_ns": truth["time_origin_ns"],
         "clocks": truth["clocks"],
         "camera": {
@@ -20,6 +21,8 @@ def _true_sync(truth: dict[str, Any]) -> dict[str, Any]:
             "exposure_start_offset_s": truth["camera"]["exposure_start_offset_s"],
         },
     }
+    copy: dict[str, Any] = json.loads(json.dumps(document))
+    return copy
 
 
 def test_true_clocks_give_the_true_exposures_and_sorted_streams(robot_run: Any) -> None:
@@ -48,4 +51,4 @@ def test_a_sync_result_without_a_stream_map_names_it(robot_run: Any, tmp_path: P
     sync = _true_sync(robot_run.truth)
     del sync["clocks"]["imu"]
     with pytest.raises(RecordingError, match="no clock map for 'imu'"):
-        read_timeline(robot_run.recording, json.loads(json.dumps(sync)))
+        read_timeline(robot_run.recording, sync)
