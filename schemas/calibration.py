@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from lbds.schemas.camera import LENS_MODELS, Camera
 from lbds.schemas.errors import RecordingError
 
 #: A rotation's ``R Rᵀ`` may differ from the identity by this much (rounded YAML values).
@@ -33,16 +34,12 @@ def _matrix(record: Mapping[str, Any], key: str, shape: tuple[int, ...], source:
     return value
 
 
-def _is_pixel_count(value: Any) -> bool:
-    return isinstance(value, int | float) and float(value).is_integer() and value > 0
-
-
 def check_calibration(record: Mapping[str, Any], *, source: str) -> dict[str, Any]:
     """Check a calibration record's fields; return it unchanged (as a dict) when they are sound.
 
     Checked when present: ``camera_matrix`` (3, 3) finite with positive focal lengths and last row
-    ``[0, 0, 1]``; ``distortion`` finite, 4, 5, 8, 12 or 14 values; ``image_size`` two positive
-    integers; every ``R_camera_*`` a finite (3, 3) rotation (orthonormal, determinant +1).
+    ``[0, 0, 1]``; ``distortion`` finite, as many values as ``lens_model`` takes (see
+    :mod:`lbds.schemas.camera`); ``line_delay_s`` in [0, 1); ``image_size`` two positive integers; every ``R_camera_*`` a finite (3, 3) rotation (orthonormal, determinant +1).
 
     Args:
         record: the decoded ``lbds.calibration`` record.
@@ -62,12 +59,17 @@ def check_calibration(record: Mapping[str, Any], *, source: str) -> dict[str, An
             )
     if "distortion" in record and record["distortion"] is not None:
         d = np.asarray(record["distortion"], dtype=object).ravel()
-        size = d.size
-        _matrix({"distortion": list(d)}, "distortion", (size,), source)
-        if size not in (0, 4, 5, 8, 12, 14):
+        _matrix({"distortion": list(d)}, "distortion", (d.size,), source)
+    lens = record.get("lens_model", "radtan")
+    if lens not in LENS_MODELS:
+        raise RecordingError(
+            f"{source}: calibration lens_model {lens!r} is not one of {', '.join(LENS_MODELS)}"
+        )
+    if "line_delay_s" in record:
+        delay = record["line_delay_s"]
+        if not isinstance(delay, int | float) or not 0.0 <= float(delay) < 1.0:
             raise RecordingError(
-                f"{source}: calibration distortion has {size} coefficients; give 4 (EuRoC), "
-                "5, 8, 12 or 14 (OpenCV)"
+                f"{source}: calibration line_delay_s {delay!r} is not a delay in [0, 1) s per row"
             )
     if "image_size" in record:
         size_value = record["image_size"]
@@ -89,4 +91,6 @@ def check_calibration(record: Mapping[str, Any], *, source: str) -> dict[str, An
                 raise RecordingError(
                     f"{source}: calibration {key} is not a rotation matrix (R Rᵀ ≠ I or det < 0)"
                 )
+    if "camera_matrix" in record:
+        Camera.from_calibration(record, source=source)  # distortion count for the lens model
     return dict(record)
