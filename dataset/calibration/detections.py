@@ -33,12 +33,14 @@ class View:
         image_points: (M, 2) pixel (x, y) in the distorted image.
         object_points: (M, 3) the same corners in the target frame, metres.
         ids: (M,) corner ids, unique within the target (AprilGrid: ``4 · tag_id + corner_idx``).
+        frame_id: the camera's frame id for a recording's image (its MCAP ``sequence``), else -1.
     """
 
     t_ns: int
     image_points: FloatArray
     object_points: FloatArray
     ids: IntArray
+    frame_id: int = -1
 
 
 @dataclass(frozen=True)
