@@ -7,13 +7,15 @@ here; a stage that needs a field says so) and raises one line naming the field a
 instead of a ``LinAlgError`` deep inside a stage.
 """
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from lbds.schemas.camera import LENS_MODELS, Camera
-from lbds.schemas.errors import RecordingError
+from lbds.schemas.errors import InputError, RecordingError
 
 #: A rotation's ``R Rᵀ`` may differ from the identity by this much (rounded YAML values).
 ROTATION_TOLERANCE = 1e-3
@@ -39,7 +41,8 @@ def check_calibration(record: Mapping[str, Any], *, source: str) -> dict[str, An
 
     Checked when present: ``camera_matrix`` (3, 3) finite with positive focal lengths and last row
     ``[0, 0, 1]``; ``distortion`` finite, as many values as ``lens_model`` takes (see
-    :mod:`lbds.schemas.camera`); ``line_delay_s`` in [0, 1); ``image_size`` two positive integers; every ``R_camera_*`` a finite (3, 3) rotation (orthonormal, determinant +1).
+    :mod:`lbds.schemas.camera`); ``line_delay_s`` in [0, 1); ``image_size`` two positive integers;
+    every ``R_camera_*`` a finite (3, 3) rotation (orthonormal, determinant +1).
 
     Args:
         record: the decoded ``lbds.calibration`` record.
@@ -94,3 +97,41 @@ def check_calibration(record: Mapping[str, Any], *, source: str) -> dict[str, An
     if "camera_matrix" in record:
         Camera.from_calibration(record, source=source)  # distortion count for the lens model
     return dict(record)
+
+
+def read_calibration_file(path: Path) -> dict[str, Any]:
+    """A calibration file's fields (YAML or JSON, as ``lbds calibrate`` writes them), checked.
+
+    Fields other than the calibration record's (``rms_px``, uncertainties, per-view errors) are
+    kept; :func:`with_overrides` lays them over a recording's record.
+
+    Raises:
+        InputError: naming the file when it cannot be read or is not a mapping;
+        RecordingError: naming the field that is unsound (:func:`check_calibration`).
+    """
+    try:
+        record = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise InputError(f"{path}: cannot read the calibration file ({err})") from err
+    if not isinstance(record, Mapping):
+        raise InputError(f"{path}: a calibration file holds a mapping of fields, not {record!r}")
+    return check_calibration(record, source=str(path))
+
+
+def with_overrides(record: Mapping[str, Any], files: Sequence[Path]) -> dict[str, Any]:
+    """A recording's calibration record with the fields of each file laid over it, in order.
+
+    This is ``--calibration FILE`` of ``lbds sync`` and ``lbds export``: a ``camera.yaml`` from
+    ``lbds calibrate camera`` replaces the camera fields, a ``rig-calibration.yaml`` from
+    ``lbds calibrate camera-imu`` the ``R_camera_*`` rotations. Camera fields travel together: a
+    file with a ``camera_matrix`` but no ``lens_model``/``distortion``/``line_delay_s`` resets
+    those to a distortion-free global shutter rather than keeping the recording's.
+    """
+    merged = dict(record)
+    for path in files:
+        fields = read_calibration_file(path)
+        if "camera_matrix" in fields:
+            for key in ("distortion", "lens_model", "line_delay_s"):
+                merged.pop(key, None)
+        merged |= fields
+    return check_calibration(merged, source=", ".join(str(p) for p in files) or "calibration")

@@ -37,7 +37,11 @@ from lbds.schemas.errors import RecordingError
 #: Points nearer the camera plane than this (metres, along the optical axis) count as behind it.
 MIN_DEPTH_M = 1e-6
 #: The lens models and how many distortion coefficients each takes.
-LENS_MODELS: dict[str, tuple[int, ...]] = {"pinhole": (0, 4, 5), "radtan": (4, 5, 8), "fisheye": (4,)}
+LENS_MODELS: dict[str, tuple[int, ...]] = {
+    "pinhole": (0, 4, 5),
+    "radtan": (4, 5, 8),
+    "fisheye": (4,),
+}
 LensModel = Literal["pinhole", "radtan", "fisheye"]
 #: Newton iterations of the inverse lens mapping (converges in < 10 on real lenses).
 _NEWTON_STEPS = 20
@@ -86,7 +90,9 @@ class Camera:
     # -- construction -------------------------------------------------------------------------
 
     @classmethod
-    def from_calibration(cls, record: Mapping[str, Any], *, source: str = "calibration") -> "Camera":
+    def from_calibration(
+        cls, record: Mapping[str, Any], *, source: str = "calibration"
+    ) -> "Camera":
         """The camera of a calibration record (``camera_matrix``, ``distortion``, ``lens_model``,
         ``image_size``, ``line_delay_s``).
 
@@ -107,7 +113,9 @@ class Camera:
         except RecordingError as err:
             raise RecordingError(f"{source}: calibration {err}") from err
         except (TypeError, ValueError) as err:
-            raise RecordingError(f"{source}: calibration camera fields are malformed ({err})") from err
+            raise RecordingError(
+                f"{source}: calibration camera fields are malformed ({err})"
+            ) from err
 
     @classmethod
     def pinhole(cls, K: ArrayLike, image_size: tuple[int, int] | None = None) -> "Camera":
@@ -195,12 +203,12 @@ class Camera:
             theta_d = np.hypot(distorted[..., 0], distorted[..., 1])
             theta = _fisheye_theta(theta_d, self.distortion[:4])
             with np.errstate(divide="ignore", invalid="ignore"):
-                scale = np.where(theta_d > 0.0, np.sin(theta) / np.where(theta_d > 0, theta_d, 1), 1)
-            return np.concatenate(
-                [distorted * scale[..., None], np.cos(theta)[..., None]], axis=-1
-            )
+                scale = np.where(
+                    theta_d > 0.0, np.sin(theta) / np.where(theta_d > 0, theta_d, 1), 1
+                )
+            return np.concatenate([distorted * scale[..., None], np.cos(theta)[..., None]], axis=-1)
         xy = self._undistort(distorted)
-        rays = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
+        rays = np.concatenate([xy, np.ones((*xy.shape[:-1], 1))], axis=-1)
         return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
     def undistort_pixels(self, pixels: ArrayLike) -> FloatArray:
@@ -220,7 +228,7 @@ class Camera:
     def distort_pixels(self, pinhole_pixels: ArrayLike) -> FloatArray:
         """The inverse of :meth:`undistort_pixels`: pinhole pixels (..., 2) → distorted pixels."""
         xy = self._from_pixels(np.asarray(pinhole_pixels, dtype=np.float64))
-        return self.project(np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1))[0]
+        return self.project(np.concatenate([xy, np.ones((*xy.shape[:-1], 1))], axis=-1))[0]
 
     def project_world(
         self, R_wc: ArrayLike, p_wc: ArrayLike, points_w: ArrayLike
@@ -314,9 +322,7 @@ def _fisheye_theta(theta_d: FloatArray, k: FloatArray) -> FloatArray:
     for _ in range(_NEWTON_STEPS):
         t2 = theta * theta
         value = theta * _polynomial(t2, k) - theta_d
-        slope = 1.0 + np.sum(
-            (2 * powers + 1) * k * t2[..., None] ** powers, axis=-1
-        )
+        slope = 1.0 + np.sum((2 * powers + 1) * k * t2[..., None] ** powers, axis=-1)
         theta = theta - value / slope
     return theta
 

@@ -15,7 +15,14 @@ from lbds.schemas.errors import LbdsError
 from lbds.schemas.outputs import os_error
 from lbds.tools.cli.app import app, err_console
 
-for _module in ("recording", "dataset", "calibrate", "calibrate_imu", "consumers", "demo"):  # registers them, in --help's order
+for _module in (
+    "recording",
+    "dataset",
+    "calibrate",
+    "calibrate_imu",
+    "consumers",
+    "demo",
+):  # registers them, in --help's order
     importlib.import_module(f"lbds.tools.cli.{_module}")
 
 __all__ = ["app", "main"]
