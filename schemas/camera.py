@@ -39,15 +39,15 @@ MIN_DEPTH_M = 1e-6
 #: The lens models and how many distortion coefficients each takes.
 LENS_MODELS: dict[str, tuple[int, ...]] = {
     "pinhole": (0, 4, 5),
-    "radtan": (4, 5, 8),
-    "fisheye": (4,),
+    "radtan": (0, 4, 5, 8),
+    "fisheye": (0, 4),
 }
 LensModel = Literal["pinhole", "radtan", "fisheye"]
 #: Newton iterations of the inverse lens mapping (converges in < 10 on real lenses).
 _NEWTON_STEPS = 20
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Camera:
     """A calibrated camera: intrinsics, lens and shutter.
 
@@ -86,6 +86,18 @@ class Camera:
             raise RecordingError(f"line_delay_s {self.line_delay_s} is not in [0, 1) s per row")
         object.__setattr__(self, "camera_matrix", K)
         object.__setattr__(self, "distortion", d)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Camera):
+            return NotImplemented
+        return (
+            np.array_equal(self.camera_matrix, other.camera_matrix)
+            and np.array_equal(self.distortion, other.distortion)
+            and (self.lens_model, self.image_size, self.line_delay_s)
+            == (other.lens_model, other.image_size, other.line_delay_s)
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # mutable arrays inside
 
     # -- construction -------------------------------------------------------------------------
 
