@@ -1,8 +1,14 @@
-"""The one projection of world points."""
+"""The camera model: projection of world points, the lens models against OpenCV, the record."""
 
+from pathlib import Path
+
+import cv2
 import numpy as np
+import pytest
 
-from lbds.schemas.camera import project_points
+from lbds.schemas.calibration import check_calibration, with_overrides
+from lbds.schemas.camera import Camera, project_points
+from lbds.schemas.errors import InputError, RecordingError
 
 
 def test_points_project_through_k_and_the_pose_and_behind_is_nan() -> None:
@@ -19,14 +25,6 @@ def test_points_project_through_k_and_the_pose_and_behind_is_nan() -> None:
 
 # -- the lens models against OpenCV ------------------------------------------------------------
 
-from pathlib import Path  # noqa: E402
-
-import cv2  # noqa: E402
-import pytest  # noqa: E402
-
-from lbds.schemas.calibration import check_calibration, with_overrides  # noqa: E402
-from lbds.schemas.camera import Camera  # noqa: E402
-from lbds.schemas.errors import InputError, RecordingError  # noqa: E402
 
 EUROC_K = np.array([[458.654, 0.0, 367.215], [0.0, 457.296, 248.375], [0.0, 0.0, 1.0]])
 RADTAN = {
