@@ -10,6 +10,9 @@ A rig file is YAML (``rig.example.yaml`` is the annotated example)::
       camera: {backend: aravis, pixel_format: Mono8, exposure_s: 0.03, frame_rate_hz: 15}
     calibration:               # optional: stored as the lbds.calibration record
       camera_matrix: [[1720.4, 0, 639.5], [0, 1720.4, 479.5], [0, 0, 1]]
+    calibration_files:         # optional: lbds calibrate's outputs, laid over calibration:
+      - camera.yaml            # (paths relative to the rig file)
+      - rig-calibration.yaml
 """
 
 from dataclasses import dataclass, field
@@ -18,7 +21,8 @@ from typing import Any
 
 import yaml
 
-from lbds.schemas.errors import ConfigError, OutputError
+from lbds.schemas.calibration import with_overrides
+from lbds.schemas.errors import ConfigError, LbdsError, OutputError
 from lbds.schemas.outputs import write_text
 
 
@@ -55,10 +59,23 @@ def load_rig(path: Path) -> Rig:
         devices[str(name)] = dict(settings)
     if not devices:
         raise ConfigError(f"rig file {path}: no devices")
+    return Rig(str(data.get("name", path.stem)), devices, _calibration(data, path), str(path))
+
+
+def _calibration(data: dict[str, Any], path: Path) -> dict[str, Any]:
+    """The rig file's ``calibration:`` with its ``calibration_files:`` laid over it, checked."""
     calibration = data.get("calibration") or {}
     if not isinstance(calibration, dict):
         raise ConfigError(f"rig file {path}: 'calibration:' must be a mapping")
-    return Rig(str(data.get("name", path.stem)), devices, calibration, str(path))
+    files = data.get("calibration_files") or []
+    if not isinstance(files, list) or not all(isinstance(name, str) for name in files):
+        raise ConfigError(f"rig file {path}: 'calibration_files:' must be a list of file names")
+    try:
+        return with_overrides(
+            calibration, [path.parent / name for name in files], source=f"rig file {path}"
+        )
+    except LbdsError as err:
+        raise ConfigError(str(err)) from err
 
 
 def check_rig_output(path: Path, *, option: str = "--rig-out") -> None:

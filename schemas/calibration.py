@@ -118,7 +118,9 @@ def read_calibration_file(path: Path) -> dict[str, Any]:
     return check_calibration(record, source=str(path))
 
 
-def with_overrides(record: Mapping[str, Any], files: Sequence[Path]) -> dict[str, Any]:
+def with_overrides(
+    record: Mapping[str, Any], files: Sequence[Path], *, source: str = "calibration"
+) -> dict[str, Any]:
     """A recording's calibration record with the fields of each file laid over it, in order.
 
     This is ``--calibration FILE`` of ``lbds sync`` and ``lbds export``: a ``camera.yaml`` from
@@ -126,6 +128,11 @@ def with_overrides(record: Mapping[str, Any], files: Sequence[Path]) -> dict[str
     ``lbds calibrate camera-imu`` the ``R_camera_*`` rotations. Camera fields travel together: a
     file with a ``camera_matrix`` but no ``lens_model``/``distortion``/``line_delay_s`` resets
     those to a distortion-free global shutter rather than keeping the recording's.
+
+    Args:
+        record: the recorded calibration record.
+        files: calibration files, laid over it in order.
+        source: where ``record`` came from, for messages.
     """
     merged = dict(record)
     for path in files:
@@ -134,4 +141,4 @@ def with_overrides(record: Mapping[str, Any], files: Sequence[Path]) -> dict[str
             for key in ("distortion", "lens_model", "line_delay_s"):
                 merged.pop(key, None)
         merged |= fields
-    return check_calibration(merged, source=", ".join(str(p) for p in files) or "calibration")
+    return check_calibration(merged, source=", ".join([source, *map(str, files)]))

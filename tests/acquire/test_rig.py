@@ -43,3 +43,24 @@ def test_broken_rig_files_name_the_problem(tmp_path: Path, text: str, message: s
         load_rig(path)
     with pytest.raises(ConfigError, match="cannot read"):
         load_rig(tmp_path / "missing.yaml")
+
+
+def test_calibration_files_are_laid_over_the_rig_files_calibration(tmp_path: Path) -> None:
+    (tmp_path / "camera.yaml").write_text(
+        "camera_matrix: [[400, 0, 300], [0, 400, 200], [0, 0, 1]]\n"
+        "distortion: [0.01, 0.02, 0.0, 0.0]\nlens_model: fisheye\nline_delay_s: 2.0e-5\n"
+    )
+    rig_file = tmp_path / "rig.yaml"
+    rig_file.write_text(
+        "devices: {fog: {backend: fog_vg941, port: /dev/null}}\n"
+        "calibration: {camera_matrix: [[1720, 0, 639.5], [0, 1720, 479.5], [0, 0, 1]], "
+        "image_size: [1280, 960]}\ncalibration_files: [camera.yaml]\n"
+    )
+    rig = load_rig(rig_file)
+    assert rig.calibration["lens_model"] == "fisheye" and rig.calibration["image_size"] == [
+        1280,
+        960,
+    ]
+    (tmp_path / "camera.yaml").write_text("camera_matrix: [[1, 0], [0, 1]]\n")
+    with pytest.raises(ConfigError, match=r"camera\.yaml: calibration camera_matrix has shape"):
+        load_rig(rig_file)
