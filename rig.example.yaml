@@ -28,8 +28,13 @@ devices:
     trigger: free_run           # or hardware
 calibration:                    # optional; stored as the recording's lbds.calibration record
   camera_matrix: [[1720.43, 0.0, 639.5], [0.0, 1720.43, 479.5], [0.0, 0.0, 1.0]]
+  lens_model: radtan            # pinhole | radtan (OpenCV k1 k2 p1 p2 [k3]) | fisheye (k1..k4)
   distortion: [0.0, 0.0, 0.0, 0.0, 0.0]
+  line_delay_s: 0.0             # rolling shutter: row-to-row exposure delay; 0 = global shutter
   image_size: [1280, 960]
   R_camera_fog: [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]
   R_camera_imu: [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]
   R_camera_body: [[1, 0, 0], [0, -1, 0], [0, 0, -1]]
+# calibration_files:            # optional: lbds calibrate's outputs (relative to this file),
+#   - camera.yaml               # laid over calibration: in order
+#   - rig-calibration.yaml
