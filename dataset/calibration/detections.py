@@ -8,13 +8,33 @@ images or from a recording's camera topic (corners found by :mod:`.targets`).
 import csv
 import gzip
 import io
+import logging
+import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 
 from lbds.schemas.arrays import FloatArray, IntArray
-from lbds.schemas.errors import InputError
+from lbds.schemas.errors import InputError, RecordingError
+from lbds.schemas.images import grey, image_array
+from lbds.schemas.recording.reader import Recording
+from lbds.schemas.topics import CAMERA_IMAGE
+
+if TYPE_CHECKING:
+    from lbds.dataset.calibration.targets import TargetSpec
+
+log = logging.getLogger(__name__)
+
+#: ``progress(step, done, total)``, as elsewhere in lbds.
+Progress = Callable[[str, int, int], None]
+#: Image files :func:`read_image_folder` reads.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+#: A view needs this many corners to be kept (four make a homography; fewer tell nothing).
+MIN_DETECTED_CORNERS = 4
 
 #: The detections CSV's columns (``#`` before the first is allowed, as yac writes it).
 CSV_COLUMNS = (
@@ -69,8 +89,8 @@ def read_detections_csv(path: Path) -> Detections:
         text = gzip.decompress(raw).decode() if raw[:2] == b"\x1f\x8b" else raw.decode()
     except (OSError, EOFError, gzip.BadGzipFile, UnicodeDecodeError) as err:
         raise InputError(f"{path}: cannot read the detections CSV ({err})") from err
-    rows = csv.reader(io.StringIO(text))
-    header = [name.strip().lstrip("#").strip() for name in next(rows, [])]
+    lines = text.splitlines()
+    header = [name.strip().lstrip("#").strip() for name in next(csv.reader(lines[:1]), [])]
     missing = [name for name in CSV_COLUMNS if name not in header]
     if missing:
         raise InputError(
@@ -78,17 +98,107 @@ def read_detections_csv(path: Path) -> Detections:
             f"{','.join(CSV_COLUMNS)}"
         )
     index = [header.index(name) for name in CSV_COLUMNS]
-    body = [row for row in rows if row]
-    try:
-        stamps = np.array([int(row[index[0]]) for row in body], dtype=np.int64)
-        table = np.array([[float(row[i]) for i in index] for row in body], dtype=np.float64)
+    body = "\n".join(line for line in lines[1:] if line.strip())
+    if not body:
+        raise InputError(f"{path}: the detections CSV has no rows")
+    try:  # numpy's C parser: ~20 times faster than csv + float() on 200 000 rows
+        stamps = np.loadtxt(
+            io.StringIO(body), delimiter=",", usecols=[index[0]], dtype=np.int64, ndmin=1
+        )
+        table = np.loadtxt(io.StringIO(body), delimiter=",", usecols=index, ndmin=2)
     except (ValueError, IndexError) as err:
         raise InputError(f"{path}: a detections row is not numeric ({err})") from err
-    if table.size == 0:
-        raise InputError(f"{path}: the detections CSV has no rows")
+    order = np.argsort(stamps, kind="stable")
+    stamps, table = stamps[order], table[order]
+    unique, starts = np.unique(stamps, return_index=True)
     views = []
-    for t in np.unique(stamps):
-        rows_t = table[stamps == t]
+    for t, rows_t in zip(unique, np.split(table, starts[1:]), strict=True):
         ids = (rows_t[:, 10] * 4 + rows_t[:, 11]).astype(np.int64)
         views.append(View(int(t), rows_t[:, 5:7].copy(), rows_t[:, 7:10].copy(), ids))
     return Detections(views, None, str(path))
+
+
+def _number_in_name(path: Path) -> int | None:
+    """The last run of digits in a file's stem (EuRoC's ``1403636579763555584.png``), or None."""
+    runs = re.findall(r"\d+", path.stem)
+    return int(runs[-1]) if runs else None
+
+
+def read_image_folder(
+    folder: Path, target: "TargetSpec", *, progress: Progress | None = None
+) -> Detections:
+    """Detect a target in every image of a folder (:data:`IMAGE_SUFFIXES`, not recursive).
+
+    A view's ``t_ns`` is the last number in its file name when every name has one (EuRoC names
+    images by their nanosecond stamp), else the image's index in name order.
+
+    Raises:
+        InputError: the folder has no images, an image cannot be read, or sizes differ.
+    """
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise InputError(
+            f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}); give a folder of target images"
+        )
+    numbers = [_number_in_name(p) for p in files]
+    if all(n is not None for n in numbers) and len(set(numbers)) == len(numbers):
+        files = [p for _, p in sorted(zip(numbers, files, strict=True))]
+        stamps = sorted(int(n) for n in numbers if n is not None)
+    else:
+        stamps = list(range(len(files)))
+    views, size = [], None
+    for index, (path, t_ns) in enumerate(zip(files, stamps, strict=True)):
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(f"{path}: cannot read this image; remove it or convert it to PNG")
+        this_size = (int(image.shape[1]), int(image.shape[0]))
+        if size is not None and this_size != size:
+            raise InputError(
+                f"{path}: {this_size[0]}x{this_size[1]} pixels, the images before it "
+                f"{size[0]}x{size[1]}; give one camera's images"
+            )
+        size = this_size
+        view = _detect_view(target, image, t_ns, -1)
+        if view is not None:
+            views.append(view)
+        if progress is not None:
+            progress("detecting corners", index + 1, len(files))
+    log.info("%s: target seen in %d of %d images", folder, len(views), len(files))
+    return Detections(views, size, str(folder))
+
+
+def read_recording_views(
+    path: Path, target: "TargetSpec", *, progress: Progress | None = None
+) -> Detections:
+    """Detect a target in every camera image of an lbds recording.
+
+    A view's ``t_ns`` is the image message's ``publish_time`` (the camera's own clock) and its
+    ``frame_id`` the message's MCAP ``sequence`` (the camera's frame id).
+
+    Raises:
+        RecordingError: the recording cannot be read or has no camera images.
+    """
+    with Recording(path) as recording:
+        summary = recording.topics.get(CAMERA_IMAGE.name)
+        if summary is None or summary.message_count == 0:
+            raise RecordingError(f"{path}: no camera images ({CAMERA_IMAGE.name}) to calibrate")
+        total = summary.message_count
+        views, size = [], None
+        for index, item in enumerate(recording.messages([CAMERA_IMAGE])):
+            image = grey(image_array(item.message))
+            size = (int(image.shape[1]), int(image.shape[0]))
+            view = _detect_view(target, image, int(item.publish_time_ns), int(item.sequence))
+            if view is not None:
+                views.append(view)
+            if progress is not None:
+                progress("detecting corners", index + 1, total)
+    log.info("%s: target seen in %d of %d images", path, len(views), total)
+    views.sort(key=lambda v: v.t_ns)
+    return Detections(views, size, str(path))
+
+
+def _detect_view(target: "TargetSpec", image: np.ndarray, t_ns: int, frame_id: int) -> View | None:
+    points, ids = target.detect(image)
+    if ids.size < MIN_DETECTED_CORNERS:
+        return None
+    return View(t_ns, points, target.points_of(ids), ids, frame_id)

@@ -1,0 +1,409 @@
+"""The camera's intrinsics and lens from views of a planar target (``lbds calibrate camera``).
+
+Pure functions, no I/O: :func:`calibrate_intrinsics` picks views spread over time, the image and
+the target's tilt (:func:`select_views`), solves with OpenCV, drops views whose reprojection error
+is far above the median and solves again, and refuses (one-line :class:`InputError` with the
+figures) rather than returning a number it cannot back: too few usable views, a focal length or
+principal point whose standard deviation is a sizeable fraction of it, a fit worse than
+:data:`MAX_RMS_PX`.
+
+Lens models (``lens_model``, as in :mod:`lbds.schemas.camera`):
+
+* ``radtan``: ``cv2.calibrateCamera`` with ``CALIB_FIX_K3``, so 4 coefficients ``k1 k2 p1 p2``:
+  the radial-tangential model of EuRoC's and Kalibr's ``pinhole`` + ``radial-tangential``
+  calibrations (a k3 mostly fits noise at the image corners with few views there).
+* ``pinhole``: ``cv2.calibrateCamera`` with every distortion coefficient fixed at 0.
+* ``fisheye``: ``cv2.fisheye.calibrate`` (equidistant, ``k1 … k4``) with
+  ``CALIB_RECOMPUTE_EXTRINSIC | CALIB_FIX_SKEW``.
+
+Standard deviations of fx, fy, cx, cy: OpenCV's ``stdDeviationsIntrinsics`` (from
+``cv2.calibrateCameraExtended``) for radtan and pinhole; for fisheye, which OpenCV does not give
+them for, the same Gauss–Newton estimate computed here (:func:`intrinsics_sigma`: the residuals'
+Jacobian with respect to the intrinsics and every view's pose, the poses eliminated by the Schur
+complement, scaled by the residual variance).
+"""
+
+# K is a matrix, as in OpenCV's documentation.
+# ruff: noqa: N806
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from lbds.dataset.calibration.detections import View
+from lbds.schemas.arrays import FloatArray
+from lbds.schemas.camera import Camera, LensModel
+from lbds.schemas.errors import InputError
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, int, int], None]
+
+#: Fewest views a calibration is made from.
+MIN_VIEWS = 10
+#: Fewest corners a view needs to be used.
+MIN_VIEW_CORNERS = 8
+#: A view is an outlier when its RMS exceeds this many times the median view's …
+OUTLIER_FACTOR = 3.0
+#: … and this many pixels (views of a good fit are never dropped for being 0.2 px off).
+OUTLIER_FLOOR_PX = 0.5
+#: Rounds of dropping outliers and solving again.
+OUTLIER_ROUNDS = 3
+#: A calibration whose focal length's standard deviation exceeds this fraction of it is refused …
+MAX_RELATIVE_FOCAL_SIGMA = 0.02
+#: … and so is one whose principal point's standard deviation exceeds this many pixels …
+MAX_CENTRE_SIGMA_PX = 20.0
+#: … and one whose reprojection error is above this.
+MAX_RMS_PX = 5.0
+LENS_MODELS: tuple[LensModel, ...] = ("radtan", "pinhole", "fisheye")
+
+
+@dataclass(frozen=True)
+class ViewError:
+    """One view's reprojection error."""
+
+    t_ns: int
+    frame_id: int
+    corners: int
+    rms_px: float
+
+
+@dataclass(frozen=True)
+class IntrinsicsResult:
+    """A camera calibration and the figures that back it.
+
+    Attributes:
+        camera: the calibrated camera.
+        rms_px: reprojection RMS over every used corner, pixels.
+        per_view: the used views' errors, in time order.
+        dropped: the views dropped as outliers, with their errors in the solution that had them.
+        corners_used: corners in the used views.
+        sigma: standard deviations of ``fx``, ``fy``, ``cx``, ``cy``, pixels.
+        sigma_method: ``"opencv"`` (``stdDeviationsIntrinsics``) or ``"jacobian"``.
+        views_usable: views with at least :data:`MIN_VIEW_CORNERS` corners.
+        image_points: (M, 2) every used corner, pixels (for a coverage plot).
+        notes: what a user should know (outliers dropped, views left out).
+    """
+
+    camera: Camera
+    rms_px: float
+    per_view: list[ViewError]
+    dropped: list[ViewError]
+    corners_used: int
+    sigma: dict[str, float]
+    sigma_method: str
+    views_usable: int
+    image_points: FloatArray
+    notes: list[str] = field(default_factory=list)
+
+
+def infer_image_size(views: Sequence[View]) -> tuple[int, int]:
+    """The smallest image (width, height) holding every detected corner."""
+    points = np.concatenate([v.image_points for v in views]) if views else np.zeros((0, 2))
+    if points.size == 0:
+        raise InputError("no corners to infer the image size from; give --image-size WxH")
+    top = np.nanmax(points, axis=0)
+    return int(np.ceil(top[0])) + 1, int(np.ceil(top[1])) + 1
+
+
+# -- view selection ---------------------------------------------------------------------------
+
+
+def view_features(views: Sequence[View], image_size: tuple[int, int]) -> FloatArray:
+    """(N, 6) what makes views differ: corner centroid x, y (fractions of the image), the
+    target's apparent size (log of its extent over the image's), its tilt (the plane normal's x
+    and y under a rough pinhole guess) and the time (fraction of the views' span)."""
+    W, H = image_size
+    f0 = 0.8 * max(W, H)
+    K0_inv = np.linalg.inv(np.array([[f0, 0.0, W / 2], [0.0, f0, H / 2], [0.0, 0.0, 1.0]]))
+    t = np.array([v.t_ns for v in views], dtype=np.float64)
+    span = max(float(t.max() - t.min()), 1.0) if t.size else 1.0
+    rows = []
+    for view, t_ns in zip(views, t, strict=True):
+        pts = view.image_points
+        centre = pts.mean(axis=0) / (W, H)
+        extent = np.ptp(pts, axis=0)
+        size = 0.5 * np.log(max(extent[0] * extent[1], 1.0) / (W * H))
+        tilt = np.zeros(2)
+        Hm, _ = cv2.findHomography(view.object_points[:, :2], pts, 0)
+        if Hm is not None:
+            M = K0_inv @ Hm
+            r1 = M[:, 0] / np.linalg.norm(M[:, 0])
+            r2 = M[:, 1] / np.linalg.norm(M[:, 1])
+            normal = np.cross(r1, r2)
+            normal /= np.linalg.norm(normal) * (np.sign(normal[2]) or 1.0)
+            tilt = normal[:2]
+        rows.append(
+            [centre[0], centre[1], 0.5 * size, tilt[0], tilt[1], 0.5 * (t_ns - t[0]) / span]
+        )
+    return np.nan_to_num(np.asarray(rows, dtype=np.float64).reshape(-1, 6))
+
+
+def select_views(
+    views: Sequence[View], *, image_size: tuple[int, int], max_views: int
+) -> list[View]:
+    """At most ``max_views`` views, spread out (greedy farthest point in :func:`view_features`,
+    each distance weighted by the square root of the view's corner count, starting from the view
+    with most corners). Returned in time order."""
+    if len(views) <= max_views:
+        return list(views)
+    features = view_features(views, image_size)
+    corners = np.array([v.ids.size for v in views], dtype=np.float64)
+    weight = np.sqrt(corners / corners.max())
+    chosen = [int(np.argmax(corners))]
+    distance = np.linalg.norm(features - features[chosen[0]], axis=1)
+    while len(chosen) < max_views:
+        distance[chosen] = -1.0
+        pick = int(np.argmax(distance * weight))
+        chosen.append(pick)
+        distance = np.minimum(distance, np.linalg.norm(features - features[pick], axis=1))
+    return [views[i] for i in sorted(chosen, key=lambda i: views[i].t_ns)]
+
+
+# -- solving ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Solution:
+    camera: Camera
+    rvecs: list[FloatArray]
+    tvecs: list[FloatArray]
+    sigma: FloatArray | None  # fx fy cx cy, when OpenCV gives them
+
+
+def _solve(
+    views: Sequence[View], image_size: tuple[int, int], lens_model: LensModel, line_delay_s: float
+) -> _Solution:
+    objects = [v.object_points.astype(np.float64).reshape(-1, 1, 3) for v in views]
+    images = [v.image_points.astype(np.float64).reshape(-1, 1, 2) for v in views]
+    try:
+        if lens_model == "fisheye":
+            flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+            criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+            _rms, K, D, rvecs, tvecs = cv2.fisheye.calibrate(
+                objects, images, image_size, np.eye(3), np.zeros(4), flags=flags, criteria=criteria
+            )
+            camera = Camera(K, np.ravel(D)[:4], "fisheye", image_size, line_delay_s)
+            return _Solution(camera, list(rvecs), list(tvecs), None)
+        flags = cv2.CALIB_FIX_K3
+        if lens_model == "pinhole":
+            flags |= cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_ZERO_TANGENT_DIST
+        criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+        objects32 = [o.astype(np.float32) for o in objects]
+        images32 = [i.astype(np.float32) for i in images]
+        result = cv2.calibrateCameraExtended(
+            objects32, images32, image_size, np.eye(3), np.zeros(5), flags=flags, criteria=criteria
+        )
+    except cv2.error as err:
+        raise InputError(
+            f"OpenCV could not calibrate a {lens_model} lens from {len(views)} views "
+            f"({err.msg.strip()}); check --target and --lens"
+        ) from err
+    _rms, K, D, rvecs, tvecs, std_intrinsics = result[:6]
+    distortion = np.zeros(0) if lens_model == "pinhole" else np.ravel(D)[:4]
+    camera = Camera(K, distortion, lens_model, image_size, line_delay_s)
+    sigma = np.ravel(std_intrinsics)[:4].astype(np.float64)
+    return _Solution(camera, list(rvecs), list(tvecs), sigma)
+
+
+def _project(camera: Camera, rvec: FloatArray, tvec: FloatArray, points: FloatArray) -> FloatArray:
+    R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3))
+    return camera.project(points @ R.T + np.asarray(tvec, dtype=np.float64).reshape(3))[0]
+
+
+def _view_errors(solution: _Solution, views: Sequence[View]) -> list[FloatArray]:
+    """Per view, (m,) each corner's reprojection error, pixels."""
+    return [
+        np.linalg.norm(_project(solution.camera, r, t, v.object_points) - v.image_points, axis=1)
+        for v, r, t in zip(views, solution.rvecs, solution.tvecs, strict=True)
+    ]
+
+
+def _with_parameters(camera: Camera, theta: FloatArray) -> Camera:
+    """A camera with intrinsics ``[fx, fy, cx, cy, *distortion]`` (zero skew)."""
+    K = np.array([[theta[0], 0.0, theta[2]], [0.0, theta[1], theta[3]], [0.0, 0.0, 1.0]])
+    return Camera(K, theta[4:], camera.lens_model, camera.image_size, camera.line_delay_s)
+
+
+def intrinsics_sigma(
+    camera: Camera,
+    views: Sequence[View],
+    rvecs: Sequence[FloatArray],
+    tvecs: Sequence[FloatArray],
+) -> FloatArray:
+    """Standard deviations of fx, fy, cx, cy (pixels) of a least-squares calibration.
+
+    Gauss–Newton: the covariance of the intrinsics ``[fx, fy, cx, cy, *distortion]`` is
+    ``σ² (Σ_i Aᵢᵀ Aᵢ − Aᵢᵀ Bᵢ (Bᵢᵀ Bᵢ)⁻¹ Bᵢᵀ Aᵢ)⁻¹``, with ``Aᵢ``, ``Bᵢ`` view i's residual
+    Jacobians (central differences through :class:`Camera`) with respect to the intrinsics and
+    its pose, and ``σ²`` the residual variance (sum of squares over the degrees of freedom).
+
+    Returns:
+        (4,) fx, fy, cx, cy; NaN where the normal matrix is singular.
+    """
+    K = camera.camera_matrix
+    theta = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *camera.distortion])
+    n_theta = theta.size
+    normal = np.zeros((n_theta, n_theta))
+    squares, count = 0.0, 0
+
+    def residual(th: FloatArray, pose: FloatArray, view: View) -> FloatArray:
+        cam = _with_parameters(camera, th)
+        return (_project(cam, pose[:3], pose[3:], view.object_points) - view.image_points).ravel()
+
+    for view, rvec, tvec in zip(views, rvecs, tvecs, strict=True):
+        pose = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(np.float64)
+        r0 = residual(theta, pose, view)
+        squares += float(r0 @ r0)
+        count += r0.size
+        A = np.empty((r0.size, n_theta))
+        for j in range(n_theta):
+            h = 1e-6 * max(1.0, abs(theta[j]))
+            step = np.zeros(n_theta)
+            step[j] = h
+            A[:, j] = (residual(theta + step, pose, view) - residual(theta - step, pose, view)) / (
+                2 * h
+            )
+        B = np.empty((r0.size, 6))
+        for j in range(6):
+            h = 1e-7 * max(1.0, abs(pose[j]))
+            step = np.zeros(6)
+            step[j] = h
+            B[:, j] = (residual(theta, pose + step, view) - residual(theta, pose - step, view)) / (
+                2 * h
+            )
+        BtB = B.T @ B
+        normal += A.T @ A - A.T @ B @ np.linalg.solve(BtB, B.T @ A)
+    dof = max(count - n_theta - 6 * len(views), 1)
+    try:
+        covariance = np.linalg.inv(normal) * (squares / dof)
+    except np.linalg.LinAlgError:
+        return np.full(4, np.nan)
+    return np.sqrt(np.maximum(np.diag(covariance)[:4], 0.0))
+
+
+def _errors_of(views: Sequence[View], errors: Sequence[FloatArray]) -> list[ViewError]:
+    return [
+        ViewError(v.t_ns, v.frame_id, int(e.size), float(np.sqrt(np.mean(e**2))))
+        for v, e in zip(views, errors, strict=True)
+    ]
+
+
+def calibrate_intrinsics(
+    views: Sequence[View],
+    *,
+    image_size: tuple[int, int],
+    lens_model: LensModel = "radtan",
+    max_views: int = 60,
+    line_delay_s: float = 0.0,
+    progress: Progress | None = None,
+) -> IntrinsicsResult:
+    """Calibrate a camera from views of a planar target.
+
+    Args:
+        views: the target's views (image points in the distorted image, pixels).
+        image_size: (width, height) pixels.
+        lens_model: ``"radtan"``, ``"pinhole"`` or ``"fisheye"`` (module docstring).
+        max_views: most views solved with (:func:`select_views` picks them).
+        line_delay_s: the rolling shutter's row delay (datasheet), stored in the camera; static
+            views cannot measure it.
+        progress: ``progress(step, done, total)``.
+
+    Raises:
+        InputError: too few usable views, or a degenerate or poor solution (with its figures).
+    """
+    if lens_model not in LENS_MODELS:
+        raise InputError(f"lens model {lens_model!r} is not one of {', '.join(LENS_MODELS)}")
+    if max_views < MIN_VIEWS:
+        raise InputError(f"max views {max_views}: give {MIN_VIEWS} or more")
+    W, H = image_size
+    usable = [v for v in views if v.ids.size >= MIN_VIEW_CORNERS]
+    if len(usable) < MIN_VIEWS:
+        raise InputError(
+            f"only {len(usable)} of {len(views)} views show {MIN_VIEW_CORNERS} or more target "
+            f"corners; a calibration needs at least {MIN_VIEWS}: show the target in more "
+            "positions and tilts"
+        )
+    notes: list[str] = []
+    chosen = select_views(usable, image_size=image_size, max_views=max_views)
+    if len(chosen) < len(usable):
+        notes.append(f"{len(chosen)} of {len(usable)} usable views chosen (--max-views)")
+    dropped: list[ViewError] = []
+    total_steps = OUTLIER_ROUNDS + 1
+    for round_index in range(OUTLIER_ROUNDS + 1):
+        if progress is not None:
+            progress("calibrating", round_index, total_steps)
+        solution = _solve(chosen, image_size, lens_model, line_delay_s)
+        errors = _view_errors(solution, chosen)
+        per_view = _errors_of(chosen, errors)
+        rms = np.array([e.rms_px for e in per_view])
+        limit = max(OUTLIER_FACTOR * float(np.median(rms)), OUTLIER_FLOOR_PX)
+        bad = rms > limit
+        if not bad.any() or round_index == OUTLIER_ROUNDS:
+            break
+        if len(chosen) - int(bad.sum()) < MIN_VIEWS:
+            raise InputError(
+                f"{int(bad.sum())} of {len(chosen)} views reproject worse than {limit:.2f} px "
+                f"(median {np.median(rms):.2f} px), leaving fewer than {MIN_VIEWS}; check the "
+                "detections, --target and --lens"
+            )
+        dropped += [e for e, b in zip(per_view, bad, strict=True) if b]
+        chosen = [v for v, b in zip(chosen, bad, strict=True) if not b]
+        log.info("dropping %d outlier views (RMS > %.2f px)", int(bad.sum()), limit)
+    if progress is not None:
+        progress("calibrating", total_steps, total_steps)
+    if dropped:
+        notes.append(
+            f"{len(dropped)} outlier views dropped (RMS above {OUTLIER_FACTOR:g} × the median)"
+        )
+    all_errors = np.concatenate(errors)
+    rms_px = float(np.sqrt(np.mean(all_errors**2)))
+    camera = solution.camera
+    if solution.sigma is not None:
+        sigma, method = solution.sigma, "opencv"
+    else:
+        sigma, method = intrinsics_sigma(camera, chosen, solution.rvecs, solution.tvecs), "jacobian"
+    K = camera.camera_matrix
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    figures = (
+        f"fx {fx:.1f} ± {sigma[0]:.2f}, fy {fy:.1f} ± {sigma[1]:.2f}, cx {cx:.1f} ± "
+        f"{sigma[2]:.2f}, cy {cy:.1f} ± {sigma[3]:.2f} px, RMS {rms_px:.3f} px, "
+        f"{len(chosen)} views"
+    )
+    if not np.all(np.isfinite([fx, fy, cx, cy, rms_px])) or min(fx, fy) <= 0:
+        raise InputError(f"the calibration failed ({figures}); check --target and --lens")
+    if not (0.0 <= cx <= W and 0.0 <= cy <= H):
+        raise InputError(
+            f"degenerate calibration: the principal point is outside the {W}x{H} image "
+            f"({figures}); check --image-size, or show the target tilted and in every part"
+        )
+    relative = np.asarray(sigma[:2]) / np.array([fx, fy])
+    if (
+        not np.all(np.isfinite(sigma))
+        or np.max(relative) > MAX_RELATIVE_FOCAL_SIGMA
+        or np.max(sigma[2:]) > MAX_CENTRE_SIGMA_PX
+    ):
+        raise InputError(
+            f"degenerate calibration: the views do not pin the focal length or the principal "
+            f"point down ({figures}); show the target tilted (±30° or more), near and far"
+        )
+    if rms_px > MAX_RMS_PX:
+        raise InputError(
+            f"the views do not fit one {lens_model} camera ({figures}); check --target, --lens "
+            "and the detections"
+        )
+    return IntrinsicsResult(
+        camera=camera,
+        rms_px=rms_px,
+        per_view=per_view,
+        dropped=dropped,
+        corners_used=int(all_errors.size),
+        sigma=dict(zip(("fx", "fy", "cx", "cy"), (float(s) for s in sigma), strict=True)),
+        sigma_method=method,
+        views_usable=len(usable),
+        image_points=np.concatenate([v.image_points for v in chosen]),
+        notes=notes,
+    )
