@@ -8,13 +8,16 @@ Two sources, as the thesis's two rigs allow:
   frame taken at the same position (its kernels map the reference onto it).
 * **Projected from the pattern geometry** (the robot, :func:`projected_corners`): the wall's
   pattern corners, surveyed in the mocap world (the calibration record's ``target``), projected
-  with the camera's pose at mid-exposure.
+  through the camera's lens (:meth:`lbds.schemas.camera.Camera.project_world`, so the corners
+  are where the distorted image shows them) with the camera's pose at mid-exposure; with a
+  rolling shutter, with the pose at the mid-exposure of the row each corner lands on
+  (``pose_of_row``).
 """
 
 # K, R are matrices, as in the thesis.
 # ruff: noqa: N803, N806
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import cv2
@@ -22,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lbds.schemas.arrays import FloatArray
-from lbds.schemas.camera import project_points
+from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
 
 #: Shi–Tomasi settings for the sharp references: strong corners, at least 8 px apart.
@@ -31,6 +34,11 @@ QUALITY_LEVEL = 0.05
 MIN_DISTANCE_PX = 8
 #: A corner closer than this to the image border is left out (the detectors' own margin).
 BORDER_PX = 8
+#: Fixed-point steps of a rolling shutter's corner (row → pose → row); 3 reach 1e-6 px.
+ROLLING_SHUTTER_STEPS = 4
+
+#: ``pose_of_row(y) -> (R_wc (M, 3, 3), p_wc (M, 3))``: the pose at image rows ``y`` (M,).
+PoseOfRow = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
 
 
 def reference_corners(
@@ -63,28 +71,34 @@ def reference_corners(
 
 
 def projected_corners(
-    K: ArrayLike,
+    camera: Camera | ArrayLike,
     R_wc: ArrayLike,
     p_wc: ArrayLike,
     target: Mapping[str, Any],
     image_size: tuple[int, int],
     *,
     border_px: float = BORDER_PX,
+    pose_of_row: PoseOfRow | None = None,
 ) -> FloatArray:
     """The pattern's corners seen by a camera at a pose.
 
     Args:
-        K: (3, 3) intrinsics; ``R_wc`` (3, 3) and ``p_wc`` (3,) the camera pose (world).
+        camera: the :class:`~lbds.schemas.camera.Camera` (corners in its distorted image), or
+            a (3, 3) pinhole ``K``; ``R_wc`` (3, 3) and ``p_wc`` (3,) the camera pose (world)
+            at the reference instant (mid-exposure of row 0).
         target: ``origin_w``, ``axis_u_w``, ``axis_v_w`` (3,), ``corners_uv`` (M, 2) plane
             metres and ``period_m`` ((w, h) of a repeating pattern, or None), the calibration
             record's ``target``.
         image_size: (width, height).
+        pose_of_row: a rolling shutter's pose at the mid-exposure of image rows (M,) → R_wc
+            (M, 3, 3), p_wc (M, 3); each corner is then projected with the pose of the row it
+            lands on (a fixed point, :data:`ROLLING_SHUTTER_STEPS` steps). None: one pose.
 
     Returns:
         (M', 2) pixel (x, y) of the corners in front of the camera and inside the image, in
         row-major order of the pattern (v, then u).
     """
-    K_ = np.asarray(K, dtype=np.float64)
+    cam = camera if isinstance(camera, Camera) else Camera.pinhole(np.asarray(camera, float))
     R = np.asarray(R_wc, dtype=np.float64)
     p = np.asarray(p_wc, dtype=np.float64)
     origin = np.asarray(target["origin_w"], dtype=np.float64)
@@ -95,14 +109,36 @@ def projected_corners(
         return np.zeros((0, 2))
     period = target.get("period_m")
     if period is not None:
-        uv = _tiled(uv, np.asarray(period, float), _visible_uv(K_, R, p, origin, u_axis, v_axis,
+        uv = _tiled(uv, np.asarray(period, float), _visible_uv(cam, R, p, origin, u_axis, v_axis,
                                                                 image_size))  # fmt: skip
     points_w = origin + uv[:, :1] * u_axis + uv[:, 1:] * v_axis
-    projected, in_front = project_points(K_, R, p, points_w)
+    projected, in_front = cam.project_world(R, p, points_w)
+    if pose_of_row is not None and len(points_w):
+        projected, in_front = _rolling_shutter_projection(
+            cam, points_w, projected, in_front, pose_of_row, image_size
+        )
     pixels = projected[in_front]
     order = np.lexsort((uv[in_front, 0], uv[in_front, 1]))
     pixels = pixels[order]
     return pixels[_inside(pixels, image_size, border_px)]
+
+
+def _rolling_shutter_projection(
+    camera: Camera,
+    points_w: FloatArray,
+    projected: FloatArray,
+    in_front: NDArray[np.bool_],
+    pose_of_row: PoseOfRow,
+    image_size: tuple[int, int],
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Each point projected with the pose of the row it lands on (fixed-point iteration)."""
+    height = image_size[1]
+    for _ in range(ROLLING_SHUTTER_STEPS):
+        rows = np.clip(np.nan_to_num(projected[:, 1], nan=0.0), 0.0, height - 1.0)
+        R_rows, p_rows = pose_of_row(rows)
+        points_c = np.einsum("mji,mj->mi", R_rows, points_w - p_rows)  # R_wcᵀ (X − p)
+        projected, in_front = camera.project(points_c)
+    return projected, in_front
 
 
 def _inside(points: FloatArray, image_size: tuple[int, int], border_px: float) -> NDArray[Any]:
@@ -112,7 +148,7 @@ def _inside(points: FloatArray, image_size: tuple[int, int], border_px: float) -
 
 
 def _visible_uv(
-    K: FloatArray,
+    camera: Camera,
     R: FloatArray,
     p: FloatArray,
     origin: FloatArray,
@@ -131,7 +167,7 @@ def _visible_uv(
             np.column_stack([np.full_like(edge, w - 1), edge * (h - 1)]),
         ]
     )
-    rays_w = (np.column_stack([border, np.ones(len(border))]) @ np.linalg.inv(K).T) @ R.T
+    rays_w = camera.unproject(border) @ R.T
     normal = np.cross(u_axis, v_axis)
     along = rays_w @ normal
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -13,6 +13,12 @@ exposure relative to a *reference instant* (thesis §2.3.1, §2.4).
   the encoder; the reference is the cart's position when the sharp reference frame of the same
   trigger position was taken, so the kernel maps the sharp frame onto the blurred one.
 
+Rolling shutter (``Camera.line_delay_s`` > 0): ``t_exposure`` is row 0's window and row ``y``
+exposes ``Camera.row_delay_s(y)`` later. Given the delays of the PSF grid's rows
+(:func:`grid_row_delays`), both functions also return each grid row's own motion
+(``ExposureMotion.rows``), relative to the row's own reference, as
+:func:`lbds.dataset.psf.psf_grid` takes it stacked.
+
 Conventions as in :mod:`lbds.dataset.psf`; ``R_wc`` (3, 3) maps camera axes to world axes and
 ``p_wc`` (3,) is the camera centre in the world (mocap) frame.
 """
@@ -30,6 +36,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from lbds.dataset import psf
 from lbds.schemas.arrays import FloatArray
+from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
 
 #: Sub-instants per exposure (odd, so the middle one is mid-exposure).
@@ -51,6 +58,8 @@ class ExposureMotion:
             axes, metres; None where unknown (rotation only).
         R_wc: (3, 3) the camera's orientation at the reference instant, or None.
         p_wc: (3,) its centre at the reference instant, or None.
+        rows: a rolling shutter's grid rows: row i's motion over its own window (its own
+            reference instant and pose); empty for a global shutter (every row is this one).
     """
 
     t: FloatArray
@@ -58,6 +67,27 @@ class ExposureMotion:
     translations_c0: FloatArray | None
     R_wc: FloatArray | None
     p_wc: FloatArray | None
+    rows: tuple["ExposureMotion", ...] = ()
+
+    def per_row(self, n_rows: int) -> tuple["ExposureMotion", ...]:
+        """The motion of each of ``n_rows`` grid rows (this one ``n_rows`` times without rows)."""
+        if not self.rows:
+            return (self,) * n_rows
+        if len(self.rows) != n_rows:
+            raise InputError(f"the motion has {len(self.rows)} grid rows, not {n_rows}")
+        return self.rows
+
+    def stacked(self) -> tuple[FloatArray, FloatArray | None]:
+        """``rotations_c0`` and ``translations_c0`` as :func:`lbds.dataset.psf.psf_grid` takes
+        them: (S, 3, 3) and (S, 3) without rows, (Gy, S, 3, 3) and (Gy, S, 3) with them
+        (translations None unless every row has one)."""
+        if not self.rows:
+            return self.rotations_c0, self.translations_c0
+        rotations = np.stack([row.rotations_c0 for row in self.rows])
+        translations = [row.translations_c0 for row in self.rows]
+        if any(t is None for t in translations):
+            return rotations, None
+        return rotations, np.stack(translations)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -133,6 +163,22 @@ def sub_instants(t_exposure: ArrayLike, samples: int = SUB_INSTANTS) -> FloatArr
     """(S,) evenly spaced instants from exposure start to end (the middle one mid-exposure)."""
     start, end = (float(v) for v in np.asarray(t_exposure, dtype=np.float64))
     return np.linspace(start, end, samples)
+
+
+def grid_row_delays(camera: Camera, centers: ArrayLike) -> FloatArray | None:
+    """Exposure delay of each PSF grid row after row 0, or None for a global shutter.
+
+    Args:
+        camera: the camera (``line_delay_s``).
+        centers: (Gy, Gx, 2) tile centres (x, y) (:func:`lbds.dataset.psf.tile_centers`).
+
+    Returns:
+        (Gy,) ``camera.row_delay_s`` of each grid row's centre line, seconds; None when
+        ``camera.line_delay_s`` is 0.
+    """
+    if not camera.is_rolling_shutter:
+        return None
+    return camera.row_delay_s(np.asarray(centers, dtype=np.float64)[:, 0, 1])
 
 
 def interpolate_positions(t_query: ArrayLike, t: ArrayLike, positions: ArrayLike) -> FloatArray:
@@ -214,40 +260,67 @@ def robot_exposure_motion(
     mocap: Mapping[str, NDArray[Any]] | None,
     R_camera_body: ArrayLike,
     samples: int = SUB_INSTANTS,
+    row_delays_s: ArrayLike | None = None,
 ) -> ExposureMotion:
     """One robot exposure: gyro rotation, mocap translation and pose, reference mid-exposure.
 
     Args:
-        t_exposure: (2,) exposure start and end, seconds.
+        t_exposure: (2,) exposure start and end, seconds (row 0's window).
         gyro: the gyro's orientation track (:class:`GyroTrack`).
         mocap: the timeline's mocap stream (``t``, ``position_m``, ``orientation_xyzw``,
             ``tracking_valid``), or None (rotation only, no pose).
         R_camera_body: (3, 3) rigid-body axes → camera axes.
         samples: S, sub-instants.
+        row_delays_s: (Gy,) a rolling shutter's delay of each grid row after row 0
+            (:func:`grid_row_delays`), or None: the motion's ``rows`` are then row i's window
+            ``t_exposure + row_delays_s[i]``, each referenced to its own mid-exposure and
+            pose (carried from the mid-exposure pose by the gyro).
 
     Raises:
-        InputError: the exposure lies outside the gyro's samples.
+        InputError: the exposure (or a row's window) lies outside the gyro's samples.
     """
     t = sub_instants(t_exposure, samples)
     mid = float(t[samples // 2])
     rotations = gyro.relative(mid, t)
-    if mocap is None or mocap["t"].size < 2:
-        return ExposureMotion(t, rotations, None, None, None)
-    valid = mocap["tracking_valid"] & np.all(np.isfinite(mocap["position_m"]), axis=1)
-    R_wc, used = camera_orientations(
-        [mid],
-        mocap_t=mocap["t"],
-        orientation_xyzw=mocap["orientation_xyzw"],
-        valid=valid,
-        R_camera_body=R_camera_body,
-        gyro=gyro,
-    )
-    if used[0] == 0 or valid.sum() < 2:
-        return ExposureMotion(t, rotations, None, None, None)
-    positions = interpolate_positions(t, mocap["t"][valid], mocap["position_m"][valid])
-    p_mid = positions[samples // 2]
-    translations = (positions - p_mid) @ R_wc[0]  # R_wcᵀ (p_s − p_mid), as row vectors
-    return ExposureMotion(t, rotations, translations, R_wc[0], p_mid)
+    delays = None if row_delays_s is None else np.atleast_1d(np.asarray(row_delays_s, float))
+    R_wc: FloatArray | None = None
+    p_mid: FloatArray | None = None
+    positions_of = None
+    if mocap is not None and mocap["t"].size >= 2:
+        valid = mocap["tracking_valid"] & np.all(np.isfinite(mocap["position_m"]), axis=1)
+        R_wcs, used = camera_orientations(
+            [mid],
+            mocap_t=mocap["t"],
+            orientation_xyzw=mocap["orientation_xyzw"],
+            valid=valid,
+            R_camera_body=R_camera_body,
+            gyro=gyro,
+        )
+        if used[0] > 0 and valid.sum() >= 2:
+            t_valid, p_valid = mocap["t"][valid], mocap["position_m"][valid]
+            R_wc = R_wcs[0]
+
+            def positions_of(times: FloatArray) -> FloatArray:
+                return interpolate_positions(times, t_valid, p_valid)
+
+    translations = None
+    if R_wc is not None and positions_of is not None:
+        positions = positions_of(t)
+        p_mid = positions[samples // 2]
+        translations = (positions - p_mid) @ R_wc  # R_wcᵀ (p_s − p_mid), as row vectors
+    rows: list[ExposureMotion] = []
+    for delay in () if delays is None else delays:
+        t_row = t + float(delay)
+        mid_row = mid + float(delay)
+        rotations_row = gyro.relative(mid_row, t_row)
+        if R_wc is None or positions_of is None:
+            rows.append(ExposureMotion(t_row, rotations_row, None, None, None))
+            continue
+        R_row = R_wc @ gyro.relative(mid, [mid_row])[0]
+        positions = positions_of(t_row)
+        p_row = positions[samples // 2]
+        rows.append(ExposureMotion(t_row, rotations_row, (positions - p_row) @ R_row, R_row, p_row))
+    return ExposureMotion(t, rotations, translations, R_wc, p_mid, tuple(rows))
 
 
 def rail_exposure_motion(
@@ -258,27 +331,40 @@ def rail_exposure_motion(
     reference_position_m: float,
     direction_camera: ArrayLike,
     samples: int = SUB_INSTANTS,
+    row_delays_s: ArrayLike | None = None,
 ) -> ExposureMotion:
     """One rail exposure: the cart's travel along the rail relative to the sharp reference.
 
     Args:
-        t_exposure: (2,) exposure start and end, seconds.
+        t_exposure: (2,) exposure start and end, seconds (row 0's window).
         rail_t, position_m: (T,) the encoder's times and positions along the rail, metres.
         reference_position_m: the cart's position during the sharp reference frame.
         direction_camera: (3,) the rail's direction of travel in camera axes.
         samples: S, sub-instants.
+        row_delays_s: (Gy,) a rolling shutter's delay of each grid row after row 0, or None;
+            the motion's ``rows`` are then the travel over each row's window (all relative to
+            the same sharp reference).
     """
-    t = sub_instants(t_exposure, samples)
-    travel = np.interp(t, np.asarray(rail_t, float), np.asarray(position_m, float))
+    rail_times = np.asarray(rail_t, float)
+    rail_positions = np.asarray(position_m, float)
     direction = np.asarray(direction_camera, dtype=np.float64)
     direction = direction / np.linalg.norm(direction)
-    translations = (travel - reference_position_m)[:, None] * direction[None]
     rotations = np.broadcast_to(np.eye(3), (samples, 3, 3)).copy()
-    return ExposureMotion(t, rotations, translations, None, None)
+
+    def motion(t: FloatArray) -> ExposureMotion:
+        travel = np.interp(t, rail_times, rail_positions)
+        translations = (travel - reference_position_m)[:, None] * direction[None]
+        return ExposureMotion(t, rotations, translations, None, None)
+
+    t = sub_instants(t_exposure, samples)
+    delays = () if row_delays_s is None else np.atleast_1d(np.asarray(row_delays_s, float))
+    rows = tuple(motion(t + float(delay)) for delay in delays)
+    whole = motion(t)
+    return ExposureMotion(whole.t, rotations, whole.translations_c0, None, None, rows)
 
 
 def plane_depths(
-    K: ArrayLike,
+    camera: Camera | ArrayLike,
     R_wc: ArrayLike,
     p_wc: ArrayLike,
     pixels: ArrayLike,
@@ -289,7 +375,8 @@ def plane_depths(
     """Depth (z in camera axes, metres) of a plane along the rays of pixels.
 
     Args:
-        K: (3, 3) intrinsics; ``R_wc`` (3, 3) and ``p_wc`` (3,) the camera pose.
+        camera: the :class:`~lbds.schemas.camera.Camera` (pixels in its distorted image), or a
+            (3, 3) pinhole ``K``; ``R_wc`` (3, 3) and ``p_wc`` (3,) the camera pose.
         pixels: (P, 2) pixel (x, y).
         origin_w, normal_w: (3,) a point of the plane and its normal, world.
 
@@ -297,7 +384,13 @@ def plane_depths(
         (P,) depths; NaN where a ray is parallel to the plane or meets it behind the camera.
     """
     xy = np.asarray(pixels, dtype=np.float64)
-    rays_c = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(np.asarray(K, float)).T
+    cam = psf.as_camera(camera)
+    if cam.lens_model == "fisheye" or cam.is_distorted:
+        rays_c = cam.unproject(xy)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rays_c = rays_c / rays_c[:, 2:]  # z = 1, so the ray's scale is the depth
+    else:
+        rays_c = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(cam.camera_matrix).T
     rays_w = rays_c @ np.asarray(R_wc, float).T
     n = np.asarray(normal_w, dtype=np.float64)
     along = rays_w @ n

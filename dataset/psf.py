@@ -9,9 +9,21 @@ instead of through velocities: each sub-instant's camera pose is applied to the 
 itself, which is what integrating eq. 2.50 converges to. With rotation only this is the
 homography ``K Rᵀ K⁻¹``; eq. 2.49 is its first-order (small-angle) form.
 
+With a lens (:class:`lbds.schemas.camera.Camera`: radial-tangential or fisheye distortion) the
+trajectory is taken in the *distorted* image: the pixel is unprojected to its ray
+(``Camera.unproject``), the ray (or the scene point on it) is moved by each sub-instant's pose
+and projected back through the lens (``Camera.project``). A distortion-free camera (a ``K``
+matrix or ``Camera.pinhole(K)``) takes the homography path above, bit for bit as before.
+
+Rolling shutter (``Camera.line_delay_s`` > 0): row ``y`` is exposed ``row_delay_s(y)`` after
+row 0, so each row of a PSF grid has its own exposure window and its own motion;
+:func:`psf_grid` and :func:`tile_paths` take one motion per grid row (``rotations_c0`` of shape
+(Gy, S, 3, 3)), each relative to its own row's reference instant (the row's mid-exposure).
+:func:`lbds.dataset.exposure_motion.robot_exposure_motion` computes them (``row_delays_s``).
+
 Conventions:
-    * Camera frame: OpenCV (x right, y down, z along the optical axis); ``K`` (3, 3) pinhole
-      intrinsics in pixels, no distortion.
+    * Camera frame: OpenCV (x right, y down, z along the optical axis); ``camera`` is a
+      :class:`~lbds.schemas.camera.Camera` or a (3, 3) pinhole ``K`` in pixels (no distortion).
     * Motion over one exposure is given at S sub-instants relative to a *reference instant*:
       ``rotations_c0[s]`` is the orientation of the camera at instant s expressed in the
       reference camera's coordinates and ``translations_c0[s]`` its centre, so a point
@@ -42,6 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from lbds.schemas.arrays import FloatArray
+from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -56,6 +69,7 @@ DEFAULT_MAX_SIZE = 255
 __all__ = [
     "DEFAULT_MAX_SIZE",
     "MAX_STEP_PX",
+    "as_camera",
     "blur_extent_px",
     "cumulative_rotations",
     "kernel_size_for",
@@ -67,6 +81,7 @@ __all__ = [
     "relative_poses",
     "rotations_from_rates",
     "tile_centers",
+    "tile_paths",
 ]
 
 
@@ -102,8 +117,20 @@ def relative_poses(
     return rotations, (ps - ps[reference_index]) @ R0
 
 
+def as_camera(camera: Camera | ArrayLike) -> Camera:
+    """A :class:`Camera` as is; a (3, 3) ``K`` as ``Camera.pinhole(K)``."""
+    if isinstance(camera, Camera):
+        return camera
+    return Camera.pinhole(_as_matrix(camera))
+
+
+def _is_pinhole(camera: Camera) -> bool:
+    """Whether rays map to pixels by ``K`` alone (no lens distortion, not equidistant)."""
+    return camera.lens_model != "fisheye" and not camera.is_distorted
+
+
 def pixel_paths(
-    K: ArrayLike,
+    camera: Camera | ArrayLike,
     rotations_c0: ArrayLike,
     pixels: ArrayLike,
     *,
@@ -112,12 +139,14 @@ def pixel_paths(
 ) -> FloatArray:
     """Where the scene points seen at ``pixels`` at the reference instant are imaged over time.
 
-    Rotation only, this is exact and independent of depth: ``x_s ~ K R_sᵀ K⁻¹ x_0``. With a
-    translation the point is placed at its depth along the reference ray, ``X_c0 = z K⁻¹ x_0``,
-    and moved as ``X_cs = R_sᵀ (X_c0 - t_s)`` (the integrated form of thesis eq. 2.50).
+    Rotation only, this is exact and independent of depth: the pixel's ray ``r`` is imaged
+    along ``R_sᵀ r`` (for a pinhole ``x_s ~ K R_sᵀ K⁻¹ x_0``). With a translation the point is
+    placed at its depth along the reference ray (``X_c0 = z r / r_z``) and moved as
+    ``X_cs = R_sᵀ (X_c0 - t_s)`` (the integrated form of thesis eq. 2.50). Rays and pixels go
+    through the camera's lens (module docstring); the pixels are in the distorted image.
 
     Args:
-        K: (3, 3) pinhole intrinsics, pixels.
+        camera: the :class:`~lbds.schemas.camera.Camera`, or a (3, 3) pinhole ``K``, pixels.
         rotations_c0: (S, 3, 3) camera orientation at each sub-instant relative to the
             reference instant (in reference camera coordinates).
         pixels: (P, 2) pixel coordinates (x, y) at the reference instant.
@@ -129,26 +158,87 @@ def pixel_paths(
     Returns:
         (S, P, 2) pixel coordinates; NaN where the point is behind the camera.
     """
-    K_ = _as_matrix(K)
+    cam = as_camera(camera)
     Rs = _as_rotations(rotations_c0, "rotations_c0")
     xy = np.asarray(pixels, dtype=np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2:
         raise InputError(f"pixels must have shape (P, 2), got {xy.shape}")
-    rays = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K_).T  # (P, 3), z = 1
+    pinhole = _is_pinhole(cam)
+    K_ = cam.camera_matrix
+    if pinhole:
+        rays = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K_).T  # (P, 3), z = 1
+    else:
+        rays = cam.unproject(xy)  # (P, 3) unit rays
     if translations_c0 is None:
-        points_s = np.einsum("sji,pj->spi", Rs, rays)  # R_sᵀ X, X on the z = 1 plane
+        points_s = np.einsum("sji,pj->spi", Rs, rays)  # R_sᵀ X
     else:
         ts = np.asarray(translations_c0, dtype=np.float64)
         if ts.shape != (len(Rs), 3):
             raise InputError(f"translations_c0 must have shape ({len(Rs)}, 3), got {ts.shape}")
         depth = _depths(depth_m, len(xy))
+        if not pinhole:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rays = np.where(rays[:, 2:] > 0.0, rays / rays[:, 2:], np.nan)  # z = 1
         points_c0 = rays * depth[:, None]
         points_s = np.einsum("sji,spj->spi", Rs, points_c0[None] - ts[:, None])
+    if not pinhole:
+        return cam.project(points_s)[0]
     projected = points_s @ K_.T
     with np.errstate(divide="ignore", invalid="ignore"):
         out = projected[..., :2] / projected[..., 2:]
     out[projected[..., 2] <= 0.0] = np.nan
     return out
+
+
+def tile_paths(
+    camera: Camera | ArrayLike,
+    centers: ArrayLike,
+    rotations_c0: ArrayLike,
+    *,
+    translations_c0: ArrayLike | None = None,
+    depth_m: float | ArrayLike | None = None,
+) -> FloatArray:
+    """:func:`pixel_paths` of a grid of tile centres, with one motion per grid row or for all.
+
+    Args:
+        camera: the camera (or a pinhole ``K``).
+        centers: (Gy, Gx, 2) tile centres (x, y), pixels (:func:`tile_centers`).
+        rotations_c0: (S, 3, 3) for every tile, or (Gy, S, 3, 3): grid row i's own motion
+            (a rolling shutter's window of that row, relative to the row's reference instant).
+        translations_c0: (S, 3) or (Gy, S, 3) to match, metres; None for rotation only.
+        depth_m: scalar or (Gy * Gx,) depths in row-major tile order.
+
+    Returns:
+        (S, Gy * Gx, 2) pixel positions of each tile centre's scene point over its exposure.
+    """
+    c = np.asarray(centers, dtype=np.float64)
+    if c.ndim != 3 or c.shape[2] != 2:
+        raise InputError(f"centers must have shape (Gy, Gx, 2), got {c.shape}")
+    gy, gx = c.shape[:2]
+    R = np.asarray(rotations_c0, dtype=np.float64)
+    pixels = c.reshape(-1, 2)
+    if R.ndim == 3:
+        return pixel_paths(camera, R, pixels, translations_c0=translations_c0, depth_m=depth_m)
+    if R.ndim != 4 or R.shape[0] != gy:
+        raise InputError(f"rotations_c0 must be (S, 3, 3) or ({gy}, S, 3, 3), got {R.shape}")
+    T = None if translations_c0 is None else np.asarray(translations_c0, dtype=np.float64)
+    if T is not None and T.shape != (*R.shape[:2], 3):
+        raise InputError(f"translations_c0 must be {(*R.shape[:2], 3)} for {R.shape} rotations")
+    depth = None
+    if depth_m is not None:
+        depth = np.broadcast_to(np.asarray(depth_m, dtype=np.float64), (gy * gx,))
+    cam = as_camera(camera)
+    rows = [
+        pixel_paths(
+            cam,
+            R[i],
+            c[i],
+            translations_c0=None if T is None else T[i],
+            depth_m=None if depth is None else depth[i * gx : (i + 1) * gx],
+        )
+        for i in range(gy)
+    ]
+    return np.concatenate(rows, axis=1)
 
 
 def rotations_from_rates(
@@ -348,7 +438,7 @@ def tile_centers(image_size: tuple[int, int], grid: tuple[int, int]) -> FloatArr
 
 
 def psf_grid(
-    K: ArrayLike,
+    camera: Camera | ArrayLike,
     image_size: tuple[int, int],
     rotations_c0: ArrayLike,
     *,
@@ -360,17 +450,18 @@ def psf_grid(
 ) -> tuple[Kernel, FloatArray]:
     """Spatially varying PSFs on a grid of tile centres (thesis §2.3.1, Fig. 2.8; §2.4).
 
-    Each kernel is the rasterised trajectory (:func:`pixel_paths`, :func:`rasterise`) of the
-    scene point imaged at its tile centre at the reference instant, centred on that point.
-    Gy = Gx = 1 gives the uniform PSF of the image centre.
+    Each kernel is the rasterised trajectory (:func:`tile_paths`, :func:`rasterise`) of the
+    scene point imaged at its tile centre at the reference instant, in the camera's distorted
+    image, centred on that point. Gy = Gx = 1 gives the uniform PSF of the image centre.
 
     Args:
-        K: (3, 3) pinhole intrinsics, pixels.
+        camera: the :class:`~lbds.schemas.camera.Camera`, or a (3, 3) pinhole ``K``, pixels.
         image_size: (width, height) pixels.
-        rotations_c0: (S, 3, 3) relative rotations (see :func:`pixel_paths`); the reference
-            instant should be mid-exposure.
+        rotations_c0: (S, 3, 3) relative rotations (see :func:`pixel_paths`), the reference
+            instant mid-exposure; or (Gy, S, 3, 3), one motion per grid row (a rolling
+            shutter: each row's own window, relative to its own mid-exposure).
         grid: (Gy, Gx) tiles.
-        translations_c0: (S, 3) relative camera centres, metres, or None.
+        translations_c0: (S, 3) or (Gy, S, 3) relative camera centres, metres, or None.
         depth_m: scene depth, scalar or (Gy * Gx,) in row-major tile order; needed with
             ``translations_c0``.
         size: common odd kernel size; None for the largest any tile needs.
@@ -382,7 +473,9 @@ def psf_grid(
     centers = tile_centers(image_size, grid)
     gy, gx = centers.shape[:2]
     pixels = centers.reshape(-1, 2)
-    paths = pixel_paths(K, rotations_c0, pixels, translations_c0=translations_c0, depth_m=depth_m)
+    paths = tile_paths(
+        camera, centers, rotations_c0, translations_c0=translations_c0, depth_m=depth_m
+    )
     offsets = paths - pixels[None]
     cap = _check_size(max_size)
     k = kernel_size_for(offsets) if size is None else _check_size(size)

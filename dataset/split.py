@@ -29,7 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.schemas import SCHEMA_DIR
-from lbds.schemas.errors import SplitError
+from lbds.schemas.camera import Camera
+from lbds.schemas.errors import RecordingError, SplitError
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,34 @@ def attr_value(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def calibration_record(group: h5py.Group, names: Iterable[str] | None = None) -> dict[str, Any]:
+    """A split's ``/calibration`` group as a calibration record (:class:`Camera` reads it).
+
+    Matrices are arrays; ``distortion`` is a list of floats (0, 4, 5 or 8), ``lens_model`` a
+    str and ``line_delay_s`` a float. A file written before those two existed gets their
+    defaults, ``"radtan"`` and 0 (a global shutter).
+
+    Args:
+        group: the ``/calibration`` group.
+        names: the datasets to read (default: all).
+    """
+    record: dict[str, Any] = {}
+    for name in group if names is None else names:
+        value = group[name][()]
+        if name == "lens_model":
+            record[name] = value.decode("utf-8") if isinstance(value, bytes) else str(value)
+        elif name == "line_delay_s":
+            record[name] = float(value)
+        elif name == "distortion":
+            record[name] = [float(v) for v in np.asarray(value, dtype=np.float64).ravel()]
+        else:
+            record[name] = np.asarray(value)
+    if names is None:
+        record.setdefault("lens_model", "radtan")
+        record.setdefault("line_delay_s", 0.0)
+    return record
 
 
 @dataclass
@@ -363,7 +392,7 @@ class Split:
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self._handle = _Handle(Path(path))
-        self._calibration: dict[str, NDArray[Any]] | None = None
+        self._calibration: dict[str, Any] | None = None
         self._sequences: dict[str, Sequence] | None = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -391,8 +420,10 @@ class Split:
         return {k: attr_value(v) for k, v in self.file.attrs.items()}
 
     @property
-    def calibration(self) -> dict[str, NDArray[Any]]:
-        """camera_matrix (3, 3), distortion (5,), image_size (2,) = (W, H), R_camera_* (3, 3)."""
+    def calibration(self) -> dict[str, Any]:
+        """The ``/calibration`` record (:func:`calibration_record`): camera_matrix (3, 3),
+        distortion (list of 0, 4, 5 or 8 floats), lens_model (str), line_delay_s (float),
+        image_size (2,) = (W, H), R_camera_* (3, 3); ``Camera.from_calibration`` reads it."""
         if self._calibration is None:
             try:
                 group = self.file["calibration"]
@@ -400,8 +431,20 @@ class Split:
                 raise SplitError(
                     f"{self.path}: no /calibration group; check the file with validate_split()"
                 ) from err
-            self._calibration = {name: np.asarray(ds[()]) for name, ds in group.items()}
+            self._calibration = calibration_record(group)
         return self._calibration
+
+    @property
+    def camera(self) -> Camera:
+        """The split's camera (:class:`lbds.schemas.camera.Camera`: lens and shutter).
+
+        Raises:
+            SplitError: ``/calibration`` does not make a camera.
+        """
+        try:
+            return Camera.from_calibration(self.calibration, source=str(self.path))
+        except RecordingError as err:
+            raise SplitError(f"{err}; check the file with validate_split()") from err
 
     @property
     def sequences(self) -> Mapping[str, Sequence]:

@@ -35,7 +35,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from lbds.dataset.split import FORMAT, format_version, split_layout
 from lbds.schemas import lbds_version
-from lbds.schemas.errors import SplitError
+from lbds.schemas.camera import Camera
+from lbds.schemas.errors import RecordingError, SplitError
 from lbds.schemas.outputs import os_error, temporary_path
 
 log = logging.getLogger(__name__)
@@ -52,13 +53,15 @@ SEQUENCE_ATTRS: dict[str, type] = {
     "source_recording": str,
     "source_checksum": str,
 }
-CALIBRATION_SHAPES: dict[str, tuple[tuple[int, ...], str]] = {
-    "camera_matrix": ((3, 3), "float64"),
-    "distortion": ((5,), "float64"),
-    "image_size": ((2,), "int64"),
-    "R_camera_fog": ((3, 3), "float64"),
-    "R_camera_imu": ((3, 3), "float64"),
-    "R_camera_body": ((3, 3), "float64"),
+#: ``/calibration``'s numeric datasets: allowed shapes and dtype (``lens_model`` is a string).
+CALIBRATION_SHAPES: dict[str, tuple[tuple[tuple[int, ...], ...], str]] = {
+    "camera_matrix": (((3, 3),), "float64"),
+    "distortion": (((0,), (4,), (5,), (8,)), "float64"),
+    "line_delay_s": (((),), "float64"),
+    "image_size": (((2,),), "int64"),
+    "R_camera_fog": (((3, 3),), "float64"),
+    "R_camera_imu": (((3, 3),), "float64"),
+    "R_camera_body": (((3, 3),), "float64"),
 }
 KERNEL_ATOL = 1e-5
 
@@ -241,19 +244,31 @@ class SplitWriter:
         R_camera_fog: ArrayLike,  # noqa: N803
         R_camera_imu: ArrayLike,  # noqa: N803
         R_camera_body: ArrayLike,  # noqa: N803
+        lens_model: str = "radtan",
+        line_delay_s: float = 0.0,
     ) -> None:
-        """Write ``/calibration``.
+        """Write ``/calibration``: the camera (as :class:`lbds.schemas.camera.Camera` reads it)
+        and the sensors' mounting.
 
         Args:
             camera_matrix: (3, 3) K, pixels.
-            distortion: (5,) OpenCV k1 k2 p1 p2 k3.
+            distortion: (0,), (4,), (5,) or (8,) the lens model's coefficients (OpenCV
+                ``k1 k2 p1 p2 [k3 [k4 k5 k6]]`` for radtan, ``k1 k2 k3 k4`` for fisheye).
             image_size: (2,) (width, height), pixels.
             R_camera_fog, R_camera_imu, R_camera_body: (3, 3) rotations from sensor axes to
                 camera axes.
+            lens_model: ``"pinhole"``, ``"radtan"`` or ``"fisheye"``.
+            line_delay_s: rolling-shutter delay from one row's exposure start to the next's;
+                0 for a global shutter.
+
+        Raises:
+            SplitError: a shape that does not fit, or a camera the model refuses (the
+                distortion count of the lens model, a line delay outside [0, 1) s).
         """
         values = {
             "camera_matrix": camera_matrix,
             "distortion": distortion,
+            "line_delay_s": line_delay_s,
             "image_size": image_size,
             "R_camera_fog": R_camera_fog,
             "R_camera_imu": R_camera_imu,
@@ -263,17 +278,32 @@ class SplitWriter:
             raise SplitError(f"{self.path}: write_calibration() called twice")
         arrays = {}
         for name, value in values.items():
-            shape, dtype = CALIBRATION_SHAPES[name]
+            shapes, dtype = CALIBRATION_SHAPES[name]
             array = np.asarray(value)
-            if array.shape != shape:
+            if name == "distortion":
+                array = array.ravel()
+            if array.shape not in shapes:
+                need = " or ".join(str(shape) for shape in shapes)
                 raise SplitError(
-                    f"{self.path}: calibration {name} has shape {array.shape}, need {shape}"
+                    f"{self.path}: calibration {name} has shape {array.shape}, need {need}"
                 )
             arrays[name] = array.astype(dtype)
+        try:
+            Camera.from_calibration(
+                {
+                    "camera_matrix": arrays["camera_matrix"],
+                    "distortion": arrays["distortion"].tolist(),
+                    "lens_model": lens_model,
+                    "line_delay_s": float(arrays["line_delay_s"]),
+                }
+            )
+        except RecordingError as err:
+            raise SplitError(f"{self.path}: calibration {err}") from err
         with self._disk():
             group = self.file.create_group("calibration")
             for name, array in arrays.items():
                 group.create_dataset(name, data=array)
+            group.create_dataset("lens_model", data=lens_model, dtype=h5py.string_dtype())
         self._calibrated = True
 
     def add_sequence(

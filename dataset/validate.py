@@ -20,7 +20,9 @@ import h5py
 import numpy as np
 from numpy.typing import NDArray
 
-from lbds.dataset.split import LAYOUT_PATH, attr_value, split_layout
+from lbds.dataset.split import LAYOUT_PATH, attr_value, calibration_record, split_layout
+from lbds.schemas.camera import Camera
+from lbds.schemas.errors import RecordingError
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +129,12 @@ class _Walker:
         if allowed == "numeric":
             if ds.dtype.kind not in "biuf":
                 self.add(path, f"dtype {ds.dtype} is not numeric; store numbers")
+                ok = False
+        elif allowed == "string":
+            if h5py.check_string_dtype(ds.dtype) is None:
+                self.add(
+                    path, f"dtype {ds.dtype} is not a string; store text (h5py.string_dtype())"
+                )
                 ok = False
         elif ds.dtype.name not in allowed:
             self.add(
@@ -361,6 +369,24 @@ def _check_image_size(w: _Walker, group: h5py.Group, check: dict[str, Any]) -> N
         w.add(ds.name, f"frames are {ds.shape[2]}×{ds.shape[1]} but {path} is {width}×{height}")
 
 
+def _check_camera(w: _Walker, group: h5py.Group, check: dict[str, Any]) -> None:
+    """The camera datasets make a :class:`~lbds.schemas.camera.Camera` (distortion count of the
+    lens model, a line delay in [0, 1) s); optional datasets that are malformed are skipped
+    (already reported)."""
+    names = [*check["datasets"], *check.get("optional", [])]
+    present = [n for n in names if n in group and f"{group.name}/{n}" in w.good]
+    record = calibration_record(group, present)
+    try:
+        Camera(
+            np.asarray(record["camera_matrix"], dtype=np.float64),
+            np.asarray(record["distortion"], dtype=np.float64),
+            record.get("lens_model", "radtan"),
+            line_delay_s=record.get("line_delay_s", 0.0),
+        )
+    except RecordingError as err:
+        w.add(group.name, f"{err}; {_REWRITE}")
+
+
 _CHECKS: dict[str, Callable[[_Walker, h5py.Group, dict[str, Any]], None]] = {
     "kernels": _check_kernels,
     "offsets": _check_offsets,
@@ -370,6 +396,7 @@ _CHECKS: dict[str, Callable[[_Walker, h5py.Group, dict[str, Any]], None]] = {
     "finite": _check_finite,
     "rotation": _check_rotation,
     "image_size": _check_image_size,
+    "camera": _check_camera,
 }
 
 

@@ -3,7 +3,6 @@ that turn exposure motion into kernels (sizes, blur extents, trajectories).
 """
 
 # K, R are matrices, as in the thesis.
-# ruff: noqa: N803
 
 import concurrent.futures
 import hashlib
@@ -23,6 +22,7 @@ from lbds.dataset.exposure_motion import (
 )
 from lbds.dataset.timeline import Timeline
 from lbds.schemas.arrays import FloatArray
+from lbds.schemas.camera import Camera
 from lbds.schemas.topics import META_RUN
 
 log = logging.getLogger(__name__)
@@ -87,9 +87,10 @@ def sha256_of(path: Path) -> str:
 # --- planning a sequence ------------------------------------------------------------------------
 
 
-def _camera(calibration: dict[str, Any]) -> tuple[FloatArray, tuple[int, int]]:
+def _camera(calibration: dict[str, Any], recording: Path) -> tuple[Camera, tuple[int, int]]:
+    """The recording's camera (lens, shutter) and its image size (width, height)."""
     width, height = (int(v) for v in calibration["image_size"])
-    return np.asarray(calibration["camera_matrix"], dtype=np.float64), (width, height)
+    return Camera.from_calibration(calibration, source=str(recording)), (width, height)
 
 
 def _run_attrs(timeline: Timeline, recording: Path) -> dict[str, Any]:
@@ -119,19 +120,27 @@ def _motion_slice(timeline: Timeline, t_exposure: FloatArray) -> dict[str, dict[
 
 
 def _trajectories(
-    K: FloatArray,
+    camera: Camera,
     motion: ExposureMotion,
     centers: FloatArray,
     depth_m: FloatArray | float | None,
 ) -> FloatArray:
-    """(S, P, 2) offsets of the tile centres' trajectories from their reference positions."""
-    translations = motion.translations_c0
+    """(S, P, 2) offsets of the tile centres' trajectories from their reference positions.
+
+    Args:
+        camera: the camera (lens, shutter).
+        motion: the exposure's motion; with ``rows`` (a rolling shutter) each grid row moves
+            with its own.
+        centers: (Gy, Gx, 2) tile centres.
+        depth_m: scalar or (Gy * Gx,) depths (each row's from its own pose), or None.
+    """
+    rotations, translations = motion.stacked()
     if translations is not None and depth_m is None:
         translations = None
-    paths = psf.pixel_paths(
-        K, motion.rotations_c0, centers, translations_c0=translations, depth_m=depth_m
+    paths = psf.tile_paths(
+        camera, centers, rotations, translations_c0=translations, depth_m=depth_m
     )
-    return paths - centers[None]
+    return paths - centers.reshape(1, -1, 2)
 
 
 def _bounded(

@@ -4,7 +4,6 @@ referenced to the reference's view, its corners are the blurred frame's truth.
 """
 
 # K, R are matrices, as in the thesis.
-# ruff: noqa: N806
 
 import logging
 from collections.abc import Callable
@@ -29,6 +28,7 @@ from lbds.dataset.export.plans import (
     sequence_name,
 )
 from lbds.dataset.exposure_motion import (
+    grid_row_delays,
     rail_exposure_motion,
 )
 from lbds.dataset.timeline import Timeline, iter_images
@@ -49,7 +49,7 @@ def _plan_rail(
     progress: Progress | None,
 ) -> SequencePlan:
     calibration = timeline.calibration
-    K, image_size = _camera(calibration)
+    camera, image_size = _camera(calibration, recording)
     for key in ("target_distance_m", "rail_direction_camera"):
         if key not in calibration:
             raise RecordingError(f"{recording}: a rail recording's calibration needs {key}")
@@ -79,10 +79,13 @@ def _plan_rail(
     if not paired.all():
         notes.append(f"{int((~paired).sum())} moving frames far from every trigger position")
     moving, nearest = moving[paired], nearest[paired]
-    uniform = abs(direction[2]) < 1e-9
+    sideways = abs(direction[2]) < 1e-9
+    # a sideways rail blur is uniform only in a distortion-free global-shutter camera
+    uniform = sideways and not camera.is_distorted and camera.lens_model != "fisheye"
+    uniform = uniform and not camera.is_rolling_shutter
     centers = psf.tile_centers(image_size, (1, 1) if uniform and grid is None else grid or
                                DEFAULT_GRID)  # fmt: skip
-    pixels = centers.reshape(-1, 2)
+    delays = grid_row_delays(camera, centers)
     paths = []
     for i, k in zip(moving, nearest, strict=True):
         motion = rail_exposure_motion(
@@ -91,13 +94,14 @@ def _plan_rail(
             position_m=rail["position_m"],
             reference_position_m=float(reference_position[k]),
             direction_camera=direction,
+            row_delays_s=delays,
         )
         depth = distance - float(reference_position[k]) * direction[2]
-        paths.append(_trajectories(K, motion, pixels, depth))
+        paths.append(_trajectories(camera, motion, centers, depth))
     path_array = np.stack(paths)
     sharp_ids = frames.frame_id[references][nearest]
     estimates, reference_corner_sets = _rail_images(
-        recording, frames.frame_id[moving], sharp_ids, uniform, direction, progress
+        recording, frames.frame_id[moving], sharp_ids, sideways, direction, progress
     )
     t_exposure = frames.t_exposure[moving]
     speed = float(np.median((end[moving] - start[moving]) / np.diff(t_exposure, axis=1)[:, 0]))
@@ -130,7 +134,7 @@ def _rail_images(
     recording: Path,
     moving_ids: NDArray[np.int64],
     sharp_ids: NDArray[np.int64],
-    uniform: bool,
+    sideways: bool,
     direction: FloatArray,
     progress: Progress | None,
 ) -> tuple[FloatArray, dict[int, FloatArray]]:
@@ -145,7 +149,7 @@ def _rail_images(
         if frame_id in wanted:
             references[frame_id] = image
             corner_sets[frame_id] = reference_corners(image)
-        elif frame_id in reference_of and uniform:
+        elif frame_id in reference_of and sideways:
             sharp = references.get(reference_of[frame_id])
             if sharp is not None:
                 estimates[frame_id] = blur_estimate_px(image, reference=sharp, angle_rad=angle)

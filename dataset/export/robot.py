@@ -9,8 +9,9 @@ mid-exposure pose, the §3.3 estimate runs over blocks of 10 frames.
 import concurrent.futures
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,13 +33,17 @@ from lbds.dataset.export.plans import (
     sequence_name,
 )
 from lbds.dataset.exposure_motion import (
+    ExposureMotion,
     GyroTrack,
+    grid_row_delays,
     gyro_rates_camera,
+    interpolate_positions,
     plane_depths,
     robot_exposure_motion,
 )
 from lbds.dataset.timeline import Timeline, iter_images
 from lbds.schemas.arrays import FloatArray
+from lbds.schemas.camera import Camera
 from lbds.schemas.errors import RecordingError
 
 log = logging.getLogger(__name__)
@@ -55,7 +60,7 @@ def _plan_robot(
     progress: Progress | None,
 ) -> SequencePlan:
     calibration = timeline.calibration
-    K, image_size = _camera(calibration)
+    camera, image_size = _camera(calibration, recording)
     fog = timeline.motion["fog"]
     R_camera_fog = np.asarray(calibration.get("R_camera_fog", np.eye(3)), dtype=np.float64)
     R_camera_body = np.asarray(calibration.get("R_camera_body", np.eye(3)), dtype=np.float64)
@@ -68,9 +73,12 @@ def _plan_robot(
     if mocap is None:
         notes.append("no mocap: rotation-only PSFs, no ground-truth corners")
     centers = psf.tile_centers(image_size, grid or DEFAULT_GRID)
-    pixels = centers.reshape(-1, 2)
+    delays = grid_row_delays(camera, centers)
     frames = timeline.frames
-    covered = (frames.t_exposure[:, 0] >= gyro.t[0]) & (frames.t_exposure[:, 1] <= gyro.t[-1])
+    last_row_s = float(camera.row_delay_s(image_size[1] - 1))  # the last row's exposure delay
+    covered = (frames.t_exposure[:, 0] >= gyro.t[0]) & (
+        frames.t_exposure[:, 1] + last_row_s <= gyro.t[-1]
+    )
     index = np.flatnonzero(covered)
     paths, corners = [], []
     for done, i in enumerate(index, start=1):
@@ -79,25 +87,33 @@ def _plan_robot(
             gyro=gyro,
             mocap=mocap,
             R_camera_body=R_camera_body,
+            row_delays_s=delays,
         )
         depth: FloatArray | None = None
         if motion.R_wc is not None and motion.p_wc is not None and target is not None:
-            u, v = np.asarray(target["axis_u_w"], float), np.asarray(target["axis_v_w"], float)
-            depth = plane_depths(
-                K, motion.R_wc, motion.p_wc, pixels,
-                origin_w=target["origin_w"], normal_w=np.cross(u, v),
-            )  # fmt: skip
-            depth = np.where(np.isfinite(depth), depth, 1e9)  # no plane: rotation only there
-            corners.append(projected_corners(K, motion.R_wc, motion.p_wc, target, image_size))
+            depth = _tile_depths(camera, motion, centers, target)
+            pose_of_row = None
+            if camera.is_rolling_shutter and mocap is not None:
+                pose_of_row = _pose_of_row(camera, motion, gyro, mocap)
+            corners.append(
+                projected_corners(
+                    camera, motion.R_wc, motion.p_wc, target, image_size, pose_of_row=pose_of_row
+                )
+            )
         else:
             corners.append(np.zeros((0, 2)))
-        paths.append(_trajectories(K, motion, pixels, depth))
+        paths.append(_trajectories(camera, motion, centers, depth))
         if progress is not None and done % 10 == 0:
             progress("PSFs", done, len(index))
     if index.size == 0:
         raise RecordingError(f"{recording}: no frame's exposure lies within the FOG's samples")
     if index.size < len(frames.frame_id):
         notes.append(f"{len(frames.frame_id) - index.size} frames outside the FOG's samples")
+    if camera.is_rolling_shutter:
+        notes.append(
+            f"rolling shutter ({camera.line_delay_s * 1e6:.2f} µs per row): each PSF grid row "
+            "has its own exposure window; corners use the pose of their row"
+        )
     notes.extend(frames.notes)
     path_array = np.stack(paths)
     t_exposure = frames.t_exposure[index]
@@ -121,6 +137,54 @@ def _plan_robot(
         skipped=len(frames.frame_id) - index.size + frames.left_out,
         notes=notes,
     )
+
+
+def _tile_depths(
+    camera: Camera, motion: ExposureMotion, centers: FloatArray, target: Mapping[str, Any]
+) -> FloatArray:
+    """(Gy * Gx,) the wall's depth along each tile centre's ray, each grid row from its own
+    reference pose (a rolling shutter's rows); 1e9 where a ray misses the wall (rotation only
+    there)."""
+    u, v = np.asarray(target["axis_u_w"], float), np.asarray(target["axis_v_w"], float)
+    rows = motion.per_row(centers.shape[0])
+    depths = []
+    for row, row_centers in zip(rows, centers, strict=True):
+        R_wc = motion.R_wc if row.R_wc is None else row.R_wc
+        p_wc = motion.p_wc if row.p_wc is None else row.p_wc
+        depths.append(
+            plane_depths(
+                camera,
+                R_wc,
+                p_wc,
+                row_centers,
+                origin_w=target["origin_w"],
+                normal_w=np.cross(u, v),
+            )
+        )
+    depth = np.concatenate(depths)
+    return np.where(np.isfinite(depth), depth, 1e9)
+
+
+def _pose_of_row(
+    camera: Camera,
+    motion: ExposureMotion,
+    gyro: GyroTrack,
+    mocap: Mapping[str, NDArray[Any]],
+) -> Callable[[FloatArray], tuple[FloatArray, FloatArray]]:
+    """A rolling shutter's pose at the mid-exposure of image rows: the mid-exposure pose of row
+    0 carried by the gyro (orientation) and the mocap positions (centre)."""
+    assert motion.R_wc is not None
+    R_mid = motion.R_wc
+    mid = float(motion.t[len(motion.t) // 2])
+    valid = mocap["tracking_valid"] & np.all(np.isfinite(mocap["position_m"]), axis=1)
+    t_valid, p_valid = mocap["t"][valid], mocap["position_m"][valid]
+
+    def pose(rows: FloatArray) -> tuple[FloatArray, FloatArray]:
+        t = mid + camera.row_delay_s(rows)
+        R = np.einsum("ij,mjk->mik", R_mid, gyro.relative(mid, t))
+        return R, interpolate_positions(t, t_valid, p_valid)
+
+    return pose
 
 
 def _robot_blur_estimates(

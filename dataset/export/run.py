@@ -2,6 +2,7 @@
 
 # K, R are matrices, as in the thesis.
 
+import dataclasses
 import json
 import logging
 import os
@@ -22,8 +23,12 @@ from lbds.dataset.export.robot import _plan_robot
 from lbds.dataset.split_writer import SplitWriter
 from lbds.dataset.timeline import iter_images, read_timeline
 from lbds.schemas.arrays import FloatArray
+from lbds.schemas.calibration import with_overrides
+from lbds.schemas.camera import Camera
 from lbds.schemas.errors import ConfigError, RecordingError, SplitError
 from lbds.schemas.outputs import refuse_inputs
+from lbds.schemas.recording.reader import Recording
+from lbds.schemas.topics import META_CALIBRATION
 
 log = logging.getLogger(__name__)
 
@@ -49,14 +54,20 @@ def default_sync_path(recording: Path) -> Path:
 
 
 def load_sync(
-    recording: Path, sync_path: Path | None = None, *, progress: Progress | None = None
+    recording: Path,
+    sync_path: Path | None = None,
+    *,
+    calibration_files: Sequence[Path] = (),
+    progress: Progress | None = None,
 ) -> dict[str, Any]:
     """The recording's sync result: ``sync_path``, else ``RUN.sync.json`` beside it, else computed.
 
     A sync computed here is a visible stage of the export: a progress step
     (``synchronising RUN.mcap``), a log line, and a note in its result (and so in the sequence's
     ``sync`` notes and the export's summary). It is not kept; a later export computes it again,
-    so run ``lbds sync`` first to keep one.
+    so run ``lbds sync`` first to keep one. It uses the recording's calibration with
+    ``calibration_files`` laid over it, as the export does (a sync file must have been made with
+    the same ``lbds sync --calibration`` files: its exposure windows are row 0's of that camera).
 
     Raises:
         RecordingError: the sync file cannot be read, or the computed sync refuses
@@ -83,7 +94,12 @@ def load_sync(
     step = f"synchronising {recording.name} (no {candidate.name})"
     if progress is not None:
         progress(step, 0, 1)
-    computed = synchronise(recording).to_json()
+    calibration = None
+    if calibration_files:
+        with Recording(recording) as rec:
+            record = rec.metadata().get(META_CALIBRATION, {})
+        calibration = with_overrides(record, list(calibration_files))
+    computed = synchronise(recording, calibration=calibration).to_json()
     if progress is not None:
         progress(step, 1, 1)
     computed["notes"] = [
@@ -99,26 +115,53 @@ def plan_sequence(
     *,
     name: str | None = None,
     grid: tuple[int, int] | None = None,
+    calibration_files: Sequence[Path] = (),
     progress: Progress | None = None,
 ) -> SequencePlan:
     """Read a recording and compute everything of its sequence but the kernels' rasters.
 
+    Args:
+        recording: the ``.mcap``.
+        sync: its sync result.
+        name: the sequence name; default from the file name.
+        grid: PSF grid (Gy, Gx), or None for the rig's default.
+        calibration_files: ``--calibration`` files laid over the recording's calibration record
+            in order (:func:`lbds.schemas.calibration.with_overrides`) before anything is
+            computed: a ``camera.yaml`` replaces the camera (lens, shutter), a rig calibration
+            the ``R_camera_*`` rotations.
+        progress: ``progress(what, done, total)``.
+
     Raises:
         RecordingError: the recording lacks what its rig needs (FOG for the robot, the encoder
-            and references for the rail, the calibration).
+            and references for the rail, the calibration), or a calibration file is unsound.
+        InputError: a calibration file cannot be read.
     """
     timeline = read_timeline(recording, sync)
+    if calibration_files:
+        merged = with_overrides(timeline.calibration, list(calibration_files))
+        metadata = {**timeline.metadata, META_CALIBRATION: merged}
+        timeline = dataclasses.replace(timeline, metadata=metadata)
+        log.info(
+            "%s: calibration from %s over the recording's",
+            recording, ", ".join(str(f) for f in calibration_files),
+        )  # fmt: skip
     calibration = timeline.calibration
     for key in ("camera_matrix", "image_size"):
         if key not in calibration:
             raise RecordingError(f"{recording}: the calibration record has no {key}")
     if "rail" in timeline.motion:
-        return _plan_rail(recording, timeline, name, grid, progress)
-    if "fog" in timeline.motion:
-        return _plan_robot(recording, timeline, name, grid, progress)
-    raise RecordingError(
-        f"{recording}: neither FOG nor rail encoder samples; nothing gives the camera's motion"
-    )
+        plan = _plan_rail(recording, timeline, name, grid, progress)
+    elif "fog" in timeline.motion:
+        plan = _plan_robot(recording, timeline, name, grid, progress)
+    else:
+        raise RecordingError(
+            f"{recording}: neither FOG nor rail encoder samples; nothing gives the camera's motion"
+        )
+    if calibration_files:
+        plan.notes.append(
+            "calibration overridden by " + ", ".join(Path(f).name for f in calibration_files)
+        )
+    return plan
 
 
 def _frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]]:
@@ -189,6 +232,7 @@ def export_split(
     sync_paths: Sequence[str | os.PathLike[str] | None] | None = None,
     names: Sequence[str] | None = None,
     description: str = "",
+    calibration_files: Sequence[str | os.PathLike[str]] = (),
     progress: Progress | None = None,
 ) -> ExportSummary:
     """Export recordings as the sequences of one split file.
@@ -203,6 +247,8 @@ def export_split(
             (:func:`load_sync`).
         names: sequence names; default from the file names.
         description: stored in the file's root attributes.
+        calibration_files: ``--calibration`` files laid over every recording's calibration
+            record, in order (:func:`plan_sequence`); the split stores the result.
         progress: ``progress(what, done, total)``.
 
     Raises:
@@ -226,21 +272,42 @@ def export_split(
     for path in paths:
         if not path.exists():
             raise RecordingError(f"{path}: no such recording")
+    overrides = [Path(f) for f in calibration_files]
+    for file in overrides:
+        if not file.is_file():
+            raise ConfigError(f"--calibration {file}: no such file")
     beside = [default_sync_path(p) for p in paths]
-    refuse_inputs(out, [*paths, *syncs, *beside])
+    refuse_inputs(out, [*paths, *syncs, *beside, *overrides])
     plans: list[SequencePlan] = []
     for path, sync_path, label in zip(paths, syncs, labels, strict=True):
-        sync = load_sync(path, None if sync_path is None else Path(sync_path), progress=progress)
-        plans.append(plan_sequence(path, sync, name=label, grid=grid, progress=progress))
+        sync = load_sync(
+            path,
+            None if sync_path is None else Path(sync_path),
+            calibration_files=overrides,
+            progress=progress,
+        )
+        plan = plan_sequence(
+            path, sync, name=label, grid=grid, calibration_files=overrides, progress=progress
+        )
+        computed = any(n.startswith("sync computed") for n in sync.get("notes", []))
+        if overrides and not computed:
+            plan.notes.append(
+                "the sync result was read from a file: it must come from `lbds sync "
+                "--calibration` with the same files (a camera's line delay moves its timing)"
+            )
+        plans.append(plan)
     sources = {plan.attrs["recording_source"] for plan in plans}
     source = "simulated" if sources == {"simulated"} else "recorded"
     first = plans[0].calibration
     _check_same_camera(plans)
     with SplitWriter(out, split=split, source=source, description=description) as writer:
         eye = np.eye(3).tolist()
+        camera = Camera.from_calibration(first, source=str(plans[0].recording))
         writer.write_calibration(
-            camera_matrix=first["camera_matrix"],
-            distortion=first.get("distortion", [0.0] * 5),
+            camera_matrix=camera.camera_matrix,
+            distortion=camera.distortion,
+            lens_model=camera.lens_model,
+            line_delay_s=camera.line_delay_s,
             image_size=first["image_size"],
             R_camera_fog=first.get("R_camera_fog", eye),
             R_camera_imu=first.get("R_camera_imu", eye),
@@ -269,11 +336,18 @@ def _export_notes(plan: SequencePlan) -> list[str]:
 
 def _check_same_camera(plans: list[SequencePlan]) -> None:
     first = plans[0].calibration
+    camera = Camera.from_calibration(first, source=str(plans[0].recording))
     for plan in plans[1:]:
         other = plan.calibration
-        same = np.allclose(other["camera_matrix"], first["camera_matrix"]) and list(
-            other["image_size"]
-        ) == list(first["image_size"])
+        theirs = Camera.from_calibration(other, source=str(plan.recording))
+        same = (
+            np.allclose(theirs.camera_matrix, camera.camera_matrix)
+            and list(other["image_size"]) == list(first["image_size"])
+            and theirs.lens_model == camera.lens_model
+            and theirs.distortion.shape == camera.distortion.shape
+            and np.allclose(theirs.distortion, camera.distortion)
+            and np.isclose(theirs.line_delay_s, camera.line_delay_s, rtol=1e-9, atol=0.0)
+        )
         if not same:
             raise SplitError(
                 f"{plan.recording}: another camera calibration than {plans[0].recording}; "

@@ -414,3 +414,49 @@ def test_foxglove_layout_panels_and_topics_exist(recording: Path) -> None:
         for path in config.get("paths", []) if panel.startswith("Plot") else []:
             used.add(path["value"].split(".")[0])
     assert used <= topics and {"/camera/image_raw", "/fog", "/imu/raw", "/diagnostics"} <= used
+
+
+def test_recording_psfs_go_through_the_calibrations_lens_and_rolling_shutter(
+    robot_run: Any, tmp_path: Path, rewrite_recording: Any
+) -> None:
+    from lbds.dataset.psf import psf_grid, rotations_from_rates, tile_centers
+    from lbds.schemas.camera import Camera
+
+    with Recording(robot_run.recording) as rec:
+        record = dict(rec.metadata()["lbds.calibration"])
+    fisheye = record | {
+        "distortion": [0.02, -0.01, 0.003, -0.0005],
+        "lens_model": "fisheye",
+        "line_delay_s": 3e-5,
+    }
+    path = rewrite_recording(
+        robot_run.recording,
+        tmp_path / "run.mcap",
+        metadata={"lbds.calibration": {k: json.dumps(v) for k, v in fisheye.items()}},
+    )
+    data.sync_from_truth(robot_run.truth, path.with_name("run.sync.json"))
+    camera = Camera.from_calibration(fisheye)
+    source = open_source(path)
+    try:
+        sequence = source.sequence("")
+        fog = sequence.streams["fog"]
+        index = sequence.frames // 2
+        got = source.psf("", index)
+        assert got is not None and "fisheye lens, rolling shutter" in got.source
+        start, end = (float(v) for v in sequence.exposure[index])
+        centers = tile_centers(sequence.image_size, (3, 3))
+        rows = []
+        for y in centers[:, 0, 1]:  # each grid row over its own window
+            delay = float(camera.row_delay_s(y))
+            t_eval = np.linspace(start, end, 33) + delay
+            rows.append(rotations_from_rates(fog.t, fog.columns["rate"], t_eval[16], t_eval))
+        size = got.kernels.shape[-1]
+        want, _ = psf_grid(camera, sequence.image_size, np.stack(rows), grid=(3, 3), size=size)
+        np.testing.assert_allclose(got.kernels, want, atol=1e-6)
+        pinhole, _ = psf_grid(
+            Camera.pinhole(camera.camera_matrix), sequence.image_size, rows[0], grid=(3, 3),
+            size=size,
+        )  # fmt: skip
+        assert np.abs(pinhole - want).max() > 1e-3
+    finally:
+        source.close()

@@ -24,7 +24,8 @@ from mcap.reader import SeekingReader
 from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
-from lbds.dataset.psf import blur_extent_px, pixel_paths, psf_grid, rotations_from_rates
+from lbds.dataset.psf import blur_extent_px, psf_grid, rotations_from_rates, tile_paths
+from lbds.schemas.camera import Camera
 from lbds.schemas.clock import ClockMap
 from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S, gx1_counts_per_unit
 from lbds.schemas.errors import RecordingError
@@ -401,29 +402,48 @@ class RecordingSource(Source):
             return image
 
     def psf(self, name: str, index: int) -> Psf | None:
-        """PSF grid from the synchronised FOG over the frame's exposure (rotation only)."""
+        """PSF grid from the synchronised FOG over the frame's exposure (rotation only), through
+        the calibration's lens; with a rolling shutter each grid row over its own window."""
         sequence = self.sequence(name)
         sequence.check_index(index)
         fog = sequence.streams.get("fog")
-        k = self._calibration.get("camera_matrix")
-        if self.sync is None or fog is None or k is None:
+        if self.sync is None or fog is None or "camera_matrix" not in self._calibration:
             return None
         _, known = _rotation(self._calibration, "R_camera_fog")
         if not known:
             return None
-        start, end = (float(v) for v in sequence.exposure[index])
-        t_eval = np.linspace(start, end, PSF_SUBSTEPS)
         try:
-            rotations = rotations_from_rates(
-                fog.t, fog.columns["rate"], 0.5 * (start + end), t_eval
-            )
-            kernels, centers = psf_grid(k, sequence.image_size, rotations, grid=PSF_GRID)
-            paths = pixel_paths(k, rotations, centers.reshape(-1, 2))
+            camera = Camera.from_calibration(self._calibration, source=str(self.path))
+        except RecordingError as err:
+            log.info("no PSF for frame %d: %s", index, err)
+            return None
+        start, end = (float(v) for v in sequence.exposure[index])
+        centers_y = (np.arange(PSF_GRID[0]) + 0.5) * sequence.image_size[1] / PSF_GRID[0] - 0.5
+        delays = camera.row_delay_s(centers_y) if camera.is_rolling_shutter else np.zeros(1)
+        try:
+            rows = [
+                rotations_from_rates(
+                    fog.t,
+                    fog.columns["rate"],
+                    0.5 * (start + end) + float(delay),
+                    np.linspace(start, end, PSF_SUBSTEPS) + float(delay),
+                )
+                for delay in delays
+            ]
+            rotations = np.stack(rows) if camera.is_rolling_shutter else rows[0]
+            kernels, centers = psf_grid(camera, sequence.image_size, rotations, grid=PSF_GRID)
+            paths = tile_paths(camera, centers, rotations)
         except ValueError as err:
             log.info("no PSF for frame %d: %s", index, err)
             return None
         blur = float(np.max(blur_extent_px(paths)))
-        return Psf(kernels, centers, "computed from the synchronised FOG (rotation only)", blur)
+        parts = ["rotation only"]
+        if camera.is_distorted or camera.lens_model == "fisheye":
+            parts.append(f"{camera.lens_model} lens")
+        if camera.is_rolling_shutter:
+            parts.append("rolling shutter")
+        return Psf(kernels, centers, f"computed from the synchronised FOG ({', '.join(parts)})",
+                   blur)  # fmt: skip
 
     def truth_corners(self, name: str, index: int) -> NDArray[np.float64] | None:
         self.sequence(name).check_index(index)
