@@ -1,0 +1,167 @@
+"""What ``lbds calibrate camera-imu`` reads: the target's views and one gyro, on one timeline.
+
+* A detections CSV and a gyro CSV (:func:`csv_inputs`): both stamped in ns on one clock (EuRoC,
+  Kalibr, yac); seconds count from the first view's stamp.
+* An lbds recording (:func:`recording_inputs`): the views from its camera images
+  (:func:`lbds.dataset.calibration.detections.read_recording_views`), each placed on the rig
+  timeline as ``lbds sync`` places frames: the camera's device stamp (``/camera/frame_info``,
+  matched by frame id) through the camera clock map, the lower envelope of device against host
+  stamps (:func:`lbds.dataset.clock_fit.fit_clock`, as :mod:`lbds.dataset.camera_sync` fits it);
+  the gyro through its own clock map (:mod:`.gyro_series`). The envelope's camera map still
+  holds the transfer latency (the frame arrives after its exposure), so the fitted
+  ``time_offset_s`` is then the gyro's time on the rig timeline minus the frame's mapped stamp.
+"""
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lbds.dataset.calibration.detections import (
+    Progress,
+    View,
+    read_detections_csv,
+    read_recording_views,
+)
+from lbds.dataset.calibration.gyro_series import (
+    GyroSeries,
+    default_gyro_topic,
+    read_gyro_csv,
+    read_gyro_topic,
+)
+from lbds.dataset.calibration.targets import check_object_points, parse_target
+from lbds.dataset.clock_fit import fit_clock
+from lbds.dataset.sync_streams import seconds_since
+from lbds.schemas.arrays import FloatArray
+from lbds.schemas.errors import ConfigError, InputError, RecordingError
+from lbds.schemas.recording.reader import Recording, stream_arrays
+from lbds.schemas.topics import CAMERA_INFO
+
+log = logging.getLogger(__name__)
+
+#: Largest distance (metres) of a CSV's target points from those of ``--target``'s target.
+TARGET_TOLERANCE_M = 1e-3
+
+
+@dataclass(frozen=True)
+class CameraImuInputs:
+    """The views and the gyro on one timeline.
+
+    Attributes:
+        views: the target's views, in time order.
+        view_times_s: (V,) each view's frame time, seconds from ``gyro.origin_ns`` (before the
+            rolling-shutter delay of its rows).
+        gyro: the gyro's samples (``t_s`` from the same origin).
+        frames_without_info: views of a recording left out for a missing frame info.
+    """
+
+    views: list[View]
+    view_times_s: FloatArray
+    gyro: GyroSeries
+    frames_without_info: int = 0
+
+
+def csv_inputs(detections: Path, gyro_csv: Path, *, target: str) -> CameraImuInputs:
+    """A detections CSV and a gyro CSV on their shared clock.
+
+    Raises:
+        InputError: a file cannot be read, or the CSV's target points are not ``target``'s.
+    """
+    spec = parse_target(target)
+    found = read_detections_csv(detections)
+    if not found.views:
+        raise InputError(f"{detections}: no views of the target")
+    try:
+        worst = max(check_object_points(spec, v.ids, v.object_points) for v in found.views)
+    except InputError as err:
+        raise InputError(
+            f"{detections}: its corners are not those of --target {target} ({err})"
+        ) from err
+    if worst > TARGET_TOLERANCE_M:
+        raise InputError(
+            f"{detections}: its target points lie up to {worst * 1e3:.1f} mm from those of "
+            f"--target {target}; give the target the detections were made with"
+        )
+    origin = found.views[0].t_ns
+    gyro = read_gyro_csv(gyro_csv, origin_ns=origin)
+    times = np.array([(v.t_ns - origin) / 1e9 for v in found.views], dtype=np.float64)
+    return CameraImuInputs(list(found.views), times, gyro)
+
+
+def recording_inputs(
+    recording: Path,
+    *,
+    target: str,
+    gyro_topic: str | None,
+    progress: Progress | None = None,
+) -> CameraImuInputs:
+    """A recording's views (detected in its images) and one gyro topic on the rig timeline.
+
+    Args:
+        recording: the ``.mcap``.
+        target: the target spec (:func:`lbds.dataset.calibration.targets.parse_target`).
+        gyro_topic: the gyro's topic; None: the FOG if present, else the 3DM-GX1, else the only
+            ``sensor_msgs/msg/Imu`` topic.
+        progress: ``progress(step, done, total)`` while detecting.
+
+    Raises:
+        RecordingError: no images, no frame info, no gyro topic.
+        InputError: a bad target spec.
+    """
+    spec = parse_target(target)
+    with Recording(recording) as rec:
+        topic = gyro_topic if gyro_topic is not None else default_gyro_topic(rec)
+        gyro = read_gyro_topic(rec, topic)
+        if CAMERA_INFO.name not in rec.topics:
+            raise RecordingError(
+                f"{recording}: no {CAMERA_INFO.name}; the frames cannot be placed on the rig "
+                "timeline without the camera's device stamps"
+            )
+        info = stream_arrays(
+            rec, CAMERA_INFO, ["frame_id", "device_timestamp", "timestamp_tick_hz"]
+        )
+    if info["log_time_ns"].size < 2:
+        raise RecordingError(f"{recording}: {CAMERA_INFO.name} has fewer than two messages")
+    device_s = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
+    camera_map = fit_clock(device_s, seconds_since(info["log_time_ns"], gyro.origin_ns))
+    frame_time = dict(
+        zip(
+            info["frame_id"].astype(np.int64).tolist(),
+            camera_map.host_time(device_s).tolist(),
+            strict=True,
+        )
+    )
+    found = read_recording_views(recording, spec, progress=progress)
+    views = [v for v in found.views if v.frame_id in frame_time]
+    missing = len(found.views) - len(views)
+    if missing:
+        log.warning("%s: %d views have no frame info; left out", recording, missing)
+    if not views:
+        raise RecordingError(
+            f"{recording}: the target ({target}) was found in none of the "
+            f"{CAMERA_INFO.name}-matched images; check --target and the images"
+        )
+    times = np.array([frame_time[v.frame_id] for v in views], dtype=np.float64)
+    order = np.argsort(times, kind="stable")
+    return CameraImuInputs([views[i] for i in order], times[order], gyro, missing)
+
+
+def gyro_source_kind(path: Path, gyro: str | None) -> str:
+    """``"csv"`` for a detections CSV with a gyro CSV, ``"recording"`` for an ``.mcap``.
+
+    Raises:
+        ConfigError: a CSV without ``--gyro FILE``, or a source that is neither.
+    """
+    name = path.name.lower()
+    if name.endswith(".mcap"):
+        return "recording"
+    if name.endswith((".csv", ".csv.gz")):
+        if gyro is None:
+            raise ConfigError(
+                f"{path}: a detections CSV needs --gyro FILE, the gyro CSV (ts,wx,wy,wz)"
+            )
+        return "csv"
+    raise ConfigError(
+        f"{path}: give a detections CSV (.csv, .csv.gz) with --gyro FILE, or a recording (.mcap)"
+    )

@@ -1,0 +1,224 @@
+"""A gyro's rates as two arrays, ``t`` (N,) and ``ω`` (N, 3), from a CSV or a recording's topic.
+
+* :func:`read_gyro_csv`: columns ``ts, wx, wy, wz`` (ns and rad/s; more columns allowed, ``#``
+  before the header allowed, ``.csv`` or ``.csv.gz``), as EuRoC's and Kalibr's ``imu0.csv``.
+* :func:`read_gyro_topic`: one stream of an lbds recording on the rig timeline (host seconds
+  from the run's ``time_origin_ns``, each device clock mapped as ``lbds sync`` maps it,
+  :func:`lbds.dataset.sync_streams.fit_sensor_clocks`): the FOG (its integrated angles
+  differentiated, as :func:`lbds.dataset.exposure_motion.gyro_rates_camera` does), the 3DM-GX1
+  (``angular_velocity_rad_s`` on its timer's clock) or any ``sensor_msgs/msg/Imu`` topic
+  (``angular_velocity`` at ``header.stamp``, a host or device stamp taken as it is).
+"""
+
+import csv
+import gzip
+import io
+import logging
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams, seconds_since
+from lbds.schemas.arrays import FloatArray
+from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S
+from lbds.schemas.errors import InputError, RecordingError
+from lbds.schemas.recording.reader import Recording, stream_arrays
+from lbds.schemas.topics import FOG, IMU, META_RIG, META_RUN
+
+log = logging.getLogger(__name__)
+
+#: The gyro CSV's columns (others may follow or sit between).
+GYRO_COLUMNS = ("ts", "wx", "wy", "wz")
+#: The ROS 2 message type whose ``angular_velocity`` any other topic may give.
+IMU_MSG = "sensor_msgs/msg/Imu"
+
+
+@dataclass(frozen=True)
+class GyroSeries:
+    """A gyro's samples.
+
+    Attributes:
+        t_s: (N,) sample times, seconds (from ``origin_ns``), strictly increasing.
+        omega: (N, 3) rates about the gyro's axes, rad/s.
+        origin_ns: the instant of ``t_s = 0``, ns, on the gyro's (CSV) or the rig's timeline.
+        stream: the calibration record's name of the gyro: ``fog``, ``imu`` or a sanitised topic.
+        source: what it was read from, for messages.
+    """
+
+    t_s: FloatArray
+    omega: FloatArray
+    origin_ns: int
+    stream: str
+    source: str
+
+
+def _sorted(t_ns: Any, omega: FloatArray, source: str) -> tuple[Any, FloatArray]:
+    order = np.argsort(t_ns, kind="stable")
+    t_sorted, w = t_ns[order], omega[order]
+    keep = np.concatenate([[True], np.diff(t_sorted) > 0])
+    if np.count_nonzero(~keep):
+        log.warning("%s: %d gyro samples repeat a time stamp; dropped", source, int((~keep).sum()))
+    return t_sorted[keep], w[keep]
+
+
+def read_gyro_csv(path: Path, *, origin_ns: int | None = None, stream: str = "imu") -> GyroSeries:
+    """Read a gyro CSV (module docstring).
+
+    Args:
+        path: the file.
+        origin_ns: ``t_s = (ts − origin_ns) / 1e9``; None: the first sample's ``ts``.
+        stream: the record's name for the gyro (``R_camera_<stream>``).
+
+    Raises:
+        InputError: naming the file and what is wrong (unreadable, a missing column, a row that is
+            not numeric, fewer than two samples, a rate that is not finite).
+    """
+    try:
+        raw = path.read_bytes()
+        text = gzip.decompress(raw).decode() if raw[:2] == b"\x1f\x8b" else raw.decode()
+    except (OSError, EOFError, gzip.BadGzipFile, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: cannot read the gyro CSV ({err})") from err
+    rows = csv.reader(io.StringIO(text))
+    header = [name.strip().lstrip("#").strip().lower() for name in next(rows, [])]
+    # EuRoC spells them "timestamp [ns]", "w_RS_S_x [rad s^-1]": keep the first word's tail.
+    aliases = {_alias(name): i for i, name in enumerate(header)}
+    missing = [name for name in GYRO_COLUMNS if name not in aliases]
+    if missing:
+        raise InputError(
+            f"{path}: not a gyro CSV (no column {', '.join(missing)} in the header "
+            f"{','.join(header)[:80]!r}); expected ts,wx,wy,wz in ns and rad/s"
+        )
+    index = [aliases[name] for name in GYRO_COLUMNS]
+    stamps: list[int] = []
+    values: list[list[float]] = []
+    for line, row in enumerate(rows, start=2):
+        if not row or row[0].lstrip().startswith("#"):
+            continue
+        try:
+            stamps.append(int(row[index[0]]))
+            values.append([float(row[i]) for i in index[1:]])
+        except (ValueError, IndexError) as err:
+            raise InputError(f"{path}: line {line} of the gyro CSV is not numeric ({err})") from err
+    if len(stamps) < 2:
+        raise InputError(f"{path}: the gyro CSV has {len(stamps)} sample(s), at least 2 needed")
+    omega = np.asarray(values, dtype=np.float64)
+    if not np.all(np.isfinite(omega)):
+        raise InputError(f"{path}: the gyro CSV holds a rate that is NaN or infinite")
+    t_ns, omega = _sorted(np.asarray(stamps, dtype=np.int64), omega, str(path))
+    origin = int(t_ns[0]) if origin_ns is None else int(origin_ns)
+    t_s = (t_ns - np.int64(origin)).astype(np.float64) / 1e9
+    return GyroSeries(t_s, omega, origin, stream, str(path))
+
+
+def _alias(name: str) -> str:
+    """``ts`` for ``ts``/``timestamp [ns]``/``t``, ``wx`` for ``wx``/``w_RS_S_x [rad s^-1]``."""
+    word = name.split("[")[0].strip()
+    if word in ("ts", "t", "timestamp", "time", "t_ns", "timestamp_ns"):
+        return "ts"
+    match = re.fullmatch(r"(?:w|omega|gyro|w_rs_s)_?([xyz])", word)
+    return f"w{match.group(1)}" if match else word
+
+
+def sanitise(topic: str) -> str:
+    """A topic's name as a calibration key's tail: ``/vectornav/imu`` → ``vectornav_imu``."""
+    return re.sub(r"[^0-9a-zA-Z]+", "_", topic).strip("_").lower() or "gyro"
+
+
+def stream_name(topic: str) -> str:
+    """``fog`` for the FOG, ``imu`` for the 3DM-GX1, else the sanitised topic."""
+    if topic == FOG.name or topic.startswith("/fog"):
+        return "fog"
+    if topic == IMU.name:
+        return "imu"
+    return sanitise(topic)
+
+
+def default_gyro_topic(recording: Recording) -> str:
+    """The FOG if present, else the 3DM-GX1, else the only ``sensor_msgs/msg/Imu`` topic.
+
+    Raises:
+        RecordingError: no gyro topic, or several Imu topics to choose from.
+    """
+    topics = recording.topics
+    for name in (FOG.name, IMU.name):
+        if topics.get(name) and topics[name].message_count > 1:
+            return name
+    imu = [name for name, t in topics.items() if t.type_name == IMU_MSG and t.message_count > 1]
+    if len(imu) == 1:
+        return imu[0]
+    if imu:
+        raise RecordingError(
+            f"{recording.path}: several {IMU_MSG} topics ({', '.join(imu)}); give --gyro TOPIC"
+        )
+    raise RecordingError(
+        f"{recording.path}: no gyro topic ({FOG.name}, {IMU.name} or any {IMU_MSG}); "
+        "give --gyro TOPIC or record a gyro"
+    )
+
+
+def read_gyro_topic(recording: Recording, topic: str) -> GyroSeries:
+    """One gyro stream of a recording on the rig timeline (module docstring).
+
+    Raises:
+        RecordingError: the topic is missing, of another type, or has fewer than two samples.
+    """
+    topics = recording.topics
+    if topic not in topics:
+        raise RecordingError(
+            f"{recording.path}: no topic {topic}; its topics are {', '.join(topics)}"
+        )
+    meta = recording.metadata()
+    origin = int(meta.get(META_RUN, {}).get("time_origin_ns", recording.start_ns))
+    devices: dict[str, Any] = meta.get(META_RIG, {}).get("devices", {})
+    name = stream_name(topic)
+    if topic in (FOG.name, IMU.name):
+        streams = read_streams(recording, None)
+        fits = fit_sensor_clocks(streams, devices, origin, [])
+        if name not in fits:
+            raise RecordingError(f"{recording.path}: {topic} has fewer than two samples")
+        if topic == FOG.name:
+            fog = streams[FOG.name]
+            device_s = fog["counter_unwrapped"].astype(float) / float(
+                devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ)
+            )
+            t_host = fits["fog"].host_time(device_s)
+            angles = np.asarray(fog["angle_rad"], dtype=np.float64)
+            order = np.argsort(t_host, kind="stable")
+            t_host, angles = t_host[order], angles[order]
+            keep = np.concatenate([[True], np.diff(t_host) > 0])
+            t_host, angles = t_host[keep], angles[keep]
+            omega = np.gradient(angles, t_host, axis=0)
+            return GyroSeries(t_host, omega, origin, name, f"{recording.path}:{topic}")
+        columns = stream_arrays(recording, IMU, ["timer_ticks_unwrapped", "angular_velocity_rad_s"])
+        device_s = columns["timer_ticks_unwrapped"].astype(float) * float(
+            devices.get("imu", {}).get("timer_tick_s", GX1_TICK_S)
+        )
+        t_host = fits["imu"].host_time(device_s)
+        omega = np.asarray(columns["angular_velocity_rad_s"], dtype=np.float64).reshape(-1, 3)
+        t_host, omega = _sorted(t_host, omega, f"{recording.path}:{topic}")
+        return GyroSeries(t_host, omega, origin, name, f"{recording.path}:{topic}")
+    if topics[topic].type_name != IMU_MSG:
+        raise RecordingError(
+            f"{recording.path}: {topic} is {topics[topic].type_name}, not a gyro; give "
+            f"{FOG.name}, {IMU.name} or a {IMU_MSG} topic"
+        )
+    columns = stream_arrays(
+        recording,
+        topic,
+        ["header.stamp.sec", "header.stamp.nanosec", "angular_velocity.x",
+         "angular_velocity.y", "angular_velocity.z"],
+    )  # fmt: skip
+    if columns["log_time_ns"].size < 2:
+        raise RecordingError(f"{recording.path}: {topic} has fewer than two samples")
+    stamp_ns = columns["header.stamp.sec"].astype(np.int64) * 1_000_000_000 + columns[
+        "header.stamp.nanosec"
+    ].astype(np.int64)
+    stamp_ns = np.where(stamp_ns > 0, stamp_ns, columns["log_time_ns"].astype(np.int64))
+    omega = np.column_stack(
+        [columns[f"angular_velocity.{axis}"].astype(np.float64) for axis in "xyz"]
+    )
+    t_ns, omega = _sorted(stamp_ns, omega, f"{recording.path}:{topic}")
+    return GyroSeries(seconds_since(t_ns, origin), omega, origin, name, f"{recording.path}:{topic}")
