@@ -6,9 +6,14 @@ through velocities: the scene is a plane, so each camera pose maps the texture t
 homography, and a blurred frame is the irradiance integrated over the exposure, i.e. the mean of
 the texture warped by the sub-poses sampled over the exposure.
 
+A camera with a lens (radial-tangential or fisheye distortion) or a rolling shutter is rendered
+by :mod:`lbds.acquire.virtual_rig.raycast` (each pixel's ray through ``Camera.unproject``, then the
+same homographies); the ground truth here (corners, trajectories, blur) takes a
+:class:`~lbds.schemas.camera.Camera` wherever it takes ``K`` and projects through it.
+
 Conventions:
     * Camera frame: OpenCV (x right, y down, z along the optical axis); pinhole intrinsics
-      K (3, 3) in pixels, no distortion.
+      K (3, 3) in pixels, no distortion (or a ``Camera``, where a function says so).
     * Pose: ``R_wc`` (3, 3) camera-to-world rotation, ``p_wc`` (3,) camera centre in world
       metres; a world point ``X_w`` is at ``X_c = R_wc.T @ (X_w - p_wc)`` in the camera and at
       pixel ``K X_c / z``.
@@ -20,7 +25,7 @@ Conventions:
 # ruff: noqa: N803, N806
 
 import logging
-from typing import NamedTuple
+from typing import NamedTuple, TypeAlias
 
 import cv2
 import numpy as np
@@ -28,12 +33,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from lbds.acquire.virtual_rig.scenes import PlanarScene
 from lbds.schemas.arrays import FloatArray
-from lbds.schemas.camera import project_points
+from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
 
 log = logging.getLogger(__name__)
 
 Image = NDArray[np.float32]
+#: A camera: a pinhole ``K`` (3, 3) or a :class:`~lbds.schemas.camera.Camera`.
+CameraLike: TypeAlias = Camera | ArrayLike
 
 #: The level is floor(log2(texels per pixel) + this), so its texel spans (2**(this - 1), 2**this]
 #: = (0.54, 1.07] image pixels: never below half a pixel (aliasing), never much above one.
@@ -172,7 +179,7 @@ def pyramid_level(
 
 
 def max_displacement_px(
-    K: ArrayLike,
+    K: CameraLike,
     image_size: tuple[int, int],
     scene: PlanarScene,
     poses_R: ArrayLike,
@@ -184,7 +191,7 @@ def max_displacement_px(
     :func:`pixel_trajectories`; points whose rays miss the plane are ignored.
 
     Args:
-        K: (3, 3) pinhole intrinsics, pixels.
+        K: (3, 3) pinhole intrinsics, pixels, or the Camera.
         image_size: (width, height) pixels.
         scene: the textured plane.
         poses_R: (S, 3, 3) camera-to-world rotations.
@@ -210,7 +217,7 @@ def max_displacement_px(
 
 def project_corners(
     scene: PlanarScene,
-    K: ArrayLike,
+    K: CameraLike,
     image_size: tuple[int, int],
     R_wc: ArrayLike,
     p_wc: ArrayLike,
@@ -219,7 +226,7 @@ def project_corners(
 
     Args:
         scene: the textured plane (for a tiled scene, the corners of one period only).
-        K: (3, 3) pinhole intrinsics, pixels.
+        K: (3, 3) pinhole intrinsics, pixels, or the Camera (its lens applies).
         image_size: (width, height) pixels.
         R_wc: (3, 3) camera-to-world rotation.
         p_wc: (3,) camera centre, world metres.
@@ -234,7 +241,7 @@ def project_corners(
         + scene.corners_uv[:, :1] * scene.axis_u_w
         + scene.corners_uv[:, 1:] * scene.axis_v_w
     )
-    xy, in_front = project_points(K, R_wc, p_wc, corners_w)
+    xy, in_front = as_camera(K).project_world(R_wc, p_wc, corners_w)
     width, height = image_size
     with np.errstate(invalid="ignore"):
         inside = (xy >= -0.5).all(axis=1) & (xy[:, 0] < width - 0.5) & (xy[:, 1] < height - 0.5)
@@ -243,7 +250,7 @@ def project_corners(
 
 def pixel_trajectories(
     scene: PlanarScene,
-    K: ArrayLike,
+    K: CameraLike,
     poses_R: ArrayLike,
     poses_p: ArrayLike,
     pixels: ArrayLike,
@@ -254,10 +261,12 @@ def pixel_trajectories(
 
     This is the exact, per-pixel (hence spatially varying) PSF trajectory of thesis §2.3.1/§2.4:
     the plane point imaged at each pixel in the reference sub-pose, projected by every sub-pose.
+    With a distorted Camera the pixel's ray comes from ``Camera.unproject`` and the plane points
+    are projected back through ``Camera.project_world``.
 
     Args:
         scene: the textured plane.
-        K: (3, 3) pinhole intrinsics, pixels.
+        K: (3, 3) pinhole intrinsics, pixels, or the Camera.
         poses_R: (S, 3, 3) camera-to-world rotations.
         poses_p: (S, 3) camera centres, world metres.
         pixels: (P, 2) pixel coordinates (x, y) in the reference sub-pose.
@@ -267,10 +276,12 @@ def pixel_trajectories(
         (S, P, 2) pixel coordinates; NaN where the reference ray misses the plane or the point is
         behind the camera in that sub-pose.
     """
-    K_ = np.asarray(K, dtype=np.float64)
+    camera = as_camera(K)
     Rs, ps = _as_poses(poses_R, poses_p)
-    image_from_texture = _homographies(K_, Rs, ps, scene, 0)  # (S, 3, 3)
     pixels_xy = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    if camera.is_distorted or camera.lens_model == "fisheye":
+        return _lens_trajectories(scene, camera, Rs, ps, pixels_xy, reference_index)
+    image_from_texture = _homographies(camera.camera_matrix, Rs, ps, scene, 0)  # (S, 3, 3)
     pixels_h = np.column_stack([pixels_xy, np.ones(len(pixels_xy))])
     texels_h = pixels_h @ np.linalg.inv(image_from_texture[reference_index]).T  # (P, 3)
     hits_plane = texels_h[:, 2] > 0.0  # the third component is 1 / depth
@@ -280,6 +291,33 @@ def pixel_trajectories(
         xy = projected[..., :2] / projected[..., 2:]
     xy[~valid] = np.nan
     return xy
+
+
+def _lens_trajectories(
+    scene: PlanarScene,
+    camera: Camera,
+    Rs: FloatArray,
+    ps: FloatArray,
+    pixels_xy: FloatArray,
+    reference_index: int,
+) -> FloatArray:
+    """:func:`pixel_trajectories` through a lens: unproject, meet the plane, project."""
+    rays = camera.unproject(pixels_xy)  # (P, 3)
+    ray_from_texture = _homographies(np.eye(3), Rs, ps, scene, 0)[reference_index]
+    texels_h = rays @ np.linalg.inv(ray_from_texture).T  # (c, r, 1) / depth scale
+    hits_plane = texels_h[:, 2] > 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = scene.texel_m * texels_h[:, :2] / texels_h[:, 2:]
+    points_w = scene.origin_w + uv[:, :1] * scene.axis_u_w + uv[:, 1:] * scene.axis_v_w
+    points_c = np.einsum("spk,ski->spi", points_w[None] - ps[:, None], Rs)  # R^T (X - p)
+    xy, in_front = camera.project(points_c)
+    xy[~(in_front & hits_plane[None])] = np.nan
+    return xy
+
+
+def as_camera(K: CameraLike) -> Camera:
+    """A Camera as it is, or the pinhole ``Camera.pinhole(K)`` of a (3, 3) ``K``."""
+    return K if isinstance(K, Camera) else Camera.pinhole(np.asarray(K, dtype=np.float64))
 
 
 def blur_extent_px(trajectories: ArrayLike) -> FloatArray:
@@ -456,14 +494,27 @@ def _warp_source(
     Args:
         level_from_image: (n, 3, 3) image-to-level-texture homographies of those views.
     """
-    texture = scene.pyramid[level]
     if not scene.tile or len(level_from_image) == 0:
-        return _WarpSource(texture, 0, 0, _wrap_or_black(scene))
+        return _WarpSource(scene.pyramid[level], 0, 0, _wrap_or_black(scene))
     image_corners = _image_corners_h(image_size)
     mapped = np.einsum("sij,nj->sni", level_from_image, image_corners)
     texels = (mapped[..., :2] / mapped[..., 2:]).reshape(-1, 2)
-    col0, row0 = np.floor(texels.min(axis=0)).astype(int) - 2
-    col1, row1 = np.ceil(texels.max(axis=0)).astype(int) + 3
+    return warp_source_for_texels(scene, level, texels, margin=2)
+
+
+def warp_source_for_texels(
+    scene: PlanarScene, level: int, texels: FloatArray, *, margin: int
+) -> "_WarpSource":
+    """What to warp at ``level`` to reach ``texels`` (n, 2) (level coordinates, in front).
+
+    Args:
+        margin: texels added on every side of the span of ``texels``.
+    """
+    texture = scene.pyramid[level]
+    if not scene.tile or len(texels) == 0:
+        return _WarpSource(texture, 0, 0, _wrap_or_black(scene))
+    col0, row0 = np.floor(texels.min(axis=0)).astype(int) - margin
+    col1, row1 = np.ceil(texels.max(axis=0)).astype(int) + margin + 1
     height, width = texture.shape
     if col0 >= 0 and row0 >= 0 and col1 <= width and row1 <= height:
         return _WarpSource(texture, 0, 0, cv2.BORDER_WRAP)

@@ -297,3 +297,85 @@ class WalkingRobot:
         out_p[order] = p
         out_r[order] = r
         return out_p, out_r
+
+
+# --- the rig moved by hand in front of a calibration board ---------------------------------------
+
+#: Frequencies (Hz) of the hand's slow sweeps and of its quicker twists; sinusoids per signal.
+HAND_SWEEP_HZ = (0.08, 0.40)
+HAND_TWIST_HZ = (0.6, 2.4)
+_HAND_SINES = 3
+
+
+@dataclass
+class HandHeld:
+    """The camera carried by hand in front of a board, as for a camera or camera–IMU calibration.
+
+    The camera centre sweeps a cap around the board's centre (azimuth ±``view_deg``, elevation
+    ±0.6 ``view_deg``, the distance over ``distance_m``), the optical axis points at a spot
+    that wanders over the middle of the board (±``aim_m``), the camera rolls about it
+    (±``roll_deg``), and the wrist adds quicker twists about all three camera axes
+    (±``twist_deg``). Each is a sum of three sinusoids of random frequency (sweeps in
+    :data:`HAND_SWEEP_HZ`, twists in :data:`HAND_TWIST_HZ`) and phase, so the rig turns smoothly
+    about every axis by tens of degrees, at up to about 1.6–2 rad/s (median 0.65). World frame
+    as the robot's (OptiTrack's, y up); the board faces +z.
+
+    Args:
+        duration_s: length of the run.
+        board_center_w: (3,) the board's centre, world metres.
+        distance_m: (nearest, farthest) distance of the camera from the board's centre.
+        seed: draws the frequencies and phases.
+    """
+
+    duration_s: float
+    board_center_w: FloatArray
+    distance_m: tuple[float, float] = (0.6, 1.5)
+    seed: int = 0
+    view_deg: float = 30.0
+    roll_deg: float = 35.0
+    twist_deg: float = 4.0
+    aim_m: float = 0.03
+
+    def __post_init__(self) -> None:
+        rng = np.random.default_rng(self.seed)
+        self.frequencies_hz = np.concatenate(
+            [
+                rng.uniform(*HAND_SWEEP_HZ, (6, _HAND_SINES)),
+                rng.uniform(*HAND_TWIST_HZ, (3, _HAND_SINES)),
+            ]
+        )
+        self.phases = rng.uniform(0.0, 2 * np.pi, (9, _HAND_SINES))
+
+    def _signals(self, t_s: FloatArray) -> FloatArray:
+        """(N, 9) smooth signals in [-1, 1]: azimuth, elevation, distance, aim x, aim y, roll,
+        twists about x, y, z."""
+        arguments = 2 * np.pi * self.frequencies_hz[None] * t_s[:, None, None] + self.phases[None]
+        return np.sin(arguments).sum(axis=2) / _HAND_SINES
+
+    def pose(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=float)
+        sig = self._signals(t)
+        azimuth = np.deg2rad(self.view_deg) * sig[:, 0]
+        elevation = np.deg2rad(0.6 * self.view_deg) * sig[:, 1]
+        near, far = self.distance_m
+        distance = 0.5 * (near + far) + 0.5 * (far - near) * sig[:, 2]
+        centre = np.asarray(self.board_center_w, dtype=float)
+        p = centre + distance[:, None] * np.stack(
+            [
+                np.sin(azimuth) * np.cos(elevation),
+                np.sin(elevation),
+                np.cos(azimuth) * np.cos(elevation),
+            ],
+            axis=1,
+        )
+        aim = centre + self.aim_m * np.stack([sig[:, 3], sig[:, 4], np.zeros_like(t)], axis=1)
+        forward = aim - p
+        forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+        right = np.cross(forward, [0.0, 1.0, 0.0])
+        right /= np.linalg.norm(right, axis=1, keepdims=True)
+        down = np.cross(forward, right)
+        r_look = np.stack([right, down, forward], axis=2)  # columns: the camera's axes
+        roll = np.deg2rad(self.roll_deg) * sig[:, 5:6]
+        twists = np.deg2rad(self.twist_deg) * sig[:, 6:9]
+        r = r_look @ rotation_xyz(roll, "z") @ rotation_xyz(twists, "xyz")
+        return p, r

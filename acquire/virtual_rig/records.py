@@ -105,11 +105,17 @@ def calibration_record(
     ``origin_w``, its unit axes ``axis_u_w``/``axis_v_w``, the pattern's corners ``corners_uv``
     (M, 2) in plane metres and ``period_m`` (w, h) when the pattern repeats (else null). The
     mocap rigid body's pivot is the camera's optical centre (set so in Motive).
+
+    The record is what a rig file holds before any calibration: the thesis's pinhole camera
+    (distortion-free, global shutter) and the drawn gyro mountings, whatever the rig's true lens,
+    shutter and mounting (:func:`true_calibration`).
     """
     camera = scenario.camera
     record: dict[str, Any] = {
         "camera_matrix": camera.camera_matrix.tolist(),
         "distortion": [0.0, 0.0, 0.0, 0.0, 0.0],
+        "lens_model": "pinhole",
+        "line_delay_s": 0.0,
         "image_size": [camera.width, camera.height],
         "R_camera_fog": R_CAMERA_FOG.tolist(),
         "R_camera_imu": R_CAMERA_IMU.tolist(),
@@ -127,4 +133,18 @@ def calibration_record(
             "corners_uv": np.round(scene.corners_uv, 7).tolist(),
             "period_m": list(scene.size_m) if scene.tile else None,
         }
+    return record
+
+
+def true_calibration(run: VirtualRun) -> dict[str, Any]:
+    """What a perfect calibration of the run's rig would find: :func:`calibration_record` with
+    the true camera (``Camera.to_calibration``: lens, distortion, line delay) and the true
+    ``R_camera_fog``/``R_camera_imu``. Equal to the recorded record on the default rig."""
+    record = calibration_record(run.scenario, run.scene)
+    camera = run.scenario.camera
+    if camera.lens != "pinhole" or camera.readout_s > 0.0:
+        record |= camera.true_camera().to_calibration()
+    if run.scenario.rig.mounting_error_deg > 0.0:
+        record["R_camera_fog"] = run.R_camera_fog.tolist()
+        record["R_camera_imu"] = run.R_camera_imu.tolist()
     return record

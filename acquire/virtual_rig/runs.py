@@ -15,14 +15,21 @@ import numpy as np
 from lbds.acquire.virtual_rig import scenes
 from lbds.acquire.virtual_rig.camera import Exposure, free_running, triggered
 from lbds.acquire.virtual_rig.clocks import Latency, draw_clock
+from lbds.acquire.virtual_rig.frames import mounting_rotations
 from lbds.acquire.virtual_rig.motion import (
     CART_CONTROL_HZ,
+    HandHeld,
     Motion,
     RailCart,
     RailSegment,
     WalkingRobot,
 )
-from lbds.acquire.virtual_rig.scenarios import RailScenario, RobotScenario, Scenario
+from lbds.acquire.virtual_rig.scenarios import (
+    CalibScenario,
+    RailScenario,
+    RobotScenario,
+    Scenario,
+)
 from lbds.acquire.virtual_rig.sensors import (
     MocapModel,
     SensorSamples,
@@ -41,7 +48,11 @@ SETTLE_S = 0.3
 
 @dataclass
 class VirtualRun:
-    """Everything a scenario's run is made of, before it is written."""
+    """Everything a scenario's run is made of, before it is written.
+
+    ``R_camera_fog`` and ``R_camera_imu`` are the rig's true gyro mountings (the nominal ones
+    turned by the rig's mounting error); the camera's true lens is ``scenario.camera``'s.
+    """
 
     scenario: Scenario
     seed: int
@@ -52,6 +63,10 @@ class VirtualRun:
     camera_host_s: FloatArray
     streams: dict[str, SensorSamples]
     truth_extra: dict[str, Any] = field(default_factory=dict)
+    R_camera_fog: FloatArray = field(default_factory=lambda: mounting_rotations(
+        error_deg=0.0, rig_seed=0)[0])  # fmt: skip
+    R_camera_imu: FloatArray = field(default_factory=lambda: mounting_rotations(
+        error_deg=0.0, rig_seed=0)[1])  # fmt: skip
 
 
 def _rngs(seed: int, name: str) -> dict[str, np.random.Generator]:
@@ -67,12 +82,15 @@ def _rngs(seed: int, name: str) -> dict[str, np.random.Generator]:
 def _camera_host_times(
     scenario: Scenario, exposures: list[Exposure], rng: np.random.Generator
 ) -> FloatArray:
-    ends = np.array([e.end_s for e in exposures])
+    ends = np.array([e.end_s for e in exposures]) + scenario.camera.readout_s  # the last row
     return Latency(min_s=scenario.camera.transfer_s, jitter_s=0.002).receive_times(rng, ends)
 
 
 def build_robot_run(s: RobotScenario, seed: int) -> VirtualRun:
-    """A SensoRHex run: the walking camera, its FOG, IMU and OptiTrack."""
+    """A SensoRHex run: the walking camera, its FOG, IMU and OptiTrack (or, for a
+    :class:`CalibScenario`, the hand-held rig in front of its board: :func:`build_calib_run`)."""
+    if isinstance(s, CalibScenario):
+        return build_calib_run(s, seed)
     rng = _rngs(seed, s.name)
     motion = WalkingRobot(s.speed_m_s, s.duration_s, seed=int(rng["motion"].integers(2**31)))
     start_height = float(motion.start_w[1])
@@ -81,6 +99,21 @@ def build_robot_run(s: RobotScenario, seed: int) -> VirtualRun:
     )
     scene = scenes.make_scene(
         s.scene, **wall, width_m=2.0, texel_m=0.0005, tile=True, square_m=0.04, seed=seed
+    )
+    return _sensor_run(s, seed, rng, motion, scene)
+
+
+def _sensor_run(
+    s: RobotScenario,
+    seed: int,
+    rng: dict[str, np.random.Generator],
+    motion: Motion,
+    scene: scenes.PlanarScene,
+    truth_extra: dict[str, Any] | None = None,
+) -> VirtualRun:
+    """A robot-like run of a motion and a scene: camera, FOG, IMU and OptiTrack."""
+    r_camera_fog, r_camera_imu = mounting_rotations(
+        error_deg=s.rig.mounting_error_deg, rig_seed=s.rig.rig_seed
     )
     c = rng["clocks"]
     clocks = {
@@ -99,12 +132,14 @@ def build_robot_run(s: RobotScenario, seed: int) -> VirtualRun:
         clocks["fog"],
         Latency(min_s=17 * 10 / 115200, jitter_s=0.0001, poll_s=serial_poll_s),
         rng["fog"],
+        r_camera_fog=r_camera_fog,
     )
     imu = simulate_gx1(
         motion,
         clocks["imu"],
         Latency(min_s=23 * 10 / 115200, jitter_s=0.0001, poll_s=serial_poll_s),
         rng["imu"],
+        r_camera_imu=r_camera_imu,
     )
     mocap, mocap_truth = simulate_mocap(
         motion,
@@ -122,8 +157,71 @@ def build_robot_run(s: RobotScenario, seed: int) -> VirtualRun:
         camera_clock=clocks["camera"],
         camera_host_s=_camera_host_times(s, exposures, rng["camera"]),
         streams={"fog": fog, "imu": imu, "mocap": mocap},
-        truth_extra={"mocap": mocap_truth},
+        truth_extra={"mocap": mocap_truth, **(truth_extra or {})},
+        R_camera_fog=r_camera_fog,
+        R_camera_imu=r_camera_imu,
     )
+
+
+#: The board's centre in the hand-held run's world (OptiTrack's, y up): on a stand 1.2 m high.
+CALIB_BOARD_CENTER_W = np.array([0.0, 1.2, 0.0])
+#: Texel of the calibration board, metres (finer than a pixel's footprint at the nearest view).
+CALIB_TEXEL_M = 0.0004
+
+
+def calib_distance_m(s: CalibScenario) -> tuple[float, float]:
+    """How far the hand keeps the camera from the board: ``s.distance_m``, moved out for a
+    narrow lens until, from the nearest point, a circle around the inner corners (their half
+    diagonal plus a square) fits in 90 % of the shorter half side of the image, whatever the
+    roll. The range keeps its width."""
+    camera = s.camera.true_camera()
+    cx, cy = camera.camera_matrix[0, 2], camera.camera_matrix[1, 2]
+    ray = camera.unproject(np.array([cx, cy + 0.9 * min(cx, cy)]))
+    half_angle = float(np.arctan2(np.hypot(ray[0], ray[1]), ray[2]))
+    cols, rows = s.board_corners
+    radius_m = 0.5 * float(np.hypot(cols + 1, rows + 1)) * s.square_m
+    near = max(s.distance_m[0], radius_m / float(np.tan(half_angle)))
+    return near, near + s.distance_m[1] - s.distance_m[0]
+
+
+def build_calib_run(s: CalibScenario, seed: int) -> VirtualRun:
+    """The rig moved by hand in front of a checkerboard, with its FOG, IMU and OptiTrack."""
+    rng = _rngs(seed, s.name)
+    cols, rows = s.board_corners
+    board = scenes.make_scene(
+        "checkerboard",
+        center_w=CALIB_BOARD_CENTER_W,
+        normal_w=np.array([0.0, 0.0, 1.0]),
+        up_w=np.array([0.0, 1.0, 0.0]),
+        width_m=(cols + 3) * s.square_m,
+        height_m=(rows + 3) * s.square_m,
+        texel_m=CALIB_TEXEL_M,
+        square_m=s.square_m,
+    )
+    near, far = calib_distance_m(s)
+    motion = HandHeld(
+        s.duration_s,
+        CALIB_BOARD_CENTER_W,
+        distance_m=(near, far),
+        seed=int(rng["motion"].integers(2**31)),
+        aim_m=0.04 * near,  # the board's centre wanders ±2.3° off the optical axis
+    )
+    # The target frame of lbds calibrate: corner id r · COLS + c at (c, r, 0) · square; its z
+    # axis into the board.
+    r_world_target = np.column_stack(
+        [board.axis_u_w, board.axis_v_w, np.cross(board.axis_u_w, board.axis_v_w)]
+    )
+    corner0 = board.origin_w + board.corners_uv[0, 0] * board.axis_u_w
+    corner0 = corner0 + board.corners_uv[0, 1] * board.axis_v_w
+    extra = {
+        "target": s.target_spec,
+        "target_pose": {
+            "R_world_target": r_world_target.tolist(),
+            "p_world_target": corner0.tolist(),
+            "distance_m": list(motion.distance_m),
+        },
+    }
+    return _sensor_run(s, seed, rng, motion, board, extra)
 
 
 def rail_programme(s: RailScenario) -> tuple[list[RailSegment], list[float], float]:

@@ -81,11 +81,16 @@ def simulate_fog(
     rng: np.random.Generator,
     *,
     model: FogModel = FogModel(),
+    r_camera_fog: FloatArray = R_CAMERA_FOG,
 ) -> SensorSamples:
-    """FOG frames: the integrated rotation about its x, y, z axes since power-up of the stream."""
+    """FOG frames: the integrated rotation about its x, y, z axes since power-up of the stream.
+
+    Args:
+        r_camera_fog: (3, 3) the FOG's true mounting (FOG axes → camera axes).
+    """
     k = _sample_times(clock, model.rate_hz, motion.duration_s, 0)
     t = clock.host_time(k / model.rate_hz)
-    angles = _integrated_rates(motion, t, R_CAMERA_FOG.T, step_s=1 / 6000)
+    angles = _integrated_rates(motion, t, np.asarray(r_camera_fog).T, step_s=1 / 6000)
     dt = 1.0 / model.rate_hz
     walk = np.cumsum(rng.normal(0.0, model.arw_rad_sqrt_s * np.sqrt(dt), (k.size, 3)), axis=0)
     bias = rng.normal(0.0, model.bias_sigma_rad_s, 3)
@@ -134,15 +139,21 @@ def simulate_gx1(
     rng: np.random.Generator,
     *,
     model: Gx1Model = Gx1Model(),
+    r_camera_imu: FloatArray = R_CAMERA_IMU,
 ) -> SensorSamples:
-    """Raw gyro, accelerometer and magnetometer words with the 16-bit timer ticks."""
+    """Raw gyro, accelerometer and magnetometer words with the 16-bit timer ticks.
+
+    Args:
+        r_camera_imu: (3, 3) the IMU's true mounting (IMU axes → camera axes).
+    """
+    r_camera_imu = np.asarray(r_camera_imu, dtype=np.float64)
     k = _sample_times(clock, 1.0 / model.period_s, motion.duration_s, 0)
     continuous_s = k * model.period_s
     t = clock.host_time(continuous_s)
     ticks = np.floor(continuous_s / GX1_TICK_S).astype(np.int64)
     _, r_wc = motion.pose(t)
-    r_imu_world = R_CAMERA_IMU.T @ np.swapaxes(r_wc, 1, 2)  # world → camera → IMU
-    gyro = angular_velocity(motion, t) @ R_CAMERA_IMU  # (ω_c)ᵀ R = (Rᵀ ω_c)ᵀ
+    r_imu_world = r_camera_imu.T @ np.swapaxes(r_wc, 1, 2)  # world → camera → IMU
+    gyro = angular_velocity(motion, t) @ r_camera_imu  # (ω_c)ᵀ R = (Rᵀ ω_c)ᵀ
     gyro += rng.normal(0.0, model.gyro_bias_sigma_rad_s, 3)
     gyro += rng.normal(0.0, model.gyro_noise_rad_s, gyro.shape)
     specific_force = acceleration(motion, t) - GRAVITY_W

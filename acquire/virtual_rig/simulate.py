@@ -23,8 +23,8 @@ from scipy.spatial.transform import Rotation
 
 from lbds.acquire import messages
 from lbds.acquire.virtual_rig import imaging
-from lbds.acquire.virtual_rig.camera import exposure_poses, true_blur_px
-from lbds.acquire.virtual_rig.records import calibration_record, rig_record
+from lbds.acquire.virtual_rig.camera import render_irradiance, true_blur_px
+from lbds.acquire.virtual_rig.records import calibration_record, rig_record, true_calibration
 from lbds.acquire.virtual_rig.runs import VirtualRun, build_run
 from lbds.acquire.virtual_rig.scenarios import RailScenario, Scenario
 from lbds.acquire.virtual_rig.sensors import MocapModel, SensorSamples
@@ -67,12 +67,12 @@ def render_frame(index: int) -> tuple[bytes, float]:
     run: VirtualRun = _WORKER["run"]
     camera = run.scenario.camera
     exposure = run.exposures[index]
-    r, p = exposure_poses(run.motion, run.scene, camera, exposure)
-    irradiance = imaging.render_exposure(
-        run.scene, camera.camera_matrix, (camera.width, camera.height), r, p
-    )
+    irradiance = render_irradiance(run.motion, run.scene, camera, exposure)
     noise = np.random.default_rng([run.seed, index, 0xC0FFEE])
-    exposure_scale = camera.exposure_s / 0.1 if camera.triggered else camera.exposure_s / 0.03
+    if camera.reference_exposure_s > 0.0:
+        exposure_scale = camera.exposure_s / camera.reference_exposure_s
+    else:
+        exposure_scale = camera.exposure_s / 0.1 if camera.triggered else camera.exposure_s / 0.03
     image = imaging.sensor_readout(
         irradiance,
         noise,
@@ -233,10 +233,15 @@ def _write_truth(
             "exposure_s": camera.exposure_s,
             "nominal_frame_rate_hz": camera.nominal_fps,
             "true_frame_rate_hz": 0.0 if camera.triggered else camera.true_fps,
+            "line_delay_s": camera.line_delay_s,
+            "readout_s": camera.readout_s,
+            "lens": camera.lens,
             "model": asdict(camera),
         },
+        "rig": {**asdict(s.rig)},
         "frames": frames,
-        "calibration": calibration_record(s, run.scene),
+        "calibration": true_calibration(run),
+        "recorded_calibration": calibration_record(s, run.scene),
         "scene": {
             "name": s.scene,
             "texel_m": run.scene.texel_m,

@@ -1,15 +1,24 @@
 """Commands on recordings: ``simulate``, ``info``, ``record``, ``emulate``, ``recover``."""
 
 import json
+import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from rich.table import Table
 
-from lbds.acquire.virtual_rig.scenarios import SCENARIOS, SCENES, scenario
+from lbds.acquire.virtual_rig.scenarios import (
+    LENSES,
+    MAX_MOUNTING_ERROR_DEG,
+    MAX_READOUT_S,
+    SCENARIOS,
+    SCENES,
+    scenario,
+)
 from lbds.schemas.errors import ConfigError, LbdsError
 from lbds.schemas.recording.reader import Recording, describe
 from lbds.tools.cli.app import _progress, app, console, err_console
@@ -32,6 +41,10 @@ def run_simulation(
     camera_mode: str | None = None,
     true_fps: float | None = None,
     mocap_loss: float | None = None,
+    lens: str | None = None,
+    readout: float | None = None,
+    mounting_error: float | None = None,
+    rig_seed: int | None = None,
 ) -> Any:
     chosen = scenario(
         name,
@@ -40,6 +53,10 @@ def run_simulation(
         camera_mode=camera_mode,
         true_fps=true_fps,
         mocap_loss=mocap_loss,
+        lens=lens,
+        readout_s=readout,
+        mounting_error_deg=mounting_error,
+        rig_seed=rig_seed,
     )
     with _progress() as progress:
         task = progress.add_task(f"simulating {name}", total=None)
@@ -50,6 +67,23 @@ def run_simulation(
         from lbds.acquire.virtual_rig.simulate import simulate
 
         return simulate(chosen, out=out, seed=seed, progress=report)
+
+
+def _lens(value: str) -> str:
+    if value not in LENSES:
+        raise typer.BadParameter(f"{value!r} is not one of {', '.join(LENSES)}")
+    return value
+
+
+def _at_most(unit: str, most: float) -> Callable[[float], float]:
+    """A check for a finite option from 0 to ``most`` (0 included: the rig's default)."""
+
+    def check(value: float) -> float:
+        if not (math.isfinite(value) and 0.0 <= value <= most):
+            raise typer.BadParameter(f"{value} is not a number of {unit} from 0 to {most:g}")
+        return value
+
+    return check
 
 
 @app.command("simulate")
@@ -65,7 +99,8 @@ def simulate_command(
     duration: Annotated[
         float | None,
         typer.Option(
-            help="Seconds of robot walk (sensorhex only; default Table 4.3).",
+            help="Seconds of robot walk or of hand-held calibration (sensorhex, "
+            "calib-checkerboard; default Table 4.3, 60 s).",
             callback=_positive("seconds"),
         ),
     ] = None,
@@ -84,8 +119,42 @@ def simulate_command(
             help="Fraction of mocap frames lost (sensorhex; default 0.1).", callback=_fraction
         ),
     ] = None,
+    lens: Annotated[
+        str,
+        typer.Option(
+            help="The camera's lens: pinhole (the thesis's), radtan (the 8 mm lens's barrel "
+            "distortion) or fisheye (equidistant, 145° diagonal).",
+            callback=_lens,
+        ),
+    ] = "pinhole",
+    readout: Annotated[
+        float,
+        typer.Option(
+            help="Rolling shutter: seconds to read out the whole frame (0: global shutter).",
+            callback=_at_most("seconds", MAX_READOUT_S),
+        ),
+    ] = 0.0,
+    mounting_error: Annotated[
+        float,
+        typer.Option(
+            help="Degrees by which the FOG's and the IMU's true mountings are off the drawn ones "
+            "(random axes from --rig-seed); the recording keeps the drawn ones.",
+            callback=_at_most("degrees", MAX_MOUNTING_ERROR_DEG),
+        ),
+    ] = 0.0,
+    rig_seed: Annotated[
+        int,
+        typer.Option(
+            help="Seed of the rig itself (its mounting error), not of the run (0 … 2³²−1).",
+            callback=_seed,
+        ),
+    ] = 0,
 ) -> None:
-    """Record a run of the virtual rig: OUT.mcap, plus OUT.truth.json/.npz (ground truth)."""
+    """Record a run of the virtual rig: OUT.mcap, plus OUT.truth.json/.npz (ground truth).
+
+    The truth's "calibration" is the rig's true one (lens, rolling shutter, mounting); the
+    recording carries the uncalibrated one a rig file holds ("recorded_calibration").
+    """
     _output(out, option="--out", suffixes=(".mcap",))
     start = time.perf_counter()
     result = run_simulation(
@@ -97,6 +166,10 @@ def simulate_command(
         camera_mode=camera_mode,
         true_fps=true_fps,
         mocap_loss=mocap_loss,
+        lens=lens,
+        readout=readout,
+        mounting_error=mounting_error,
+        rig_seed=rig_seed,
     )
     elapsed = time.perf_counter() - start
     console.print(
