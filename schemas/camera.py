@@ -43,8 +43,10 @@ LENS_MODELS: dict[str, tuple[int, ...]] = {
     "fisheye": (0, 4),
 }
 LensModel = Literal["pinhole", "radtan", "fisheye"]
-#: Newton iterations of the inverse lens mapping (converges in < 10 on real lenses).
+#: Newton iterations of the inverse lens mapping (at most; converges in < 10 on real lenses) and
+#: the step (normalised image coordinates, ~1e-9 px) below which every point counts as converged.
 _NEWTON_STEPS = 20
+_CONVERGED = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -316,6 +318,8 @@ class Camera:
                 step_x = (j_yy * residual[..., 0] - j_xy * residual[..., 1]) / det
                 step_y = (j_xx * residual[..., 1] - j_xy * residual[..., 0]) / det
             xy = xy - np.stack([step_x, step_y], axis=-1)
+            if not (np.any(np.abs(step_x) > _CONVERGED) or np.any(np.abs(step_y) > _CONVERGED)):
+                break
         return xy
 
 
@@ -330,12 +334,13 @@ def _polynomial(r2: FloatArray, k: FloatArray) -> FloatArray:
 def _fisheye_theta(theta_d: FloatArray, k: FloatArray) -> FloatArray:
     """Solve ``θ (1 + k1 θ² + … + k4 θ⁸) = θ_d`` for θ by Newton's method."""
     theta = theta_d.copy()
-    powers = np.arange(1, k.size + 1)
+    slope_k = k * np.arange(3, 2 * k.size + 2, 2)  # d/dθ of θ·k_i θ^(2i) = (2i + 1) k_i θ^(2i)
     for _ in range(_NEWTON_STEPS):
         t2 = theta * theta
-        value = theta * _polynomial(t2, k) - theta_d
-        slope = 1.0 + np.sum((2 * powers + 1) * k * t2[..., None] ** powers, axis=-1)
-        theta = theta - value / slope
+        step = (theta * _polynomial(t2, k) - theta_d) / _polynomial(t2, slope_k)
+        theta = theta - step
+        if not np.any(np.abs(step) > _CONVERGED):
+            break
     return theta
 
 
