@@ -22,7 +22,12 @@ One row per run:
 * ``cam rate ppm``: ``(rate / true rate − 1) · 10⁶`` of the camera map;
 * ``fog/imu/mocap ms``: largest host-time error of each sensor map over the run's device-time
   span (a linear map's error is largest at an end of the span, not at device time 0);
-* ``sync s``: wall time of :func:`synchronise` alone (not the simulation), and per recorded s.
+* ``sync s``: wall time of :func:`synchronise` alone (not the simulation), and per recorded s;
+* ``mid err ms``, ``95% CI ms``, ``covers``: the camera's exposure-start error at the middle of
+  the frames' span (fitted − true), the result's bootstrap 95 % interval around the fitted start
+  (``SyncResult.camera_exposure_start_ci_s`` minus the fitted offset), and whether the truth lies
+  inside it; then the alignment's peak ratio, correlation and inlier pairs (the margins of
+  :mod:`lbds.dataset.sync_checks`).
 
 Then the targets: camera exposure start ≤ 0.5 ms and rate ≤ 50 ppm in every run (PASS/FAIL with
 the worst case), and the synchronisation time per recorded second (a 40 s recording in < 20 s).
@@ -63,6 +68,22 @@ class RunResult:
     camera_rate_ppm: float
     sensor_ms: dict[str, float]
     sync_s: float
+    mid_error_ms: float = float("nan")
+    fog_mid_ms: float = float("nan")
+    ci_ms: tuple[float, float] = (float("nan"), float("nan"))
+    peak_ratio: float = float("nan")
+    correlation: float = float("nan")
+    n_pairs: int = 0
+
+    @property
+    def covers(self) -> bool:
+        """Whether the truth lies in the interval: true − fitted ∈ [low, high]."""
+        return self.ci_ms[0] <= -self.mid_error_ms <= self.ci_ms[1]
+
+    @property
+    def covers_alignment(self) -> bool:
+        """Whether the interval holds the error of the alignment alone (camera − FOG map)."""
+        return self.ci_ms[0] <= -(self.mid_error_ms - self.fog_mid_ms) <= self.ci_ms[1]
 
 
 def map_error_s(
@@ -104,6 +125,21 @@ def compare(result: SyncResult, truth: dict[str, Any], run_end_s: float) -> dict
         ),
         "camera_rate_ppm": (cam.rate / cam_true["rate"] - 1.0) * 1e6,
     }
+    mid = 0.5 * (cam_span[0] + cam_span[1])
+    fitted_mid = cam.rate * mid + result.camera_exposure_start_offset_s
+    errors["camera_mid_s"] = fitted_mid - (cam_true["rate"] * mid + cam_true["offset_s"] + delay)
+    ci = result.camera_exposure_start_ci_s
+    centre = result.camera_exposure_start_offset_s
+    errors["ci_low_s"] = float("nan") if ci is None else ci[0] - centre
+    errors["ci_high_s"] = float("nan") if ci is None else ci[1] - centre
+    # The images are aligned with the FOG as its map places it: the FOG map's own error at the
+    # frames' mid time passes into the camera's (the interval is that of the alignment alone).
+    t_mid = cam_true["rate"] * mid + cam_true["offset_s"] + delay
+    fog_error = float("nan")
+    if "fog" in result.clocks and "fog" in clocks:
+        fog_device = (t_mid - clocks["fog"]["offset_s"]) / clocks["fog"]["rate"]
+        fog_error = result.clocks["fog"].rate * fog_device + result.clocks["fog"].offset_s - t_mid
+    errors["fog_mid_s"] = fog_error
     for name in SENSORS:
         if name not in result.clocks or name not in clocks:
             errors[name] = float("nan")
@@ -142,6 +178,12 @@ def run_one(name: str, seed: int, fps_case: str, duration_s: float, folder: Path
         camera_rate_ppm=errors["camera_rate_ppm"],
         sensor_ms={s: errors[s] * 1e3 for s in SENSORS},
         sync_s=sync_s,
+        mid_error_ms=errors["camera_mid_s"] * 1e3,
+        fog_mid_ms=errors["fog_mid_s"] * 1e3,
+        ci_ms=(errors["ci_low_s"] * 1e3, errors["ci_high_s"] * 1e3),
+        peak_ratio=float("nan") if result.shift is None else result.shift.peak_ratio,
+        correlation=float("nan") if result.shift is None else result.shift.correlation,
+        n_pairs=0 if result.shift is None else result.shift.n_pairs,
     )
 
 
@@ -149,6 +191,8 @@ HEADER = (
     f"{'scenario':<14}{'seed':>5}{'true fps':>9}{'frames':>7}{'rec s':>7}"
     f"{'cam start ms':>13}{'cam rate ppm':>13}{'fog ms':>8}{'imu ms':>8}{'mocap ms':>9}"
     f"{'sync s':>8}{'s/rec s':>8}"
+    f"{'mid err ms':>11}{'95% CI ms':>17}{'covers':>7}{'fog mid':>8}{'c-fog':>6}"
+    f"{'peak':>7}{'corr':>7}{'pairs':>6}"
 )
 
 
@@ -158,6 +202,10 @@ def row(r: RunResult) -> str:
         f"{r.camera_start_ms:>13.3f}{r.camera_rate_ppm:>13.1f}"
         f"{r.sensor_ms['fog']:>8.3f}{r.sensor_ms['imu']:>8.3f}{r.sensor_ms['mocap']:>9.3f}"
         f"{r.sync_s:>8.2f}{r.sync_s / r.recorded_s:>8.3f}"
+        f"{r.mid_error_ms:>11.3f}{f'{r.ci_ms[0]:+.3f} {r.ci_ms[1]:+.3f}':>17}"
+        f"{'yes' if r.covers else 'NO':>7}{r.fog_mid_ms:>8.3f}"
+        f"{'yes' if r.covers_alignment else 'NO':>6}"
+        f"{r.peak_ratio:>7.1f}{r.correlation:>7.3f}{r.n_pairs:>6d}"
     )
 
 
@@ -180,10 +228,22 @@ def summary(results: list[RunResult]) -> list[str]:
         f"{label(worst_rate)})",
     ]
     for name in SENSORS:
-        worst = max(results, key=lambda r, n=name: r.sensor_ms[n])
+        worst = results[int(np.argmax([r.sensor_ms[name] for r in results]))]
         lines.append(
             f"{name} map: worst {worst.sensor_ms[name]:.3f} ms ({label(worst)}) (no target)"
         )
+    covered = sum(r.covers for r in results)
+    widths = [r.ci_ms[1] - r.ci_ms[0] for r in results]
+    lines.append(
+        f"95 % interval covers the true exposure start in {covered} of {len(results)} runs "
+        f"(median width {np.median(widths):.3f} ms, widest {np.max(widths):.3f} ms); the "
+        f"alignment's own error (camera − FOG map) in {sum(r.covers_alignment for r in results)}"
+    )
+    lines.append(
+        f"alignment margins: peak ratio >= {min(r.peak_ratio for r in results):.1f}, "
+        f"correlation >= {min(r.correlation for r in results):.3f}, "
+        f">= {min(r.n_pairs for r in results)} inlier pairs (sync_checks: 5, 0.7, 12)"
+    )
     total_sync = sum(r.sync_s for r in results)
     total_recorded = sum(r.recorded_s for r in results)
     per_s = total_sync / total_recorded

@@ -12,13 +12,20 @@ Steps (:func:`synchronise` runs them on a recording; every other function is pur
    camera the envelope gives the rate and an offset that still contains exposure + transfer.
 2. The camera's absolute timing from the images: images and frame info are paired by frame id
    (:mod:`lbds.dataset.frame_match`; frames lacking one are left out and counted), the rotation
-   between frames consecutive in the camera's sequence is measured from feature tracks
-   (:mod:`lbds.dataset.image_rotations`) and compared with the rotation the FOG predicts between
+   between frames consecutive in the camera's sequence is measured from feature tracks turned
+   into rays by the calibrated lens (:class:`lbds.schemas.camera.Camera`,
+   :mod:`lbds.dataset.image_rotations`) and compared with the rotation the gyro predicts between
    the two exposures' centroids (the image "position" of a blurred frame is its orientation
-   averaged over the exposure window). A coarse search of the shift over ±0.5 s, then a
-   sub-millisecond parabolic refinement, aligns them. Without evidence for one shift (too few
-   tracked pairs, no distinct minimum, an optimum at the window's edge) synchronising refuses
-   (:mod:`lbds.dataset.sync_checks`) rather than return a guess.
+   averaged over the exposure window; with a rolling shutter, over the window of the pair's
+   tracked rows). The gyro is the FOG, else the 3DM-GX1, or any ``sensor_msgs/msg/Imu`` topic
+   (``gyro_topic``; :func:`lbds.dataset.sync_streams.rotation_source`). Frames the gyro record
+   does not cover over the search are left out of it (never a prediction held past the record's
+   end). A coarse search of the shift over ±0.5 s, then a sub-millisecond parabolic refinement,
+   aligns them; a moving-block bootstrap over the frame pairs gives the 95 % interval
+   (:func:`lbds.dataset.gyro_alignment.bootstrap_shift`). Without evidence for one shift (too
+   few tracked pairs, no distinct minimum, an optimum at the window's edge, an interval wider
+   than a quarter frame) synchronising refuses (:mod:`lbds.dataset.sync_checks`) rather than
+   return a guess.
 
 Timeline: host seconds ``t_host_s = (host_ns − time_origin_ns) / 1e9`` with ``time_origin_ns`` of
 the ``lbds.run`` record (the first message when the record has none), as in a simulated run's
@@ -36,12 +43,14 @@ happened before it: the exposure of the frame stamped ``t_device_s`` starts at
 ``exposure_start_offset_s`` is taken as given (the camera's documented delay, default 0) and
 ``offset_s`` absorbs the rest, so ``offset_s + exposure_start_offset_s`` (:attr:`SyncResult.
 camera_exposure_start_offset_s`) is the quantity to compare with the truth's
-``clocks.camera.offset_s + camera.exposure_start_offset_s``.
+``clocks.camera.offset_s + camera.exposure_start_offset_s``. Its interval (``camera.
+exposure_start_ci_s`` in the JSON) is that of the image/gyro alignment; the gyro's own clock map
+(the FOG's envelope: up to 0.3 ms on the virtual rig) is not in it.
 """
 
 import logging
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,18 +64,30 @@ from lbds.dataset.gyro_alignment import (
     ShiftFit,
     align_shift,
     estimate_exposure,
+    gyro_covers,
+    pair_starts,
     pair_weights,
     predicted_rotations,
 )
 from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.rail_sync import RailCameraFit, rail_camera
-from lbds.dataset.sync_checks import check_pairs, check_shift, refuse_without_images
-from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams, seconds_since
-from lbds.schemas.arrays import FloatArray
-from lbds.schemas.clock import ClockMap
-from lbds.schemas.devices import (
-    FOG_RATE_HZ,
+from lbds.dataset.sync_checks import (
+    EDGE_MARGIN_S,
+    check_pairs,
+    check_shift,
+    refuse_without_images,
 )
+from lbds.dataset.sync_streams import (
+    RotationSource,
+    angle_track,
+    fit_sensor_clocks,
+    read_streams,
+    rotation_source,
+    seconds_since,
+)
+from lbds.schemas.arrays import FloatArray
+from lbds.schemas.camera import Camera
+from lbds.schemas.clock import ClockMap
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import (
@@ -80,6 +101,10 @@ from lbds.schemas.topics import (
 )
 
 log = logging.getLogger(__name__)
+
+#: Margin of the refinement around the coarse optimum (its ±3 ms fine search, the bootstrap's
+#: ±10 ms fine grid): frame pairs the gyro covers within it take part in the refinement.
+REFINE_MARGIN_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -121,8 +146,12 @@ class SyncResult:
     #: Exposure start − the camera's stamp event as measured (rail: the trigger), NaN if unseen.
     trigger_to_exposure_s: float = float("nan")
     #: Frames matched by id and left out (:mod:`lbds.dataset.frame_match`): matched, left_out,
-    #: info_without_image, image_without_info, repeated_ids, pairs, pairs_tracked (those known).
+    #: info_without_image, image_without_info, repeated_ids, pairs, pairs_tracked, pairs_used
+    #: (in the final fit), outside_gyro_search (frames whose exposure ± the search margin the
+    #: gyro record does not cover) and outside_gyro (± the refinement's margin: never used).
     frames: dict[str, int] = field(default_factory=dict)
+    #: The topic whose rotation the images were aligned with (``/fog``, ``/imu/raw``, …), "".
+    rotation_source: str = ""
 
     @property
     def frames_left_out(self) -> int:
@@ -133,6 +162,15 @@ class SyncResult:
     def camera_exposure_start_offset_s(self) -> float:
         """Offset of the map from camera device time to exposure start (observable part)."""
         return self.clocks["camera"].offset_s + self.exposure_start_offset_s
+
+    @property
+    def camera_exposure_start_ci_s(self) -> tuple[float, float] | None:
+        """The bootstrap confidence interval of :attr:`camera_exposure_start_offset_s` (the
+        shift's, :attr:`ShiftFit.ci_low_s`), None without an image/gyro alignment."""
+        if self.shift is None or not np.isfinite(self.shift.ci_low_s):
+            return None
+        centre = self.camera_exposure_start_offset_s - self.shift.start_offset_s
+        return centre + self.shift.ci_low_s, centre + self.shift.ci_high_s
 
     def to_json(self) -> dict[str, Any]:
         """The clock maps and exposure timing in the truth file's layout, plus quality figures."""
@@ -156,11 +194,15 @@ class SyncResult:
                 "delay_std_s": float("nan") if d is None else d.delay_std_s,
                 "delay_frames": 0 if d is None else d.n_frames,
             }
+        ci = self.camera_exposure_start_ci_s
         return {
             "time_origin_ns": self.time_origin_ns,
             "clocks": {name: c.to_json() for name, c in self.clocks.items()},
             "camera": {
                 "exposure_start_offset_s": self.exposure_start_offset_s,
+                # clocks.camera.offset_s + exposure_start_offset_s lies in this interval (95 %)
+                "exposure_start_ci_s": None if ci is None else [ci[0], ci[1]],
+                "exposure_start_ci_level": None if self.shift is None else self.shift.ci_level,
                 "exposure_s": self.exposure_s,
                 "exposure_s_reported": self.exposure_s_reported,
                 "exposure_s_estimated": self.exposure_s_estimated,
@@ -169,7 +211,13 @@ class SyncResult:
                 "latency_s": self.camera_latency_s,
             },
             "frames_left_out": self.frames_left_out,
-            "quality": {"fits": fits, "shift": shift, "rail": rail, "frames": self.frames},
+            "quality": {
+                "fits": fits,
+                "shift": shift,
+                "rail": rail,
+                "frames": self.frames,
+                "rotation_source": self.rotation_source,
+            },
             "notes": self.notes,
         }
 
@@ -184,12 +232,16 @@ def synchronise(
     search_s: float = 0.5,
     image_scale: float = 0.5,
     exposure_tolerance_s: float = 0.005,
+    calibration: Mapping[str, Any] | None = None,
+    gyro_topic: str | None = None,
 ) -> SyncResult:
     """Synchronise a recording: every stream's clock map and the camera's exposure timing.
 
     Images are matched with their frame info by frame id (:mod:`lbds.dataset.frame_match`);
     frames that lack one of the two are left out and counted (``frames_left_out``, a note).
-    Without any FOG the camera's offset comes from its receive envelope (a note says so).
+    The images' rotations are compared with the FOG's, or without a FOG (or with
+    ``gyro_topic``) with an IMU's angular velocity; without any gyro the camera's offset comes
+    from its receive envelope (a note says so).
 
     Args:
         recording_path: the ``.mcap``.
@@ -199,14 +251,21 @@ def synchronise(
         image_scale: downscaling of the images before tracking.
         exposure_tolerance_s: the reported exposure is kept when the images' estimate is within
             this of it.
+        calibration: the calibration record to use instead of the recording's (``lbds sync
+            --calibration FILE``: :func:`lbds.schemas.calibration.with_overrides`).
+        gyro_topic: the rotation source: ``/fog``, ``/imu/raw`` or a ``sensor_msgs/msg/Imu``
+            topic (its rates turned into camera axes by ``R_camera_<topic>``, the topic's name
+            without the leading ``/`` and with ``/`` as ``_``, else ``R_camera_imu``); None: the
+            FOG if recorded, else the 3DM-GX1.
 
     Returns:
         The maps and timing.
 
     Raises:
         RecordingError: the file is not a complete recording, has fewer than two frame infos,
-            or has FOG samples but the images do not fix the camera's timing (none, flat, too
+            or has a gyro but the images do not fix the camera's timing (none, flat, too
             few tracked pairs, no distinct minimum: :mod:`lbds.dataset.sync_checks`).
+        InputError: ``gyro_topic`` is not in the recording or not a rotation source.
     """
     notes: list[str] = []
     rail_images: dict[int, NDArray[Any]] = {}
@@ -214,9 +273,14 @@ def synchronise(
         meta = rec.metadata()
         origin_ns = int(meta.get(META_RUN, {}).get("time_origin_ns", rec.start_ns))
         devices: dict[str, Any] = meta.get(META_RIG, {}).get("devices", {})
-        calibration = meta.get(META_CALIBRATION, {})
+        if calibration is None:
+            calibration = meta.get(META_CALIBRATION, {})
+        calibration = dict(calibration)
         is_rail = RAIL.name in rec.topics
-        tracker = None if is_rail else _tracker(recording_path, rec, calibration, image_scale)
+        source = None if is_rail else rotation_source(recording_path, rec, gyro_topic)
+        tracker = None
+        if source is not None:
+            tracker = _tracker(recording_path, rec, calibration, image_scale, source)
         sink: Callable[[NDArray[Any], int], None] | None = None
         if tracker is not None:
             sink = tracker.add
@@ -225,7 +289,8 @@ def synchronise(
             def sink(image: NDArray[Any], frame_id: int) -> None:
                 rail_images[frame_id] = image
 
-        streams = read_streams(rec, sink)
+        imu_topic = source.topic if source is not None and source.generic else None
+        streams = read_streams(rec, sink, imu_topic=imu_topic)
     fits = fit_sensor_clocks(streams, devices, origin_ns, notes)
     info = streams.get(CAMERA_INFO.name)
     if info is None or info["log_time_ns"].size < 2:
@@ -255,9 +320,12 @@ def synchronise(
     base_starts = cam.host_time(cam_dev) - exposure
     start_offset = cam.offset_s - exposure
     aligned = _Alignment()
-    if tracker is not None and "fog" in fits:
+    if tracker is not None and source is not None:
+        gyro = angle_track(recording_path, source, streams, fits, devices, calibration, origin_ns)
+        if source.topic != FOG.name:
+            notes.append(f"camera timed against the angular velocity of {source.topic}")
         aligned = _align_images(
-            recording_path, tracker, streams, fits["fog"], devices, calibration, base_starts,
+            recording_path, tracker, streams, gyro, source, base_starts,
             exposure=exposure, fps=fps, search_s=search_s, notes=notes,
         )  # fmt: skip
         if abs(aligned.exposure_s - exposure) > exposure_tolerance_s:
@@ -268,7 +336,9 @@ def synchronise(
         assert aligned.shift is not None
         start_offset += aligned.shift.start_offset_s
     else:
-        notes.append("no FOG: camera offset from the receive envelope (exposure ends on arrival)")
+        notes.append(
+            "no FOG or IMU: camera offset from the receive envelope (exposure ends on arrival)"
+        )
 
     clocks = {name: ClockMap(f.rate, f.offset_s) for name, f in fits.items()}
     clocks["camera"] = ClockMap(cam.rate, start_offset - exposure_start_offset_s)
@@ -288,6 +358,7 @@ def synchronise(
         notes=notes,
         curves=aligned.curves,
         frames=aligned.frames,
+        rotation_source="" if aligned.shift is None or source is None else source.topic,
     )
     log.info("synchronised %s: camera exposure start offset %.6f s", recording_path,
              result.camera_exposure_start_offset_s)  # fmt: skip
@@ -295,27 +366,37 @@ def synchronise(
 
 
 def _tracker(
-    path: str | Path, rec: Recording, calibration: dict[str, Any], image_scale: float
-) -> RotationTracker | None:
-    """The image tracker of a robot recording with FOG, None without FOG (envelope fallback).
+    path: str | Path,
+    rec: Recording,
+    calibration: dict[str, Any],
+    image_scale: float,
+    source: RotationSource,
+) -> RotationTracker:
+    """The image tracker of a robot recording with a rotation source.
 
     Raises:
-        RecordingError: FOG and frame info, but no images or no calibration to compare them by.
+        RecordingError: a gyro and frame info, but no images or no calibration to compare them
+            by.
     """
     counts = {name: topic.message_count for name, topic in rec.topics.items()}
     frames = counts.get(CAMERA_INFO.name, 0)
-    if counts.get(FOG.name, 0) < 2 or frames < 2:
-        return None
     if counts.get(CAMERA_IMAGE.name, 0) == 0:
-        raise refuse_without_images(path, frames, f"no {CAMERA_IMAGE.name} messages")
-    missing = [key for key in ("camera_matrix", "R_camera_fog") if key not in calibration]
+        raise refuse_without_images(
+            path, frames, f"no {CAMERA_IMAGE.name} messages", gyro=source.label
+        )
+    keys = [source.rotation_key] + (["R_camera_imu"] if source.generic else [])
+    missing = [] if "camera_matrix" in calibration else ["camera_matrix"]
+    if not any(key in calibration for key in keys):
+        missing.append(source.rotation_key)
     if missing:
         raise RecordingError(
-            f"{path}: has FOG samples and images, but its {META_CALIBRATION} record has no "
-            f"{' or '.join(missing)}, without which the images cannot be compared with the FOG; "
-            "add the calibration to the rig file (or the recording's metadata) and record again"
+            f"{path}: has {source.label} samples and images, but its {META_CALIBRATION} record "
+            f"has no {' or '.join(missing)}, without which the images cannot be compared with "
+            f"the {source.label}; add the calibration to the rig file (or the recording's "
+            "metadata) and record again, or give it with lbds sync --calibration FILE"
         )
-    return RotationTracker(np.asarray(calibration["camera_matrix"], float), scale=image_scale)
+    camera = Camera.from_calibration(calibration, source=str(path))
+    return RotationTracker(camera, scale=image_scale)
 
 
 def _rail_frames(
@@ -348,9 +429,8 @@ def _align_images(
     path: str | Path,
     tracker: RotationTracker,
     streams: dict[str, dict[str, NDArray[Any]]],
-    fog_fit: ClockFit,
-    devices: dict[str, Any],
-    calibration: dict[str, Any],
+    gyro: AngleTrack,
+    source: RotationSource,
     base_starts: FloatArray,
     *,
     exposure: float,
@@ -358,9 +438,17 @@ def _align_images(
     search_s: float,
     notes: list[str],
 ) -> _Alignment:
-    """Match images to frame info, align their rotations with the FOG's, estimate the exposure.
+    """Match images to frame info, align their rotations with the gyro's, estimate the exposure.
+
+    Frames whose exposure window (to the rolling shutter's last row), widened by the search
+    margin ``search_s`` on both sides, the gyro record does not cover are left out of the search
+    (``frames["outside_gyro_search"]``): holding the record's last angle there would predict no
+    rotation where the images show one (a false 15° spike on a real clip). Once the optimum is
+    found, the refinement takes back those covered within ±:data:`REFINE_MARGIN_S` of it; the
+    rest are counted as ``frames["outside_gyro"]`` (and a note).
 
     Args:
+        gyro: the rotation source's angles in camera axes on host time.
         base_starts: (N,) first guess of each frame-info row's exposure start, host s.
 
     Raises:
@@ -374,7 +462,26 @@ def _align_images(
         log.warning("%s: %s", path, note)
     measured = tracker.rotations_between(match.frame_ids)
     gaps = int(np.count_nonzero(~consecutive(match.frame_ids)))
-    tracked = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
+    starts = base_starts[match.info_index]
+    camera = tracker.camera
+    windows: FloatArray = starts
+    last_row_s = 0.0
+    if camera.is_rolling_shutter:
+        windows = pair_starts(starts, tracker.row_delays_between(match.frame_ids))
+        height = camera.image_size[1] if camera.image_size else 2 * camera.camera_matrix[1, 2]
+        last_row_s = float(camera.row_delay_s(height - 1))
+    covered = gyro_covers(gyro, windows, exposure_s=exposure, margin_s=search_s)
+
+    def outside(shift_s: float, margin_s: float) -> int:
+        """Frames whose exposure (all rows) ± margin the gyro record does not cover."""
+        lo = starts + shift_s - margin_s
+        hi = starts + shift_s + exposure + last_row_s + margin_s
+        return int(np.count_nonzero((lo < gyro.t_s[0]) | (hi > gyro.t_s[-1])))
+
+    all_measured = measured.copy()
+    measured[~covered] = np.nan
+    tracked = int(np.count_nonzero(np.all(np.isfinite(all_measured), axis=1)))
+    usable = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
     frames = {
         "matched": int(match.frame_ids.size),
         "left_out": match.left_out,
@@ -383,38 +490,62 @@ def _align_images(
         "repeated_ids": int(match.repeated.size),
         "pairs": int(measured.shape[0]) - gaps,
         "pairs_tracked": tracked,
+        "outside_gyro_search": outside(0.0, search_s),
     }
     check_pairs(
-        path, tracked=tracked, pairs=frames["pairs"], spread=tracker.spread,
-        left_out=match.left_out,
+        path, tracked=usable, pairs=frames["pairs"], spread=tracker.spread,
+        left_out=match.left_out, outside_gyro=frames["outside_gyro_search"],
     )  # fmt: skip
-    fog = streams[FOG.name]
-    gyro = AngleTrack.from_fog(
-        fog_fit.host_time(
-            fog["counter_unwrapped"].astype(float)
-            / float(devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ))
-        ),
-        np.asarray(fog["angle_rad"], dtype=float),
-        np.asarray(calibration["R_camera_fog"], dtype=float),
-    )
-    starts = base_starts[match.info_index]
     shift = align_shift(
-        gyro, measured, starts, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps
+        gyro, measured, windows, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps
     )
+    # The pairs near the record's ends left out for the whole search come back for the refinement
+    # once the optimum is known: the gyro covers them at every shift within ±REFINE_MARGIN_S.
+    near = gyro_covers(
+        gyro, windows + shift.start_offset_s, exposure_s=exposure, margin_s=REFINE_MARGIN_S
+    )
+    if np.count_nonzero(near & ~covered & np.all(np.isfinite(all_measured), axis=1)):
+        measured = np.where(near[:, None], all_measured, np.nan)
+        local = align_shift(
+            gyro, measured, windows + shift.start_offset_s, exposure_s=exposure,
+            search_s=REFINE_MARGIN_S - EDGE_MARGIN_S, frame_period_s=1.0 / fps,
+        )  # fmt: skip
+        shift = replace(
+            local,
+            start_offset_s=shift.start_offset_s + local.start_offset_s,
+            ci_low_s=shift.start_offset_s + local.ci_low_s,
+            ci_high_s=shift.start_offset_s + local.ci_high_s,
+            peak_ratio=shift.peak_ratio,  # judged over the whole search, above
+        )
+    # Judged after the refinement: the peak ratio is the whole search's, the interval and the
+    # correlation those of every pair the gyro covers near the optimum (a short recording keeps
+    # few pairs for the whole search: 16 of a 2.7 s one, whose bootstrap then strays 50 ms).
     check_shift(
         path, shift_s=shift.start_offset_s, search_s=search_s, peak_ratio=shift.peak_ratio,
-        correlation=shift.correlation, n_pairs=shift.n_pairs,
+        correlation=shift.correlation, n_pairs=shift.n_pairs, gyro=source.label,
+        rotation_key=source.rotation_key, ci_s=(shift.ci_low_s, shift.ci_high_s),
+        frame_period_s=1.0 / fps,
     )  # fmt: skip
-    weights = pair_weights(gyro, measured, starts + shift.start_offset_s, exposure_s=exposure)
+    frames["outside_gyro"] = outside(shift.start_offset_s, REFINE_MARGIN_S)
+    frames["pairs_used"] = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
+    if frames["outside_gyro"]:
+        note = (
+            f"left out {frames['outside_gyro']} frames that the {source.label} record "
+            f"({gyro.t_s[0]:.2f} … {gyro.t_s[-1]:.2f} s) does not cover"
+        )
+        notes.append(note)
+        log.info("%s: %s", path, note)
+    weights = pair_weights(gyro, measured, windows + shift.start_offset_s, exposure_s=exposure)
     exposure_est, _ = estimate_exposure(
-        gyro, measured, starts, centre_shift_s=shift.start_offset_s + exposure / 2,
+        gyro, measured, windows, centre_shift_s=shift.start_offset_s + exposure / 2,
         candidates_s=np.linspace(0.0, min(2 * exposure + 0.01, 0.9 / fps), 41), weights=weights,
     )  # fmt: skip
+    nan = np.where(np.all(np.isfinite(measured), axis=1)[:, None], 0.0, np.nan)
     curves = {
         "t_s": 0.5 * (starts[1:] + starts[:-1]) + shift.start_offset_s + exposure / 2,
         "image": measured,
-        "gyro_before": predicted_rotations(gyro, starts, exposure),
-        "gyro_after": predicted_rotations(gyro, starts + shift.start_offset_s, exposure),
+        "gyro_before": predicted_rotations(gyro, windows, exposure) + nan,
+        "gyro_after": predicted_rotations(gyro, windows + shift.start_offset_s, exposure) + nan,
     }
     return _Alignment(shift, exposure_est, curves, frames)
 

@@ -7,13 +7,30 @@ image_rotations`) equals the difference of the gyro's window means over the two 
 :func:`align_shift` finds the shift of the exposure windows that best explains the measured
 rotations (a coarse search with a robust Tukey-biweight cost, then a parabolic refinement), with
 per-pair weights from the pairs' residual spread and predicted blur (:func:`pair_weights`);
-:func:`estimate_exposure` does the same for the exposure length.
+:func:`estimate_exposure` does the same for the exposure length; :func:`bootstrap_shift` gives
+the shift's confidence interval. :meth:`AngleTrack.from_rates` prepares an IMU's rates, and
+:func:`pair_starts` a rolling shutter's per-pair windows.
+
+Translation posing as rotation (the walk's bounce in front of the wall moves the image like a
+rotation about the camera's x and y axes). Measured 2026-12-16 on 8 s virtual-rig runs
+(sensorhex-22 and -48, seeds 1–2, the wall at 0.5 m or 1.2 m at the end of the walk; 7 runs),
+error of the alignment alone (the FOG map's own error removed), mean |error| over the runs:
+
+* robust per-pair weights (per-axis noise weights, blur inflation, Tukey biweight: kept):
+  0.10 ms (worst 0.19 ms);
+* the same with a least-squares gain per axis (``_cost(fit_gain=True)``): 0.38 ms (worst
+  1.04 ms at 48 cm/s: the gain takes up the phase error it should expose);
+* both rotation signals high-passed (minus a 7-pair moving mean): 0.25 ms (worst 0.62 ms),
+  peak ratios halved;
+* the image model matters more: a rotation-only ray fit (Kabsch) instead of the homography on
+  rays (:mod:`lbds.dataset.image_rotations`) 0.29 ms, correlation down to 0.58.
 """
 
 import logging
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from lbds.schemas.arrays import FloatArray
 
@@ -34,6 +51,10 @@ class ShiftFit:
             larger, the sharper and less ambiguous the alignment).
         shift_std_s: Gauss-Newton standard error of the shift, s.
         n_pairs: frame pairs used (inliers).
+        ci_low_s, ci_high_s: the shift's ``ci_level`` confidence interval from a moving-block
+            bootstrap over the frame pairs (:func:`bootstrap_shift`), s; NaN when not computed.
+        ci_level: its coverage (0.95).
+        bootstrap_std_s: standard deviation of the bootstrap's shifts, s.
     """
 
     start_offset_s: float
@@ -43,6 +64,10 @@ class ShiftFit:
     peak_ratio: float
     shift_std_s: float
     n_pairs: int
+    ci_low_s: float = float("nan")
+    ci_high_s: float = float("nan")
+    ci_level: float = 0.95
+    bootstrap_std_s: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -71,6 +96,31 @@ class AngleTrack:
         cumulative = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
         return cls(t, angle, cumulative)
 
+    @classmethod
+    def from_rates(
+        cls,
+        t_host_s: FloatArray,
+        rate_rad_s: FloatArray,
+        r_camera_gyro: FloatArray,
+        *,
+        remove_mean: bool = True,
+    ) -> "AngleTrack":
+        """From a rate gyro (an IMU): host times (M,), angular velocity about its axes (M, 3).
+
+        The rates are turned into camera axes and integrated (trapezoid). A MEMS gyro's bias
+        (the 3DM-GX1's is some 0.3 °/s) would add ``bias · Δt`` to every frame pair's predicted
+        rotation; with ``remove_mean`` the record's mean rate is taken as the bias and removed,
+        which is right for a walk with no net turn over the record.
+        """
+        order = np.argsort(t_host_s)
+        t = np.asarray(t_host_s, dtype=float)[order]
+        rate = np.asarray(rate_rad_s, dtype=float)[order] @ np.asarray(r_camera_gyro).T
+        if remove_mean and t.size > 1:
+            rate = rate - np.trapezoid(rate, t, axis=0) / (t[-1] - t[0])
+        steps = 0.5 * (rate[1:] + rate[:-1]) * np.diff(t)[:, None]
+        angle = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+        return cls.from_fog(t, angle, np.eye(3))
+
     def window_mean(self, start_s: FloatArray, length_s: float) -> FloatArray:
         """Mean integrated rotation over windows ``[start, start + length]``, (N, 3)."""
         if length_s <= 1e-6:
@@ -83,9 +133,54 @@ class AngleTrack:
 
 
 def predicted_rotations(gyro: AngleTrack, starts_s: FloatArray, exposure_s: float) -> FloatArray:
-    """Rotation between consecutive exposure centroids as the gyro sees it, (N − 1, 3)."""
-    mean = gyro.window_mean(starts_s, exposure_s)
+    """Rotation between consecutive exposure centroids as the gyro sees it, (N − 1, 3).
+
+    Args:
+        starts_s: (N,) exposure starts of consecutive frames, or (N − 1, 2) per pair the two
+            window starts (a rolling shutter: each pair's frame starts plus its tracks' mean
+            row delay, :func:`pair_starts`).
+    """
+    starts = np.asarray(starts_s, dtype=float)
+    if starts.ndim == 2:
+        mean = gyro.window_mean(starts.ravel(), exposure_s).reshape(-1, 2, 3)
+        return mean[:, 1] - mean[:, 0]
+    mean = gyro.window_mean(starts, exposure_s)
     return mean[1:] - mean[:-1]
+
+
+def pair_starts(starts_s: FloatArray, row_delay_s: FloatArray) -> FloatArray:
+    """Per pair the two frames' window starts seen at its tracks' rows, (N − 1, 2).
+
+    A rolling-shutter row ``y`` starts exposing ``row_delay_s(y)`` after row 0, so the tracks of
+    a pair (mean row delay ``d``) see the windows ``[start + d, start + d + exposure]``.
+
+    Args:
+        starts_s: (N,) exposure starts of row 0.
+        row_delay_s: (N − 1,) each pair's mean row delay.
+    """
+    starts = np.asarray(starts_s, dtype=float)
+    delay = np.asarray(row_delay_s, dtype=float)
+    return np.stack([starts[:-1] + delay, starts[1:] + delay], axis=1)
+
+
+def gyro_covers(
+    gyro: AngleTrack, starts_s: FloatArray, *, exposure_s: float, margin_s: float
+) -> NDArray[np.bool_]:
+    """Which frame pairs the gyro record covers at every shift within ``±margin_s``, (N − 1,).
+
+    A pair is covered when both windows ``[start − margin, start + exposure + margin]`` lie
+    inside the record: beyond it :meth:`AngleTrack.window_mean` would hold the last angle and
+    predict a rotation that never happened (a frame after the gyro's end looks still).
+
+    Args:
+        starts_s: (N,) or (N − 1, 2) window starts as :func:`predicted_rotations` takes them.
+    """
+    starts = np.asarray(starts_s, dtype=float)
+    if starts.ndim == 1:
+        starts = np.stack([starts[:-1], starts[1:]], axis=1)
+    lo = np.min(starts, axis=1) - margin_s
+    hi = np.max(starts, axis=1) + exposure_s + margin_s
+    return np.asarray((lo >= gyro.t_s[0]) & (hi <= gyro.t_s[-1]), dtype=bool)
 
 
 def _cost(
@@ -127,6 +222,93 @@ def _cost(
         q = np.minimum(np.sum(w * r * r, axis=1)[used] / robust_chi2, 1.0)
         out[k] = float(robust_chi2 / 3 * np.mean(1.0 - (1.0 - q) ** 3)) if q.size else 0.0
     return out
+
+
+def _pair_losses(
+    gyro: AngleTrack,
+    measured: FloatArray,
+    base_starts_s: FloatArray,
+    shifts_s: FloatArray,
+    exposure_s: float,
+    weights: FloatArray,
+    robust_chi2: float,
+) -> FloatArray:
+    """Each pair's Tukey-biweight loss ``ρ(Σ w r²)`` at each shift (as :func:`_cost`), (S, P)."""
+    w = weights if weights.ndim == 2 else weights[:, None]
+    out = np.empty((shifts_s.shape[0], measured.shape[0]))
+    for k, shift in enumerate(shifts_s):
+        r = measured - predicted_rotations(gyro, base_starts_s + shift, exposure_s)
+        q = np.minimum(np.sum(w * r * r, axis=1) / robust_chi2, 1.0)
+        out[k] = robust_chi2 / 3 * (1.0 - (1.0 - q) ** 3)
+    return out
+
+
+def bootstrap_shift(
+    gyro: AngleTrack,
+    measured: FloatArray,
+    base_starts_s: FloatArray,
+    *,
+    shift_s: float,
+    exposure_s: float,
+    weights: FloatArray,
+    robust_chi2: float,
+    search_s: float,
+    coarse_step_s: float = 0.001,
+    replicates: int = 400,
+    block_pairs: int = 5,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """Confidence interval of the shift: a moving-block bootstrap over the frame pairs.
+
+    Each replicate draws blocks of ``block_pairs`` consecutive pairs with replacement (pairs
+    share frames and the walk's slow translation, so their residuals are not independent) and
+    re-finds the minimum of the same robust cost (:func:`_cost` with ``weights``) over the whole
+    search window at twice the coarse step, on a 0.1 ms grid within ±10 ms of ``shift_s``,
+    refined by a parabola. A cost without one distinct minimum sends replicates to other minima,
+    and the interval widens to show it.
+
+    Args:
+        shift_s: the estimate (:func:`align_shift`).
+        weights: (P, 3) inverse variances at the estimate (:func:`pair_noise_weights`).
+        robust_chi2: the biweight's cut, as in the estimate.
+        search_s, coarse_step_s: the estimate's search window and coarse step.
+        replicates, block_pairs, level, seed: the bootstrap's size, block length, coverage and
+            random seed (the interval is reproducible).
+
+    Returns:
+        The interval's low and high ends and the replicates' standard deviation, s; NaN if
+        fewer than two pairs have weight.
+    """
+    valid = np.all(np.isfinite(measured), axis=1)
+    used = np.flatnonzero(valid & np.any(weights > 0, axis=1))
+    if used.size < 2:
+        return float("nan"), float("nan"), float("nan")
+    meas = np.where(valid[:, None], measured, 0.0)
+    step = 2 * coarse_step_s  # far from the estimate a replicate's minimum needs no finer grid
+    coarse = np.arange(-search_s, search_s + step / 2, step)
+    fine = shift_s + np.arange(-0.01, 0.01 + 5e-5, 1e-4)
+    grid = np.unique(np.concatenate([coarse, fine]))
+    losses = _pair_losses(gyro, meas, base_starts_s, grid, exposure_s, weights, robust_chi2)
+    losses = losses[:, used]
+    rng = np.random.default_rng(seed)
+    block = max(1, min(block_pairs, used.size))
+    n_blocks = -(-used.size // block)
+    first = rng.integers(0, used.size - block + 1, (replicates, n_blocks))
+    drawn = (first[:, :, None] + np.arange(block)).reshape(replicates, -1)[:, : used.size]
+    counts = np.stack([np.bincount(row, minlength=used.size) for row in drawn])
+    costs = counts @ losses.T  # (B, S)
+    shifts = np.empty(replicates)
+    for b in range(replicates):
+        k = int(np.argmin(costs[b]))
+        near = np.abs(grid - grid[k]) <= 0.0008
+        if np.count_nonzero(near) < 3:
+            near = np.zeros(grid.size, dtype=bool)
+            near[max(k - 1, 0) : k + 2] = True
+        shifts[b] = _parabola_vertex(grid[near], costs[b, near]) if near.sum() >= 3 else grid[k]
+    alpha = (1.0 - level) / 2
+    lo, hi = np.quantile(shifts, [alpha, 1.0 - alpha])
+    return float(lo), float(hi), float(np.std(shifts))
 
 
 def _parabola_vertex(x: FloatArray, y: FloatArray) -> float:
@@ -173,10 +355,14 @@ def _residuals_and_noise_weights(
     r = meas - predicted_rotations(gyro, starts_s, exposure_s)
     if not valid.any():
         return r, np.zeros_like(meas)
+    flat = np.asarray(starts_s, dtype=float).ravel()
     blur = np.linalg.norm(
-        gyro.window_mean(starts_s + exposure_s, 0.0) - gyro.window_mean(starts_s, 0.0), axis=1
+        gyro.window_mean(flat + exposure_s, 0.0) - gyro.window_mean(flat, 0.0), axis=1
     )
-    pair_blur = np.maximum(blur[1:], blur[:-1])
+    if np.ndim(starts_s) == 2:
+        pair_blur = np.max(blur.reshape(-1, 2), axis=1)
+    else:
+        pair_blur = np.maximum(blur[1:], blur[:-1])
     inflate = 1.0 + (pair_blur / blur_scale_rad) ** 2
     sigma = 1.4826 * np.median(np.abs(r[valid] / np.sqrt(inflate[valid, None])), axis=0) + 1e-7
     weights = valid[:, None] / (sigma[None, :] ** 2 * inflate[:, None])
@@ -215,6 +401,7 @@ def align_shift(
     frame_period_s: float = 1 / 15,
     inlier_sigmas: float = 3.0,
     biweight_sigmas: float = 4.685,
+    bootstrap_replicates: int = 400,
 ) -> ShiftFit:
     """Shift of the exposure starts that best aligns image and gyro rotations.
 
@@ -237,6 +424,7 @@ def align_shift(
             the coarse optimum, made the answer depend on where the 1 ms grid fell (up to
             0.8 ms on a simulated run): the pairs that disagree with that grid point, the
             most informative ones, are dropped and the grid point is kept.
+        bootstrap_replicates: of the confidence interval (:func:`bootstrap_shift`); 0: none.
 
     Returns:
         The fit; ``start_offset_s`` is the shift.
@@ -282,6 +470,16 @@ def align_shift(
     dof = max(int(np.count_nonzero(weights)) - 1, 1)
     chi2 = float(np.sum(weights * full_res**2)) / dof
     shift_std = float(np.sqrt(chi2 / max(float(np.sum(weights * jac**2)), 1e-30)))
+    ci = (float("nan"),) * 3
+    if bootstrap_replicates > 0:
+        final_noise = pair_noise_weights(
+            gyro, measured, base_starts_s + shift, exposure_s=exposure_s
+        )
+        ci = bootstrap_shift(
+            gyro, measured, base_starts_s, shift_s=shift, exposure_s=exposure_s,
+            weights=final_noise, robust_chi2=cut, search_s=search_s,
+            coarse_step_s=coarse_step_s, replicates=bootstrap_replicates,
+        )  # fmt: skip
     return ShiftFit(
         start_offset_s=shift,
         exposure_s=exposure_s,
@@ -290,6 +488,9 @@ def align_shift(
         peak_ratio=float(np.min(coarse_w) / max(best_cost, 1e-30)) if coarse_w.size else np.inf,
         shift_std_s=shift_std,
         n_pairs=int(np.count_nonzero(w)),
+        ci_low_s=ci[0],
+        ci_high_s=ci[1],
+        bootstrap_std_s=ci[2],
     )
 
 

@@ -5,12 +5,15 @@ dropped or changed, written with mcap's own reader and writer so that every othe
 """
 
 import json
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.writer import CompressionType, Writer
@@ -72,7 +75,7 @@ def _image_ids(path: Path, keep: Callable[[str, Message], bool] | None = None) -
         return [m.sequence for _, c, m in messages if keep is None or keep(c.topic, m)]
 
 
-def _first_seconds(seconds: float, robot_run) -> Callable[[str, Message], bool]:
+def _first_seconds(seconds: float, robot_run: Any) -> Callable[[str, Message], bool]:
     origin = robot_run.truth["time_origin_ns"]
     return lambda _topic, m: m.log_time - origin < seconds * 1e9
 
@@ -121,7 +124,7 @@ def test_tracker_forms_no_pair_across_a_missing_frame() -> None:
 
 
 def test_missing_middle_image_leaves_one_frame_out_and_no_pair_across_it(
-    robot_run, tmp_path: Path
+    robot_run: Any, tmp_path: Path
 ) -> None:
     early = _first_seconds(3.5, robot_run)  # 52 frames are plenty (and twice as fast as 6 s)
     ids = _image_ids(robot_run.recording, early)
@@ -153,7 +156,7 @@ def test_missing_middle_image_leaves_one_frame_out_and_no_pair_across_it(
 
 
 def test_recovered_recording_synchronises_and_counts_the_cut_frames(
-    robot_run, tmp_path: Path
+    robot_run: Any, tmp_path: Path
 ) -> None:
     data = robot_run.recording.read_bytes()
     cut = tmp_path / "cut.mcap"
@@ -175,7 +178,7 @@ def test_recovered_recording_synchronises_and_counts_the_cut_frames(
 # --- refusals ----------------------------------------------------------------------------------
 
 
-def test_flat_grey_images_refuse_with_the_figures(robot_run, tmp_path: Path) -> None:
+def test_flat_grey_images_refuse_with_the_figures(robot_run: Any, tmp_path: Path) -> None:
     early = _first_seconds(3.0, robot_run)
 
     def grey(topic: str, m: Message) -> bytes | None:
@@ -199,7 +202,7 @@ def test_flat_grey_images_refuse_with_the_figures(robot_run, tmp_path: Path) -> 
     assert "cannot be measured without textured images" in message
 
 
-def test_no_images_refuse(robot_run, tmp_path: Path) -> None:
+def test_no_images_refuse(robot_run: Any, tmp_path: Path) -> None:
     path = copy_recording(
         robot_run.recording,
         tmp_path / "blind.mcap",
@@ -243,7 +246,7 @@ def test_an_optimum_at_the_edge_of_the_search_is_refused() -> None:
     )
 
 
-def test_fog_and_images_without_a_calibration_refuse(robot_run, tmp_path: Path) -> None:
+def test_fog_and_images_without_a_calibration_refuse(robot_run: Any, tmp_path: Path) -> None:
     early = _first_seconds(1.0, robot_run)
 
     def uncalibrated(name: str, record: dict[str, str]) -> dict[str, str]:
@@ -260,13 +263,130 @@ def test_fog_and_images_without_a_calibration_refuse(robot_run, tmp_path: Path) 
         synchronise(path)
 
 
-def test_no_fog_keeps_the_envelope_fallback(robot_run, tmp_path: Path) -> None:
+def test_no_gyro_keeps_the_envelope_fallback(robot_run: Any, tmp_path: Path) -> None:
     early = _first_seconds(2.0, robot_run)
     path = copy_recording(
         robot_run.recording,
         tmp_path / "nofog.mcap",
-        lambda topic, m: m.data if topic != "/fog" and early(topic, m) else None,
+        lambda topic, m: m.data if topic not in ("/fog", "/imu/raw") and early(topic, m) else None,
     )
     result = synchronise(path)
     assert result.shift is None and "fog" not in result.clocks
-    assert any("no FOG: camera offset from the receive envelope" in n for n in result.notes)
+    assert any("no FOG or IMU: camera offset from the receive envelope" in n for n in result.notes)
+
+
+# --- the command line -----------------------------------------------------------------------
+
+LBDS = str(Path(sys.executable).with_name("lbds"))
+
+
+def _lbds(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [LBDS, *map(str, args)], capture_output=True, text=True, timeout=600, check=False
+    )
+
+
+def test_lbds_sync_on_flat_grey_images_exits_1_with_one_line_of_figures(
+    robot_run: Any, tmp_path: Path
+) -> None:
+    early = _first_seconds(3.0, robot_run)
+    width, height = robot_run.truth["calibration"]["image_size"]
+    n = width * height  # mono8, unpadded: the pixels are the CDR message's last bytes
+
+    def grey(topic: str, m: Message) -> bytes | None:
+        if not early(topic, m):
+            return None
+        return m.data[:-n] + bytes([128]) * n if topic == CAMERA_IMAGE.name else m.data
+
+    path = copy_recording(robot_run.recording, tmp_path / "grey.mcap", grey)
+    out = tmp_path / "grey.sync.json"
+    result = _lbds("sync", path, "--out", out)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    images = len(_image_ids(path))
+    assert lines[0].startswith("lbds: error: ")
+    assert f"only 0 of {images - 1} consecutive frame pairs could be tracked" in lines[0]
+    assert "median grey-level spread is 0.0 of 255, flat" in lines[0]
+    assert not out.exists()
+
+
+def test_lbds_sync_calibration_file_supplies_a_missing_rotation(
+    robot_run: Any, tmp_path: Path
+) -> None:
+    early = _first_seconds(3.0, robot_run)
+
+    def without_rotation(name: str, record: dict[str, str]) -> dict[str, str]:
+        if name != META_CALIBRATION:
+            return record
+        return {k: v for k, v in record.items() if k != "R_camera_fog"}
+
+    path = copy_recording(
+        robot_run.recording, tmp_path / "uncalibrated.mcap",
+        lambda topic, m: m.data if early(topic, m) else None, metadata=without_rotation,
+    )  # fmt: skip
+    refused = _lbds("sync", path, "--out", tmp_path / "a.json")
+    assert refused.returncode == 1 and "has no R_camera_fog" in refused.stderr
+    assert "lbds sync --calibration FILE" in refused.stderr
+    fix = tmp_path / "rig-calibration.yaml"
+    fix.write_text(yaml.safe_dump({"R_camera_fog": robot_run.truth["calibration"]["R_camera_fog"]}))
+    out = tmp_path / "b.json"
+    result = _lbds("sync", path, "--out", out, "--calibration", fix)
+    assert result.returncode == 0, result.stderr
+    document = json.loads(out.read_text())
+    assert document["quality"]["rotation_source"] == "/fog"
+    assert "95 % interval" in result.stdout
+    lo, hi = document["camera"]["exposure_start_ci_s"]
+    offset = (
+        document["clocks"]["camera"]["offset_s"] + document["camera"]["exposure_start_offset_s"]
+    )
+    assert lo < offset < hi
+    # a file whose rotation is wrong is laid over the record, and the images refuse it
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text(yaml.safe_dump({"R_camera_fog": np.eye(3).tolist()}))
+    refused = _lbds("sync", path, "--out", tmp_path / "c.json", "--calibration", wrong)
+    assert refused.returncode == 1 and "is R_camera_fog right?" in refused.stderr
+
+
+def test_without_a_fog_the_imu_times_the_camera(robot_run: Any, tmp_path: Path) -> None:
+    path = copy_recording(
+        robot_run.recording, tmp_path / "nofog.mcap",
+        lambda topic, m: None if topic == "/fog" else m.data,
+    )  # fmt: skip
+    result = synchronise(path)
+    assert result.rotation_source == "/imu/raw" and "fog" not in result.clocks
+    assert any("angular velocity of /imu/raw" in note for note in result.notes)
+    ids = set(_image_ids(path))
+    # Measured: 0.17 ms (the FOG: 0.14 ms); the GX1's stamps are its timer's last tick, half a
+    # tick (3.3 ms) early on average, which this error would show without the correction.
+    assert _start_error_s(result, robot_run.truth, ids) < 0.001
+    ci = result.camera_exposure_start_ci_s
+    assert ci is not None and ci[1] - ci[0] < 0.004
+
+
+def test_lbds_sync_gyro_names_a_topic_or_refuses(robot_run: Any, tmp_path: Path) -> None:
+    result = _lbds("sync", robot_run.recording, "--out", tmp_path / "a.json", "--gyro", "/nope")
+    assert result.returncode == 1
+    assert "--gyro /nope: no such topic" in result.stderr
+    result = _lbds(
+        "sync", robot_run.recording, "--out", tmp_path / "a.json", "--gyro", "/camera/frame_info"
+    )
+    assert result.returncode == 1
+    assert "give /fog, /imu/raw or a sensor_msgs/msg/Imu topic" in result.stderr
+
+
+def test_an_interval_wider_than_a_quarter_frame_is_refused_with_the_figures() -> None:
+    with pytest.raises(RecordingError) as caught:
+        check_shift(
+            "r.mcap", shift_s=-0.028, search_s=0.5, peak_ratio=50.0, correlation=0.99,
+            n_pairs=80, ci_s=(-0.080, -0.020), frame_period_s=1 / 15, gyro="IMU",
+            rotation_key="R_camera_imu",
+        )  # fmt: skip
+    message = str(caught.value)
+    assert "the confidence interval is wider than 0.25 frame period" in message
+    assert "95 % interval -80.0 … -20.0 ms" in message
+    assert message.endswith("is the camera moving with the IMU, and is R_camera_imu right?")
+    check_shift(  # 1 ms wide passes
+        "r.mcap", shift_s=-0.028, search_s=0.5, peak_ratio=50.0, correlation=0.99, n_pairs=80,
+        ci_s=(-0.0285, -0.0275), frame_period_s=1 / 15,
+    )  # fmt: skip

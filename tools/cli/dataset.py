@@ -33,15 +33,43 @@ def sync_command(
     plot: Annotated[
         Path | None, typer.Option(help="Also plot image vs gyro rotation before/after (PNG).")
     ] = None,
+    calibration: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="Calibration file laid over the recording's record (repeatable, in order)."
+        ),
+    ] = None,
+    gyro: Annotated[
+        str | None,
+        typer.Option(
+            help="Rotation source topic: /fog, /imu/raw or a sensor_msgs/msg/Imu topic "
+            "(default: the FOG, else the IMU)."
+        ),
+    ] = None,
 ) -> None:
     """Map every stream's clock onto the host timeline and time the camera's exposures."""
     from lbds.dataset.camera_sync import synchronise
 
-    _output(out, option="--out", suffixes=(".json",), inputs=(recording,))
+    files = list(calibration or [])
+    _output(out, option="--out", suffixes=(".json",), inputs=(recording, *files))
     if plot is not None:
-        _output(plot, option="--plot", suffixes=(".png", ".svg", ".pdf"), inputs=(recording, out))
+        _output(
+            plot, option="--plot", suffixes=(".png", ".svg", ".pdf"),
+            inputs=(recording, out, *files),
+        )  # fmt: skip
     start = time.perf_counter()
-    result = synchronise(recording, exposure_start_offset_s=exposure_start_offset)
+    record = None
+    if files:
+        from lbds.schemas.calibration import with_overrides
+        from lbds.schemas.recording.reader import Recording
+        from lbds.schemas.topics import META_CALIBRATION
+
+        with Recording(recording) as rec:
+            record = with_overrides(rec.metadata().get(META_CALIBRATION, {}), files)
+    result = synchronise(
+        recording, exposure_start_offset_s=exposure_start_offset, calibration=record,
+        gyro_topic=gyro,
+    )  # fmt: skip
     document = result.to_json()
     write_text(out, json.dumps(document, indent=1), inputs=(recording,))
     table = Table("stream", "rate", "offset [s]", title=f"{recording.name} → {out}")
@@ -53,12 +81,23 @@ def sync_command(
         console.print(
             f"frames: {frames['matched']} matched, {frames['left_out']} left out; "
             f"{frames['pairs']} pairs, {frames['pairs_tracked']} tracked"
-        )
+            + (f"; {frames['outside_gyro']} outside the gyro record"
+               if frames.get("outside_gyro") else "")
+        )  # fmt: skip
     if shift := quality.get("shift"):
         console.print(
             f"image/gyro shift {shift['start_offset_s'] * 1e3:.1f} ms "
             f"(± {shift['shift_std_s'] * 1e3:.2f}), peak ratio {shift['peak_ratio']:.1f}, "
             f"correlation {shift['correlation']:.3f}, {shift['n_pairs']} pairs"
+            f" against {quality.get('rotation_source') or 'the gyro'}"
+        )
+    if ci := document["camera"].get("exposure_start_ci_s"):
+        offset = document["clocks"]["camera"]["offset_s"]
+        given = document["camera"]["exposure_start_offset_s"]
+        console.print(
+            f"camera exposure start offset {offset + given:.6f} s, "
+            f"{document['camera']['exposure_start_ci_level'] * 100:.0f} % interval "
+            f"{ci[0]:.6f} … {ci[1]:.6f} s (± {(ci[1] - ci[0]) / 2 * 1e3:.2f} ms)"
         )
     for note in document.get("notes", []):
         console.print(f"note: {note}")
@@ -67,7 +106,8 @@ def sync_command(
             raise LbdsError(f"{recording}: no image/gyro curves to plot (no FOG or calibration)")
         from lbds.tools.plots import sync_plot
 
-        sync_plot(result.curves, plot, title=f"{recording.name}: camera against FOG")
+        source = result.rotation_source or "FOG"
+        sync_plot(result.curves, plot, title=f"{recording.name}: camera against {source}")
         console.print(f"plot: {plot}")
     console.print(f"synchronised in {time.perf_counter() - start:.1f} s")
 
@@ -116,11 +156,24 @@ def export_command(
         list[Path] | None,
         typer.Option(help="Sync result per recording (default RUN.sync.json, else computed)."),
     ] = None,
+    calibration: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--calibration",
+            help="Calibration file (lbds calibrate: camera.yaml, rig-calibration.yaml) laid "
+            "over every recording's calibration; repeat to lay several, in order.",
+        ),
+    ] = None,
 ) -> None:
     """Export recordings to a benchmark split: frames, exposures, PSF grids, corners, motion."""
     from lbds.dataset.export import export_split
 
-    _output(out, option="--out", suffixes=(".h5", ".hdf5"), inputs=(*recordings, *(sync or [])))
+    _output(
+        out,
+        option="--out",
+        suffixes=(".h5", ".hdf5"),
+        inputs=(*recordings, *(sync or []), *(calibration or [])),
+    )
     if sync and len(sync) != len(recordings):
         raise ConfigError(f"give one --sync per recording ({len(recordings)}), or none")
     with _progress() as progress:
@@ -130,6 +183,7 @@ def export_command(
             out=out,
             grid=_parse_grid(grid),
             sync_paths=list(sync) if sync else None,
+            calibration_files=list(calibration or []),
             progress=_Bars(progress),
         )
     frames = sum(summary.sequences.values())
