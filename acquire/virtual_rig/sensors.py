@@ -6,6 +6,7 @@ raw counts) plus the host receive time. Turning them into messages is the writer
 """
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,12 +35,15 @@ class SensorSamples:
             the recorder unwraps it from its first value, × the nominal period), seconds.
         clock: the true map of ``device_s`` onto host time (for the truth file).
         fields: per-sample arrays named as in the stream's message.
+        truth: what the truth file records of the sensor itself (a gyro's ``gyro_bias_rad_s``
+            about its own axes).
     """
 
     host_s: FloatArray
     device_s: FloatArray
     clock: ClockMap
     fields: dict[str, NDArray[np.generic]] = field(default_factory=dict)
+    truth: dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.host_s.shape[0])
@@ -107,6 +111,7 @@ def simulate_fog(
             "angle_counts": counts,
             "angle_rad": counts * model.angle_lsb_rad,
         },
+        truth={"gyro_bias_rad_s": bias.tolist()},
     )
 
 
@@ -154,7 +159,8 @@ def simulate_gx1(
     _, r_wc = motion.pose(t)
     r_imu_world = r_camera_imu.T @ np.swapaxes(r_wc, 1, 2)  # world → camera → IMU
     gyro = angular_velocity(motion, t) @ r_camera_imu  # (ω_c)ᵀ R = (Rᵀ ω_c)ᵀ
-    gyro += rng.normal(0.0, model.gyro_bias_sigma_rad_s, 3)
+    gyro_bias = rng.normal(0.0, model.gyro_bias_sigma_rad_s, 3)
+    gyro += gyro_bias
     gyro += rng.normal(0.0, model.gyro_noise_rad_s, gyro.shape)
     specific_force = acceleration(motion, t) - GRAVITY_W
     accel = np.einsum("nij,nj->ni", r_imu_world, specific_force) / G
@@ -188,6 +194,7 @@ def simulate_gx1(
             "acceleration_g": accel_c / gx1_counts_per_unit(model.gain_scale_accel),
             "magnetic_field_gauss": mag_c / gx1_counts_per_unit(model.gain_scale_mag),
         },
+        truth={"gyro_bias_rad_s": gyro_bias.tolist()},
     )
 
 

@@ -228,6 +228,7 @@ def _write_truth(
             "sample_index / 1000"
         ),
         "clocks": clocks,
+        "sensors": {name: samples.truth for name, samples in run.streams.items() if samples.truth},
         "camera": {
             "exposure_start_offset_s": camera.exposure_delay_s,
             "exposure_s": camera.exposure_s,
