@@ -21,8 +21,10 @@ Steps:
 4. Joint nonlinear least squares (``soft_l1``) over a rotation vector, δ and b on the relative
    rotation residuals ``log(ΔR_camᵀ · R ΔR_gyro(δ, b) Rᵀ) / Δt`` (rad/s), where ``ΔR_gyro`` is the
    gyro's orientation track (exact composition of its samples) slerped at the shifted instants,
-   with the bias as ``ΔR_gyro(δ, 0) · Exp(−b Δt)``; then a plain least-squares polish on the
-   inlier pairs.
+   with the bias taken out inside the integration, ``Exp(−b Δt/2) · ΔR_gyro(δ, 0) · Exp(−b Δt/2)``
+   (second order in the interval's rotation; ``ΔR_gyro · Exp(−b Δt)`` would turn the fitted
+   rotation by ½ Δt |b| about b: 0.11° on EuRoC's imu_april, whose z bias is 0.077 rad/s); then
+   a plain least-squares polish on the inlier pairs.
 5. Uncertainty: 1σ from the Jacobian (``s² (JᵀJ)⁻¹``) and from a moving-block bootstrap over
    the view pairs (blocks keep the correlation of neighbouring pairs, which share a view); the
    bootstrap's is the one reported. On the synthetic rig of the tests (12 seeds) the errors over
@@ -94,7 +96,7 @@ COARSE_STEP_S = 0.001
 FINE_MARGIN_S = 0.05
 #: Pairs whose residual (the norm of its 3 axes) exceeds this many robust per-axis sigmas are
 #: outliers in the final polish (χ²₃ = 64: Gaussian pairs are never out; on the EuRoC fixture the
-#: heavy tail of blurred views leaves out 7 % of the pairs).
+#: heavy tail of blurred views leaves out 7–9 % of the pairs).
 OUTLIER_SIGMAS = 8.0
 #: The sign convention, as written into the output.
 SIGN_CONVENTION = (
@@ -599,7 +601,11 @@ def _residuals(x: FloatArray, R0: FloatArray, gyro: GyroModel, pairs: _Pairs) ->
     delta, bias = float(x[3]), x[4:]
     dt = pairs.end_s - pairs.start_s
     gyro_rel = gyro.relative(pairs.start_s + delta, pairs.end_s + delta)
-    gyro_rel = quat_multiply(gyro_rel, quat_exp(-bias[None, :] * dt[:, None]))
+    # The bias is removed inside the integration: to second order in the interval's rotation,
+    # Exp(−b Δt/2) ΔR Exp(−b Δt/2). (A bias post-multiplied as ΔR Exp(−b Δt) leaves a rate
+    # error ½ Δt ω × b: on the EuRoC fixture a 0.11° rotation about the bias's axis.)
+    half = quat_exp(-0.5 * bias[None, :] * dt[:, None])
+    gyro_rel = quat_multiply(quat_multiply(half, gyro_rel), half)
     in_camera = quat_multiply(quat_multiply(q_R, gyro_rel), quat_inverse(q_R))
     error = quat_log(quat_multiply(quat_inverse(pairs.camera), in_camera)) / dt[:, None]
     return error.ravel()

@@ -69,6 +69,7 @@ def _camera_rate(t: np.ndarray, axes: str, h: float = 1e-5) -> np.ndarray:
 def synthetic_rig(
     *, axes: str = "xyz", duration_s: float = 10.0, fps: float = 20.0, seed: int = 1,
     pixel_noise: float = 0.1, gyro_noise: float = 0.003, gyro_hz: float = 200.0,
+    bias: np.ndarray = BIAS,
 ) -> tuple[list[View], np.ndarray, np.ndarray]:  # fmt: skip
     """Views of the board (camera clock) and gyro samples (t_s from ORIGIN_NS on the gyro's
     clock, ω (N, 3))."""
@@ -87,7 +88,7 @@ def synthetic_rig(
         views.append(View(ORIGIN_NS + round(t * 1e9), noisy, BOARD[inside], np.flatnonzero(inside)))
     t_gyro = np.arange(0.0, duration_s + 2.0, 1.0 / gyro_hz)
     omega_camera = _camera_rate(t_gyro - OFFSET_S, axes)  # the gyro at t shows t − offset
-    omega = omega_camera @ R_CAMERA_GYRO + BIAS + rng.normal(0.0, gyro_noise, omega_camera.shape)
+    omega = omega_camera @ R_CAMERA_GYRO + bias + rng.normal(0.0, gyro_noise, omega_camera.shape)
     return views, t_gyro, omega
 
 
@@ -111,6 +112,18 @@ def test_recovers_rotation_offset_and_bias() -> None:
     assert result.bootstrap_resamples == 200 and result.bootstrap_sigma
     assert result.pairs_used >= len(views) - 5 and result.views_used >= len(views) - 3
     assert result.peak_ratio > 3 and result.excitation > 0.1
+
+
+def test_a_large_bias_is_removed_inside_the_integration() -> None:
+    """A bias taken out after the integration (ΔR_gyro · Exp(−b Δt)) turns the fitted rotation
+    by about ½ Δt |b| about b (here 0.3°); taken out inside it, the rotation stays exact."""
+    bias = np.array([0.05, -0.08, 0.2])
+    views, t_gyro, omega = synthetic_rig(bias=bias, seed=4)
+    poses = view_poses(views, CAMERA, origin_ns=ORIGIN_NS)
+    result = calibrate_camera_gyro(poses.t_s, poses.R_target_camera, t_gyro, omega, bootstrap=0)
+    error_deg = _angle_deg(result.R_camera_gyro, R_CAMERA_GYRO)
+    assert error_deg < 0.08, error_deg
+    assert np.all(np.abs(result.gyro_bias_rad_s - bias) < 2e-3), result.gyro_bias_rad_s
 
 
 def test_refuses_a_rotation_about_one_axis() -> None:

@@ -87,6 +87,39 @@ def test_euroc_camera_imu_acceptance(tmp_path: Path) -> None:
     assert record["camera_imu_fit"]["sigma_jacobian"]["time_offset_s"] > 0
 
 
+def test_euroc_chain_with_lbds_own_intrinsics(tmp_path: Path) -> None:
+    """``lbds calibrate camera`` then ``camera-imu`` with its camera.yaml, as a user chains them:
+    within 0.5° of R_BSᵀ and 1 ms of 0. (lbds's principal point lies about 4.5 px left and 2.8 px
+    above EuRoC's, which was calibrated on another sequence: that turns the camera's frame, and
+    the fitted rotation, by about 0.45° about y and 0.2° about x; with EuRoC's own principal
+    point lbds's lens gives 0.13°.)"""
+    camera = tmp_path / "camera.yaml"
+    detections = FIXTURE / "cam0_aprilgrid.csv.gz"
+    result = lbds(
+        "calibrate", "camera", detections, "--target", TARGET, "--image-size", "752x480",
+        "--out", camera,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    K = np.asarray(read_calibration_file(camera)["camera_matrix"])
+    fu, fv, cu, cv = _sensor()["intrinsics"]
+    assert abs(K[0, 0] / fu - 1) < 0.01 and abs(K[1, 1] / fv - 1) < 0.01, K
+    assert abs(K[0, 2] - cu) < 8 and abs(K[1, 2] - cv) < 8, K
+    out = tmp_path / "ci.yaml"
+    result = lbds(
+        "calibrate", "camera-imu", detections, "--gyro", FIXTURE / "imu0.csv.gz",
+        "--camera", camera, "--target", TARGET, "--out", out,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    record = read_calibration_file(out)
+    R_BS = np.asarray(_sensor()["T_BS"]["data"], dtype=float).reshape(4, 4)[:3, :3]
+    R = np.asarray(record["R_camera_imu"])
+    error_deg = float(np.rad2deg(Rotation.from_matrix(R @ R_BS).magnitude()))
+    offset_ms = record["time_offset_s"] * 1e3
+    print(f"EuRoC chain (lbds's intrinsics): {error_deg:.3f}° from R_BSᵀ, {offset_ms:+.3f} ms")  # noqa: T201
+    assert error_deg < 0.5, error_deg
+    assert abs(offset_ms) < 1.0, offset_ms
+
+
 @pytest.fixture
 def small_inputs(tmp_path: Path) -> tuple[Path, Path]:
     """The first 2 s of the fixture's detections, and camera.yaml."""
