@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from lbds.dataset.calibration.detections import View
+from lbds.dataset.calibration.rolling_shutter import unskewed_views
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera, LensModel
 from lbds.schemas.errors import InputError
@@ -309,7 +310,8 @@ def calibrate_intrinsics(
         lens_model: ``"radtan"``, ``"pinhole"`` or ``"fisheye"`` (module docstring).
         max_views: most views solved with (:func:`select_views` picks them).
         line_delay_s: the rolling shutter's row delay (datasheet), stored in the camera; static
-            views cannot measure it.
+            views cannot measure it. When > 0, each view's corners are first brought to one
+            instant (:func:`lbds.dataset.calibration.rolling_shutter.unskewed_views`).
         progress: ``progress(step, done, total)``.
 
     Raises:
@@ -328,6 +330,12 @@ def calibrate_intrinsics(
             "positions and tilts"
         )
     notes: list[str] = []
+    if line_delay_s > 0.0:
+        usable, corrected = unskewed_views(usable, line_delay_s)
+        notes.append(
+            f"rolling shutter: {corrected} of {len(usable)} views brought to their mean row's "
+            "instant by the corners' image velocity in the neighbouring views"
+        )
     chosen = select_views(usable, image_size=image_size, max_views=max_views)
     if len(chosen) < len(usable):
         notes.append(f"{len(chosen)} of {len(usable)} usable views chosen (--max-views)")

@@ -112,9 +112,8 @@ class TargetSpec:
     # -- detectors ----------------------------------------------------------------------------
 
     def _detect_checkerboard(self, grey: NDArray[np.uint8]) -> tuple[FloatArray, IntArray]:
-        flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-        found, corners = cv2.findChessboardCornersSB(grey, self.shape, flags=flags)
-        if not found or corners is None:
+        corners = _find_chessboard(grey, self.shape)
+        if corners is None:
             return _none()
         points = np.asarray(corners, dtype=np.float32).reshape(-1, 1, 2)
         # the SB detector's corners scatter by ~0.15 px; cornerSubPix on the X-corners is ~0.03 px
@@ -337,3 +336,25 @@ def check_object_points(target: TargetSpec, ids: IntArray, object_points: FloatA
     """
     expected = target.points_of(ids)
     return float(np.max(np.abs(expected - np.asarray(object_points)), initial=0.0))
+
+
+#: Images wider than this are searched for a chessboard at half size first (the corners are then
+#: refined at full size): ``findChessboardCornersSB`` costs ~0.05 s on a 640-px image, ~0.7 s
+#: with its exhaustive, accurate search on a 1280 × 960 one.
+_HALF_SIZE_SEARCH_PX = 960
+
+
+def _find_chessboard(grey: NDArray[np.uint8], shape: tuple[int, int]) -> NDArray[np.float32] | None:
+    """The chessboard's inner corners (N, 1, 2) roughly (to be refined), or None.
+
+    ``cv2.findChessboardCornersSB`` on a half-size copy of a large image (pixel ``(x, y)`` there is
+    ``(2x + 0.5, 2y + 0.5)`` here), then at full size with its exhaustive search when that fails.
+    """
+    if grey.shape[1] > _HALF_SIZE_SEARCH_PX:
+        half = cv2.resize(grey, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+        found, corners = cv2.findChessboardCornersSB(half, shape)
+        if found and corners is not None:
+            return np.asarray(corners, dtype=np.float32) * 2.0 + 0.5
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    found, corners = cv2.findChessboardCornersSB(grey, shape, flags=flags)
+    return np.asarray(corners, dtype=np.float32) if found and corners is not None else None
