@@ -59,6 +59,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from lbds.dataset.calibration.detections import View
+from lbds.dataset.calibration.rolling_shutter import unskewed_views
 from lbds.dataset.psf import cumulative_rotations
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
@@ -157,6 +158,8 @@ def view_poses(
     Returns:
         The poses, in time order.
     """
+    if camera.line_delay_s > 0.0:  # a skewed view's PnP pose is off by degrees when moving fast
+        views, _ = unskewed_views(views, camera.line_delay_s)
     base = (
         np.asarray(times_s, dtype=np.float64)
         if times_s is not None

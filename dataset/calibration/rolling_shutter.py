@@ -64,21 +64,22 @@ def unskewed_views(views: Sequence[View], line_delay_s: float) -> tuple[list[Vie
         line_delay_s: the rolling shutter's row delay, s; 0 returns the views unchanged.
 
     Returns:
-        The corrected views (a view without neighbours is kept as it is) and how many were
-        corrected.
+        The corrected views in the given order (a view without neighbours is kept as it is) and
+        how many were corrected.
     """
     if line_delay_s <= 0.0 or len(views) < 2:
         return list(views), 0
-    ordered = sorted(views, key=lambda v: v.t_ns)
+    order = sorted(range(len(views)), key=lambda i: views[i].t_ns)
+    ordered = [views[i] for i in order]
     max_gap_ns = MAX_GAP_FRAMES * float(np.median(np.diff([v.t_ns for v in ordered])))
-    corrected, count = [], 0
-    for index, view in enumerate(ordered):
-        velocity = image_velocities(ordered, index, max_gap_ns)
+    corrected, count = list(views), 0
+    for position, index in enumerate(order):
+        velocity = image_velocities(ordered, position, max_gap_ns)
         if velocity is None:
-            corrected.append(view)
             continue
+        view = views[index]
         rows = view.image_points[:, 1]
         shift = velocity * ((rows - rows.mean()) * line_delay_s)[:, None]
-        corrected.append(replace(view, image_points=view.image_points - shift))
+        corrected[index] = replace(view, image_points=view.image_points - shift)
         count += 1
     return corrected, count
