@@ -18,10 +18,10 @@ Per lens and seed, as a user would with a real rig, through the command line:
    envelope (median over frames).
 
 Then, for every lens, a SensoRHex run (22 cm/s, ``--sensorhex-duration`` s) of the same rig with
-another seed, synchronised with ``lbds sync --calibration`` of the three files: the exposure-start
-error against the truth (as ``bench/sync_accuracy.py`` measures it) and the PSFs ``lbds export``
-plans with the files against the exact trajectories through the TRUE camera, each PSF grid row
-over its own true exposure window (normalised cross-correlation, as ``bench/psf_accuracy.py``).
+another seed, synchronised as ``lbds sync --calibration`` with the three files does: the exposure-
+start error against the truth (as ``bench/sync_accuracy.py`` measures it) and the PSFs ``lbds
+export`` plans with the files against the exact trajectories through the TRUE camera, each PSF grid
+row over its own true exposure window (normalised cross-correlation, as ``bench/psf_accuracy.py``).
 Targets (issue 11, fisheye with a 0.02 s readout): focal lengths within 0.3 %, rotation within
 0.1°, offset within 0.2 ms, sync within 0.5 ms, median kernel NCC ≥ 0.9.
 """
@@ -51,13 +51,14 @@ from lbds.acquire.virtual_rig import imaging
 from lbds.acquire.virtual_rig.runs import build_run
 from lbds.acquire.virtual_rig.scenarios import scenario
 from lbds.dataset import psf
-from lbds.dataset.camera_sync import SyncResult
+from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.clock_fit import fit_clock
 from lbds.dataset.export import plan_sequence
 from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams, seconds_since
+from lbds.schemas.calibration import with_overrides
 from lbds.schemas.camera import Camera
 from lbds.schemas.recording.reader import Recording, stream_arrays
-from lbds.schemas.topics import CAMERA_INFO, META_RIG, META_RUN
+from lbds.schemas.topics import CAMERA_INFO, META_CALIBRATION, META_RIG, META_RUN
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
 GYROS = {"fog": "/fog", "imu": "/imu/raw"}
@@ -153,12 +154,12 @@ def sensorhex(
     lbds("simulate", "sensorhex-22", "--out", run, "--seed", 100 + args.rig_seed, "--duration",
          args.sensorhex_duration, "--lens", lens, "--readout", args.readout, "--mounting-error",
          args.mounting_error, "--rig-seed", args.rig_seed)  # fmt: skip
-    sync_file = folder / f"hex22-{lens}.sync.json"
-    calibration = [x for f in files for x in ("--calibration", f)]
-    lbds("sync", run, "--out", sync_file, *calibration)
+    with Recording(run) as rec:  # what lbds sync --calibration FILE … does
+        record = with_overrides(rec.metadata()[META_CALIBRATION], files)
+    result = synchronise(run, calibration=record)
     truth = json.loads(run.with_suffix(".truth.json").read_text())
-    sync_json = json.loads(sync_file.read_text())
-    errors = compare(SyncResult.from_json(sync_json), truth, truth["frames"][-1]["t_exposure_s"][1])
+    errors = compare(result, truth, truth["frames"][-1]["t_exposure_s"][1])
+    sync_json = result.to_json()
     plan = plan_sequence(run, sync_json, grid=args.grid, calibration_files=files)
     chosen = scenario(
         "sensorhex-22", duration_s=args.sensorhex_duration, lens=lens, readout_s=args.readout,

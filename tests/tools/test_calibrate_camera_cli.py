@@ -122,7 +122,7 @@ def test_euroc_detections_give_the_published_intrinsics(tmp_path: Path) -> None:
     assert all(isinstance(v["t_ns"], int) and v["rms_px"] > 0 for v in record["per_view_rms_px"])
     assert set(record["intrinsics_sigma"]) == {"fx", "fy", "cx", "cy"}
     assert 0 < record["intrinsics_sigma"]["fx"] < 2
-    assert record["target"] == APRILGRID and record["source"] == str(CSV)
+    assert record["calibration_target"] == APRILGRID and record["source"] == str(CSV)
     coverage = tmp_path / "camera.coverage.png"
     assert cv2.imread(str(coverage)) is not None
     assert "RMS" in result.stdout and "±" in result.stdout and "worst views" in result.stdout

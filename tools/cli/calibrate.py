@@ -214,7 +214,7 @@ def _document(
         "views_usable": result.views_usable,
         "intrinsics_sigma": result.sigma,
         "intrinsics_sigma_method": result.sigma_method,
-        "target": target,
+        "calibration_target": target,  # not "target": the record's scene plane placement
         "source": str(source),
         "source_kind": kind,
         "notes": notes,
