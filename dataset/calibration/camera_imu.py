@@ -158,13 +158,14 @@ def view_poses(
     Returns:
         The poses, in time order.
     """
-    if camera.line_delay_s > 0.0:  # a skewed view's PnP pose is off by degrees when moving fast
-        views, _ = unskewed_views(views, camera.line_delay_s)
     base = (
         np.asarray(times_s, dtype=np.float64)
         if times_s is not None
         else np.array([(v.t_ns - origin_ns) / 1e9 for v in views], dtype=np.float64)
     )
+    seen_views = list(views)  # a view's instant: the mean of the rows its corners were seen on
+    if camera.line_delay_s > 0.0:  # a skewed view's PnP pose is off by degrees when moving fast
+        views, _ = unskewed_views(views, camera.line_delay_s)
     t_list: list[float] = []
     rotations: list[FloatArray] = []
     rms: list[float] = []
@@ -177,7 +178,7 @@ def view_poses(
         or [np.zeros((0, 2))]
     )
     all_rays = np.split(camera.unproject(all_pixels), np.cumsum(sizes)[:-1])
-    for view, t0, rays in zip(views, base, all_rays, strict=True):
+    for view, seen, t0, rays in zip(views, seen_views, base, all_rays, strict=True):
         pixels = np.asarray(view.image_points, dtype=np.float64).reshape(-1, 2)
         objects = np.asarray(view.object_points, dtype=np.float64).reshape(-1, 3)
         ok = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > 1e-6)
@@ -192,7 +193,7 @@ def view_poses(
         R_ct, t_ct = pose
         projected, _ = camera.project(objects[ok] @ R_ct.T + t_ct)
         error = np.linalg.norm(projected - pixels[ok], axis=1)
-        t_list.append(float(t0) + float(np.mean(camera.row_delay_s(pixels[ok, 1]))))
+        t_list.append(float(t0) + float(np.mean(camera.row_delay_s(seen.image_points[ok, 1]))))
         rotations.append(R_ct.T)
         rms.append(float(np.sqrt(np.mean(error**2))) if np.all(np.isfinite(error)) else np.inf)
         counts.append(int(ok.sum()))

@@ -21,6 +21,11 @@ from lbds.schemas.arrays import FloatArray
 
 #: Neighbouring views farther apart than this many median frame intervals give no velocity.
 MAX_GAP_FRAMES = 2.5
+#: Views closer than this are not frames of a video (an image folder's file-name numbers, read as
+#: nanoseconds): no camera runs above 1 kHz.
+MIN_FRAME_INTERVAL_NS = 1_000_000
+#: A correction larger than this (px) is not a readout skew but unrelated neighbouring views.
+MAX_SHIFT_PX = 30.0
 
 
 def image_velocities(views: Sequence[View], index: int, max_gap_ns: float) -> FloatArray | None:
@@ -64,14 +69,19 @@ def unskewed_views(views: Sequence[View], line_delay_s: float) -> tuple[list[Vie
         line_delay_s: the rolling shutter's row delay, s; 0 returns the views unchanged.
 
     Returns:
-        The corrected views in the given order (a view without neighbours is kept as it is) and
-        how many were corrected.
+        The corrected views in the given order and how many were corrected. Views are kept as
+        they are without neighbours within :data:`MAX_GAP_FRAMES` frame intervals, when the
+        views are no video (median interval under :data:`MIN_FRAME_INTERVAL_NS`), or when the
+        correction would exceed :data:`MAX_SHIFT_PX`.
     """
     if line_delay_s <= 0.0 or len(views) < 2:
         return list(views), 0
     order = sorted(range(len(views)), key=lambda i: views[i].t_ns)
     ordered = [views[i] for i in order]
-    max_gap_ns = MAX_GAP_FRAMES * float(np.median(np.diff([v.t_ns for v in ordered])))
+    interval_ns = float(np.median(np.diff([v.t_ns for v in ordered])))
+    if interval_ns < MIN_FRAME_INTERVAL_NS:  # not a video: nothing to take velocities from
+        return list(views), 0
+    max_gap_ns = MAX_GAP_FRAMES * interval_ns
     corrected, count = list(views), 0
     for position, index in enumerate(order):
         velocity = image_velocities(ordered, position, max_gap_ns)
@@ -80,6 +90,8 @@ def unskewed_views(views: Sequence[View], line_delay_s: float) -> tuple[list[Vie
         view = views[index]
         rows = view.image_points[:, 1]
         shift = velocity * ((rows - rows.mean()) * line_delay_s)[:, None]
+        if np.abs(shift).max() > MAX_SHIFT_PX:
+            continue
         corrected[index] = replace(view, image_points=view.image_points - shift)
         count += 1
     return corrected, count

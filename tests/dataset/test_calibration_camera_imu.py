@@ -162,8 +162,10 @@ def test_view_poses_drop_sparse_views_and_time_rolling_shutter_rows() -> None:
         [(v.t_ns - ORIGIN_NS) / 1e9 + np.mean(v.image_points[:, 1]) * 2e-5 for v in views]
     )
     np.testing.assert_allclose(poses.t_s, expected, atol=1e-12)
-    # The poses themselves: the camera's orientation within a fraction of a degree (0.1 px noise
-    # on a 36 cm board at 0.8 m: planar PnP trades some rotation for translation).
+    # The poses themselves (these views are rendered with a global shutter): the camera's
+    # orientation within a fraction of a degree (0.1 px noise on a 36 cm board at 0.8 m: planar
+    # PnP trades some rotation for translation).
+    poses = view_poses(views, CAMERA, origin_ns=ORIGIN_NS)
     truth = _orientation(np.array([(v.t_ns - ORIGIN_NS) / 1e9 for v in views]), "xyz")
     error = (truth.inv() * Rotation.from_matrix(poses.R_target_camera)).magnitude()
     assert np.rad2deg(np.median(error)) < 0.1 and np.rad2deg(error.max()) < 0.3
