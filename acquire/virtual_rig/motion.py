@@ -305,6 +305,10 @@ class WalkingRobot:
 HAND_SWEEP_HZ = (0.08, 0.40)
 HAND_TWIST_HZ = (0.6, 2.4)
 _HAND_SINES = 3
+#: Frequencies (Hz) of the sweeps that turn the camera away from the board (``field_deg``), and
+#: how hard they are pushed towards their extremes (``tanh(a s) / tanh(a)`` of a signal s).
+HAND_OFFSET_HZ = (0.05, 0.22)
+HAND_OFFSET_SATURATION = 3.5
 
 
 @dataclass
@@ -320,11 +324,23 @@ class HandHeld:
     about every axis by tens of degrees, at up to about 1.6–2 rad/s (median 0.65). World frame
     as the robot's (OptiTrack's, y up); the board faces +z.
 
+    With a ``field_deg``, the hand also turns the camera away from the board, as one calibrating
+    a camera does to bring the board to the image's edges and corners: the board's centre moves
+    off the optical axis by up to the half field of view less the board's angular radius (a
+    circle of ``board_radius_m`` around its centre, seen from the current distance) and
+    ``margin_deg``, along the camera's x and y, so the whole board stays in view whatever the
+    roll. The two offsets are slow sweeps pushed towards their extremes (a smooth saturation),
+    so the board dwells at the edges and, when both peak, in the corners.
+
     Args:
         duration_s: length of the run.
         board_center_w: (3,) the board's centre, world metres.
         distance_m: (nearest, farthest) distance of the camera from the board's centre.
         seed: draws the frequencies and phases.
+        field_deg: (x, y) half field of view the board may move in, degrees; (0, 0): the board
+            stays near the optical axis.
+        board_radius_m: radius of a circle around the board's centre holding the whole board.
+        margin_deg: angle kept between that circle and the field's edge.
     """
 
     duration_s: float
@@ -335,6 +351,9 @@ class HandHeld:
     roll_deg: float = 35.0
     twist_deg: float = 4.0
     aim_m: float = 0.03
+    field_deg: tuple[float, float] = (0.0, 0.0)
+    board_radius_m: float = 0.0
+    margin_deg: float = 3.0
 
     def __post_init__(self) -> None:
         rng = np.random.default_rng(self.seed)
@@ -345,6 +364,22 @@ class HandHeld:
             ]
         )
         self.phases = rng.uniform(0.0, 2 * np.pi, (9, _HAND_SINES))
+        # drawn after the others, so a seed's other signals do not depend on the offsets
+        self.offset_frequencies_hz = rng.uniform(*HAND_OFFSET_HZ, (2, _HAND_SINES))
+        self.offset_phases = rng.uniform(0.0, 2 * np.pi, (2, _HAND_SINES))
+
+    def _offsets(self, t_s: FloatArray, distance_m: FloatArray) -> FloatArray:
+        """(N, 2) angles (rad) by which the camera turns about its y and x axes away from the
+        board, within the field less the board's angular radius at ``distance_m`` (N,)."""
+        arguments = (
+            2 * np.pi * self.offset_frequencies_hz[None] * t_s[:, None, None]
+            + self.offset_phases[None]
+        )
+        raw = np.sin(arguments).sum(axis=2) / _HAND_SINES
+        shaped = np.tanh(HAND_OFFSET_SATURATION * raw) / np.tanh(HAND_OFFSET_SATURATION)
+        board = np.arctan2(self.board_radius_m, distance_m)[:, None]
+        reach = np.deg2rad(np.asarray(self.field_deg) - self.margin_deg)[None] - board
+        return shaped * np.maximum(reach, 0.0)
 
     def _signals(self, t_s: FloatArray) -> FloatArray:
         """(N, 9) smooth signals in [-1, 1]: azimuth, elevation, distance, aim x, aim y, roll,
@@ -377,5 +412,7 @@ class HandHeld:
         r_look = np.stack([right, down, forward], axis=2)  # columns: the camera's axes
         roll = np.deg2rad(self.roll_deg) * sig[:, 5:6]
         twists = np.deg2rad(self.twist_deg) * sig[:, 6:9]
-        r = r_look @ rotation_xyz(roll, "z") @ rotation_xyz(twists, "xyz")
-        return p, r
+        r = r_look @ rotation_xyz(roll, "z")
+        if any(self.field_deg):  # turned away from the board, in the rolled camera's axes
+            r = r @ rotation_xyz(self._offsets(t, distance), "yx")
+        return p, r @ rotation_xyz(twists, "xyz")

@@ -170,18 +170,38 @@ CALIB_TEXEL_M = 0.0004
 
 
 def calib_distance_m(s: CalibScenario) -> tuple[float, float]:
-    """How far the hand keeps the camera from the board: ``s.distance_m``, moved out for a
-    narrow lens until, from the nearest point, a circle around the inner corners (their half
-    diagonal plus a square) fits in 90 % of the shorter half side of the image, whatever the
-    roll. The range keeps its width."""
+    """How far the hand keeps the camera from the board: ``s.distance_m`` (the fisheye's
+    ``s.fisheye_distance_m``), moved out for a narrow lens until, from the nearest point, a
+    circle around the inner corners (their half diagonal plus a square) fits in 90 % of the
+    shorter half side of the image, whatever the roll. The range keeps its width."""
     camera = s.camera.true_camera()
+    nearest, farthest = s.fisheye_distance_m if camera.lens_model == "fisheye" else s.distance_m
     cx, cy = camera.camera_matrix[0, 2], camera.camera_matrix[1, 2]
     ray = camera.unproject(np.array([cx, cy + 0.9 * min(cx, cy)]))
     half_angle = float(np.arctan2(np.hypot(ray[0], ray[1]), ray[2]))
+    radius_m = calib_board_radius_m(s)
+    near = max(nearest, radius_m / float(np.tan(half_angle)))
+    return near, near + farthest - nearest
+
+
+def calib_board_radius_m(s: CalibScenario) -> float:
+    """Radius of a circle around the board's centre holding its inner corners and a square
+    more on every side (what the detector needs to see), metres."""
     cols, rows = s.board_corners
-    radius_m = 0.5 * float(np.hypot(cols + 1, rows + 1)) * s.square_m
-    near = max(s.distance_m[0], radius_m / float(np.tan(half_angle)))
-    return near, near + s.distance_m[1] - s.distance_m[0]
+    return 0.5 * float(np.hypot(cols + 1, rows + 1)) * s.square_m
+
+
+def calib_field_deg(s: CalibScenario) -> tuple[float, float]:
+    """Half fields of view of the true camera along its x and y, degrees: the angles from the
+    optical axis to the middles of the image's left/right and top/bottom edges (the nearer of
+    each pair)."""
+    camera = s.camera.true_camera()
+    cx, cy = camera.camera_matrix[0, 2], camera.camera_matrix[1, 2]
+    width, height = s.camera.image_size
+    edges = np.array([[0.0, cy], [width - 1.0, cy], [cx, 0.0], [cx, height - 1.0]])
+    rays = camera.unproject(edges)
+    angles = np.rad2deg(np.arctan2(np.hypot(rays[:, 0], rays[:, 1]), rays[:, 2]))
+    return float(min(angles[0], angles[1])), float(min(angles[2], angles[3]))
 
 
 def build_calib_run(s: CalibScenario, seed: int) -> VirtualRun:
@@ -205,6 +225,8 @@ def build_calib_run(s: CalibScenario, seed: int) -> VirtualRun:
         distance_m=(near, far),
         seed=int(rng["motion"].integers(2**31)),
         aim_m=0.04 * near,  # the board's centre wanders ±2.3° off the optical axis
+        field_deg=calib_field_deg(s),  # ... and is brought to the image's edges and corners
+        board_radius_m=calib_board_radius_m(s),
     )
     # The target frame of lbds calibrate: corner id r · COLS + c at (c, r, 0) · square; its z
     # axis into the board.

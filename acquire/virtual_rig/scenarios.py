@@ -180,14 +180,19 @@ class CalibScenario(RobotScenario):
 
     A robot-like run (its sensors are the robot's), so everything that handles a SensoRHex run
     handles it. The board has ``board_corners`` (COLS, ROWS) inner corners of ``square_m`` and a
-    white margin of one square; the hand keeps it ``distance_m`` away (for a narrow lens farther,
-    so the board stays in view; see :func:`lbds.acquire.virtual_rig.motion.HandHeld`). A short
-    exposure under bright light keeps the corners sharp.
+    white margin of one square; the hand keeps it ``distance_m`` away (``fisheye_distance_m``
+    for the fisheye; for a narrow lens farther, so the board stays in view) and turns the camera
+    to bring the whole board to every part of the image, edges and corners included (see
+    :func:`lbds.acquire.virtual_rig.motion.HandHeld`). A short exposure under bright light keeps
+    the corners sharp.
     """
 
     board_corners: tuple[int, int] = (9, 6)
     square_m: float = 0.08
     distance_m: tuple[float, float] = (0.6, 1.5)
+    #: ``distance_m`` for the fisheye: farther out, where the board is small enough in its wide
+    #: view to be brought to the image's corners whole (as one calibrating a fisheye does).
+    fisheye_distance_m: tuple[float, float] = (0.6, 2.0)
     camera: CameraModel = CameraModel(
         true_fps=THESIS_LIKE_TRUE_FPS, exposure_s=0.003, reference_exposure_s=0.003
     )

@@ -15,7 +15,11 @@ from typer.testing import CliRunner
 
 from lbds.acquire.virtual_rig import imaging, raycast, scenes, simulate
 from lbds.acquire.virtual_rig.camera import Exposure, render_irradiance
-from lbds.acquire.virtual_rig.motion import ROBOT_CAMERA_AT_REST, rotation_xyz
+from lbds.acquire.virtual_rig.motion import (
+    ROBOT_CAMERA_AT_REST,
+    angular_velocity,
+    rotation_xyz,
+)
 from lbds.acquire.virtual_rig.records import calibration_record, true_calibration
 from lbds.acquire.virtual_rig.runs import VirtualRun, build_run
 from lbds.acquire.virtual_rig.scenarios import FOCAL_PX, CameraModel, scenario
@@ -114,15 +118,17 @@ def test_distorted_corners_sit_where_the_true_camera_projects_them(lens: str) ->
     errors = _corner_errors(run, range(0, 40, 8))
     assert np.median(errors) < 0.1 and errors.max() < 0.3
     # ... and far from where the recorded (uncalibrated) pinhole would put them
-    exposure = run.exposures[0]
-    p, R = run.motion.pose(np.array([exposure.start_s]))
     K = np.asarray(calibration_record(run.scenario, run.scene)["camera_matrix"])
     size = run.scenario.camera.image_size
-    pinhole, _ = imaging.project_corners(run.scene, K, size, R[0], p[0])
-    true, _ = imaging.project_corners(
-        run.scene, run.scenario.camera.true_camera(), size, R[0], p[0]
-    )
-    assert np.linalg.norm(pinhole - true, axis=1).max() > 5.0
+    offsets = []
+    for index in range(0, 40, 8):
+        p, R = run.motion.pose(np.array([run.exposures[index].start_s]))
+        pinhole, _ = imaging.project_corners(run.scene, K, size, R[0], p[0])
+        true, _ = imaging.project_corners(
+            run.scene, run.scenario.camera.true_camera(), size, R[0], p[0]
+        )
+        offsets.append(np.linalg.norm(pinhole - true, axis=1).max())
+    assert max(offsets) > 5.0
 
 
 def test_rolling_fisheye_corners_sit_where_their_rows_saw_them() -> None:
@@ -293,6 +299,62 @@ def test_the_calibration_run_states_its_board(mounted_run: tuple[dict[str, Any],
     assert 0.6 <= pose["distance_m"][0] < pose["distance_m"][1]
     exposures = np.diff([frame["t_exposure_s"] for frame in truth["frames"]], axis=1)
     np.testing.assert_allclose(exposures, 0.003, atol=1e-9)
+
+
+def _board_coverage(run: VirtualRun) -> tuple[NDArray[np.bool_], float]:
+    """Cells of an 8 × 6 grid over the image that the true inner corners reach in frames showing
+    the whole board (its outline inside the image), and the fraction of such frames."""
+    camera = run.scenario.camera
+    true = camera.true_camera()
+    width, height = camera.image_size
+    board = run.scene
+    rows, cols = np.asarray(board.pyramid[0]).shape[:2]
+    edge = np.linspace(0.0, 1.0, 25)
+    outline = np.concatenate(
+        [np.column_stack([edge, np.zeros(25)]), np.column_stack([edge, np.ones(25)]),
+         np.column_stack([np.zeros(25), edge]), np.column_stack([np.ones(25), edge])]
+    )  # fmt: skip
+    outline_w = (
+        board.origin_w
+        + (outline[:, :1] * cols - 0.5) * board.texel_m * board.axis_u_w
+        + (outline[:, 1:] * rows - 0.5) * board.texel_m * board.axis_v_w
+    )
+    cells = np.zeros((6, 8), dtype=bool)
+    whole = 0
+    for exposure in run.exposures:
+        p, R = run.motion.pose(np.array([0.5 * (exposure.start_s + exposure.end_s)]))
+        pixels, in_front = true.project((outline_w - p[0]) @ R[0])
+        inside = (pixels >= 0).all(axis=1) & (pixels < [width, height]).all(axis=1)
+        if not (in_front & inside).all():
+            continue
+        whole += 1
+        corners, _ = imaging.project_corners(board, true, camera.image_size, R[0], p[0])
+        cells[
+            (corners[:, 1] * 6 // height).astype(int), (corners[:, 0] * 8 // width).astype(int)
+        ] = True
+    return cells, whole / len(run.exposures)
+
+
+def test_the_hand_brings_the_whole_board_to_the_fisheye_image_corners() -> None:
+    """As one calibrating a camera does, the board visits the whole image, edges and corners
+    included, while staying whole in most frames, and the rig still turns briskly about every
+    axis (the camera–IMU calibration needs it)."""
+    run = build_run(scenario("calib-checkerboard", duration_s=60.0, lens="fisheye"), seed=1)
+    cells, whole = _board_coverage(run)
+    assert cells.mean() > 0.9 and whole > 0.85
+    for border in (cells[0], cells[-1], cells[:, 0], cells[:, -1]):
+        assert border.mean() > 0.6  # the image's edges, not only its middle
+    assert cells[0, 0] or cells[0, -1] or cells[-1, 0] or cells[-1, -1]
+    rates = np.abs(angular_velocity(run.motion, np.linspace(1.0, 59.0, 5000)))
+    assert np.all(np.percentile(rates, 99, axis=0) > 1.0)
+    assert np.linalg.norm(rates, axis=1).max() < 2.5
+
+
+@pytest.mark.parametrize("lens", ["pinhole", "radtan"])
+def test_narrow_lenses_keep_the_whole_board_in_view(lens: str) -> None:
+    run = build_run(scenario("calib-checkerboard", duration_s=30.0, lens=lens), seed=1)
+    cells, whole = _board_coverage(run)
+    assert cells.mean() > 0.5 and whole > 0.85
 
 
 @pytest.mark.parametrize(
