@@ -13,6 +13,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -338,6 +339,9 @@ def test_row9_record_onto_a_full_disk_keeps_what_it_recorded(
         stderr=subprocess.DEVNULL,
     )
     try:
+        deadline = time.monotonic() + 120  # the emulator's start-up is not what this row tests
+        while not rig.exists() and emulator.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
         fill(full_disk, leave_bytes=6_000_000)
         out = full_disk / "run.mcap"
         result = lbds("record", "--rig", rig, "--out", out, "--duration", "60", timeout=120)
