@@ -43,10 +43,9 @@ def image_velocities(views: Sequence[View], index: int, max_gap_ns: float) -> Fl
     ]
     if not neighbours:
         return None
-    first, last = (neighbours[0], neighbours[-1]) if len(neighbours) == 2 else (None, None)
-    if first is None or last is None:
-        other = neighbours[0]
-        first, last = (other, view) if other.t_ns < view.t_ns else (view, other)
+    # both neighbours: a central difference; one: a one-sided difference with the view itself
+    ends = sorted(neighbours if len(neighbours) == 2 else [*neighbours, view], key=lambda v: v.t_ns)
+    first, last = ends[0], ends[-1]
     dt_s = (last.t_ns - first.t_ns) * 1e-9
     a = dict(zip(first.ids.tolist(), first.image_points, strict=True))
     b = dict(zip(last.ids.tolist(), last.image_points, strict=True))
