@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from lbds.dataset import psf
+from lbds.dataset.quaternions import cumulative_rotations
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
@@ -116,7 +117,7 @@ class GyroTrack:
         times = np.asarray(t, dtype=np.float64)
         w = np.asarray(omega_c, dtype=np.float64)
         steps = 0.5 * (w[1:] + w[:-1]) * np.diff(times)[:, None]
-        return cls(times, psf.cumulative_rotations(steps))
+        return cls(times, cumulative_rotations(steps))
 
     def covers(self, t_s: ArrayLike) -> bool:
         values = np.asarray(t_s, dtype=np.float64)

@@ -51,8 +51,8 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
+from lbds.dataset.quaternions import cumulative_rotations
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
@@ -71,7 +71,6 @@ __all__ = [
     "MAX_STEP_PX",
     "as_camera",
     "blur_extent_px",
-    "cumulative_rotations",
     "kernel_size_for",
     "linear_psf",
     "pixel_paths",
@@ -583,39 +582,6 @@ def _splat(
     if dropped > 1e-9:
         log.warning("%.1f %% of a PSF fell outside the %d-px kernel", 100 * dropped, size)
     return (kernels / total[:, None, None]).astype(np.float32)
-
-
-def cumulative_rotations(steps: FloatArray) -> Rotation:
-    """Orientations after each step, starting from identity.
-
-    Args:
-        steps: (G - 1, 3) rotation vectors, each in the body frame of the orientation before it.
-
-    Returns:
-        (G,) orientations relative to the first.
-    """
-    quats = Rotation.from_rotvec(steps).as_quat()  # (G - 1, 4) x, y, z, w
-    out = np.empty((len(steps) + 1, 4))
-    out[0] = (0.0, 0.0, 0.0, 1.0)
-    q = out[0]
-    for i, dq in enumerate(quats, start=1):
-        q = _quat_multiply(q, dq)
-        out[i] = q
-    return Rotation.from_quat(out)
-
-
-def _quat_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Hamilton product a ⊗ b of (x, y, z, w) quaternions."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
 
 
 def _as_matrix(K: ArrayLike) -> FloatArray:

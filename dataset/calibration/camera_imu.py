@@ -31,9 +31,11 @@ Steps:
    the bootstrap's σ have an RMS of 0.85 (rotation), 0.6 (offset) and 0.5 (bias): σ is honest,
    a little pessimistic.
 
-Rolling shutter: a view's pose is the camera's orientation averaged over the rows its corners
-were seen on, so its observation instant is the frame's stamp plus ``mean(rows) · line_delay_s``
-(:func:`view_poses`); ``time_offset_s`` is then the offset of row 0.
+Rolling shutter: a view's pose is the camera's orientation at the mean instant of the rows its
+corners were seen on, the frame's stamp plus ``mean(rows) · line_delay_s`` (:func:`view_poses`);
+``time_offset_s`` is then the offset of row 0. :func:`view_poses` corrects the skew to first order
+(:mod:`.rolling_shutter`); :func:`calibrate_views_gyro` then solves the poses again with the
+gyro's rotation within each frame (:mod:`.rolling_shutter_poses`) and fits once more.
 
 Wrong poses (a detection error, a planar target's pose flip, a chessboard's reversed corner
 order) make outlier pairs: the robust fit down-weights them and the polish leaves out pairs beyond
@@ -50,7 +52,7 @@ edge of the search.
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -59,8 +61,18 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from lbds.dataset.calibration.detections import View
-from lbds.dataset.calibration.rolling_shutter import unskewed_views
-from lbds.dataset.psf import cumulative_rotations
+from lbds.dataset.calibration.rolling_shutter import is_video, unskewed_views
+from lbds.dataset.calibration.rolling_shutter_poses import (
+    RollingShutterFit,
+    solve_rolling_shutter_poses,
+)
+from lbds.dataset.quaternions import (
+    cumulative_rotations,
+    quat_exp,
+    quat_inverse,
+    quat_log,
+    quat_multiply,
+)
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
@@ -99,6 +111,9 @@ FINE_MARGIN_S = 0.05
 #: outliers in the final polish (χ²₃ = 64: Gaussian pairs are never out; on the EuRoC fixture the
 #: heavy tail of blurred views leaves out 7–9 % of the pairs).
 OUTLIER_SIGMAS = 8.0
+#: Rolling-shutter pose solves, each with the gyro's rotation of the fit before it (the offset and
+#: rotation it uses improve with each).
+ROLLING_SHUTTER_PASSES = 2
 #: The sign convention, as written into the output.
 SIGN_CONVENTION = (
     "t_gyro = t_camera + time_offset_s (Kalibr timeshift_cam_imu); omega_camera = "
@@ -120,6 +135,8 @@ class ViewPoses:
         R_target_camera: (V, 3, 3) camera axes → target axes.
         rms_px: (V,) reprojection RMS of each pose, pixels.
         n_points: (V,) corners used.
+        p_target_camera: (V, 3) camera centres in target axes, m.
+        view_index: (V,) each pose's index in the views given to :func:`view_poses`.
         dropped_few_points: views left out for fewer than :data:`MIN_VIEW_POINTS` corners.
         dropped_rms: views left out for a high reprojection error.
     """
@@ -128,6 +145,8 @@ class ViewPoses:
     R_target_camera: FloatArray
     rms_px: FloatArray
     n_points: NDArray[np.int64]
+    p_target_camera: FloatArray
+    view_index: NDArray[np.intp]
     dropped_few_points: int
     dropped_rms: int
 
@@ -168,6 +187,8 @@ def view_poses(
         views, _ = unskewed_views(views, camera.line_delay_s)
     t_list: list[float] = []
     rotations: list[FloatArray] = []
+    centres: list[FloatArray] = []
+    indices: list[int] = []
     rms: list[float] = []
     counts: list[int] = []
     few = 0
@@ -178,7 +199,9 @@ def view_poses(
         or [np.zeros((0, 2))]
     )
     all_rays = np.split(camera.unproject(all_pixels), np.cumsum(sizes)[:-1])
-    for view, seen, t0, rays in zip(views, seen_views, base, all_rays, strict=True):
+    for index, (view, seen, t0, rays) in enumerate(
+        zip(views, seen_views, base, all_rays, strict=True)
+    ):
         pixels = np.asarray(view.image_points, dtype=np.float64).reshape(-1, 2)
         objects = np.asarray(view.object_points, dtype=np.float64).reshape(-1, 3)
         ok = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > 1e-6)
@@ -195,6 +218,8 @@ def view_poses(
         error = np.linalg.norm(projected - pixels[ok], axis=1)
         t_list.append(float(t0) + float(np.mean(camera.row_delay_s(seen.image_points[ok, 1]))))
         rotations.append(R_ct.T)
+        centres.append(-R_ct.T @ t_ct)
+        indices.append(index)
         rms.append(float(np.sqrt(np.mean(error**2))) if np.all(np.isfinite(error)) else np.inf)
         counts.append(int(ok.sum()))
     t = np.asarray(t_list)
@@ -210,6 +235,8 @@ def view_poses(
         R_target_camera=R[keep][order],
         rms_px=rms_px[keep][order],
         n_points=np.asarray(counts, dtype=np.int64)[keep][order],
+        p_target_camera=np.asarray(centres).reshape(-1, 3)[keep][order],
+        view_index=np.asarray(indices, dtype=np.intp)[keep][order],
         dropped_few_points=few,
         dropped_rms=int(np.count_nonzero(~keep)),
     )
@@ -288,48 +315,6 @@ class GyroModel:
     def relative(self, start_s: FloatArray, end_s: FloatArray) -> FloatArray:
         """The gyro's orientation at each end in its axes at the start, (..., 4)."""
         return quat_multiply(quat_inverse(self.at(start_s)), self.at(end_s))
-
-
-# --- quaternions (x, y, z, w), vectorised: scipy's Rotation costs ms per product here ------------
-
-
-def quat_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Hamilton products a ⊗ b, (..., 4) broadcast."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
-    )
-
-
-def quat_inverse(q: FloatArray) -> FloatArray:
-    """Conjugates of unit quaternions, (..., 4)."""
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
-def quat_exp(rotvec: FloatArray) -> FloatArray:
-    """Unit quaternions (..., 4) of rotation vectors (..., 3)."""
-    angle = np.linalg.norm(rotvec, axis=-1)
-    half = 0.5 * angle
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(angle > 1e-8, np.sin(half) / np.where(angle > 0, angle, 1.0), 0.5)
-    return np.concatenate([rotvec * scale[..., None], np.cos(half)[..., None]], axis=-1)
-
-
-def quat_log(q: FloatArray) -> FloatArray:
-    """Rotation vectors (..., 3) of unit quaternions (..., 4), angles in [0, π]."""
-    q = np.where(q[..., 3:4] < 0, -q, q)
-    norm = np.linalg.norm(q[..., :3], axis=-1)
-    angle = 2.0 * np.arctan2(norm, q[..., 3])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(norm > 1e-12, angle / np.where(norm > 0, norm, 1.0), 2.0)
-    return q[..., :3] * scale[..., None]
 
 
 # --- the fit ----------------------------------------------------------------------------------
@@ -652,3 +637,80 @@ def _sigma_dict(sigma: FloatArray) -> dict[str, list[float] | float]:
         "time_offset_s": float(sigma[3]),
         "gyro_bias_rad_s": sigma[4:].tolist(),
     }
+
+
+@dataclass(frozen=True)
+class ViewsGyroCalibration:
+    """What :func:`calibrate_views_gyro` found: the poses it fitted on, the fit, the RS solve.
+
+    Attributes:
+        poses: the views' poses the final fit used.
+        calibration: the final camera–gyro fit.
+        rolling_shutter: the joint rolling-shutter solve between the two fits (None for a global
+            shutter, or views that are no video).
+    """
+
+    poses: ViewPoses
+    calibration: CameraGyroCalibration
+    rolling_shutter: RollingShutterFit | None
+
+
+def calibrate_views_gyro(
+    views: Sequence[View],
+    camera: Camera,
+    gyro_t_s: ArrayLike,
+    gyro_omega: ArrayLike,
+    *,
+    origin_ns: int,
+    times_s: ArrayLike | None = None,
+    max_offset_s: float = 0.5,
+    bootstrap: int = 200,
+) -> ViewsGyroCalibration:
+    """Poses of the views, then the camera–gyro fit; under a rolling shutter twice.
+
+    With ``camera.line_delay_s`` > 0 and views of a video, a first fit on the first-order
+    corrected poses (:func:`view_poses`) gives the gyro's rotation within each frame, every pose
+    is solved again with it (:mod:`.rolling_shutter_poses`), and the fit is run on those. On the
+    virtual rig's radtan lens (20 ms readout) the rotation's error fell from 0.82° to 0.02°.
+
+    Args:
+        views, camera, origin_ns, times_s: as :func:`view_poses` takes them.
+        gyro_t_s, gyro_omega, max_offset_s, bootstrap: as :func:`calibrate_camera_gyro`.
+    """
+    poses = view_poses(views, camera, origin_ns=origin_ns, times_s=times_s)
+    video = is_video([v.t_ns for v in views])
+    rolling = camera.line_delay_s > 0.0 and video
+    fit = calibrate_camera_gyro(
+        poses.t_s, poses.R_target_camera, gyro_t_s, gyro_omega, max_offset_s=max_offset_s,
+        bootstrap=0 if rolling else bootstrap,
+    )  # fmt: skip
+    if not rolling:
+        return ViewsGyroCalibration(poses, fit, None)
+    base = (
+        np.asarray(times_s, dtype=np.float64)
+        if times_s is not None
+        else np.array([(v.t_ns - origin_ns) / 1e9 for v in views], dtype=np.float64)
+    )
+    gyro = GyroModel.from_samples(gyro_t_s, gyro_omega)
+    solved = None
+    for rolling_pass in range(1, ROLLING_SHUTTER_PASSES + 1):
+        solved = solve_rolling_shutter_poses(
+            [views[i] for i in poses.view_index],
+            camera,
+            t_ref_s=poses.t_s,
+            frame_times_s=base[poses.view_index],
+            R_target_camera=poses.R_target_camera,
+            p_target_camera=poses.p_target_camera,
+            gyro_rotation=lambda start, end: quat_log(gyro.relative(start, end)),
+            R_camera_gyro=fit.R_camera_gyro,
+            time_offset_s=fit.time_offset_s,
+            gyro_bias_rad_s=fit.gyro_bias_rad_s,
+        )
+        poses = replace(
+            poses, R_target_camera=solved.R_target_camera, p_target_camera=solved.p_target_camera
+        )
+        fit = calibrate_camera_gyro(
+            poses.t_s, poses.R_target_camera, gyro_t_s, gyro_omega, max_offset_s=max_offset_s,
+            bootstrap=bootstrap if rolling_pass == ROLLING_SHUTTER_PASSES else 0,
+        )  # fmt: skip
+    return ViewsGyroCalibration(poses, fit, solved)

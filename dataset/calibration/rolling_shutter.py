@@ -28,6 +28,15 @@ MIN_FRAME_INTERVAL_NS = 1_000_000
 MAX_SHIFT_PX = 30.0
 
 
+def is_video(t_ns: Sequence[int]) -> bool:
+    """Whether views stamped ``t_ns`` are frames of a video: two or more, a median interval of at
+    least :data:`MIN_FRAME_INTERVAL_NS` (an image folder's file-name numbers are not)."""
+    if len(t_ns) < 2:
+        return False
+    intervals = np.diff(np.sort(np.asarray(t_ns, dtype=np.float64)))
+    return bool(np.median(intervals) >= MIN_FRAME_INTERVAL_NS)
+
+
 def image_velocities(views: Sequence[View], index: int, max_gap_ns: float) -> FloatArray | None:
     """Image velocity (M, 2) px/s of each corner of ``views[index]``, or None without neighbours.
 
@@ -73,13 +82,11 @@ def unskewed_views(views: Sequence[View], line_delay_s: float) -> tuple[list[Vie
         views are no video (median interval under :data:`MIN_FRAME_INTERVAL_NS`), or when the
         correction would exceed :data:`MAX_SHIFT_PX`.
     """
-    if line_delay_s <= 0.0 or len(views) < 2:
-        return list(views), 0
+    if line_delay_s <= 0.0 or not is_video([v.t_ns for v in views]):
+        return list(views), 0  # not a video: nothing to take velocities from
     order = sorted(range(len(views)), key=lambda i: views[i].t_ns)
     ordered = [views[i] for i in order]
     interval_ns = float(np.median(np.diff([v.t_ns for v in ordered])))
-    if interval_ns < MIN_FRAME_INTERVAL_NS:  # not a video: nothing to take velocities from
-        return list(views), 0
     max_gap_ns = MAX_GAP_FRAMES * interval_ns
     corrected, count = list(views), 0
     for position, index in enumerate(order):

@@ -16,6 +16,7 @@ from lbds.dataset.calibration import camera_imu_inputs
 from lbds.dataset.calibration.camera_imu import (
     CalibrationRefusedError,
     calibrate_camera_gyro,
+    calibrate_views_gyro,
     view_poses,
 )
 from lbds.dataset.calibration.detections import Detections, View
@@ -66,20 +67,35 @@ def _camera_rate(t: np.ndarray, axes: str, h: float = 1e-5) -> np.ndarray:
     return (_orientation(t - h, axes).inv() * _orientation(t + h, axes)).as_rotvec() / (2 * h)
 
 
+def _centre(t: np.ndarray, axes: str, sway_m: float = 0.0) -> np.ndarray:
+    """The camera's centre (T, 3) in target axes: on a sphere around the board's centre, looking
+    at it, swayed sideways by up to ``sway_m``."""
+    R = _orientation(t, axes).as_matrix()
+    sway = sway_m * np.stack([np.sin(2 * np.pi * 1.3 * t), np.cos(2 * np.pi * 0.9 * t)], axis=1)
+    return -R @ np.array([0.0, 0.0, DISTANCE_M]) + np.pad(sway, ((0, 0), (0, 1)))
+
+
+def _seen(t: np.ndarray, axes: str, sway_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Each board corner k (M,) in the image of the camera at instant t[k]."""
+    R = _orientation(t, axes).as_matrix()  # (M, 3, 3) camera → target axes
+    return CAMERA.project(np.einsum("kji,kj->ki", R, BOARD - _centre(t, axes, sway_m)))
+
+
 def synthetic_rig(
     *, axes: str = "xyz", duration_s: float = 10.0, fps: float = 20.0, seed: int = 1,
     pixel_noise: float = 0.1, gyro_noise: float = 0.003, gyro_hz: float = 200.0,
-    bias: np.ndarray = BIAS,
+    bias: np.ndarray = BIAS, line_delay_s: float = 0.0, sway_m: float = 0.0,
 ) -> tuple[list[View], np.ndarray, np.ndarray]:  # fmt: skip
     """Views of the board (camera clock) and gyro samples (t_s from ORIGIN_NS on the gyro's
-    clock, ω (N, 3))."""
+    clock, ω (N, 3)). With ``line_delay_s`` each corner is where the camera was at its row's
+    instant (a rolling shutter; the camera circles the board, so it also moves)."""
     rng = np.random.default_rng(seed)
     t_views = np.arange(1.0, 1.0 + duration_s, 1.0 / fps)
-    R_tc = _orientation(t_views, axes).as_matrix()
     views = []
-    for t, R in zip(t_views, R_tc, strict=True):
-        centre = -R @ np.array([0.0, 0.0, DISTANCE_M])  # the camera looks at the board's centre
-        pixels, in_front = CAMERA.project((BOARD - centre) @ R)
+    for t in t_views:
+        pixels, in_front = _seen(np.full(len(BOARD), t), axes, sway_m)
+        for _ in range(4 if line_delay_s > 0 else 0):  # each corner at its own row's instant
+            pixels, in_front = _seen(t + pixels[:, 1] * line_delay_s, axes, sway_m)
         inside = (
             in_front & (pixels[:, 0] > 0) & (pixels[:, 0] < 639) & (pixels[:, 1] > 0)
             & (pixels[:, 1] < 479)
@@ -149,6 +165,35 @@ def test_refuses_too_few_views() -> None:
     poses = view_poses(views, CAMERA, origin_ns=ORIGIN_NS)
     with pytest.raises(CalibrationRefusedError, match=r"only 10 views .* at least 20"):
         calibrate_camera_gyro(poses.t_s, poses.R_target_camera, t_gyro, omega)
+
+
+def test_rolling_shutter_poses_are_solved_with_the_gyro() -> None:
+    """A 38 ms readout of a camera that turns and sways 0.3 m: the first-order correction of
+    the views (image velocity from the neighbouring frames) leaves the rotation 0.47° and the
+    offset 0.3 ms off; solving the poses with the gyro's rotation within each frame (and the
+    centres' parabola through neighbouring views) brings them to 0.21° and 0.006 ms here."""
+    line_delay_s = 8e-5
+    views, t_gyro, omega = synthetic_rig(line_delay_s=line_delay_s, sway_m=0.3)
+    rolling = Camera(CAMERA.camera_matrix, CAMERA.distortion, "radtan", (640, 480), line_delay_s)
+    poses = view_poses(views, rolling, origin_ns=ORIGIN_NS)
+    first_order = calibrate_camera_gyro(
+        poses.t_s, poses.R_target_camera, t_gyro, omega, bootstrap=0
+    )
+    assert _angle_deg(first_order.R_camera_gyro, R_CAMERA_GYRO) > 0.4
+    assert abs(first_order.time_offset_s - OFFSET_S) > 0.2e-3
+    found = calibrate_views_gyro(views, rolling, t_gyro, omega, origin_ns=ORIGIN_NS, bootstrap=0)
+    assert found.rolling_shutter is not None and found.rolling_shutter.iterations > 1
+    assert found.rolling_shutter.rms_after < found.rolling_shutter.rms_before
+    assert found.rolling_shutter.rms_after < 0.12  # the corners' noise is 0.1 px
+    result = found.calibration
+    assert _angle_deg(result.R_camera_gyro, R_CAMERA_GYRO) < 0.3
+    assert abs(result.time_offset_s - OFFSET_S) < 0.05e-3
+    assert np.all(np.abs(result.gyro_bias_rad_s - BIAS) < 2e-3), result.gyro_bias_rad_s
+    # Global shutter: one fit on the PnP poses, nothing solved again.
+    views, t_gyro, omega = synthetic_rig()
+    found = calibrate_views_gyro(views, CAMERA, t_gyro, omega, origin_ns=ORIGIN_NS, bootstrap=0)
+    assert found.rolling_shutter is None
+    assert _angle_deg(found.calibration.R_camera_gyro, R_CAMERA_GYRO) < 0.1
 
 
 def test_view_poses_drop_sparse_views_and_time_rolling_shutter_rows() -> None:

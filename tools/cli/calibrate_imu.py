@@ -108,7 +108,7 @@ def camera_imu_command(
     ] = 200,
 ) -> None:
     """Fit a gyro's rotation into the camera, its time offset and bias, from target views."""
-    from lbds.dataset.calibration.camera_imu import calibrate_camera_gyro, view_poses
+    from lbds.dataset.calibration.camera_imu import calibrate_views_gyro
     from lbds.dataset.calibration.camera_imu_inputs import (
         csv_inputs,
         gyro_source_kind,
@@ -129,17 +129,17 @@ def camera_imu_command(
             inputs = recording_inputs(
                 source, target=target, gyro_topic=gyro, progress=_Bars(progress)
             )
-    poses = view_poses(
-        inputs.views, cam, origin_ns=inputs.gyro.origin_ns, times_s=inputs.view_times_s
-    )
-    result = calibrate_camera_gyro(
-        poses.t_s,
-        poses.R_target_camera,
+    found = calibrate_views_gyro(
+        inputs.views,
+        cam,
         inputs.gyro.t_s,
         inputs.gyro.omega,
+        origin_ns=inputs.gyro.origin_ns,
+        times_s=inputs.view_times_s,
         max_offset_s=max_offset,
         bootstrap=bootstrap,
     )
+    result, poses = found.calibration, found.poses
     stream = inputs.gyro.stream
     record = rig_calibration_record(
         result, stream=stream, source=str(source), gyro_source=inputs.gyro.source
@@ -149,6 +149,12 @@ def camera_imu_command(
         "reprojection": poses.dropped_rms,
         "no_frame_info": inputs.frames_without_info,
     }
+    if found.rolling_shutter is not None:  # the joint solve of the views' rolling shutter
+        record["camera_imu_fit"]["rolling_shutter_poses"] = {
+            "reprojection_rms_px_before": found.rolling_shutter.rms_before,
+            "reprojection_rms_px_after": found.rolling_shutter.rms_after,
+            "iterations": found.rolling_shutter.iterations,
+        }
     text = _HEADER.format(stream=stream) + yaml.safe_dump(
         record, sort_keys=False, default_flow_style=None, width=200
     )

@@ -211,7 +211,7 @@ def _map_maxima(
         return np.zeros((0, 2)), np.zeros(0)
     # only equal values can be adjacent maxima, so 8-connected maxima are plateaus
     n_labels, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    lab = labels[rows, cols]
+    lab = np.asarray(labels, dtype=np.intp)[rows, cols]
     count = np.bincount(lab, minlength=n_labels)[1:]
     cx = np.bincount(lab, weights=cols, minlength=n_labels)[1:] / count
     cy = np.bincount(lab, weights=rows, minlength=n_labels)[1:] / count
