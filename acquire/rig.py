@@ -23,7 +23,7 @@ import yaml
 
 from lbds.schemas.calibration import with_overrides
 from lbds.schemas.errors import ConfigError, LbdsError, OutputError
-from lbds.schemas.outputs import write_text
+from lbds.schemas.outputs import temporary_path, write_text
 
 
 @dataclass(frozen=True)
@@ -82,8 +82,9 @@ def check_rig_output(path: Path, *, option: str = "--rig-out") -> None:
     """Refuse to write a rig file over anything but a ``.yaml`` rig file.
 
     Raises:
-        OutputError: the name does not end in ``.yaml``/``.yml``, or the file exists and is not a
-            rig file (a recording, say), which writing would destroy.
+        OutputError: the name does not end in ``.yaml``/``.yml``, the file exists and is not a
+            rig file (a recording, say), which writing would destroy, or its folder cannot be
+            written (checked now, before any emulator starts).
     """
     if path.suffix not in (".yaml", ".yml"):
         raise OutputError(f"{option} {path}: a rig file ends in .yaml; give such a name")
@@ -94,6 +95,7 @@ def check_rig_output(path: Path, *, option: str = "--rig-out") -> None:
             raise OutputError(
                 f"{option} {path}: exists and is not a rig file; remove it or choose another name"
             ) from err
+    temporary_path(path).unlink()  # raises the one-line "cannot write …" of a read-only folder
 
 
 def save_rig(rig: Rig, path: Path) -> None:

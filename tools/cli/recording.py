@@ -400,7 +400,11 @@ def emulate_command(
     emulation = start_emulation(
         chosen, seed=seed, natnet_ports=(natnet_port, natnet_port + 1 if natnet_port else 0)
     )
-    save_rig(emulation.rig, rig_out)
+    try:
+        save_rig(emulation.rig, rig_out)
+    except BaseException:
+        emulation.stop()  # its threads would keep the process alive after the error
+        raise
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
