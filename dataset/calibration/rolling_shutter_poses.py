@@ -55,9 +55,11 @@ MAX_GAP_INTERVALS = 2.5
 HUBER_SIGMAS = 3.0
 #: ``gyro_rotation(start_s, end_s)``: rotation vectors (..., 3) of the gyro over each interval.
 GyroRotation = Callable[[FloatArray, FloatArray], FloatArray]
-#: Levenberg–Marquardt iterations at most, and the step (rad or m) under which it stops.
+#: Levenberg–Marquardt iterations at most, the step (rad or m) under which it stops, and the
+#: damping (relative to the normal equations' diagonal) beyond which no step is tried.
 MAX_ITERATIONS = 20
 STEP_TOLERANCE = 1e-9
+MAX_DAMPING = 1e6
 
 
 @dataclass(frozen=True)
@@ -126,31 +128,27 @@ def solve_rolling_shutter_poses(
     c = np.asarray(p_target_camera, dtype=np.float64).copy()
     Q = np.asarray(R_camera_gyro, dtype=np.float64)
     focal = float(np.sqrt(abs(np.linalg.det(camera.camera_matrix[:2, :2]))))
-    residual, _ = _residuals(R_ct, c, Q, corners)
-    weights = _huber(residual)
-    cost = float(np.sum(weights * residual**2))
-    rms_before = focal * float(np.sqrt(np.mean(residual**2)))
+    rms_before = focal * float(np.sqrt(np.mean(_residuals(R_ct, c, Q, corners)[0] ** 2)))
     damping, iterations = 1e-6, 0
     while iterations < MAX_ITERATIONS:
         iterations += 1
         residual, J = _residuals(R_ct, c, Q, corners, jacobian=True)
         assert J is not None
-        weights = _huber(residual)
+        weights = _huber(residual)  # re-weighted each iteration, fixed within it
         cost = float(np.sum(weights * residual**2))
         JW = J.T.multiply(weights[None, :]).tocsr()
-        H = (JW @ J).tocsc()
-        g = JW @ residual
-        while True:
-            scaled = (H + diags(damping * H.diagonal())).tocsc()
-            step = -np.asarray(spsolve(scaled, g))
-            R_new, c_new, Q_new = _apply(R_ct, c, Q, step)
-            trial, _ = _residuals(R_new, c_new, Q_new, corners)
-            if float(np.sum(weights * trial**2)) <= cost or damping > 1e6:
-                break
-            damping *= 10.0
-        if float(np.sum(weights * trial**2)) > cost:
+        H, g = (JW @ J).tocsc(), JW @ residual
+        accepted = None
+        while accepted is None and damping <= MAX_DAMPING:
+            step = -np.asarray(spsolve((H + diags(damping * H.diagonal())).tocsc(), g))
+            trial = _apply(R_ct, c, Q, step)
+            if float(np.sum(weights * _residuals(*trial, corners)[0] ** 2)) <= cost:
+                accepted = trial
+            else:
+                damping *= 10.0
+        if accepted is None:  # no step lowers the cost: at the minimum
             break
-        R_ct, c, Q = R_new, c_new, Q_new
+        R_ct, c, Q = accepted
         damping = max(damping / 10.0, 1e-9)
         if np.max(np.abs(step)) < STEP_TOLERANCE:
             break
