@@ -1,6 +1,7 @@
 """``lbds bench`` on small synthetic splits written with SplitWriter (the writer export uses)."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -41,9 +42,14 @@ def checkerboard(ox: float, oy: float, ss: int = 4) -> tuple[np.ndarray, np.ndar
 
 
 def write_split(
-    path: Path, blur_px: float, *, frames: int = 3, seed: int = 0, rail: bool = True
-) -> None:
-    """A split of one checkerboard sequence blurred horizontally by ``blur_px`` (+ noise 2/255)."""
+    path: Path, blur_px: float, *, frames: int = 3, seed: int = 0, rail: bool = True,
+    gyro_blur: bool = False,
+) -> None:  # fmt: skip
+    """A split of one checkerboard sequence blurred horizontally by ``blur_px`` (+ noise 2/255).
+
+    Its IMU reads no rotation, or with ``gyro_blur`` the turn about the camera's y axis that
+    blurs by ``blur_px`` over the 50 ms exposure (f = 100 px: ``blur_px / (f · 0.05)`` rad/s).
+    """
     rng = np.random.default_rng(seed)
     psf = linear_psf(blur_px, 0.0)
     sharp, blurred, corners, offsets = [], [], [], [0]
@@ -56,6 +62,9 @@ def write_split(
         offsets.append(offsets[-1] + len(pts))
     t = np.column_stack([np.arange(frames) * 0.1, np.arange(frames) * 0.1 + 0.05])
     gyro_t = np.linspace(-0.1, frames * 0.1 + 0.1, 200)
+    rates = np.zeros((200, 3))
+    if gyro_blur:
+        rates[:, 1] = blur_px / (K[0, 0] * 0.05)
     with SplitWriter(path, split=path.stem, source="simulated") as writer:
         writer.write_calibration(
             camera_matrix=K,
@@ -84,7 +93,7 @@ def write_split(
             centers=[[[W / 2, H / 2]]],
             corners_points=np.concatenate(corners),
             corners_offsets=np.array(offsets),
-            motion={"imu": {"t": gyro_t, "angular_velocity_rad_s": np.zeros((200, 3))}},
+            motion={"imu": {"t": gyro_t, "angular_velocity_rad_s": rates}},
             trigger_index=np.arange(frames) if rail else None,
         )
 
@@ -296,7 +305,8 @@ def test_cli_prints_one_line_errors_and_runs(rail: Path, tmp_path: Path) -> None
     )  # fmt: skip
     assert bad.returncode == 1
     assert bad.stderr.strip().splitlines() == [
-        "lbds: error: unknown method 'blind'; choose from none, wiener, rl, krishnan, mid"
+        "lbds: error: unknown method 'blind'; choose from none, wiener, rl, krishnan, mid, "
+        "gyro-rl, blind-rl"
     ]
     good = subprocess.run(
         [LBDS, "bench", str(rail / "Sp02.h5"), "--out", str(tmp_path / "rep"), "--methods",
@@ -309,3 +319,116 @@ def test_cli_prints_one_line_errors_and_runs(rail: Path, tmp_path: Path) -> None
     document = json.loads((tmp_path / "rep" / "results.json").read_text())
     assert document["run"]["params"]["wiener"] == {"nsr": 0.02}
     assert document["splits"]["Sp02"]["frames"] == 2
+
+
+# --- methods as plugins (lbds.tools.benchmark.registry) ---------------------------------------
+
+MY_METHOD = """
+import numpy as np
+from lbds.tools import restoration
+from lbds.tools.benchmark import method
+
+@method(track="non-blind", defaults={"nsr": 0.05}, version="2.1", label="Mine")
+def deblur(frame, *, nsr):
+    return restoration.wiener(frame.image, frame.psf[0, 0], nsr=nsr)
+
+def plain(frame):
+    return frame.image
+"""
+
+PLUGIN = """
+from lbds.tools.benchmark import method
+
+@method(track="blind", version="0.3", label="Plugin")
+def deblur(frame):
+    return frame.image * 0.5 + 0.25
+"""
+
+
+def _plugin_site(folder: Path) -> Path:
+    """A package installed the way pip would: its module and a dist-info with entry points."""
+    site = folder / "site"
+    (site / "myplug").mkdir(parents=True)
+    (site / "myplug" / "__init__.py").write_text(PLUGIN)
+    info = site / "myplug-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: myplug\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[lbds.methods]\nmy-plugin = myplug:deblur\n")
+    return site
+
+
+def test_methods_from_a_file_and_an_entry_point_are_ranked_beside_the_built_ins(
+    rail: Path, tmp_path: Path
+) -> None:
+    mine = tmp_path / "my_method.py"
+    mine.write_text(MY_METHOD)
+    env = {**os.environ, "PYTHONPATH": str(_plugin_site(tmp_path))}
+    listed = subprocess.run(
+        [LBDS, "bench", "--list-methods", "--method", f"{mine}:deblur"],
+        capture_output=True, text=True, timeout=120, env=env,
+    )  # fmt: skip
+    assert listed.returncode == 0, listed.stderr
+    for name, track in (("my-plugin", "blind"), ("deblur", "non-blind"), ("gyro-rl", "gyro-aided"),
+                        ("blind-rl", "blind"), ("wiener", "non-blind")):  # fmt: skip
+        assert any(name in line and track in line for line in listed.stdout.splitlines()), name
+    assert "entry point myplug 1.0" in listed.stdout
+    out = tmp_path / "rep"
+    done = subprocess.run(
+        [LBDS, "bench", str(rail / "Sp05.h5"), "--out", str(out), "--methods",
+         "none,wiener,my-plugin", "--method", f"{mine}:deblur", "--detectors", "fast",
+         "--scheduler", "synchronous", "--frames", "2", "--param", "deblur.nsr=0.02"],
+        capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    document = json.loads((out / "results.json").read_text())
+    info = document["run"]["method_info"]
+    assert info["deblur"]["track"] == "non-blind" and info["deblur"]["version"] == "2.1"
+    assert info["deblur"]["params"] == {"nsr": 0.02} and info["deblur"]["spec"].endswith(":deblur")
+    assert info["my-plugin"]["origin"] == "entry point myplug 1.0"
+    assert info["my-plugin"]["track"] == "blind" and info["my-plugin"]["version"] == "0.3"
+    cells = document["splits"]["Sp05"]["detectors"]["fast"]
+    assert set(cells) >= {"none", "wiener", "my-plugin", "deblur"}
+    # the file's Wiener at nsr 0.02 restores the 15 px blur, the plugin only changes contrast
+    assert cells["deblur"]["psnr"] > cells["none"]["psnr"] + 3
+    tables = (out / "tables.md").read_text()
+    assert "Mine" in tables and "Plugin" in tables and "Wiener" in tables
+
+
+def test_gyro_aided_and_blind_baselines_restore(tmp_path: Path) -> None:
+    """Gyro R-L draws its PSF from the IMU's turn (here the blur's own), blind R-L from the image;
+    both restore a 12 px blur, gyro R-L about as well as R-L with the split's PSF."""
+    write_split(tmp_path / "robot.h5", 12, rail=False, gyro_blur=True)
+    run = run_bench(
+        [tmp_path / "robot.h5"], methods=["none", "rl", "gyro-rl", "blind-rl"],
+        detectors=["harris"], out=tmp_path / "rep", scheduler="synchronous",
+        params={"gyro-rl": {"rows": 1, "cols": 1}},
+    )  # fmt: skip
+    cells = run.results["splits"]["robot"]["detectors"]["harris"]
+    assert cells["gyro-rl"]["psnr"] > cells["none"]["psnr"] + 3, cells
+    assert abs(cells["gyro-rl"]["psnr"] - cells["rl"]["psnr"]) < 1.0, cells
+    assert cells["blind-rl"]["psnr"] > cells["none"]["psnr"] + 1, cells
+    assert run.results["run"]["method_info"]["gyro-rl"]["track"] == "gyro-aided"
+
+
+def test_method_errors_are_one_line(rail: Path, tmp_path: Path) -> None:
+    mine = tmp_path / "my_method.py"
+    mine.write_text(MY_METHOD)
+    split, out = [rail / "Sp02.h5"], tmp_path / "rep"
+    cases = (
+        (f"{mine}:plain", "is not a benchmark method; decorate it with"),
+        (f"{mine}:missing", "has no missing"),
+        (f"{tmp_path / 'nowhere.py'}:deblur", "is not a file"),
+        ("no_such_module_here:deblur", "cannot import no_such_module_here"),
+        ("deblur", "give module:function or path/to/file.py:function"),
+    )
+    for spec, message in cases:
+        with pytest.raises(ConfigError, match=message):
+            run_bench(split, methods=["none"], method_specs=[spec], detectors=["fast"], out=out)
+    renamed = tmp_path / "wiener.py"
+    renamed.write_text(MY_METHOD.replace("def deblur", "def wiener"))
+    with pytest.raises(ConfigError, match="its name 'wiener' is taken by built-in"):
+        run_bench(split, methods=["none"], method_specs=[f"{renamed}:wiener"],
+                  detectors=["fast"], out=out)  # fmt: skip
+    with pytest.raises(ConfigError, match=r"--param deblur.nsr='x': give a float"):
+        run_bench(split, methods=["none"], method_specs=[f"{mine}:deblur"], detectors=["fast"],
+                  out=out, params={"deblur": {"nsr": "x"}})  # fmt: skip

@@ -8,8 +8,10 @@ The benchmark of the thesis's chapter 5 on the splits (``lbds.dataset.split``)::
                     detectors=["harris", "fast"], out=Path("report"))
     run.results["splits"]["Sp02"]["harris"]["wiener"]["fd_aroc"]
 
-Modules, one job each: :mod:`~lbds.tools.benchmark.methods` (the methods, their parameters and
-the option checks), :mod:`~lbds.tools.benchmark.plan` (splits, partners and frames cut into
+Modules, one job each: :mod:`~lbds.tools.benchmark.registry` (the method protocol, the tracks,
+entry points and ``--method`` specs), :mod:`~lbds.tools.benchmark.builtin` (the built-in methods
+and the gyro-aided and blind baselines), :mod:`~lbds.tools.benchmark.methods` (their parameters
+and the option checks), :mod:`~lbds.tools.benchmark.plan` (splits, partners and frames cut into
 work units), :mod:`~lbds.tools.benchmark.units` (one unit: deblur, FD-AROC, quality),
 :mod:`~lbds.tools.benchmark.cache` (cache keys and entries), :mod:`~lbds.tools.benchmark.execute`
 (Dask or synchronous execution, :func:`run_bench`). The algorithms live elsewhere: deblurring
@@ -22,11 +24,14 @@ Conventions (the README's "lbds bench" section repeats them for users):
   A unit reads its frames from the split file itself (workers must see the same file system),
   deblurs them, and evaluates every detector on the deblurred frame inside the unit, so only
   numbers (and one small thumbnail per split and method) travel back.
-* **Methods.** ``none`` (the blurred frame, "No-DB"), ``wiener``, ``rl`` (Richardson–Lucy),
-  ``krishnan`` (Krishnan–Fergus), ``mid`` (the thesis's multi-image deblurring, two frames), all
-  non-blind with the split's PSFs: a 1×1 PSF grid runs the plain method, a larger grid its
-  tiled spatially varying version (:mod:`lbds.tools.restoration`). Parameters:
-  :data:`DEFAULT_PARAMS`, overridden per method by ``params``.
+* **Methods.** Plugins in three tracks (:mod:`~lbds.tools.benchmark.registry`: non-blind,
+  gyro-aided, blind). Built in: ``none`` (the blurred frame, "No-DB"), ``wiener``, ``rl``
+  (Richardson–Lucy), ``krishnan`` (Krishnan–Fergus), ``mid`` (the thesis's multi-image
+  deblurring, two frames), non-blind with the split's PSFs: a 1×1 PSF grid runs the plain
+  method, a larger grid its tiled spatially varying version (:mod:`lbds.tools.restoration`);
+  ``gyro-rl`` (gyro-aided) and ``blind-rl`` (blind) (:mod:`~lbds.tools.benchmark.builtin`).
+  Parameters: each method's defaults, overridden per method by ``params``; the run's
+  ``method_info`` records every method's name, version, track, origin and parameters.
 * **Multi-image.** ``mid`` defaults to multi-frame Richardson–Lucy (``mode="rl"``, 30
   iterations, :func:`lbds.tools.restoration.multi_image`): the thesis's two frames, R-L's
   positivity as the regulariser. ``mode="select"`` is the thesis's own per-frequency selection
@@ -80,6 +85,7 @@ from lbds.tools.benchmark.methods import (
     check_param,
     method_params,
     parse_param,
+    resolve_methods,
 )
 from lbds.tools.benchmark.plan import (
     RAIL_SPLITS,
@@ -87,6 +93,14 @@ from lbds.tools.benchmark.plan import (
     checked_split,
     partner_split_name,
     plan_units,
+)
+from lbds.tools.benchmark.registry import (
+    TRACKS,
+    Method,
+    MethodInput,
+    available_methods,
+    load_method,
+    method,
 )
 from lbds.tools.benchmark.units import group_units, run_unit, run_units
 from lbds.tools.metrics.fdaroc import THRESHOLD_RANGES, detector_thresholds
@@ -99,18 +113,25 @@ __all__ = [
     "PARAM_RANGES",
     "RAIL_SPLITS",
     "THRESHOLD_RANGES",
+    "TRACKS",
     "BenchRun",
+    "Method",
+    "MethodInput",
     "Unit",
+    "available_methods",
     "check_detectors",
     "check_methods",
     "check_param",
     "checked_split",
     "detector_thresholds",
     "group_units",
+    "load_method",
+    "method",
     "method_params",
     "parse_param",
     "partner_split_name",
     "plan_units",
+    "resolve_methods",
     "run_bench",
     "run_unit",
     "run_units",

@@ -47,6 +47,7 @@ def unit_key(unit: Unit, identities: Mapping[str, dict[str, Any]]) -> str:
         "sequence": unit.sequence,
         "frames": list(unit.frames),
         "method": unit.method,
+        "method_identity": unit.method_identity,
         "params": [list(p) for p in unit.params],
         "detectors": list(unit.detectors),
         "n_thresholds": unit.n_thresholds,

@@ -21,12 +21,7 @@ from lbds.schemas.errors import ConfigError
 from lbds.schemas.outputs import create_folder
 from lbds.tools import restoration
 from lbds.tools.benchmark.cache import load_cached, store
-from lbds.tools.benchmark.methods import (
-    METHOD_LABELS,
-    check_detectors,
-    check_methods,
-    method_params,
-)
+from lbds.tools.benchmark.methods import check_detectors, method_params, resolve_methods
 from lbds.tools.benchmark.plan import Unit, plan_units
 from lbds.tools.benchmark.units import group_units, run_units
 from lbds.tools.metrics.fdaroc import detector_thresholds
@@ -124,6 +119,7 @@ def run_bench(
     methods: Sequence[str],
     detectors: Sequence[str],
     out: str | os.PathLike[str],
+    method_specs: Sequence[str] = (),
     params: Mapping[str, Mapping[str, Any]] | None = None,
     scheduler: str | None = None,
     workers: int | None = None,
@@ -138,9 +134,11 @@ def run_bench(
 
     Args:
         splits: split files (``.h5``).
-        methods: names of :data:`lbds.tools.benchmark.METHODS`.
+        methods: names of registered methods (built-in or entry points,
+            :mod:`lbds.tools.benchmark.registry`); may be empty with ``method_specs``.
         detectors: names of :data:`lbds.tools.metrics.DETECTORS`.
         out: the report folder (created; ``out/.cache`` holds the unit results).
+        method_specs: more methods, ``module:function`` or ``path/to/file.py:function``.
         params: per method, parameters overriding :data:`lbds.tools.benchmark.DEFAULT_PARAMS`.
         scheduler: None (local cluster), ``"tcp://…"`` or ``"synchronous"``.
         workers: local cluster size; default the number of cores.
@@ -161,7 +159,7 @@ def run_bench(
     start = time.perf_counter()
     if not splits:
         raise ConfigError("no split given; name one or more split files (.h5)")
-    chosen_methods = check_methods(methods)
+    chosen_methods = resolve_methods(methods, method_specs)
     chosen_detectors = check_detectors(detectors)
     all_params = method_params(chosen_methods, params)
     if workers is not None and workers < 1:
@@ -205,7 +203,11 @@ def run_bench(
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "splits": [str(p) for p in splits],
         "methods": list(chosen_methods),
-        "method_labels": {m: METHOD_LABELS[m] for m in chosen_methods},
+        "method_labels": {n: m.label or n for n, m in chosen_methods.items()},
+        "method_info": {
+            n: {**m.describe(), "params": all_params[n], "spec": m.spec}
+            for n, m in chosen_methods.items()
+        },
         "params": all_params,
         "detectors": list(chosen_detectors),
         "n_thresholds": n_thresholds,

@@ -8,9 +8,12 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from lbds.schemas.errors import ConfigError
+from lbds.tools.benchmark.builtin import BUILT_IN
+from lbds.tools.benchmark.registry import Method, available_methods, load_method
 from lbds.tools.metrics import DETECTORS
 
 __all__ = [
+    "DEFAULT_METHODS",
     "DEFAULT_PARAMS",
     "METHODS",
     "METHOD_LABELS",
@@ -21,33 +24,26 @@ __all__ = [
     "check_param",
     "method_params",
     "parse_param",
+    "resolve_methods",
 ]
 
-#: The methods and their default parameters (keyword arguments of :mod:`lbds.tools.restoration`).
-DEFAULT_PARAMS: dict[str, dict[str, Any]] = {
-    "none": {},
-    "wiener": {"nsr": 0.01},
-    "rl": {"iterations": 30},
-    "krishnan": {"lam": 2000.0, "alpha": 2.0 / 3.0},
-    "mid": {"mode": "rl", "iterations": 30, "nsr": 0.003},
-}
+#: The built-in methods' default parameters (keyword arguments of :mod:`lbds.tools.restoration`).
+DEFAULT_PARAMS: dict[str, dict[str, Any]] = {m.name: dict(m.defaults) for m in BUILT_IN}
+#: The built-in methods' names.
 METHODS: tuple[str, ...] = tuple(DEFAULT_PARAMS)
+#: What ``lbds bench`` runs without ``--methods``: the thesis's five.
+DEFAULT_METHODS: tuple[str, ...] = ("none", "wiener", "rl", "krishnan", "mid")
 #: Display names, as the thesis's tables spell them.
-METHOD_LABELS: dict[str, str] = {
-    "none": "No-DB",
-    "wiener": "Wiener",
-    "rl": "R-L",
-    "krishnan": "Krishnan",
-    "mid": "MID",
-}
+METHOD_LABELS: dict[str, str] = {m.name: m.label for m in BUILT_IN}
 #: The single-frame methods and the :mod:`lbds.tools.restoration` function each one runs.
 SINGLE_FRAME: dict[str, str] = {
     "wiener": "wiener",
     "rl": "richardson_lucy",
     "krishnan": "krishnan_fergus",
 }
-#: The type and range of every method parameter: (int|float, lowest, highest) or the choices.
-#: The bounds keep the work bounded (iterations) and the filters defined (nsr, lam > 0).
+#: The type and range of every built-in method parameter: (int|float, lowest, highest) or the
+#: choices. The bounds keep the work bounded (iterations) and the filters defined (nsr, lam > 0).
+#: A plugin's parameters are checked against the type of their defaults only.
 PARAM_RANGES: dict[tuple[str, str], tuple[type, float, float] | tuple[str, ...]] = {
     ("wiener", "nsr"): (float, 1e-8, 10.0),
     ("rl", "iterations"): (int, 1, 1000),
@@ -56,7 +52,35 @@ PARAM_RANGES: dict[tuple[str, str], tuple[type, float, float] | tuple[str, ...]]
     ("mid", "mode"): ("rl", "select", "regularised"),
     ("mid", "iterations"): (int, 1, 1000),
     ("mid", "nsr"): (float, 1e-8, 10.0),
+    ("gyro-rl", "iterations"): (int, 1, 1000),
+    ("gyro-rl", "rows"): (int, 1, 16),
+    ("gyro-rl", "cols"): (int, 1, 16),
+    ("blind-rl", "iterations"): (int, 1, 1000),
+    ("blind-rl", "max_length_px"): (float, 4.0, 500.0),
 }
+
+
+def resolve_methods(names: Sequence[str], specs: Sequence[str] = ()) -> dict[str, Method]:
+    """The methods ``--methods`` names (built-in or entry points) and ``--method`` specs load.
+
+    Raises:
+        ConfigError: an unknown name, an empty list, a spec that does not load, or two methods
+            of one name.
+    """
+    known = available_methods()
+    chosen: dict[str, Method] = {}
+    if any(n.strip() for n in names) or not specs:  # --method alone runs just those
+        chosen = {n: known[n] for n in _check_names(names, tuple(known), "--methods", "method")}
+    for spec in specs:
+        loaded = load_method(spec)
+        if loaded.name in chosen or loaded.name in known:
+            taken = chosen.get(loaded.name) or known[loaded.name]
+            raise ConfigError(
+                f"--method {spec}: its name {loaded.name!r} is taken by {taken.origin}; give "
+                "the function another name or @method(name=...)"
+            )
+        chosen[loaded.name] = loaded
+    return chosen
 
 
 def _check_names(
@@ -82,7 +106,7 @@ def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
     Raises:
         ConfigError: an unknown name or an empty list.
     """
-    return _check_names(methods, METHODS, "--methods", "method")
+    return _check_names(methods, tuple(available_methods()), "--methods", "method")
 
 
 def check_detectors(detectors: Sequence[str]) -> tuple[str, ...]:
@@ -95,37 +119,53 @@ def check_detectors(detectors: Sequence[str]) -> tuple[str, ...]:
 
 
 def method_params(
-    methods: Sequence[str], overrides: Mapping[str, Mapping[str, Any]] | None
+    methods: Mapping[str, Method] | Sequence[str],
+    overrides: Mapping[str, Mapping[str, Any]] | None,
 ) -> dict[str, dict[str, Any]]:
-    """Each method's parameters: the defaults updated with ``overrides``.
+    """Each method's parameters: its defaults updated with ``overrides``.
+
+    Args:
+        methods: the methods (:func:`resolve_methods`), or built-in names.
 
     Raises:
         ConfigError: an override for a method not run, or a parameter the method does not take.
     """
-    out = {m: dict(DEFAULT_PARAMS[m]) for m in methods}
-    for method, values in (overrides or {}).items():
-        if method not in out:
+    chosen = resolve_methods(methods) if not isinstance(methods, Mapping) else methods
+    out = {name: dict(m.defaults) for name, m in chosen.items()}
+    for name, values in (overrides or {}).items():
+        if name not in out:
             raise ConfigError(
-                f"--param {method}.…: {method!r} is not among the methods run ({', '.join(out)})"
+                f"--param {name}.…: {name!r} is not among the methods run ({', '.join(out)})"
             )
         for key, value in values.items():
-            if key not in DEFAULT_PARAMS[method]:
-                known = ", ".join(DEFAULT_PARAMS[method]) or "none"
+            defaults = chosen[name].defaults
+            if key not in defaults:
+                known = ", ".join(defaults) or "none"
                 raise ConfigError(
-                    f"--param {method}.{key}: {method} has no parameter {key!r} (it takes {known})"
+                    f"--param {name}.{key}: {name} has no parameter {key!r} (it takes {known})"
                 )
-            out[method][key] = check_param(method, key, value)
+            out[name][key] = check_param(name, key, value, default=defaults[key])
     return out
 
 
-def check_param(method: str, key: str, value: Any) -> Any:
-    """A method parameter of the right type and within :data:`PARAM_RANGES`.
+def check_param(method: str, key: str, value: Any, *, default: Any = None) -> Any:
+    """A method parameter of the right type and within :data:`PARAM_RANGES` (a plugin's: of
+    its default's type).
 
     Raises:
         ConfigError: naming the parameter, the value and what it must be.
     """
-    spec = PARAM_RANGES[(method, key)]
     name = f"--param {method}.{key}={value!r}"
+    spec = PARAM_RANGES.get((method, key))
+    if spec is None:  # a plugin's parameter: the type of its default
+        kind = type(default)
+        if default is None or (
+            isinstance(value, kind) and not (isinstance(value, bool) and kind is not bool)
+        ):
+            return value
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            return float(value)
+        raise ConfigError(f"{name}: give a {kind.__name__}, as its default {default!r}")
     if isinstance(spec[0], str):
         if value not in spec:
             raise ConfigError(f"{name}: choose one of {', '.join(map(str, spec))}")

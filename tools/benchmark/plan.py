@@ -20,6 +20,8 @@ from lbds.dataset.split import Frame, Split, open_split
 from lbds.dataset.validate import validate_split
 from lbds.schemas.errors import ConfigError, SplitError
 from lbds.tools.benchmark.cache import file_identity, unit_key
+from lbds.tools.benchmark.methods import resolve_methods
+from lbds.tools.benchmark.registry import Method
 from lbds.tools.metrics.fdaroc import THRESHOLD_MODES, detector_thresholds
 
 __all__ = [
@@ -47,8 +49,12 @@ class Unit:
         path: the split file.
         sequence: the sequence's name.
         frames: indices of the frames in the sequence.
-        method: a name of :data:`lbds.tools.benchmark.METHODS`.
+        method: the method's name (:mod:`lbds.tools.benchmark.registry`).
         params: the method's parameters, as sorted (key, value) pairs.
+        method_spec: the ``--method`` spec a worker loads the method by (None: a built-in or
+            entry-point method, found by name).
+        method_identity: what identifies the method's code in the cache key: its version and
+            origin, and for a file its size and modification time.
         detectors: the detectors to evaluate.
         n_thresholds: thresholds per detector.
         thresholds: ``"sweep"`` (per frame and method, :func:`lbds.tools.metrics.sweep_thresholds`)
@@ -72,6 +78,8 @@ class Unit:
     partner_path: str | None
     sample: bool
     cap_radius: bool = True
+    method_spec: str | None = None
+    method_identity: str = ""
     key: str = ""
 
 
@@ -131,7 +139,7 @@ def partner_frame(split: Split, partner: Split, frame: Frame) -> Frame:
 def plan_units(
     paths: Sequence[Path],
     *,
-    methods: Sequence[str],
+    methods: Sequence[str] | Mapping[str, Method],
     detectors: Sequence[str],
     params: Mapping[str, Mapping[str, Any]],
     frames: int | None = None,
@@ -144,7 +152,8 @@ def plan_units(
 
     Args:
         paths: the split files.
-        methods, detectors: checked names.
+        methods: the methods (:func:`lbds.tools.benchmark.methods.resolve_methods`), or names of
+            registered ones; detectors: checked names.
         params: every method's parameters (:func:`method_params`).
         frames: at most this many frames per sequence, evenly spaced; None = all.
         batch: frames per unit.
@@ -161,6 +170,8 @@ def plan_units(
     """
     if batch < 1:
         raise ConfigError(f"--batch {batch}: need at least 1")
+    registered = methods if isinstance(methods, Mapping) else resolve_methods(list(methods))
+    method_identities = {name: _method_identity(m) for name, m in registered.items()}
     detector_thresholds(detectors[0], n_thresholds)  # checks n_thresholds
     if thresholds not in THRESHOLD_MODES:
         raise ConfigError(f"--thresholds {thresholds}: choose {' or '.join(THRESHOLD_MODES)}")
@@ -193,13 +204,13 @@ def plan_units(
                 "blur_px": [float(seq.blur_px[i]) for i in chosen],
                 "rail": bool(np.all(triggers[chosen] >= 0)),
             }
-            if "mid" in methods and np.any(triggers[chosen] >= 0):
+            if "mid" in registered and np.any(triggers[chosen] >= 0):
                 if partner is None:
                     partner = _open_partner(path)
                     identities[str(partner.path)] = file_identity(partner.path)
                 _check_partner_frames(split, partner, seq_name, triggers, chosen)
             for b in range(0, len(chosen), batch):
-                for method in methods:
+                for method in registered:
                     rail_mid = method == "mid" and bool(np.any(triggers[chosen] >= 0))
                     unit = Unit(
                         split=label,
@@ -213,6 +224,8 @@ def plan_units(
                         thresholds=thresholds,
                         cap_radius=cap_radius,
                         partner_path=str(partner.path) if rail_mid and partner else None,
+                        method_spec=registered[method].spec,
+                        method_identity=method_identities[method],
                         sample=b == 0 and len(sequences) == 1,  # the split's first frames
                     )
                     units.append(unit)
@@ -224,6 +237,17 @@ def plan_units(
         }
     keyed = [dataclasses.replace(u, key=unit_key(u, identities)) for u in units]
     return keyed, info
+
+
+def _method_identity(method: Method) -> str:
+    """Version and origin; for a method from a file also the file's size and mtime."""
+    identity = f"{method.version}|{method.origin}"
+    if method.spec is not None:
+        target = method.spec.rpartition(":")[0]
+        if target.endswith(".py") and Path(target).is_file():
+            stat = Path(target).stat()
+            identity += f"|{stat.st_size}|{stat.st_mtime_ns}"
+    return identity
 
 
 def _open_partner(path: Path) -> Split:

@@ -9,10 +9,11 @@ A unit reads its frames through the split loader, restores them with its method
 from __future__ import annotations
 
 import base64
+import functools
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import cv2
@@ -24,8 +25,8 @@ from lbds.dataset.split import Sequence as SplitSequence
 from lbds.schemas.errors import ConfigError, SplitError
 from lbds.tools import restoration
 from lbds.tools.arrays import AnyFloatArray, FloatArray, as_unit_float
-from lbds.tools.benchmark.methods import SINGLE_FRAME
 from lbds.tools.benchmark.plan import Unit, partner_frame
+from lbds.tools.benchmark.registry import Method, MethodInput, available_methods, load_method
 from lbds.tools.metrics import SsimReference, ncc, psnr, roc_curve
 from lbds.tools.restoration import registration
 
@@ -48,17 +49,54 @@ def _as_unit_float(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
     return out
 
 
-def _deblur_single(method: str, frame: Frame, params: Mapping[str, Any]) -> AnyFloatArray:
-    """``frame`` restored by a single-frame method (``none``: the blurred frame itself)."""
+#: Gyro samples kept either side of an exposure for a gyro-aided method, seconds.
+GYRO_MARGIN_S = 0.05
+
+
+@functools.cache
+def _method(name: str, spec: str | None) -> Method:
+    """The unit's method, loaded once per process (a worker finds it by name or by spec)."""
+    if spec is not None:
+        return load_method(spec)
+    known = available_methods()
+    if name not in known:
+        raise ConfigError(f"method {name!r} is not registered in this worker; install it there")
+    return known[name]
+
+
+def _method_input(method: Method, frame: Frame, seq: SplitSequence, split: Split) -> MethodInput:
+    """What ``method``'s track gives it of ``frame`` (:mod:`lbds.tools.benchmark.registry`)."""
     image = _as_unit_float(frame.blurred)
-    if method == "none":
-        return image
-    name = SINGLE_FRAME[method]
-    psf = np.asarray(frame.psf)
-    if psf.shape[:2] == (1, 1):
-        fn: Callable[..., AnyFloatArray] = getattr(restoration, name)
-        return fn(image, psf[0, 0], **params)
-    return restoration.spatially_varying(name, image, psf, frame.psf_centers, **params)
+    where = {"sequence": frame.sequence, "index": frame.index}
+    if method.track == "non-blind":
+        return MethodInput(
+            image, psf=np.asarray(frame.psf), psf_centers=np.asarray(frame.psf_centers), **where
+        )
+    if method.track == "gyro-aided":
+        camera = split.camera
+        t, rates = _gyro(seq, split.calibration)
+        start, end = (float(v) for v in frame.t_exposure)
+        readout = camera.line_delay_s * camera.image_size[1]
+        inside = (t >= start - GYRO_MARGIN_S) & (t <= end + readout + GYRO_MARGIN_S)
+        return MethodInput(
+            image, gyro_t_s=t[inside], gyro_rates=rates[inside],
+            t_exposure_s=np.asarray(frame.t_exposure, dtype=np.float64), camera=camera, **where,
+        )  # fmt: skip
+    return MethodInput(image, **where)
+
+
+def _deblur(
+    unit: Unit, frame: Frame, seq: SplitSequence, split: Split, params: Mapping[str, Any]
+) -> AnyFloatArray:
+    """``frame`` restored by the unit's (single-frame) method."""
+    method = _method(unit.method, unit.method_spec)
+    restored = np.asarray(method.function(_method_input(method, frame, seq, split), **params))
+    if restored.shape != frame.blurred.shape:
+        raise ConfigError(
+            f"method {unit.method} returned a {restored.shape} image for a {frame.blurred.shape} "
+            "frame; return the frame's shape"
+        )
+    return restored
 
 
 def _gyro(
@@ -247,10 +285,10 @@ def run_units(units: Sequence[Unit]) -> list[dict[str, Any]]:
         for u, unit in enumerate(units):
             params = dict(unit.params)
             start = time.perf_counter()
-            if unit.method == "mid":
+            if unit.method == "mid" and unit.method_spec is None:
                 restored = _deblur_mid(unit, split, frame, params)
             else:
-                restored = _deblur_single(unit.method, frame, params)
+                restored = _deblur(unit, frame, seq, split, params)
             seconds = time.perf_counter() - start
             restored = np.clip(restored, 0.0, 1.0).astype(np.float32, copy=False)
             row: dict[str, Any] = {"index": index, "blur_px": frame.blur_px, "seconds": seconds}

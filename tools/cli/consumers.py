@@ -15,11 +15,25 @@ from lbds.tools.cli.options import (
 
 @app.command("bench")
 def bench_command(
-    splits: Annotated[list[Path], typer.Argument(help="Split files (.h5).")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="The report folder.")],
+    splits: Annotated[list[Path] | None, typer.Argument(help="Split files (.h5).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="The report folder.")] = None,
     methods: Annotated[
-        str, typer.Option(help="Comma-separated: none, wiener, rl, krishnan, mid.")
+        str,
+        typer.Option(
+            help="Comma-separated registered methods (--list-methods shows them); empty: only "
+            "the --method ones."
+        ),
     ] = "none,wiener,rl,krishnan,mid",
+    method: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--method",
+            help="A method of yours: module:function or path/to/file.py:function (repeatable).",
+        ),
+    ] = None,
+    list_methods: Annotated[
+        bool, typer.Option("--list-methods", help="List the registered methods and exit.")
+    ] = False,
     detectors: Annotated[
         str, typer.Option(help="Comma-separated: harris, fast, shi-tomasi, orb, sift.")
     ] = "harris,fast",
@@ -43,20 +57,27 @@ def bench_command(
     ] = "fixed",
 ) -> None:
     """Deblur every split with every method, score every detector: FD-AROC tables and a report."""
+    from lbds.schemas.errors import ConfigError
     from lbds.tools.benchmark import parse_param, run_bench
 
+    if list_methods:
+        _print_methods(method or [])
+        return
+    if not splits or out is None:
+        raise ConfigError("lbds bench needs split files and --out REPORT (or --list-methods)")
     for split_path in splits:
         refuse_inputs(out, [split_path])
     create_folder(out)
     overrides: dict[str, dict[str, Any]] = {}
     for text in param or []:
-        method, key, value = parse_param(text)
-        overrides.setdefault(method, {})[key] = value
+        name, key, value = parse_param(text)
+        overrides.setdefault(name, {})[key] = value
     with _progress() as bar:
         task = bar.add_task("bench", total=None)
         run = run_bench(
             splits,
             methods=methods.split(","),
+            method_specs=method or [],
             detectors=detectors.split(","),
             out=out,
             params=overrides,
@@ -71,6 +92,18 @@ def bench_command(
         f"{run.units} work units ({run.computed} computed, {run.units - run.computed} cached) "
         f"in {run.seconds:.1f} s; report: {out / 'index.html'}"
     )
+
+
+def _print_methods(specs: list[str]) -> None:
+    """The registered methods (and those ``--method`` names), one line each: name, track,
+    version, where from, default parameters (plain text, for reading and for scripts)."""
+    from lbds.tools.benchmark.registry import available_methods, load_method
+
+    found = [*available_methods().values(), *(load_method(spec) for spec in specs)]
+    width = max(len(m.name) for m in found)
+    for m in found:
+        defaults = ", ".join(f"{k}={v!r}" for k, v in m.defaults.items()) or "no parameters"
+        typer.echo(f"{m.name:<{width}}  {m.track:<10}  v{m.version:<5}  {m.origin}  ({defaults})")
 
 
 @app.command("view")

@@ -1,0 +1,169 @@
+"""The built-in methods, one per row of the thesis's tables plus a baseline for each new track.
+
+Registered as the plugins are (:func:`lbds.tools.benchmark.registry.method`; also declared as
+``lbds.methods`` entry points in lbds's ``pyproject.toml``):
+
+* ``none`` (blind): the blurred frame itself, "No-DB";
+* ``wiener``, ``rl``, ``krishnan`` (non-blind): :mod:`lbds.tools.restoration` with the split's
+  PSF; a 1×1 grid runs the plain method, a larger one its tiled spatially varying version;
+* ``mid`` (non-blind): multi-image deblurring with the partner frame; the benchmark's units run
+  it themselves (:mod:`lbds.tools.benchmark.units`), since the partner comes from the plan;
+* ``gyro-rl`` (gyro-aided): PSFs made from the gyro's rotation over the exposure through the
+  camera model (rotation only, :func:`lbds.dataset.psf.psf_grid` on a ``rows × cols`` grid,
+  each grid row over its own window under a rolling shutter), then spatially varying R-L;
+* ``blind-rl`` (blind): a linear blur estimated from the image (:mod:`.restoration.blind`),
+  then R-L with that :func:`lbds.dataset.psf.linear_psf`.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from lbds.dataset import psf as psf_model
+from lbds.schemas.errors import ConfigError, InputError
+from lbds.tools import restoration
+from lbds.tools.benchmark.registry import Method, MethodInput, method
+from lbds.tools.restoration import blind
+
+__all__ = ["BUILT_IN", "LABELS"]
+
+log = logging.getLogger(__name__)
+
+#: Sub-instants of the exposure the gyro-aided PSFs are drawn through.
+GYRO_SUBSTEPS = 33
+
+
+def _non_blind(name: str, frame: MethodInput, params: dict[str, Any]) -> npt.NDArray[Any]:
+    if frame.psf is None or frame.psf_centers is None:
+        raise ConfigError(f"{name} is non-blind: it needs the split's PSFs")
+    grid = np.asarray(frame.psf)
+    if grid.shape[:2] == (1, 1):
+        function = getattr(restoration, name)
+        result: npt.NDArray[Any] = function(frame.image, grid[0, 0], **params)
+        return result
+    return restoration.spatially_varying(name, frame.image, grid, frame.psf_centers, **params)
+
+
+@method(track="blind", label="No-DB", version="1")
+def none(frame: MethodInput) -> npt.NDArray[Any]:
+    """The blurred frame, unchanged: the row every method is compared with."""
+    return frame.image
+
+
+@method(track="non-blind", defaults={"nsr": 0.01}, label="Wiener", version="1")
+def wiener(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
+    """Wiener deconvolution with the split's PSFs (:func:`lbds.tools.restoration.wiener`)."""
+    return _non_blind("wiener", frame, params)
+
+
+@method(track="non-blind", defaults={"iterations": 30}, label="R-L", version="1")
+def rl(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
+    """Richardson–Lucy with the split's PSFs (:func:`lbds.tools.restoration.richardson_lucy`)."""
+    return _non_blind("richardson_lucy", frame, params)
+
+
+@method(
+    track="non-blind", defaults={"lam": 2000.0, "alpha": 2.0 / 3.0}, label="Krishnan", version="1"
+)
+def krishnan(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
+    """Krishnan–Fergus with the split's PSFs (:func:`lbds.tools.restoration.krishnan_fergus`)."""
+    return _non_blind("krishnan_fergus", frame, params)
+
+
+@method(
+    track="non-blind",
+    defaults={"mode": "rl", "iterations": 30, "nsr": 0.003},
+    label="MID",
+    version="1",
+)
+def mid(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
+    """Multi-image deblurring: run by the benchmark's units, which find the partner frame."""
+    raise ConfigError("mid needs a partner frame; it runs inside lbds bench only")
+
+
+@method(
+    track="gyro-aided",
+    defaults={"iterations": 30, "rows": 3, "cols": 3},
+    label="Gyro R-L",
+    version="1",
+)
+def gyro_rl(frame: MethodInput, *, iterations: int, rows: int, cols: int) -> npt.NDArray[Any]:
+    """R-L with PSFs drawn from the gyro's rotation over the exposure (module docstring).
+
+    Without gyro samples over the whole exposure the frame is returned as it is (a warning).
+    """
+    if (
+        frame.gyro_t_s is None
+        or frame.gyro_rates is None
+        or frame.t_exposure_s is None
+        or frame.camera is None
+    ):
+        raise ConfigError("gyro-rl is gyro-aided: it needs the gyro, the exposure and the camera")
+    height, width = frame.image.shape[:2]
+    camera = frame.camera
+    centers = psf_model.tile_centers((width, height), (rows, cols))
+    start, end = (float(v) for v in frame.t_exposure_s)
+    motions = []
+    try:
+        for row_y in centers[:, 0, 1]:
+            delay = float(camera.row_delay_s(row_y))
+            instants = np.linspace(start, end, GYRO_SUBSTEPS) + delay
+            motions.append(
+                psf_model.rotations_from_rates(
+                    frame.gyro_t_s, frame.gyro_rates, float(np.mean(instants)), instants
+                )
+            )
+    except InputError as err:
+        log.warning("%s frame %d: gyro-rl left it blurred (%s)", frame.sequence, frame.index, err)
+        return frame.image
+    kernels, grid_centers = psf_model.psf_grid(
+        camera, (width, height), np.stack(motions), grid=(rows, cols)
+    )
+    if (rows, cols) == (1, 1):
+        result: npt.NDArray[Any] = restoration.richardson_lucy(
+            frame.image, kernels[0, 0], iterations=iterations
+        )
+        return result
+    return restoration.spatially_varying(
+        "richardson_lucy", frame.image, kernels, grid_centers, iterations=iterations
+    )
+
+
+@method(
+    track="blind",
+    defaults={"iterations": 30, "max_length_px": 80.0},
+    label="Blind R-L",
+    version="1",
+)
+def blind_rl(frame: MethodInput, *, iterations: int, max_length_px: float) -> npt.NDArray[Any]:
+    """R-L with a linear blur estimated from the image alone (:mod:`.restoration.blind`)."""
+    angle = blind.blur_direction_rad(frame.image)
+    length = blind.blur_length_px(frame.image, angle, max_length_px=max_length_px)
+    result: npt.NDArray[Any] = restoration.richardson_lucy(
+        frame.image, psf_model.linear_psf(length, angle), iterations=iterations
+    )
+    return result
+
+
+def _built_in() -> tuple[Method, ...]:
+    from lbds.tools.benchmark.registry import method_from_function
+
+    named = {"gyro-rl": gyro_rl, "blind-rl": blind_rl}
+    functions = [none, wiener, rl, krishnan, mid]
+    methods = [
+        method_from_function(f, name=f.__name__, origin="built-in", spec=None) for f in functions
+    ]
+    methods += [
+        method_from_function(f, name=n, origin="built-in", spec=None) for n, f in named.items()
+    ]
+    return tuple(methods)
+
+
+#: The built-in methods, in the order of the report's columns.
+BUILT_IN: tuple[Method, ...] = _built_in()
+#: Their display names.
+LABELS: dict[str, str] = {m.name: m.label for m in BUILT_IN}
