@@ -170,6 +170,13 @@ def _tables(document: Mapping[str, Any]) -> list[tuple[str, list[list[str]]]]:
     out.append(
         ("Deblurring time, seconds per frame", _method_table(document, "seconds_per_frame", ".4f"))
     )
+    info = document["run"].get("method_info")
+    if info:  # what each column is: reports merged by hand stay comparable
+        rows = [["Method", "Name", "Track", "Version", "Parameters", "From"]]
+        for name, m in info.items():
+            params = ", ".join(f"{k}={v}" for k, v in m["params"].items()) or "-"
+            rows.append([m["label"], name, m["track"], m["version"], params, m["origin"]])
+        out.append(("Methods", rows))
     return out
 
 
