@@ -78,8 +78,9 @@ def _method_input(method: Method, frame: Frame, seq: SplitSequence, split: Split
         start, end = (float(v) for v in frame.t_exposure)
         readout = camera.line_delay_s * camera.image_size[1]
         inside = (t >= start - GYRO_MARGIN_S) & (t <= end + readout + GYRO_MARGIN_S)
+        t, first = np.unique(t[inside], return_index=True)  # sorted, a repeated stamp once
         return MethodInput(
-            image, gyro_t_s=t[inside], gyro_rates=rates[inside],
+            image, gyro_t_s=t, gyro_rates=rates[inside][first],
             t_exposure_s=np.asarray(frame.t_exposure, dtype=np.float64), camera=camera, **where,
         )  # fmt: skip
     return MethodInput(image, **where)
