@@ -12,7 +12,7 @@ import json
 import logging
 import multiprocessing
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +26,9 @@ from lbds.acquire.virtual_rig import imaging
 from lbds.acquire.virtual_rig.camera import render_irradiance, true_blur_px
 from lbds.acquire.virtual_rig.records import calibration_record, rig_record, true_calibration
 from lbds.acquire.virtual_rig.runs import VirtualRun, build_run
-from lbds.acquire.virtual_rig.scenarios import RailScenario, Scenario
+from lbds.acquire.virtual_rig.scenarios import CameraModel, RailScenario, Scenario
 from lbds.acquire.virtual_rig.sensors import MocapModel, SensorSamples
+from lbds.acquire.virtual_rig.sharp_references import SharpReferenceWriter, sharp_path
 from lbds.schemas import lbds_version, topics
 from lbds.schemas.errors import ConfigError
 from lbds.schemas.outputs import atomic_output, create_folder, write_text
@@ -52,6 +53,11 @@ def truth_paths(recording: Path) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".truth.json"), stem.with_name(stem.name + ".truth.npz")
 
 
+#: The sharp reference's exposure: short enough that nothing moves a tenth of a pixel (at
+#: 100 °/s and 1720 px focal length, 20 µs move a point 0.06 px).
+SHARP_EXPOSURE_S = 20e-6
+
+
 # --- rendering, in worker processes ---------------------------------------------------------
 
 _WORKER: dict[str, Any] = {}
@@ -62,28 +68,45 @@ def init_render_worker(run: VirtualRun) -> None:
     _WORKER["run"] = run
 
 
-def render_frame(index: int) -> tuple[bytes, float]:
-    """Frame ``index`` of the run set up by ``init_render_worker``: (mono8 bytes, blur_px)."""
+def render_frame(index: int) -> tuple[bytes, float, bytes | None]:
+    """Frame ``index`` of the run set up by ``init_render_worker``: (mono8 bytes, blur_px, the
+    sharp reference's mono8 bytes or None).
+
+    The sharp reference (free-running cameras only: a rail set has frames taken at rest) is the
+    scene at the exposure's middle instant (each row's own, under a rolling shutter), exposed
+    for :data:`SHARP_EXPOSURE_S` and read out without noise at the frame's brightness.
+    """
     run: VirtualRun = _WORKER["run"]
     camera = run.scenario.camera
     exposure = run.exposures[index]
     irradiance = render_irradiance(run.motion, run.scene, camera, exposure)
     noise = np.random.default_rng([run.seed, index, 0xC0FFEE])
-    if camera.reference_exposure_s > 0.0:
-        exposure_scale = camera.exposure_s / camera.reference_exposure_s
-    else:
-        exposure_scale = camera.exposure_s / 0.1 if camera.triggered else camera.exposure_s / 0.03
+    scale = min(_exposure_scale(camera), 1.0)
     image = imaging.sensor_readout(
-        irradiance,
-        noise,
-        full_well_e=camera.electrons_at_white,
-        exposure_scale=min(exposure_scale, 1.0),
+        irradiance, noise, full_well_e=camera.electrons_at_white, exposure_scale=scale
     )
     blur = true_blur_px(run.motion, run.scene, camera, exposure)
-    return image.tobytes(), blur
+    sharp = None
+    if not camera.triggered:
+        middle = 0.5 * (exposure.start_s + exposure.end_s)
+        instant = replace(
+            exposure, start_s=middle - SHARP_EXPOSURE_S / 2, end_s=middle + SHARP_EXPOSURE_S / 2
+        )
+        still = render_irradiance(run.motion, run.scene, camera, instant)
+        sharp = np.clip(np.rint(still * (255.0 * scale)), 0, 255).astype(np.uint8).tobytes()
+    return image.tobytes(), blur, sharp
 
 
-def rendered_frames(run: VirtualRun, *, workers: int) -> Iterator[tuple[bytes, float]]:
+def _exposure_scale(camera: CameraModel) -> float:
+    """The frame's relative exposure (the mean electron count over the full well at white)."""
+    if camera.reference_exposure_s > 0.0:
+        return camera.exposure_s / camera.reference_exposure_s
+    return camera.exposure_s / 0.1 if camera.triggered else camera.exposure_s / 0.03
+
+
+def rendered_frames(
+    run: VirtualRun, *, workers: int
+) -> Iterator[tuple[bytes, float, bytes | None]]:
     """The run's frames in order, rendered by ``workers`` processes.
 
     Workers are spawned, not forked: a fork would inherit OpenCV's thread pool mid-state.
@@ -314,11 +337,26 @@ def simulate(
     truth_frames: list[dict[str, Any]] = []
     create_folder(out.parent)
     frames = rendered_frames(run, workers=workers)
-    with atomic_output(out) as partial:  # renamed once the truth files are written too
-        counts = _write_recording(partial, run, origin_ns, frames, camera_ns, stream_iters,
-                                  truth_frames, progress)  # fmt: skip
-        truth_json, truth_npz = truth_paths(out)
-        _write_truth(run, origin_ns, truth_frames, truth_json, truth_npz)
+    camera = scenario.camera
+    sharp = (
+        None
+        if camera.triggered
+        else SharpReferenceWriter(
+            sharp_path(out), count=len(run.exposures), height=camera.height, width=camera.width
+        )
+    )
+    try:
+        with atomic_output(out) as partial:  # renamed once the truth files are written too
+            counts = _write_recording(partial, run, origin_ns, frames, camera_ns, stream_iters,
+                                      truth_frames, sharp, progress)  # fmt: skip
+            truth_json, truth_npz = truth_paths(out)
+            _write_truth(run, origin_ns, truth_frames, truth_json, truth_npz)
+            if sharp is not None:
+                sharp.finish()
+    except BaseException:
+        if sharp is not None:
+            sharp.abort()
+        raise
     log.info("simulated %s: %d frames over %.1f s", scenario.name, len(truth_frames), end_s)
     return SimulationResult(out, truth_json, len(truth_frames), end_s, counts)
 
@@ -327,13 +365,15 @@ def _write_recording(
     path: Path,
     run: VirtualRun,
     origin_ns: int,
-    frames: Iterator[tuple[bytes, float]],
+    frames: Iterator[tuple[bytes, float, bytes | None]],
     camera_ns: NDArray[np.int64],
     stream_iters: dict[str, Iterator[tuple[int, topics.Topic, dict[str, Any], int, int]]],
     truth_frames: list[dict[str, Any]],
+    sharp_frames: SharpReferenceWriter | None,
     progress: Progress | None,
 ) -> dict[str, int]:
-    """The recording of a run; each frame's truth appended to ``truth_frames``."""
+    """The recording of a run; each frame's truth appended to ``truth_frames``, its sharp
+    reference (free-running cameras) to ``sharp_frames``."""
     scenario = run.scenario
     camera = scenario.camera
     end_s = float(run.motion.duration_s)
@@ -357,7 +397,9 @@ def _write_recording(
             if kind == "camera":
                 index = payload
                 exposure = run.exposures[index]
-                data, blur = next(frames)
+                data, blur, sharp = next(frames)
+                if sharp is not None and sharp_frames is not None:
+                    sharp_frames.append(exposure.frame_id + 1, sharp)
                 host_ns = int(camera_ns[index])
                 ticks = round(run.camera_clock.device_time(np.array([exposure.stamp_s]))[0]
                                   * camera.tick_hz)  # fmt: skip

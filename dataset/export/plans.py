@@ -65,6 +65,7 @@ class SequencePlan:
     sync: dict[str, Any]
     calibration: dict[str, Any]
     sharp_ids: NDArray[np.int64] | None = None  # per frame: the frame id of its sharp reference
+    sharp_file: Path | None = None  # simulated free-running runs: their rendered references
     trigger_index: NDArray[np.int64] | None = None
     skipped: int = 0  # frames of the recording left out (not references)
     notes: list[str] = field(default_factory=list)

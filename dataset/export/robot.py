@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.acquire.virtual_rig.sharp_references import SharpReferences, sharp_path
 from lbds.dataset import psf
 from lbds.dataset.blur_measure import blur_estimates_sequence
 from lbds.dataset.corners import projected_corners
@@ -135,8 +136,23 @@ def _plan_robot(
         sync=timeline.sync,
         calibration=calibration,
         skipped=len(frames.frame_id) - index.size + frames.left_out,
+        sharp_file=_sharp_file(recording, frame_ids, notes),
         notes=notes,
     )
+
+
+def _sharp_file(recording: Path, frame_ids: NDArray[np.int64], notes: list[str]) -> Path | None:
+    """``run.truth.sharp.h5`` beside a simulated run when it holds every exported frame."""
+    path = sharp_path(recording)
+    if not path.is_file():
+        return None
+    with SharpReferences(path) as references:
+        missing = [int(f) for f in frame_ids if not references.has(int(f))]
+    if missing:
+        notes.append(f"{path.name} lacks {len(missing)} of the frames: no sharp references")
+        return None
+    notes.append(f"sharp references: {path.name} (rendered by lbds simulate at mid-exposure)")
+    return path
 
 
 def _tile_depths(

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.acquire.virtual_rig.sharp_references import SharpReferences
 from lbds.dataset import psf
 from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.export.plans import SPLIT_NAMES, SequencePlan, sequence_name
@@ -178,12 +179,25 @@ def _frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]]:
             yield image
 
 
-def _sharp_frames(plan: SequencePlan) -> list[NDArray[np.uint8]]:
+def _sharp_frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]] | list[NDArray[np.uint8]]:
+    """The plan's sharp references: a rail's frames at rest, or a simulated run's rendered
+    ones (read one at a time)."""
+    if plan.sharp_file is not None:
+        return _rendered_sharp(plan.sharp_file, plan.frame_ids)
     assert plan.sharp_ids is not None
     wanted = {int(f) for f in plan.sharp_ids}
     images = {frame_id: image for frame_id, image in iter_images(plan.recording) if frame_id in
               wanted}  # fmt: skip
     return [images[int(f)] for f in plan.sharp_ids]
+
+
+def _rendered_sharp(path: Path, frame_ids: NDArray[np.int64]) -> Iterator[NDArray[np.uint8]]:
+    with SharpReferences(path) as references:
+        for frame_id in frame_ids:
+            image = references.get(int(frame_id))
+            if image is None:
+                raise RecordingError(f"{path}: no sharp reference of frame {int(frame_id)}")
+            yield image
 
 
 def _kernels(plan: SequencePlan) -> Iterator[NDArray[np.float32]]:
@@ -208,7 +222,9 @@ def write_sequence(writer: SplitWriter, plan: SequencePlan, progress: Progress |
         plan.name,
         attrs=plan.attrs,
         blurred=_frames(plan),
-        sharp=_sharp_frames(plan) if plan.sharp_ids is not None else None,
+        sharp=_sharp_frames(plan)
+        if plan.sharp_ids is not None or plan.sharp_file is not None
+        else None,
         t_exposure=plan.t_exposure,
         blur_px=plan.blur_px,
         blur_estimate_px=plan.blur_estimate_px,

@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
+from lbds.acquire.virtual_rig.sharp_references import sharp_path
 from lbds.dataset.benchmark_build import SPLITS, build_benchmark
 from lbds.dataset.corners import projected_corners
 from lbds.dataset.export import SPLIT_NAMES, export_split, load_sync, sha256_of
@@ -73,7 +74,7 @@ def test_robot_split_follows_the_layout_and_plain_h5py_reads_it(robot_split: Pat
         k = kernels[()]
         assert k.min() >= 0.0
         np.testing.assert_allclose(k.sum(axis=(3, 4)), 1.0, atol=1e-5)
-        assert "sharp" not in g["frames"] and "trigger_index" not in g["frames"]
+        assert g["frames/sharp"].shape == blurred.shape and "trigger_index" not in g["frames"]
         assert set(g["motion"]) == {"fog", "imu", "mocap"}
         assert g.attrs["psf_reference"] == "mid_exposure"
         assert json.loads(g["sync"].attrs["clocks"])["camera"]["rate"] > 0.99
@@ -108,6 +109,35 @@ def test_robot_exposures_kernels_and_corners_match_the_truth(robot_run, robot_sp
         distances.append(np.median(d))
         assert frame.psf.shape[:2] == (5, 7) and frame.motion["fog"]["t"].size > 5
     assert np.median(distances) < 1.5  # pixels: the mocap pose, averaged over its window
+
+
+def test_robot_sharp_references_are_the_blurred_frames_without_blur(
+    robot_run, robot_split, tmp_path: Path
+) -> None:
+    """lbds simulate renders each free-running frame at mid-exposure without blur; lbds export
+    puts them in frames/sharp. Blurring a sharp frame with its PSF grid's middle kernel gives
+    the blurred frame closer than the sharp frame itself is (the kernels are not uniform, the
+    noise is not in the sharp frame: so 'closer', not 'equal')."""
+    assert sharp_path(robot_run.recording).is_file()
+    with open_split(robot_split) as split:
+        (sequence,) = split
+        for i in np.argsort(sequence.blur_px)[-3:]:  # where the blur stands above the noise
+            frame = sequence[int(i)]
+            assert frame.sharp is not None
+            sharp, blurred = frame.sharp.astype(float), frame.blurred.astype(float)
+            assert abs(sharp.mean() - blurred.mean()) < 1.0  # the same brightness
+            kernel = frame.psf[frame.psf.shape[0] // 2, frame.psf.shape[1] // 2]
+            inner = (slice(200, 760), slice(300, 980))  # the image centre, where that kernel holds
+            predicted = scipy.signal.fftconvolve(sharp, kernel, mode="same")
+            explained = np.sqrt(np.mean((blurred - predicted)[inner] ** 2))
+            unblurred = np.sqrt(np.mean((blurred - sharp)[inner] ** 2))
+            assert explained < unblurred, (i, explained, unblurred)
+    # without the file beside the recording (a real robot run) there are none
+    alone = tmp_path / robot_run.recording.name
+    shutil.copy(robot_run.recording, alone)
+    out = export_split([alone], split="SensoRHex", out=tmp_path / "alone.h5")
+    with h5py.File(out.path, "r") as f:
+        assert "sharp" not in f[f"sequences/{alone.stem}/frames"]
 
 
 def test_rail_split_pairs_each_blurred_frame_with_its_sharp_reference(rail_run, rail_split):

@@ -38,7 +38,7 @@ HASHED_WITH = ("5.1.0", "2.")
 
 def _frame(run: VirtualRun, index: int) -> tuple[NDArray[np.uint8], float]:
     simulate.init_render_worker(run)
-    data, blur = simulate.render_frame(index)
+    data, blur, _ = simulate.render_frame(index)
     camera = run.scenario.camera
     return np.frombuffer(data, np.uint8).reshape(camera.height, camera.width), blur
 
