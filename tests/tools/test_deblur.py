@@ -438,3 +438,27 @@ def test_spatially_varying_invalid_arguments(sharp: np.ndarray) -> None:
         d.spatially_varying("wiener", sharp, grid, np.zeros((2, 3, 2)), nsr=1e-2)
     with pytest.raises(ValueError, match="method"):
         d.spatially_varying("lucy", sharp, grid, _grid_centers(sharp.shape, 2, 2))
+
+
+def test_fft_threads_from_lbds_threads_and_the_same_result(monkeypatch: pytest.MonkeyPatch) -> None:
+    from lbds.schemas.errors import ConfigError
+    from lbds.tools.restoration import fft
+
+    rng = np.random.default_rng(5)
+    image = rng.random((64, 80)).astype(np.float32)
+    kernel = linear_psf(9.0, 0.3)
+    try:
+        monkeypatch.setenv("LBDS_THREADS", "2")
+        d.set_fft_threads(None)
+        assert fft.threads() == 2
+        two = d.richardson_lucy(image, kernel, iterations=5)
+        d.set_fft_threads(1)
+        assert fft.threads() == 1
+        np.testing.assert_allclose(d.richardson_lucy(image, kernel, iterations=5), two, atol=1e-6)
+        for bad in ("0", "two", "-3"):
+            monkeypatch.setenv("LBDS_THREADS", bad)
+            with pytest.raises(ConfigError, match=r"LBDS_THREADS=.*whole number of threads"):
+                d.set_fft_threads(None)
+    finally:
+        monkeypatch.delenv("LBDS_THREADS", raising=False)
+        d.set_fft_threads(None)

@@ -36,10 +36,11 @@ SYNCHRONOUS = "synchronous"
 Progress = Callable[[int, int], None]
 
 
-def _worker_setup() -> None:
-    """One thread per worker: OpenCV and the FFTs of :mod:`lbds.tools.restoration`."""
-    cv2.setNumThreads(1)
-    restoration.set_fft_threads(1)  # one process per core: no FFT threads
+def _worker_setup(threads: int = 1) -> None:
+    """``threads`` per worker (one process per core: 1) for OpenCV and the FFTs of
+    :mod:`lbds.tools.restoration`."""
+    cv2.setNumThreads(threads)
+    restoration.set_fft_threads(threads)
 
 
 def _execute(
@@ -47,6 +48,7 @@ def _execute(
     *,
     scheduler: str | None,
     workers: int | None,
+    threads: int | None,
     on_result: Callable[[dict[str, Any]], None],
 ) -> dict[str, Any]:
     """Run the units; returns the scheduler's description for the run info."""
@@ -54,6 +56,8 @@ def _execute(
         return {"scheduler": scheduler or "local", "workers": 0}
     groups = group_units(todo)
     if scheduler == SYNCHRONOUS:
+        if threads is not None:
+            _worker_setup(threads)
         for group in groups:
             for result in run_units(group):
                 on_result(result)
@@ -80,7 +84,7 @@ def _execute(
             ) from err
         described = {"scheduler": scheduler, "workers": len(client.scheduler_info()["workers"])}
     try:
-        client.run(_worker_setup)
+        client.run(_worker_setup, threads or 1)
         futures = [
             client.submit(run_units, g, key=f"lbds-units-{g[0].key}", pure=False) for g in groups
         ]
@@ -128,6 +132,7 @@ def run_bench(
     n_thresholds: int = 100,
     thresholds: str = "fixed",
     cap_radius: bool = True,
+    threads: int | None = None,
     progress: Progress | None = None,
 ) -> BenchRun:
     """Run the benchmark and write the report (:mod:`lbds.tools.report`) into ``out``.
@@ -149,6 +154,8 @@ def run_bench(
             ``"sweep"`` (per frame and method), see the package docstring.
         cap_radius: cap the matching radius at half the ground-truth corner spacing (package
             docstring); False = the blur alone sets it.
+        threads: OpenCV and FFT threads per worker; None: 1 per worker of a cluster, and in
+            ``"synchronous"`` the FFTs' own setting (``LBDS_THREADS``, else all cores).
         progress: called as ``progress(done, total)`` as units finish (cached ones first).
 
     Raises:
@@ -164,6 +171,8 @@ def run_bench(
     all_params = method_params(chosen_methods, params)
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: need at least 1")
+    if threads is not None and threads < 1:
+        raise ConfigError(f"--threads {threads}: need at least 1")
     units, info = plan_units(
         [Path(p) for p in splits],
         methods=chosen_methods,
@@ -196,7 +205,9 @@ def run_bench(
             progress(len(results), total)
 
     log.info("bench: %d units, %d cached, %d to compute", total, total - len(todo), len(todo))
-    described = _execute(todo, scheduler=scheduler, workers=workers, on_result=on_result)
+    described = _execute(
+        todo, scheduler=scheduler, workers=workers, threads=threads, on_result=on_result
+    )
     seconds = time.perf_counter() - start
     run_info = {
         "lbds_version": lbds_version(),

@@ -52,6 +52,14 @@ def bench_command(
         int | None, typer.Option(help="At most N frames per sequence.", callback=_count)
     ] = None,
     batch: Annotated[int, typer.Option(help="Frames per work unit.", callback=_count)] = 4,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            help="OpenCV and FFT threads per worker (default 1; synchronous: LBDS_THREADS or "
+            "all cores).",
+            callback=_count,
+        ),
+    ] = None,
     thresholds: Annotated[
         str, typer.Option(help="'fixed' (shared by every method and frame) or 'sweep' (per frame).")
     ] = "fixed",
@@ -86,6 +94,7 @@ def bench_command(
             frames=frames,
             batch=batch,
             thresholds=thresholds,
+            threads=threads,
             progress=lambda done, total: bar.update(task, completed=done, total=total),
         )
     console.print(

@@ -58,7 +58,8 @@ Conventions shared by all functions:
 * **Speed.** ``scipy.fft`` on all cores in the input's precision; the PSF's transform is computed
   once per call. PSFs are cropped to their support first (keeping their centre), so a horizontal
   line PSF costs no vertical padding, and :func:`richardson_lucy` then uses row-wise 1-D FFTs.
-  :func:`set_fft_threads` sets the FFTs' threads (one per Dask worker in ``lbds bench``).
+  :func:`set_fft_threads` sets the FFTs' threads, as the environment variable ``LBDS_THREADS``
+  does at import (one per Dask worker in ``lbds bench`` unless ``--threads``).
 """
 
 from lbds.tools.restoration import registration

@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.fft as sfft
 
-from lbds.schemas.errors import InputError
+from lbds.schemas.errors import ConfigError, InputError
 from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.inputs import Boundary, Psf
 
@@ -41,6 +41,8 @@ __all__ = [
     "psf_to_otf",
     "rfft2",
     "set_threads",
+    "threads",
+    "threads_from_environment",
     "transfer_function",
 ]
 
@@ -48,21 +50,51 @@ log = logging.getLogger(__name__)
 
 Spectrum = npt.NDArray[np.complexfloating[Any, Any]]
 
+#: The environment variable that sets the FFTs' threads (a whole number ≥ 1; unset: all cores).
+THREADS_VARIABLE = "LBDS_THREADS"
+
+
+def threads_from_environment() -> int | None:
+    """``LBDS_THREADS`` as a thread count, or None when it is unset or empty.
+
+    Raises:
+        ConfigError: a value that is not a whole number ≥ 1.
+    """
+    raw = os.environ.get(THREADS_VARIABLE, "").strip()
+    if not raw:
+        return None
+    if not raw.isdigit() or int(raw) < 1:
+        raise ConfigError(f"{THREADS_VARIABLE}={raw!r}: give a whole number of threads ≥ 1")
+    return int(raw)
+
+
 _WORKERS = -1  # scipy.fft: use all cores
 _NTHREADS = os.cpu_count() or 1  # pocketfft's threads
 
 
 def set_threads(n: int | None) -> None:
-    """Threads of every FFT of the package: ``n``, or all cores for None.
+    """Threads of every FFT of the package: ``n``; None: ``LBDS_THREADS``, else all cores.
 
-    A Dask worker process per core sets 1 (``lbds bench``), so that the workers do not compete
-    for the cores.
+    A Dask worker process per core sets 1 (``lbds bench``, unless ``--threads``), so that the
+    workers do not compete for the cores.
+
+    Raises:
+        InputError: ``n`` < 1. ConfigError: a bad ``LBDS_THREADS``.
     """
     global _WORKERS, _NTHREADS
     if n is not None and n < 1:
         raise InputError(f"FFT threads must be >= 1, got {n}")
-    _WORKERS = -1 if n is None else int(n)
-    _NTHREADS = (os.cpu_count() or 1) if n is None else int(n)
+    chosen = n if n is not None else threads_from_environment()
+    _WORKERS = -1 if chosen is None else int(chosen)
+    _NTHREADS = (os.cpu_count() or 1) if chosen is None else int(chosen)
+
+
+def threads() -> int:
+    """The FFTs' threads now."""
+    return _NTHREADS
+
+
+set_threads(None)  # LBDS_THREADS, if set
 
 
 def rfft2(x: AnyFloatArray, s: tuple[int, int] | None = None) -> Spectrum:
