@@ -432,3 +432,25 @@ def test_method_errors_are_one_line(rail: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"--param deblur.nsr='x': give a float"):
         run_bench(split, methods=["none"], method_specs=[f"{mine}:deblur"], detectors=["fast"],
                   out=out, params={"deblur": {"nsr": "x"}})  # fmt: skip
+
+
+def test_image_refinement_takes_out_what_the_gyro_left() -> None:
+    """The translation the gyro cannot see (here 3.4, −2.1 px and a 0.4° turn) is found by ECC
+    between two differently blurred frames; a frame of another view is refused."""
+    rng = np.random.default_rng(2)
+    scene = cv2.GaussianBlur(rng.random((240, 320)).astype(np.float32), (0, 0), 3.0)
+    scene = (scene - scene.min()) / np.ptp(scene)
+    moved = cv2.getRotationMatrix2D((160.0, 120.0), 0.4, 1.0)
+    moved[:, 2] += (3.4, -2.1)
+    reference = restoration.blur(scene, linear_psf(6, 0.3))
+    partner = restoration.blur(
+        cv2.warpAffine(scene, moved, (320, 240), borderMode=cv2.BORDER_REFLECT), linear_psf(9, 1.2)
+    )
+    refined = registration.refine_by_image(reference, partner)
+    assert refined is not None
+    inner = (slice(30, -30), slice(30, -30))
+    before = np.sqrt(np.mean((partner - reference)[inner] ** 2))
+    after = np.sqrt(np.mean((refined - reference)[inner] ** 2))
+    assert after < 0.35 * before, (before, after)
+    other = restoration.blur(np.rot90(scene, 2).copy(), linear_psf(6, 0.3))
+    assert registration.refine_by_image(reference, other) is None

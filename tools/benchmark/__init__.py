@@ -45,8 +45,9 @@ Conventions (the README's "lbds bench" section repeats them for users):
   taken from their ground-truth corners when that is unambiguous. Free-running frames: the next
   frame of the sequence (the last frame: the previous one), registered by the rotation the
   synchronised gyro gives between the two mid-exposure instants, as the homography
-  ``K Rᵀ K⁻¹`` (the partner's PSF grid is used as it is: the rotation between consecutive
-  frames moves a kernel by a fraction of a grid cell). The registration itself is
+  ``K Rᵀ K⁻¹``, then refined by the images themselves (ECC, for what the camera's translation
+  moved; :func:`lbds.tools.restoration.registration.refine_by_image`). The partner's PSF grid is
+  used as it is: the motion between consecutive frames moves a kernel by a fraction of a cell. The registration itself is
   :mod:`lbds.tools.restoration.registration`.
 * **Restored frame.** Clipped to ``[0, 1]`` (what a saved 8-bit frame would keep) before the
   detectors and the quality metrics see it.

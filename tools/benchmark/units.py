@@ -123,8 +123,9 @@ def _register_by_gyro(
     seq: SplitSequence,
     calibration: Mapping[str, npt.NDArray[Any]],
 ) -> AnyFloatArray:
-    """``image`` (taken as ``other``) in ``frame``'s view, by the gyro's rotation between the
-    two mid-exposure instants; unregistered (with a warning) where the gyro does not cover them.
+    """``image`` (taken as ``other``) in ``frame``'s view: the gyro's rotation between the two
+    mid-exposure instants, then the images' own alignment (ECC) for what translation moved;
+    unregistered (with a warning) where the gyro does not cover them.
     """
     t, rates = _gyro(seq, calibration)
     warped = registration.register_by_rotation(
@@ -143,7 +144,8 @@ def _register_by_gyro(
             other.index,
         )
         return image
-    return warped
+    refined = registration.refine_by_image(_as_unit_float(frame.blurred), warped)
+    return warped if refined is None else refined
 
 
 def _deblur_mid(unit: Unit, split: Split, frame: Frame, params: Mapping[str, Any]) -> AnyFloatArray:

@@ -11,6 +11,10 @@ registered. Two cases occur in the benchmark (``lbds bench``, "Multi-image partn
   (:func:`rotation_between`), applied as the homography ``K Rᵀ K⁻¹`` of a pure rotation
   (:func:`rotation_homography`, :func:`warp_by_rotation`, :func:`register_by_rotation`).
   :func:`rate_field` and :func:`to_camera_axes` pick the gyro among a split's motion streams.
+  The rotation leaves what the camera's translation moved (a walking robot's wall is 1–2 m away:
+  several pixels between frames); :func:`refine_by_image` then aligns the warped partner to the
+  reference by the images themselves (OpenCV's ECC, a homography, which is exact for a planar
+  scene), starting from the gyro's warp.
 
 Conventions: pixels are ``(x, y)``; ``K`` is the ``(3, 3)`` pinhole camera matrix; a rotation
 ``R`` is the partner camera's orientation in the reference camera's coordinates (as
@@ -38,6 +42,7 @@ __all__ = [
     "MIN_SHIFT_PX",
     "corner_shift",
     "rate_field",
+    "refine_by_image",
     "register_by_corners",
     "register_by_rotation",
     "rotation_between",
@@ -267,3 +272,65 @@ def register_by_rotation(
     if rotation is None:
         return None
     return warp_by_rotation(image, camera_matrix, rotation)
+
+
+#: ECC's work: its image scale, the Gaussian smoothing of both frames there (px), iterations and
+#: the correlation increment at which it stops. Smoothing makes two differently blurred frames
+#: of the same view comparable; the half scale keeps a 1280 × 960 pair under 0.2 s.
+ECC_SCALE = 0.5
+ECC_SIGMA_PX = 2.0
+ECC_ITERATIONS = 60
+ECC_EPS = 1e-5
+#: A refinement that moves the image centre farther than this (px, full scale), or whose
+#: correlation coefficient stays under :data:`ECC_MIN_CORRELATION`, is not believed (two views
+#: of different scenes "converge" too: at 0.19 in the tests).
+ECC_MAX_SHIFT_PX = 40.0
+ECC_MIN_CORRELATION = 0.8
+
+
+def refine_by_image(reference: AnyFloatArray, partner: AnyFloatArray) -> AnyFloatArray | None:
+    """``partner`` (already roughly in ``reference``'s view) aligned to it by ECC, or None.
+
+    The homography that maximises the enhanced correlation coefficient between the two frames,
+    smoothed by :data:`ECC_SIGMA_PX` at :data:`ECC_SCALE`, starting from the identity. None when
+    ECC does not converge, ends under :data:`ECC_MIN_CORRELATION` or moves the image centre more
+    than :data:`ECC_MAX_SHIFT_PX`.
+
+    Args:
+        reference: ``(H, W)`` or ``(H, W, C)`` float frame.
+        partner: the partner frame, same shape, warped by the gyro's rotation.
+    """
+    grey = [np.asarray(x, dtype=np.float32) for x in (reference, partner)]
+    grey = [g.mean(axis=2) if g.ndim == 3 else g for g in grey]
+    height, width = grey[0].shape
+    small = [
+        cv2.GaussianBlur(
+            cv2.resize(g, None, fx=ECC_SCALE, fy=ECC_SCALE, interpolation=cv2.INTER_AREA),
+            (0, 0),
+            ECC_SIGMA_PX,
+        )
+        for g in grey
+    ]
+    start = np.eye(3, dtype=np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ECC_ITERATIONS, ECC_EPS)
+    try:
+        mask = np.full(small[0].shape, 255, np.uint8)  # every pixel counts
+        correlation, found = cv2.findTransformECC(
+            small[0], small[1], start, cv2.MOTION_HOMOGRAPHY, criteria, mask, 1
+        )
+    except cv2.error as err:
+        log.debug("ECC did not converge: %s", err)
+        return None
+    if not correlation >= ECC_MIN_CORRELATION:
+        log.debug("ECC correlation %.3f: the frames do not show one view", correlation)
+        return None
+    scale = np.diag([ECC_SCALE, ECC_SCALE, 1.0])
+    # reference pixel → partner pixel, at full scale
+    full = np.linalg.inv(scale) @ np.asarray(found, dtype=np.float64) @ scale
+    centre = np.array([width / 2, height / 2, 1.0])
+    moved = full @ centre
+    if not np.all(np.isfinite(moved)) or moved[2] <= 0:
+        return None
+    if np.hypot(*(moved[:2] / moved[2] - centre[:2])) > ECC_MAX_SHIFT_PX:
+        return None
+    return _resample(cv2.warpPerspective, partner, full)
