@@ -47,8 +47,8 @@ Conventions (the README's "lbds bench" section repeats them for users):
   synchronised gyro gives between the two mid-exposure instants, as the homography
   ``K Rᵀ K⁻¹``, then refined by the images themselves (ECC, for what the camera's translation
   moved; :func:`lbds.tools.restoration.registration.refine_by_image`). The partner's PSF grid is
-  used as it is: the motion between consecutive frames moves a kernel by a fraction of a cell. The registration itself is
-  :mod:`lbds.tools.restoration.registration`.
+  used as it is: the motion between consecutive frames moves a kernel by a fraction of a cell.
+  The registration itself is :mod:`lbds.tools.restoration.registration`.
 * **Restored frame.** Clipped to ``[0, 1]`` (what a saved 8-bit frame would keep) before the
   detectors and the quality metrics see it.
 * **Thresholds** (``thresholds="fixed"``, the default): every method, frame and split of a
@@ -82,7 +82,6 @@ from lbds.tools.benchmark.methods import (
     METHODS,
     PARAM_RANGES,
     check_detectors,
-    check_methods,
     check_param,
     method_params,
     parse_param,
@@ -121,7 +120,6 @@ __all__ = [
     "Unit",
     "available_methods",
     "check_detectors",
-    "check_methods",
     "check_param",
     "checked_split",
     "detector_thresholds",

@@ -29,10 +29,16 @@ from lbds.tools import restoration
 from lbds.tools.benchmark.registry import Method, MethodInput, method
 from lbds.tools.restoration import blind
 
-__all__ = ["BUILT_IN", "LABELS"]
+__all__ = ["BUILT_IN", "SINGLE_FRAME"]
 
 log = logging.getLogger(__name__)
 
+#: The single-frame non-blind methods and the :mod:`lbds.tools.restoration` function of each.
+SINGLE_FRAME: dict[str, str] = {
+    "wiener": "wiener",
+    "rl": "richardson_lucy",
+    "krishnan": "krishnan_fergus",
+}
 #: Sub-instants of the exposure the gyro-aided PSFs are drawn through.
 GYRO_SUBSTEPS = 33
 
@@ -57,13 +63,13 @@ def none(frame: MethodInput) -> npt.NDArray[Any]:
 @method(track="non-blind", defaults={"nsr": 0.01}, label="Wiener", version="1")
 def wiener(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     """Wiener deconvolution with the split's PSFs (:func:`lbds.tools.restoration.wiener`)."""
-    return _non_blind("wiener", frame, params)
+    return _non_blind(SINGLE_FRAME["wiener"], frame, params)
 
 
 @method(track="non-blind", defaults={"iterations": 30}, label="R-L", version="1")
 def rl(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     """Richardson–Lucy with the split's PSFs (:func:`lbds.tools.restoration.richardson_lucy`)."""
-    return _non_blind("richardson_lucy", frame, params)
+    return _non_blind(SINGLE_FRAME["rl"], frame, params)
 
 
 @method(
@@ -71,7 +77,7 @@ def rl(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
 )
 def krishnan(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     """Krishnan–Fergus with the split's PSFs (:func:`lbds.tools.restoration.krishnan_fergus`)."""
-    return _non_blind("krishnan_fergus", frame, params)
+    return _non_blind(SINGLE_FRAME["krishnan"], frame, params)
 
 
 @method(
@@ -165,5 +171,3 @@ def _built_in() -> tuple[Method, ...]:
 
 #: The built-in methods, in the order of the report's columns.
 BUILT_IN: tuple[Method, ...] = _built_in()
-#: Their display names.
-LABELS: dict[str, str] = {m.name: m.label for m in BUILT_IN}

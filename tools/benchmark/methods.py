@@ -8,19 +8,17 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from lbds.schemas.errors import ConfigError
-from lbds.tools.benchmark.builtin import BUILT_IN
+from lbds.tools.benchmark.builtin import BUILT_IN, SINGLE_FRAME
 from lbds.tools.benchmark.registry import Method, available_methods, load_method
 from lbds.tools.metrics import DETECTORS
 
 __all__ = [
-    "DEFAULT_METHODS",
     "DEFAULT_PARAMS",
     "METHODS",
     "METHOD_LABELS",
     "PARAM_RANGES",
     "SINGLE_FRAME",
     "check_detectors",
-    "check_methods",
     "check_param",
     "method_params",
     "parse_param",
@@ -31,16 +29,8 @@ __all__ = [
 DEFAULT_PARAMS: dict[str, dict[str, Any]] = {m.name: dict(m.defaults) for m in BUILT_IN}
 #: The built-in methods' names.
 METHODS: tuple[str, ...] = tuple(DEFAULT_PARAMS)
-#: What ``lbds bench`` runs without ``--methods``: the thesis's five.
-DEFAULT_METHODS: tuple[str, ...] = ("none", "wiener", "rl", "krishnan", "mid")
 #: Display names, as the thesis's tables spell them.
 METHOD_LABELS: dict[str, str] = {m.name: m.label for m in BUILT_IN}
-#: The single-frame methods and the :mod:`lbds.tools.restoration` function each one runs.
-SINGLE_FRAME: dict[str, str] = {
-    "wiener": "wiener",
-    "rl": "richardson_lucy",
-    "krishnan": "krishnan_fergus",
-}
 #: The type and range of every built-in method parameter: (int|float, lowest, highest) or the
 #: choices. The bounds keep the work bounded (iterations) and the filters defined (nsr, lam > 0).
 #: A plugin's parameters are checked against the type of their defaults only.
@@ -98,15 +88,6 @@ def _check_names(
         if name not in known:
             raise ConfigError(f"unknown {kind} {name!r}; choose from {', '.join(known)}")
     return out
-
-
-def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
-    """The methods, checked and without duplicates.
-
-    Raises:
-        ConfigError: an unknown name or an empty list.
-    """
-    return _check_names(methods, tuple(available_methods()), "--methods", "method")
 
 
 def check_detectors(detectors: Sequence[str]) -> tuple[str, ...]:
