@@ -63,18 +63,22 @@ SHARP_EXPOSURE_S = 20e-6
 _WORKER: dict[str, Any] = {}
 
 
-def init_render_worker(run: VirtualRun) -> None:
+def init_render_worker(run: VirtualRun, sharp: bool = False) -> None:
+    """Set up a rendering process; ``sharp``: render the sharp references too (lbds simulate;
+    the live virtual camera does not)."""
     cv2.setNumThreads(1)  # one process per core; OpenCV's own threads would oversubscribe
     _WORKER["run"] = run
+    _WORKER["sharp"] = sharp
 
 
 def render_frame(index: int) -> tuple[bytes, float, bytes | None]:
     """Frame ``index`` of the run set up by ``init_render_worker``: (mono8 bytes, blur_px, the
     sharp reference's mono8 bytes or None).
 
-    The sharp reference (free-running cameras only: a rail set has frames taken at rest) is the
-    scene at the exposure's middle instant (each row's own, under a rolling shutter), exposed
-    for :data:`SHARP_EXPOSURE_S` and read out without noise at the frame's brightness.
+    The sharp reference (when the worker was set up for it, and for free-running cameras only: a
+    rail set has frames taken at rest) is the scene at the exposure's middle instant (each row's
+    own, under a rolling shutter), exposed for :data:`SHARP_EXPOSURE_S` and read out without
+    noise at the frame's brightness.
     """
     run: VirtualRun = _WORKER["run"]
     camera = run.scenario.camera
@@ -87,7 +91,7 @@ def render_frame(index: int) -> tuple[bytes, float, bytes | None]:
     )
     blur = true_blur_px(run.motion, run.scene, camera, exposure)
     sharp = None
-    if not camera.triggered:
+    if _WORKER.get("sharp") and not camera.triggered:
         middle = 0.5 * (exposure.start_s + exposure.end_s)
         instant = replace(
             exposure, start_s=middle - SHARP_EXPOSURE_S / 2, end_s=middle + SHARP_EXPOSURE_S / 2
@@ -107,17 +111,17 @@ def _exposure_scale(camera: CameraModel) -> float:
 def rendered_frames(
     run: VirtualRun, *, workers: int
 ) -> Iterator[tuple[bytes, float, bytes | None]]:
-    """The run's frames in order, rendered by ``workers`` processes.
+    """The run's frames in order with their sharp references, rendered by ``workers`` processes.
 
     Workers are spawned, not forked: a fork would inherit OpenCV's thread pool mid-state.
     """
     indices = range(len(run.exposures))
     if workers <= 1:
-        _WORKER["run"] = run
+        _WORKER.update(run=run, sharp=True)
         yield from map(render_frame, indices)
         return
     context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=init_render_worker, initargs=(run,)) as pool:
+    with context.Pool(workers, initializer=init_render_worker, initargs=(run, True)) as pool:
         yield from pool.imap(render_frame, indices, chunksize=1)
 
 

@@ -83,7 +83,7 @@ def test_a_whole_run_arrives_in_real_time(run: VirtualRun) -> None:
         assert info.message["trigger_mode"] == "free_run"
         assert info.message["pixel_format"] == "Mono8"
         assert not info.message["incomplete"]
-    first_rendered, _blur = next(iter(rendered_frames(run, workers=1)))
+    first_rendered, _blur, _sharp = next(iter(rendered_frames(run, workers=1)))
     assert images[0].message["data"] == first_rendered
 
     # Host stamps: CLOCK_REALTIME, spaced like the frames' exposure ends.
