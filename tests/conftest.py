@@ -13,6 +13,14 @@ from lbds.acquire.virtual_rig.scenarios import scenario
 from lbds.acquire.virtual_rig.simulate import simulate
 
 
+@pytest.fixture(scope="session", autouse=True)
+def detections_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The calibration's detections cache in a folder of the session, not in ~/.cache."""
+    import os
+
+    os.environ["LBDS_CACHE_DIR"] = str(tmp_path_factory.mktemp("lbds-cache"))
+
+
 @dataclass(frozen=True)
 class SimulatedRun:
     recording: Path

@@ -168,16 +168,30 @@ def read_image_folder(
 
 
 def read_recording_views(
-    path: Path, target: "TargetSpec", *, progress: Progress | None = None
+    path: Path, target: "TargetSpec", *, progress: Progress | None = None, cache: bool = True
 ) -> Detections:
     """Detect a target in every camera image of an lbds recording.
 
     A view's ``t_ns`` is the image message's ``publish_time`` (the camera's own clock) and its
-    ``frame_id`` the message's MCAP ``sequence`` (the camera's frame id).
+    ``frame_id`` the message's MCAP ``sequence`` (the camera's frame id). With ``cache`` the
+    detections are read from, or stored in, :mod:`.detections_cache`.
 
     Raises:
         RecordingError: the recording cannot be read or has no camera images.
     """
+    from lbds.dataset.calibration import detections_cache
+
+    if cache:
+        cached = detections_cache.load(path, target.spec)
+        if cached is not None:
+            return cached
+    found = _detect_recording(path, target, progress)
+    if cache:
+        detections_cache.store(path, target.spec, found)
+    return found
+
+
+def _detect_recording(path: Path, target: "TargetSpec", progress: Progress | None) -> Detections:
     with Recording(path) as recording:
         summary = recording.topics.get(CAMERA_IMAGE.name)
         if summary is None or summary.message_count == 0:

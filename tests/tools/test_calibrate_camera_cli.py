@@ -8,6 +8,7 @@ import contextlib
 import gzip
 import importlib.util
 import io
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 
 from lbds.acquire import messages
+from lbds.dataset.calibration import detections_cache
 from lbds.schemas import topics
 from lbds.schemas.calibration import read_calibration_file
 from lbds.schemas.camera import Camera
@@ -169,7 +171,10 @@ def test_an_image_folder(tmp_path: Path, checkerboard_images: list[np.ndarray]) 
     assert stamps == [1000 + 50 * i for i in range(14)]  # the number in each file name
 
 
-def test_a_recording(tmp_path: Path, checkerboard_images: list[np.ndarray]) -> None:
+def test_a_recording(
+    tmp_path: Path, checkerboard_images: list[np.ndarray], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("LBDS_CACHE_DIR", str(tmp_path / "cache"))
     path = tmp_path / "run.mcap"
     with RecordingWriter(path) as writer:
         for index, image in enumerate(checkerboard_images):
@@ -192,6 +197,23 @@ def test_a_recording(tmp_path: Path, checkerboard_images: list[np.ndarray]) -> N
     ]
     assert record["image_size"] == [640, 480] and record["source_kind"] == "recording"
     assert abs(record["camera_matrix"][0][0] / 620.0 - 1) < 0.01
+    # The detections were cached (outside the recording's folder) and a second run reads them:
+    # the same calibration, and the same views after the recording is touched (detected again).
+    (entry,) = (tmp_path / "cache" / "detections").glob("*.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["run.mcap", "camera.yaml", "camera.coverage.png", "cache"]
+    )
+    again = tmp_path / "again.yaml"
+    assert (
+        lbds("calibrate", "camera", path, "--target", CHECKERBOARD, "--out", again).returncode == 0
+    )
+    assert read_calibration_file(again)["camera_matrix"] == record["camera_matrix"]
+    cached = detections_cache.load(path, CHECKERBOARD)
+    assert cached is not None and [v.frame_id for v in cached.views] == [
+        100 + 2 * i for i in range(14)
+    ]
+    os.utime(path, ns=(entry.stat().st_mtime_ns, entry.stat().st_mtime_ns + 10**9))
+    assert detections_cache.load(path, CHECKERBOARD) is None  # another recording now
 
 
 def test_a_bad_csv_is_one_line(tmp_path: Path) -> None:
