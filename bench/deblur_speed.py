@@ -18,7 +18,10 @@ untimed warm-up call, all in one run:
   (``num_iter=30``);
 * our :func:`krishnan_fergus` with ``alpha`` 2/3 and 1/2 (``lam=2000``);
 * our :func:`multi_image` on two frames (the 20 px and the 30 px blur), ``mode="select"``,
-  ``mode="regularised"`` and ``mode="rl"`` (30 iterations; no target, it is iterative).
+  ``mode="regularised"`` and ``mode="rl"`` (30 iterations; no target, it is iterative);
+* issue 12's ratios against single-frame R-L on the oblique frame, measured in the same run:
+  multi-frame R-L on two frames of it (target 1.5×) and :func:`spatially_varying` R-L on a
+  5 × 7 grid of its kernel, the robot split's grid (target 2×).
 
 Krishnan-Fergus has no reference column: "the fastest public Python port" named by the issue is
 not installed here (we found none on PyPI), so KF is compared against its 0.5 s target only.
@@ -58,11 +61,14 @@ from lbds.tools.restoration import (
     krishnan_fergus,
     multi_image,
     richardson_lucy,
+    spatially_varying,
     wiener,
 )
 
 WIDTH, HEIGHT = 1280, 960
 NSR = 0.01  # our Wiener / multi-image noise-to-signal ratio
+MULTI_RL_TARGET = 1.5  # issue 12: multi-frame R-L at most this times single-frame R-L
+TILED_TARGET = 2.0  # issue 12: spatially varying R-L at most this times the uniform one
 BALANCE = 0.01  # skimage.restoration.wiener's balance
 RL_ITERATIONS = 30
 KF_LAM = 2000.0
@@ -271,6 +277,45 @@ def main() -> None:
     multi_rows.append(Row("multi", "multi_image rl 30 it", t, psnr(sharp, ours)))
     print_table(
         "case: multi-image, frames blurred by 20 px horizontal + 30 px oblique", multi_rows, fft_s
+    )
+    # Issue 12's ratios, each against single-frame R-L measured here on the same kernels:
+    # multi-frame R-L on two frames of the oblique blur, and the spatially varying R-L on a
+    # 5 × 7 grid of that kernel (the robot split's grid) against the uniform one.
+    print("[issue 12 ratios] timing ...", flush=True)
+    t_rl, _ = median_time(
+        lambda: richardson_lucy(g30, psf30, iterations=RL_ITERATIONS), args.repeats
+    )
+    t_multi, _ = median_time(
+        functools.partial(multi_image, [g30, g30], [psf30, psf30], mode="rl", iterations=30),
+        args.repeats,
+    )
+    grid = np.broadcast_to(psf30, (5, 7, *psf30.shape))
+    centres = np.stack(
+        np.meshgrid(np.linspace(WIDTH / 14, WIDTH * 13 / 14, 7),
+                    np.linspace(HEIGHT / 10, HEIGHT * 9 / 10, 5)), axis=-1
+    )  # fmt: skip
+    t_tiled, _ = median_time(
+        lambda: spatially_varying("richardson_lucy", g30, grid, centres, iterations=RL_ITERATIONS),
+        max(3, args.repeats // 2),
+    )
+    print(
+        f"R-L 30 it on the oblique frame {t_rl:.3f} s; multi-frame R-L on two {t_multi:.3f} s "
+        f"({t_multi / t_rl:.2f}x); spatially varying R-L, 5 x 7 grid {t_tiled:.3f} s "
+        f"({t_tiled / t_rl:.2f}x)"
+    )
+    checks.append(
+        (
+            f"[issue 12] multi-frame R-L <= {MULTI_RL_TARGET:g}x single-frame R-L "
+            f"({t_multi / t_rl:.2f}x)",
+            t_multi <= MULTI_RL_TARGET * t_rl,
+        )
+    )
+    checks.append(
+        (
+            f"[issue 12] spatially varying R-L (5 x 7) <= {TILED_TARGET:g}x uniform R-L "
+            f"({t_tiled / t_rl:.2f}x)",
+            t_tiled <= TILED_TARGET * t_rl,
+        )
     )
 
     print("\ntargets")

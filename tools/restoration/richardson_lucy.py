@@ -101,17 +101,23 @@ def richardson_lucy_frames(
             spec *= otf_conj
             f *= fft.inverse(spec)
             np.maximum(f, 0, out=f)
-    else:  # 2n + 2 transforms: the corrections are summed as spectra, one inverse
+    else:  # n + 2 forward and inverse transforms: the corrections are summed as spectra
+        products = [np.empty_like(fft.spec) for _ in gs]  # reused: no allocation per iteration
+        correction = np.empty_like(fft.spec)
         for _ in range(iterations):
-            spec_f = fft.forward(f).copy()
-            correction = np.zeros_like(spec_f)
-            for g, otf, otf_conj in zip(gs, otfs, otf_conjs, strict=True):
-                reblur = fft.inverse(spec_f * otf)
+            spec_f = fft.forward(f)
+            for product, otf in zip(products, otfs, strict=True):  # before the buffer is reused
+                np.multiply(spec_f, otf, out=product)
+            for n, (g, product, otf_conj) in enumerate(zip(gs, products, otf_conjs, strict=True)):
+                reblur = fft.inverse(product)  # destroys ``product``, refilled next iteration
                 np.maximum(reblur, floor, out=reblur)
                 np.divide(g, reblur, out=reblur)
                 spec = fft.forward(reblur)
-                spec *= otf_conj
-                correction += spec
+                if n == 0:
+                    np.multiply(spec, otf_conj, out=correction)
+                else:
+                    spec *= otf_conj
+                    correction += spec
             f *= fft.inverse(correction)
             np.maximum(f, 0, out=f)
     out = crop(f, frames[0].shape, dtype)
