@@ -76,6 +76,7 @@ __all__ = [
     "blur_estimates_sequence",
     "blur_image",
     "fit_blur_function",
+    "grey_float",
     "image_std",
     "select_reference",
     "std_blur_curve",
@@ -136,7 +137,7 @@ def image_std(image: ArrayLike) -> float:
         image: (H, W) grey image, uint8 or float (or (H, W, 3), converted to grey).
     """
     array = np.asarray(image)
-    grey = array if array.ndim == 2 and array.dtype in (np.uint8, np.float64) else _grey(array)
+    grey = array if array.ndim == 2 and array.dtype in (np.uint8, np.float64) else grey_float(array)
     _, std = cv2.meanStdDev(np.ascontiguousarray(grey))  # 1/N, float64 sums: eq. 3.17, 20× np.std
     return float(std[0, 0])
 
@@ -152,7 +153,7 @@ def blur_image(image: ArrayLike, length_px: float, *, angle_rad: float = 0.0) ->
     Returns:
         (H, W) float64, mirrored borders.
     """
-    grey = _grey(image)
+    grey = grey_float(image)
     if length_px == 0:
         return grey
     kernel = _trim_symmetric(linear_psf(length_px, angle_rad).astype(np.float64))
@@ -178,7 +179,9 @@ def std_blur_curve(
     lengths = np.asarray(lengths_px, dtype=np.float64).ravel()
     if lengths.size < 2 or np.unique(lengths).size < 2 or np.any(lengths < 0):
         raise InputError("lengths_px needs at least two distinct lengths ≥ 0")
-    grey = _grey(reference).astype(np.float32)  # float32 filtering: half the time, same σ to 1e-6
+    grey = grey_float(reference).astype(
+        np.float32
+    )  # float32 filtering: half the time, same σ to 1e-6
     stds = np.empty(lengths.size)
     for i, length in enumerate(lengths):
         blurred: NDArray[Any] = grey
@@ -309,23 +312,25 @@ def blur_estimates_sequence(
     return SequenceEstimate(blur, references, stds)
 
 
-def blur_direction_rad(image: ArrayLike, *, reference: ArrayLike) -> float:
+def blur_direction_rad(image: ArrayLike, *, reference: ArrayLike | None) -> float:
     """Extension (not in the thesis): the direction of the blur of ``image`` w.r.t. ``reference``.
 
     Motion blur along a direction u removes the image's derivatives along u most, so the
     direction minimises the ratio of directional gradient energies ``uᵀ G_img u / uᵀ G_ref u``
     (G: the images' mean gradient structure tensors), the smallest generalised eigenvector.
-    Needs frames of alike content, as the §3.3 measure itself does.
+    Needs frames of alike content, as the §3.3 measure itself does. Without a reference (a
+    blind estimate) ``G_ref`` is the identity: the scene's sharp gradients are taken to have no
+    preferred direction.
 
     Args:
         image: (H, W) blurred frame.
-        reference: (H, W) sharp reference of the same scene.
+        reference: (H, W) sharp reference of the same scene, or None.
 
     Returns:
         Angle from the x axis towards +y in [0, π) (a blur direction has no sign).
     """
-    tensor_image = _structure_tensor(_grey(image))
-    tensor_reference = _structure_tensor(_grey(reference))
+    tensor_image = _structure_tensor(grey_float(image))
+    tensor_reference = np.eye(2) if reference is None else _structure_tensor(grey_float(reference))
     _, vectors = scipy.linalg.eigh(tensor_image, tensor_reference)
     u = vectors[:, 0]  # eigenvalues ascending: the most attenuated direction
     return float(np.arctan2(u[1], u[0]) % np.pi)
@@ -348,7 +353,8 @@ def _trim_symmetric(kernel: NDArray[Any]) -> NDArray[Any]:
     return kernel[dr : h - dr, dc : w - dc]
 
 
-def _grey(image: ArrayLike) -> FloatArray:
+def grey_float(image: ArrayLike) -> FloatArray:
+    """(H, W) float64 of an (H, W) or (H, W, 3) image (RGB by its luma weights)."""
     array = np.asarray(image)
     if array.ndim == 3 and array.shape[2] == 3:
         array = array.astype(np.float64) @ np.array([0.299, 0.587, 0.114])

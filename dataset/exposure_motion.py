@@ -113,9 +113,15 @@ class GyroTrack:
 
     @classmethod
     def from_rates(cls, t: ArrayLike, omega_c: ArrayLike) -> "GyroTrack":
-        """Args: t (G,) strictly increasing seconds; omega_c (G, 3) rates in camera axes."""
+        """Args: t (G,) strictly increasing seconds; omega_c (G, 3) rates in camera axes.
+
+        Raises:
+            InputError: fewer than two samples (nothing to integrate between).
+        """
         times = np.asarray(t, dtype=np.float64)
         w = np.asarray(omega_c, dtype=np.float64)
+        if len(times) < 2:
+            raise InputError(f"{len(times)} gyro sample(s): at least 2 are needed to integrate")
         steps = 0.5 * (w[1:] + w[:-1]) * np.diff(times)[:, None]
         return cls(times, cumulative_rotations(steps))
 

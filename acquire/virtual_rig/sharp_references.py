@@ -10,7 +10,6 @@ renamed when complete, as every output of lbds.
 
 import os
 from pathlib import Path
-from types import TracebackType
 
 import h5py
 import numpy as np
@@ -65,7 +64,10 @@ class SharpReferenceWriter:
 
 
 class SharpReferences:
-    """Read side: the sharp reference of a frame id, or None where the file has none."""
+    """Read side: the sharp reference of a frame id, or None where the file has none.
+
+    Use it in ``with contextlib.closing(SharpReferences(path)) as references``.
+    """
 
     def __init__(self, path: Path) -> None:
         try:
@@ -87,14 +89,3 @@ class SharpReferences:
 
     def close(self) -> None:
         self._file.close()
-
-    def __enter__(self) -> "SharpReferences":
-        return self
-
-    def __exit__(
-        self,
-        kind: type[BaseException] | None,
-        value: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

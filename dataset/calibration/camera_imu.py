@@ -177,11 +177,7 @@ def view_poses(
     Returns:
         The poses, in time order.
     """
-    base = (
-        np.asarray(times_s, dtype=np.float64)
-        if times_s is not None
-        else np.array([(v.t_ns - origin_ns) / 1e9 for v in views], dtype=np.float64)
-    )
+    base = frame_times_s(views, origin_ns=origin_ns, times_s=times_s)
     seen_views = list(views)  # a view's instant: the mean of the rows its corners were seen on
     if camera.line_delay_s > 0.0:  # a skewed view's PnP pose is off by degrees when moving fast
         views, _ = unskewed_views(views, camera.line_delay_s)
@@ -240,6 +236,15 @@ def view_poses(
         dropped_few_points=few,
         dropped_rms=int(np.count_nonzero(~keep)),
     )
+
+
+def frame_times_s(
+    views: Sequence[View], *, origin_ns: int, times_s: ArrayLike | None
+) -> FloatArray:
+    """(V,) each view's frame time, seconds: ``times_s`` as given, else from ``t_ns``."""
+    if times_s is not None:
+        return np.asarray(times_s, dtype=np.float64)
+    return np.array([(v.t_ns - origin_ns) / 1e9 for v in views], dtype=np.float64)
 
 
 def _pnp(objects: FloatArray, normalised: FloatArray) -> tuple[FloatArray, FloatArray] | None:
@@ -686,18 +691,13 @@ def calibrate_views_gyro(
     )  # fmt: skip
     if not rolling:
         return ViewsGyroCalibration(poses, fit, None)
-    base = (
-        np.asarray(times_s, dtype=np.float64)
-        if times_s is not None
-        else np.array([(v.t_ns - origin_ns) / 1e9 for v in views], dtype=np.float64)
-    )
+    base = frame_times_s(views, origin_ns=origin_ns, times_s=times_s)
     gyro = GyroModel.from_samples(gyro_t_s, gyro_omega)
     solved = None
     for rolling_pass in range(1, ROLLING_SHUTTER_PASSES + 1):
         solved = solve_rolling_shutter_poses(
             [views[i] for i in poses.view_index],
             camera,
-            t_ref_s=poses.t_s,
             frame_times_s=base[poses.view_index],
             R_target_camera=poses.R_target_camera,
             p_target_camera=poses.p_target_camera,

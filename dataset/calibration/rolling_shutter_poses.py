@@ -100,7 +100,6 @@ def solve_rolling_shutter_poses(
     views: Sequence[View],
     camera: Camera,
     *,
-    t_ref_s: FloatArray,
     frame_times_s: FloatArray,
     R_target_camera: FloatArray,
     p_target_camera: FloatArray,
@@ -112,18 +111,17 @@ def solve_rolling_shutter_poses(
     """Every view's pose at its mean row's instant, solved jointly (module docstring).
 
     Args:
-        views: the views whose poses are given, in the order of the arrays below.
+        views: the views whose poses are given, in the order of the arrays below (in time).
         camera: the calibrated camera with its ``line_delay_s`` (> 0).
-        t_ref_s: (V,) each view's mean-row instant on the camera's timeline, ascending.
-        frame_times_s: (V,) each view's frame time (row 0), same timeline.
+        frame_times_s: (V,) each view's frame time (row 0) on the camera's timeline; a view's
+            pose is the camera's at its corners' mean row instant, as
+            :func:`lbds.dataset.calibration.camera_imu.view_poses` places it.
         R_target_camera: (V, 3, 3) and p_target_camera: (V, 3): starting poses.
         gyro_rotation: ``gyro_rotation(start_s, end_s)`` → rotation vectors (..., 3) of the
             gyro's rotation over each interval, gyro axes, on the gyro's clock.
         R_camera_gyro, time_offset_s, gyro_bias_rad_s: a first camera–gyro fit.
     """
-    corners = _gather(
-        views, camera, t_ref_s, frame_times_s, gyro_rotation, time_offset_s, gyro_bias_rad_s
-    )
+    corners = _gather(views, camera, frame_times_s, gyro_rotation, time_offset_s, gyro_bias_rad_s)
     R_ct = np.transpose(np.asarray(R_target_camera, dtype=np.float64), (0, 2, 1))
     c = np.asarray(p_target_camera, dtype=np.float64).copy()
     Q = np.asarray(R_camera_gyro, dtype=np.float64)
@@ -169,7 +167,6 @@ def solve_rolling_shutter_poses(
 def _gather(
     views: Sequence[View],
     camera: Camera,
-    t_ref_s: FloatArray,
     frame_times_s: FloatArray,
     gyro_rotation: GyroRotation,
     time_offset_s: float,
@@ -182,9 +179,11 @@ def _gather(
     view = np.repeat(np.arange(len(views)), sizes)
     rays = camera.unproject(pixels)
     ok = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > 1e-6)
-    t_ref = np.asarray(t_ref_s, dtype=np.float64)
     t_k = np.asarray(frame_times_s, dtype=np.float64)[view] + camera.row_delay_s(pixels[:, 1])
     view, objects, rays, t_k = view[ok], objects[ok], rays[ok], t_k[ok]
+    t_ref = np.bincount(view, weights=t_k, minlength=len(views)) / np.bincount(
+        view, minlength=len(views)
+    )  # each view's mean row instant
     tau = t_k - t_ref[view]
     rotvec = gyro_rotation(t_ref[view] + time_offset_s, t_k + time_offset_s)
     rotvec = rotvec - np.asarray(bias, dtype=np.float64)[None, :] * tau[:, None]

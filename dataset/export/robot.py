@@ -10,6 +10,7 @@ import concurrent.futures
 import logging
 import os
 from collections.abc import Callable, Mapping
+from contextlib import closing
 from pathlib import Path
 from typing import Any
 
@@ -146,7 +147,7 @@ def _sharp_file(recording: Path, frame_ids: NDArray[np.int64], notes: list[str])
     path = sharp_path(recording)
     if not path.is_file():
         return None
-    with SharpReferences(path) as references:
+    with closing(SharpReferences(path)) as references:
         missing = [int(f) for f in frame_ids if not references.has(int(f))]
     if missing:
         notes.append(f"{path.name} lacks {len(missing)} of the frames: no sharp references")

@@ -8,6 +8,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -192,7 +193,7 @@ def _sharp_frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]] | list[NDAr
 
 
 def _rendered_sharp(path: Path, frame_ids: NDArray[np.int64]) -> Iterator[NDArray[np.uint8]]:
-    with SharpReferences(path) as references:
+    with closing(SharpReferences(path)) as references:
         for frame_id in frame_ids:
             image = references.get(int(frame_id))
             if image is None:

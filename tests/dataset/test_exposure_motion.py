@@ -34,3 +34,8 @@ def test_fog_angles_become_camera_rates_through_the_mounting() -> None:
 def test_sub_instants_span_the_exposure_with_the_middle_at_mid_exposure() -> None:
     instants = sub_instants([1.0, 1.03], samples=7)
     assert instants[0] == 1.0 and instants[-1] == 1.03 and instants[3] == pytest.approx(1.015)
+
+
+def test_one_gyro_sample_is_refused_as_input_not_a_scipy_error() -> None:
+    with pytest.raises(InputError, match="1 gyro sample"):
+        GyroTrack.from_rates([0.5], [[0.0, 0.0, 1.0]])

@@ -11,22 +11,26 @@ Registered as the plugins are (:func:`lbds.tools.benchmark.registry.method`; als
 * ``gyro-rl`` (gyro-aided): PSFs made from the gyro's rotation over the exposure through the
   camera model (rotation only, :func:`lbds.dataset.psf.psf_grid` on a ``rows × cols`` grid,
   each grid row over its own window under a rolling shutter), then spatially varying R-L;
-* ``blind-rl`` (blind): a linear blur estimated from the image (:mod:`.restoration.blind`),
+* ``blind-rl`` (blind): a linear blur estimated from the image (its direction by
+  :func:`lbds.dataset.blur_measure.blur_direction_rad`, its length by
+  :func:`lbds.tools.restoration.blind.blur_length_px`),
   then R-L with that :func:`lbds.dataset.psf.linear_psf`.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from lbds.dataset import blur_measure, exposure_motion
 from lbds.dataset import psf as psf_model
 from lbds.schemas.errors import ConfigError, InputError
 from lbds.tools import restoration
-from lbds.tools.benchmark.registry import Method, MethodInput, method
+from lbds.tools.benchmark.registry import Method, MethodInput, method, method_from_function
 from lbds.tools.restoration import blind
 
 __all__ = ["BUILT_IN", "SINGLE_FRAME"]
@@ -39,8 +43,6 @@ SINGLE_FRAME: dict[str, str] = {
     "rl": "richardson_lucy",
     "krishnan": "krishnan_fergus",
 }
-#: Sub-instants of the exposure the gyro-aided PSFs are drawn through.
-GYRO_SUBSTEPS = 33
 
 
 def _non_blind(name: str, frame: MethodInput, params: dict[str, Any]) -> npt.NDArray[Any]:
@@ -96,9 +98,12 @@ def mid(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     defaults={"iterations": 30, "rows": 3, "cols": 3},
     label="Gyro R-L",
     version="1",
+    name="gyro-rl",
 )
 def gyro_rl(frame: MethodInput, *, iterations: int, rows: int, cols: int) -> npt.NDArray[Any]:
-    """R-L with PSFs drawn from the gyro's rotation over the exposure (module docstring).
+    """R-L with PSFs drawn from the gyro's rotation over the exposure (module docstring): the
+    exposure's motion as ``lbds export`` takes it (:func:`lbds.dataset.exposure_motion.
+    robot_exposure_motion`, rotation only), each grid row over its own window.
 
     Without gyro samples over the whole exposure the frame is returned as it is (a warning).
     """
@@ -110,33 +115,23 @@ def gyro_rl(frame: MethodInput, *, iterations: int, rows: int, cols: int) -> npt
     ):
         raise ConfigError("gyro-rl is gyro-aided: it needs the gyro, the exposure and the camera")
     height, width = frame.image.shape[:2]
-    camera = frame.camera
     centers = psf_model.tile_centers((width, height), (rows, cols))
-    start, end = (float(v) for v in frame.t_exposure_s)
-    motions = []
     try:
-        for row_y in centers[:, 0, 1]:
-            delay = float(camera.row_delay_s(row_y))
-            instants = np.linspace(start, end, GYRO_SUBSTEPS) + delay
-            motions.append(
-                psf_model.rotations_from_rates(
-                    frame.gyro_t_s, frame.gyro_rates, float(np.mean(instants)), instants
-                )
-            )
+        motion = exposure_motion.robot_exposure_motion(
+            frame.t_exposure_s,
+            gyro=exposure_motion.GyroTrack.from_rates(frame.gyro_t_s, frame.gyro_rates),
+            mocap=None,
+            R_camera_body=np.eye(3),
+            row_delays_s=exposure_motion.grid_row_delays(frame.camera, centers),
+        )
     except InputError as err:
         log.warning("%s frame %d: gyro-rl left it blurred (%s)", frame.sequence, frame.index, err)
         return frame.image
     kernels, grid_centers = psf_model.psf_grid(
-        camera, (width, height), np.stack(motions), grid=(rows, cols)
+        frame.camera, (width, height), motion.stacked()[0], grid=(rows, cols)
     )
-    if (rows, cols) == (1, 1):
-        result: npt.NDArray[Any] = restoration.richardson_lucy(
-            frame.image, kernels[0, 0], iterations=iterations
-        )
-        return result
-    return restoration.spatially_varying(
-        "richardson_lucy", frame.image, kernels, grid_centers, iterations=iterations
-    )
+    with_psf = replace(frame, psf=kernels, psf_centers=grid_centers)
+    return _non_blind(SINGLE_FRAME["rl"], with_psf, {"iterations": iterations})
 
 
 @method(
@@ -144,10 +139,11 @@ def gyro_rl(frame: MethodInput, *, iterations: int, rows: int, cols: int) -> npt
     defaults={"iterations": 30, "max_length_px": 80.0},
     label="Blind R-L",
     version="1",
+    name="blind-rl",
 )
 def blind_rl(frame: MethodInput, *, iterations: int, max_length_px: float) -> npt.NDArray[Any]:
     """R-L with a linear blur estimated from the image alone (:mod:`.restoration.blind`)."""
-    angle = blind.blur_direction_rad(frame.image)
+    angle = blur_measure.blur_direction_rad(frame.image, reference=None)
     length = blind.blur_length_px(frame.image, angle, max_length_px=max_length_px)
     result: npt.NDArray[Any] = restoration.richardson_lucy(
         frame.image, psf_model.linear_psf(length, angle), iterations=iterations
@@ -156,17 +152,10 @@ def blind_rl(frame: MethodInput, *, iterations: int, max_length_px: float) -> np
 
 
 def _built_in() -> tuple[Method, ...]:
-    from lbds.tools.benchmark.registry import method_from_function
-
-    named = {"gyro-rl": gyro_rl, "blind-rl": blind_rl}
-    functions = [none, wiener, rl, krishnan, mid]
-    methods = [
-        method_from_function(f, name=f.__name__, origin="built-in", spec=None) for f in functions
-    ]
-    methods += [
-        method_from_function(f, name=n, origin="built-in", spec=None) for n, f in named.items()
-    ]
-    return tuple(methods)
+    functions = (none, wiener, rl, krishnan, mid, gyro_rl, blind_rl)
+    return tuple(
+        method_from_function(f, name=None, origin="built-in", spec=None) for f in functions
+    )
 
 
 #: The built-in methods, in the order of the report's columns.

@@ -32,6 +32,7 @@ a partner frame that the benchmark's plan finds (:mod:`lbds.tools.benchmark.plan
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.metadata
 import importlib.util
@@ -202,7 +203,8 @@ def load_method(spec: str) -> Method:
         path = Path(target)
         if not path.is_file():
             raise ConfigError(f"--method {spec}: {path} is not a file")
-        module_name = f"lbds_method_{abs(hash(str(path.resolve())))}"
+        digest = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:16]
+        module_name = f"lbds_method_{digest}"  # one module per file, whatever the spec's spelling
         module = sys.modules.get(module_name)
         if module is None:
             loader_spec = importlib.util.spec_from_file_location(module_name, path)

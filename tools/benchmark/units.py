@@ -118,14 +118,15 @@ def _gyro(
 
 def _register_by_gyro(
     image: AnyFloatArray,
+    reference: AnyFloatArray,
     frame: Frame,
     other: Frame,
     seq: SplitSequence,
     calibration: Mapping[str, npt.NDArray[Any]],
 ) -> AnyFloatArray:
     """``image`` (taken as ``other``) in ``frame``'s view: the gyro's rotation between the two
-    mid-exposure instants, then the images' own alignment (ECC) for what translation moved;
-    unregistered (with a warning) where the gyro does not cover them.
+    mid-exposure instants, then the alignment (ECC) to ``reference`` (``frame``'s own image) for
+    what translation moved; unregistered (with a warning) where the gyro does not cover them.
     """
     t, rates = _gyro(seq, calibration)
     warped = registration.register_by_rotation(
@@ -144,7 +145,7 @@ def _register_by_gyro(
             other.index,
         )
         return image
-    refined = registration.refine_by_image(_as_unit_float(frame.blurred), warped)
+    refined = registration.refine_by_image(reference, warped)
     return warped if refined is None else refined
 
 
@@ -165,7 +166,7 @@ def _deblur_mid(unit: Unit, split: Split, frame: Frame, params: Mapping[str, Any
             return _multi_image([image], [np.asarray(frame.psf)], frame, params)
         other = seq[j]
         second = _register_by_gyro(
-            _as_unit_float(other.blurred), frame, other, seq, split.calibration
+            _as_unit_float(other.blurred), image, frame, other, seq, split.calibration
         )
     psf_a, psf_b = np.asarray(frame.psf), np.asarray(other.psf)
     if psf_a.shape[:2] != psf_b.shape[:2]:

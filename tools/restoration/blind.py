@@ -1,11 +1,13 @@
-"""A blind estimate of a linear motion blur: its direction and length from the image alone.
+"""A blind estimate of a linear motion blur's length from the image alone (and where its
+direction comes from).
 
 The blind track's baseline (:mod:`lbds.tools.benchmark.builtin`): estimate, then deconvolve with
 the estimated :func:`lbds.dataset.psf.linear_psf`. Two classical steps, pure numpy:
 
 * **Direction.** Motion blur along a direction u removes the image's gradients along u, so u is
-  the eigenvector of the smallest eigenvalue of the image's gradient structure tensor
-  ``Σ ∇g ∇gᵀ`` (for a scene whose sharp gradients have no preferred direction).
+  the eigenvector of the smallest eigenvalue of the image's gradient structure tensor (for a
+  scene whose sharp gradients have no preferred direction):
+  :func:`lbds.dataset.blur_measure.blur_direction_rad` without a reference.
 * **Length.** A box of length L along u has a spectrum ``sinc(π L f·u)`` whose zeros repeat every
   ``1/L`` along u, so the power cepstrum ``IFFT(log |G|)`` has a negative peak at distance L
   from the origin along u (Rom 1975; Moghaddam & Jamzad 2007). The image is Hann-windowed first,
@@ -21,6 +23,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from lbds.dataset.blur_measure import grey_float
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import FloatArray
 
@@ -28,22 +31,12 @@ from lbds.tools.arrays import FloatArray
 MIN_LENGTH_PX = 3.0
 
 
-def blur_direction_rad(image: npt.NDArray[np.floating]) -> float:
-    """The blur's direction from the x axis towards +y, in [0, π) (module docstring)."""
-    grey = _grey(image)
-    gy, gx = np.gradient(grey)
-    tensor = np.array([[np.sum(gx * gx), np.sum(gx * gy)], [np.sum(gx * gy), np.sum(gy * gy)]])
-    _, vectors = np.linalg.eigh(tensor)
-    u = vectors[:, 0]  # eigenvalues ascending
-    return float(math.atan2(u[1], u[0]) % math.pi)
-
-
 def blur_length_px(
     image: npt.NDArray[np.floating], angle_rad: float, *, max_length_px: float = 80.0
 ) -> float:
     """The blur's length along ``angle_rad`` from the power cepstrum's minimum (module
     docstring), searched from :data:`MIN_LENGTH_PX` to ``max_length_px``."""
-    grey = _grey(image)
+    grey = grey_float(image)
     h, w = grey.shape
     window = np.outer(np.hanning(h), np.hanning(w))
     spectrum = np.abs(np.fft.fft2((grey - grey.mean()) * window))
@@ -70,12 +63,3 @@ def _bilinear(values: FloatArray, x: FloatArray, y: FloatArray) -> FloatArray:
         + values[y0 + 1, x0] * (1 - fx) * fy
         + values[y0 + 1, x0 + 1] * fx * fy
     )
-
-
-def _grey(image: npt.NDArray[np.floating]) -> FloatArray:
-    array = np.asarray(image, dtype=np.float64)
-    if array.ndim == 3:
-        array = array.mean(axis=2)
-    if array.ndim != 2:
-        raise InputError(f"need an (H, W) or (H, W, C) image, got {array.shape}")
-    return array
