@@ -5,8 +5,8 @@
 FD-AROC matches a detection to a ground-truth corner within a circle of the blur's diameter; on
 a sharp frame that circle is tiny, and a detector whose peaks sit a pixel or two from the true
 corner would score a sharp frame below a blurred one. The matching radius needs a floor per
-detector (issue 12; today :data:`lbds.tools.metrics.fdaroc.MIN_RADIUS_PX`, 1.5 px for all); this
-script measures what it should be.
+detector (:data:`lbds.tools.metrics.fdaroc.LOCALISATION_FLOOR_PX`); this script measures what it
+should be, and prints the floors in use beside the measured ones.
 Per detector, on the sharp references (``frames/sharp``) of the splits: the candidates whose
 response is among the strongest 2·M (M corners in the frame), and for each corner the distance
 to its nearest such candidate (corners with none within 6 px are not found and left out). It
@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 from lbds.dataset.split import open_split
 from lbds.tools.metrics import DETECTORS
 from lbds.tools.metrics.detectors import candidates
+from lbds.tools.metrics.fdaroc import LOCALISATION_FLOOR_PX
 
 SEARCH_PX = 6.0
 
@@ -60,7 +61,10 @@ def main() -> None:
                     for detector in DETECTORS:
                         found[detector].append(distances(grey, corners, detector))
     print(f"{frames} sharp frames of {', '.join(args.splits)}")
-    print(f"{'detector':<12}{'found':>8}{'median':>9}{'p90':>8}{'p95':>8}{'floor':>8}  (px)")
+    print(
+        f"{'detector':<12}{'found':>8}{'median':>9}{'p90':>8}{'p95':>8}{'floor':>8}{'in use':>8}"
+        "  (px)"
+    )
     for detector, parts in found.items():
         d = np.concatenate(parts) if parts else np.zeros(0)
         ok = d[np.isfinite(d)]
@@ -71,6 +75,7 @@ def main() -> None:
         floor = max(1.5, math.ceil(p95 * 2) / 2)
         print(
             f"{detector:<12}{ok.size / d.size:>8.0%}{p50:>9.2f}{p90:>8.2f}{p95:>8.2f}{floor:>8.1f}"
+            f"{LOCALISATION_FLOOR_PX[detector]:>8.1f}"
         )
 
 

@@ -21,6 +21,16 @@ def detections_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
     os.environ["LBDS_CACHE_DIR"] = str(tmp_path_factory.mktemp("lbds-cache"))
 
 
+@pytest.fixture(scope="session")
+def rail_split(rail_run: "SimulatedRun", tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The Sp05 rail set exported: 15 frames of 50 px blur with their sharp references."""
+    from lbds.dataset.export import export_split
+
+    out = tmp_path_factory.mktemp("split") / "Sp05.h5"
+    export_split([rail_run.recording], split="Sp05", out=out)
+    return out
+
+
 @dataclass(frozen=True)
 class SimulatedRun:
     recording: Path

@@ -45,13 +45,6 @@ def robot_split(robot_run, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.fixture(scope="module")
-def rail_split(rail_run, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("split") / "Sp05.h5"
-    export_split([rail_run.recording], split="Sp05", out=out)
-    return out
-
-
 def _true_pose(robot_run, t_s: float) -> tuple[np.ndarray, np.ndarray]:
     a = robot_run.arrays
     rotation = Slerp(a["t_s"], Rotation.from_quat(a["q_wc_xyzw"]))([t_s]).as_matrix()[0]

@@ -306,7 +306,7 @@ def test_cli_prints_one_line_errors_and_runs(rail: Path, tmp_path: Path) -> None
     assert bad.returncode == 1
     assert bad.stderr.strip().splitlines() == [
         "lbds: error: unknown method 'blind'; choose from none, wiener, rl, krishnan, mid, "
-        "gyro-rl, blind-rl"
+        "gyro-rl, blind-rl, sharp"
     ]
     good = subprocess.run(
         [LBDS, "bench", str(rail / "Sp02.h5"), "--out", str(tmp_path / "rep"), "--methods",
@@ -454,3 +454,32 @@ def test_image_refinement_takes_out_what_the_gyro_left() -> None:
     assert after < 0.35 * before, (before, after)
     other = restoration.blur(np.rot90(scene, 2).copy(), linear_psf(6, 0.3))
     assert registration.refine_by_image(reference, other) is None
+
+
+def test_sharp_references_score_above_the_blurred_frames_on_a_rendered_rail_split(
+    rail_split: Path, tmp_path: Path
+) -> None:
+    """The rendered Sp05 set (50 px): its sharp references, scored as frames without blur (the
+    detector's floor is the whole circle), beat the blurred frames for Harris and FAST; the
+    thesis's counting (every detection in the full circle) scores higher still."""
+    kw: dict[str, Any] = {"detectors": ["harris", "fast"], "frames": 4, "scheduler": "synchronous"}
+    run = run_bench([rail_split], methods=["none", "sharp"], out=tmp_path / "ours", **kw)
+    split = run.results["splits"]["Sp05"]
+    for detector in ("harris", "fast"):
+        cells = split["detectors"][detector]
+        assert cells["sharp"]["fd_aroc"] > cells["none"]["fd_aroc"] + 0.2, (detector, cells)
+        assert cells["sharp"]["psnr"] is None  # not scored against itself
+    assert run.results["run"]["method_info"]["sharp"]["track"] == "reference"
+    assert run.results["run"]["radius_floor_px"] == {"harris": 2.0, "fast": 3.5}
+    tables = (tmp_path / "ours" / "tables.md").read_text()
+    assert "Sharp" in tables and "reference" in tables
+    thesis = run_bench(
+        [rail_split], methods=["none"], out=tmp_path / "thesis", protocol="thesis", **kw
+    )
+    assert thesis.results["run"]["protocol"] == "thesis"
+    assert thesis.results["run"]["matching_radius"] == "max(floor, blur_px / 2)"
+    for detector in ("harris", "fast"):
+        ours = split["detectors"][detector]["none"]["fd_aroc"]
+        assert thesis.results["splits"]["Sp05"]["detectors"][detector]["none"]["fd_aroc"] > ours
+    with pytest.raises(ConfigError, match="--protocol paper: choose lbds or thesis"):
+        run_bench([rail_split], methods=["none"], out=tmp_path / "x", protocol="paper", **kw)

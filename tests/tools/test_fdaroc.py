@@ -164,7 +164,7 @@ def test_roc_requires_corners() -> None:
 def test_sharp_synthetic_corners_are_found_perfectly(detector: str) -> None:
     img, corners = _squares()
     curve = fd.roc_curve(img, corners, blur_px=0, detector=detector)
-    assert curve.radius == fd.MIN_RADIUS_PX
+    assert curve.radius == fd.LOCALISATION_FLOOR_PX[detector]
     assert curve.fd_aroc >= 0.99
     assert curve.min_dist <= 0.01
 
@@ -179,19 +179,34 @@ def test_checkerboard_corners_between_pixels_are_one_detection_each() -> None:
 def test_blur_lowers_the_score_and_the_radius_follows_the_blur() -> None:
     img, corners = _squares()
     blurred = d.blur(img, linear_psf(12, 0.0))
-    sharp_score = fd.roc_curve(img, corners, blur_px=0, detector="harris").fd_aroc
-    curve = fd.roc_curve(blurred, corners, blur_px=12, detector="harris")
+    kw: dict[str, Any] = {"detector": "harris", "thresholds": "sweep"}
+    sharp_score = fd.roc_curve(img, corners, blur_px=0, **kw).fd_aroc
+    curve = fd.roc_curve(blurred, corners, blur_px=12, **kw)
     assert curve.radius == 6.0
     assert curve.fd_aroc < sharp_score
-    tight = fd.roc_curve(blurred, corners, blur_px=0, detector="harris")
-    assert tight.fd_aroc < curve.fd_aroc  # a 1.5 px circle misses the displaced corners
+    tight = fd.roc_curve(blurred, corners, blur_px=0, **kw)
+    assert tight.fd_aroc < curve.fd_aroc  # a 2 px circle misses the displaced corners
+
+
+@pytest.mark.parametrize("detector", ["harris", "shi-tomasi", "fast", "orb"])
+def test_a_sharp_frame_scores_above_its_blurred_self_at_the_detectors_floor(detector: str):
+    """Scored as a frame without blur (the floor is the whole radius), sharp squares beat the
+    same squares blurred by 12 px (scored with their 6 px circle)."""
+    img, corners = _squares()
+    sharp = fd.roc_curve(img, corners, blur_px=0, detector=detector)
+    blurred = fd.roc_curve(d.blur(img, linear_psf(12, 0.3)), corners, blur_px=12, detector=detector)
+    assert sharp.fd_aroc > blurred.fd_aroc, (sharp.fd_aroc, blurred.fd_aroc)
+    too_tight = fd.roc_curve(img, corners, blur_px=0, detector=detector, min_radius=0.25)
+    assert too_tight.fd_aroc <= sharp.fd_aroc
 
 
 def test_roc_curve_structure() -> None:
     img = cv2.resize(data.camera(), (256, 256), interpolation=cv2.INTER_AREA)
     corners = fd.detect(img, "harris", fd.sweep_thresholds(img, "harris", n=3)[1])
     for detector in fd.DETECTORS:
-        curve = fd.roc_curve(img, corners, blur_px=4, detector=detector, n_thresholds=25)
+        curve = fd.roc_curve(
+            img, corners, blur_px=4, detector=detector, n_thresholds=25, thresholds="sweep"
+        )
         assert curve.points.shape == (25, 2)
         assert np.all(np.diff(curve.thresholds) <= 0)
         assert np.all(np.diff(curve.n_detections) >= 0)
@@ -199,7 +214,7 @@ def test_roc_curve_structure() -> None:
         assert np.all(curve.tp <= np.minimum(curve.n_detections, len(corners)))
         assert 0.0 <= curve.fd_aroc <= 1.0
     points = fd.roc_points(img, corners, blur_px=4, detector="fast", n_thresholds=10)
-    assert points.shape == (10, 2)
+    assert points.shape == (255, 2)  # FAST's fixed thresholds: every integer score
 
 
 def test_sweep_thresholds_span_nothing_to_everything() -> None:
@@ -224,7 +239,7 @@ def test_shared_thresholds_are_used_as_given() -> None:
     np.testing.assert_array_equal(curve.thresholds, th)
 
 
-def test_roc_curve_defaults_are_the_bench_conventions_but_the_thresholds() -> None:
+def test_roc_curve_defaults_are_the_bench_conventions() -> None:
     img, corners = _squares()
     blurred = d.blur(img, linear_psf(12, 0.0))
     fixed = fd.roc_curve(blurred, corners, blur_px=12, detector="harris", thresholds="fixed")
@@ -235,9 +250,9 @@ def test_roc_curve_defaults_are_the_bench_conventions_but_the_thresholds() -> No
     fast = fd.roc_curve(blurred, corners, blur_px=12, detector="fast", thresholds="fixed")
     assert len(fast.thresholds) == 255  # every integer score, then -inf
     default = fd.roc_curve(blurred, corners, blur_px=12, detector="harris")
+    np.testing.assert_array_equal(default.thresholds, shared)
     sweep = fd.roc_curve(blurred, corners, blur_px=12, detector="harris", thresholds="sweep")
-    np.testing.assert_array_equal(default.thresholds, sweep.thresholds)
-    np.testing.assert_array_equal(default.thresholds, fd.sweep_thresholds(blurred, "harris", n=100))
+    np.testing.assert_array_equal(sweep.thresholds, fd.sweep_thresholds(blurred, "harris", n=100))
     # the radius: half the blur, capped at half the corner spacing (19 px) unless asked not to
     assert fd.corner_spacing(corners) == 19.0
     assert fd.roc_curve(blurred, corners, blur_px=40, detector="harris").radius == 9.5
@@ -269,3 +284,30 @@ def test_detect_returns_points_inside_the_image() -> None:
     np.testing.assert_allclose(fd.harris_response(rgb), fd.harris_response(img), atol=1e-6)
     with pytest.raises(ValueError, match="detector"):
         fd.detect(img, "surf", 0.0)
+
+
+def test_thesis_protocol_counts_every_detection_in_a_circle() -> None:
+    """Corner A has three detections (diplopia), corner B none, one detection is far from both.
+    One-to-one: TP 1 of 2 corners, FP 3. §3.4.1: TP 3, FN 1 (B), FP 1."""
+    corners = np.array([[10.0, 10.0], [60.0, 10.0]])
+    points = np.array([[10.0, 10.0], [12.0, 10.0], [10.0, 12.5], [30.0, 40.0]])
+    responses = np.array([4.0, 3.0, 2.0, 1.0])
+    ours = fd.roc_from_candidates(points, responses, corners, [-np.inf], radius=3.0)
+    assert (ours.tp[0], ours.tpr[0], ours.fpr[0]) == (1, 0.5, 0.75)
+    thesis = fd.roc_from_candidates(
+        points, responses, corners, [3.5, 2.5, -np.inf], radius=3.0, protocol="thesis"
+    )
+    np.testing.assert_array_equal(thesis.tp, [1, 2, 3])
+    np.testing.assert_allclose(thesis.tpr, [1 / 2, 2 / 3, 3 / 4])  # TP / (TP + FN), FN = 1
+    np.testing.assert_allclose(thesis.fpr, [0.0, 0.0, 1 / 4])
+    with pytest.raises(ValueError, match="protocol"):
+        fd.roc_from_candidates(points, responses, corners, [0.0], radius=3.0, protocol="x")
+
+
+def test_thesis_protocol_draws_the_full_blur_circle() -> None:
+    img, corners = _squares()
+    blurred = d.blur(img, linear_psf(12, 0.0))
+    assert fd.roc_curve(blurred, corners, blur_px=40, detector="harris").radius == 9.5
+    thesis = fd.roc_curve(blurred, corners, blur_px=40, detector="harris", protocol="thesis")
+    assert thesis.radius == 20.0
+    assert fd.roc_curve(img, corners, blur_px=0, detector="fast", protocol="thesis").radius == 3.5

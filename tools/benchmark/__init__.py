@@ -58,10 +58,16 @@ Conventions (the README's "lbds bench" section repeats them for users):
   FD-AROC and MinDist are computed per frame (points sorted by FPR, closed by ``(0, 0)`` and
   ``(1, TPR_max)``) and averaged over the frames; the ROC plotted is the mean (FPR, TPR) over
   the frames at each threshold.
-* **Matching radius.** The circle's diameter is the frame's blur extent (§3.4.1), at least
-  3 px, and (``cap_radius=True``, the default) at most the median spacing of the frame's
-  ground-truth corners (:func:`lbds.tools.metrics.corner_spacing`): ``radius = max(1.5,
-  min(blur_px / 2, spacing / 2))`` (:mod:`lbds.tools.metrics.fdaroc`, "Matching", says why).
+* **Matching radius.** The circle's diameter is the frame's blur extent (§3.4.1); its radius
+  at least the detector's localisation floor (:data:`lbds.tools.metrics.LOCALISATION_FLOOR_PX`:
+  Harris 2, FAST 3.5 px) and (``cap_radius=True``, the default) at most half the median spacing
+  of the frame's ground-truth corners (:func:`lbds.tools.metrics.corner_spacing`): ``radius =
+  max(floor, min(blur_px / 2, spacing / 2))`` (:mod:`lbds.tools.metrics.fdaroc`, "Matching",
+  says why). ``protocol="thesis"`` counts as §3.4.1 (every detection in the full, uncapped
+  circle is a true positive; same module).
+* **Sharp row.** The built-in ``sharp`` (track ``reference``) scores each frame's sharp
+  reference as a frame without blur (radius = the floor), where the split has one: what the
+  metric gives a frame with no motion, which every blurred frame should score below.
 * **Quality.** PSNR, SSIM and NCC (:mod:`lbds.tools.metrics.quality`) against the sharp
   reference where the split has one, else absent; ``seconds_per_frame`` is the deblurring time
   alone (partner registration included, reading and detectors excluded).

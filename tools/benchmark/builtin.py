@@ -14,7 +14,9 @@ Registered as the plugins are (:func:`lbds.tools.benchmark.registry.method`; als
 * ``blind-rl`` (blind): a linear blur estimated from the image (its direction by
   :func:`lbds.dataset.blur_measure.blur_direction_rad`, its length by
   :func:`lbds.tools.restoration.blind.blur_length_px`),
-  then R-L with that :func:`lbds.dataset.psf.linear_psf`.
+  then R-L with that :func:`lbds.dataset.psf.linear_psf`;
+* ``sharp`` (reference): the split's sharp reference, scored as a frame without blur (not a
+  method: the row that says what the metric gives a frame with no motion).
 """
 
 from __future__ import annotations
@@ -151,8 +153,14 @@ def blind_rl(frame: MethodInput, *, iterations: int, max_length_px: float) -> np
     return result
 
 
+@method(track="reference", label="Sharp", version="1")
+def sharp(frame: MethodInput) -> npt.NDArray[Any]:
+    """The sharp reference, scored as a frame without blur (registry docstring, ``reference``)."""
+    return frame.image
+
+
 def _built_in() -> tuple[Method, ...]:
-    functions = (none, wiener, rl, krishnan, mid, gyro_rl, blind_rl)
+    functions = (none, wiener, rl, krishnan, mid, gyro_rl, blind_rl, sharp)
     return tuple(
         method_from_function(f, name=None, origin="built-in", spec=None) for f in functions
     )

@@ -20,7 +20,7 @@ __all__ = ["CACHE_FORMAT", "file_identity", "load_cached", "store", "unit_key"]
 log = logging.getLogger(__name__)
 
 #: Bumped when a unit's result changes meaning, so old cache entries are not reused.
-CACHE_FORMAT = 2
+CACHE_FORMAT = 3
 
 
 def file_identity(path: Path) -> dict[str, Any]:
@@ -53,6 +53,7 @@ def unit_key(unit: Unit, identities: Mapping[str, dict[str, Any]]) -> str:
         "n_thresholds": unit.n_thresholds,
         "thresholds": unit.thresholds,
         "cap_radius": unit.cap_radius,
+        "protocol": unit.protocol,
         "sample": unit.sample,
     }
     text = json.dumps(document, sort_keys=True, default=str)

@@ -24,7 +24,7 @@ from lbds.tools.benchmark.cache import load_cached, store
 from lbds.tools.benchmark.methods import check_detectors, method_params, resolve_methods
 from lbds.tools.benchmark.plan import Unit, plan_units
 from lbds.tools.benchmark.units import group_units, run_units
-from lbds.tools.metrics.fdaroc import detector_thresholds
+from lbds.tools.metrics.fdaroc import LOCALISATION_FLOOR_PX, detector_thresholds
 
 __all__ = ["SYNCHRONOUS", "BenchRun", "Progress", "run_bench"]
 
@@ -132,6 +132,7 @@ def run_bench(
     n_thresholds: int = 100,
     thresholds: str = "fixed",
     cap_radius: bool = True,
+    protocol: str = "lbds",
     threads: int | None = None,
     progress: Progress | None = None,
 ) -> BenchRun:
@@ -154,6 +155,8 @@ def run_bench(
             ``"sweep"`` (per frame and method), see the package docstring.
         cap_radius: cap the matching radius at half the ground-truth corner spacing (package
             docstring); False = the blur alone sets it.
+        protocol: ``"lbds"`` (one-to-one matching, the default) or ``"thesis"`` (§3.4.1's
+            counting), :mod:`lbds.tools.metrics.fdaroc`.
         threads: OpenCV and FFT threads per worker; None: 1 per worker of a cluster, and in
             ``"synchronous"`` the FFTs' own setting (``LBDS_THREADS``, else all cores).
         progress: called as ``progress(done, total)`` as units finish (cached ones first).
@@ -183,6 +186,7 @@ def run_bench(
         n_thresholds=n_thresholds,
         thresholds=thresholds,
         cap_radius=cap_radius,
+        protocol=protocol,
     )
     out_dir = Path(out)
     cache = create_folder(out_dir / ".cache")
@@ -223,11 +227,13 @@ def run_bench(
         "detectors": list(chosen_detectors),
         "n_thresholds": n_thresholds,
         "threshold_mode": thresholds,
+        "protocol": protocol,
         "matching_radius": (
-            "max(1.5, min(blur_px / 2, corner_spacing / 2))"
-            if cap_radius
-            else "max(1.5, blur_px / 2)"
+            "max(floor, min(blur_px / 2, corner_spacing / 2))"
+            if cap_radius and protocol == "lbds"
+            else "max(floor, blur_px / 2)"
         ),
+        "radius_floor_px": {d: LOCALISATION_FLOOR_PX[d] for d in chosen_detectors},
         "thresholds": (
             {
                 d: [t if math.isfinite(t) else None for t in detector_thresholds(d, n_thresholds)]

@@ -21,8 +21,8 @@ from lbds.dataset.validate import validate_split
 from lbds.schemas.errors import ConfigError, SplitError
 from lbds.tools.benchmark.cache import file_identity, unit_key
 from lbds.tools.benchmark.methods import resolve_methods
-from lbds.tools.benchmark.registry import Method
-from lbds.tools.metrics.fdaroc import THRESHOLD_MODES, detector_thresholds
+from lbds.tools.benchmark.registry import REFERENCE_TRACK, Method
+from lbds.tools.metrics.fdaroc import PROTOCOLS, THRESHOLD_MODES, detector_thresholds
 
 __all__ = [
     "RAIL_SPLITS",
@@ -62,6 +62,8 @@ class Unit:
             and method).
         partner_path: ``mid`` on rail frames: the partner split file.
         cap_radius: cap the matching radius at half the corner spacing (package docstring).
+        protocol: how true positives are counted, ``"lbds"`` or ``"thesis"``
+            (:mod:`lbds.tools.metrics.fdaroc`).
         sample: whether to return thumbnails of the first frame.
         key: the cache key.
     """
@@ -78,6 +80,7 @@ class Unit:
     partner_path: str | None
     sample: bool
     cap_radius: bool = True
+    protocol: str = "lbds"
     method_spec: str | None = None
     method_identity: str = ""
     key: str = ""
@@ -147,6 +150,7 @@ def plan_units(
     n_thresholds: int = 100,
     thresholds: str = "fixed",
     cap_radius: bool = True,
+    protocol: str = "lbds",
 ) -> tuple[list[Unit], dict[str, dict[str, Any]]]:
     """Open the splits, resolve the multi-image partners, and cut the work into units.
 
@@ -160,6 +164,7 @@ def plan_units(
         n_thresholds: thresholds per detector.
         thresholds: ``"fixed"`` or ``"sweep"`` (:class:`Unit`).
         cap_radius: cap the matching radius at half the corner spacing.
+        protocol: ``"lbds"`` or ``"thesis"`` (:class:`Unit`).
 
     Returns:
         The units, and per split label its information (path, sequences, frames, blur).
@@ -175,6 +180,8 @@ def plan_units(
     detector_thresholds(detectors[0], n_thresholds)  # checks n_thresholds
     if thresholds not in THRESHOLD_MODES:
         raise ConfigError(f"--thresholds {thresholds}: choose {' or '.join(THRESHOLD_MODES)}")
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"--protocol {protocol}: choose {' or '.join(PROTOCOLS)}")
     units: list[Unit] = []
     info: dict[str, dict[str, Any]] = {}
     identities: dict[str, dict[str, Any]] = {}
@@ -211,6 +218,8 @@ def plan_units(
                 _check_partner_frames(split, partner, seq_name, triggers, chosen)
             for b in range(0, len(chosen), batch):
                 for method in registered:
+                    if registered[method].track == REFERENCE_TRACK and not seq.has_sharp:
+                        continue  # no sharp reference to score
                     rail_mid = method == "mid" and bool(np.any(triggers[chosen] >= 0))
                     unit = Unit(
                         split=label,
@@ -223,6 +232,7 @@ def plan_units(
                         n_thresholds=n_thresholds,
                         thresholds=thresholds,
                         cap_radius=cap_radius,
+                        protocol=protocol,
                         partner_path=str(partner.path) if rail_mid and partner else None,
                         method_spec=registered[method].spec,
                         method_identity=method_identities[method],

@@ -17,6 +17,11 @@ What a method is given depends on its track (:data:`TRACKS`):
   and the camera model ``frame.camera`` (:class:`lbds.schemas.camera.Camera`), not the PSF;
 * ``blind``: the image alone.
 
+One more track, ``reference``, is not a method's: the built-in ``sharp`` row is given the split's
+sharp reference (``frames/sharp``) instead of the blurred frame, and is scored as a frame
+without blur (the detector's floor is its whole matching radius), so the report shows what the
+metric gives a frame with no motion at all; sequences without sharp references leave it out.
+
 Every frame also carries ``sequence`` and ``index``. Methods come from, in this order:
 
 1. the built-in ones (:data:`BUILT_IN`, this package), which are also declared as entry points;
@@ -51,6 +56,7 @@ from lbds.schemas.errors import ConfigError
 
 __all__ = [
     "ENTRY_POINT_GROUP",
+    "REFERENCE_TRACK",
     "TRACKS",
     "Method",
     "MethodInput",
@@ -64,6 +70,8 @@ log = logging.getLogger(__name__)
 
 #: The tracks, by what a method is given besides the image.
 TRACKS: tuple[str, ...] = ("non-blind", "gyro-aided", "blind")
+#: The track of the sharp reference's row (module docstring).
+REFERENCE_TRACK = "reference"
 #: The entry-point group that registers methods.
 ENTRY_POINT_GROUP = "lbds.methods"
 
@@ -73,7 +81,8 @@ class MethodInput:
     """One frame and what its method's track gives it (module docstring).
 
     Attributes:
-        image: (H, W) or (H, W, 3) float32 in [0, 1], the blurred frame.
+        image: (H, W) or (H, W, 3) float32 in [0, 1], the blurred frame (the sharp reference
+            for the ``reference`` track).
         sequence, index: where the frame is in its split.
         psf: (Gy, Gx, kh, kw) float32 kernels (non-blind), else None.
         psf_centers: (Gy, Gx, 2) pixel (x, y) of each kernel's region (non-blind), else None.
@@ -147,7 +156,7 @@ def method(
     Raises:
         ConfigError: an unknown track.
     """
-    if track not in TRACKS:
+    if track not in (*TRACKS, REFERENCE_TRACK):
         raise ConfigError(f"method track {track!r}: choose one of {', '.join(TRACKS)}")
 
     def mark(function: MethodFunction) -> MethodFunction:

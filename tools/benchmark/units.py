@@ -26,7 +26,13 @@ from lbds.schemas.errors import ConfigError, SplitError
 from lbds.tools import restoration
 from lbds.tools.arrays import AnyFloatArray, FloatArray, as_unit_float
 from lbds.tools.benchmark.plan import Unit, partner_frame
-from lbds.tools.benchmark.registry import Method, MethodInput, available_methods, load_method
+from lbds.tools.benchmark.registry import (
+    REFERENCE_TRACK,
+    Method,
+    MethodInput,
+    available_methods,
+    load_method,
+)
 from lbds.tools.metrics import SsimReference, ncc, psnr, roc_curve
 from lbds.tools.restoration import registration
 
@@ -72,6 +78,10 @@ def _method_input(method: Method, frame: Frame, seq: SplitSequence, split: Split
         return MethodInput(
             image, psf=np.asarray(frame.psf), psf_centers=np.asarray(frame.psf_centers), **where
         )
+    if method.track == REFERENCE_TRACK:
+        if frame.sharp is None:
+            raise ConfigError(f"{method.name}: frame {frame.index} has no sharp reference")
+        return MethodInput(as_unit_float(frame.sharp, "sharp", dtype=np.float32), **where)
     if method.track == "gyro-aided":
         camera = split.camera
         t, rates = _gyro(seq, split.calibration)
@@ -232,6 +242,7 @@ def _score_detectors(
             n_thresholds=unit.n_thresholds,
             thresholds="fixed" if unit.thresholds == "fixed" else "sweep",
             cap_radius=unit.cap_radius,
+            protocol="thesis" if unit.protocol == "thesis" else "lbds",
         )
         scores[detector] = {
             "fd_aroc": curve.fd_aroc,
@@ -295,12 +306,15 @@ def run_units(units: Sequence[Unit]) -> list[dict[str, Any]]:
                 restored = _deblur(unit, frame, seq, split, params)
             seconds = time.perf_counter() - start
             restored = np.clip(restored, 0.0, 1.0).astype(np.float32, copy=False)
-            row: dict[str, Any] = {"index": index, "blur_px": frame.blur_px, "seconds": seconds}
-            if frame.sharp is not None and reference is not None:
+            # the sharp reference is scored as a frame without blur, and not against itself
+            is_reference = _method(unit.method, unit.method_spec).track == REFERENCE_TRACK
+            blur_px = 0.0 if is_reference else frame.blur_px
+            row: dict[str, Any] = {"index": index, "blur_px": blur_px, "seconds": seconds}
+            if frame.sharp is not None and reference is not None and not is_reference:
                 row["psnr"] = _finite(psnr(frame.sharp, restored))
                 row["ssim"] = reference.score(restored)
                 row["ncc"] = ncc(frame.sharp, restored)
-            row["detectors"] = _score_detectors(unit, restored, corners, frame.blur_px)
+            row["detectors"] = _score_detectors(unit, restored, corners, blur_px)
             rows[u].append(row)
             if unit.sample and samples[u] is None:
                 samples[u] = {

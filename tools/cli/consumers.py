@@ -23,7 +23,7 @@ def bench_command(
             help="Comma-separated registered methods (--list-methods shows them); empty: only "
             "the --method ones."
         ),
-    ] = "none,wiener,rl,krishnan,mid",
+    ] = "none,wiener,rl,krishnan,mid,sharp",
     method: Annotated[
         list[str] | None,
         typer.Option(
@@ -63,6 +63,13 @@ def bench_command(
     thresholds: Annotated[
         str, typer.Option(help="'fixed' (shared by every method and frame) or 'sweep' (per frame).")
     ] = "fixed",
+    protocol: Annotated[
+        str,
+        typer.Option(
+            help="How true positives are counted: 'lbds' (one-to-one within the blur circle, "
+            "capped) or 'thesis' (every detection in the full circle, as §3.4.1)."
+        ),
+    ] = "lbds",
 ) -> None:
     """Deblur every split with every method, score every detector: FD-AROC tables and a report."""
     from lbds.schemas.errors import ConfigError
@@ -94,6 +101,7 @@ def bench_command(
             frames=frames,
             batch=batch,
             thresholds=thresholds,
+            protocol=protocol,
             threads=threads,
             progress=lambda done, total: bar.update(task, completed=done, total=total),
         )

@@ -28,7 +28,8 @@ from lbds.tools.metrics.detectors import (
     shi_tomasi_response,
 )
 from lbds.tools.metrics.fdaroc import (
-    MIN_RADIUS_PX,
+    LOCALISATION_FLOOR_PX,
+    PROTOCOLS,
     SPACINGS,
     THRESHOLD_MODES,
     THRESHOLD_RANGES,
@@ -59,7 +60,8 @@ from lbds.tools.metrics.quality import (
 
 __all__ = [
     "DETECTORS",
-    "MIN_RADIUS_PX",
+    "LOCALISATION_FLOOR_PX",
+    "PROTOCOLS",
     "SPACINGS",
     "THRESHOLD_MODES",
     "THRESHOLD_RANGES",

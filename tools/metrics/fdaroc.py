@@ -4,13 +4,14 @@ A deblurring method is scored by how well a corner detector run on its output fi
 ground-truth corners, over the detector's whole threshold range. Every convention is stated here
 once (DESIGN.md, "Benchmark definitions"); those of the images, points, detectors and their
 candidates are in :mod:`lbds.tools.metrics.detectors`. ``lbds bench``
-(:mod:`lbds.tools.benchmark`) scores with :func:`roc_curve` at its defaults but for the
-thresholds (``thresholds="fixed"``, below).
+(:mod:`lbds.tools.benchmark`) scores with :func:`roc_curve` at its defaults: the shared
+thresholds, floors and cap are this module's, and nothing else sets them.
 
 **Thresholds.** The detections at threshold ``t`` are the candidates with response ``>= t``.
 Two sets of thresholds (``thresholds=`` of :func:`roc_curve`):
 
-* ``"fixed"`` (:func:`detector_thresholds`, what ``lbds bench`` uses): DESIGN.md compares
+* ``"fixed"`` (:func:`detector_thresholds`, :func:`roc_curve`'s default, what ``lbds bench``
+  uses): DESIGN.md compares
   methods "on the same frames, detectors and thresholds" and the thesis (§3.4.1) sweeps the
   detector's sensitivity parameter over one set of values, so every method, frame and split of
   a detector is scored at literally the same thresholds: Harris (and Shi-Tomasi, ORB, SIFT)
@@ -21,7 +22,7 @@ Two sets of thresholds (``thresholds=`` of :func:`roc_curve`):
   detects the same set), then ``-inf``, whatever ``n_thresholds``. A geometric grid treats
   every response scale alike: scaling a method's responses by ``c`` shifts its curve along the
   same grid.
-* ``"sweep"`` (:func:`sweep_thresholds`, :func:`roc_curve`'s default): each frame's own
+* ``"sweep"`` (:func:`sweep_thresholds`): each frame's own
   thresholds, spanning its candidates' responses from the largest (one detection, "almost
   nothing") to the smallest (every candidate). By default (``spacing="geometric"``) the number
   of detections grows geometrically from 1 to all candidates, so the region where the
@@ -35,9 +36,15 @@ Explicit thresholds (an array) are used as given, e.g. computed once and shared 
 
 **Matching.** A detection is a true positive when it is matched one-to-one to a ground-truth
 corner within ``radius``: the circle's *diameter* is the frame's largest blur extent (§3.4.1),
-so ``radius = max(blur_px / 2, min_radius)`` with ``min_radius = 1.5`` px so that sharp frames
-still tolerate the detectors' pixel-level localisation. The radius is capped,
-``radius = max(min(blur_px / 2, max_radius), min_radius)``: the thesis's circle presumes corners
+so ``radius = max(blur_px / 2, floor)``. The floor is the detector's own localisation error
+(:data:`LOCALISATION_FLOOR_PX`): even on a sharp frame a detector's peaks sit a pixel or more
+from the true corner (FAST's a median 2.1 px), and with a smaller circle a sharp frame would
+score below a blurred one (a sharp checkerboard scored FAST 0.00 at 1.5 px against 0.81 at its
+floor). Each floor is the 95th percentile of the detector's peak-to-corner distance on the
+sharp references of a rail and a robot split, rounded up to 0.5 px
+(``bench/detector_localisation.py``, 20 frames of Sp05 and SensoRHex): Harris 2.0, Shi-Tomasi
+2.5, FAST 3.5, SIFT 3.5, ORB 4.5 px. The radius is capped,
+``radius = max(min(blur_px / 2, max_radius), floor)``: the thesis's circle presumes corners
 farther apart than the blur (its checkerboard); with dense ground truth (e.g. Shi-Tomasi corners
 of a textured scene, ~10 px apart) a 25 px circle covers the whole frame, every detection finds
 some corner and FD-AROC tends to 1 as the blur *grows* (the pebble scene's No-DB FD-AROC rose
@@ -52,6 +59,17 @@ detection-corner pairs at distance ``<= radius``: TP is the largest number of co
 be given distinct detections. Detections left over --
 including a second detection near an already matched corner (the "diplopia" effect) -- are false
 positives; corners left over are false negatives.
+
+**The thesis's counting** (``protocol="thesis"``, ``lbds bench --protocol thesis``): §3.4.1
+counts "a detected corner point [...] as a TP if the location of it is in the vicinity of the
+ground truth corner", the vicinity being the full circle of the blur's diameter. So: no cap at
+half the corner spacing (the floor stays: §3.4.1 has no sharp frames), every detection inside
+some corner's circle is a true positive (diplopia is not penalised), FN is the number of corners
+with no detection in their circle, ``TPR = TP / (TP + FN)`` (eq. 3.18 as written, which no
+longer equals ``TP / M``) and ``FPR = FP / (TP + FP)`` (eq. 3.20). It rewards a cluster of
+detections around a blurred corner, so it ranks methods differently from the default
+(``protocol="lbds"``), which DESIGN.md settles on; it is there to set our figures beside the
+thesis's tables.
 
 **Rates.** ``TPR = TP / (TP + FN) = TP / M`` (eq. 3.18, ``M`` ground-truth corners, which must be
 > 0) and ``FPR = FP / (TP + FP)`` (eq. 3.20, i.e. 1 - precision). When nothing is detected,
@@ -92,7 +110,8 @@ from lbds.tools.arrays import AnyFloatArray, FloatArray
 from lbds.tools.metrics.detectors import candidates
 
 __all__ = [
-    "MIN_RADIUS_PX",
+    "LOCALISATION_FLOOR_PX",
+    "PROTOCOLS",
     "SPACINGS",
     "THRESHOLD_MODES",
     "THRESHOLD_RANGES",
@@ -112,7 +131,18 @@ log = logging.getLogger(__name__)
 
 Spacing = Literal["geometric", "quantile", "linear"]
 SPACINGS: tuple[str, ...] = ("geometric", "quantile", "linear")
-MIN_RADIUS_PX = 1.5
+#: Each detector's smallest matching radius, px: its localisation error on sharp frames
+#: (module docstring, "Matching").
+LOCALISATION_FLOOR_PX: dict[str, float] = {
+    "harris": 2.0,
+    "shi-tomasi": 2.5,
+    "fast": 3.5,
+    "orb": 4.5,
+    "sift": 3.5,
+}
+#: How true positives are counted (module docstring): one-to-one (DESIGN.md) or as §3.4.1.
+Protocol = Literal["lbds", "thesis"]
+PROTOCOLS: tuple[str, ...] = ("lbds", "thesis")
 #: The two threshold sets of :func:`roc_curve` (module docstring, "Thresholds").
 ThresholdMode = Literal["fixed", "sweep"]
 THRESHOLD_MODES: tuple[str, ...] = ("fixed", "sweep")
@@ -391,6 +421,7 @@ def roc_from_candidates(
     thresholds: npt.NDArray[Any],
     *,
     radius: float,
+    protocol: Protocol = "lbds",
 ) -> RocCurve:
     """The ROC of precomputed candidates (see :func:`candidates`) over ``thresholds``.
 
@@ -401,6 +432,8 @@ def roc_from_candidates(
         thresholds: ``(T,)`` thresholds; detections at ``t`` are the candidates with
             response >= ``t``.
         radius: matching radius in pixels.
+        protocol: ``"lbds"`` (one-to-one matching) or ``"thesis"`` (every detection in a
+            circle is a true positive; module docstring).
     """
     pts = _check_points(points, "points")
     resp = np.asarray(responses, dtype=np.float64).reshape(-1)
@@ -419,11 +452,19 @@ def roc_from_candidates(
     counts = np.searchsorted(-resp, -th, side="right").astype(np.int64)
     # of those, the ones with a corner within the radius (only they can be true positives)
     near_counts = np.searchsorted(near, counts, side="left")
-    tp = _prefix_matching_sizes(graph, near_counts).astype(np.int64)
     m = len(gt)
+    if protocol == "lbds":
+        tp = _prefix_matching_sizes(graph, near_counts).astype(np.int64)
+        found = tp  # TP + FN = M
+    elif protocol == "thesis":
+        tp = near_counts.astype(np.int64)
+        found = _corners_found(graph, near_counts)
+    else:
+        raise InputError(f"protocol {protocol!r}: choose one of {', '.join(PROTOCOLS)}")
     with np.errstate(divide="ignore", invalid="ignore"):
         fpr = np.where(counts > 0, (counts - tp) / np.maximum(counts, 1), 0.0)
-    tpr = tp / m
+        # TPR = TP / (TP + FN), FN = the corners without a detection in their circle
+        tpr = np.where(tp > 0, tp / np.maximum(tp + (m - found), 1), 0.0)
     return RocCurve(
         thresholds=th,
         n_detections=counts,
@@ -435,6 +476,22 @@ def roc_from_candidates(
     )
 
 
+def _corners_found(graph: csr_matrix, near_counts: npt.NDArray[np.intp]) -> npt.NDArray[np.int64]:
+    """Per prefix ``p`` of the near detections, the corners with a detection among them.
+
+    Args:
+        graph: ``(N, M)`` biadjacency of the near detections (in response order) to the corners.
+        near_counts: ``(T,)`` prefix lengths.
+    """
+    if graph.nnz == 0:
+        return np.zeros(len(near_counts), dtype=np.int64)
+    rows = np.repeat(np.arange(graph.shape[0]), np.diff(graph.indptr))
+    first = np.full(graph.shape[1], graph.shape[0], dtype=np.int64)
+    np.minimum.at(first, graph.indices, rows)  # each corner's first detection in its circle
+    first.sort()
+    return np.searchsorted(first, near_counts, side="left").astype(np.int64)
+
+
 def roc_curve(
     image: npt.NDArray[Any],
     corners: npt.NDArray[Any],
@@ -442,14 +499,17 @@ def roc_curve(
     blur_px: float,
     detector: str,
     n_thresholds: int = 100,
-    thresholds: npt.ArrayLike | ThresholdMode | None = None,
+    thresholds: npt.ArrayLike | ThresholdMode = "fixed",
     spacing: Spacing = "geometric",
-    min_radius: float = MIN_RADIUS_PX,
+    min_radius: float | None = None,
     max_radius: float | None = None,
     cap_radius: bool = True,
+    protocol: Protocol = "lbds",
     **options: Any,
 ) -> RocCurve:
     """Feature-detection ROC of one frame (§3.4.1; conventions in the module docstring).
+
+    The defaults are ``lbds bench``'s.
 
     Args:
         image: ``(H, W)`` or ``(H, W, 3)`` frame (blurred, deblurred or sharp).
@@ -458,27 +518,36 @@ def roc_curve(
         detector: ``"harris"``, ``"shi-tomasi"``, ``"fast"``, ``"orb"`` or ``"sift"``.
         n_thresholds: thresholds of the sweep or of the fixed set (FAST's fixed set always has
             its 255).
-        thresholds: ``"sweep"`` or None (the default: :func:`sweep_thresholds` of this frame),
-            ``"fixed"`` (:func:`detector_thresholds`, shared by every frame and method, as
-            ``lbds bench`` scores), or explicit ``(T,)`` thresholds used as given.
+        thresholds: ``"fixed"`` (the default: :func:`detector_thresholds`, shared by every
+            frame and method), ``"sweep"`` (:func:`sweep_thresholds` of this frame), or
+            explicit ``(T,)`` thresholds used as given.
         spacing: spacing of the sweep.
-        min_radius: smallest matching radius in pixels.
+        min_radius: smallest matching radius in pixels (None: the detector's
+            :data:`LOCALISATION_FLOOR_PX`).
         max_radius: largest matching radius in pixels (None: no explicit cap).
         cap_radius: cap the radius at half the :func:`corner_spacing` of ``corners`` as well
-            (module docstring, "Matching"); False: only ``max_radius`` caps it.
+            (module docstring, "Matching"); False: only ``max_radius`` caps it. The thesis's
+            protocol never caps.
+        protocol: ``"lbds"`` or ``"thesis"`` (module docstring).
         **options: detector settings (:func:`~lbds.tools.metrics.detectors.candidates`).
 
     Returns:
         The :class:`RocCurve`.
     """
+    if protocol not in PROTOCOLS:
+        raise InputError(f"protocol {protocol!r}: choose one of {', '.join(PROTOCOLS)}")
+    if min_radius is None:
+        if detector not in LOCALISATION_FLOOR_PX:
+            raise InputError(f"detector {detector!r}: choose one of {', '.join(THRESHOLD_RANGES)}")
+        min_radius = LOCALISATION_FLOOR_PX[detector]
     cap = max_radius
-    if cap_radius:
+    if cap_radius and protocol == "lbds":
         half_spacing = 0.5 * corner_spacing(corners)
         if math.isfinite(half_spacing):
             cap = half_spacing if cap is None else min(cap, half_spacing)
     radius = _radius(blur_px, min_radius, cap)
     pts, resp = candidates(image, detector, **options)
-    if thresholds is None or (isinstance(thresholds, str) and thresholds == "sweep"):
+    if isinstance(thresholds, str) and thresholds == "sweep":
         th = _thresholds_from_responses(resp, n_thresholds, spacing)
     elif isinstance(thresholds, str):
         if thresholds != "fixed":
@@ -486,7 +555,7 @@ def roc_curve(
         th = detector_thresholds(detector, n_thresholds)
     else:
         th = np.asarray(thresholds, dtype=np.float64)
-    curve = roc_from_candidates(pts, resp, corners, th, radius=radius)
+    curve = roc_from_candidates(pts, resp, corners, th, radius=radius, protocol=protocol)
     log.debug(
         "%s: %d candidates, %d corners, radius %.2f px, FD-AROC %.4f",
         detector,
