@@ -1,9 +1,16 @@
-"""Wall time of ``lbds bench`` on synthetic rail splits (issue 5 target: all rail splits, 5 methods,
-2 detectors in <= 10 minutes on 2 cores).
+"""Wall time of ``lbds bench`` (issues 5 and 12: all 8 rail splits, 5 methods, 2 detectors in at
+most 10 minutes on 2 cores).
 
-Writes Sp02/Sp03/Sp05/Sp06 (20/30/50/60 px horizontal blur, as the thesis paired them) of
-``--frames`` checkerboard frames of ``--size`` W×H with SplitWriter, then runs the bench on Sp02
-and Sp05 (mid reads Sp03/Sp06 beside them) on a local cluster, then once more (all cached)::
+With ``--rail DIR`` (the splits of ``lbds build-benchmark``): the full rail bench itself, Sp02 …
+Sp13 with none, wiener, rl, krishnan, mid × harris, fast, into a fresh report (nothing cached),
+on ``--workers`` local workers; it prints the wall time against the 600 s target::
+
+    python bench/bench_runtime.py --rail splits/ --workers 2
+
+Without it, a quick synthetic run: Sp02/Sp03/Sp05/Sp06 (20/30/50/60 px horizontal blur, as the
+thesis paired them) of ``--frames`` checkerboard frames of ``--size`` W×H written with
+SplitWriter, the bench on Sp02 and Sp05 (mid reads Sp03/Sp06 beside them), then once more (all
+cached)::
 
     python bench/bench_runtime.py --size 1280x960 --frames 2 --workers 2
 """
@@ -76,12 +83,47 @@ def write_split(path: Path, blur_px: float, width: int, height: int, frames: int
         )
 
 
+RAIL = ("Sp02", "Sp03", "Sp05", "Sp06", "Sp07", "Sp09", "Sp11", "Sp13")
+TARGET_S = 600.0
+
+
+def full_rail(folder: Path, workers: int) -> None:
+    """The full rail bench on ``folder``'s splits, timed, into a fresh report."""
+    splits = [folder / f"{name}.h5" for name in RAIL]
+    missing = [str(p) for p in splits if not p.is_file()]
+    if missing:
+        raise SystemExit(f"missing splits: {', '.join(missing)} (lbds build-benchmark --out DIR)")
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        run = run_bench(
+            splits,
+            methods=["none", "wiener", "rl", "krishnan", "mid"],
+            detectors=["harris", "fast"],
+            out=Path(tmp) / "report",
+            workers=workers,
+        )
+        wall = time.perf_counter() - start
+    frames = sum(entry["frames"] for entry in run.results["splits"].values())
+    print(f"full rail bench: {len(splits)} splits, {frames} frames, 5 methods x 2 detectors, "
+          f"{workers} workers, {run.computed} units: {wall:.0f} s "
+          f"({wall / TARGET_S:.2f} of the {TARGET_S:.0f} s target: "
+          f"{'PASS' if wall <= TARGET_S else 'FAIL'})")  # fmt: skip
+    for split, entry in run.results["splits"].items():
+        cells = entry["detectors"]["harris"]
+        timing = ", ".join(f"{m} {c['seconds_per_frame']:.2f}" for m, c in cells.items())
+        print(f"  {split}: seconds per frame {timing}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", default="1280x960")
     parser.add_argument("--frames", type=int, default=2)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--rail", type=Path, help="folder of the 8 rail splits (Sp02.h5 …)")
     args = parser.parse_args()
+    if args.rail is not None:
+        full_rail(args.rail, args.workers)
+        return
     width, height = (int(v) for v in args.size.split("x"))
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)

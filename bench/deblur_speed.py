@@ -20,8 +20,11 @@ untimed warm-up call, all in one run:
 * our :func:`multi_image` on two frames (the 20 px and the 30 px blur), ``mode="select"``,
   ``mode="regularised"`` and ``mode="rl"`` (30 iterations; no target, it is iterative);
 * issue 12's ratios against single-frame R-L on the oblique frame, measured in the same run:
-  multi-frame R-L on two frames of it (target 1.5×) and :func:`spatially_varying` R-L on a
-  5 × 7 grid of its kernel, the robot split's grid (target 2×).
+  multi-frame R-L on two frames of it (target 1.5×) and spatially varying R-L on a 5 × 7 grid
+  of its kernel, the robot split's grid (target 2×): :func:`richardson_lucy_varying` (one
+  global blur model applied tile by tile, what ``lbds bench`` runs), beside the independent
+  tiles of :func:`spatially_varying` blended bilinearly; then both on a genuinely varying
+  grid (a turn about the optical axis, up to 30 px at the corners), with their PSNR.
 
 Krishnan-Fergus has no reference column: "the fastest public Python port" named by the issue is
 not installed here (we found none on PyPI), so KF is compared against its 0.5 s target only.
@@ -61,9 +64,11 @@ from lbds.tools.restoration import (
     krishnan_fergus,
     multi_image,
     richardson_lucy,
+    richardson_lucy_varying,
     spatially_varying,
     wiener,
 )
+from lbds.tools.restoration.filter_flow import blend_windows
 
 WIDTH, HEIGHT = 1280, 960
 NSR = 0.01  # our Wiener / multi-image noise-to-signal ratio
@@ -122,6 +127,36 @@ def blurred_frame(
     g = blur(sharp, psf, boundary="symmetric")
     g = g + rng.normal(0.0, noise, size=g.shape).astype(np.float32)
     return np.clip(g, 0.0, 1.0).astype(np.float32)
+
+
+def spinning_blur(sharp: Image, centres: npt.NDArray[Any]) -> tuple[npt.NDArray[Any], Image]:
+    """A turn about the optical axis during the exposure: at each grid centre a linear PSF
+    across the radius, as long as the centre's distance from the middle times the turn (30 px
+    at the corners); the frame blurred by it, each cell's blur blended bilinearly.
+
+    Returns:
+        The ``(5, 7, k, k)`` grid and the blurred frame.
+    """
+    offsets = centres - np.array([WIDTH / 2, HEIGHT / 2])
+    radius = np.hypot(offsets[..., 0], offsets[..., 1])
+    kernels = [
+        [linear_psf(max(1.0, 30.0 * r / radius.max()), math.atan2(dx, -dy))
+         for r, (dx, dy) in zip(row_r, row_o, strict=True)]
+        for row_r, row_o in zip(radius, offsets, strict=True)
+    ]  # fmt: skip
+    size = max(k.shape[0] for row in kernels for k in row)
+    grid = np.zeros((*centres.shape[:2], size, size), np.float32)
+    for i, row in enumerate(kernels):
+        for j, k in enumerate(row):
+            o = (size - k.shape[0]) // 2
+            grid[i, j, o : o + k.shape[0], o : o + k.shape[1]] = k
+    weights_y = blend_windows(centres[:, 0, 1], HEIGHT, 1.0)
+    weights_x = blend_windows(centres[0, :, 0], WIDTH, 1.0)
+    out = np.zeros_like(sharp)
+    for i in range(grid.shape[0]):
+        for j in range(grid.shape[1]):
+            out += blur(sharp, grid[i, j]) * np.outer(weights_y[i], weights_x[j])
+    return grid, out
 
 
 def fft_round_trip(frame: Image) -> Image:
@@ -289,19 +324,45 @@ def main() -> None:
         functools.partial(multi_image, [g30, g30], [psf30, psf30], mode="rl", iterations=30),
         args.repeats,
     )
-    grid = np.broadcast_to(psf30, (5, 7, *psf30.shape))
     centres = np.stack(
         np.meshgrid(np.linspace(WIDTH / 14, WIDTH * 13 / 14, 7),
                     np.linspace(HEIGHT / 10, HEIGHT * 9 / 10, 5)), axis=-1
     )  # fmt: skip
+    grid = np.broadcast_to(psf30, (5, 7, *psf30.shape))
+    t_varying, one_kernel = median_time(
+        lambda: richardson_lucy_varying(g30, grid, centres, iterations=RL_ITERATIONS),
+        max(3, args.repeats // 2),
+    )
+    _, uniform = median_time(lambda: richardson_lucy(g30, psf30, iterations=RL_ITERATIONS), 1)
     t_tiled, _ = median_time(
         lambda: spatially_varying("richardson_lucy", g30, grid, centres, iterations=RL_ITERATIONS),
         max(3, args.repeats // 2),
     )
     print(
         f"R-L 30 it on the oblique frame {t_rl:.3f} s; multi-frame R-L on two {t_multi:.3f} s "
-        f"({t_multi / t_rl:.2f}x); spatially varying R-L, 5 x 7 grid {t_tiled:.3f} s "
-        f"({t_tiled / t_rl:.2f}x)"
+        f"({t_multi / t_rl:.2f}x); spatially varying R-L on a 5 x 7 grid of that kernel "
+        f"(lbds bench's, one global model by tiles) {t_varying:.3f} s ({t_varying / t_rl:.2f}x; "
+        f"largest difference from the uniform result {np.abs(one_kernel - uniform).max():.1e}), "
+        f"independent tiles blended bilinearly {t_tiled:.3f} s ({t_tiled / t_rl:.2f}x)"
+    )
+    # a genuinely varying grid: a turn about the optical axis, up to 30 px in the corners
+    spin_grid, spun = spinning_blur(sharp, centres)
+    spun = np.clip(spun + rng.normal(0, args.noise, spun.shape), 0, 1).astype(np.float32)
+    results = {}
+    for name, fn in (
+        ("global model, blend 0.25", lambda: richardson_lucy_varying(spun, spin_grid, centres)),
+        ("global model, blend 1", lambda: richardson_lucy_varying(spun, spin_grid, centres,
+                                                                 blend=1.0)),
+        ("independent tiles", lambda: spatially_varying("richardson_lucy", spun, spin_grid,
+                                                        centres, iterations=RL_ITERATIONS)),
+    ):  # fmt: skip
+        results[name] = median_time(fn, 3)
+    print(
+        f"turning blur (5 x 7 grid, up to 30 px), blurred input {psnr(sharp, spun):.2f} dB: "
+        + "; ".join(
+            f"{name} {t:.3f} s ({t / t_rl:.2f}x), {psnr(sharp, out):.2f} dB"
+            for name, (t, out) in results.items()
+        )
     )
     checks.append(
         (
@@ -313,8 +374,8 @@ def main() -> None:
     checks.append(
         (
             f"[issue 12] spatially varying R-L (5 x 7) <= {TILED_TARGET:g}x uniform R-L "
-            f"({t_tiled / t_rl:.2f}x)",
-            t_tiled <= TILED_TARGET * t_rl,
+            f"({t_varying / t_rl:.2f}x)",
+            t_varying <= TILED_TARGET * t_rl,
         )
     )
 

@@ -418,6 +418,56 @@ def test_spatially_varying_beats_a_single_kernel(sharp: np.ndarray) -> None:
     )
 
 
+def test_filter_flow_with_one_kernel_is_the_uniform_method(
+    sharp: np.ndarray, psf: np.ndarray, blurred: np.ndarray
+) -> None:
+    grid = np.broadcast_to(psf, (3, 4, *psf.shape))
+    for blend in (1.0, 0.25):
+        out = d.richardson_lucy_varying(
+            blurred, grid, _grid_centers(sharp.shape, 3, 4), iterations=20, blend=blend
+        )
+        np.testing.assert_allclose(out, d.richardson_lucy(blurred, psf, iterations=20), atol=2e-5)
+
+
+def test_filter_flow_adjoint_is_the_transpose_of_its_blur() -> None:
+    """<H f, r> = <f, Hᵀ r> for a varying grid whose terms wrap around the padded frame."""
+    from lbds.tools.restoration import filter_flow as ff
+
+    rng = np.random.default_rng(3)
+    kernels = [[ff.prepare_psf(linear_psf(5 + 4 * (i + j), 0.4 * j), np.float64) for j in range(3)]
+               for i in range(2)]  # fmt: skip
+    shape = (70, 90)
+    terms = ff._terms(
+        shape,
+        kernels,
+        ff._padded_windows(np.array([20.0, 50.0]), 60, shape[0], 0.5),  # 10 rows of padding
+        ff._padded_windows(np.array([15.0, 45.0, 75.0]), 90, shape[1], 1.0),
+        np.float64,
+    )
+    f, r = rng.random(shape), rng.random(shape)
+    hf = ff._forward(f, terms, np.empty(shape))
+    htr = ff._adjoint(r, terms, np.empty(shape))
+    assert float(np.sum(hf * r)) == pytest.approx(float(np.sum(f * htr)), rel=1e-12)
+    assert float(hf.sum()) == pytest.approx(float(f.sum()), rel=1e-12)  # each kernel sums to 1
+
+
+def test_filter_flow_restores_two_kernels_better_than_either(sharp: np.ndarray) -> None:
+    left, right = linear_psf(15, 0.0), linear_psf(15, math.pi / 2)
+    bl, br = d.blur(sharp, left), d.blur(sharp, right)
+    x = np.arange(sharp.shape[1])
+    blend = np.clip((x - 96) / 64, 0, 1)[None, :]
+    blurred = ((1 - blend) * bl + blend * br).astype(np.float32)
+    grid = np.stack([left, right])[None]
+    centers = np.array([[[64.0, 128.0], [192.0, 128.0]]])
+    out = d.richardson_lucy_varying(blurred, grid, centers, blend=1.0)
+    for cols, wrong in ((slice(0, 96), right), (slice(160, 256), left)):
+        single = d.richardson_lucy(blurred, wrong)
+        assert _score(sharp[:, cols], out[:, cols]) > _score(sharp[:, cols], single[:, cols]) + 3
+        assert _score(sharp[:, cols], out[:, cols]) > _score(sharp[:, cols], blurred[:, cols]) + 2
+    with pytest.raises(ValueError, match="blend must be in"):
+        d.richardson_lucy_varying(blurred, grid, centers, blend=0.0)
+
+
 def test_spatially_varying_multi(sharp: np.ndarray) -> None:
     k1, k2 = linear_psf(20, 0.0), linear_psf(30, 0.0)
     frames = [d.blur(sharp, k1), d.blur(sharp, k2)]

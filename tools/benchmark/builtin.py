@@ -5,7 +5,9 @@ Registered as the plugins are (:func:`lbds.tools.benchmark.registry.method`; als
 
 * ``none`` (blind): the blurred frame itself, "No-DB";
 * ``wiener``, ``rl``, ``krishnan`` (non-blind): :mod:`lbds.tools.restoration` with the split's
-  PSF; a 1×1 grid runs the plain method, a larger one its tiled spatially varying version;
+  PSF; a 1×1 grid runs the plain method, a larger one its spatially varying version (R-L on
+  one global blur model, :func:`lbds.tools.restoration.richardson_lucy_varying`; Wiener and
+  Krishnan–Fergus on overlapping tiles, :func:`lbds.tools.restoration.spatially_varying`);
 * ``mid`` (non-blind): multi-image deblurring with the partner frame; the benchmark's units run
   it themselves (:mod:`lbds.tools.benchmark.units`), since the partner comes from the plan;
 * ``gyro-rl`` (gyro-aided): PSFs made from the gyro's rotation over the exposure through the
@@ -55,6 +57,8 @@ def _non_blind(name: str, frame: MethodInput, params: dict[str, Any]) -> npt.NDA
         function = getattr(restoration, name)
         result: npt.NDArray[Any] = function(frame.image, grid[0, 0], **params)
         return result
+    if name == "richardson_lucy":  # one global model, applied tile by tile (filter flow)
+        return restoration.richardson_lucy_varying(frame.image, grid, frame.psf_centers, **params)
     return restoration.spatially_varying(name, frame.image, grid, frame.psf_centers, **params)
 
 

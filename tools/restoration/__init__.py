@@ -18,14 +18,19 @@ there is no I/O. The methods are the ones compared in the thesis's chapter 5::
 * :func:`multi_image` -- the thesis's multi-image deblurring (§2.2, eqs 2.12-2.18) and a
   regularised (multi-frame Wiener) variant.
 * :func:`spatially_varying` / :func:`spatially_varying_multi` -- the above applied on overlapping
-  tiles, one kernel per tile, blended with a bilinear partition of unity.
+  tiles, one kernel per tile, blended with a partition of unity (bilinear by default).
+* :func:`richardson_lucy_varying` -- Richardson-Lucy under a PSF grid's spatially varying blur
+  as one global model, an overlap-add of windowed convolutions computed tile by tile
+  (:mod:`~lbds.tools.restoration.filter_flow`): no tile context, no tile seams, and with one
+  kernel everywhere exactly the uniform method.
 * :func:`blur` -- the forward model the methods invert, to make test frames.
 * :mod:`~lbds.tools.restoration.registration` -- registration of a multi-image partner frame
   (translation from corners, rotation from the gyro).
 
 Modules: ``inputs`` (image and PSF checks, per-channel dispatch), ``fft`` (the real-FFT engine,
 padding, transfer functions, the filter cache), ``forward``, ``wiener``, ``richardson_lucy``,
-``krishnan_fergus``, ``multi_image``, ``tiling``, ``registration``; as attributes of the package
+``krishnan_fergus``, ``multi_image``, ``filter_flow``, ``tiling``, ``registration``; as
+attributes of the package
 ``wiener``, ``richardson_lucy``, ``krishnan_fergus`` and ``multi_image`` are the functions, so
 reach a module's other names by its full path (``from lbds.tools.restoration.krishnan_fergus
 import hyper_laplacian_shrinkage``). PSFs come from the split
@@ -65,6 +70,7 @@ Conventions shared by all functions:
 from lbds.tools.restoration import registration
 from lbds.tools.restoration.fft import clear_filter_cache, psf_to_otf
 from lbds.tools.restoration.fft import set_threads as set_fft_threads
+from lbds.tools.restoration.filter_flow import richardson_lucy_varying
 from lbds.tools.restoration.forward import blur
 from lbds.tools.restoration.inputs import Boundary
 from lbds.tools.restoration.krishnan_fergus import krishnan_fergus
@@ -83,6 +89,7 @@ __all__ = [
     "psf_to_otf",
     "registration",
     "richardson_lucy",
+    "richardson_lucy_varying",
     "set_fft_threads",
     "spatially_varying",
     "spatially_varying_multi",

@@ -14,6 +14,7 @@ import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
+from lbds.tools.restoration.filter_flow import blend_windows, grid_axes
 from lbds.tools.restoration.inputs import as_float_frames, as_float_image
 from lbds.tools.restoration.krishnan_fergus import krishnan_fergus
 from lbds.tools.restoration.multi_image import multi_image
@@ -22,6 +23,8 @@ from lbds.tools.restoration.wiener import wiener
 
 __all__ = ["DeblurFn", "spatially_varying", "spatially_varying_multi"]
 
+#: How far neighbouring tiles cross-fade, as a fraction of their centres' spacing (1: bilinear).
+BLEND = 1.0
 #: A single-frame method: ``(blurred, psf, **params) -> restored``.
 DeblurFn = Callable[..., AnyFloatArray]
 
@@ -32,30 +35,26 @@ _METHODS: dict[str, DeblurFn] = {
 }
 
 
-def _grid_axes(
-    centers: npt.NDArray[Any], grid_shape: tuple[int, int]
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    c = np.asarray(centers, dtype=np.float64)
-    gy, gx = grid_shape
-    if c.shape != (gy, gx, 2):
-        raise InputError(f"centers must have shape {(gy, gx, 2)}, got {c.shape}")
-    xs = c[0, :, 0]
-    ys = c[:, 0, 1]
-    if (
-        np.max(np.abs(c[..., 0] - xs[None, :])) > 0.5
-        or np.max(np.abs(c[..., 1] - ys[:, None])) > 0.5
-    ):
-        raise InputError("centers must form a rectilinear grid (same x per column, y per row)")
-    if np.any(np.diff(xs) <= 0) or np.any(np.diff(ys) <= 0):
-        raise InputError("centers must increase along the grid (x along columns, y along rows)")
-    return ys, xs
+def _support_px(grids: list[npt.NDArray[Any]]) -> int:
+    """The largest side of any kernel's support (its non-zero part, centre included).
 
-
-def _hat_weights(coords: npt.NDArray[np.float64], n: int) -> npt.NDArray[np.float64]:
-    """(G, n) piecewise-linear partition of unity over pixel positions 0..n-1."""
-    pos = np.arange(n, dtype=np.float64)
-    eye = np.eye(len(coords))
-    return np.stack([np.interp(pos, coords, eye[i]) for i in range(len(coords))])
+    A split stores every kernel of a frame in one array size, the largest blur's (37 px on the
+    robot split, where most supports are 3-6 px): the tiles' context follows the support.
+    """
+    support = 1
+    for grid in grids:
+        g = np.asarray(grid)
+        kh, kw = g.shape[2:]
+        nonzero = g.reshape(-1, kh, kw) != 0
+        rows = np.flatnonzero(nonzero.any(axis=(0, 2)))
+        cols = np.flatnonzero(nonzero.any(axis=(0, 1)))
+        if rows.size == 0:
+            continue
+        # symmetric about the centre pixel, as the kernels are applied (inputs.prepare_psf)
+        half_h = max(kh // 2 - int(rows[0]), int(rows[-1]) - kh // 2)
+        half_w = max(kw // 2 - int(cols[0]), int(cols[-1]) - kw // 2)
+        support = max(support, 2 * half_h + 1, 2 * half_w + 1)
+    return support
 
 
 def _tiled(
@@ -64,6 +63,7 @@ def _tiled(
     grids: list[npt.NDArray[Any]],
     centers: npt.NDArray[Any],
     overlap: int | None,
+    blend: float,
 ) -> AnyFloatArray:
     grid0 = np.asarray(grids[0])
     if grid0.ndim != 4:
@@ -75,15 +75,14 @@ def _tiled(
             )
     gy, gx = grid0.shape[:2]
     h, w = images[0].shape[:2]
-    kmax = max(max(np.asarray(g).shape[2], np.asarray(g).shape[3]) for g in grids)
-    margin = 2 * kmax if overlap is None else int(overlap)
+    margin = 2 * _support_px(grids) if overlap is None else int(overlap)
     if margin < 0:
         raise InputError(f"overlap must be >= 0, got {overlap}")
     if gy == 1 and gx == 1:
         return deblur_tile(images, [np.asarray(g)[0, 0] for g in grids])
-    ys, xs = _grid_axes(centers, (gy, gx))
-    wy_all = _hat_weights(ys, h)
-    wx_all = _hat_weights(xs, w)
+    ys, xs = grid_axes(centers, (gy, gx))
+    wy_all = blend_windows(ys, h, blend)
+    wx_all = blend_windows(xs, w, blend)
     out: AnyFloatArray | None = None
     for i in range(gy):
         rows = np.flatnonzero(wy_all[i] > 0)
@@ -118,6 +117,7 @@ def spatially_varying(
     centers: npt.NDArray[Any],
     *,
     overlap: int | None = None,
+    blend: float = BLEND,
     **params: Any,
 ) -> AnyFloatArray:
     """Deblur a spatially varying blur with one kernel per grid cell, without seams.
@@ -136,7 +136,8 @@ def spatially_varying(
         psf_grid: ``(Gy, Gx, kh, kw)`` kernels (the split's ``psf/kernels[n]``).
         centers: ``(Gy, Gx, 2)`` pixel centres as ``(x, y)`` = (column, row); the grid must be
             rectilinear (same x down a column, same y along a row, to 0.5 px) and increasing.
-        overlap: context margin in pixels around each tile; default twice the kernel size.
+        overlap: context margin in pixels around each tile; default twice the largest kernel
+            support (its non-zero part, not the array size).
         **params: forwarded to the method (e.g. ``nsr=...``, ``iterations=...``).
 
     Returns:
@@ -145,7 +146,9 @@ def spatially_varying(
     fn = _resolve_method(method)
     img = as_float_image(blurred)
     grid = np.asarray(psf_grid)
-    return _tiled(lambda ims, ks: fn(ims[0], ks[0], **params), [img], [grid], centers, overlap)
+    return _tiled(
+        lambda ims, ks: fn(ims[0], ks[0], **params), [img], [grid], centers, overlap, blend
+    )
 
 
 def spatially_varying_multi(
@@ -154,6 +157,7 @@ def spatially_varying_multi(
     centers: npt.NDArray[Any],
     *,
     overlap: int | None = None,
+    blend: float = BLEND,
     **params: Any,
 ) -> AnyFloatArray:
     """:func:`multi_image` on overlapping tiles, for spatially varying blur.
@@ -163,7 +167,7 @@ def spatially_varying_multi(
         psf_grids: ``n`` kernel grids ``(Gy, Gx, kh_i, kw_i)``, all on the same grid.
         centers: ``(Gy, Gx, 2)`` ``(x, y)`` centres shared by all grids (see
             :func:`spatially_varying`).
-        overlap: context margin in pixels; default twice the largest kernel size.
+        overlap: context margin in pixels; default twice the largest kernel support.
         **params: forwarded to :func:`multi_image` (``nsr``, ``mode``, ``iterations``,
             ``boundary``).
 
@@ -177,7 +181,9 @@ def spatially_varying_multi(
         )
     frames = as_float_frames(blurred_frames)
     grids = [np.asarray(g) for g in psf_grids]
-    return _tiled(lambda ims, ks: multi_image(ims, ks, **params), frames, grids, centers, overlap)
+    return _tiled(
+        lambda ims, ks: multi_image(ims, ks, **params), frames, grids, centers, overlap, blend
+    )
 
 
 def _resolve_method(method: str | DeblurFn) -> DeblurFn:
