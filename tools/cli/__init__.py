@@ -18,6 +18,7 @@ from lbds.tools.cli.app import app, err_console
 for _module in (
     "recording",
     "dataset",
+    "importing",
     "calibrate",
     "calibrate_imu",
     "consumers",

@@ -1,0 +1,181 @@
+"""``lbds import``: one loop over a source's samples into an lbds recording.
+
+:func:`import_recording` tells the source's kind (a ``.bag`` file: ROS 1; a folder with
+``metadata.yaml``: ROS 2, sqlite3 or MCAP; a folder of sensor folders: ASL), opens it (which
+picks its streams), streams every sample into :class:`lbds.dataset.importers.output.ImportWriter`
+on a temporary file beside ``out`` and renames it on success. The calibration record is the
+source's own (a bag's ``CameraInfo``, an ASL camera's ``sensor.yaml``) with ``--calibration FILE``
+laid over it (:func:`lbds.schemas.calibration.with_overrides`).
+"""
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lbds.dataset.importers.asl import AslSource, asl_root
+from lbds.dataset.importers.bags import BagSource, bag_kind
+from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
+from lbds.dataset.importers.output import IMU_TOPIC, ImportWriter, sha256_of_source
+from lbds.dataset.importers.sources import Source, TopicChoice
+from lbds.schemas.calibration import with_overrides
+from lbds.schemas.errors import ConfigError, InputError
+from lbds.schemas.outputs import atomic_output
+
+log = logging.getLogger(__name__)
+
+#: ``progress(what, done, total)``
+Progress = Callable[[str, int, int], None]
+_PROGRESS_EVERY = 200
+
+
+@dataclass(frozen=True)
+class ImportSummary:
+    """What one import wrote.
+
+    Attributes:
+        path: the recording.
+        kind: ``ros1``, ``ros2`` or ``asl``.
+        topics: role → the source stream it came from.
+        counts: output topic → messages written.
+        seconds: wall time of the import.
+        notes: what a user should know before ``lbds sync`` (a missing rotation, ...).
+    """
+
+    path: Path
+    kind: str
+    topics: dict[str, str]
+    counts: dict[str, int]
+    seconds: float
+    notes: list[str] = field(default_factory=list)
+
+
+def open_source(path: Path, choice: TopicChoice) -> Source:
+    """The source at ``path``, opened (module docstring).
+
+    Raises:
+        InputError: no such path, or neither a bag nor an ASL folder.
+        ConfigError: a topic option that does not fit the source.
+    """
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    if bag_kind(path) is not None:
+        return BagSource(path, choice)
+    if path.is_dir() and asl_root(path) is not None:
+        if choice.camera_info is not None:
+            raise ConfigError(f"{path}: an ASL folder has no topics; --camera-info is for bags")
+        return AslSource(path, choice)
+    raise InputError(
+        f"{path}: neither a ROS 1 bag (.bag), a ROS 2 bag (a folder with metadata.yaml) nor an "
+        "ASL folder (cam0/data.csv, …)"
+    )
+
+
+def _calibration(
+    source: Source, size: tuple[int, int], calibration_file: Path | None
+) -> dict[str, Any]:
+    record = dict(source.calibration)
+    if "image_size" not in record and size != (0, 0):
+        record["image_size"] = [size[0], size[1]]
+    if calibration_file is not None:
+        record = with_overrides(record, [calibration_file], source=str(source.topics["image"]))
+    return record
+
+
+def _notes(source: Source, record: dict[str, Any]) -> list[str]:
+    notes = []
+    if "camera_matrix" not in record:
+        notes.append(
+            "no camera calibration (no CameraInfo, no sensor.yaml intrinsics): give lbds sync "
+            "and lbds export --calibration camera.yaml"
+        )
+    if "imu" in source.topics and "R_camera_imu" not in record:
+        notes.append(
+            f"no R_camera_imu: the IMU's axes are not tied to the camera's; lbds sync --gyro "
+            f"{IMU_TOPIC.name} needs it (--calibration FILE of lbds import, sync or export)"
+        )
+    return notes
+
+
+def import_recording(
+    source: str | Path,
+    *,
+    out: str | Path,
+    exposure_s: float | None,
+    choice: TopicChoice | None = None,
+    calibration_file: str | Path | None = None,
+    progress: Progress | None = None,
+) -> ImportSummary:
+    """Import a ROS bag or an ASL folder as an lbds recording (module docstring).
+
+    Args:
+        source: the ``.bag`` file, ROS 2 bag folder or ASL folder.
+        out: the ``.mcap`` to write (written to a temporary file beside it, renamed on success).
+        exposure_s: the camera's exposure time in seconds (no source states it).
+        choice: the topics (ASL: sensor folders) the user named; the rest (None: all) found
+            automatically.
+        calibration_file: a calibration record (``lbds calibrate``'s YAML or JSON) laid over
+            the source's own.
+        progress: ``progress(what, done, total)``.
+
+    Raises:
+        InputError: the source cannot be read, has no image stream, or an image or message lbds
+            cannot convert (the topic is named).
+        ConfigError: a topic is ambiguous or not there, the exposure is missing or not positive,
+            ``out`` is not a ``.mcap`` file.
+        OutputError: ``out`` is the source or cannot be written.
+    """
+    began = time.perf_counter()
+    path, target = Path(source), Path(out)
+    if target.suffix != ".mcap":
+        raise ConfigError(f"--out {target}: the recording must be a .mcap file")
+    choice = choice or TopicChoice()
+    overrides = None if calibration_file is None else Path(calibration_file)
+    if overrides is not None and not overrides.is_file():
+        raise ConfigError(f"--calibration {overrides}: no such file")
+    with open_source(path, choice) as opened:
+        if exposure_s is None:
+            raise ConfigError(
+                f"{path}: the source does not state the camera's exposure; give --exposure SECONDS"
+            )
+        if not 0.0 < exposure_s < 10.0:
+            raise ConfigError(f"--exposure {exposure_s}: give the exposure time in seconds (> 0)")
+        checksum = sha256_of_source(path)
+        step = f"importing {path.name}"
+        with atomic_output(target, inputs=[path, overrides]) as temporary:
+            writer = ImportWriter(
+                temporary, exposure_s, frame_rate_hz=opened.frame_rate_hz, body=opened.body
+            )
+            try:
+                for done, event in enumerate(opened.events(), start=1):
+                    sample = event.sample
+                    if isinstance(sample, Pixels):
+                        writer.image(sample, log_time_ns=event.log_time_ns,
+                                     stamp_ns=event.stamp_ns, topic=event.topic)  # fmt: skip
+                    elif isinstance(sample, ImuSample):
+                        writer.imu(sample, log_time_ns=event.log_time_ns, topic=event.topic)
+                    elif isinstance(sample, PoseSample):
+                        writer.pose(sample, log_time_ns=event.log_time_ns, topic=event.topic)
+                    if progress is not None and done % _PROGRESS_EVERY == 0:
+                        progress(step, done, opened.total)
+                frames = writer.streams.get("camera")
+                if frames is None or frames.count == 0:
+                    raise InputError(f"{path}: {opened.topics['image']} holds no frames")
+                record = _calibration(opened, writer.size, overrides)
+                counts = writer.finish(
+                    source=path, kind=opened.kind, time_origin_ns=opened.time_origin_ns,
+                    calibration=record, checksum=checksum, topics=opened.topics,
+                )  # fmt: skip
+            except BaseException:
+                writer.abort()
+                raise
+        if progress is not None:
+            progress(step, opened.total, opened.total)
+    notes = _notes(opened, record)
+    for note in notes:
+        log.warning("%s: %s", target, note)
+    return ImportSummary(
+        target, opened.kind, dict(opened.topics), counts, time.perf_counter() - began, notes
+    )

@@ -1,0 +1,83 @@
+"""What every import source offers the shared import loop (:mod:`lbds.dataset.importers.run`).
+
+A source is opened as a context manager (its streams are chosen on opening), then
+:meth:`Source.events` yields its samples one at a time in receive-time order, so no source is
+ever in memory whole.
+"""
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, Literal, Protocol, Self
+
+from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
+from lbds.dataset.importers.topics import Role
+
+IMAGE = Role("image", "--image", ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"), True)
+IMU = Role("IMU", "--imu", ("sensor_msgs/msg/Imu",))
+POSE = Role(
+    "pose",
+    "--pose",
+    (
+        "geometry_msgs/msg/PoseStamped",
+        "geometry_msgs/msg/TransformStamped",
+        "nav_msgs/msg/Odometry",
+    ),
+)
+CAMERA_INFO = Role("camera info", "--camera-info", ("sensor_msgs/msg/CameraInfo",))
+
+
+@dataclass(frozen=True)
+class TopicChoice:
+    """The streams the user named (None: found automatically)."""
+
+    image: str | None = None
+    imu: str | None = None
+    pose: str | None = None
+    camera_info: str | None = None
+
+
+@dataclass(frozen=True)
+class Event:
+    """One sample of a source.
+
+    Attributes:
+        kind: ``image``, ``imu`` or ``pose``.
+        log_time_ns: its receive time (a bag's record time), integer ns.
+        stamp_ns: its own stamp (header), integer ns.
+        topic: the source stream it came from.
+        sample: the decoded sample.
+    """
+
+    kind: Literal["image", "imu", "pose"]
+    log_time_ns: int
+    stamp_ns: int
+    topic: str
+    sample: Pixels | ImuSample | PoseSample
+
+
+class Source(Protocol):
+    """An opened import source (module docstring)."""
+
+    kind: str
+    #: role → the chosen source stream (topic or folder).
+    topics: dict[str, str]
+    #: The calibration record the source itself holds (CameraInfo, sensor.yaml), maybe empty;
+    #: complete only once :meth:`events` is exhausted.
+    calibration: dict[str, Any]
+    frame_rate_hz: float
+    body: str
+    time_origin_ns: int
+    #: Samples :meth:`events` will yield (for progress).
+    total: int
+
+    def events(self) -> Iterator[Event]: ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None: ...

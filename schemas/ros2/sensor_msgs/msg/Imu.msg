@@ -1,0 +1,9 @@
+# An IMU sample as ROS 2 drivers publish it (copied from ROS 2 sensor_msgs); lbds import writes
+# one, its header.stamp the sample's own stamp (device time, not the host receive time).
+std_msgs/Header header
+geometry_msgs/Quaternion orientation
+float64[9] orientation_covariance
+geometry_msgs/Vector3 angular_velocity
+float64[9] angular_velocity_covariance
+geometry_msgs/Vector3 linear_acceleration
+float64[9] linear_acceleration_covariance

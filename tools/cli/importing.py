@@ -1,0 +1,68 @@
+"""``lbds import``: a ROS 1 / ROS 2 bag or an ASL folder as an lbds recording."""
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from lbds.tools.cli.app import _Bars, _progress, app, console, err_console
+from lbds.tools.cli.options import _output
+
+
+@app.command("import")
+def import_command(
+    source: Annotated[
+        Path,
+        typer.Argument(
+            help="A ROS 1 bag (.bag), a ROS 2 bag folder (sqlite3 or MCAP) or an ASL / EuRoC "
+            "folder (cam0/data.csv, imu0/data.csv, …)."
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
+    exposure: Annotated[
+        float | None,
+        typer.Option(help="The camera's exposure time, seconds (no bag or ASL folder states it)."),
+    ] = None,
+    image: Annotated[
+        str | None,
+        typer.Option(help="Image topic (Image or CompressedImage; ASL: the camera folder)."),
+    ] = None,
+    imu: Annotated[
+        str | None, typer.Option(help="sensor_msgs/msg/Imu topic (ASL: the IMU folder).")
+    ] = None,
+    pose: Annotated[
+        str | None,
+        typer.Option(
+            help="PoseStamped, TransformStamped or Odometry topic: the mocap pose "
+            "(ASL: vicon0, state_groundtruth_estimate0)."
+        ),
+    ] = None,
+    camera_info: Annotated[
+        str | None, typer.Option(help="sensor_msgs/msg/CameraInfo topic (the calibration).")
+    ] = None,
+    calibration: Annotated[
+        Path | None,
+        typer.Option(
+            help="Calibration record (lbds calibrate's YAML/JSON) laid over the source's own."
+        ),
+    ] = None,
+) -> None:
+    """Import a ROS bag or an ASL folder as an lbds recording (source: imported)."""
+    from lbds.dataset.importers import TopicChoice, import_recording
+
+    _output(out, option="--out", suffixes=(".mcap",), inputs=(source, calibration))
+    choice = TopicChoice(image=image, imu=imu, pose=pose, camera_info=camera_info)
+    with _progress() as progress:
+        summary = import_recording(
+            source, out=out, exposure_s=exposure, choice=choice, calibration_file=calibration,
+            progress=_Bars(progress),
+        )  # fmt: skip
+    table = Table("role", "source stream", title=f"{source} ({summary.kind}) → {out}")
+    for role, stream in summary.topics.items():
+        table.add_row(role, stream)
+    console.print(table)
+    counts = ", ".join(f"{topic} {count}" for topic, count in summary.counts.items())
+    console.print(f"{out}: {counts} in {summary.seconds:.1f} s")
+    for note in summary.notes:
+        err_console.print(f"note: {note}", highlight=False, markup=False)
