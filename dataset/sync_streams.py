@@ -263,19 +263,46 @@ def angle_track(
         t = fits["imu"].host_time(ticks * tick_s)
         rates = np.asarray(data["angular_velocity_rad_s"], dtype=float)
         return AngleTrack.from_rates(t, rates, rotation)
-    # A ROS driver stamps each sample (header.stamp) on the host's clock: taken as they are when
-    # within a second of the receive stamps, else (a device clock) mapped by their envelope.
-    stamp_ns = data["header.stamp.sec"].astype(np.int64) * 1_000_000_000 + data[
-        "header.stamp.nanosec"
-    ].astype(np.int64)
+    stamp = imu_sample_seconds(
+        data["header.stamp.sec"], data["header.stamp.nanosec"], data["publish_time_ns"],
+        data["log_time_ns"], origin_ns, label=f"{path}: {source.topic}",
+    )  # fmt: skip
+    rates = np.stack([data[f"angular_velocity.{axis}"] for axis in "xyz"], axis=1)
+    return AngleTrack.from_rates(stamp, rates.astype(float), rotation)
+
+
+def imu_sample_seconds(
+    sec: NDArray[Any],
+    nanosec: NDArray[Any],
+    publish_time_ns: NDArray[Any],
+    log_time_ns: NDArray[Any],
+    origin_ns: int,
+    *,
+    label: str = "imu",
+) -> FloatArray:
+    """The host seconds of a ``sensor_msgs/msg/Imu`` topic's samples, (N,).
+
+    A ROS driver stamps each sample (``header.stamp``) on the host's clock: the stamps are taken
+    as they are when within a second of the receive stamps, else (a device clock) mapped by their
+    lower envelope against the receive stamps. Without stamps the publish time stands in for
+    them. ``lbds sync`` and ``lbds export`` place a generic IMU by this one rule.
+
+    Args:
+        sec, nanosec: (N,) the header stamps' fields.
+        publish_time_ns, log_time_ns: (N,) the MCAP times of the messages.
+        origin_ns: host ns of the timeline's 0.
+        label: names the topic in the log.
+    """
+    stamp_ns = np.asarray(sec).astype(np.int64) * 1_000_000_000 + np.asarray(nanosec).astype(
+        np.int64
+    )
     if not np.all(stamp_ns > 0):  # no sensor stamps: the publish time stands in for them
-        stamp_ns = data["publish_time_ns"].astype(np.int64)
-    host = seconds_since(data["log_time_ns"], origin_ns)
+        stamp_ns = np.asarray(publish_time_ns).astype(np.int64)
+    host = seconds_since(log_time_ns, origin_ns)
     stamp = seconds_since(stamp_ns, origin_ns)
     if abs(float(np.median(host - stamp))) > 1.0:
         fit = fit_clock(stamp - stamp[0], host)
-        log.info("%s: %s clock rate %.9f, latency median %.4f s", path, source.topic, fit.rate,
+        log.info("%s clock rate %.9f, latency median %.4f s", label, fit.rate,
                  fit.latency_median_s)  # fmt: skip
         stamp = fit.host_time(stamp - stamp[0])
-    rates = np.stack([data[f"angular_velocity.{axis}"] for axis in "xyz"], axis=1)
-    return AngleTrack.from_rates(stamp, rates.astype(float), rotation)
+    return stamp

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.frame_match import match_frames
+from lbds.dataset.sync_streams import IMU_MESSAGE_TYPE, imu_sample_seconds
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.clock import ClockMap
 from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S
@@ -71,7 +72,11 @@ class Timeline:
             ``acceleration_g``, ``magnetic_field_gauss`` (T, 3) in IMU axes, ``timer_ticks``;
             mocap ``position_m`` (T, 3), ``orientation_xyzw`` (T, 4) (rigid body in the mocap
             world), ``tracking_valid`` (T,), ``frame_number``; rail ``position_m``,
-            ``velocity_setpoint_m_s``, ``trigger_count``, ``sample_index``. Sorted by ``t``.
+            ``velocity_setpoint_m_s``, ``trigger_count``, ``sample_index``; a
+            ``sensor_msgs/msg/Imu`` topic the sync used as its rotation source
+            (:func:`generic_gyro`, e.g. ``imu_data`` for ``/imu/data``):
+            ``angular_velocity_rad_s`` and ``linear_acceleration_m_s2`` (T, 3) in its axes.
+            Sorted by ``t``.
         metadata: the recording's metadata records by name.
         sync: the sync result (JSON form) the times come from.
     """
@@ -128,6 +133,31 @@ _FIELDS: dict[str, dict[str, str]] = {
 }
 
 
+@dataclass(frozen=True)
+class GenericGyro:
+    """A ``sensor_msgs/msg/Imu`` topic that ``lbds sync --gyro`` aligned the images with.
+
+    Attributes:
+        topic: its topic, e.g. ``/imu/data``.
+        stream: its name in :attr:`Timeline.motion` (the topic, ``/`` as ``_``: ``imu_data``).
+        rotation_key: the calibration field of its axes, ``R_camera_<stream>``; the export falls
+            back on ``R_camera_imu`` as the sync does.
+    """
+
+    topic: str
+    stream: str
+    rotation_key: str
+
+
+def generic_gyro(sync: Mapping[str, Any]) -> GenericGyro | None:
+    """The sync's rotation source when it is a generic IMU topic (not the FOG or the GX1)."""
+    topic = str(sync.get("quality", {}).get("rotation_source", "") or "")
+    if not topic or topic in (FOG.name, IMU.name):
+        return None
+    stream = topic.strip("/").replace("/", "_")
+    return GenericGyro(topic, stream, f"R_camera_{stream}")
+
+
 def read_timeline(
     path: str | Path, sync: Mapping[str, Any], *, body: str | None = None
 ) -> Timeline:
@@ -155,9 +185,21 @@ def read_timeline(
         if MOCAP_FRAME.name in columns:
             columns[MOCAP_FRAME.name] |= {"position_m": [], "orientation_xyzw": [], "valid": []}
         topics = present + [CAMERA_IMAGE.name] * (CAMERA_IMAGE.name in rec.topics)
+        gyro = generic_gyro(sync)
+        summary = None if gyro is None else rec.topics.get(gyro.topic)
+        if gyro is not None and summary is not None and summary.type_name == IMU_MESSAGE_TYPE:
+            topics.append(gyro.topic)
+        imu_rows: list[tuple[Any, ...]] = []
         for item in rec.messages(topics, in_log_time_order=False):  # sorted by t below
             if item.topic == CAMERA_IMAGE.name:
                 image_ids.append(item.sequence)
+                continue
+            if gyro is not None and item.topic == gyro.topic:
+                m = item.message
+                w, a = m.angular_velocity, m.linear_acceleration
+                imu_rows.append((m.header.stamp.sec, m.header.stamp.nanosec,
+                                 item.publish_time_ns, item.log_time_ns,
+                                 w.x, w.y, w.z, a.x, a.y, a.z))  # fmt: skip
                 continue
             col = columns[item.topic]
             col["log_time_ns"].append(item.log_time_ns)
@@ -198,6 +240,8 @@ def read_timeline(
     )
     devices = metadata.get(META_RIG, {}).get("devices", {})
     motion = _motion(arrays, devices, sync, path)
+    if gyro is not None and len(imu_rows) > 1:
+        motion[gyro.stream] = _generic_imu(imu_rows, sync, path, gyro)
     if META_RUN not in metadata:
         log.warning("%s: no lbds.run record; times count from the sync result's origin", path)
     return Timeline(frames=frames, motion=motion, metadata=metadata, sync=dict(sync))
@@ -268,6 +312,24 @@ def _motion(
         for key in fields:
             fields[key] = fields[key][order]
     return motion
+
+
+def _generic_imu(
+    rows: list[tuple[Any, ...]], sync: Mapping[str, Any], path: Path, gyro: GenericGyro
+) -> dict[str, NDArray[Any]]:
+    """A generic IMU topic's samples on the timeline, as the sync placed them, sorted by ``t``."""
+    table = np.asarray(rows, dtype=object)
+    origin = int(sync.get("time_origin_ns", 0))
+    t = imu_sample_seconds(
+        table[:, 0].astype(np.int64), table[:, 1].astype(np.int64), table[:, 2].astype(np.int64),
+        table[:, 3].astype(np.int64), origin, label=f"{path}: {gyro.topic}",
+    )  # fmt: skip
+    order = np.argsort(t, kind="stable")
+    return {
+        "t": t[order],
+        "angular_velocity_rad_s": table[order, 4:7].astype(np.float64),
+        "linear_acceleration_m_s2": table[order, 7:10].astype(np.float64),
+    }
 
 
 def iter_images(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8]]]:

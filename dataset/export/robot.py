@@ -43,7 +43,7 @@ from lbds.dataset.exposure_motion import (
     plane_depths,
     robot_exposure_motion,
 )
-from lbds.dataset.timeline import Timeline, iter_images
+from lbds.dataset.timeline import Timeline, generic_gyro, iter_images
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import RecordingError
@@ -63,13 +63,11 @@ def _plan_robot(
 ) -> SequencePlan:
     calibration = timeline.calibration
     camera, image_size = _camera(calibration, recording)
-    fog = timeline.motion["fog"]
-    R_camera_fog = np.asarray(calibration.get("R_camera_fog", np.eye(3)), dtype=np.float64)
     R_camera_body = np.asarray(calibration.get("R_camera_body", np.eye(3)), dtype=np.float64)
-    gyro = GyroTrack.from_rates(*gyro_rates_camera(fog["t"], fog["angle_rad"], R_camera_fog))
+    notes: list[str] = []
+    gyro, gyro_label = _gyro_track(recording, timeline, notes)
     mocap = timeline.motion.get("mocap")
     target = calibration.get("target")
-    notes: list[str] = []
     if target is None:
         notes.append("no target in the calibration: no ground-truth corners, depth unknown")
     if mocap is None:
@@ -108,9 +106,13 @@ def _plan_robot(
         if progress is not None and done % 10 == 0:
             progress("PSFs", done, len(index))
     if index.size == 0:
-        raise RecordingError(f"{recording}: no frame's exposure lies within the FOG's samples")
+        raise RecordingError(
+            f"{recording}: no frame's exposure lies within the {gyro_label}'s samples"
+        )
     if index.size < len(frames.frame_id):
-        notes.append(f"{len(frames.frame_id) - index.size} frames outside the FOG's samples")
+        notes.append(
+            f"{len(frames.frame_id) - index.size} frames outside the {gyro_label}'s samples"
+        )
     if camera.is_rolling_shutter:
         notes.append(
             f"rolling shutter ({camera.line_delay_s * 1e6:.2f} µs per row): each PSF grid row "
@@ -140,6 +142,39 @@ def _plan_robot(
         sharp_file=_sharp_file(recording, frame_ids, notes),
         notes=notes,
     )
+
+
+def _gyro_track(recording: Path, timeline: Timeline, notes: list[str]) -> tuple[GyroTrack, str]:
+    """The camera's rotation over the run: the FOG's, else the generic IMU topic the sync aligned
+    the images with (``lbds sync --gyro TOPIC``, e.g. an imported recording's ``/imu/data``),
+    its rates turned into camera axes by ``R_camera_<stream>``, else ``R_camera_imu``.
+
+    Raises:
+        RecordingError: neither is in the timeline, or the IMU's rotation is not calibrated.
+    """
+    calibration = timeline.calibration
+    fog = timeline.motion.get("fog")
+    if fog is not None:
+        R_camera_fog = np.asarray(calibration.get("R_camera_fog", np.eye(3)), dtype=np.float64)
+        return GyroTrack.from_rates(*gyro_rates_camera(fog["t"], fog["angle_rad"], R_camera_fog)), (
+            "FOG"
+        )  # fmt: skip
+    generic = generic_gyro(timeline.sync)
+    if generic is None or generic.stream not in timeline.motion:
+        raise RecordingError(
+            f"{recording}: no FOG samples and no IMU topic from the sync (lbds sync --gyro "
+            "TOPIC); nothing gives the camera's motion"
+        )
+    key = generic.rotation_key if generic.rotation_key in calibration else "R_camera_imu"
+    if key not in calibration:
+        raise RecordingError(
+            f"{recording}: the calibration has no {generic.rotation_key} or R_camera_imu for "
+            f"{generic.topic}; give lbds export --calibration FILE"
+        )
+    imu = timeline.motion[generic.stream]
+    R = np.asarray(calibration[key], dtype=np.float64)
+    notes.append(f"rotation from {generic.topic} (the sync's rotation source; no FOG)")
+    return GyroTrack.from_rates(imu["t"], imu["angular_velocity_rad_s"] @ R.T), generic.topic
 
 
 def _sharp_file(recording: Path, frame_ids: NDArray[np.int64], notes: list[str]) -> Path | None:

@@ -23,7 +23,7 @@ from lbds.dataset.export.plans import SPLIT_NAMES, SequencePlan, sequence_name
 from lbds.dataset.export.rail import _plan_rail
 from lbds.dataset.export.robot import _plan_robot
 from lbds.dataset.split_writer import SplitWriter
-from lbds.dataset.timeline import iter_images, read_timeline
+from lbds.dataset.timeline import generic_gyro, iter_images, read_timeline
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.calibration import with_overrides
 from lbds.schemas.camera import Camera
@@ -153,17 +153,23 @@ def plan_sequence(
             raise RecordingError(f"{recording}: the calibration record has no {key}")
     if "rail" in timeline.motion:
         plan = _plan_rail(recording, timeline, name, grid, progress)
-    elif "fog" in timeline.motion:
+    elif "fog" in timeline.motion or _has_generic_gyro(timeline):
         plan = _plan_robot(recording, timeline, name, grid, progress)
     else:
         raise RecordingError(
-            f"{recording}: neither FOG nor rail encoder samples; nothing gives the camera's motion"
+            f"{recording}: neither FOG nor rail encoder samples nor an IMU topic the sync used "
+            "(lbds sync --gyro TOPIC); nothing gives the camera's motion"
         )
     if calibration_files:
         plan.notes.append(
             "calibration overridden by " + ", ".join(Path(f).name for f in calibration_files)
         )
     return plan
+
+
+def _has_generic_gyro(timeline: Any) -> bool:
+    gyro = generic_gyro(timeline.sync)
+    return gyro is not None and gyro.stream in timeline.motion
 
 
 def _frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]]:
