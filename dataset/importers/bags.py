@@ -41,10 +41,13 @@ _NOT_BODY = {"pose", "poses", "odom", "odometry", "transform", "tf", "state", "g
 
 
 def bag_kind(path: Path) -> str | None:
-    """``ros1`` for a ``.bag`` file, ``ros2`` for a folder with ``metadata.yaml``, else None."""
+    """``ros1`` for a ``.bag`` file, ``ros2`` for a folder with ``metadata.yaml`` or a bare
+    ``.mcap`` file (ROS 2 profile), else None."""
     if path.is_file() and path.suffix == ".bag":
         return "ros1"
     if path.is_dir() and (path / "metadata.yaml").is_file():
+        return "ros2"
+    if path.is_file() and path.suffix == ".mcap":
         return "ros2"
     return None
 

@@ -1,9 +1,10 @@
 """``lbds import``: one loop over a source's samples into an lbds recording.
 
 :func:`import_recording` tells the source's kind (a ``.bag`` file: ROS 1; a folder with
-``metadata.yaml``: ROS 2, sqlite3 or MCAP; a folder of sensor folders: ASL), opens it (which
-picks its streams), streams every sample into :class:`lbds.dataset.importers.output.ImportWriter`
-on a temporary file beside ``out`` and renames it on success. The calibration record is the
+``metadata.yaml`` or a ``.mcap`` file: ROS 2, sqlite3 or MCAP; a folder of sensor folders: ASL),
+opens it (which picks its streams), streams every sample into
+:class:`lbds.dataset.importers.output.ImportWriter` on a temporary file beside ``out`` and renames
+it on success. The calibration record is the
 source's own (a bag's ``CameraInfo``, an ASL camera's ``sensor.yaml``) with ``--calibration FILE``
 laid over it (:func:`lbds.schemas.calibration.with_overrides`).
 """
@@ -68,8 +69,8 @@ def open_source(path: Path, choice: TopicChoice) -> Source:
             raise ConfigError(f"{path}: an ASL folder has no topics; --camera-info is for bags")
         return AslSource(path, choice)
     raise InputError(
-        f"{path}: neither a ROS 1 bag (.bag), a ROS 2 bag (a folder with metadata.yaml) nor an "
-        "ASL folder (cam0/data.csv, …)"
+        f"{path}: neither a ROS 1 bag (.bag), a ROS 2 bag (a folder with metadata.yaml, or an "
+        ".mcap file) nor an ASL folder (cam0/data.csv, …)"
     )
 
 
@@ -88,8 +89,8 @@ def _notes(source: Source, record: dict[str, Any]) -> list[str]:
     notes = []
     if "camera_matrix" not in record:
         notes.append(
-            "no camera calibration (no CameraInfo, no sensor.yaml intrinsics): give lbds sync "
-            "and lbds export --calibration camera.yaml"
+            "no camera calibration (no CameraInfo, no sensor.yaml intrinsics): give "
+            "--calibration camera.yaml (lbds import, sync or export)"
         )
     if "imu" in source.topics and "R_camera_imu" not in record:
         notes.append(

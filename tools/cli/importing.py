@@ -15,8 +15,8 @@ def import_command(
     source: Annotated[
         Path,
         typer.Argument(
-            help="A ROS 1 bag (.bag), a ROS 2 bag folder (sqlite3 or MCAP) or an ASL / EuRoC "
-            "folder (cam0/data.csv, imu0/data.csv, …)."
+            help="A ROS 1 bag (.bag), a ROS 2 bag (folder: sqlite3 or MCAP; or a .mcap file) or an "
+            "ASL / EuRoC folder (cam0/data.csv, imu0/data.csv, …)."
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
