@@ -325,8 +325,14 @@ def _generic_imu(
         table[:, 3].astype(np.int64), origin, label=f"{path}: {gyro.topic}",
     )  # fmt: skip
     order = np.argsort(t, kind="stable")
+    t = t[order]
+    keep = np.concatenate([[True], np.diff(t) > 0])  # a repeated stamp: its first sample
+    if not np.all(keep):
+        log.info("%s: %s: %d samples with a repeated stamp left out", path, gyro.topic,
+                 int(np.count_nonzero(~keep)))  # fmt: skip
+    order = order[keep]
     return {
-        "t": t[order],
+        "t": t[keep],
         "angular_velocity_rad_s": table[order, 4:7].astype(np.float64),
         "linear_acceleration_m_s2": table[order, 7:10].astype(np.float64),
     }

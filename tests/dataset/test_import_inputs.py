@@ -122,8 +122,11 @@ def test_euroc_sensor_files_give_the_camera_and_the_imu_rotation() -> None:
 # --- bad inputs --------------------------------------------------------------------------------
 
 
-def _bag(path: Path, topics: dict[str, str], *, encoding: str = "mono8") -> Path:
-    """A ROS 2 sqlite3 bag with two messages on each of ``topics`` (name → type)."""
+def _bag(
+    path: Path, topics: dict[str, str], *, encoding: str = "mono8", imu_stamps: int = 2
+) -> Path:
+    """A ROS 2 sqlite3 bag with two messages on each of ``topics`` (name → type), ``imu_stamps``
+    on an Imu topic (every second one stamped as its predecessor from the third on)."""
     from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -132,10 +135,12 @@ def _bag(path: Path, topics: dict[str, str], *, encoding: str = "mono8") -> Path
     with Writer(path, version=9) as writer:
         for name, type_name in topics.items():
             connection = writer.add_connection(name, type_name, typestore=store)
-            for k in range(2):
+            is_imu = type_name.endswith("Imu")
+            for k in range(imu_stamps if is_imu else 2):
                 ns = 1_000_000_000 + k * 50_000_000
+                stamped = k - 1 if is_imu and k >= 2 and k % 2 == 1 else k
                 head = types["std_msgs/msg/Header"](
-                    stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=k * 50_000_000),
+                    stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=stamped * 50_000_000),
                     frame_id="x",
                 )
                 if type_name == "sensor_msgs/msg/Image":
@@ -210,3 +215,21 @@ def test_a_missing_exposure_and_a_wrong_topic_type_are_refused(tmp_path: Path) -
         )
     with pytest.raises(InputError, match="neither a ROS 1 bag"):
         import_recording(tmp_path, out=tmp_path / "a.mcap", exposure_s=0.01)
+
+
+def test_a_repeated_imu_stamp_leaves_the_timeline_strictly_increasing(tmp_path: Path) -> None:
+    from lbds.dataset.timeline import read_timeline
+
+    topics = {"/cam/image": "sensor_msgs/msg/Image", "/imu": "sensor_msgs/msg/Imu"}
+    bag = _bag(tmp_path / "bag", topics, imu_stamps=6)  # stamps 0, 1, 2, 2, 4, 4 × 50 ms
+    out = tmp_path / "imported.mcap"
+    import_recording(bag, out=out, exposure_s=0.01)
+    sync = {
+        "time_origin_ns": 1_000_000_000,
+        "clocks": {"camera": {"rate": 1.0, "offset_s": -1.0}},
+        "camera": {"exposure_s": 0.01, "exposure_start_offset_s": 0.0},
+        "quality": {"rotation_source": "/imu/data"},
+    }
+    imu = read_timeline(out, sync).motion["imu_data"]
+    np.testing.assert_allclose(imu["t"], [0.0, 0.05, 0.1, 0.2], atol=1e-9)
+    assert imu["angular_velocity_rad_s"].shape == (4, 3)
