@@ -40,7 +40,11 @@ def wiener(
     Args:
         blurred: ``(H, W)`` or ``(H, W, C)`` blurred image.
         psf: ``(kh, kw)`` PSF.
-        nsr: noise-to-signal power ratio, >= 0 (typically 1e-3 ... 1e-2 for 8-bit frames).
+        nsr: noise-to-signal power ratio, >= 0. The best value grows with the noise
+            (``bench/wiener_nsr.py``, 12 photo × blur cases per noise level, σ of a [0, 1]
+            frame): 5e-3 at σ = 0.002, 1e-2 at 0.005, 2e-2 at 0.01, 3e-2 at 0.02, so roughly 1.5
+            to 2.5 σ; 1e-3 is worse than the blurred input from σ = 0.01 on. ``lbds bench``'s
+            0.01 loses the least in the worst of those 48 cases (2.7 dB below that case's best).
         boundary: ``"pad"`` or ``"periodic"`` (package docstring).
 
     Returns:
