@@ -195,7 +195,7 @@ class ImportWriter:
         camera = self.streams.get("camera")
         if camera is not None:
             devices["camera"] = {
-                "backend": "imported", "model": f"{kind} topic {camera.topic}",
+                "backend": "imported", "model": f"imported {kind} stream {camera.topic}",
                 "width": self.size[0], "height": self.size[1], "pixel_format": self.pixel_format,
                 "exposure_s": self.exposure_s, "gain_db": 0.0,
                 "nominal_frame_rate_hz": self.frame_rate_hz, "trigger_mode": "free_run",
@@ -204,13 +204,13 @@ class ImportWriter:
         imu = self.streams.get("imu")
         if imu is not None:
             devices["imu_data"] = {
-                "backend": "imported", "model": f"{kind} topic {imu.topic}",
+                "backend": "imported", "model": f"imported {kind} stream {imu.topic}",
                 "topic": IMU_TOPIC.name, "rate_hz": round(imu.rate_hz, 3),
             }  # fmt: skip
         mocap = self.streams.get("mocap")
         if mocap is not None:
             devices["mocap"] = {
-                "backend": "imported", "model": f"{kind} topic {mocap.topic}",
+                "backend": "imported", "model": f"imported {kind} stream {mocap.topic}",
                 "rate_hz": round(mocap.rate_hz, 3), "hires_clock_hz": 1_000_000_000,
                 "rigid_bodies": [{"id": 1, "name": self.body}],
             }  # fmt: skip

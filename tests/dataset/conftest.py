@@ -42,6 +42,7 @@ class ImportSources:
     recording: Path
     truth: dict[str, Any]
     calibration: Path  # R_camera_imu, R_camera_body and the target (no camera fields)
+    asl_calibration: Path  # R_camera_body and the target (R_camera_imu from the sensor.yaml)
     ros1: Path
     ros2_sqlite3: Path
     ros2_mcap: Path
@@ -182,6 +183,8 @@ def write_sources(run: Path, truth: dict[str, Any], folder: Path) -> ImportSourc
     calibration = folder / "rig-calibration.yaml"
     keys = ("R_camera_imu", "R_camera_body", "target")
     calibration.write_text(yaml.safe_dump({key: recorded[key] for key in keys}))
+    asl_calibration = folder / "asl-calibration.yaml"
+    asl_calibration.write_text(yaml.safe_dump({key: recorded[key] for key in keys[1:]}))
     bags = _Bags(folder)
     asl = folder / "asl" / "mav0"
     for name in ("cam0/data", "imu0", "vicon0"):
@@ -250,7 +253,7 @@ def write_sources(run: Path, truth: dict[str, Any], folder: Path) -> ImportSourc
                   "T_BS": {"cols": 4, "rows": 4, "data": np.eye(4).ravel().tolist()}}  # fmt: skip
     (asl / "imu0/sensor.yaml").write_text("%YAML:1.0\n" + yaml.safe_dump(imu_sensor))
     return ImportSources(
-        run, truth, calibration, bags.paths["ros1"], bags.paths["ros2_sqlite3"],
+        run, truth, calibration, asl_calibration, bags.paths["ros1"], bags.paths["ros2_sqlite3"],
         bags.paths["ros2_mcap"], asl.parent,
     )  # fmt: skip
 

@@ -79,9 +79,11 @@ def imported(import_sources: Any, tmp_path_factory: pytest.TempPathFactory) -> d
     out = {}
     for kind in FORMATS:
         out[kind] = folder / f"{kind}.mcap"
+        # the ASL folder's R_camera_imu comes from its sensor.yaml files' T_BS
+        rotations = import_sources.asl_calibration if kind == "asl" else import_sources.calibration
         _lbds(
             "import", getattr(import_sources, kind), "--out", out[kind], "--exposure", "0.03",
-            "--calibration", import_sources.calibration,
+            "--calibration", rotations,
         )  # fmt: skip
     return out
 
@@ -102,7 +104,7 @@ def test_an_import_keeps_the_frames_stamps_and_calibration(
     assert counts[IMU_TOPIC.name] == 1167 and counts["/mocap/frame"] == 363
     calibration = meta[META_CALIBRATION]
     recorded = import_sources.truth["recorded_calibration"]
-    # the camera from the CameraInfo / sensor.yaml, the rotations from --calibration
+    # the camera from the CameraInfo / sensor.yaml, R_camera_imu from --calibration / T_BS
     np.testing.assert_allclose(calibration["camera_matrix"], recorded["camera_matrix"])
     assert calibration["image_size"] == recorded["image_size"]
     np.testing.assert_allclose(calibration["R_camera_imu"], recorded["R_camera_imu"], atol=1e-12)
