@@ -183,6 +183,7 @@ class AslSource:
             "imu" in self.topics) else {}  # fmt: skip
         self.calibration = camera_calibration(camera_yaml, imu_yaml, root / self.topics["image"])
         self.frame_rate_hz = float(camera_yaml.get("rate_hz", 0.0) or 0.0)
+        self.notes: list[str] = []
         self.body = DEFAULT_BODY
         self.total = sum(_count(root / name / "data.csv") for name in self.topics.values())
         firsts = [next(_rows(root / name / "data.csv"), None) for name in self.topics.values()]

@@ -76,6 +76,7 @@ class BagSource:
         self.path = path
         self.kind = bag_kind(path) or "ros2"
         self.calibration: dict[str, Any] = {}
+        self.notes: list[str] = []
         self.frame_rate_hz = 0.0
         try:
             self._reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))

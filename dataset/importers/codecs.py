@@ -72,12 +72,15 @@ class ImuSample:
         angular_velocity: (3,) rad/s in the IMU's axes.
         linear_acceleration: (3,) m/s² in the IMU's axes.
         orientation_xyzw: (4,) as the driver gave it (all zero: none).
+        has_acceleration: False for a gyro-only source (``linear_acceleration`` is then zero and
+            the message's acceleration covariance says so: -1).
     """
 
     stamp_ns: int
     angular_velocity: tuple[float, float, float]
     linear_acceleration: tuple[float, float, float]
     orientation_xyzw: tuple[float, float, float, float]
+    has_acceleration: bool = True
 
 
 @dataclass(frozen=True)

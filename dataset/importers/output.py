@@ -1,6 +1,7 @@
 """The lbds recording an import writes: the topics and metadata of ``lbds record``.
 
-Whatever the source (a ROS bag, an ASL folder), :class:`ImportWriter` writes:
+Whatever the source (a ROS bag, an ASL folder, a video and its gyro log), :class:`ImportWriter`
+writes:
 
 * ``/camera/image_raw`` (``sensor_msgs/msg/Image``, MCAP sequence = frame id, numbered 1, 2, …
   in the source's order) and ``/camera/frame_info`` (``lbds_msgs/msg/CameraFrameInfo``) per
@@ -157,7 +158,9 @@ class ImportWriter:
             "angular_velocity": messages.point(w),
             "angular_velocity_covariance": [0.0] * 9,
             "linear_acceleration": messages.point(a),
-            "linear_acceleration_covariance": [0.0] * 9,
+            # ROS: -1 = no such estimate (a gyro-only source)
+            "linear_acceleration_covariance": [0.0 if sample.has_acceleration else -1.0]
+            + [0.0] * 8,
         }
         self.writer.write(
             IMU_TOPIC, message, log_time_ns=log_time_ns, publish_time_ns=sample.stamp_ns,
@@ -225,16 +228,19 @@ class ImportWriter:
         calibration: dict[str, Any],
         checksum: str,
         topics: dict[str, str],
+        companions: dict[str, Any] | None = None,
     ) -> dict[str, int]:
         """Write the metadata records and close the file; returns the message counts per topic.
 
         Args:
             source: the imported file or folder.
-            kind: ``ros1``, ``ros2`` or ``asl``.
+            kind: ``ros1``, ``ros2``, ``asl`` or ``video``.
             time_origin_ns: host ns of the run's time 0 (the source's first receive time).
             calibration: the calibration record (checked here).
             checksum: sha256 of the source (:func:`sha256_of_source`).
             topics: role → the source topic (or file) each stream came from.
+            companions: more ``lbds.run`` fields naming the source's other files (a video's
+                ``imported_gyro_log`` and its ``imported_gyro_log_sha256``).
         """
         record = check_calibration(calibration, source=str(source))
         self.writer.add_metadata(
@@ -245,6 +251,7 @@ class ImportWriter:
                 "imported_kind": kind,
                 "imported_sha256": checksum,
                 "imported_topics": topics,
+                **(companions or {}),
                 "scene": "unknown",
                 "time_origin_ns": int(time_origin_ns),
                 "lbds_version": lbds_version(),

@@ -1,12 +1,12 @@
 """``lbds import``: one loop over a source's samples into an lbds recording.
 
 :func:`import_recording` tells the source's kind (a ``.bag`` file: ROS 1; a folder with
-``metadata.yaml`` or a ``.mcap`` file: ROS 2, sqlite3 or MCAP; a folder of sensor folders: ASL),
-opens it (which picks its streams), streams every sample into
-:class:`lbds.dataset.importers.output.ImportWriter` on a temporary file beside ``out`` and renames
-it on success. The calibration record is the
-source's own (a bag's ``CameraInfo``, an ASL camera's ``sensor.yaml``) with ``--calibration FILE``
-laid over it (:func:`lbds.schemas.calibration.with_overrides`).
+``metadata.yaml`` or a ``.mcap`` file: ROS 2, sqlite3 or MCAP; a folder of sensor folders: ASL;
+a video file: a video with its Gyroflow ``.gcsv`` gyro log), opens it (which picks its streams),
+streams every sample into :class:`lbds.dataset.importers.output.ImportWriter` on a temporary
+file beside ``out`` and renames it on success. The calibration record is the source's own (a
+bag's ``CameraInfo``, an ASL camera's ``sensor.yaml``, a gyro log's rolling-shutter readout)
+with ``--calibration FILE`` laid over it (:func:`lbds.schemas.calibration.with_overrides`).
 """
 
 import logging
@@ -21,6 +21,7 @@ from lbds.dataset.importers.bags import BagSource, bag_kind
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
 from lbds.dataset.importers.output import IMU_TOPIC, ImportWriter, sha256_of_source
 from lbds.dataset.importers.sources import Source, TopicChoice
+from lbds.dataset.importers.video import VIDEO_SUFFIXES, VideoSource, is_video
 from lbds.schemas.calibration import with_overrides
 from lbds.schemas.errors import ConfigError, InputError
 from lbds.schemas.outputs import atomic_output
@@ -38,7 +39,7 @@ class ImportSummary:
 
     Attributes:
         path: the recording.
-        kind: ``ros1``, ``ros2`` or ``asl``.
+        kind: ``ros1``, ``ros2``, ``asl`` or ``video``.
         topics: role → the source stream it came from.
         counts: output topic → messages written.
         seconds: wall time of the import.
@@ -53,15 +54,31 @@ class ImportSummary:
     notes: list[str] = field(default_factory=list)
 
 
-def open_source(path: Path, choice: TopicChoice) -> Source:
+def open_source(path: Path, choice: TopicChoice, gyro_log: Path | None = None) -> Source:
     """The source at ``path``, opened (module docstring).
 
+    Args:
+        path: the bag, ASL folder or video.
+        choice: the topics the user named.
+        gyro_log: a video's ``.gcsv`` (None: the one beside it); for videos only.
+
     Raises:
-        InputError: no such path, or neither a bag nor an ASL folder.
+        InputError: no such path, or neither a bag, an ASL folder nor a video.
         ConfigError: a topic option that does not fit the source.
     """
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
+    if is_video(path):
+        named = [option for option, value in (
+            ("--image", choice.image), ("--imu", choice.imu), ("--pose", choice.pose),
+            ("--camera-info", choice.camera_info)) if value is not None]  # fmt: skip
+        if named:
+            raise ConfigError(
+                f"{path}: a video has no topics; {', '.join(named)} are for bags and ASL folders"
+            )
+        return VideoSource(path, gyro_log)
+    if gyro_log is not None:
+        raise ConfigError(f"--gyro {gyro_log}: a gyro log goes with a video source, not {path}")
     if bag_kind(path) is not None:
         return BagSource(path, choice)
     if path.is_dir() and asl_root(path) is not None:
@@ -70,7 +87,7 @@ def open_source(path: Path, choice: TopicChoice) -> Source:
         return AslSource(path, choice)
     raise InputError(
         f"{path}: neither a ROS 1 bag (.bag), a ROS 2 bag (a folder with metadata.yaml, or an "
-        ".mcap file) nor an ASL folder (cam0/data.csv, …)"
+        f".mcap file), an ASL folder (cam0/data.csv, …) nor a video ({', '.join(VIDEO_SUFFIXES)})"
     )
 
 
@@ -86,7 +103,7 @@ def _calibration(
 
 
 def _notes(source: Source, record: dict[str, Any]) -> list[str]:
-    notes = []
+    notes = list(source.notes)
     if "camera_matrix" not in record:
         notes.append(
             "no camera calibration (no CameraInfo, no sensor.yaml intrinsics): give "
@@ -107,18 +124,21 @@ def import_recording(
     exposure_s: float | None,
     choice: TopicChoice | None = None,
     calibration_file: str | Path | None = None,
+    gyro_log: str | Path | None = None,
     progress: Progress | None = None,
 ) -> ImportSummary:
-    """Import a ROS bag or an ASL folder as an lbds recording (module docstring).
+    """Import a ROS bag, an ASL folder or a video and its gyro log as an lbds recording (module
+    docstring).
 
     Args:
-        source: the ``.bag`` file, ROS 2 bag folder or ASL folder.
+        source: the ``.bag`` file, ROS 2 bag folder, ASL folder or video file.
         out: the ``.mcap`` to write (written to a temporary file beside it, renamed on success).
         exposure_s: the camera's exposure time in seconds (no source states it).
         choice: the topics (ASL: sensor folders) the user named; the rest (None: all) found
             automatically.
         calibration_file: a calibration record (``lbds calibrate``'s YAML or JSON) laid over
             the source's own.
+        gyro_log: a video's Gyroflow ``.gcsv`` (None: the one beside the video, same stem).
         progress: ``progress(what, done, total)``.
 
     Raises:
@@ -136,7 +156,8 @@ def import_recording(
     overrides = None if calibration_file is None else Path(calibration_file)
     if overrides is not None and not overrides.is_file():
         raise ConfigError(f"--calibration {overrides}: no such file")
-    with open_source(path, choice) as opened:
+    gyro = None if gyro_log is None else Path(gyro_log)
+    with open_source(path, choice, gyro) as opened:
         if exposure_s is None:
             raise ConfigError(
                 f"{path}: the source does not state the camera's exposure; give --exposure SECONDS"
@@ -144,8 +165,14 @@ def import_recording(
         if not 0.0 < exposure_s < 10.0:
             raise ConfigError(f"--exposure {exposure_s}: give the exposure time in seconds (> 0)")
         checksum = sha256_of_source(path)
+        companions: dict[str, Any] = {}
+        if isinstance(opened, VideoSource):  # the gyro log is the other half of the source
+            companions = {
+                "imported_gyro_log": str(opened.log_path.resolve()),
+                "imported_gyro_log_sha256": sha256_of_source(opened.log_path),
+            }
         step = f"importing {path.name}"
-        with atomic_output(target, inputs=[path, overrides]) as temporary:
+        with atomic_output(target, inputs=[path, overrides, gyro]) as temporary:
             writer = ImportWriter(
                 temporary, exposure_s, frame_rate_hz=opened.frame_rate_hz, body=opened.body
             )
@@ -168,6 +195,7 @@ def import_recording(
                 counts = writer.finish(
                     source=path, kind=opened.kind, time_origin_ns=opened.time_origin_ns,
                     calibration=record, checksum=checksum, topics=opened.topics,
+                    companions=companions,
                 )  # fmt: skip
             except BaseException:
                 writer.abort()

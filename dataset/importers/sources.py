@@ -68,8 +68,12 @@ class Source(Protocol):
     frame_rate_hz: float
     body: str
     time_origin_ns: int
-    #: Samples :meth:`events` will yield (for progress).
+    #: Samples :meth:`events` will yield (for progress; a video's frame count is the
+    #: container's estimate).
     total: int
+    #: What the user should know about the source (rows left out, ...); complete once
+    #: :meth:`events` is exhausted.
+    notes: list[str]
 
     def events(self) -> Iterator[Event]: ...
 

@@ -1,4 +1,5 @@
-"""``lbds import``: a ROS 1 / ROS 2 bag or an ASL folder as an lbds recording."""
+"""``lbds import``: a ROS 1 / ROS 2 bag, an ASL folder or a video with its Gyroflow gyro log as an
+lbds recording."""
 
 from pathlib import Path
 from typing import Annotated
@@ -15,14 +16,22 @@ def import_command(
     source: Annotated[
         Path,
         typer.Argument(
-            help="A ROS 1 bag (.bag), a ROS 2 bag (folder: sqlite3 or MCAP; or a .mcap file) or an "
-            "ASL / EuRoC folder (cam0/data.csv, imu0/data.csv, …)."
+            help="A ROS 1 bag (.bag), a ROS 2 bag (folder: sqlite3 or MCAP; or a .mcap file), an "
+            "ASL / EuRoC folder (cam0/data.csv, imu0/data.csv, …) or a video (.mp4, .mov, .mkv, "
+            "…) with its Gyroflow gyro log (--gyro)."
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
     exposure: Annotated[
         float | None,
-        typer.Option(help="The camera's exposure time, seconds (no bag or ASL folder states it)."),
+        typer.Option(help="The camera's exposure time, seconds (no source states it)."),
+    ] = None,
+    gyro: Annotated[
+        Path | None,
+        typer.Option(
+            help="A video's Gyroflow gyro log (.gcsv); default: the .gcsv beside the video with "
+            "its stem (clip.mp4 → clip.gcsv)."
+        ),
     ] = None,
     image: Annotated[
         str | None,
@@ -48,15 +57,15 @@ def import_command(
         ),
     ] = None,
 ) -> None:
-    """Import a ROS bag or an ASL folder as an lbds recording (source: imported)."""
+    """Import a ROS bag, an ASL folder or a video + .gcsv as a recording (source: imported)."""
     from lbds.dataset.importers import TopicChoice, import_recording
 
-    _output(out, option="--out", suffixes=(".mcap",), inputs=(source, calibration))
+    _output(out, option="--out", suffixes=(".mcap",), inputs=(source, calibration, gyro))
     choice = TopicChoice(image=image, imu=imu, pose=pose, camera_info=camera_info)
     with _progress() as progress:
         summary = import_recording(
             source, out=out, exposure_s=exposure, choice=choice, calibration_file=calibration,
-            progress=_Bars(progress),
+            gyro_log=gyro, progress=_Bars(progress),
         )  # fmt: skip
     table = Table("role", "source stream", title=f"{source} ({summary.kind}) → {out}")
     for role, stream in summary.topics.items():
