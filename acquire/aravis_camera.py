@@ -15,6 +15,7 @@ Rig-file settings (all optional)::
       buffers: 16              # buffers queued on the stream
       packet_resend: true      # GigE Vision: ask the camera to resend lost packets
       lost_after_s: 2.0        # free_run: no buffer for this long → the camera vanished
+      exposure_latency_frames: 2  # lbds record --adaptive-exposure: see below
 
 Time (docs/architecture.md, "Time"): the host stamp is the buffer's system timestamp, which Aravis
 takes with ``g_get_real_time`` (CLOCK_REALTIME, µs resolution) when the buffer completes. The device
@@ -38,6 +39,14 @@ came in on: on a machine with several interfaces (the fake camera on 127.0.0.1 b
 Ethernet port) that may be the wrong one, and no buffer ever arrives. Give the camera's IP address
 as ``device`` to be sure.
 
+Exposure changes (``set_exposure``, ``lbds record --adaptive-exposure``) write ``ExposureTime``
+(``ExposureTimeAbs`` on older cameras) and ``Gain`` (``GainRaw``) through Aravis, with their auto
+modes off, and read back what the camera took (it rounds to its own steps). Buffers carry no
+exposure without chunk data, so each frame's ``exposure_s``/``gain_db`` in frame info follow
+:class:`lbds.acquire.camera_common.ExposureSchedule`: a change applies from the
+``exposure_latency_frames``-th frame delivered after it. ``describe()`` reports the camera's
+``exposure_range_s`` and ``gain_range_db`` (None without a gain feature).
+
 The camera has vanished (``DeviceError``, so the recorder reopens it) when Aravis reports the
 control channel lost (no heartbeat answer), when a control call fails, or, free-running, when no
 buffer arrived for ``lost_after_s``. A triggered camera may be silent for as long as its triggers
@@ -53,6 +62,7 @@ from typing import Any
 from lbds.acquire.camera_common import (
     NS_PER_S,
     CameraFrame,
+    ExposureSchedule,
     FrameIdTracker,
     bytes_per_pixel,
     frame_samples,
@@ -125,6 +135,12 @@ class AravisCamera(Device):
         self.buffers = option_int(name, config, "buffers", 16, minimum=2)
         self.packet_resend = bool(config.get("packet_resend", True))
         self.lost_after_s = option_float(name, config, "lost_after_s", 2.0, positive=True) or 2.0
+        self.exposure_latency_frames = option_int(
+            name, config, "exposure_latency_frames", 2, minimum=1
+        )
+        self._schedule: ExposureSchedule | None = None
+        self._gain_now = 0.0
+        self._manual = False  # exposure and gain auto modes switched off
         self._aravis: Any = None
         self._camera: Any = None
         self._stream: Any = None
@@ -207,6 +223,7 @@ class AravisCamera(Device):
                     f"(the camera offers {', '.join(sources)})"
                 )
             camera.set_trigger(self.trigger_source)
+        self._manual = False
         if self.exposure_s is not None:
             if camera.is_exposure_auto_available():
                 camera.set_exposure_time_auto(aravis.Auto.OFF)
@@ -217,12 +234,31 @@ class AravisCamera(Device):
             camera.set_gain(self.gain_db)
         self._state = self._read_state(camera)
 
+    def _ranges(self, camera: Any) -> tuple[list[float] | None, list[float] | None]:
+        """The camera's exposure range (s) and gain range (dB; None without gain)."""
+        glib_error = _glib_error()
+        exposure = gain = None
+        try:
+            if camera.is_exposure_time_available():
+                lo, hi = camera.get_exposure_time_bounds()
+                exposure = [float(lo) / 1e6, float(hi) / 1e6]
+        except glib_error:
+            pass
+        try:
+            if camera.is_gain_available():
+                lo, hi = camera.get_gain_bounds()
+                gain = [float(lo), float(hi)]
+        except glib_error:
+            pass
+        return exposure, gain
+
     def _read_state(self, camera: Any) -> dict[str, Any]:
         """What the camera reports after configuration (recorded in frame info and the rig)."""
         region = camera.get_region()
         x, y, width, height = (int(v) for v in region)
         triggered = self.trigger_mode == "hardware"
         pixel_format = camera.get_pixel_format_as_string()
+        exposure_range, gain_range = self._ranges(camera)
         if camera.is_gv_device():
             interface = "GigE Vision"
         elif camera.is_uv_device():
@@ -243,6 +279,8 @@ class AravisCamera(Device):
             "height": height,
             "exposure_s": camera.get_exposure_time() / 1e6,
             "gain_db": float(camera.get_gain()),
+            "exposure_range_s": exposure_range,
+            "gain_range_db": gain_range,
             "frame_rate_hz": 0.0 if triggered else float(camera.get_frame_rate()),
             "trigger_mode": self.trigger_mode,
             "trigger_source": self.trigger_source if triggered else None,
@@ -303,6 +341,10 @@ class AravisCamera(Device):
             stream.push_buffer(aravis.Buffer.new_allocate(payload))
         self._stream = stream
         self._frame_ids = FrameIdTracker(bits=16 if gv else 64, zero_invalid=gv)
+        self._gain_now = self._state["gain_db"]
+        self._schedule = ExposureSchedule(
+            self._state["exposure_s"], self._gain_now, latency_frames=self.exposure_latency_frames
+        )
         self._unidentified = 0
         self._last_timestamp = 0
         self._missing_packets_seen = self._stream_counter("n_missing_packets")
@@ -407,11 +449,13 @@ class AravisCamera(Device):
                 self._unidentified += 1
                 log.debug("camera %s: incomplete buffer without its leader dropped", self.name)
                 return []
+        gap = 0
         if frame_id:
             gap = self._frame_ids.update(frame_id)
             # Frames whose buffers arrived without their leader are incomplete, not lost.
             self.counters.device_lost += gap - min(gap, self._unidentified)
             self._unidentified = 0
+        exposure_s, gain_db = self._exposure_of_frame(gap)
         self._last_timestamp = max(self._last_timestamp, timestamp)
         if buffer.get_payload_type() != aravis.BufferPayloadType.IMAGE and complete:
             self.counters.malformed += 1
@@ -446,8 +490,8 @@ class AravisCamera(Device):
             height=height,
             pixel_format=pixel_format,
             data=bytes(data[:expected]),
-            exposure_s=state["exposure_s"],
-            gain_db=state["gain_db"],
+            exposure_s=exposure_s,
+            gain_db=gain_db,
             frame_rate_hz=state["frame_rate_hz"],
             trigger_mode=state["trigger_mode"],
             incomplete=not complete,
@@ -455,6 +499,49 @@ class AravisCamera(Device):
         )
         self.counters.samples += 1
         return frame_samples(frame)
+
+    def _exposure_of_frame(self, skipped: int) -> tuple[float, float]:
+        if self._schedule is None:
+            return self._state["exposure_s"], self._state["gain_db"]
+        return self._schedule.next_frame(skipped=skipped)
+
+    # --- exposure control -------------------------------------------------------------------------
+
+    def set_exposure(
+        self, exposure_s: float, *, gain_db: float | None = None
+    ) -> tuple[float, float | None]:
+        """Write ``ExposureTime`` (and ``Gain``) within the camera's ranges; read back what it took.
+
+        Raises:
+            DeviceError: the camera is not open, or refused the write.
+        """
+        camera, schedule = self._camera, self._schedule
+        if camera is None or schedule is None:
+            raise DeviceError(f"camera {self.name!r} is not open")
+        aravis = self._aravis
+        exposure_range = self._state.get("exposure_range_s")
+        gain_range = self._state.get("gain_range_db")
+        if exposure_range:
+            exposure_s = min(max(exposure_s, exposure_range[0]), exposure_range[1])
+        try:
+            if not self._manual:
+                if camera.is_exposure_auto_available():
+                    camera.set_exposure_time_auto(aravis.Auto.OFF)
+                if gain_range and camera.is_gain_auto_available():
+                    camera.set_gain_auto(aravis.Auto.OFF)
+                self._manual = True
+            camera.set_exposure_time(exposure_s * 1e6)
+            applied = float(camera.get_exposure_time()) / 1e6
+            gain = None
+            if gain_db is not None and gain_range:
+                camera.set_gain(min(max(gain_db, gain_range[0]), gain_range[1]))
+                gain = self._gain_now = float(camera.get_gain())
+        except _glib_error() as err:
+            raise DeviceError(
+                f"camera {self.name!r}: cannot set the exposure ({_message(err)})"
+            ) from err
+        schedule.change(applied, self._gain_now)
+        return applied, gain
 
     # --- the rig record ---------------------------------------------------------------------------
 
@@ -476,6 +563,9 @@ class AravisCamera(Device):
                 "height": self._state["height"],
                 "exposure_s": self._state["exposure_s"],
                 "gain_db": self._state["gain_db"],
+                "exposure_range_s": self._state["exposure_range_s"],
+                "gain_range_db": self._state["gain_range_db"],
+                "exposure_latency_frames": self.exposure_latency_frames,
                 "nominal_frame_rate_hz": self._state["frame_rate_hz"],
                 "trigger_mode": self._state["trigger_mode"],
                 "trigger_source": self._state["trigger_source"],

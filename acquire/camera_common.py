@@ -8,6 +8,7 @@ sequence number is the camera's frame id.
 """
 
 import logging
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -188,6 +189,49 @@ class FrameIdTracker:
             log.debug("frame id went from %d to %d: counter reset or repeat", last, frame_id)
             return 0
         return step - 1
+
+
+# --- exposure changes ----------------------------------------------------------------------------
+
+
+class ExposureSchedule:
+    """The exposure and gain each delivered frame was taken with, when the camera does not say.
+
+    A GenICam camera takes a new ``ExposureTime`` for the frames it starts after the write; the
+    buffers it delivers carry no exposure unless chunk data is on. Counting delivered frames
+    (and the frame-id gaps between them), a change made while frame ``n`` was the last delivered
+    is taken to apply from frame ``n + latency_frames``: with the default 2, the next frame,
+    which at 15 fps was usually already exposing, keeps the old value. A frame in between may in
+    truth have the other value (a change that lands just before a frame starts); the recording
+    says what this rule assigns.
+
+    Args:
+        exposure_s, gain_db: the values in force at the start.
+        latency_frames: frames after the last delivered one from which a change applies (≥ 1).
+    """
+
+    def __init__(self, exposure_s: float, gain_db: float, *, latency_frames: int = 2) -> None:
+        if latency_frames < 1:
+            raise ConfigError(f"exposure_latency_frames {latency_frames}: give at least 1")
+        self.latency_frames = latency_frames
+        self._current = (exposure_s, gain_db)
+        self._pending: list[list[Any]] = []  # [frames seen since the change, exposure, gain]
+        self._lock = threading.Lock()
+
+    def change(self, exposure_s: float, gain_db: float) -> None:
+        """A new exposure and gain were written to the camera now."""
+        with self._lock:
+            self._pending.append([0, exposure_s, gain_db])
+
+    def next_frame(self, *, skipped: int = 0) -> tuple[float, float]:
+        """The exposure and gain of the next delivered frame (``skipped`` frames lost before it)."""
+        with self._lock:
+            for entry in self._pending:
+                entry[0] += 1 + skipped
+            while self._pending and self._pending[0][0] >= self.latency_frames:
+                _, exposure, gain = self._pending.pop(0)
+                self._current = (exposure, gain)
+            return self._current
 
 
 # --- one buffer → two samples --------------------------------------------------------------------

@@ -100,6 +100,28 @@ class Device(ABC):
         """What the rig record stores of this device (model, firmware, rates, gain scales …)."""
         return {"backend": self.backend, **self.config}
 
+    def set_exposure(
+        self, exposure_s: float, *, gain_db: float | None = None
+    ) -> tuple[float, float | None]:
+        """Set a camera's exposure (and gain) for the frames it starts from now on.
+
+        Only cameras implement it (``lbds record --adaptive-exposure``); their ``describe()``
+        then reports ``exposure_range_s`` and ``gain_range_db`` (None: no gain). Each frame's
+        ``/camera/frame_info`` carries the exposure and gain it was taken with.
+
+        Args:
+            exposure_s: the exposure, seconds (the camera rounds it to its own steps).
+            gain_db: the gain, dB; None leaves it.
+
+        Returns:
+            The exposure and gain as the camera took them (gain None when it has none).
+
+        Raises:
+            ConfigError: the device is no camera whose exposure lbds can set.
+            DeviceError: the camera is not open or refused the value.
+        """
+        raise ConfigError(f"device {self.name!r} ({self.backend}) cannot set an exposure")
+
 
 DeviceType = TypeVar("DeviceType", bound=type[Device])
 BACKENDS: dict[str, type[Device]] = {}

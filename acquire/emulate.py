@@ -26,8 +26,11 @@ log = logging.getLogger(__name__)
 
 #: Frames the virtual camera renders ahead before the emulation counts as started (about 4 s at
 #: 15 fps, 80 MB): on 2 cores the recorder and the renderer share the CPU, and this buffer absorbs
-#: the moments the renderer falls behind.
+#: the moments the renderer falls behind. Once ``lbds record --adaptive-exposure`` sets the
+#: exposure, the camera renders only :data:`CONTROL_AHEAD_FRAMES` ahead (its control latency) and
+#: renders this buffer again as it comes due (``lbds.acquire.virtual_camera_server``).
 PREFETCH_FRAMES = 64
+CONTROL_AHEAD_FRAMES = 4
 LATE_LIMIT_S = 2.0
 
 
@@ -97,7 +100,9 @@ def start_emulation(
         command_port=natnet_ports[0],
         data_port=natnet_ports[1],
     )
-    camera = VirtualCameraServer(run, workers=render_workers, prefetch=PREFETCH_FRAMES)
+    camera = VirtualCameraServer(
+        run, workers=render_workers, prefetch=PREFETCH_FRAMES, refresh_ahead=CONTROL_AHEAD_FRAMES
+    )
     # Deliver a frame late rather than drop it when this process is busy (the demo runs the
     # recorder in it too): lateness only adds host-side latency, which sync's envelope fits ignore.
     camera.late_limit_s = LATE_LIMIT_S
@@ -129,7 +134,13 @@ def start_emulation(
                 "data_port": mocap.data_port,
                 "multicast": None,
             },
-            "camera": {"backend": "virtual_camera", "address": "127.0.0.1", "port": camera.port},
+            "camera": {
+                "backend": "virtual_camera",
+                "address": "127.0.0.1",
+                "port": camera.port,
+                "exposure_range_s": list(camera.exposure_range_s),
+                "gain_range_db": list(camera.gain_range_db),
+            },
         },
         calibration=calibration_record(scenario, run.scene),
     )

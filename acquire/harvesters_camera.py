@@ -17,6 +17,7 @@ producer)::
       trigger_source: Line0
       buffers: 16
       lost_after_s: 2.0
+      exposure_latency_frames: 2          # lbds record --adaptive-exposure: see below
 
 Harvesters is imported on first use (``pip install 'lbds[harvesters]'``). Time: GenTL gives no
 system timestamp, so the host stamp is taken when the fetch returns (the buffer was complete
@@ -26,6 +27,13 @@ device's tick frequency; a producer with neither records ``timestamp_tick_hz = 0
 time = host time. Harvesters discards incomplete buffers itself; its ``INCOMPLETE_BUFFER`` event
 counts them in ``counters.incomplete_frames``, and they leave frame-id gaps that are not counted
 as device loss.
+
+Exposure changes (``set_exposure``, ``lbds record --adaptive-exposure``) write the node map's
+``ExposureTime`` (``ExposureTimeAbs``) and ``Gain`` within their ``min``/``max``, with
+``ExposureAuto``/``GainAuto`` off, and read back what the camera took; each frame's exposure and
+gain in frame info follow :class:`lbds.acquire.camera_common.ExposureSchedule` (a change applies
+from the ``exposure_latency_frames``-th frame delivered after it). ``describe()`` reports
+``exposure_range_s`` and ``gain_range_db`` (None where the camera lacks the feature).
 """
 
 import glob
@@ -38,6 +46,7 @@ from lbds.acquire.camera_common import (
     NS_PER_S,
     PIXEL_FORMATS,
     CameraFrame,
+    ExposureSchedule,
     FrameIdTracker,
     bytes_per_pixel,
     frame_samples,
@@ -114,6 +123,11 @@ class HarvestersCamera(Device):
         self.trigger_source = str(config.get("trigger_source") or "Line0")
         self.buffers = option_int(name, config, "buffers", 16, minimum=1)
         self.lost_after_s = option_float(name, config, "lost_after_s", 2.0, positive=True) or 2.0
+        self.exposure_latency_frames = option_int(
+            name, config, "exposure_latency_frames", 2, minimum=1
+        )
+        self._schedule: ExposureSchedule | None = None
+        self._gain_now = 0.0
         self._harvester: Any = None
         self._acquirer: Any = None
         self._frame_ids = FrameIdTracker(bits=64)
@@ -231,6 +245,10 @@ class HarvestersCamera(Device):
 
         acquirer.add_callback(core.ImageAcquirer.Events.INCOMPLETE_BUFFER, Incomplete())
         self._state = self._read_state(acquirer.remote_device.node_map)
+        self._gain_now = self._state["gain_db"]
+        self._schedule = ExposureSchedule(
+            self._state["exposure_s"], self._gain_now, latency_frames=self.exposure_latency_frames
+        )
         self._frame_ids.reset()
         acquirer.start()
         self._last_buffer_s = time.monotonic()
@@ -241,6 +259,13 @@ class HarvestersCamera(Device):
             try:
                 return None if node is None else node.value
             except Exception:  # a feature that is not readable now
+                return None
+
+        def bounds(names: tuple[str, ...], scale: float) -> list[float] | None:
+            node = _node(node_map, names)
+            try:
+                return None if node is None else [node.min * scale, node.max * scale]
+            except Exception:  # a feature without readable limits
                 return None
 
         exposure_us = value(EXPOSURE_FEATURES)
@@ -254,6 +279,8 @@ class HarvestersCamera(Device):
             "height": height,
             "exposure_s": exposure_us / 1e6 if exposure_us is not None else 0.0,
             "gain_db": float(value(GAIN_FEATURES) or 0.0),
+            "exposure_range_s": bounds(EXPOSURE_FEATURES, 1e-6),
+            "gain_range_db": bounds(GAIN_FEATURES, 1.0),
             "frame_rate_hz": 0.0 if triggered else float(rate or 0.0),
             "firmware": value(("DeviceFirmwareVersion", "DeviceVersion")),
         }
@@ -351,6 +378,11 @@ class HarvestersCamera(Device):
             return []
         state = self._state
         self.counters.samples += 1
+        exposure_s, gain_db = (
+            (state["exposure_s"], state["gain_db"])
+            if self._schedule is None
+            else self._schedule.next_frame(skipped=gap)
+        )
         return frame_samples(
             CameraFrame(
                 host_ns=host_ns,
@@ -361,12 +393,49 @@ class HarvestersCamera(Device):
                 height=height,
                 pixel_format=pixel_format,
                 data=data[:expected],
-                exposure_s=state["exposure_s"],
-                gain_db=state["gain_db"],
+                exposure_s=exposure_s,
+                gain_db=gain_db,
                 frame_rate_hz=state["frame_rate_hz"],
                 trigger_mode=self.trigger_mode,
             )
         )
+
+    # --- exposure control -------------------------------------------------------------------------
+
+    def set_exposure(
+        self, exposure_s: float, *, gain_db: float | None = None
+    ) -> tuple[float, float | None]:
+        """Write ``ExposureTime`` (and ``Gain``) within their limits; read back what it took.
+
+        Raises:
+            ConfigError: the camera has no exposure feature.
+            DeviceError: the camera is not open, or refused the write.
+        """
+        acquirer, schedule = self._acquirer, self._schedule
+        if acquirer is None or schedule is None:
+            raise DeviceError(f"camera {self.name!r} is not open")
+        node_map = acquirer.remote_device.node_map
+        exposure = _node(node_map, EXPOSURE_FEATURES)
+        if exposure is None:
+            raise ConfigError(f"device {self.name!r}: the camera has no ExposureTime to set")
+        exposure_range = self._state.get("exposure_range_s")
+        gain_range = self._state.get("gain_range_db")
+        if exposure_range:
+            exposure_s = min(max(exposure_s, exposure_range[0]), exposure_range[1])
+        try:
+            self._set(node_map, ("ExposureAuto",), "Off", required=False)
+            exposure.value = exposure_s * 1e6
+            applied = float(exposure.value) / 1e6
+            gain = None
+            node = _node(node_map, GAIN_FEATURES)
+            if gain_db is not None and gain_range and node is not None:
+                self._set(node_map, ("GainAuto",), "Off", required=False)
+                node.value = min(max(gain_db, gain_range[0]), gain_range[1])
+                gain = self._gain_now = float(node.value)
+        except Exception as err:  # GenApi raises its own exception types
+            raise DeviceError(f"camera {self.name!r}: cannot set the exposure ({err})") from err
+        schedule.change(applied, self._gain_now)
+        return applied, gain
 
     # --- the rig record ---------------------------------------------------------------------------
 
@@ -391,6 +460,9 @@ class HarvestersCamera(Device):
             "height": self._state["height"],
             "exposure_s": self._state["exposure_s"],
             "gain_db": self._state["gain_db"],
+            "exposure_range_s": self._state["exposure_range_s"],
+            "gain_range_db": self._state["gain_range_db"],
+            "exposure_latency_frames": self.exposure_latency_frames,
             "nominal_frame_rate_hz": self._state["frame_rate_hz"],
             "trigger_mode": self.trigger_mode,
             "trigger_source": self.trigger_source if self.trigger_mode == "hardware" else None,

@@ -6,6 +6,11 @@ the one writer that owns the MCAP file. Once a second it writes a ``/diagnostics
 device: its rate, what the device or its link lost (sequence gaps, bad checksums, incomplete
 frames) and what the recorder lost (which must stay zero). A device that vanishes is closed,
 reported and reopened while the others keep recording.
+
+With ``adaptive_exposure`` (``lbds record --adaptive-exposure MAX_BLUR_PX``) the writer loop also
+hands every gyro sample to :class:`lbds.acquire.adaptive_exposure.AdaptiveExposure`, whose thread
+sets the camera's exposure and gain from them; each frame's ``/camera/frame_info`` carries the
+exposure it was taken with, and ``lbds.run`` the controller's settings.
 """
 
 import logging
@@ -20,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from lbds.acquire import backends, messages
+from lbds.acquire.adaptive_exposure import AdaptiveExposure, controllable_camera, gyro_rotations
 from lbds.acquire.device import Device, Sample, create, host_now_ns
 from lbds.acquire.rig import Rig
 from lbds.schemas import lbds_version, topics
@@ -152,13 +158,23 @@ class Recorder:
         out: the ``.mcap`` file to write.
         duration_s: stop after this long (None: until :meth:`stop`).
         overwrite: replace an existing ``out`` (when the new recording has data).
+        adaptive_exposure: keep the camera's predicted blur under this many pixels by setting
+            its exposure from the gyro (None: the rig file's exposure throughout).
 
     Raises:
         OutputError: ``out`` exists and ``overwrite`` is not given.
+        ConfigError: ``adaptive_exposure`` on a rig without a settable camera, a gyro with its
+            rotation into the camera, or the camera matrix.
     """
 
     def __init__(
-        self, rig: Rig, out: Path, *, duration_s: float | None = None, overwrite: bool = False
+        self,
+        rig: Rig,
+        out: Path,
+        *,
+        duration_s: float | None = None,
+        overwrite: bool = False,
+        adaptive_exposure: float | None = None,
     ) -> None:
         backends.load_all()
         if out.exists() and not overwrite:
@@ -172,6 +188,16 @@ class Recorder:
         self.out = out
         self.duration_s = duration_s
         self.devices = {name: create(name, config) for name, config in rig.devices.items()}
+        self.exposure: AdaptiveExposure | None = None
+        if adaptive_exposure is not None:
+            camera = controllable_camera(self.devices)
+            self.exposure = AdaptiveExposure(
+                camera,
+                max_blur_px=adaptive_exposure,
+                calibration=rig.calibration,
+                rotations=gyro_rotations(rig.calibration, self.devices),
+                describe=camera.describe,
+            )
         self._stop = threading.Event()
         self._queue: queue.Queue[Sample] = queue.Queue(maxsize=QUEUE_SAMPLES)
         self.readers = [DeviceReader(d, self._queue, self._stop) for d in self.devices.values()]
@@ -213,6 +239,18 @@ class Recorder:
                 )
             )
         return out
+
+    def _controller(self) -> dict[str, Any]:
+        """The adaptive exposure's settings, for the ``lbds.run`` record."""
+        control = self.exposure
+        assert control is not None
+        return {
+            "max_blur_px": control.max_blur_px,
+            "headroom": control.headroom,
+            "window_s": control.window_ns / 1e9,
+            "camera": control.camera.name,
+            "gyro_topics": sorted(control.rotations),
+        }
 
     def _diagnostics(self, writer: RecordingWriter, statuses: list[DeviceStatus]) -> None:
         now = host_now_ns()
@@ -260,6 +298,9 @@ class Recorder:
         except BaseException:
             self._stop.set()
             raise
+        finally:
+            if self.exposure is not None:
+                self.exposure.stop()
         if sum(s.samples for s in final) == 0:
             target.unlink(missing_ok=True)
             kept = f"; {self.out} is left as it was" if target != self.out else ""
@@ -284,6 +325,7 @@ class Recorder:
                     "host": socket.gethostname(),
                     "time_origin_ns": started_ns,
                     "lbds_version": lbds_version(),
+                    **({} if self.exposure is None else {"adaptive_exposure": self._controller()}),
                 },
             )
             if self.rig.calibration:
@@ -302,6 +344,8 @@ class Recorder:
                     }
                 },
             )
+            if self.exposure is not None:
+                self.exposure.start()
             start = self._started = time.monotonic()
             next_report = start + 1.0
             next_flush = start + CHUNK_SECONDS
@@ -315,6 +359,8 @@ class Recorder:
                         publish_time_ns=sample.device_ns,
                         sequence=sample.sequence,
                     )
+                    if self.exposure is not None:
+                        self.exposure.observe(sample)
                 except queue.Empty:
                     pass
                 now = time.monotonic()

@@ -1,14 +1,13 @@
-"""Backend ``virtual_camera`` and its server: the virtual rig's camera, streamed over TCP.
+"""Backend ``virtual_camera``: the client of the virtual rig's camera, streamed over TCP.
 
-The demo records the virtual rig through the same recorder as a real rig. Its camera is a
-:class:`VirtualCameraServer` on 127.0.0.1: it renders the run's frames ahead in the background
-(a bounded queue) and sends each one when a real camera would deliver it, at its exposure end plus
-the camera model's ``transfer_s``, counted from the moment the first client has connected and the
-first frame is rendered. A frame rendering could not ready in time goes out late (by one frame
-period at most) or, later still, is dropped: its frame-id gap shows it, as a real camera's lost
-frames do, and the device timestamps of the others stay exact. The
-``virtual_camera`` backend connects to it and turns each frame into the same two samples as the
-GenICam backends; its host stamp is the time the frame's last byte was received.
+The server (:class:`lbds.acquire.virtual_camera_server.VirtualCameraServer`, started by
+``lbds emulate``) renders a virtual run's frames and sends each one when a real camera would
+deliver it. This backend connects to it and turns each frame into the same two samples as the
+GenICam backends; its host stamp is the time the frame's last byte was received. Its exposure and
+gain are set like a GenICam camera's ``ExposureTime``/``Gain`` (:meth:`VirtualCamera.set_exposure`,
+a control message on the same connection: :mod:`lbds.acquire.virtual_camera_wire`), and each
+frame's header, hence its ``/camera/frame_info``, carries the exposure and gain it was rendered
+with.
 
 Rig-file settings::
 
@@ -17,34 +16,20 @@ Rig-file settings::
       address: 127.0.0.1
       port: 50123
       connect_timeout_s: 5.0
+      exposure_range_s: [1.0e-5, 0.0627]   # the server's (lbds emulate writes them)
+      gain_range_db: [0.0, 24.0]
 
-Wire format, one message per frame (little-endian; :data:`HEADER`)::
-
-    magic "LBVC", version u16, kind u16 (1 = frame, 2 = end of run),
-    frame_id u64, device_timestamp u64 (ticks), tick_hz u64, width u32, height u32,
-    exposure_s f64, gain_db f64, frame_rate_hz f64 (0 when triggered),
-    trigger u8 (0 free_run, 1 hardware), pixel_format 16 bytes (PFNC name, NUL-padded),
-    payload_size u32, then payload_size bytes of pixels.
-
-Frames that come due while no client is connected are dropped, as a real camera's frames are while
-its host is away: the frame-id gap shows them. After the last frame the server sends an end
-message and closes; the backend then returns no more samples (``finished``) instead of raising.
+After the last frame the server sends an end message and closes; the backend then returns no
+more samples (``finished``) instead of raising.
 """
 
-import collections
 import contextlib
 import logging
-import multiprocessing
-import queue
+import math
 import select
 import socket
-import struct
-import threading
 import time
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
-
-import numpy as np
+from typing import Any
 
 from lbds.acquire.camera_common import (
     CameraFrame,
@@ -55,391 +40,44 @@ from lbds.acquire.camera_common import (
     option_int,
 )
 from lbds.acquire.device import Device, Sample, host_now_ns, register
+from lbds.acquire.virtual_camera_server import (
+    GAIN_RANGE_DB,
+    MIN_EXPOSURE_S,
+    VirtualCameraServer,
+    frame_headers,
+)
+from lbds.acquire.virtual_camera_wire import (
+    HEADER,
+    KIND_END,
+    ExposureRequest,
+    FrameHeader,
+)
 from lbds.schemas.errors import ConfigError, DeviceError
 
-if TYPE_CHECKING:  # the backend (client) needs none of the virtual rig
-    from lbds.acquire.virtual_rig.runs import VirtualRun
+__all__ = ["HEADER", "FrameHeader", "VirtualCamera", "VirtualCameraServer", "frame_headers"]
 
 log = logging.getLogger(__name__)
 
-MAGIC = b"LBVC"
-VERSION = 1
-KIND_FRAME = 1
-KIND_END = 2
-HEADER = struct.Struct("<4sHHQQQIIdddB16sI")
-TRIGGERS = ("free_run", "hardware")
 _RECV_BYTES = 1 << 22
+#: The exposure range when the rig file gives none: the virtual Flea2's at 15 fps.
+DEFAULT_EXPOSURE_RANGE_S = (MIN_EXPOSURE_S, 0.0627)
 
 
-@dataclass(frozen=True)
-class FrameHeader:
-    """The header of one frame on the wire (what the server sent, for tests and logs)."""
-
-    frame_id: int
-    device_timestamp: int
-    tick_hz: int
-    width: int
-    height: int
-    exposure_s: float
-    gain_db: float
-    frame_rate_hz: float
-    trigger_mode: str
-    pixel_format: str
-    payload_size: int
-    kind: int = KIND_FRAME
-
-    def pack(self) -> bytes:
-        return HEADER.pack(
-            MAGIC,
-            VERSION,
-            self.kind,
-            self.frame_id,
-            self.device_timestamp,
-            self.tick_hz,
-            self.width,
-            self.height,
-            self.exposure_s,
-            self.gain_db,
-            self.frame_rate_hz,
-            TRIGGERS.index(self.trigger_mode),
-            self.pixel_format.encode("ascii"),
-            self.payload_size,
-        )
-
-    @classmethod
-    def unpack(cls, data: bytes | bytearray | memoryview) -> "FrameHeader":
-        """Parse a header; ``ValueError`` when it is not one."""
-        fields = HEADER.unpack(data)
-        magic, version, kind = fields[:3]
-        if magic != MAGIC or version != VERSION or kind not in (KIND_FRAME, KIND_END):
-            raise ValueError(f"not a virtual-camera header (magic {magic!r}, version {version})")
-        trigger = fields[11]
-        if trigger >= len(TRIGGERS):
-            raise ValueError(f"unknown trigger mode {trigger}")
-        return cls(
-            frame_id=fields[3],
-            device_timestamp=fields[4],
-            tick_hz=fields[5],
-            width=fields[6],
-            height=fields[7],
-            exposure_s=fields[8],
-            gain_db=fields[9],
-            frame_rate_hz=fields[10],
-            trigger_mode=TRIGGERS[trigger],
-            pixel_format=fields[12].rstrip(b"\0").decode("ascii"),
-            payload_size=fields[13],
-            kind=kind,
-        )
-
-
-def _end_header() -> FrameHeader:
-    return FrameHeader(0, 0, 0, 0, 0, 0.0, 0.0, 0.0, "free_run", "", 0, kind=KIND_END)
-
-
-def frame_headers(run: "VirtualRun") -> list[FrameHeader]:
-    """Every frame's header, with the device timestamps the simulated recording has.
-
-    Same arithmetic as ``lbds simulate``: ticks = the camera clock's device time of the frame's
-    stamp × tick rate, rounded; frame ids count from 1.
-    """
-    camera = run.scenario.camera
-    stamps = np.array([e.stamp_s for e in run.exposures])
-    device_s = run.camera_clock.device_time(stamps)
-    trigger = "hardware" if camera.triggered else "free_run"
-    size = camera.width * camera.height * bytes_per_pixel(camera.pixel_format)
-    return [
-        FrameHeader(
-            frame_id=exposure.frame_id + 1,
-            device_timestamp=round(float(device_s[i]) * camera.tick_hz),
-            tick_hz=camera.tick_hz,
-            width=camera.width,
-            height=camera.height,
-            exposure_s=camera.exposure_s,
-            gain_db=camera.gain_db,
-            frame_rate_hz=camera.nominal_fps,
-            trigger_mode=trigger,
-            pixel_format=camera.pixel_format,
-            payload_size=size,
-        )
-        for i, exposure in enumerate(run.exposures)
-    ]
-
-
-class VirtualCameraServer:
-    """Serves a virtual run's frames over TCP, paced in real time, to one client at a time.
-
-    Args:
-        run: the run (``simulate.build_run``) whose camera to serve.
-        address: where to listen (keep it on the loopback).
-        port: TCP port; 0 picks a free one (see :attr:`port` after :meth:`start`).
-        workers: processes that render frames (1: in a thread of this process).
-        prefetch: frames rendered ahead at most (each is width × height bytes).
-
-    Attributes:
-        sent: the header of every frame sent, in order.
-        dropped: frames not delivered: due while no client was connected, failed to send, or
-            not rendered by their due time plus :attr:`late_limit_s` (rendering skips frames
-            already overdue, so it catches up the way a real camera's host loses frames).
-        late: frames sent after their due time, but within :attr:`late_limit_s`.
-    """
-
-    def __init__(
-        self,
-        run: "VirtualRun",
-        *,
-        address: str = "127.0.0.1",
-        port: int = 0,
-        workers: int = 1,
-        prefetch: int = 32,
-    ) -> None:
-        self.run = run
-        self.address = address
-        self.port = port
-        self.workers = workers
-        self.headers = frame_headers(run)
-        camera = run.scenario.camera
-        #: Due time of each frame: seconds after the first client connected and frame 1 was ready.
-        self.due_s = [e.end_s + camera.transfer_s for e in run.exposures]
-        #: A frame later than this (one nominal frame period; 0.1 s when triggered) is dropped.
-        self.late_limit_s = 1.0 / camera.nominal_fps if camera.nominal_fps > 0 else 0.1
-        self.sent: list[FrameHeader] = []
-        self.dropped = 0
-        self.late = 0
-        self._frames: queue.Queue[tuple[int, bytes | None] | None] = queue.Queue(
-            maxsize=max(prefetch, 1)
-        )
-        self._t0: float | None = None  # monotonic time of the run's origin, once serving
-        self._prefetch = max(prefetch, 1)
-        self._rendered = 0
-        self._stop = threading.Event()
-        self._done = threading.Event()
-        self._listener: socket.socket | None = None
-        self._client: socket.socket | None = None
-        self._threads: list[threading.Thread] = []
-
-    # --- life cycle ------------------------------------------------------------------------------
-
-    def start(self) -> "VirtualCameraServer":
-        """Listen, and start rendering and serving in background threads."""
-        if self._listener is not None:
-            return self
-        listener = socket.create_server((self.address, self.port))
-        listener.settimeout(0.1)
-        self._listener = listener
-        self.port = listener.getsockname()[1]
-        for target, name in ((self._render, "render"), (self._serve, "serve")):
-            thread = threading.Thread(target=target, name=f"virtual-camera-{name}", daemon=True)
-            thread.start()
-            self._threads.append(thread)
-        log.info(
-            "virtual camera: %d frames of %s on %s:%d",
-            len(self.headers),
-            self.run.scenario.name,
-            self.address,
-            self.port,
-        )
-        return self
-
-    def wait_prefetched(self, timeout_s: float, *, frames: int | None = None) -> bool:
-        """Block until ``frames`` are rendered ahead (default: the render-ahead queue is full).
-
-        Start a recorder after this returns and the camera streams from its first frame: the
-        run's clock starts when a client has connected and the first frame is ready, and spawned
-        render workers take a second or two to import.
-        """
-        deadline = time.monotonic() + timeout_s
-        wanted = min(self._prefetch if frames is None else frames, len(self.headers))
-        while time.monotonic() < deadline:
-            if self._rendered >= wanted or self._stop.is_set():
-                return self._rendered >= wanted
-            time.sleep(0.01)
-        return False
-
-    @property
-    def finished(self) -> bool:
-        """Every frame has come due (sent or dropped) and the end message went out."""
-        return self._done.is_set()
-
-    def stop(self) -> None:
-        """Stop serving and rendering, close every socket; safe to call twice."""
-        self._stop.set()
-        self._close_client()
-        if self._listener is not None:
-            self._listener.close()
-            self._listener = None
-        with contextlib.suppress(queue.Empty):
-            while True:  # unblock the renderer
-                self._frames.get_nowait()
-        for thread in self._threads:
-            thread.join(timeout=10.0)
-        self._threads = []
-
-    def __enter__(self) -> "VirtualCameraServer":
-        return self.start()
-
-    def __exit__(self, *_exc: object) -> None:
-        self.stop()
-
-    # --- threads ---------------------------------------------------------------------------------
-
-    def _overdue(self, index: int) -> bool:
-        """Frame ``index`` is already past its due time: rendering it now is wasted."""
-        t0 = self._t0
-        return t0 is not None and time.monotonic() > t0 + self.due_s[index]
-
-    def _render(self) -> None:
-        """Render frames in order, ``workers`` at a time, skipping those already overdue."""
-        from lbds.acquire.virtual_rig import simulate
-
-        pool: Any = None
-        if self.workers > 1:  # spawned, not forked (see simulate.rendered_frames)
-            context = multiprocessing.get_context("spawn")
-            pool = context.Pool(
-                self.workers, initializer=simulate.init_render_worker, initargs=(self.run,)
-            )
-        else:
-            simulate.init_render_worker(self.run)
-        pending: collections.deque[tuple[int, Any]] = collections.deque()
-        next_index, total = 0, len(self.headers)
-        try:
-            while not self._stop.is_set():
-                while next_index < total and len(pending) < 2 * max(self.workers, 1):
-                    if self._overdue(next_index):
-                        job = None  # a real camera's frame the host could not take in time
-                    elif pool is None:
-                        job = simulate.render_frame(next_index)[0]
-                    else:
-                        job = pool.apply_async(simulate.render_frame, (next_index,))
-                    pending.append((next_index, job))
-                    next_index += 1
-                if not pending:
-                    break
-                index, job = pending.popleft()
-                data = self._result(job) if pool is not None and job is not None else job
-                if self._stop.is_set() or not self._put((index, data)):
-                    return
-                if data is not None:
-                    self._rendered += 1
-        except Exception:
-            log.exception("virtual camera: rendering failed")
-        finally:
-            if pool is not None:
-                pool.terminate()
-                pool.join()
-        self._put(None)
-
-    def _result(self, job: Any) -> bytes | None:
-        """A worker's frame, waiting for it (None when stopped meanwhile)."""
-        while not self._stop.is_set():
-            try:
-                data: bytes = job.get(timeout=0.1)[0]
-                return data
-            except multiprocessing.TimeoutError:
-                continue
-        return None
-
-    def _put(self, item: tuple[int, bytes | None] | None) -> bool:
-        """Queue a rendered frame (None: no more), waiting for room; False once stopped."""
-        while not self._stop.is_set():
-            try:
-                self._frames.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def _serve(self) -> None:
-        if not self._wait_first_client():
-            return
-        item = self._next_frame()  # the camera "powers up" once it can deliver
-        self._t0 = t0 = time.monotonic()
-        while item is not None:
-            index, data = item
-            header = self.headers[index]
-            wait = t0 + self.due_s[index] - time.monotonic()
-            if wait > 0:
-                if self._stop.wait(wait):
-                    return
-            elif data is not None and -wait > self.late_limit_s:
-                data = None  # too late to pass for a real camera's delivery: lost instead
-            elif data is not None and wait < -0.005:
-                self.late += 1
-            self._accept(block=False)
-            if data is None or self._client is None or not self._send(header.pack(), data):
-                self.dropped += 1
-            else:
-                self.sent.append(header)
-            item = self._next_frame()
-        if self._stop.is_set():
-            return
-        self._send(_end_header().pack(), b"")
-        self._done.set()
-        self._close_client()
-        log.info(
-            "virtual camera: run over (%d sent, %d dropped, %d late)",
-            len(self.sent),
-            self.dropped,
-            self.late,
-        )
-
-    def _wait_first_client(self) -> bool:
-        """Block until a client connects (False when stopped first)."""
-        while not self._stop.is_set():
-            if self._accept(block=True):
-                return True
-        return False
-
-    def _next_frame(self) -> tuple[int, bytes | None] | None:
-        while not self._stop.is_set():
-            try:
-                return self._frames.get(timeout=0.1)
-            except queue.Empty:
-                continue
-        return None
-
-    def _accept(self, *, block: bool) -> bool:
-        """Take a waiting client if none is connected; True when one is connected."""
-        if self._client is not None:
-            return True
-        listener = self._listener
-        if listener is None:
-            return False
-        try:
-            if block:
-                client, peer = listener.accept()
-            else:
-                ready, _, _ = select.select([listener], [], [], 0)
-                if not ready:
-                    return False
-                client, peer = listener.accept()
-        except (TimeoutError, BlockingIOError):
-            return False
-        except (OSError, ValueError):  # the listener was closed by stop() (its fd is then -1)
-            return False
-        client.settimeout(5.0)
-        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._client = client
-        log.info("virtual camera: client %s:%d connected", *peer[:2])
-        return True
-
-    def _send(self, header: bytes, payload: bytes) -> bool:
-        client = self._client
-        if client is None:
-            return False
-        try:
-            client.sendall(header)
-            client.sendall(payload)
-        except OSError as err:
-            log.info("virtual camera: client gone (%s)", err)
-            self._close_client()
-            return False
-        return True
-
-    def _close_client(self) -> None:
-        client, self._client = self._client, None
-        if client is not None:
-            with contextlib.suppress(OSError):
-                client.close()
+def _range(
+    name: str, config: dict[str, Any], key: str, default: tuple[float, float]
+) -> tuple[float, float]:
+    value = config.get(key)
+    if value is None:
+        return default
+    if (
+        not isinstance(value, list | tuple)
+        or len(value) != 2
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        or not all(math.isfinite(v) for v in value)
+        or not value[0] <= value[1]
+    ):
+        raise ConfigError(f"device {name!r}: {key} must be [lowest, highest], got {value!r}")
+    return float(value[0]), float(value[1])
 
 
 @register("virtual_camera")
@@ -462,6 +100,11 @@ class VirtualCamera(Device):
         self._frame_ids = FrameIdTracker(bits=64)
         self.finished = False
         self._last: FrameHeader | None = None
+        self._first: FrameHeader | None = None
+        self.exposure_range_s = _range(name, config, "exposure_range_s", DEFAULT_EXPOSURE_RANGE_S)
+        if self.exposure_range_s[0] <= 0:
+            raise ConfigError(f"device {name!r}: exposure_range_s must be above 0 s")
+        self.gain_range_db = _range(name, config, "gain_range_db", GAIN_RANGE_DB)
 
     def open(self) -> None:
         """Connect to the server."""
@@ -557,6 +200,8 @@ class VirtualCamera(Device):
         self.counters.device_lost += self._frame_ids.update(header.frame_id)
         self.counters.samples += 1
         self._last = header
+        if self._first is None:
+            self._first = header
         return frame_samples(
             CameraFrame(
                 host_ns=host_ns,
@@ -574,22 +219,47 @@ class VirtualCamera(Device):
             )
         )
 
+    def set_exposure(
+        self, exposure_s: float, *, gain_db: float | None = None
+    ) -> tuple[float, float | None]:
+        """Ask the server for an exposure (and gain) within the ranges; frames rendered after it
+        arrives take it (:mod:`lbds.acquire.virtual_camera_server`: the control latency)."""
+        sock = self._socket
+        if sock is None:
+            raise DeviceError(f"camera {self.name!r} is not open")
+        lo, hi = self.exposure_range_s
+        exposure = float(min(max(exposure_s, lo), hi))
+        gain = None
+        if gain_db is not None:
+            gain = float(min(max(gain_db, self.gain_range_db[0]), self.gain_range_db[1]))
+        message = ExposureRequest(exposure, gain).pack()
+        try:
+            sent = sock.send(message)  # non-blocking; 28 bytes fit any free socket buffer
+        except OSError as err:
+            raise DeviceError(f"camera {self.name!r}: cannot set the exposure ({err})") from err
+        if sent != len(message):
+            raise DeviceError(f"camera {self.name!r}: the exposure setting was cut short")
+        return exposure, gain
+
     def describe(self) -> dict[str, Any]:
-        """The server's address and, once a frame arrived, the camera's format and timing."""
+        """The server's address and ranges and, once a frame arrived, the camera's format and
+        timing (the exposure and gain of the first frame: the configured ones)."""
         record: dict[str, Any] = {
             "backend": self.backend,
             **self.config,
             "model": "Point Grey Flea2 (virtual, GenICam view)",
             "interface": "TCP (virtual rig)",
+            "exposure_range_s": list(self.exposure_range_s),
+            "gain_range_db": list(self.gain_range_db),
         }
-        last = self._last
-        if last is not None:
+        last, first = self._last, self._first
+        if last is not None and first is not None:
             record |= {
                 "width": last.width,
                 "height": last.height,
                 "pixel_format": last.pixel_format,
-                "exposure_s": last.exposure_s,
-                "gain_db": last.gain_db,
+                "exposure_s": first.exposure_s,
+                "gain_db": first.gain_db,
                 "nominal_frame_rate_hz": last.frame_rate_hz,
                 "trigger_mode": last.trigger_mode,
                 "timestamp_tick_hz": last.tick_hz,

@@ -71,9 +71,16 @@ def init_render_worker(run: VirtualRun, sharp: bool = False) -> None:
     _WORKER["sharp"] = sharp
 
 
-def render_frame(index: int) -> tuple[bytes, float, bytes | None]:
+def render_frame(
+    index: int, exposure_s: float | None = None, gain_db: float | None = None
+) -> tuple[bytes, float, bytes | None]:
     """Frame ``index`` of the run set up by ``init_render_worker``: (mono8 bytes, blur_px, the
     sharp reference's mono8 bytes or None).
+
+    ``exposure_s`` and ``gain_db`` (the live virtual camera's, set by ``lbds record
+    --adaptive-exposure``) replace the camera model's: the exposure starts when the run's does and
+    lasts ``exposure_s``; the gain multiplies the read-out by ``10^((gain_db − model gain) / 20)``
+    (shot noise stays that of the electrons the shorter exposure collects).
 
     The sharp reference (when the worker was set up for it, and for free-running cameras only: a
     rail set has frames taken at rest) is the scene at the exposure's middle instant (each row's
@@ -83,11 +90,15 @@ def render_frame(index: int) -> tuple[bytes, float, bytes | None]:
     run: VirtualRun = _WORKER["run"]
     camera = run.scenario.camera
     exposure = run.exposures[index]
+    length = camera.exposure_s if exposure_s is None else float(exposure_s)
+    if exposure_s is not None:
+        exposure = replace(exposure, end_s=exposure.start_s + length)
+    gain = 1.0 if gain_db is None else 10.0 ** ((gain_db - camera.gain_db) / 20.0)
     irradiance = render_irradiance(run.motion, run.scene, camera, exposure)
     noise = np.random.default_rng([run.seed, index, 0xC0FFEE])
-    scale = min(_exposure_scale(camera), 1.0)
+    scale = min(_exposure_scale(camera, length), 1.0)
     image = imaging.sensor_readout(
-        irradiance, noise, full_well_e=camera.electrons_at_white, exposure_scale=scale
+        irradiance, noise, full_well_e=camera.electrons_at_white, exposure_scale=scale, gain=gain
     )
     blur = true_blur_px(run.motion, run.scene, camera, exposure)
     sharp = None
@@ -97,15 +108,16 @@ def render_frame(index: int) -> tuple[bytes, float, bytes | None]:
             exposure, start_s=middle - SHARP_EXPOSURE_S / 2, end_s=middle + SHARP_EXPOSURE_S / 2
         )
         still = render_irradiance(run.motion, run.scene, camera, instant)
-        sharp = np.clip(np.rint(still * (255.0 * scale)), 0, 255).astype(np.uint8).tobytes()
+        sharp = np.clip(np.rint(still * (255.0 * scale * gain)), 0, 255).astype(np.uint8).tobytes()
     return image.tobytes(), blur, sharp
 
 
-def _exposure_scale(camera: CameraModel) -> float:
+def _exposure_scale(camera: CameraModel, exposure_s: float | None = None) -> float:
     """The frame's relative exposure (the mean electron count over the full well at white)."""
+    length = camera.exposure_s if exposure_s is None else exposure_s
     if camera.reference_exposure_s > 0.0:
-        return camera.exposure_s / camera.reference_exposure_s
-    return camera.exposure_s / 0.1 if camera.triggered else camera.exposure_s / 0.03
+        return length / camera.reference_exposure_s
+    return length / 0.1 if camera.triggered else length / 0.03
 
 
 def rendered_frames(

@@ -301,6 +301,16 @@ def record_command(
             "--overwrite", help="Replace an existing --out, once the new recording has data."
         ),
     ] = False,
+    adaptive_exposure: Annotated[
+        float | None,
+        typer.Option(
+            "--adaptive-exposure",
+            metavar="MAX_BLUR_PX",
+            help="Set the camera's exposure (and gain) from the gyro so that the predicted blur "
+            "stays under this many pixels (never longer than the rig file's exposure).",
+            callback=_positive("pixels", most=1000),
+        ),
+    ] = None,
 ) -> None:
     """Record every device of a rig into one MCAP file; Ctrl-C or SIGTERM finalise it."""
     import signal
@@ -310,7 +320,13 @@ def record_command(
 
     _output(out, option="--out", suffixes=(".mcap",), inputs=(rig,))
     _wait_for(rig, seconds=RIG_WAIT_S)
-    recorder = Recorder(load_rig(rig), out, duration_s=duration, overwrite=overwrite)
+    recorder = Recorder(
+        load_rig(rig),
+        out,
+        duration_s=duration,
+        overwrite=overwrite,
+        adaptive_exposure=adaptive_exposure,
+    )
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: recorder.stop())
     _record_with_live_view(recorder, out)
