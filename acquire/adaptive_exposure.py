@@ -169,6 +169,7 @@ class AdaptiveExposure:
         self._model: Camera | None = None
         self._limits: ExposureLimits | None = None
         self._last_sent: tuple[int, float] | None = None  # host ns, exposure
+        self._warned = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -214,6 +215,13 @@ class AdaptiveExposure:
         description = self.describe() or {}
         limits = limits_of(description)
         if limits is None:
+            if "exposure_s" in description and not self._warned:
+                self._warned = True  # open, but no range: the camera lacks ExposureTime
+                log.warning(
+                    "adaptive exposure: camera %s reports no exposure range; the exposure stays "
+                    "as the rig file sets it",
+                    self.camera.name,
+                )
             return False
         record = dict(self.calibration)
         if "image_size" not in record and description.get("width") and description.get("height"):

@@ -74,6 +74,7 @@ def start_emulation(
     seed: int = 0,
     natnet_ports: tuple[int, int] = (1510, 1511),
     render_workers: int = 2,
+    prefetch: int = PREFETCH_FRAMES,
 ) -> Emulation:
     """Start every device of a SensoRHex scenario; returns once all listen.
 
@@ -81,6 +82,7 @@ def start_emulation(
         scenario: a ``sensorhex-*`` scenario (its ``mocap_loss`` is the server's loss).
         natnet_ports: Motive's command and data ports (0, 0 picks free ones).
         render_workers: processes rendering camera frames ahead of time.
+        prefetch: frames the camera renders before it counts as started (the start-up buffer).
     """
     if not isinstance(scenario, RobotScenario):
         raise ConfigError(
@@ -101,7 +103,7 @@ def start_emulation(
         data_port=natnet_ports[1],
     )
     camera = VirtualCameraServer(
-        run, workers=render_workers, prefetch=PREFETCH_FRAMES, refresh_ahead=CONTROL_AHEAD_FRAMES
+        run, workers=render_workers, prefetch=prefetch, refresh_ahead=CONTROL_AHEAD_FRAMES
     )
     # Deliver a frame late rather than drop it when this process is busy (the demo runs the
     # recorder in it too): lateness only adds host-side latency, which sync's envelope fits ignore.

@@ -198,6 +198,34 @@ def test_free_run_at_20_hz_has_camera_and_host_times(fake_camera: FakeCamera) ->
 
 
 @needs_aravis
+def test_an_exposure_change_is_written_and_frames_say_when_it_applies(
+    fake_camera: FakeCamera,
+) -> None:
+    """ExposureTime/Gain through Aravis (lbds record --adaptive-exposure): the camera's ranges in
+    the rig record, the value it took, and each frame's exposure in its frame info."""
+    fake_camera()
+    camera = _camera(frame_rate_hz=20.0, exposure_s=0.010, gain_db=1.0)
+    camera.open()
+    try:
+        before = _infos(_record(camera, 0.6))
+        assert camera.set_exposure(0.004, gain_db=6.0) == (pytest.approx(0.004), 6.0)
+        after = _infos(_record(camera, 0.6))
+        assert camera.set_exposure(100.0)[0] == camera.describe()["exposure_range_s"][1]
+        record = camera.describe()
+    finally:
+        camera.close()
+    low, high = record["exposure_range_s"]
+    assert 0 < low < 0.004 < 0.010 < high
+    assert record["gain_range_db"][0] <= 6.0 <= record["gain_range_db"][1]
+    assert record["exposure_s"] == pytest.approx(0.010)  # the rig file's, as at open
+    assert all(m["exposure_s"] == pytest.approx(0.010) for m in before)
+    # the next frame was exposing when the change came; from the second one on it applies
+    assert [m["exposure_s"] for m in after[:3]] == pytest.approx([0.010, 0.004, 0.004])
+    assert [m["gain_db"] for m in after[:3]] == pytest.approx([1.0, 6.0, 6.0])
+    assert all(m["exposure_s"] == pytest.approx(0.004) for m in after[1:])
+
+
+@needs_aravis
 def test_block_id_wrap_is_not_loss(fake_camera: FakeCamera) -> None:
     fake_camera()
     camera = _camera(frame_rate_hz=100.0, packet_resend=False)

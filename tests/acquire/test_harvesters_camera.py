@@ -68,3 +68,45 @@ def test_no_producer_is_a_device_error(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("GENICAM_GENTL64_PATH", raising=False)
     with pytest.raises(DeviceError, match="GENICAM_GENTL64_PATH"):
         HarvestersCamera("camera", {}).open()
+
+
+class _Node:
+    def __init__(self, value: float, low: float, high: float) -> None:
+        self.value, self.min, self.max = value, low, high
+
+
+def test_an_exposure_change_goes_to_the_node_map_within_its_limits() -> None:
+    """ExposureTime/Gain through Harvesters' node map (viky has neither: a stand-in map with
+    GenApi's value/min/max), and the frame-exposure schedule it feeds."""
+    from lbds.acquire.camera_common import ExposureSchedule
+
+    class NodeMap:
+        ExposureTime = _Node(10_000.0, 20.0, 1_000_000.0)  # µs
+        Gain = _Node(1.0, 0.0, 12.0)
+
+    class Acquirer:
+        class remote_device:  # noqa: N801  (Harvesters' attribute name)
+            node_map = NodeMap()
+
+    camera = _camera()
+    camera._acquirer = Acquirer()
+    camera._state = camera._read_state(NodeMap())
+    assert camera._state["exposure_range_s"] == [pytest.approx(2e-5), pytest.approx(1.0)]
+    assert camera._state["gain_range_db"] == [0.0, 12.0]
+    camera._schedule = ExposureSchedule(0.010, 1.0, latency_frames=1)
+    assert camera.set_exposure(0.004, gain_db=30.0) == (pytest.approx(0.004), 12.0)
+    assert NodeMap.ExposureTime.value == pytest.approx(4000.0)
+    assert camera._schedule.next_frame() == (pytest.approx(0.004), 12.0)
+    camera._acquirer = None  # nothing to close
+
+
+def test_a_camera_without_exposure_time_cannot_adapt() -> None:
+    camera = _camera(pixel_format="Mono8", roi=[0, 0, 320, 240], frame_rate_hz=20.0)
+    camera.open()
+    try:
+        record = camera.describe()
+        with pytest.raises(ConfigError, match="no ExposureTime to set"):
+            camera.set_exposure(0.004)
+    finally:
+        camera.close()
+    assert record["exposure_range_s"] is None and record["gain_range_db"] is None

@@ -166,3 +166,50 @@ def test_no_server_is_a_device_error_and_no_port_a_config_error() -> None:
         create("camera", {"backend": "virtual_camera"})
     with pytest.raises(DeviceError, match="not open"):
         _camera(port).read(0.0)
+
+
+def test_an_exposure_set_over_the_link_is_rendered_and_reported(run: VirtualRun) -> None:
+    """GenICam's ExposureTime/Gain on the virtual camera: frames rendered after a setting arrives
+    take it, their headers (so their frame info) say so, and their brightness follows."""
+    with VirtualCameraServer(run, prefetch=12, refresh_ahead=2) as server:
+        server.late_limit_s = 10.0
+        assert server.wait_prefetched(60.0)
+        camera = _camera(server.port)
+        camera.open()
+        try:
+            first = _read_until(camera, frames=4, within_s=10.0)
+            assert camera.set_exposure(0.005) == (0.005, None)  # 1/6 of the light
+            second = _read_until(camera, frames=12, within_s=10.0)
+            assert camera.set_exposure(0.005, gain_db=20 * np.log10(6.0))[0] == 0.005
+            third = _read_until(camera, frames=12, within_s=10.0)
+            assert camera.set_exposure(1.0, gain_db=99.0) == (0.0627, 24.0)  # the ranges
+            deadline = time.monotonic() + 5.0
+            while len(server.settings) < 3 and time.monotonic() < deadline:
+                time.sleep(0.01)  # the last setting is on its way to the server
+        finally:
+            camera.close()
+        settings = server.settings
+    assert [s[1:3] for s in settings] == [
+        (0.005, 0.0),
+        (0.005, pytest.approx(15.563, abs=1e-3)),
+        (pytest.approx(0.0627, abs=1e-3), 24.0),
+    ]
+    infos = [s.message for s in first + second + third if s.topic == topics.CAMERA_INFO]
+    images = [s.message for s in first + second + third if s.topic == topics.CAMERA_IMAGE]
+    by_id = {h.frame_id: h for h in server.sent}
+    assert all(m["exposure_s"] == by_id[m["frame_id"]].exposure_s for m in infos)
+    head = settings[0][3]  # the next frame to send when the first setting arrived
+    exposures = [(m["frame_id"] - 1, m["exposure_s"], m["gain_db"]) for m in infos]
+    assert all(e == 0.030 for i, e, _ in exposures if i < head)
+    # reached within the render-ahead of 2 frames plus the frames in flight (2 for one worker)
+    switched = [i for i, e, g in exposures if e == 0.005 and g == 0.0]
+    assert switched and switched[0] <= head + 4
+    brightness = {
+        i: float(np.mean(np.frombuffer(m["data"], np.uint8))) for i, m in enumerate(images)
+    }
+    dim = [brightness[i] for i, e, g in exposures if e == 0.005 and g == 0.0]
+    bright = [brightness[i] for i, e, _ in exposures if e == 0.030]
+    compensated = [brightness[i] for i, e, g in exposures if e == 0.005 and g > 15]
+    assert dim and bright and compensated
+    assert np.mean(dim) / np.mean(bright) == pytest.approx(1 / 6, rel=0.15)
+    assert np.mean(compensated) / np.mean(bright) == pytest.approx(1.0, rel=0.15)
