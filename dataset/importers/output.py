@@ -128,13 +128,14 @@ class ImportWriter:
         frame_id = self._stream("camera", topic, stamp_ns)
         self.pixel_format = self.pixel_format or pixels.encoding
         self.size = (pixels.width, pixels.height)
+        image = messages.image(
+            host_ns=log_time_ns, width=pixels.width, height=pixels.height,
+            encoding=pixels.encoding, data=pixels.data, frame_id="camera_optical",
+        )  # fmt: skip
+        image["step"] = len(pixels.data) // max(pixels.height, 1)  # rgba8: 4 bytes a pixel
         self.writer.write(
-            CAMERA_IMAGE,
-            messages.image(
-                host_ns=log_time_ns, width=pixels.width, height=pixels.height,
-                encoding=pixels.encoding, data=pixels.data, frame_id="camera_optical",
-            ),
-            log_time_ns=log_time_ns, publish_time_ns=stamp_ns, sequence=frame_id,
+            CAMERA_IMAGE, image, log_time_ns=log_time_ns, publish_time_ns=stamp_ns,
+            sequence=frame_id,
         )  # fmt: skip
         self.writer.write(
             CAMERA_INFO,

@@ -5,10 +5,11 @@ the suffix ``.gcsv`` (``clip.mp4`` → ``clip.gcsv``: Gyroflow's own sidecar rul
 
 Frames are decoded by OpenCV's FFmpeg backend one at a time; each frame's time is the
 container's presentation time of that frame (``cv2.CAP_PROP_POS_MSEC`` after reading it, from the
-stream's start: the first frame at 0). A video whose first frame is grey (its three channels
-differ by at most 1 on average: a lossy codec's chroma noise on a grey source) becomes ``mono8``
-frames (``cv2.COLOR_BGR2GRAY``), any other ``rgb8``. The log's rows become ``/imu/data`` samples
-(:mod:`lbds.dataset.importers.gcsv`).
+stream's start: the first frame at 0). A video whose first frame is grey becomes ``mono8``
+frames (``cv2.COLOR_BGR2GRAY``), any other ``rgb8``: grey when the frame's colour differences
+(R − G, B − G) are the same all over it (standard deviation ≤ 1.5 levels), as a grey source comes
+back from a lossy codec (with a constant tint: 3 levels from OpenCV's own MPEG-4 writer). The
+log's rows become ``/imu/data`` samples (:mod:`lbds.dataset.importers.gcsv`).
 
 Time: one clock. The log's ``t × tscale`` is taken to be on the video's clock with the same
 origin (t = 0 at the video's first frame): the format has no field that says otherwise, and
@@ -42,8 +43,8 @@ log = logging.getLogger(__name__)
 
 #: File suffixes read as videos (any container OpenCV's FFmpeg opens would do; these are named).
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".mkv", ".avi", ".webm", ".mts", ".mxf")
-#: The largest mean spread of a frame's channels (max − min per pixel) still taken as grey.
-GREY_TOLERANCE = 1.0
+#: The largest standard deviation (grey levels) of a grey frame's R − G and B − G.
+GREY_TOLERANCE = 1.5
 
 
 def is_video(path: Path) -> bool:
@@ -101,12 +102,12 @@ def frame_pixels(frame: np.ndarray, grey: bool) -> Pixels:
 
 
 def is_grey(frame: np.ndarray) -> bool:
-    """Whether a (H, W, 3) frame's channels differ by at most :data:`GREY_TOLERANCE` on
-    average (per pixel: the largest minus the smallest)."""
+    """Whether a (H, W, 3) BGR frame's colour differences vary by at most
+    :data:`GREY_TOLERANCE` (module docstring)."""
     if frame.ndim == 2:
         return True
-    spread = np.max(frame, axis=2).astype(np.int16) - np.min(frame, axis=2)
-    return float(spread.mean()) <= GREY_TOLERANCE
+    b, g, r = (frame[..., k].astype(np.int16) for k in range(3))
+    return max(float(np.std(r - g)), float(np.std(b - g))) <= GREY_TOLERANCE
 
 
 class VideoSource:

@@ -68,6 +68,22 @@ def test_a_compressed_colour_frame_becomes_rgb() -> None:
     np.testing.assert_array_equal(np.frombuffer(pixels.data, np.uint8)[:3], [0, 0, 255])
 
 
+def test_an_rgba_frame_is_written_with_its_own_row_length(tmp_path: Path) -> None:
+    from lbds.dataset.importers.output import ImportWriter
+    from lbds.schemas.images import image_array
+    from lbds.schemas.recording.reader import Recording
+
+    rgba = np.arange(2 * 3 * 4, dtype=np.uint8).reshape(2, 3, 4)
+    pixels = convert_image(encoding="rgba8", width=3, height=2, step=12, data=rgba.tobytes())
+    writer = ImportWriter(tmp_path / "rgba.mcap", 0.01)
+    writer.image(pixels, log_time_ns=1, stamp_ns=1, topic="/cam")
+    writer.writer.close()
+    with Recording(tmp_path / "rgba.mcap") as rec:
+        (item,) = list(rec.messages(["/camera/image_raw"]))
+    assert item.message.step == 12
+    np.testing.assert_array_equal(image_array(item.message), rgba[..., :3])
+
+
 class _Msg:
     def __init__(self, **fields: Any) -> None:
         self.__dict__.update(fields)

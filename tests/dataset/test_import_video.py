@@ -6,7 +6,8 @@ milliseconds) at the run's mean frame rate, and its IMU samples written as a ``.
 (microsecond ``t`` on the video's clock, 16-bit-style integer counts with ``gscale``/``ascale``,
 the axes permuted so that ``orientation,YxZ`` maps them back). The video's clock is the camera's
 device clock from its first frame (the frames are regular on it), so the truth's exposure starts
-can be put on the video's time axis and ``lbds sync --gyro /imu/data`` judged against them.
+can be put on the video's time axis and ``lbds sync --gyro /imu/data`` judged against them:
+measured +0.42 ms off the truth at the frames' mean (0.455 ms from the same run's bags).
 """
 
 import json
@@ -156,7 +157,7 @@ def test_a_video_imports_with_its_container_times_and_the_logs_gyro(clip: Clip) 
     container_ns = np.round(np.array(_container_ms(clip.video)) * 1e6).astype(np.int64)
     np.testing.assert_array_equal(stamps, container_ns)
     assert container_ns[0] == 0 and np.all(np.diff(container_ns) % 1_000_000 == 0)  # whole ms
-    # lossy frames, mono8 (measured: 1.2 grey levels off on average)
+    # lossy frames, mono8 (measured: 1.4 to 2.9 grey levels off on average, frames 0 to 50)
     assert {m.encoding for m in images} == {"mono8"}
     decoded = np.frombuffer(images[10].data, np.uint8).reshape(clip.frames[10].shape)
     assert np.mean(np.abs(decoded.astype(float) - clip.frames[10])) < 3.0
@@ -196,8 +197,9 @@ def test_an_imported_video_syncs_on_its_gyro_log(clip: Clip, import_sources: Any
     starts = np.array([f["t_exposure_s"][0] for f in truth["frames"]])
     true_video_s = (starts - true_camera["offset_s"]) / true_camera["rate"] - clip.d0_s
     error = float(np.mean(fitted - true_video_s))
-    # measured: +0.29 ms (frame times rounded to whole ms, lossy frames, the IMU's noise)
-    assert abs(error) < 0.002, f"{error * 1e3:+.3f} ms"
+    # measured: +0.42 ms, the largest over the frames 0.91 ms (frame times in whole ms, lossy
+    # frames, the IMU's noise; the same run's bags: 0.455 ms)
+    assert abs(error) < 0.001, f"{error * 1e3:+.3f} ms"
 
 
 # --- the log's header, and bad inputs --------------------------------------------------------
