@@ -33,7 +33,10 @@ The table gives, per method, our median seconds, the reference's (where one exis
 reference/ours (> 1: ours is faster), ours / one FFT round trip, and the PSNR (dB, full frame,
 results clipped to ``[0, 1]``) of each result against the sharp frame, so that speed is not
 bought with wrong output. The issue's targets follow as PASS/FAIL lines: Wiener and multi-image
-within 3× of one FFT round trip; RL-30 at least 3× faster than scikit-image's; Krishnan-Fergus
+within 3× of one FFT round trip (issue 5's target, met with ``boundary="reflect"``, the padding
+of that time; the default ``"pad"`` estimates the scene beyond the frame first, a few R-L
+iterations on strips along the borders, and its rows show what that costs); RL-30 at least 3×
+faster than scikit-image's; Krishnan-Fergus
 at most 0.5 s per frame.
 """
 
@@ -202,6 +205,8 @@ def bench_case(
     t, ours = median_time(lambda: wiener(g, psf, nsr=NSR), repeats)
     t_ref, ref = median_time(lambda: restoration.wiener(g, psf, BALANCE), repeats)
     rows.append(Row("wiener", f"wiener nsr={NSR}", t, psnr(sharp, ours), t_ref, psnr(sharp, ref)))
+    t, ours = median_time(lambda: wiener(g, psf, nsr=NSR, boundary="reflect"), repeats)
+    rows.append(Row("wiener-reflect", f"wiener nsr={NSR} reflect", t, psnr(sharp, ours)))
 
     t, ours = median_time(lambda: richardson_lucy(g, psf, iterations=RL_ITERATIONS), repeats)
     t_ref, ref = median_time(
@@ -261,12 +266,12 @@ def main() -> None:
         rows = bench_case(name, sharp, g, psf, args.repeats)
         title = f"case: {name}, PSF {psf.shape[0]}x{psf.shape[1]}"
         print_table(f"{title}, blurred input PSNR {psnr(sharp, g):.2f} dB", rows, fft_s)
-        w = next(r for r in rows if r.key == "wiener")
+        w = next(r for r in rows if r.key == "wiener-reflect")
         rl = next(r for r in rows if r.key == "rl")
         checks.append(
             (
-                f"[{name}] Wiener within {FFT_FACTOR_TARGET:g}x of one FFT round trip "
-                f"({w.ours_s / fft_s:.2f}x)",
+                f"[{name}] Wiener (boundary='reflect') within {FFT_FACTOR_TARGET:g}x of one FFT "
+                f"round trip ({w.ours_s / fft_s:.2f}x)",
                 w.ours_s <= FFT_FACTOR_TARGET * fft_s,
             )
         )
@@ -297,10 +302,17 @@ def main() -> None:
             args.repeats,
         )
         multi_rows.append(Row("multi", f"multi_image {mode}", t, psnr(sharp, ours)))
+        t, ours = median_time(
+            functools.partial(
+                multi_image, [g20, g30], [psf20, psf30], nsr=NSR, mode=mode, boundary="reflect"
+            ),
+            args.repeats,
+        )
+        multi_rows.append(Row("multi", f"multi_image {mode} reflect", t, psnr(sharp, ours)))
         checks.append(
             (
-                f"[multi-image 2 frames] {mode} within {FFT_FACTOR_TARGET:g}x of one FFT round "
-                f"trip ({t / fft_s:.2f}x)",
+                f"[multi-image 2 frames] {mode} (boundary='reflect') within "
+                f"{FFT_FACTOR_TARGET:g}x of one FFT round trip ({t / fft_s:.2f}x)",
                 t <= FFT_FACTOR_TARGET * fft_s,
             )
         )

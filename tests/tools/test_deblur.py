@@ -165,6 +165,43 @@ def test_pad_boundary_beats_periodic_on_a_non_periodic_frame(
     assert _score(sharp, padded) > _score(sharp, periodic) + 1.0
 
 
+@pytest.mark.parametrize(
+    ("method", "params", "worst_db"),
+    [(d.wiener, {"nsr": 1e-2}, -2.5), (d.richardson_lucy, {}, -2.0), (d.krishnan_fergus, {}, -5.0)],
+)
+def test_pad_boundary_restores_every_border_near_what_the_surroundings_allow(
+    method: d.DeblurFn, params: dict[str, float], worst_db: float
+) -> None:
+    # a frame cut from a blurred scene: its borders' blur holds scene the frame does not
+    scene = cv2.resize(data.camera(), (320, 320), interpolation=cv2.INTER_AREA) / 255.0
+    psf = linear_psf(20.0, math.radians(30.0))
+    rng = np.random.default_rng(5)
+    whole = np.clip(d.blur(scene, psf) + rng.normal(0, 0.005, scene.shape), 0, 1)
+    whole = whole.astype(np.float32)
+    inside = (slice(32, -32), slice(32, -32))
+    frame, sharp = np.ascontiguousarray(whole[inside]), scene[inside]
+    with_surroundings = method(whole, psf, **params)[inside]
+    band = 12
+    edges = {
+        "top": (slice(0, band), slice(band, -band)),
+        "bottom": (slice(-band, None), slice(band, -band)),
+        "left": (slice(band, -band), slice(0, band)),
+        "right": (slice(band, -band), slice(-band, None)),
+    }
+
+    def loss(restored: np.ndarray) -> dict[str, float]:
+        return {
+            name: psnr(sharp[part], restored[part]) - psnr(sharp[part], with_surroundings[part])
+            for name, part in edges.items()
+        }
+
+    padded = loss(method(frame, psf, **params))
+    reflected = loss(method(frame, psf, boundary="reflect", **params))
+    # measured: Wiener -1.8, R-L -1.1, Krishnan-Fergus -4.4 dB; with reflection -7.4, -8.2, -14.6
+    assert min(padded.values()) > worst_db, padded
+    assert min(padded.values()) > min(reflected.values()) + 2.0, (padded, reflected)
+
+
 def test_wiener_inverts_a_circular_blur_exactly_without_shift() -> None:
     rng = np.random.default_rng(2)
     img = rng.random((48, 64))

@@ -28,7 +28,8 @@ there is no I/O. The methods are the ones compared in the thesis's chapter 5::
   (translation from corners, rotation from the gyro).
 
 Modules: ``inputs`` (image and PSF checks, per-channel dispatch), ``fft`` (the real-FFT engine,
-padding, transfer functions, the filter cache), ``forward``, ``wiener``, ``richardson_lucy``,
+padding, transfer functions, the filter cache), ``boundary`` (the padding of ``"pad"``),
+``forward``, ``wiener``, ``richardson_lucy``,
 ``krishnan_fergus``, ``multi_image``, ``filter_flow``, ``tiling``, ``registration``; as
 attributes of the package
 ``wiener``, ``richardson_lucy``, ``krishnan_fergus`` and ``multi_image`` are the functions, so
@@ -51,15 +52,20 @@ Conventions shared by all functions:
   that this centre lands at ``(0, 0)``, so the result is not translated.
 * **Blur model.** ``g = h ⊗ f + n`` (eq. 2.4), a true convolution.
 * **Boundaries** (``boundary=``). FFT deconvolution assumes a periodic image; the frame's borders
-  are not periodic and the mismatch rings across the whole frame. ``"pad"`` (default) pads every
-  axis along which the PSF's support extends by twice the support's size (then up to a fast
-  FFT length; :func:`krishnan_fergus` pads both axes by at least 16 px because its gradient prior
-  couples both; :func:`richardson_lucy` pads by one support size, which saves FFT work and
-  restored as well in tests with 15-50 px blur, while Krishnan-Fergus lost up to 4 dB with it
-  on tiles whose far side did not fit the PSF) with a *symmetric reflection cross-faded by a
-  raised cosine* from the bottom/right edge into the top/left edge, so the padded frame is
-  periodic and continuous; the padding is cropped off afterwards. ``"periodic"`` uses the frame
-  as it is (exact when the blur really was circular, e.g. synthetic data and tests).
+  are not periodic, and the blur near them mixed in scene the frame never saw. ``"pad"``
+  (default) pads every axis along which the PSF's support extends by twice the support's size
+  (then up to a fast FFT length; :func:`krishnan_fergus` pads both axes by at least 16 px
+  because its gradient prior couples both; :func:`richardson_lucy` by one support size) and
+  treats the padding as that unseen scene (:mod:`~lbds.tools.restoration.boundary`):
+  Richardson-Lucy lets only the frame's pixels into its likelihood (Bertero & Boccacci 2005),
+  the other methods take the frame padded with the blur of 10 such iterations' estimate. Every
+  border is treated alike; in ``bench/deblur_borders.py`` (512 × 512 frames cut from blurred
+  photos, 15-30 px blur) the outer 16 px lose a median 2.3 (Wiener), 2.4 (R-L) and 5.0 dB
+  (Krishnan-Fergus) against the same pixels restored with their real surroundings, where the
+  former padding lost 7.1, 7.4 and 13.7 dB. That padding, a *symmetric reflection cross-faded
+  by a raised cosine* from the bottom/right edge into the top/left edge, is ``"reflect"``
+  (faster: no estimate). ``"periodic"`` uses the frame as it is (exact when the blur really was
+  circular, e.g. synthetic data and tests). The padding is cropped off afterwards.
 * **Speed.** ``scipy.fft`` on all cores in the input's precision; the PSF's transform is computed
   once per call. PSFs are cropped to their support first (keeping their centre), so a horizontal
   line PSF costs no vertical padding, and :func:`richardson_lucy` then uses row-wise 1-D FFTs.

@@ -213,9 +213,10 @@ def fft_shape(
     min_pad: int = 0,
     pad_factor: int = 2,
 ) -> tuple[int, int]:
-    """FFT grid: the image, plus (``"pad"``) ``pad_factor`` kernel sizes on every axis it blurs."""
-    if boundary not in ("pad", "periodic"):
-        raise InputError(f"boundary must be 'pad' or 'periodic', got {boundary!r}")
+    """FFT grid: the image, plus ``pad_factor`` kernel sizes on every axis it blurs (unless
+    ``"periodic"``)."""
+    if boundary not in ("pad", "reflect", "periodic"):
+        raise InputError(f"boundary must be 'pad', 'reflect' or 'periodic', got {boundary!r}")
     if boundary == "periodic":
         if kernel_shape[0] > image_shape[0] or kernel_shape[1] > image_shape[1]:
             raise InputError(f"psf support {kernel_shape} is larger than the image {image_shape}")

@@ -15,8 +15,10 @@ deblurring tiles independently and blending the results (:mod:`.tiling`), no til
 beyond its window, and no tile edge can ring into the result.
 
 The frame is padded as the uniform :func:`~lbds.tools.restoration.richardson_lucy` pads it (one
-kernel support, periodic and continuous) and the terms wrap around the padded frame, so with
-one kernel everywhere this *is* the uniform method (to rounding), and ``Hᵀ 1 = 1``.
+kernel support; by default the scene there is unknown and only the frame's pixels enter the
+likelihood, :class:`~lbds.tools.restoration.richardson_lucy.UnknownBoundary`) and the terms wrap
+around the padded frame, so with one kernel everywhere this *is* the uniform method (to
+rounding), and ``Hᵀ 1 = 1``.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ import scipy.fft as sfft
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, pad_image
-from lbds.tools.restoration.inputs import Psf, as_float_image, per_channel, prepare_psf
+from lbds.tools.restoration.inputs import Boundary, Psf, as_float_image, per_channel, prepare_psf
+from lbds.tools.restoration.richardson_lucy import UnknownBoundary, frame_mask
 
 __all__ = ["blend_windows", "grid_axes", "richardson_lucy_varying"]
 
@@ -231,6 +234,7 @@ def richardson_lucy_varying(
     iterations: int = 30,
     blend: float = 0.25,
     eps: float = 1e-7,
+    boundary: Boundary = "pad",
 ) -> AnyFloatArray:
     """Richardson-Lucy under the spatially varying blur of a PSF grid (module docstring).
 
@@ -242,6 +246,8 @@ def richardson_lucy_varying(
         blend: how far neighbouring cells' kernels mix, a fraction of the centres' spacing
             (:func:`blend_windows`; 1 = bilinear, the smoothest and 2-3 times the work).
         eps: lower bound of the re-blurred estimate in the ratio.
+        boundary: as :func:`~lbds.tools.restoration.richardson_lucy` (``"pad"``: the scene
+            beyond the frame is unknown, :class:`~.richardson_lucy.UnknownBoundary`).
 
     Returns:
         The restored image, ``blurred``'s shape and float dtype.
@@ -258,7 +264,7 @@ def richardson_lucy_varying(
         max(k.shape[0] for row in kernels for k in row),
         max(k.shape[1] for row in kernels for k in row),
     )
-    shape = fft_shape(img.shape[:2], kmax, "pad", pad_factor=1)
+    shape = fft_shape(img.shape[:2], kmax, boundary, pad_factor=1)
     height, width = img.shape[:2]
     terms = _terms(
         shape,
@@ -268,17 +274,24 @@ def richardson_lucy_varying(
         img.dtype,
     )
     floor = img.dtype.type(eps)
+    correction = np.empty(shape, dtype=img.dtype)
+    seen = None
+    if boundary == "pad":
+        observed = frame_mask((height, width), shape)
+        seen = UnknownBoundary(observed, img.dtype, lambda r: _adjoint(r, terms, correction))
 
     def one(channel: AnyFloatArray) -> AnyFloatArray:
         g = np.maximum(pad_image(channel, shape), 0)
         f = g.copy()
+        if seen is not None:
+            g *= seen.mask
         reblur = np.empty_like(g)
-        correction = np.empty_like(g)
         for _ in range(iterations):
             _forward(f, terms, reblur)
             np.maximum(reblur, floor, out=reblur)
             np.divide(g, reblur, out=reblur)
-            f *= _adjoint(reblur, terms, correction)
+            update = _adjoint(reblur, terms, correction)
+            f *= update if seen is None else seen.normalised(update)
             np.maximum(f, 0, out=f)
         return crop(f, channel.shape, img.dtype)
 

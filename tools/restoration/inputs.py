@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 #: How the FFT methods treat the frame's borders (package docstring, "Boundaries").
-Boundary = Literal["pad", "periodic"]
+Boundary = Literal["pad", "reflect", "periodic"]
 
 
 def as_float_image(image: npt.NDArray[Any], name: str = "blurred") -> AnyFloatArray:

@@ -15,7 +15,8 @@ import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
-from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, pad_image, psf_to_otf
+from lbds.tools.restoration.boundary import extend_frame
+from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, psf_to_otf
 from lbds.tools.restoration.inputs import Boundary, as_float_image, per_channel, prepare_psf
 
 __all__ = ["hyper_laplacian_shrinkage", "krishnan_fergus"]
@@ -133,7 +134,7 @@ def krishnan_fergus(
         alpha: prior exponent, 0 < alpha <= 1 (2/3 natural images, 1/2 sparser).
         beta0, beta_rate, beta_max: the beta continuation.
         inner_iterations: alternations per beta value (the paper uses 1).
-        boundary: ``"pad"`` or ``"periodic"`` (package docstring).
+        boundary: ``"pad"``, ``"reflect"`` or ``"periodic"`` (package docstring).
 
     Returns:
         Restored image, same shape and float dtype as ``blurred`` after conversion.
@@ -167,7 +168,7 @@ def krishnan_fergus(
         beta *= beta_rate
 
     def one(ch: AnyFloatArray) -> AnyFloatArray:
-        g = pad_image(ch, shape)
+        g = extend_frame(ch, k, shape, boundary)
         fft = RFFT2(shape, g.dtype)
         numer_data = np.conj(otf) * fft.forward(g)
         x = g.copy()

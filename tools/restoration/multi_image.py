@@ -10,12 +10,12 @@ import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
+from lbds.tools.restoration.boundary import extend_frame
 from lbds.tools.restoration.fft import (
     crop,
     fft_shape,
     irfft2,
     memo,
-    pad_image,
     psf_key,
     rfft2,
     transfer_function,
@@ -69,7 +69,7 @@ def multi_image(
         nsr: noise-to-signal power ratio, >= 0.
         mode: ``"select"``, ``"regularised"`` or ``"rl"``.
         iterations: updates of ``mode="rl"`` (>= 0).
-        boundary: ``"pad"`` or ``"periodic"`` (package docstring).
+        boundary: ``"pad"``, ``"reflect"`` or ``"periodic"`` (package docstring).
 
     Returns:
         Restored image of the frames' shape; float32 unless every frame is float64.
@@ -124,8 +124,8 @@ def multi_image(
 
     def one(channels: list[AnyFloatArray]) -> AnyFloatArray:
         spec = np.zeros(filters.shape[1:], dtype=filters.dtype)
-        for ch, filt in zip(channels, filters, strict=True):
-            g = rfft2(pad_image(ch, shape))
+        for ch, k, filt in zip(channels, kernels, filters, strict=True):
+            g = rfft2(extend_frame(ch, k, shape, boundary))
             g *= filt
             spec += g
         out = irfft2(spec, s=shape, overwrite_x=True)

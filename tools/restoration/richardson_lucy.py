@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -13,7 +13,13 @@ from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, pad_image, psf_to_otf
 from lbds.tools.restoration.inputs import Boundary, Psf, as_float_image, per_channel, prepare_psf
 
-__all__ = ["richardson_lucy", "richardson_lucy_frames"]
+__all__ = [
+    "UnknownBoundary",
+    "frame_mask",
+    "richardson_lucy",
+    "richardson_lucy_frames",
+    "richardson_lucy_grid",
+]
 
 
 def richardson_lucy(
@@ -37,7 +43,7 @@ def richardson_lucy(
         psf: ``(kh, kw)`` PSF.
         iterations: number of multiplicative updates (>= 0).
         eps: lower bound of the re-blurred estimate in the ratio ``g / (h ⊗ f)``.
-        boundary: ``"pad"`` or ``"periodic"`` (package docstring).
+        boundary: ``"pad"``, ``"reflect"`` or ``"periodic"`` (package docstring).
 
     Returns:
         Restored image, same shape and float dtype as ``blurred`` after conversion.
@@ -68,27 +74,71 @@ def richardson_lucy_frames(
 
     ``f <- f · (1/n) Σ_i h_i* ⋆ (g_i / (h_i ⊗ f))``, the multiplicative update of the Poisson
     likelihood of all frames (one frame: eq. 1.1), starting from the frames' mean. When every
-    PSF is a single row (column) the transforms run along rows (columns) only.
+    PSF is a single row (column) the transforms run along rows (columns) only. With
+    ``boundary="pad"`` the scene beyond the frame is unknown (:func:`richardson_lucy_grid`).
     """
-    dtype = frames[0].dtype
     transpose = all(k.shape[1] == 1 for k in kernels) and any(k.shape[0] > 1 for k in kernels)
     if transpose:  # vertical PSFs: run the row-wise path on the transposed frames
         kernels = [
             Psf(np.ascontiguousarray(k.values.T), (k.center[1], k.center[0])) for k in kernels
         ]
         frames = [np.ascontiguousarray(f.T) for f in frames]
-    rows_only = all(k.shape[0] == 1 for k in kernels)
     kmax = (max(k.shape[0] for k in kernels), max(k.shape[1] for k in kernels))
     shape = fft_shape(frames[0].shape, kmax, boundary, pad_factor=1)
+    grids = [pad_image(f, shape) for f in frames]
+    observed = frame_mask(frames[0].shape, shape) if boundary == "pad" else None
+    f = richardson_lucy_grid(grids, kernels, iterations=iterations, eps=eps, observed=observed)
+    out = crop(f, frames[0].shape, frames[0].dtype)
+    return np.ascontiguousarray(out.T) if transpose else out
+
+
+def richardson_lucy_grid(
+    grids: Sequence[AnyFloatArray],
+    kernels: Sequence[Psf],
+    *,
+    iterations: int,
+    eps: float,
+    observed: npt.NDArray[np.bool_] | None,
+) -> AnyFloatArray:
+    """Richardson-Lucy of registered frames on one periodic FFT grid, the whole estimate.
+
+    With ``observed`` only those grid pixels are data (Bertero & Boccacci 2005, "A simple method
+    for the reduction of boundary effects in the Richardson-Lucy approach to image
+    deconvolution"): ``f <- f · Hᵀ(M · g / H f) / Hᵀ M`` with ``M`` their indicator, so the rest
+    of the grid converges to what the scene beyond the frame must have been to blur into it, and
+    no border is treated differently from another. Without it every grid pixel is data.
+
+    Args:
+        grids: ``n`` frames on the grid ``(Ny, Nx)``, their padding filled (it starts the
+            estimate).
+        kernels: their PSFs.
+        observed: ``(Ny, Nx)`` the pixels the frames observed, or None.
+
+    Returns:
+        ``(Ny, Nx)`` the estimate on the whole grid.
+    """
+    shape = grids[0].shape
+    dtype = grids[0].dtype
+    rows_only = all(k.shape[0] == 1 for k in kernels)
     otf_shape = (1, shape[1]) if rows_only else shape
     # fold the inverse FFT's 1 / N (and the mean over the frames) into the transfer functions
     scale = 1.0 / (shape[1] if rows_only else shape[0] * shape[1])
     otfs = [psf_to_otf(k.values, otf_shape, center=k.center) * scale for k in kernels]
     otf_conjs = [np.conj(otf) / len(kernels) for otf in otfs]
     floor = dtype.type(eps)
-    gs = [np.maximum(pad_image(f, shape), 0) for f in frames]
+    gs = [np.maximum(g, 0) for g in grids]
     f: AnyFloatArray = np.array(gs[0] if len(gs) == 1 else np.mean(gs, axis=0, dtype=dtype))
-    fft = RFFT2(shape, dtype, rows_only=rows_only, normalise=False)
+    fft = RFFT2((shape[0], shape[1]), dtype, rows_only=rows_only, normalise=False)
+    seen = None
+    if observed is not None:
+
+        def adjoint(r: AnyFloatArray) -> AnyFloatArray:
+            spec = fft.forward(r).copy()
+            return sum((fft.inverse(spec * c).copy() for c in otf_conjs), np.zeros_like(r))
+
+        seen = UnknownBoundary(observed, dtype, adjoint)
+        for g in gs:
+            g *= seen.mask
     if len(gs) == 1:  # four transforms per iteration, all into the reused buffers
         (g,), (otf,), (otf_conj,) = gs, otfs, otf_conjs
         for _ in range(iterations):
@@ -99,7 +149,7 @@ def richardson_lucy_frames(
             np.divide(g, reblur, out=reblur)
             spec = fft.forward(reblur)
             spec *= otf_conj
-            f *= fft.inverse(spec)
+            f *= fft.inverse(spec) if seen is None else seen.normalised(fft.inverse(spec))
             np.maximum(f, 0, out=f)
     else:  # n + 2 forward and inverse transforms: the corrections are summed as spectra
         products = [np.empty_like(fft.spec) for _ in gs]  # reused: no allocation per iteration
@@ -118,7 +168,45 @@ def richardson_lucy_frames(
                 else:
                     spec *= otf_conj
                     correction += spec
-            f *= fft.inverse(correction)
+            update = fft.inverse(correction)
+            f *= update if seen is None else seen.normalised(update)
             np.maximum(f, 0, out=f)
-    out = crop(f, frames[0].shape, dtype)
-    return np.ascontiguousarray(out.T) if transpose else out
+    return f
+
+
+def frame_mask(frame_shape: tuple[int, ...], grid_shape: tuple[int, int]) -> npt.NDArray[np.bool_]:
+    """``(Ny, Nx)``: True on a frame ``(H, W)`` at the grid's top-left corner."""
+    mask = np.zeros(grid_shape, dtype=bool)
+    mask[: frame_shape[0], : frame_shape[1]] = True
+    return mask
+
+
+class UnknownBoundary:
+    """Which pixels of an FFT grid are data, and ``Hᵀ M`` to normalise the update by.
+
+    A grid pixel no observed pixel depends on (``Hᵀ M`` ≈ 0: padding beyond the kernels' reach)
+    keeps its value: its update is 1.
+
+    Args:
+        observed: ``(Ny, Nx)`` the observed pixels ``M``.
+        dtype: the grid's float dtype.
+        adjoint: ``r -> Hᵀ r`` on the grid (a new or reused array; it is read at once).
+    """
+
+    def __init__(
+        self,
+        observed: npt.NDArray[np.bool_],
+        dtype: npt.DTypeLike,
+        adjoint: Callable[[AnyFloatArray], AnyFloatArray],
+    ) -> None:
+        self.mask = observed.astype(dtype)
+        weight = adjoint(self.mask)
+        reached = weight > 1e-3
+        self.inverse_weight = np.where(reached, 1 / np.where(reached, weight, 1), 0).astype(dtype)
+        self.unreached = (~reached).astype(dtype)
+
+    def normalised(self, update: AnyFloatArray) -> AnyFloatArray:
+        """``update / Hᵀ M`` where the frame reaches, 1 elsewhere (in place)."""
+        update *= self.inverse_weight
+        update += self.unreached
+        return update

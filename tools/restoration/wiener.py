@@ -8,12 +8,12 @@ import numpy as np
 import numpy.typing as npt
 
 from lbds.tools.arrays import AnyFloatArray
+from lbds.tools.restoration.boundary import extend_frame
 from lbds.tools.restoration.fft import (
     crop,
     fft_shape,
     irfft2,
     memo,
-    pad_image,
     psf_key,
     rfft2,
     transfer_function,
@@ -45,7 +45,7 @@ def wiener(
             frame): 5e-3 at σ = 0.002, 1e-2 at 0.005, 2e-2 at 0.01, 3e-2 at 0.02, so roughly 1.5
             to 2.5 σ; 1e-3 is worse than the blurred input from σ = 0.01 on. ``lbds bench``'s
             0.01 loses the least in the worst of those 48 cases (2.7 dB below that case's best).
-        boundary: ``"pad"`` or ``"periodic"`` (package docstring).
+        boundary: ``"pad"``, ``"reflect"`` or ``"periodic"`` (package docstring).
 
     Returns:
         Restored image, same shape and float dtype as ``blurred`` after conversion.
@@ -67,7 +67,7 @@ def wiener(
     filt = memo(("wiener", psf_key(k), shape, float(nsr)), make)
 
     def one(ch: AnyFloatArray) -> AnyFloatArray:
-        g = rfft2(pad_image(ch, shape))
+        g = rfft2(extend_frame(ch, k, shape, boundary))
         g *= filt
         out = irfft2(g, s=shape, overwrite_x=True)
         return crop(out, ch.shape, ch.dtype)

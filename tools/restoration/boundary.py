@@ -1,0 +1,101 @@
+"""The scene beyond the frame: how the FFT methods pad a frame (``boundary="pad"``).
+
+An FFT method sees the frame as periodic, so whatever fills the padding between the bottom/right
+edge and the wrapped-around top/left edge is, to the method, part of the blurred image. The
+blur near a border mixes in scene the frame never saw; a padding that is not the blur of *some*
+scene (a reflection, a cross-fade) then rings from every border inwards, by 7-14 dB in the outer
+16 px of a 15-30 px blur (``bench/deblur_borders.py``). :func:`extend_frame` fills the padding
+with the blur of an estimate of that unseen scene: a few iterations of Richardson-Lucy with the
+unknown boundary (:func:`~lbds.tools.restoration.richardson_lucy.richardson_lucy_grid`,
+Bertero & Boccacci 2005) estimate it, its blur replaces the padding, and the observed pixels
+stay as they were, so all four borders are treated alike. Wiener, Krishnan-Fergus and the
+multi-image method take this frame; Richardson-Lucy runs the unknown-boundary update itself.
+
+The estimate needs only the frame's pixels near its borders, so it runs on two narrow strips,
+not the whole grid: for the right-hand padding, the frame's last and first ``context`` columns
+on either side of the padding (as the periodic grid joins them), with an unobserved gap after
+them that breaks the strip's own wrap-around; then the same for the bottom padding, on rows of
+the frame already extended to the right (so the corner comes with them). On a 1280 × 960 frame
+with a 30 px blur the two strips hold about a third of the grid's pixels, with a horizontal
+(one-row) PSF a tenth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.fft as sfft
+
+from lbds.tools.arrays import AnyFloatArray
+from lbds.tools.restoration.fft import irfft2, pad_image, rfft2, transfer_function
+from lbds.tools.restoration.inputs import Boundary, Psf
+from lbds.tools.restoration.richardson_lucy import richardson_lucy_grid
+
+__all__ = ["EXTENSION_ITERATIONS", "extend_frame"]
+
+#: Richardson-Lucy iterations of the unseen scene's estimate: 10 cut the median border loss of
+#: Wiener and Krishnan-Fergus from 7 and 14 dB to 2 and 5 dB (``bench/deblur_borders.py``); 40
+#: gain a further 0.3-1.5 dB at four times the cost.
+EXTENSION_ITERATIONS = 10
+CONTEXT = 2
+
+
+def extend_frame(
+    frame: AnyFloatArray,
+    psf: Psf,
+    shape: tuple[int, int],
+    boundary: Boundary,
+    *,
+    iterations: int = EXTENSION_ITERATIONS,
+) -> AnyFloatArray:
+    """``frame`` ``(H, W)`` on the FFT grid ``shape`` (``>= (H, W)``), at its top-left corner.
+
+    Args:
+        frame: one channel, float.
+        psf: the PSF that blurred it.
+        shape: the FFT grid.
+        boundary: ``"pad"``: the padding is the blur of the unseen scene's estimate (module
+            docstring); ``"reflect"``: a symmetric reflection cross-faded from the bottom/right
+            edge into the top/left one (:func:`~lbds.tools.restoration.fft.pad_image`), also
+            where the PSF does not reach (a padded axis it does not blur along);
+            ``"periodic"``: the frame as it is (``shape`` must be its own).
+
+    Returns:
+        ``(shape)`` array in the frame's dtype.
+    """
+    out = pad_image(frame, shape)
+    if boundary != "pad":
+        return out
+    height, width = frame.shape
+    if shape[1] > width and psf.shape[1] > 1:
+        out[:height, width:] = _padding(out[:height], width, psf, iterations)
+    if shape[0] > height and psf.shape[0] > 1:
+        turned = Psf(np.ascontiguousarray(psf.values.T), (psf.center[1], psf.center[0]))
+        out[height:] = _padding(np.ascontiguousarray(out.T), height, turned, iterations).T
+    return out
+
+
+def _padding(padded: AnyFloatArray, width: int, psf: Psf, iterations: int) -> AnyFloatArray:
+    """``(H, Nx - width)``: the blurred unseen scene right of a frame's ``width`` columns.
+
+    ``padded`` ``(H, Nx)`` is the frame with its padding's first guess. The strip is ``[last
+    context columns | padding | first context columns | gap]``, the frame's columns observed,
+    the padding and the gap not (module docstring).
+    """
+    image = padded[:, :width]
+    columns = padded.shape[1] - width
+    support = psf.shape[1]
+    context = min(CONTEXT * support, width // 2)
+    gap = support
+    size = sfft.next_fast_len(2 * context + columns + gap, real=True)
+    gap = size - 2 * context - columns
+    start = float(np.mean(image)) + 1e-3  # a positive start for the multiplicative update
+    strip = np.full((image.shape[0], size), start, dtype=image.dtype)
+    strip[:, :context] = image[:, width - context :]
+    strip[:, context : context + columns] = padded[:, width:]
+    strip[:, context + columns : 2 * context + columns] = image[:, :context]
+    observed = np.zeros(strip.shape, dtype=bool)
+    observed[:, :context] = True
+    observed[:, context + columns : 2 * context + columns] = True
+    scene = richardson_lucy_grid([strip], [psf], iterations=iterations, eps=1e-7, observed=observed)
+    blurred = irfft2(rfft2(scene) * transfer_function(psf, scene.shape), s=scene.shape)
+    return blurred[:, context : context + columns].astype(image.dtype, copy=False)
