@@ -173,7 +173,7 @@ def test_mid_finds_its_partner_and_beats_single_frame_methods(tmp_path: Path):
         assert cells["mid"]["fd_aroc"] >= best, (detector, cells)
     cells = run.results["splits"]["Sp02"]["detectors"]["harris"]
     # mid is multi-frame R-L by default: the partner's frequencies lift it above R-L alone
-    # (16.99 against 16.62 dB; the unknown-boundary padding lifted both, R-L more)
+    # (17.04 against 16.62 dB; the unknown-boundary padding lifted both, R-L more)
     assert cells["mid"]["psnr"] > cells["rl"]["psnr"] + 0.25
 
 

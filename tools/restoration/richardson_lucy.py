@@ -10,7 +10,7 @@ import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
-from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, pad_image, psf_to_otf
+from lbds.tools.restoration.fft import RFFT2, Spectrum, crop, fft_shape, pad_image, psf_to_otf
 from lbds.tools.restoration.inputs import Boundary, Psf, as_float_image, per_channel, prepare_psf
 
 __all__ = [
@@ -72,10 +72,13 @@ def richardson_lucy_frames(
 ) -> AnyFloatArray:
     """Richardson-Lucy from ``n`` registered single-channel frames ``(H, W)`` of one scene.
 
-    ``f <- f · (1/n) Σ_i h_i* ⋆ (g_i / (h_i ⊗ f))``, the multiplicative update of the Poisson
-    likelihood of all frames (one frame: eq. 1.1), starting from the frames' mean. When every
-    PSF is a single row (column) the transforms run along rows (columns) only. With
-    ``boundary="pad"`` the scene beyond the frame is unknown (:func:`richardson_lucy_grid`).
+    The Poisson likelihood of all frames, maximised by ordered subsets (Hudson & Larkin 1994,
+    OS-EM): iteration ``i`` is eq. 1.1's update with frame ``i mod n`` alone, ``f <- f · (h_i* ⋆
+    (g_i / (h_i ⊗ f)))``, starting from the frames' mean. Each iteration costs what a
+    single-frame one does, and the frames' information enters in turn; one frame (or ``n``
+    copies of one) is eq. 1.1. When every PSF is a single row (column) the transforms run along
+    rows (columns) only. With ``boundary="pad"`` the scene beyond the frame is unknown
+    (:func:`richardson_lucy_grid`).
     """
     transpose = all(k.shape[1] == 1 for k in kernels) and any(k.shape[0] > 1 for k in kernels)
     if transpose:  # vertical PSFs: run the row-wise path on the transposed frames
@@ -100,7 +103,8 @@ def richardson_lucy_grid(
     eps: float,
     observed: npt.NDArray[np.bool_] | None,
 ) -> AnyFloatArray:
-    """Richardson-Lucy of registered frames on one periodic FFT grid, the whole estimate.
+    """Richardson-Lucy of registered frames on one periodic FFT grid (frame by frame in turn, as
+    :func:`richardson_lucy_frames`), the whole estimate.
 
     With ``observed`` only those grid pixels are data (Bertero & Boccacci 2005, "A simple method
     for the reduction of boundary effects in the Richardson-Lucy approach to image
@@ -124,53 +128,34 @@ def richardson_lucy_grid(
     # fold the inverse FFT's 1 / N (and the mean over the frames) into the transfer functions
     scale = 1.0 / (shape[1] if rows_only else shape[0] * shape[1])
     otfs = [psf_to_otf(k.values, otf_shape, center=k.center) * scale for k in kernels]
-    otf_conjs = [np.conj(otf) / len(kernels) for otf in otfs]
+    otf_conjs = [np.conj(otf) for otf in otfs]
     floor = dtype.type(eps)
     gs = [np.maximum(g, 0) for g in grids]
     f: AnyFloatArray = np.array(gs[0] if len(gs) == 1 else np.mean(gs, axis=0, dtype=dtype))
     fft = RFFT2((shape[0], shape[1]), dtype, rows_only=rows_only, normalise=False)
-    seen = None
+    seen: list[UnknownBoundary] = []
     if observed is not None:
+        for g, otf_conj in zip(gs, otf_conjs, strict=True):
 
-        def adjoint(r: AnyFloatArray) -> AnyFloatArray:
-            spec = fft.forward(r).copy()
-            return sum((fft.inverse(spec * c).copy() for c in otf_conjs), np.zeros_like(r))
+            def adjoint(r: AnyFloatArray, c: Spectrum = otf_conj) -> AnyFloatArray:
+                spec = fft.forward(r)
+                spec *= c
+                return fft.inverse(spec)
 
-        seen = UnknownBoundary(observed, dtype, adjoint)
-        for g in gs:
-            g *= seen.mask
-    if len(gs) == 1:  # four transforms per iteration, all into the reused buffers
-        (g,), (otf,), (otf_conj,) = gs, otfs, otf_conjs
-        for _ in range(iterations):
-            spec = fft.forward(f)
-            spec *= otf
-            reblur = fft.inverse(spec)
-            np.maximum(reblur, floor, out=reblur)
-            np.divide(g, reblur, out=reblur)
-            spec = fft.forward(reblur)
-            spec *= otf_conj
-            f *= fft.inverse(spec) if seen is None else seen.normalised(fft.inverse(spec))
-            np.maximum(f, 0, out=f)
-    else:  # n + 2 forward and inverse transforms: the corrections are summed as spectra
-        products = [np.empty_like(fft.spec) for _ in gs]  # reused: no allocation per iteration
-        correction = np.empty_like(fft.spec)
-        for _ in range(iterations):
-            spec_f = fft.forward(f)
-            for product, otf in zip(products, otfs, strict=True):  # before the buffer is reused
-                np.multiply(spec_f, otf, out=product)
-            for n, (g, product, otf_conj) in enumerate(zip(gs, products, otf_conjs, strict=True)):
-                reblur = fft.inverse(product)  # destroys ``product``, refilled next iteration
-                np.maximum(reblur, floor, out=reblur)
-                np.divide(g, reblur, out=reblur)
-                spec = fft.forward(reblur)
-                if n == 0:
-                    np.multiply(spec, otf_conj, out=correction)
-                else:
-                    spec *= otf_conj
-                    correction += spec
-            update = fft.inverse(correction)
-            f *= update if seen is None else seen.normalised(update)
-            np.maximum(f, 0, out=f)
+            seen.append(UnknownBoundary(observed, dtype, adjoint))
+            g *= seen[-1].mask
+    # four transforms per iteration, all into the reused buffers; frame by frame in turn
+    for i in range(iterations):
+        n = i % len(gs)
+        spec = fft.forward(f)
+        spec *= otfs[n]
+        reblur = fft.inverse(spec)
+        np.maximum(reblur, floor, out=reblur)
+        np.divide(gs[n], reblur, out=reblur)
+        spec = fft.forward(reblur)
+        spec *= otf_conjs[n]
+        f *= fft.inverse(spec) if not seen else seen[n].normalised(fft.inverse(spec))
+        np.maximum(f, 0, out=f)
     return f
 
 
