@@ -20,6 +20,7 @@ and no receive times: a sample's timestamp is both its device and its host time.
 import csv
 import heapq
 import logging
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
@@ -216,7 +217,7 @@ class AslSource:
             stamp = int(row[0])
             p = [float(x) for x in row[1:4]]
             w, x, y, z = (float(v) for v in row[4:8])
-            norm = float(np.linalg.norm([x, y, z, w])) or 1.0
+            norm = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
             sample = PoseSample(
                 stamp, (p[0], p[1], p[2]), (x / norm, y / norm, z / norm, w / norm), "world", name
             )

@@ -11,6 +11,7 @@ demosaiced to ``rgb8`` (OpenCV's bilinear demosaicing, ``cv2.COLOR_Bayer<pattern
 ``CompressedImage`` (JPEG, PNG) is decoded by OpenCV to ``mono8`` or ``rgb8``.
 """
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -221,7 +222,7 @@ def pose_sample(message: Any, type_name: str) -> PoseSample:
     else:
         raise InputError(f"{type_name} is not a pose type ({', '.join(POSE_TYPES)})")
     q = _xyzw(orientation)
-    norm = float(np.linalg.norm(q))
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])  # np.linalg: 70 µs
     if not 0.99 < norm < 1.01:
         raise InputError(f"a {type_name} orientation has length {norm:.3f}, not 1")
     return PoseSample(

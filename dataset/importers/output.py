@@ -21,6 +21,8 @@ record time), ``publish_time`` the source's stamp (device time).
 
 import hashlib
 import logging
+import queue
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +31,7 @@ from lbds.acquire import messages
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
 from lbds.schemas import lbds_version
 from lbds.schemas.calibration import check_calibration
+from lbds.schemas.errors import InputError
 from lbds.schemas.recording.writer import RecordingWriter, header
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
@@ -52,11 +55,14 @@ IMU_TOPIC = Topic(
 #: The rigid body an imported pose stream becomes (its topic's body when it names none).
 DEFAULT_BODY = "body"
 _HASH_BLOCK = 1 << 20
+#: Messages waiting for the writer thread (bounds memory: a few frames).
+_QUEUE_DEPTH = 8
 
 
-def sha256_of_source(path: Path) -> str:
+def sha256_of_source(path: Path, *, stop: threading.Event | None = None) -> str:
     """sha256 hex of a file, or of a folder's files (sorted by relative path, each path's UTF-8
-    bytes then its contents), read 1 MiB at a time."""
+    bytes then its contents), read 1 MiB at a time (given up, returning "", once ``stop`` is
+    set)."""
     digest = hashlib.sha256()
     files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
     for file in files:
@@ -64,8 +70,54 @@ def sha256_of_source(path: Path) -> str:
             digest.update(file.relative_to(path).as_posix().encode())
         with file.open("rb") as f:
             while block := f.read(_HASH_BLOCK):
+                if stop is not None and stop.is_set():
+                    return ""
                 digest.update(block)
     return digest.hexdigest()
+
+
+class SourceDigests:
+    """The sha256 of each of a source's files, hashed on a thread while the import runs (reading
+    and hashing release the GIL, so on a second core this costs the import no time).
+
+    Args:
+        paths: the files or folders to hash.
+    """
+
+    def __init__(self, paths: list[Path]) -> None:
+        self._stop = threading.Event()
+        self._digests: dict[Path, str] = {}
+        self._failure: OSError | None = None
+        self._thread = threading.Thread(
+            target=self._run, args=(paths,), name="lbds-import-sha256", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self, paths: list[Path]) -> None:
+        try:
+            for path in paths:
+                self._digests[path] = sha256_of_source(path, stop=self._stop)
+        except OSError as err:
+            self._failure = err
+
+    def result(self) -> dict[Path, str]:
+        """Every path's sha256 hex (waits for the thread).
+
+        Raises:
+            InputError: a file could not be read.
+        """
+        self._thread.join()
+        if self._failure is not None:
+            name = self._failure.filename or "the source"
+            raise InputError(f"{name}: cannot read it ({self._failure.strerror})") from (
+                self._failure
+            )
+        return dict(self._digests)
+
+    def cancel(self) -> None:
+        """Stop hashing (after a failed import) and wait for the thread."""
+        self._stop.set()
+        self._thread.join()
 
 
 @dataclass
@@ -94,6 +146,10 @@ class StreamInfo:
 class ImportWriter:
     """Writes one imported recording (module docstring); :meth:`finish` adds the metadata.
 
+    Messages are encoded, compressed and written on a thread of their own, in the order they
+    were given (the zstd compression of the chunks releases the GIL, so it runs while the source
+    is read); a failure there is raised by the next call.
+
     Args:
         path: the ``.mcap`` to write (a temporary file: :func:`lbds.schemas.outputs.atomic_output`).
         exposure_s: the camera's exposure time, stored in every frame info.
@@ -109,9 +165,49 @@ class ImportWriter:
     pixel_format: str = ""
     size: tuple[int, int] = (0, 0)
     _writer: RecordingWriter | None = None
+    _queue: "queue.Queue[tuple[Topic, dict[str, Any], int, int, int] | None]" = field(
+        default_factory=lambda: queue.Queue(maxsize=_QUEUE_DEPTH)
+    )
+    _failure: BaseException | None = None
+    _thread: threading.Thread | None = None
 
     def __post_init__(self) -> None:
         self._writer = RecordingWriter(self.path)
+        self._thread = threading.Thread(target=self._drain, name="lbds-import-writer", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        while (item := self._queue.get()) is not None:
+            if self._failure is not None:
+                continue  # keep taking messages so that the caller never blocks
+            topic, message, log_time_ns, publish_time_ns, sequence = item
+            try:
+                self.writer.write(
+                    topic, message, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns,
+                    sequence=sequence,
+                )  # fmt: skip
+            except BaseException as err:  # raised in the caller's thread by _send or drain
+                self._failure = err
+
+    def _send(
+        self, topic: Topic, message: dict[str, Any], *, log_time_ns: int, publish_time_ns: int,
+        sequence: int,
+    ) -> None:  # fmt: skip
+        if self._failure is not None:
+            raise self._failure
+        self._queue.put((topic, message, log_time_ns, publish_time_ns, sequence))
+
+    def drain(self) -> None:
+        """Wait until every message given so far is written; the writer thread ends.
+
+        Raises:
+            the writer thread's error (OutputError: disk full, ...).
+        """
+        if self._thread is not None and self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        if self._failure is not None:
+            raise self._failure
 
     @property
     def writer(self) -> RecordingWriter:
@@ -133,11 +229,11 @@ class ImportWriter:
             encoding=pixels.encoding, data=pixels.data, frame_id="camera_optical",
         )  # fmt: skip
         image["step"] = len(pixels.data) // max(pixels.height, 1)  # rgba8: 4 bytes a pixel
-        self.writer.write(
+        self._send(
             CAMERA_IMAGE, image, log_time_ns=log_time_ns, publish_time_ns=stamp_ns,
             sequence=frame_id,
         )  # fmt: skip
-        self.writer.write(
+        self._send(
             CAMERA_INFO,
             messages.camera_frame_info(
                 host_ns=log_time_ns, frame_id=frame_id, device_timestamp=stamp_ns,
@@ -163,7 +259,7 @@ class ImportWriter:
             "linear_acceleration_covariance": [0.0 if sample.has_acceleration else -1.0]
             + [0.0] * 8,
         }
-        self.writer.write(
+        self._send(
             IMU_TOPIC, message, log_time_ns=log_time_ns, publish_time_ns=sample.stamp_ns,
             sequence=count,
         )  # fmt: skip
@@ -181,14 +277,14 @@ class ImportWriter:
             stamp_data_received=sample.stamp_ns, stamp_transmit=sample.stamp_ns,
             hires_clock_hz=1_000_000_000, rigid_bodies=[body], labeled_markers=[],
         )  # fmt: skip
-        self.writer.write(
+        self._send(
             MOCAP_FRAME, frame, log_time_ns=log_time_ns, publish_time_ns=sample.stamp_ns,
             sequence=number,
         )  # fmt: skip
         pose = messages.pose_stamped(
             host_ns=log_time_ns, position=sample.position, orientation_xyzw=sample.orientation_xyzw
         )
-        self.writer.write(
+        self._send(
             mocap_pose(self.body), pose, log_time_ns=log_time_ns,
             publish_time_ns=sample.stamp_ns, sequence=number,
         )  # fmt: skip
@@ -244,6 +340,7 @@ class ImportWriter:
                 ``imported_gyro_log`` and its ``imported_gyro_log_sha256``).
         """
         record = check_calibration(calibration, source=str(source))
+        self.drain()
         self.writer.add_metadata(
             META_RUN,
             {
@@ -265,6 +362,10 @@ class ImportWriter:
 
     def abort(self) -> None:
         """Close the file after a failure (the caller removes it)."""
+        try:
+            self.drain()
+        except BaseException as err:  # the error that ended the import is the one to report
+            log.debug("%s: the writer thread failed too (%s)", self.path, err)
         try:
             self.writer.close()
         except OSError as err:  # the error that ended the import is the one to report

@@ -19,7 +19,7 @@ from typing import Any
 from lbds.dataset.importers.asl import AslSource, asl_root
 from lbds.dataset.importers.bags import BagSource, bag_kind
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
-from lbds.dataset.importers.output import IMU_TOPIC, ImportWriter, sha256_of_source
+from lbds.dataset.importers.output import IMU_TOPIC, ImportWriter, SourceDigests
 from lbds.dataset.importers.sources import Source, TopicChoice
 from lbds.dataset.importers.video import VIDEO_SUFFIXES, VideoSource, is_video
 from lbds.schemas.calibration import with_overrides
@@ -164,18 +164,13 @@ def import_recording(
             )
         if not 0.0 < exposure_s < 10.0:
             raise ConfigError(f"--exposure {exposure_s}: give the exposure time in seconds (> 0)")
-        checksum = sha256_of_source(path)
-        companions: dict[str, Any] = {}
-        if isinstance(opened, VideoSource):  # the gyro log is the other half of the source
-            companions = {
-                "imported_gyro_log": str(opened.log_path.resolve()),
-                "imported_gyro_log_sha256": sha256_of_source(opened.log_path),
-            }
+        log_path = opened.log_path if isinstance(opened, VideoSource) else None
         step = f"importing {path.name}"
         with atomic_output(target, inputs=[path, overrides, gyro]) as temporary:
             writer = ImportWriter(
                 temporary, exposure_s, frame_rate_hz=opened.frame_rate_hz, body=opened.body
             )
+            digests = SourceDigests([path] if log_path is None else [path, log_path])
             try:
                 for done, event in enumerate(opened.events(), start=1):
                     sample = event.sample
@@ -192,12 +187,20 @@ def import_recording(
                 if frames is None or frames.count == 0:
                     raise InputError(f"{path}: {opened.topics['image']} holds no frames")
                 record = _calibration(opened, writer.size, overrides)
+                checksums = digests.result()
+                companions: dict[str, Any] = {}
+                if log_path is not None:  # the gyro log is the other half of the source
+                    companions = {
+                        "imported_gyro_log": str(log_path.resolve()),
+                        "imported_gyro_log_sha256": checksums[log_path],
+                    }
                 counts = writer.finish(
                     source=path, kind=opened.kind, time_origin_ns=opened.time_origin_ns,
-                    calibration=record, checksum=checksum, topics=opened.topics,
+                    calibration=record, checksum=checksums[path], topics=opened.topics,
                     companions=companions,
                 )  # fmt: skip
             except BaseException:
+                digests.cancel()
                 writer.abort()
                 raise
         if progress is not None:

@@ -77,6 +77,7 @@ def test_an_rgba_frame_is_written_with_its_own_row_length(tmp_path: Path) -> Non
     pixels = convert_image(encoding="rgba8", width=3, height=2, step=12, data=rgba.tobytes())
     writer = ImportWriter(tmp_path / "rgba.mcap", 0.01)
     writer.image(pixels, log_time_ns=1, stamp_ns=1, topic="/cam")
+    writer.drain()  # the writer thread has written it
     writer.writer.close()
     with Recording(tmp_path / "rgba.mcap") as rec:
         (item,) = list(rec.messages(["/camera/image_raw"]))
