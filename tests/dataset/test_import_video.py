@@ -278,3 +278,20 @@ def test_without_a_timestamp_rows_before_the_first_frame_are_left_out_with_a_not
     assert (first.angular_velocity.x, first.angular_velocity.y) == pytest.approx(
         (0.1, -0.2), abs=GSCALE
     )
+
+
+def test_topic_options_for_a_video_and_a_gyro_log_for_a_bag_are_refused(
+    tmp_path: Path, import_sources: Any
+) -> None:
+    from lbds.dataset.importers import TopicChoice
+    from lbds.schemas.errors import ConfigError
+
+    video = _small_clip(tmp_path)
+    out = tmp_path / "x.mcap"
+    with pytest.raises(ConfigError, match="a video has no topics; --imu, --pose are for bags"):
+        import_recording(video, out=out, exposure_s=0.01, choice=TopicChoice(imu="/a", pose="/b"))
+    with pytest.raises(ConfigError, match="a gyro log goes with a video source, not"):
+        import_recording(import_sources.ros1, out=out, exposure_s=0.01, gyro_log=video)
+    with pytest.raises(InputError, match=r"--gyro .*missing\.gcsv: no such file"):
+        import_recording(video, out=out, exposure_s=0.01, gyro_log=tmp_path / "missing.gcsv")
+    assert not out.exists()
