@@ -1,10 +1,10 @@
 """``lbds record --adaptive-exposure``: the recorder's side of the adaptive exposure.
 
-:class:`AdaptiveExposure` sees every gyro sample the recorder writes (:meth:`observe`, called by
-the writer loop: an append under a lock), and a thread of its own, once per control period (a
-nominal frame period), turns the last ``window_s`` of them into camera axes, asks the control law
-(:func:`lbds.acquire.exposure_control.exposure_for_rates`) for the exposure and gain of the next
-frames and applies them through the camera backend's one setter
+:class:`AdaptiveExposure` sees every gyro sample the recorder receives (:meth:`observe`, called
+by the gyros' reader threads as samples arrive: an append under a lock), and a thread of its own,
+once per control period (a nominal frame period), turns the last ``window_s`` of them into camera
+axes, asks the control law (:func:`lbds.acquire.exposure_control.exposure_for_rates`) for the
+exposure and gain of the next frames and applies them through the camera backend's one setter
 (:meth:`lbds.acquire.device.Device.set_exposure`). Each frame's exposure and gain as the camera
 applied them are in its ``/camera/frame_info``.
 
@@ -159,6 +159,7 @@ class AdaptiveExposure:
         self.fog_span = fog_span
         self.applied: list[tuple[int, float, float, float | None]] = []
         self.failures = 0
+        self._failing = 0  # failures in a row
         self._lock = threading.Lock()
         self._fog: collections.deque[tuple[int, float, tuple[float, float, float]]] = (
             collections.deque(maxlen=max(int(window_s * _FOG_PER_S), 4 * fog_span))
@@ -173,7 +174,13 @@ class AdaptiveExposure:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-    # --- fed by the recorder's writer loop --------------------------------------------------------
+    # --- fed by the recorder's gyro readers ------------------------------------------------------
+
+    def gyro_devices(self, devices: Mapping[str, Device]) -> set[str]:
+        """The names of the devices whose samples :meth:`observe` takes (the FOG, the GX1)."""
+        wanted = {FOG.name: "fog_vg941", IMU.name: "gx1"}
+        backends = {wanted[topic] for topic in self.rotations if topic in wanted}
+        return {name for name, device in devices.items() if device.backend in backends}
 
     def observe(self, sample: Sample) -> None:
         """Keep a gyro sample (any other sample is ignored)."""
@@ -280,8 +287,11 @@ class AdaptiveExposure:
             exposure, gain = self.camera.set_exposure(setting.exposure_s, gain_db=setting.gain_db)
         except (LbdsError, OSError) as err:
             self.failures += 1
-            log.warning("adaptive exposure: camera %s: %s", self.camera.name, err)
+            self._failing += 1
+            level = logging.WARNING if self._failing == 1 else logging.DEBUG  # once per outage
+            log.log(level, "adaptive exposure: camera %s: %s (retrying)", self.camera.name, err)
             return
+        self._failing = 0
         self._last_sent = (now_ns, setting.exposure_s)
         self.applied.append((now_ns, setting.exposure_s, exposure, gain))
         log.debug(

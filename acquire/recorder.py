@@ -7,10 +7,11 @@ device: its rate, what the device or its link lost (sequence gaps, bad checksums
 frames) and what the recorder lost (which must stay zero). A device that vanishes is closed,
 reported and reopened while the others keep recording.
 
-With ``adaptive_exposure`` (``lbds record --adaptive-exposure MAX_BLUR_PX``) the writer loop also
-hands every gyro sample to :class:`lbds.acquire.adaptive_exposure.AdaptiveExposure`, whose thread
-sets the camera's exposure and gain from them; each frame's ``/camera/frame_info`` carries the
-exposure it was taken with, and ``lbds.run`` the controller's settings.
+With ``adaptive_exposure`` (``lbds record --adaptive-exposure MAX_BLUR_PX``) the gyros' readers
+also hand each sample, as it arrives, to :class:`lbds.acquire.adaptive_exposure.AdaptiveExposure`,
+whose thread sets the camera's exposure and gain from them from the moment the camera has opened;
+each frame's ``/camera/frame_info`` carries the exposure it was taken with, and ``lbds.run`` the
+controller's settings.
 """
 
 import logging
@@ -68,10 +69,18 @@ class DeviceStatus:
 class DeviceReader(threading.Thread):
     """Reads one device into the shared queue and reopens it when it vanishes."""
 
-    def __init__(self, device: Device, sink: "queue.Queue[Sample]", stop: threading.Event) -> None:
+    def __init__(
+        self,
+        device: Device,
+        sink: "queue.Queue[Sample]",
+        stop: threading.Event,
+        *,
+        tap: Callable[[Sample], None] | None = None,
+    ) -> None:
         super().__init__(name=f"lbds-reader-{device.name}", daemon=True)
         self.device = device
         self.sink = sink
+        self.tap = tap  # also sees every sample (the adaptive exposure's gyro input)
         self.stop = stop
         self.state = "opening"
         self.per_topic: dict[str, int] = {}
@@ -118,6 +127,8 @@ class DeviceReader(threading.Thread):
                 self.state, self.last_error = "reopening", f"{type(err).__name__}: {err}"
             else:
                 for sample in batch:
+                    if self.tap is not None:
+                        self.tap(sample)
                     try:
                         self.sink.put_nowait(sample)
                     except queue.Full:
@@ -200,7 +211,16 @@ class Recorder:
             )
         self._stop = threading.Event()
         self._queue: queue.Queue[Sample] = queue.Queue(maxsize=QUEUE_SAMPLES)
-        self.readers = [DeviceReader(d, self._queue, self._stop) for d in self.devices.values()]
+        taps = self.exposure.gyro_devices(self.devices) if self.exposure is not None else set()
+        self.readers = [
+            DeviceReader(
+                d,
+                self._queue,
+                self._stop,
+                tap=self.exposure.observe if self.exposure and d.name in taps else None,
+            )
+            for d in self.devices.values()
+        ]
         self._last_counts: dict[str, tuple[int, float]] = {}
         self._started = time.monotonic()
         self.bytes_written = 0
@@ -332,6 +352,8 @@ class Recorder:
                 writer.add_metadata(topics.META_CALIBRATION, self.rig.calibration)
             for reader in self.readers:
                 reader.start()
+            if self.exposure is not None:
+                self.exposure.start()  # acts once the camera has opened and the gyro delivers
             for reader in self.readers:
                 reader.first_attempt.wait(timeout=15.0)
             writer.add_metadata(
@@ -344,8 +366,6 @@ class Recorder:
                     }
                 },
             )
-            if self.exposure is not None:
-                self.exposure.start()
             start = self._started = time.monotonic()
             next_report = start + 1.0
             next_flush = start + CHUNK_SECONDS
@@ -359,8 +379,6 @@ class Recorder:
                         publish_time_ns=sample.device_ns,
                         sequence=sample.sequence,
                     )
-                    if self.exposure is not None:
-                        self.exposure.observe(sample)
                 except queue.Empty:
                     pass
                 now = time.monotonic()

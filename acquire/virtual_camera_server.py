@@ -19,16 +19,16 @@ the set time, so the frame comes due earlier when it is shorter.
 
 Control latency: until a client sets the exposure, frames are rendered up to ``prefetch`` ahead
 (the start-up buffer that absorbs a renderer falling behind on a loaded machine). Once a client
-has set it, frames are rendered only ``refresh_ahead`` (default 4) ahead of the next one to send,
-and each frame of the start-up buffer is rendered again, once, with the setting in force as it
-comes that near (when a render can still be ready by its due time). A setting therefore reaches
-the frames from ``refresh_ahead`` plus the frames in flight (two per worker) after the one being
-sent when it arrived: about 4–6 frames, 0.3–0.4 s at 15 fps (a real GenICam camera's is one or
-two frames). A frame that no render reached in time goes out with the setting it was rendered
-with, and its header says which. :attr:`VirtualCameraServer.settings` logs when each setting
-arrived and which frame was next to send; :attr:`VirtualCameraServer.sent` holds the header of
-each frame sent (its exposure) and :attr:`VirtualCameraServer.sent_blur_px` its true blur (the
-ground truth of a live run).
+has set it, new frames are rendered only ``refresh_ahead`` (default 4) ahead of the next one to
+send, and the frames of the start-up buffer are rendered again, once each, in order, with the
+setting in force then (where a render can still be ready by the frame's due time). A setting
+therefore reaches the frames from about ``refresh_ahead`` after the one being sent when it
+arrived (4–5 frames, 0.3 s at 15 fps; a real GenICam camera's is one or two frames); the
+start-up buffer's frames carry the setting of their second render. A frame that no render
+reached in time goes out with the setting it was rendered with, and its header says which.
+:attr:`VirtualCameraServer.settings` logs when each setting arrived and which frame was next to
+send; :attr:`VirtualCameraServer.sent` holds the header of each frame sent (its exposure) and
+:attr:`VirtualCameraServer.sent_blur_px` its true blur (the ground truth of a live run).
 """
 
 import contextlib
@@ -98,6 +98,17 @@ def frame_headers(run: "VirtualRun") -> list[FrameHeader]:
         )
         for i, exposure in enumerate(run.exposures)
     ]
+
+
+def render_timed(
+    index: int, exposure_s: float, gain_db: float
+) -> tuple[tuple[bytes, float, bytes | None], float]:
+    """``simulate.render_frame`` in a render worker, and how long it took there (wall s)."""
+    from lbds.acquire.virtual_rig import simulate
+
+    started = time.perf_counter()
+    result = simulate.render_frame(index, exposure_s, gain_db)
+    return result, time.perf_counter() - started
 
 
 @dataclass(frozen=True)
@@ -313,10 +324,11 @@ class VirtualCameraServer:
         """The next frame to render, its setting and whether it is rendered early (call with
         the lock held); None: none now.
 
-        Before any client setting, frames are rendered up to ``prefetch`` ahead of the next one
-        to send; once a client sets the exposure, only up to ``refresh_ahead`` ahead, and a frame
-        rendered early with an older setting is rendered again (once) as it comes that near,
-        when a render could still be ready by its due time. In order from the next frame to send.
+        Before any client setting, frames are rendered in order up to ``prefetch`` ahead of the
+        next one to send. Once a client sets the exposure, new frames only up to
+        ``refresh_ahead`` ahead, and (when none is due there) the frames rendered early, before
+        the first setting, are rendered again once, in order, with the setting then in force,
+        where a render after those in flight could still be ready by the frame's due time.
         """
         if len(self._in_flight) >= slots:
             return None
@@ -324,26 +336,34 @@ class VirtualCameraServer:
         controlled = bool(self.settings)
         ahead = self._refresh_ahead if controlled else self._prefetch
         t0, now = self._t0, time.monotonic()
-        for index in range(self._head, min(self._head + ahead, len(self.headers))):
+        ready_by = now + self._render_s * (1 + len(self._in_flight) / max(self.workers, 1))
+        refresh = None
+        for index in range(self._head, min(self._head + self._prefetch, len(self.headers))):
             if index in self._in_flight:
                 continue
             entry = self._ready.get(index)
             if entry is None:
+                if index - self._head >= ahead:
+                    break
                 if self._overdue(index):  # a real camera's frame the host could not take
                     self._ready[index] = _Rendered(None, exposure, gain)
                     self._cv.notify_all()
                     continue
-            elif not (
-                controlled
+                refresh = index  # a frame never rendered comes first
+                break
+            if (
+                refresh is None
+                and controlled
                 and entry.early
                 and entry.data is not None
                 and (entry.exposure_s, entry.gain_db) != (exposure, gain)
-                and (t0 is None or now + self._render_s < t0 + self._due(index, exposure))
+                and (t0 is None or ready_by < t0 + self._due(index, exposure))
             ):
-                continue
-            self._in_flight.add(index)
-            return index, exposure, gain, not controlled
-        return None
+                refresh = index
+        if refresh is None:
+            return None
+        self._in_flight.add(refresh)
+        return refresh, exposure, gain, not controlled
 
     def _render(self) -> None:
         """Render frames (:meth:`_pick`), ``workers`` at a time, until the run is served."""
@@ -368,16 +388,15 @@ class VirtualCameraServer:
                         self._cv.wait(0.05)
                         continue
                 index, exposure, gain, early = job
-                started = time.monotonic()
-                done = functools.partial(self._on_rendered, index, exposure, gain, early, started)
+                done = functools.partial(self._on_rendered, index, exposure, gain, early)
                 if pool is None:
                     try:
-                        done(simulate.render_frame(index, exposure, gain))
+                        done(render_timed(index, exposure, gain))
                     except Exception as err:
                         self._on_failed(err)
                 else:
                     pool.apply_async(
-                        simulate.render_frame,
+                        render_timed,
                         (index, exposure, gain),
                         callback=done,
                         error_callback=self._on_failed,
@@ -388,10 +407,9 @@ class VirtualCameraServer:
                 pool.join()
 
     def _on_rendered(
-        self, index: int, exposure: float, gain: float, early: bool, started: float, result: Any
+        self, index: int, exposure: float, gain: float, early: bool, result: Any
     ) -> None:
-        data, blur, _sharp = result
-        took = time.monotonic() - started
+        (data, blur, _sharp), took = result
         with self._cv:
             self._in_flight.discard(index)
             self._render_s = took if self._render_s == 0.0 else 0.8 * self._render_s + 0.2 * took
