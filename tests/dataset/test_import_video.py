@@ -295,3 +295,28 @@ def test_topic_options_for_a_video_and_a_gyro_log_for_a_bag_are_refused(
     with pytest.raises(InputError, match=r"--gyro .*missing\.gcsv: no such file"):
         import_recording(video, out=out, exposure_s=0.01, gyro_log=tmp_path / "missing.gcsv")
     assert not out.exists()
+
+
+@pytest.mark.parametrize("direction", ["0", "2"])
+def test_the_logs_readout_time_is_the_line_delay_of_a_top_to_bottom_shutter(
+    tmp_path: Path, direction: str
+) -> None:
+    video = _small_clip(tmp_path)  # 48 rows
+    log = video.with_suffix(".gcsv")
+    head = ["CAMERA IMU LOG", "version,1.2", "id,x", "orientation,xzY", "frame_readout_time,9.6",
+            f"frame_readout_direction,{direction}", "tscale,0.001", "gscale,0.001",
+            "t,gx,gy,gz"]  # fmt: skip
+    log.write_text("\n".join([*head, "0,100,200,300", "10,100,200,300"]) + "\n")
+    summary = import_recording(video, out=tmp_path / "r.mcap", exposure_s=0.01)
+    with Recording(tmp_path / "r.mcap") as rec:
+        calibration = rec.metadata()[META_CALIBRATION]
+        imu = [i.message for i in rec.messages([IMU_TOPIC.name])]
+    # xzY: (−x, −z, y); gyro only: acceleration zero, its covariance −1 (ROS: no estimate)
+    w = imu[0].angular_velocity
+    assert (w.x, w.y, w.z) == pytest.approx((-0.1, -0.3, 0.2))
+    assert imu[0].linear_acceleration_covariance[0] == -1.0
+    if direction == "0":
+        assert calibration["line_delay_s"] == pytest.approx(0.0096 / 48)
+    else:
+        assert calibration.get("line_delay_s", 0.0) == 0.0
+        assert any("frame_readout_direction 2" in note for note in summary.notes)
