@@ -85,6 +85,28 @@ def test_an_rgba_frame_is_written_with_its_own_row_length(tmp_path: Path) -> Non
     np.testing.assert_array_equal(image_array(item.message), rgba[..., :3])
 
 
+def test_a_write_that_fails_on_the_writer_thread_is_raised_by_the_next_call(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from lbds.dataset.importers.codecs import ImuSample
+    from lbds.dataset.importers.output import ImportWriter
+    from lbds.schemas.errors import OutputError
+
+    writer = ImportWriter(tmp_path / "full.mcap", 0.01)
+
+    def full(*args: Any, **kwargs: Any) -> None:
+        raise OutputError(f"no space left on {tmp_path}")
+
+    monkeypatch.setattr(writer.writer, "write", full)
+    sample = ImuSample(1, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8), (0.0, 0.0, 0.0, 0.0))
+    with pytest.raises(OutputError, match="no space left on"):
+        for k in range(100):  # the writer thread fails on the first; a later call says so
+            writer.imu(sample, log_time_ns=k + 1, topic="/imu")
+    with pytest.raises(OutputError, match="no space left on"):
+        writer.drain()
+    writer.abort()  # does not hang, does not raise
+
+
 class _Msg:
     def __init__(self, **fields: Any) -> None:
         self.__dict__.update(fields)
