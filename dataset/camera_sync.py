@@ -301,8 +301,20 @@ def synchronise(
         )
     cam_dev = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
     cam_host = seconds_since(info["log_time_ns"], origin_ns)
-    cam = fits["camera"] = fit_clock(cam_dev, cam_host)
     exposure = float(np.median(info["exposure_s"]))
+    # A frame arrives its own exposure after its start: with a changing exposure (lbds record
+    # --adaptive-exposure) the envelope is fitted to the arrivals less each frame's excess over
+    # the median, and the alignment (a window of the median length) is centred on each frame's.
+    excess = np.asarray(info["exposure_s"], dtype=float) - exposure
+    if not np.all(np.isfinite(excess)) or not np.any(excess != 0.0):
+        excess = np.zeros_like(cam_host)
+    else:
+        notes.append(
+            f"camera exposure changes from frame to frame ({np.min(info['exposure_s']) * 1e3:.2f}"
+            f" … {np.max(info['exposure_s']) * 1e3:.2f} ms, median {exposure * 1e3:.2f}): each "
+            "frame's window is its own"
+        )
+    cam = fits["camera"] = fit_clock(cam_dev, cam_host - excess)
     nominal_fps = float(np.median(info["frame_rate_hz"]))
     fps = float(1.0 / (np.median(np.diff(np.sort(cam_dev))) * cam.rate))
     if is_rail:
@@ -317,7 +329,7 @@ def synchronise(
         log.warning("camera runs at %.3f fps where %.3f are configured", fps, nominal_fps)
 
     # First guess: the exposure ends as the frame arrives (zero transfer); the shift finds the rest.
-    base_starts = cam.host_time(cam_dev) - exposure
+    base_starts = cam.host_time(cam_dev) - exposure + excess / 2
     start_offset = cam.offset_s - exposure
     aligned = _Alignment()
     if tracker is not None and source is not None:
@@ -342,7 +354,7 @@ def synchronise(
 
     clocks = {name: ClockMap(f.rate, f.offset_s) for name, f in fits.items()}
     clocks["camera"] = ClockMap(cam.rate, start_offset - exposure_start_offset_s)
-    ends = cam.rate * cam_dev + start_offset + exposure
+    ends = cam.rate * cam_dev + start_offset + exposure + excess
     result = SyncResult(
         clocks=clocks,
         exposure_start_offset_s=exposure_start_offset_s,

@@ -111,6 +111,7 @@ _FIELDS: dict[str, dict[str, str]] = {
         "frame_id": "frame_id",
         "device_timestamp": "device_timestamp",
         "timestamp_tick_hz": "tick_hz",
+        "exposure_s": "exposure_s",
     },
     FOG.name: {"counter_unwrapped": "counter", "angle_rad": "angle_rad"},
     IMU.name: {
@@ -233,7 +234,9 @@ def read_timeline(
     )
     frames = CameraFrames(
         frame_id=match.frame_ids,
-        t_exposure=np.column_stack([start, start + float(camera["exposure_s"])]),
+        t_exposure=np.column_stack(
+            [start, start + exposure_lengths(info["exposure_s"][row], camera)]
+        ),
         log_time_ns=info["log_time_ns"][row].astype(np.int64),
         left_out=match.left_out,
         notes=tuple(match.notes()),
@@ -245,6 +248,28 @@ def read_timeline(
     if META_RUN not in metadata:
         log.warning("%s: no lbds.run record; times count from the sync result's origin", path)
     return Timeline(frames=frames, motion=motion, metadata=metadata, sync=dict(sync))
+
+
+def exposure_lengths(reported_s: NDArray[Any], camera: Mapping[str, Any]) -> FloatArray:
+    """Each frame's exposure length, s: its own frame info's where the sync kept the camera's
+    report (a camera whose exposure changes, ``lbds record --adaptive-exposure``), else the sync
+    result's one length.
+
+    Args:
+        reported_s: (N,) ``exposure_s`` of each frame's ``/camera/frame_info``.
+        camera: the sync result's ``camera`` section.
+    """
+    length = float(camera["exposure_s"])
+    reported = np.asarray(reported_s, dtype=np.float64)
+    kept = camera.get("exposure_s_reported")
+    if (
+        reported.size
+        and kept is not None
+        and np.isclose(float(kept), length, rtol=0.0, atol=1e-9)
+        and np.all(np.isfinite(reported) & (reported > 0.0))
+    ):
+        return reported
+    return np.full(reported.shape, length)
 
 
 def _append_body(col: dict[str, list[Any]], bodies: Any, name: str | None) -> None:

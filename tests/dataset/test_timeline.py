@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from lbds.dataset.timeline import iter_images, read_timeline
+from lbds.dataset.timeline import exposure_lengths, iter_images, read_timeline
 from lbds.schemas.errors import RecordingError
 
 
@@ -52,3 +52,20 @@ def test_a_sync_result_without_a_stream_map_names_it(robot_run: Any, tmp_path: P
     del sync["clocks"]["imu"]
     with pytest.raises(RecordingError, match="no clock map for 'imu'"):
         read_timeline(robot_run.recording, sync)
+
+
+def test_each_frame_keeps_its_own_exposure_when_the_sync_kept_the_camera_s_report() -> None:
+    """lbds record --adaptive-exposure: every frame info says its exposure; the sync's one length
+    (the median) stands only where the sync did not keep the report."""
+    reported = np.array([0.030, 0.012, 0.004, 0.012])
+    kept = {"exposure_s": 0.012, "exposure_s_reported": 0.012}
+    np.testing.assert_array_equal(exposure_lengths(reported, kept), reported)
+    overridden = {"exposure_s": 0.020, "exposure_s_reported": 0.012}
+    np.testing.assert_array_equal(exposure_lengths(reported, overridden), np.full(4, 0.020))
+    np.testing.assert_array_equal(
+        exposure_lengths(reported, {"exposure_s": 0.012}), np.full(4, 0.012)
+    )
+    unknown = np.array([0.0, 0.0])  # a camera that reports no exposure
+    np.testing.assert_array_equal(
+        exposure_lengths(unknown, {"exposure_s": 0.0, "exposure_s_reported": 0.0}), unknown
+    )

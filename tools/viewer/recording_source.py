@@ -25,6 +25,7 @@ from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
 from lbds.dataset.psf import blur_extent_px, psf_grid, rotations_from_rates, tile_paths
+from lbds.dataset.timeline import exposure_lengths
 from lbds.schemas.camera import Camera
 from lbds.schemas.clock import ClockMap
 from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S, gx1_counts_per_unit
@@ -346,7 +347,7 @@ class RecordingSource(Source):
         if self.sync is not None:
             cam = self.sync["camera"]
             clock = ClockMap.from_json(self.sync["clocks"]["camera"])
-            length = float(cam["exposure_s"])
+            length = exposure_lengths(reported, cam)  # each frame's, when the exposure changes
             delay = float(cam.get("exposure_start_offset_s", 0.0))
             starts = received - length  # frames without frame info: received at exposure end
             synced = 0
