@@ -3,9 +3,10 @@ most 10 minutes on 2 cores).
 
 With ``--rail DIR`` (the splits of ``lbds build-benchmark``): the full rail bench itself, Sp02 …
 Sp13 with none, wiener, rl, krishnan, mid × harris, fast, into a fresh report (nothing cached),
-on ``--workers`` local workers; it prints the wall time against the 600 s target::
+on ``--workers`` local workers; it prints the wall time against the 600 s target (``--out DIR``
+keeps the report, e.g. for docs/reproduction.md's tables)::
 
-    python bench/bench_runtime.py --rail splits/ --workers 2
+    python bench/bench_runtime.py --rail splits/ --workers 2 [--out rep-rail/]
 
 Without it, a quick synthetic run: Sp02/Sp03/Sp05/Sp06 (20/30/50/60 px horizontal blur, as the
 thesis paired them) of ``--frames`` checkerboard frames of ``--size`` W×H written with
@@ -87,19 +88,21 @@ RAIL = ("Sp02", "Sp03", "Sp05", "Sp06", "Sp07", "Sp09", "Sp11", "Sp13")
 TARGET_S = 600.0
 
 
-def full_rail(folder: Path, workers: int) -> None:
-    """The full rail bench on ``folder``'s splits, timed, into a fresh report."""
+def full_rail(folder: Path, workers: int, out: Path | None) -> None:
+    """The full rail bench on ``folder``'s splits, timed, into a fresh report (kept in ``out``)."""
     splits = [folder / f"{name}.h5" for name in RAIL]
     missing = [str(p) for p in splits if not p.is_file()]
     if missing:
         raise SystemExit(f"missing splits: {', '.join(missing)} (lbds build-benchmark --out DIR)")
+    if out is not None and out.exists():
+        raise SystemExit(f"{out} exists: the timing needs a fresh report (nothing cached)")
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         run = run_bench(
             splits,
             methods=["none", "wiener", "rl", "krishnan", "mid"],
             detectors=["harris", "fast"],
-            out=Path(tmp) / "report",
+            out=out if out is not None else Path(tmp) / "report",
             workers=workers,
         )
         wall = time.perf_counter() - start
@@ -120,9 +123,10 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=2)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--rail", type=Path, help="folder of the 8 rail splits (Sp02.h5 …)")
+    parser.add_argument("--out", type=Path, help="with --rail: keep the report in this new folder")
     args = parser.parse_args()
     if args.rail is not None:
-        full_rail(args.rail, args.workers)
+        full_rail(args.rail, args.workers, args.out)
         return
     width, height = (int(v) for v in args.size.split("x"))
     with tempfile.TemporaryDirectory() as tmp:
