@@ -28,7 +28,7 @@ import scipy.fft as sfft
 from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.fft import irfft2, pad_image, rfft2, transfer_function
 from lbds.tools.restoration.inputs import Boundary, Psf
-from lbds.tools.restoration.richardson_lucy import richardson_lucy_grid
+from lbds.tools.restoration.rl_update import richardson_lucy_grid
 
 __all__ = ["EXTENSION_ITERATIONS", "extend_frame"]
 

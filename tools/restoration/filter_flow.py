@@ -15,10 +15,9 @@ deblurring tiles independently and blending the results (:mod:`.tiling`), no til
 beyond its window, and no tile edge can ring into the result.
 
 The frame is padded as the uniform :func:`~lbds.tools.restoration.richardson_lucy` pads it (one
-kernel support; by default the scene there is unknown and only the frame's pixels enter the
-likelihood, :class:`~lbds.tools.restoration.richardson_lucy.UnknownBoundary`) and the terms wrap
-around the padded frame, so with one kernel everywhere this *is* the uniform method (to
-rounding), and ``Hᵀ 1 = 1``.
+kernel support; by default with the blur of the scene beyond it, here by the grid's mean kernel,
+:mod:`~lbds.tools.restoration.boundary`) and the terms wrap around the padded frame, so with one
+kernel everywhere this *is* the uniform method (to rounding), and ``Hᵀ 1 = 1``.
 """
 
 from __future__ import annotations
@@ -33,9 +32,9 @@ import scipy.fft as sfft
 
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
-from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, pad_image
+from lbds.tools.restoration.boundary import extend_frame
+from lbds.tools.restoration.fft import RFFT2, crop, fft_shape
 from lbds.tools.restoration.inputs import Boundary, Psf, as_float_image, per_channel, prepare_psf
-from lbds.tools.restoration.richardson_lucy import UnknownBoundary, frame_mask
 
 __all__ = ["blend_windows", "grid_axes", "richardson_lucy_varying"]
 
@@ -246,8 +245,8 @@ def richardson_lucy_varying(
         blend: how far neighbouring cells' kernels mix, a fraction of the centres' spacing
             (:func:`blend_windows`; 1 = bilinear, the smoothest and 2-3 times the work).
         eps: lower bound of the re-blurred estimate in the ratio.
-        boundary: as :func:`~lbds.tools.restoration.richardson_lucy` (``"pad"``: the scene
-            beyond the frame is unknown, :class:`~.richardson_lucy.UnknownBoundary`).
+        boundary: as :func:`~lbds.tools.restoration.richardson_lucy` (``"pad"``: the padding is
+            the blur of the scene beyond the frame, :mod:`~lbds.tools.restoration.boundary`).
 
     Returns:
         The restored image, ``blurred``'s shape and float dtype.
@@ -275,23 +274,19 @@ def richardson_lucy_varying(
     )
     floor = img.dtype.type(eps)
     correction = np.empty(shape, dtype=img.dtype)
-    seen = None
-    if boundary == "pad":
-        observed = frame_mask((height, width), shape)
-        seen = UnknownBoundary(observed, img.dtype, lambda r: _adjoint(r, terms, correction))
+    # the scene beyond the frame blurred by the grid's mean kernel (the border cells' own would
+    # differ by a little more than the extension's own error)
+    mean_psf = prepare_psf(grid.mean(axis=(0, 1)), img.dtype)
 
     def one(channel: AnyFloatArray) -> AnyFloatArray:
-        g = np.maximum(pad_image(channel, shape), 0)
+        g = np.maximum(extend_frame(channel, mean_psf, shape, boundary), 0)
         f = g.copy()
-        if seen is not None:
-            g *= seen.mask
         reblur = np.empty_like(g)
         for _ in range(iterations):
             _forward(f, terms, reblur)
             np.maximum(reblur, floor, out=reblur)
             np.divide(g, reblur, out=reblur)
-            update = _adjoint(reblur, terms, correction)
-            f *= update if seen is None else seen.normalised(update)
+            f *= _adjoint(reblur, terms, correction)
             np.maximum(f, 0, out=f)
         return crop(f, channel.shape, img.dtype)
 
