@@ -109,3 +109,13 @@ def test_sync_writes_the_clock_maps_and_the_plot(robot_run, tmp_path: Path) -> N
     assert set(document["clocks"]) == set(robot_run.truth["clocks"])
     assert all({"offset_s", "rate"} <= set(c) for c in document["clocks"].values())
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_sync_of_a_rail_run_prints_its_trigger_matches(rail_run, tmp_path: Path) -> None:
+    # a rail sync matches the cart's triggers to frames and has no image pairs to report
+    out = tmp_path / "rail.sync.json"
+    result = lbds("sync", str(rail_run.recording), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    frames = json.loads(out.read_text())["quality"]["frames"]
+    assert f"frames: {frames['matched']} matched, {frames['left_out']} left out" in result.stdout
+    assert "pairs" not in result.stdout

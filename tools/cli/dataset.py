@@ -78,9 +78,12 @@ def sync_command(
     console.print(table)
     quality = document.get("quality", {})
     if frames := quality.get("frames"):
+        pairs = (  # a camera sync's image pairs; a rail sync matches triggers, no pairs
+            f"; {frames['pairs']} pairs, {frames['pairs_tracked']} tracked" if "pairs" in frames
+            else ""
+        )  # fmt: skip
         console.print(
-            f"frames: {frames['matched']} matched, {frames['left_out']} left out; "
-            f"{frames['pairs']} pairs, {frames['pairs_tracked']} tracked"
+            f"frames: {frames['matched']} matched, {frames['left_out']} left out" + pairs
             + (f"; {frames['outside_gyro']} outside the gyro record"
                if frames.get("outside_gyro") else "")
         )  # fmt: skip
