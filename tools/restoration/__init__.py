@@ -56,13 +56,13 @@ Conventions shared by all functions:
   (default) pads every axis along which the PSF's support extends by twice the support's size
   (then up to a fast FFT length; :func:`krishnan_fergus` pads both axes by at least 16 px
   because its gradient prior couples both; :func:`richardson_lucy` by one support size) and
-  treats the padding as that unseen scene (:mod:`~lbds.tools.restoration.boundary`):
-  Richardson-Lucy lets only the frame's pixels into its likelihood (Bertero & Boccacci 2005),
-  the other methods take the frame padded with the blur of 10 such iterations' estimate. Every
-  border is treated alike; in ``bench/deblur_borders.py`` (512 × 512 frames cut from blurred
-  photos, 15-30 px blur) the outer 16 px lose a median 2.3 (Wiener), 2.4 (R-L) and 5.0 dB
-  (Krishnan-Fergus) against the same pixels restored with their real surroundings, where the
-  former padding lost 7.1, 7.4 and 13.7 dB. That padding, a *symmetric reflection cross-faded
+  fills the padding with the blur of the scene the frame did not see
+  (:mod:`~lbds.tools.restoration.boundary`: a short Richardson-Lucy estimate of that scene, with
+  only the frame's pixels in its likelihood, Bertero & Boccacci 2005). Every border is treated
+  alike; in ``bench/deblur_borders.py`` (512 × 512 frames cut from blurred photos, 15-30 px
+  blur) the outer 16 px lose a median 2.4 (Wiener), 3.2 (R-L) and 5.0 dB (Krishnan-Fergus)
+  against the same pixels restored with their real surroundings, where the
+  former padding lost 7.1, 7.5 and 13.6 dB. That padding, a *symmetric reflection cross-faded
   by a raised cosine* from the bottom/right edge into the top/left edge, is ``"reflect"``
   (faster: no estimate). ``"periodic"`` uses the frame as it is (exact when the blur really was
   circular, e.g. synthetic data and tests). The padding is cropped off afterwards.

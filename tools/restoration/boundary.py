@@ -6,10 +6,11 @@ blur near a border mixes in scene the frame never saw; a padding that is not the
 scene (a reflection, a cross-fade) then rings from every border inwards, by 7-14 dB in the outer
 16 px of a 15-30 px blur (``bench/deblur_borders.py``). :func:`extend_frame` fills the padding
 with the blur of an estimate of that unseen scene: a few iterations of Richardson-Lucy with the
-unknown boundary (:func:`~lbds.tools.restoration.richardson_lucy.richardson_lucy_grid`,
-Bertero & Boccacci 2005) estimate it, its blur replaces the padding, and the observed pixels
-stay as they were, so all four borders are treated alike. Wiener, Krishnan-Fergus and the
-multi-image method take this frame; Richardson-Lucy runs the unknown-boundary update itself.
+unknown boundary (:func:`~lbds.tools.restoration.rl_update.richardson_lucy_grid`, Bertero &
+Boccacci 2005) estimate it, its blur replaces the padding, and the observed pixels stay as they
+were, so all four borders are treated alike. Every method takes this frame. (Richardson-Lucy
+could run the unknown-boundary update on the whole deconvolution instead; on the rail's 90-130
+px blur that put spikes of up to 3x white into the outermost columns.)
 
 The estimate needs only the frame's pixels near its borders, so it runs on two narrow strips,
 not the whole grid: for the right-hand padding, the frame's last and first ``context`` columns
@@ -33,8 +34,10 @@ from lbds.tools.restoration.rl_update import richardson_lucy_grid
 __all__ = ["EXTENSION_ITERATIONS", "extend_frame"]
 
 #: Richardson-Lucy iterations of the unseen scene's estimate: 10 cut the median border loss of
-#: Wiener and Krishnan-Fergus from 7 and 14 dB to 2 and 5 dB (``bench/deblur_borders.py``); 40
-#: gain a further 0.3-1.5 dB at four times the cost.
+#: Wiener, R-L and Krishnan-Fergus from 7, 7.5 and 14 dB to 2.4, 3.2 and 5 dB
+#: (``bench/deblur_borders.py``); 40 gained a further 0.3-1.5 dB at four times the cost.
+#: ``CONTEXT`` kernel supports of the frame on either side of the padding go into a strip
+#: (1 lost 0.3-1.4 dB more, 4 gained nothing).
 EXTENSION_ITERATIONS = 10
 CONTEXT = 2
 
