@@ -1,6 +1,8 @@
 """The recorder's side of the adaptive exposure: gyro samples in, the camera's setter called."""
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +18,7 @@ from lbds.acquire.adaptive_exposure import (
 )
 from lbds.acquire.device import Device, Sample, create
 from lbds.acquire.recorder import Recorder
-from lbds.acquire.rig import Rig
+from lbds.acquire.rig import Rig, save_rig
 from lbds.schemas import topics
 from lbds.schemas.errors import ConfigError
 
@@ -181,3 +183,32 @@ def test_a_rig_that_cannot_adapt_is_refused_in_one_line(tmp_path: Path) -> None:
         Recorder(rig, tmp_path / "run.mcap", adaptive_exposure=10.0)
     with pytest.raises(ConfigError, match="cannot set an exposure"):
         create("fog", {"backend": "fog_vg941", "port": "/dev/null"}).set_exposure(0.01)
+
+
+LBDS = str(Path(sys.executable).with_name("lbds"))
+
+
+def _one_line_error(*args: str) -> str:
+    result = subprocess.run([LBDS, *args], capture_output=True, text=True, timeout=60)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 1, result.stderr[-2000:]
+    assert len(lines) == 1 and lines[0].startswith("lbds: error: "), result.stderr[-2000:]
+    return lines[0]
+
+
+def test_lbds_record_refuses_a_rig_it_cannot_adapt_before_recording(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.yaml"
+    devices = {
+        "fog": {"backend": "fog_vg941", "port": str(tmp_path / "no-pty")},
+        "camera": {"backend": "virtual_camera", "port": 9},
+    }
+    save_rig(Rig("uncalibrated", devices), rig)
+    out = tmp_path / "run.mcap"
+    line = _one_line_error(
+        "record", "--rig", str(rig), "--out", str(out), "--adaptive-exposure", "10"
+    )
+    assert "no camera_matrix" in line and not out.exists()
+    line = _one_line_error(
+        "record", "--rig", str(rig), "--out", str(out), "--adaptive-exposure", "0"
+    )
+    assert "--adaptive-exposure" in line and "positive" in line
