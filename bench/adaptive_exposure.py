@@ -62,6 +62,7 @@ class RunFigures:
     recorded: int
     wall_s: float
     sync_error_ms: np.ndarray  # per frame: the sync's exposure start − the truth's, on FOG time
+    latency_frames: np.ndarray  # per setting that took effect: frames from arrival to first use
 
     def line(self, limit: float) -> str:
         """One row of :data:`HEADER`."""
@@ -72,17 +73,23 @@ class RunFigures:
             f"{np.percentile(self.blur_px, 95):6.2f} {np.median(self.blur_px):6.2f} "
             f"{self.blur_px.max():6.2f}  {np.mean(self.blur_px > limit) * 100:5.1f} %  "
             f"{np.percentile(self.truth_blur_px, 95):6.2f}  "
-            f"{np.median(self.sync_error_ms):+6.2f} {np.max(np.abs(self.sync_error_ms)):5.2f}"
+            f"{np.median(self.sync_error_ms):+6.2f} {np.max(np.abs(self.sync_error_ms)):5.2f}  "
+            + (
+                f"{np.median(self.latency_frames):4.0f} {np.max(self.latency_frames):4.0f}"
+                if self.latency_frames.size
+                else f"{'–':>4s} {'–':>4s}"
+            )
         )
 
 
 #: Columns: frames exported, frames the camera lost and sent late; exposure in ms (min … max,
 #: median); the export's per-frame blur in px (p95, median, max) and the share over the limit;
 #: the truth's blur p95 (px); the sync's exposure-start error against the FOG in ms (median,
-#: largest).
+#: largest); the virtual camera's control latency in frames (median, largest).
 HEADER = (
     f"{'run':9s} {'frames':>6s} {'lost':>5s} {'late':>5s}  {'exposure ms':21s}  {'p95':>6s} "
-    f"{'median':>6s} {'max':>6s}  {'> limit':>7s}  {'truth':>6s}  {'sync':>6s} {'worst':>5s}"
+    f"{'median':>6s} {'max':>6s}  {'> limit':>7s}  {'truth':>6s}  {'sync':>6s} {'worst':>5s}  "
+    f"{'lag':>4s} {'max':>4s}"
 )
 
 
@@ -142,7 +149,26 @@ def one_run(
         recorded=int(blur.size),
         wall_s=time.monotonic() - started,
         sync_error_ms=sync_error_ms,
+        latency_frames=_latency_frames(camera),
     )
+
+
+def _latency_frames(camera: Any) -> np.ndarray:
+    """Per new setting the virtual camera took: frames from the one being sent when it arrived
+    to the first one sent with it (a setting no frame had, replaced first, is left out; a resent
+    unchanged setting is not a new one)."""
+    sent = [(h.frame_id - 1, (h.exposure_s, h.gain_db)) for h in camera.sent]
+    changes: list[tuple[tuple[float, float], int]] = []
+    for _, exposure, gain, head in camera.settings:
+        if not changes or changes[-1][0] != (exposure, gain):
+            changes.append(((exposure, gain), head))
+    lags: list[int] = []
+    for k, (value, head) in enumerate(changes):
+        again = next((h for v, h in changes[k + 1 :] if v == value), len(camera.headers))
+        first = next((i for i, v in sent if head <= i < again and v == value), None)
+        if first is not None:
+            lags.append(first - head)
+    return np.asarray(lags, dtype=float)
 
 
 def _sync_error_ms(sync_path: Path, emulation: Any) -> np.ndarray:
