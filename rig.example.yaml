@@ -26,7 +26,9 @@ devices:
     gain_db: 0.0
     frame_rate_hz: 15
     trigger: free_run           # or hardware
+    exposure_latency_frames: 2  # --adaptive-exposure: a new exposure counts from the 2nd frame after it
 calibration:                    # optional; stored as the recording's lbds.calibration record
+                                # (lbds record --adaptive-exposure needs camera_matrix and R_camera_fog or _imu)
   camera_matrix: [[1720.43, 0.0, 639.5], [0.0, 1720.43, 479.5], [0.0, 0.0, 1.0]]
   lens_model: radtan            # pinhole | radtan (OpenCV k1 k2 p1 p2 [k3]) | fisheye (k1..k4)
   distortion: [0.0, 0.0, 0.0, 0.0, 0.0]
