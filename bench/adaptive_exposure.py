@@ -7,15 +7,16 @@ Twice, with the same seed (the same walk): the scenario's devices are emulated a
 serves them (in this process, so that the virtual camera's truth is at hand), ``lbds record``
 records them in a process of its own (once at the rig file's fixed 30 ms exposure, once with
 ``--adaptive-exposure MAX_BLUR``), then ``lbds sync`` and ``lbds export`` turn each recording into
-a split. Per run it prints the exposures used, the 95th percentile (and median, largest) of each
-frame's blur length from the export's PSFs (``frames/blur_px``: the largest extent over the PSF
-grid), the same from the virtual camera's truth (the blur it rendered), and the frames lost;
+a split, which ``lbds validate`` checks. One row per run (:data:`HEADER`): frames, the exposures
+used, the 95th percentile, median and largest of each frame's blur length from the export's PSFs
+(``frames/blur_px``: the largest extent over the PSF grid), the truth's p95 (the blur the virtual
+camera rendered), the sync's error against the truth and the virtual camera's control latency;
 then the issue's acceptance (adaptive p95 ≤ MAX_BLUR where the fixed run's exceeds it) as
 PASS/FAIL, and a plot of the two distributions (and of the adaptive run's exposure over time).
 
 Run it alone: the emulated camera renders its frames in real time on the machine's cores (two
-render workers), so another heavy process makes frames late or lost (the line's ``late`` and
-``lost``) and can leave the fixed run too few frames for ``lbds sync``. About 100 s on two cores.
+render workers), so another heavy process makes frames late or lost (the ``late`` and ``lost``
+columns) and can leave the fixed run too few frames for ``lbds sync``. About 100 s on two cores.
 """
 
 import argparse
@@ -132,6 +133,7 @@ def one_run(
     run_lbds("sync", str(recording), "--out", str(sync))
     run_lbds("export", str(recording), "--split", "SensoRHex", "--out", str(split), "--sync",
              str(sync))  # fmt: skip
+    run_lbds("validate", str(split))
     sync_error_ms = _sync_error_ms(sync, emulation)
     with h5py.File(split, "r") as h5:
         (sequence,) = h5["sequences"].values()
