@@ -21,10 +21,12 @@ Control latency: until a client sets the exposure, frames are rendered up to ``p
 (the start-up buffer that absorbs a renderer falling behind on a loaded machine). Once a client
 has set it, new frames are rendered only ``refresh_ahead`` (default 4) ahead of the next one to
 send, and the frames of the start-up buffer are rendered again, once each, in order, with the
-setting in force then (where a render can still be ready by the frame's due time). A setting
-therefore reaches the frames from about ``refresh_ahead`` after the one being sent when it
-arrived (4–5 frames, 0.3 s at 15 fps; a real GenICam camera's is one or two frames); the
-start-up buffer's frames carry the setting of their second render. A frame that no render
+setting in force then (where a render can still be ready by the frame's due time). Past the
+start-up buffer, a setting therefore reaches the frames from about ``refresh_ahead`` after the
+one being sent when it arrived (4–5 frames, 0.3 s at 15 fps; a real GenICam camera's is one or
+two frames); the start-up buffer's frames carry the setting of their second render, which runs
+ahead of the frames being sent by as much as the renderer's spare speed allows (8–12 frames in
+a traced sensorhex-48 run on two cores). A frame that no render
 reached in time goes out with the setting it was rendered with, and its header says which.
 :attr:`VirtualCameraServer.settings` logs when each setting arrived and which frame was next to
 send; :attr:`VirtualCameraServer.sent` holds the header of each frame sent (its exposure) and
