@@ -13,7 +13,9 @@ its true host time (the camera's: its stamp event).
 """
 
 import json
-from collections.abc import Iterator
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -267,3 +269,18 @@ def import_sources(tmp_path_factory: pytest.TempPathFactory) -> ImportSources:
     with Recording(result.recording) as rec:
         assert rec.metadata()[META_RUN]["source"] == "simulated"
     return write_sources(result.recording, truth, folder)
+
+
+@pytest.fixture
+def import_refused() -> Callable[..., str]:
+    """``lbds import ARGS`` run as a user would; asserts exit status 1, returns its stderr."""
+
+    def run(*args: str | Path) -> str:
+        done = subprocess.run(
+            [str(Path(sys.executable).with_name("lbds")), "import", *map(str, args)],
+            capture_output=True, text=True, timeout=120, check=False,
+        )  # fmt: skip
+        assert done.returncode == 1, done.stdout
+        return done.stderr.strip()
+
+    return run

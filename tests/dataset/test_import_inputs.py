@@ -1,7 +1,7 @@
 """``lbds import``'s codecs, its choice of topics and its one-line refusals of bad inputs."""
 
-import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -200,19 +200,13 @@ def _bag(
     return path
 
 
-def _refused(*args: str | Path) -> str:
-    done = subprocess.run(
-        [LBDS, "import", *map(str, args)], capture_output=True, text=True, timeout=120,
-        check=False,
-    )  # fmt: skip
-    assert done.returncode == 1, done.stdout
-    return done.stderr.strip()
-
-
-def test_an_unknown_image_encoding_is_one_line(tmp_path: Path) -> None:
+def test_an_unknown_image_encoding_is_one_line(
+    tmp_path: Path,
+    import_refused: Callable[..., str],
+) -> None:
     bag = _bag(tmp_path / "yuv", {"/cam/image": "sensor_msgs/msg/Image"}, encoding="yuv422")
     out = tmp_path / "out.mcap"
-    line = _refused(bag, "--out", out, "--exposure", "0.01")
+    line = import_refused(bag, "--out", out, "--exposure", "0.01")
     assert line == (
         f"lbds: error: {bag}: /cam/image: image encoding 'yuv422' is not one lbds import reads "
         f"({ENCODINGS})"
@@ -220,20 +214,26 @@ def test_an_unknown_image_encoding_is_one_line(tmp_path: Path) -> None:
     assert not out.exists() and not list(tmp_path.glob(".out.mcap.*"))  # nothing left behind
 
 
-def test_a_bag_without_an_image_topic_is_one_line(tmp_path: Path) -> None:
+def test_a_bag_without_an_image_topic_is_one_line(
+    tmp_path: Path,
+    import_refused: Callable[..., str],
+) -> None:
     bag = _bag(tmp_path / "imu_only", {"/imu": "sensor_msgs/msg/Imu"})
-    line = _refused(bag, "--out", tmp_path / "out.mcap", "--exposure", "0.01")
+    line = import_refused(bag, "--out", tmp_path / "out.mcap", "--exposure", "0.01")
     assert line == (
         f"lbds: error: {bag}: no image topic (sensor_msgs/msg/Image or "
         "sensor_msgs/msg/CompressedImage); it has /imu (sensor_msgs/msg/Imu)"
     )
 
 
-def test_two_imu_topics_without_imu_is_one_line_and_imu_chooses(tmp_path: Path) -> None:
+def test_two_imu_topics_without_imu_is_one_line_and_imu_chooses(
+    tmp_path: Path,
+    import_refused: Callable[..., str],
+) -> None:
     topics = {"/cam/image": "sensor_msgs/msg/Image", "/imu1": "sensor_msgs/msg/Imu",
               "/imu0": "sensor_msgs/msg/Imu"}  # fmt: skip
     bag = _bag(tmp_path / "two_imus", topics)
-    line = _refused(bag, "--out", tmp_path / "out.mcap", "--exposure", "0.01")
+    line = import_refused(bag, "--out", tmp_path / "out.mcap", "--exposure", "0.01")
     assert line == f"lbds: error: {bag}: 2 IMU topics (/imu0, /imu1); choose one with --imu TOPIC"
     summary = import_recording(
         bag, out=tmp_path / "one.mcap", exposure_s=0.01, choice=TopicChoice(imu="/imu1")

@@ -13,6 +13,7 @@ measured +0.42 ms off the truth at the frames' mean (0.455 ms from the same run'
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -230,28 +231,22 @@ def _small_clip(folder: Path) -> Path:
     return video
 
 
-def _refused(*args: str | Path) -> str:
-    done = subprocess.run(
-        [LBDS, "import", *map(str, args)], capture_output=True, text=True, timeout=120,
-        check=False,
-    )  # fmt: skip
-    assert done.returncode == 1, done.stdout
-    return done.stderr.strip()
-
-
-def test_a_gcsv_whose_header_is_not_gyroflows_is_one_line(tmp_path: Path) -> None:
+def test_a_gcsv_whose_header_is_not_gyroflows_is_one_line(
+    tmp_path: Path,
+    import_refused: Callable[..., str],
+) -> None:
     video = _small_clip(tmp_path)
     bad = tmp_path / "blackbox.gcsv"
     bad.write_text("loopIteration,time,gyroADC[0],gyroADC[1],gyroADC[2]\n0,0,1,2,3\n")
     out = tmp_path / "out.mcap"
-    line = _refused(video, "--gyro", bad, "--out", out, "--exposure", "0.01")
+    line = import_refused(video, "--gyro", bad, "--out", out, "--exposure", "0.01")
     assert line == (
         f"lbds: error: {bad}: not a Gyroflow gyro log: its first line is "
         "'loopIteration,time,gyroADC[0],gyroADC[1]', not 'GYROFLOW IMU LOG' or "
         "'CAMERA IMU LOG'"
     )
     assert not out.exists() and not list(tmp_path.glob(".out.mcap.*"))
-    line = _refused(video, "--out", out, "--exposure", "0.01")  # no --gyro, no small.gcsv
+    line = import_refused(video, "--out", out, "--exposure", "0.01")  # no --gyro, no small.gcsv
     assert (
         line == f"lbds: error: {video}: no gyro log beside it (small.gcsv); give --gyro FILE.gcsv"
     )
