@@ -1,6 +1,5 @@
 """``lbds import``'s codecs, its choice of topics and its one-line refusals of bad inputs."""
 
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,6 @@ from lbds.dataset.importers.codecs import (
 )
 from lbds.schemas.errors import ConfigError, InputError
 
-LBDS = str(Path(sys.executable).with_name("lbds"))
 EUROC = Path("/work/shared/fixtures/euroc-imu-april")
 ENCODINGS = (
     "mono8, 8uc1, rgb8, bgr8, rgba8, bgra8, mono16, 16uc1, bayer_rggb8, bayer_bggr8, "
