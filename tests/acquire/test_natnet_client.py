@@ -201,19 +201,20 @@ def test_a_lossy_unicast_stream_is_received_and_its_losses_counted(
 def test_host_stamps_are_kernel_receive_times(serve: Any, frames: SensorSamples) -> None:
     server = serve()
     client = client_of(server)
+    previous_start = host_now_ns()
     client.open()
     try:
         reads = record(client, server, after_s=0.05)
     finally:
         client.close()
-    previous_end = reads[0][0]
     stamps = []
-    for _before, after, batch in reads:
+    for before, after, batch in reads:
         for sample in batch:
-            # arrived after the previous read had drained the socket, before this one returned
-            assert previous_end - 2_000_000 <= sample.host_ns <= after
+            # arrived after the previous read began draining the socket (a frame landing while
+            # that read decoded what it had drained waits for this one), before this one returned
+            assert previous_start <= sample.host_ns <= after
             stamps.append(sample.host_ns)
-        previous_end = after
+        previous_start = before
     assert stamps == sorted(stamps)
     got = frame_samples(reads)
     assert len(got) == len(frames) == server.sent
