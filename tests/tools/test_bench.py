@@ -484,3 +484,34 @@ def test_sharp_references_score_above_the_blurred_frames_on_a_rendered_rail_spli
         assert thesis.results["splits"]["Sp05"]["detectors"][detector]["none"]["fd_aroc"] > ours
     with pytest.raises(ConfigError, match="--protocol paper: choose lbds or thesis"):
         run_bench([rail_split], methods=["none"], out=tmp_path / "x", protocol="paper", **kw)
+
+
+FAULTS = """
+import resource, sys
+import numpy as np
+from lbds.tools.benchmark.execute import _keep_freed_memory
+print(_keep_freed_memory() if sys.argv[1] == "keep" else None)
+np.ones((960, 1280))  # first use of the heap
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    np.ones((960, 1280))  # a frame-sized temporary, freed at once
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="glibc's malloc")
+def test_workers_reuse_freed_frames_despite_dasks_malloc_trim_setting() -> None:
+    """Dask starts workers with MALLOC_TRIM_THRESHOLD_=65536: each 9.8 MB temporary would be
+    mapped and zeroed afresh (7140 page faults for 20 here); the worker setup makes malloc
+    reuse it (0)."""
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536"}
+    faults = {}
+    for mode in ("keep", "dask"):
+        done = subprocess.run(
+            [sys.executable, "-c", FAULTS, mode], env=env, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr
+        took, count = done.stdout.split()
+        assert took == ("True" if mode == "keep" else "None")
+        faults[mode] = int(count)
+    assert faults["dask"] > 2000 and faults["keep"] < 100

@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
 import math
 import os
@@ -38,9 +40,38 @@ Progress = Callable[[int, int], None]
 
 def _worker_setup(threads: int = 1) -> None:
     """``threads`` per worker (one process per core: 1) for OpenCV and the FFTs of
-    :mod:`lbds.tools.restoration`."""
+    :mod:`lbds.tools.restoration`, and glibc's malloc keeping freed frames for reuse."""
     cv2.setNumThreads(threads)
     restoration.set_fft_threads(threads)
+    _keep_freed_memory()
+
+
+#: glibc's ``mallopt`` parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def _keep_freed_memory() -> bool:
+    """Let glibc reuse freed frame-sized arrays instead of mapping them afresh.
+
+    Dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also turns off
+    glibc's adaptive mmap threshold: every frame-sized temporary of the methods and detectors
+    is then mapped, zeroed page by page and unmapped again, and a unit ran 1.7x slower than in
+    one process. Arrays up to 256 MiB come from the heap, and it is trimmed only beyond 512 MiB
+    free. Without glibc (no ``mallopt``) nothing changes.
+
+    Returns:
+        Whether malloc took the settings.
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"))
+        ok = libc.mallopt(_M_MMAP_THRESHOLD, 256 << 20) and libc.mallopt(
+            _M_TRIM_THRESHOLD, 512 << 20
+        )
+    except (OSError, AttributeError, TypeError):
+        ok = False
+    if not ok:
+        log.debug("mallopt is not available; malloc keeps its own settings")
+    return bool(ok)
 
 
 def _execute(
