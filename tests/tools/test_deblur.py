@@ -18,6 +18,7 @@ from lbds.dataset.psf import linear_psf
 from lbds.tools import restoration as d
 from lbds.tools.benchmark.methods import DEFAULT_PARAMS, SINGLE_FRAME
 from lbds.tools.metrics import psnr
+from lbds.tools.restoration import boundary
 from lbds.tools.restoration import fft as restoration_fft
 from lbds.tools.restoration.krishnan_fergus import hyper_laplacian_shrinkage
 
@@ -200,6 +201,35 @@ def test_pad_boundary_restores_every_border_near_what_the_surroundings_allow(
     # measured: Wiener -1.8, R-L -1.1, Krishnan-Fergus -4.4 dB; with reflection -7.4, -8.2, -14.6
     assert min(padded.values()) > worst_db, padded
     assert min(padded.values()) > min(reflected.values()) + 2.0, (padded, reflected)
+
+
+def test_methods_restoring_one_frame_estimate_its_padding_once(
+    monkeypatch: pytest.MonkeyPatch, blurred: np.ndarray, psf: np.ndarray
+) -> None:
+    estimates: list[int] = []
+    estimate = boundary._padding
+
+    def counted(*args: Any, **kwargs: Any) -> np.ndarray:
+        estimates.append(1)
+        return estimate(*args, **kwargs)
+
+    monkeypatch.setattr(boundary, "_padding", counted)
+    monkeypatch.setattr(boundary, "_PADDINGS", boundary._RecentPaddings(size=8))
+    frame = blurred.astype(np.float32)
+    first = d.wiener(frame, psf, nsr=0.01)
+    assert len(estimates) == 2  # right and bottom
+    # the same grid width, but at least 16 rows of padding where Wiener has 2 PSF heights (14)
+    krishnan = d.krishnan_fergus(frame, psf)
+    assert len(estimates) == 3
+    again = d.wiener(frame, psf, nsr=0.01)
+    assert len(estimates) == 3
+    np.testing.assert_array_equal(again, first)
+    d.wiener(np.ascontiguousarray(frame[::-1]), psf, nsr=0.01)  # another frame
+    assert len(estimates) == 5
+    # what was kept is what a fresh estimate gives
+    monkeypatch.setattr(boundary, "_PADDINGS", boundary._RecentPaddings(size=8))
+    np.testing.assert_array_equal(d.krishnan_fergus(frame, psf), krishnan)
+    assert len(estimates) == 7
 
 
 def test_wiener_inverts_a_circular_blur_exactly_without_shift() -> None:

@@ -18,10 +18,15 @@ on either side of the padding (as the periodic grid joins them), with an unobser
 them that breaks the strip's own wrap-around; then the same for the bottom padding, on rows of
 the frame already extended to the right (so the corner comes with them). On a 1280 × 960 frame
 with a 30 px blur the two strips hold about a third of the grid's pixels, with a horizontal
-(one-row) PSF a tenth.
+(one-row) PSF a tenth. The last few paddings are kept, so that the methods restoring one frame on
+one grid estimate its padding once.
 """
 
 from __future__ import annotations
+
+import hashlib
+import threading
+from collections import OrderedDict
 
 import numpy as np
 import scipy.fft as sfft
@@ -69,12 +74,63 @@ def extend_frame(
     if boundary != "pad":
         return out
     height, width = frame.shape
-    if shape[1] > width and psf.shape[1] > 1:
-        out[:height, width:] = _padding(out[:height], width, psf, iterations)
-    if shape[0] > height and psf.shape[0] > 1:
-        turned = Psf(np.ascontiguousarray(psf.values.T), (psf.center[1], psf.center[0]))
-        out[height:] = _padding(np.ascontiguousarray(out.T), height, turned, iterations).T
+    if shape[1] > width and psf.shape[1] > 1:  # the right-hand padding depends on its width
+        key = _padding_key(frame, psf, f"right {shape[1]} {iterations}")
+        right = _PADDINGS.get(key)
+        if right is None:
+            right = _PADDINGS.put(key, _padding(out[:height], width, psf, iterations))
+        out[:height, width:] = right
+    if shape[0] > height and psf.shape[0] > 1:  # the bottom one on the whole grid
+        key = _padding_key(frame, psf, f"bottom {shape} {iterations}")
+        bottom = _PADDINGS.get(key)
+        if bottom is None:
+            turned = Psf(np.ascontiguousarray(psf.values.T), (psf.center[1], psf.center[0]))
+            strip = _padding(np.ascontiguousarray(out.T), height, turned, iterations)
+            bottom = _PADDINGS.put(key, strip.T)
+        out[height:] = bottom
     return out
+
+
+class _RecentPaddings:
+    """The last few paddings :func:`extend_frame` estimated, by frame, PSF and grid.
+
+    The benchmark restores each frame with several methods, and those on the same grid (for a
+    one-row PSF: the same grid width; Wiener, Krishnan-Fergus and multi-image) need the same
+    padding: it is estimated once.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.entries: OrderedDict[bytes, AnyFloatArray] = OrderedDict()
+        self.lock = threading.Lock()
+
+    def get(self, key: bytes) -> AnyFloatArray | None:
+        with self.lock:
+            found = self.entries.get(key)
+            if found is not None:
+                self.entries.move_to_end(key)
+            return found
+
+    def put(self, key: bytes, padding: AnyFloatArray) -> AnyFloatArray:
+        """Keep ``padding`` (read-only from now on) under ``key``; returns it."""
+        padding.flags.writeable = False  # shared by the frames that take it
+        with self.lock:
+            self.entries[key] = padding
+            while len(self.entries) > self.size:
+                self.entries.popitem(last=False)
+        return padding
+
+
+_PADDINGS = _RecentPaddings(size=8)
+
+
+def _padding_key(frame: AnyFloatArray, psf: Psf, which: str) -> bytes:
+    """A digest of the frame, the PSF and ``which`` padding on what grid."""
+    digest = hashlib.blake2b(digest_size=20)
+    digest.update(f"{which} {frame.shape} {frame.dtype} {psf.center} {psf.values.dtype}".encode())
+    digest.update(np.ascontiguousarray(frame).data)
+    digest.update(np.ascontiguousarray(psf.values).data)
+    return digest.digest()
 
 
 def _padding(padded: AnyFloatArray, width: int, psf: Psf, iterations: int) -> AnyFloatArray:
