@@ -25,9 +25,9 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from lbds.schemas import lbds_version
-from lbds.schemas.errors import RecordingError
-from lbds.schemas.outputs import atomic_output
-from lbds.schemas.recording import records, scan
+from lbds.schemas.errors import OutputError, RecordingError
+from lbds.schemas.outputs import atomic_output, refuse_inputs
+from lbds.schemas.recording import parts, records, scan
 from lbds.schemas.recording.writer import DEFAULT_CHUNK_BYTES
 
 log = logging.getLogger(__name__)
@@ -358,3 +358,61 @@ def _rewrite(data: mmap.mmap, temporary: Path, broken: Path) -> RecoveryReport:
     for damage in report.damaged:
         log.info("%s: %s", broken, damage.line())
     return report
+
+
+def recover_parts(manifest: Path, out: Path) -> list[tuple[Path, RecoveryReport]]:
+    """Recover every part of a split recording into ``OUT_0000.mcap``, … and ``out``.
+
+    Each part is rewritten by :func:`recover` (an intact part is copied whole); the new manifest
+    ``out`` (``FIXED.parts.json``) lists them with their time ranges and counts, under the same
+    recording id, and is written last. On a failure the parts written so far are removed.
+
+    Returns:
+        Per new part, its path and its :class:`RecoveryReport`.
+
+    Raises:
+        RecordingError: the manifest is bad, or a part it lists is missing or holds nothing.
+        OutputError: an output would be an input, or cannot be written.
+    """
+    source = parts.load_manifest(manifest)
+    if not out.name.endswith(parts.MANIFEST_SUFFIX):
+        raise OutputError(f"--out {out}: give a manifest name ending in {parts.MANIFEST_SUFFIX}")
+    broken = [manifest.with_name(entry.file) for entry in source.parts]
+    for index, path in enumerate(broken):
+        if not path.exists():
+            raise RecordingError(
+                f"{manifest}: part {index} ({path.name}) is missing; put it back beside the "
+                "manifest to recover it"
+            )
+    targets = [parts.part_path(out, index) for index in range(len(broken))]
+    for target in [*targets, out]:
+        refuse_inputs(target, [manifest, *broken], option="--out")
+    fixed = parts.Manifest(
+        id=source.id,
+        recording=parts.recording_stem(out),
+        split_duration_ns=source.split_duration_ns,
+        split_bytes=source.split_bytes,
+        complete=True,
+    )
+    done: list[tuple[Path, RecoveryReport]] = []
+    try:
+        for path, target in zip(broken, targets, strict=True):
+            report = recover(path, target)
+            done.append((target, report))
+            fixed.parts.append(
+                parts.PartEntry(
+                    file=target.name,
+                    complete=True,
+                    messages=sum(report.messages.values()),
+                    start_ns=min(report.first_ns.values(), default=None),
+                    end_ns=max(report.last_ns.values(), default=None),
+                    size_bytes=target.stat().st_size,
+                    topics=dict(report.messages),
+                )
+            )
+        parts.write_manifest(out, fixed)
+    except BaseException:
+        for target, _report in done:
+            target.unlink(missing_ok=True)
+        raise
+    return done

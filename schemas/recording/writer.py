@@ -8,7 +8,7 @@ import json
 import logging
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Self, cast
+from typing import IO, Any, Protocol, Self, cast
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -109,10 +109,28 @@ class RecordingWriter:
         sequence: int = 0,
     ) -> None:
         """Append one message; ``publish_time_ns`` defaults to ``log_time_ns``."""
+        self.write_cdr(
+            topic,
+            encode(topic.type_name, message),
+            log_time_ns=log_time_ns,
+            publish_time_ns=publish_time_ns,
+            sequence=sequence,
+        )
+
+    def write_cdr(
+        self,
+        topic: Topic,
+        data: bytes,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        sequence: int = 0,
+    ) -> None:
+        """Append one message already encoded as CDR (a copy of another recording's message)."""
         self._writer.add_message(
             channel_id=self._channel(topic),
             log_time=int(log_time_ns),
-            data=encode(topic.type_name, message),
+            data=data,
             publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
             sequence=int(sequence) & 0xFFFFFFFF,
         )
@@ -158,3 +176,39 @@ class RecordingWriter:
             self.close()
         except OSError as err:
             log.debug("%s: could not write the summary (%s)", self.path, err)
+
+
+class RecordingSink(Protocol):
+    """What writes a recording: :class:`RecordingWriter`, or
+    :class:`~lbds.schemas.recording.split.SplitWriter` for a recording in parts."""
+
+    path: Path
+    message_counts: dict[str, int]
+
+    def write(
+        self,
+        topic: Topic,
+        message: dict[str, Any],
+        *,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        sequence: int = 0,
+    ) -> None: ...
+
+    def add_metadata(self, name: str, record: dict[str, Any]) -> None: ...
+
+    def flush(self) -> None: ...
+
+    @property
+    def bytes_written(self) -> int: ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None: ...
