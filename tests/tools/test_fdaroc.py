@@ -12,6 +12,7 @@ from skimage import data
 from lbds.dataset.psf import linear_psf
 from lbds.tools import metrics as fd
 from lbds.tools import restoration as d
+from lbds.tools.metrics import fdaroc
 
 
 def _squares(
@@ -91,6 +92,18 @@ def test_match_one_to_one_counts_diplopia_as_false_positive() -> None:
     assert fd.match_one_to_one(detections, corners, radius=3.0) == 1
     assert fd.match_one_to_one(detections, corners, radius=0.1) == 0
     assert fd.match_one_to_one(np.zeros((0, 2)), corners, radius=3.0) == 0
+
+
+@pytest.mark.parametrize("radius", [0.5, 3.0, 12.0, 60.0])
+def test_pairs_within_the_radius_are_exactly_the_brute_force_ones(radius: float) -> None:
+    rng = np.random.default_rng(int(radius * 10))
+    detections = rng.uniform(-5, 405, size=(3000, 2))
+    corners = np.vstack([rng.uniform(0, 400, size=(400, 2)), detections[:40] + 0.3])
+    near, graph = fdaroc._near_pair_graph(detections, corners, radius)
+    distances = np.hypot(*(detections[:, None, :] - corners[None, :, :]).transpose(2, 0, 1))
+    expected = distances <= radius
+    assert near.tolist() == np.flatnonzero(expected.any(axis=1)).tolist()
+    np.testing.assert_array_equal(graph.toarray().astype(bool), expected[near])
 
 
 def test_match_one_to_one_is_maximum_not_greedy() -> None:

@@ -294,11 +294,13 @@ def _near_pair_graph(
         return np.zeros(0, dtype=np.intp), csr_matrix((0, m), dtype=np.int8)
     # a conservative raster of the discs first (cheap), then exact distances on what it keeps
     reach = math.ceil(radius) + 2
-    origin = np.floor(np.minimum(detections.min(axis=0), corners.min(axis=0))) - reach
-    size = np.ceil(np.maximum(detections.max(axis=0), corners.max(axis=0)) - origin) + reach + 1
+    # per column: numpy's reductions over axis 0 of a (K, 2) array are slow
+    low = [min(detections[:, a].min(), corners[:, a].min()) for a in (0, 1)]
+    high = [max(detections[:, a].max(), corners[:, a].max()) for a in (0, 1)]
+    origin = np.floor(np.array(low)) - reach
+    size = np.ceil(np.array(high) - origin) + reach + 1
     mask = np.zeros((int(size[1]), int(size[0])), dtype=np.uint8)
-    for x, y in np.rint(corners - origin).astype(np.int64):
-        cv2.circle(mask, (int(x), int(y)), reach, 1, thickness=-1)
+    _raster_discs(mask, np.rint(corners - origin).astype(np.int64), reach)
     pix = np.rint(detections - origin).astype(np.int64)
     near = np.flatnonzero(mask[pix[:, 1], pix[:, 0]])
     if len(near) == 0:
@@ -313,6 +315,25 @@ def _near_pair_graph(
         (np.ones(len(rows), dtype=np.int8), (rows, pairs["j"])), shape=(len(near), m), dtype=np.int8
     )
     return near, graph
+
+
+#: Disc pixels times corners up to which :func:`_raster_discs` sets the pixels in one go.
+_STENCIL_PIXELS = 4_000_000
+
+
+def _raster_discs(mask: npt.NDArray[np.uint8], centres: npt.NDArray[np.int64], reach: int) -> None:
+    """Set ``mask`` to 1 on the discs of radius ``reach`` around ``centres`` ``(M, 2)`` (x, y),
+    which lie at least ``reach`` inside it (as ``cv2.circle`` fills them)."""
+    disc = np.zeros((2 * reach + 1, 2 * reach + 1), dtype=np.uint8)
+    cv2.circle(disc, (reach, reach), reach, 1, thickness=-1)
+    dy, dx = np.nonzero(disc)
+    if len(dy) * len(centres) > _STENCIL_PIXELS:  # large discs: one at a time
+        for x, y in centres:
+            cv2.circle(mask, (int(x), int(y)), reach, 1, thickness=-1)
+        return
+    rows = centres[:, 1, None] + (dy - reach)[None, :]
+    cols = centres[:, 0, None] + (dx - reach)[None, :]
+    mask[rows.ravel(), cols.ravel()] = 1
 
 
 def _matching_size(graph: csr_matrix) -> int:
