@@ -52,16 +52,28 @@ class Sample:
 
 @dataclass
 class DeviceCounters:
-    """What a device delivered and what the device or its link lost (never the recorder)."""
+    """What a device delivered, what the device or its link lost, and what the host dropped.
+
+    The first group is the device's side: sequence gaps, checksums, incomplete frames, garbage.
+    ``kernel_dropped`` and ``driver_overruns`` are the recorder's side: data that reached the
+    host and was dropped because lbds did not take it in time (a full socket receive buffer, a
+    serial driver's overrun). Gaps that such drops explain are not counted in ``device_lost``
+    where the backend can tell (datagrams; serial overruns count bytes, not frames).
+    ``host_drops`` says where the host-side count comes from (``"SO_RXQ_OVFL"``,
+    ``"TIOCGICOUNT"``) or ``"not exposed"`` (pseudo-terminals, drivers without the counters).
+    """
 
     samples: int = 0
-    device_lost: int = 0  # gaps in the device's sequence numbers
+    device_lost: int = 0  # gaps in the device's sequence numbers (less host drops, see above)
     bad_checksums: int = 0
     incomplete_frames: int = 0
     garbage_bytes: int = 0  # bytes skipped while resynchronising
     malformed: int = 0  # undecodable packets / frames (unknown ids, wrong sizes)
+    kernel_dropped: int = 0  # datagrams the kernel dropped from the full receive buffer
+    driver_overruns: int = 0  # serial overruns (UART FIFO + tty buffer) since the first open
+    host_drops: str = "not exposed"
 
-    def as_dict(self) -> dict[str, int]:
+    def as_dict(self) -> dict[str, int | str]:
         return dict(self.__dict__)
 
 

@@ -455,7 +455,7 @@ class FogDevice(Device):
         """
         self.close()
         self.stream.reset_framing()
-        self._port = SerialPort(self.port_path, baud=self.baud)
+        self._port = SerialPort(self.port_path, baud=self.baud, counters=self.counters)
         deadline = time.monotonic() + SILENCE_S
         try:
             while not self._held and time.monotonic() < deadline:

@@ -371,7 +371,7 @@ class Gx1Device(Device):
             DeviceError: the port cannot be opened or the unit does not answer.
         """
         self.close()
-        port = SerialPort(self.port_path, baud=self.baud)
+        port = SerialPort(self.port_path, baud=self.baud, counters=self.counters)
         self._port = port
         try:
             port.write(STOP_CONTINUOUS)

@@ -8,6 +8,13 @@ the data port, multicast (joining the group) or unicast (kept alive with NAT_KEE
 with recvmsg), on the recorder's CLOCK_REALTIME; the receive buffer is made large (8 MiB asked)
 so that a busy recorder loses nothing.
 
+Datagrams that reached the host but found the socket's receive buffer full (the recorder did not
+drain it in time) are dropped by the kernel, which counts them per socket; with SO_RXQ_OVFL the
+count so far comes with every datagram received after them. They are the recorder's loss, not
+the device's: ``counters.kernel_dropped`` counts them, and the frame-number gaps they leave are
+not counted in ``counters.device_lost`` (which keeps what Motive or the network lost). Drops after
+the last datagram received are seen by neither count.
+
 Rig-file settings (all but ``server`` optional)::
 
     mocap:
@@ -51,6 +58,8 @@ from lbds.schemas.errors import ConfigError, DeviceError
 log = logging.getLogger(__name__)
 
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux (asm-generic); SCM_ = SO_
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: the socket's drop count, as a u32
+ANCILLARY_BYTES = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
 RECEIVE_BUFFER_BYTES = 8 * 1024 * 1024
 MAX_DATAGRAM = 65535 + 4
 REQUEST_TRIES = 3
@@ -139,6 +148,32 @@ def _kernel_stamp(ancillary: list[tuple[int, int, bytes]]) -> int | None:
     return None
 
 
+def _kernel_drops(ancillary: list[tuple[int, int, bytes]]) -> int | None:
+    """The socket's SO_RXQ_OVFL drop count (u32, since it opened) among the ancillary data.
+
+    The kernel sends it only once it is non-zero, so None means none dropped (or not enabled).
+    """
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(data) >= 4:
+            return int(struct.unpack("@I", data[:4])[0])
+    return None
+
+
+class DropCount:
+    """Turns the cumulative u32 drop counts of one socket into new drops."""
+
+    def __init__(self) -> None:
+        self.last = 0
+
+    def update(self, count: int | None) -> int:
+        """New drops since the previous count (the u32 wraps)."""
+        if count is None:
+            return 0
+        new = (count - self.last) & 0xFFFFFFFF
+        self.last = count
+        return new
+
+
 @register("natnet")
 class NatNetClient(Device):
     """OptiTrack Motive over NatNet 2.5 … 4.1: frames and rigid-body poses with kernel stamps.
@@ -147,7 +182,9 @@ class NatNetClient(Device):
     ``/mocap/<body>/pose`` sample per rigid body, all with the frame's host receive time, its
     device time (camera mid-exposure ticks ÷ the clock frequency; Motive's timestamp for NatNet
     2.x; the host time for 2.5, which has neither) and the frame number as sequence.
-    Frame-number gaps count as ``device_lost``; undecodable datagrams as ``malformed``.
+    Frame-number gaps count as ``device_lost`` less the datagrams the kernel dropped from a full
+    receive buffer (``kernel_dropped``, the recorder's loss); undecodable datagrams as
+    ``malformed``.
     """
 
     def __init__(self, name: str, config: dict[str, Any]) -> None:
@@ -165,6 +202,10 @@ class NatNetClient(Device):
         self._modeldef_requested_at = -1e9
         self.receive_buffer_bytes = 0
         self.kernel_timestamps = False
+        self.drops_counted = False  # SO_RXQ_OVFL enabled on the data socket
+        self._drops: dict[int, DropCount] = {}  # per open socket (fileno)
+        self._sequence_gaps = 0
+        self.counters.host_drops = "not exposed"
 
     # --- Device ---------------------------------------------------------------------------------
 
@@ -177,6 +218,7 @@ class NatNetClient(Device):
         """
         self.close()
         self.server_info = self.model = self._decoder.version = None
+        self._drops = {}
         try:
             self._data = self._open_data_socket()
             self._command = self._open_command_socket()
@@ -285,6 +327,7 @@ class NatNetClient(Device):
             receive_buffer_bytes=self.receive_buffer_bytes,
             receive_buffer_requested_bytes=self.settings.receive_buffer_bytes,
             kernel_timestamps=self.kernel_timestamps,
+            kernel_drop_count=self.drops_counted,
         )
         return described
 
@@ -325,6 +368,8 @@ class NatNetClient(Device):
                 s.receive_buffer_bytes / 2**20,
             )
         self.kernel_timestamps = self._enable_timestamps(sock)
+        self.drops_counted = self._enable_drop_count(sock)
+        self.counters.host_drops = "SO_RXQ_OVFL" if self.drops_counted else "not exposed"
         sock.setblocking(False)
         return sock
 
@@ -340,8 +385,24 @@ class NatNetClient(Device):
                 f"({err.strerror or err})"
             ) from err
         self._enable_timestamps(sock)
+        self._enable_drop_count(sock)
         sock.setblocking(False)
         return sock
+
+    def _enable_drop_count(self, sock: socket.socket) -> bool:
+        """Ask the kernel for the socket's drop count with every datagram (SO_RXQ_OVFL)."""
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        except OSError as err:
+            log.warning(
+                "%s: the kernel does not report the datagrams it drops (%s); a full receive "
+                "buffer then shows as frame-number gaps only",
+                self.name,
+                err.strerror,
+            )
+            return False
+        self._drops[sock.fileno()] = DropCount()
+        return True
 
     def _enable_timestamps(self, sock: socket.socket) -> bool:
         try:
@@ -370,7 +431,7 @@ class NatNetClient(Device):
         """One datagram with its kernel receive stamp, or ``None`` if none is waiting."""
         while True:
             try:
-                data, ancillary, _flags, source = sock.recvmsg(MAX_DATAGRAM, socket.CMSG_SPACE(16))
+                data, ancillary, _flags, source = sock.recvmsg(MAX_DATAGRAM, ANCILLARY_BYTES)
                 break
             except (BlockingIOError, InterruptedError):
                 return None
@@ -381,6 +442,11 @@ class NatNetClient(Device):
                     f"{self.name}: NatNet socket failed ({err.strerror or err})"
                 ) from err
         stamp = _kernel_stamp(ancillary)
+        if ancillary:
+            drops = self._drops.get(sock.fileno())
+            if drops is not None and (new := drops.update(_kernel_drops(ancillary))):
+                self.counters.kernel_dropped += new
+                self._book_gaps()
         return data, stamp if stamp is not None else host_now_ns(), f"{source[0]}:{source[1]}"
 
     def _await(self, kinds: tuple[type, ...], what: str) -> nn.Message | None:
@@ -515,9 +581,14 @@ class NatNetClient(Device):
             if number < last:
                 log.info("%s: frame numbers restarted at %d (after %d)", self.name, number, last)
             elif number > last + 1:
-                self.counters.device_lost += number - last - 1
+                self._sequence_gaps += number - last - 1
+                self._book_gaps()
         self._last_frame = number
         return True
+
+    def _book_gaps(self) -> None:
+        """Frame-number gaps the kernel's drops do not explain are the device's (or network's)."""
+        self.counters.device_lost = max(0, self._sequence_gaps - self.counters.kernel_dropped)
 
     def _frame_samples(self, frame: nn.Frame, host_ns: int) -> list[Sample]:
         assert self.server_info is not None

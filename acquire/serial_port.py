@@ -4,7 +4,11 @@
 that reads whatever arrived within a timeout and stamps it with the host clock when the read returns
 (docs/architecture.md, "Time": the read return is as close to the wire as a serial port lets user
 space get). It works on real ports (``/dev/ttyUSB0``) and on pseudo-terminal slaves (``/dev/pts/N``)
-such as the emulators in :mod:`lbds.acquire.serial_emulators` hand out.
+such as the emulators in :mod:`lbds.acquire.serial_emulators` hand out. Bytes the host receives
+but the recorder does not read in time overrun the driver's buffers: where the driver exposes its
+counters (Linux ``TIOCGICOUNT``: UART FIFO overruns and tty buffer overruns), the port adds them
+to its device's ``driver_overruns`` (the recorder's loss) about once a second; pseudo-terminals
+and some drivers do not, and the port then reports them as not exposed.
 
 :class:`FrameScanner` cuts fixed-length frames out of a byte stream that may contain garbage,
 truncated frames and corrupted frames, and resynchronises on the frame's sync (or header) bytes.
@@ -12,7 +16,11 @@ truncated frames and corrupted frames, and resynchronises on the frame's sync (o
 about ports: the codecs in :mod:`lbds.acquire.fog` and :mod:`lbds.acquire.gx1` use them on bytes.
 """
 
+import errno
+import fcntl
 import logging
+import struct
+import termios
 import time
 from collections.abc import Callable
 from typing import Literal
@@ -24,6 +32,35 @@ from lbds.schemas.errors import DeviceError
 
 log = logging.getLogger(__name__)
 
+TIOCGICOUNT = getattr(termios, "TIOCGICOUNT", 0x545D)  # Linux
+#: struct serial_icounter_struct: cts dsr rng dcd rx tx frame overrun parity brk buf_overrun
+#: reserved[9], all int.
+ICOUNTER = struct.Struct("@20i")
+ICOUNT_OVERRUN, ICOUNT_BUF_OVERRUN = 7, 10
+#: errors of a port whose driver has no interrupt counters (ptys: ENOTTY).
+NOT_EXPOSED = {errno.ENOTTY, errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, 515}  # 515 ENOIOCTLCMD
+OVERRUN_POLL_S = 1.0
+
+
+def driver_overruns(fd: int) -> int | None:
+    """The driver's overrun count of a serial port (UART FIFO + tty buffer), cumulative.
+
+    Returns:
+        The count, or None when the driver does not expose it (a pseudo-terminal).
+
+    Raises:
+        OSError: any other failure of the ioctl (the port vanished).
+    """
+    buffer = bytearray(ICOUNTER.size)
+    try:
+        fcntl.ioctl(fd, TIOCGICOUNT, buffer)
+    except OSError as err:
+        if err.errno in NOT_EXPOSED:
+            return None
+        raise
+    counts = ICOUNTER.unpack(buffer)
+    return int(counts[ICOUNT_OVERRUN]) + int(counts[ICOUNT_BUF_OVERRUN])
+
 
 class SerialPort:
     """An open serial port (or pty slave), 8N1, no flow control.
@@ -32,14 +69,26 @@ class SerialPort:
         path: the device path, e.g. ``/dev/ttyUSB0`` or ``/dev/pts/3``.
         baud: line speed in bit/s.
         exclusive: take an advisory lock so that a second recorder cannot open the same port.
+        counters: where to add the driver's overruns since this open (``driver_overruns``) and
+            say whether it exposes them (``host_drops``); none counted if None.
 
     Raises:
         DeviceError: the port does not exist, is busy, or rejects the settings.
     """
 
-    def __init__(self, path: str, *, baud: int, exclusive: bool = True) -> None:
+    def __init__(
+        self,
+        path: str,
+        *,
+        baud: int,
+        exclusive: bool = True,
+        counters: DeviceCounters | None = None,
+    ) -> None:
         self.path = path
         self.baud = baud
+        self.counters = counters
+        self._overruns: int | None = None  # the driver's count at the last poll
+        self._next_poll = 0.0
         self._timeout_s: float | None = 0.0
         try:
             self._serial = serial.Serial(
@@ -51,6 +100,26 @@ class SerialPort:
                 "device is connected and the path is right"
             ) from err
         log.debug("opened %s at %d baud", path, baud)
+        if counters is not None:
+            try:
+                self._overruns = driver_overruns(self._serial.fileno())
+            except OSError as err:
+                log.debug("%s: no overrun counters (%s)", path, err)
+            counters.host_drops = "TIOCGICOUNT" if self._overruns is not None else "not exposed"
+            self._next_poll = time.monotonic() + OVERRUN_POLL_S
+
+    def poll_overruns(self) -> None:
+        """Add the driver's overruns since the last poll to the counters (if it exposes them)."""
+        if self._overruns is None or self.counters is None:
+            return
+        try:
+            count = driver_overruns(self._serial.fileno())
+        except (OSError, ValueError) as err:
+            raise self._lost(err) from err
+        if count is None:
+            return
+        self.counters.driver_overruns += max(0, count - self._overruns)  # 0 after a reset
+        self._overruns = count
 
     @property
     def is_open(self) -> bool:
@@ -83,7 +152,11 @@ class SerialPort:
                     data += self._serial.read(more)
         except (serial.SerialException, OSError) as err:
             raise self._lost(err) from err
-        return data, host_now_ns()
+        host_ns = host_now_ns()
+        if self._overruns is not None and (now := time.monotonic()) >= self._next_poll:
+            self._next_poll = now + OVERRUN_POLL_S
+            self.poll_overruns()
+        return data, host_ns
 
     def write(self, data: bytes) -> None:
         """Send ``data`` and wait until the OS has handed it to the line.
@@ -113,7 +186,12 @@ class SerialPort:
         return dropped
 
     def close(self) -> None:
-        """Release the port; safe to call twice."""
+        """Release the port (counting its last overruns); safe to call twice."""
+        if self._overruns is not None and self._serial.is_open:
+            try:
+                self.poll_overruns()
+            except DeviceError as err:
+                log.debug("%s: last overrun count: %s", self.path, err)
         try:
             self._serial.close()
         except (serial.SerialException, OSError) as err:

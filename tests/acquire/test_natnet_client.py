@@ -198,6 +198,28 @@ def test_a_lossy_unicast_stream_is_received_and_its_losses_counted(
         ]
 
 
+def test_datagrams_the_kernel_drops_from_a_full_buffer_are_the_recorders_loss(
+    serve: Any, frames: SensorSamples
+) -> None:
+    server = serve()  # loses nothing itself
+    client = client_of(server, receive_buffer_bytes=1)  # the kernel's minimum: a few datagrams
+    client.open()
+    try:
+        assert client.describe()["kernel_drop_count"] is True
+        assert client.counters.host_drops == "SO_RXQ_OVFL"
+        time.sleep(0.4)  # a recorder that does not drain its socket: about 48 frames arrive
+        reads = record(client, server)
+    finally:
+        client.close()
+    got = [s.sequence for s in frame_samples(reads)]
+    missing = sorted(set(server.sent_frame_numbers) - set(got))
+    assert server.dropped == 0 and len(missing) > 30
+    # every frame-number gap is booked as the kernel's drop, none as the device's
+    assert client.counters.kernel_dropped == interior(missing, server.sent_frame_numbers)
+    assert client.counters.device_lost == 0
+    assert client.counters.samples == len(got)
+
+
 def test_host_stamps_are_kernel_receive_times(serve: Any, frames: SensorSamples) -> None:
     server = serve()
     client = client_of(server)

@@ -1,12 +1,14 @@
 """Each serial backend against its emulator over a real pseudo-terminal."""
 
+import fcntl
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
 
-from lbds.acquire import gx1
+from lbds.acquire import gx1, serial_port
 from lbds.acquire.device import Device, Sample
 from lbds.acquire.fog import FogDevice, ticks_to_ns
 from lbds.acquire.gx1 import Gx1Device
@@ -129,6 +131,8 @@ def test_a_reader_too_slow_for_the_pty_loses_frames_visibly(rig) -> None:
     # took in part reaches the reader cut short
     assert c.device_lost == emulator.overflowed
     assert c.incomplete_frames + c.bad_checksums <= emulator.overflowed
+    # a pty has no driver overrun counters (TIOCGICOUNT: ENOTTY): said so, not faked as 0 lost
+    assert (c.host_drops, c.driver_overruns) == ("not exposed", 0)
 
 
 def test_the_gx1_backend_reads_the_units_identity_and_streams_333_hz(rig) -> None:
@@ -263,3 +267,44 @@ def test_a_vanished_port_is_a_device_error_and_close_stays_safe(rig) -> None:
     device.close()
     with pytest.raises(DeviceError, match="cannot open the serial port"):
         device.open()
+
+
+def test_a_drivers_overrun_counters_are_the_recorders_loss(rig, monkeypatch) -> None:
+    """A driver that exposes TIOCGICOUNT (here faked over the pty): overruns since open count."""
+    emulator = FogEmulator(first(rig["fog"], 600))
+    path = emulator.start()
+    driver = {"overrun": 5, "buf_overrun": 1}  # what the driver counted before the open
+    real_ioctl = fcntl.ioctl
+
+    def ioctl(fd: int, request: int, arg: Any = 0, *rest: Any) -> Any:
+        if request != serial_port.TIOCGICOUNT:
+            return real_ioctl(fd, request, arg, *rest)
+        counts = [0] * 20
+        counts[4] = 1000  # rx bytes: not a loss
+        counts[serial_port.ICOUNT_OVERRUN] = driver["overrun"]
+        counts[serial_port.ICOUNT_BUF_OVERRUN] = driver["buf_overrun"]
+        serial_port.ICOUNTER.pack_into(arg, 0, *counts)
+        return 0
+
+    monkeypatch.setattr(fcntl, "ioctl", ioctl)
+    monkeypatch.setattr(serial_port, "OVERRUN_POLL_S", 0.0)  # poll on every read
+    device = FogDevice("fog", {"port": path})
+    try:
+        device.open()
+        assert device.counters.host_drops == "TIOCGICOUNT"
+        assert device.counters.driver_overruns == 0
+        driver.update(overrun=9, buf_overrun=3)
+        device.read(0.05)  # the frames held from open()
+        device.read(0.05)  # reads the port, polls the driver: 4 + 2 more
+        assert device.counters.driver_overruns == 6
+        driver.update(overrun=12)
+        device.close()  # its last poll: 3 more
+        assert device.counters.driver_overruns == 9
+        device.open()  # a reopen starts from the driver's count then and keeps the total
+        driver.update(overrun=20)
+        device.read(0.05)
+        device.read(0.05)
+        assert device.counters.driver_overruns == 17
+    finally:
+        device.close()
+        emulator.stop()
