@@ -33,7 +33,9 @@ from lbds.acquire.rig import Rig
 from lbds.schemas import lbds_version, topics
 from lbds.schemas.errors import LbdsError, OutputError
 from lbds.schemas.outputs import os_error, temporary_path
-from lbds.schemas.recording.writer import RecordingWriter
+from lbds.schemas.recording.parts import existing_outputs
+from lbds.schemas.recording.split import DEFAULT_MIN_FREE_BYTES, FreeSpaceGuard, SplitWriter
+from lbds.schemas.recording.writer import RecordingSink, RecordingWriter
 
 log = logging.getLogger(__name__)
 
@@ -182,9 +184,15 @@ class Recorder:
         overwrite: replace an existing ``out`` (when the new recording has data).
         adaptive_exposure: keep the camera's predicted blur under this many pixels by setting
             its exposure from the gyro (None: the rig file's exposure throughout).
+        split_duration_s, split_bytes: write ``out`` as numbered parts and a manifest
+            (:class:`~lbds.schemas.recording.split.SplitWriter`), a new part every so many
+            seconds of recording or bytes.
+        min_free_bytes: end the recording cleanly (finalised, then :class:`OutputError`) when
+            the disk has less free space than this (or twice a second's writing); 0: never.
 
     Raises:
-        OutputError: ``out`` exists and ``overwrite`` is not given.
+        OutputError: ``out`` exists and ``overwrite`` is not given; a split recording's parts
+            or manifest exist.
         ConfigError: ``adaptive_exposure`` on a rig without a settable camera, a gyro with its
             rotation into the camera, or the camera matrix.
     """
@@ -197,9 +205,18 @@ class Recorder:
         duration_s: float | None = None,
         overwrite: bool = False,
         adaptive_exposure: float | None = None,
+        split_duration_s: float | None = None,
+        split_bytes: int | None = None,
+        min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
     ) -> None:
         backends.load_all()
-        if out.exists() and not overwrite:
+        self.split = split_duration_s is not None or split_bytes is not None
+        if self.split and (existing := existing_outputs(out)):
+            raise OutputError(
+                f"--out {out}: {existing[0]} exists; give a new name (a split recording is "
+                "never replaced: remove the old parts and manifest first)"
+            )
+        if out.exists() and not overwrite and not self.split:
             raise OutputError(
                 f"--out {out}: exists; give a new name, or --overwrite to replace it once the new "
                 "recording has data"
@@ -208,7 +225,12 @@ class Recorder:
             raise OutputError(f"--out {out}: is a folder; give a file name (.mcap)")
         self.rig = rig
         self.out = out
+        self.written = out  # the recording's handle: ``out``, or the manifest of its parts
         self.duration_s = duration_s
+        self.split_duration_s = split_duration_s
+        self.split_bytes = split_bytes
+        self.guard = FreeSpaceGuard(out.parent, min_free_bytes=min_free_bytes)
+        self.ended_early: str | None = None
         self.devices = {name: create(name, config) for name, config in rig.devices.items()}
         self.exposure: AdaptiveExposure | None = None
         if adaptive_exposure is not None:
@@ -287,7 +309,7 @@ class Recorder:
             "gyro_topics": sorted(control.rotations),
         }
 
-    def _diagnostics(self, writer: RecordingWriter, statuses: list[DeviceStatus]) -> None:
+    def _diagnostics(self, writer: RecordingSink, statuses: list[DeviceStatus]) -> None:
         now = host_now_ns()
         array = messages.diagnostic_array(
             host_ns=now,
@@ -311,15 +333,26 @@ class Recorder:
 
         Raises:
             OutputError: the disk filled up (the file up to there is kept for ``lbds recover``),
-                or no device delivered anything (nothing is kept; an existing ``out`` stays).
+                or no device delivered anything (nothing is kept; an existing ``out`` stays), or
+                the free-space guard ended the recording (after finalising it).
         """
-        target = temporary_path(self.out) if self.out.exists() else self.out
-        try:
-            writer = RecordingWriter(target)
-        except LbdsError:
-            if target != self.out:
-                target.unlink(missing_ok=True)
-            raise
+        writer: RecordingSink
+        if self.split:
+            seconds = self.split_duration_s
+            writer = SplitWriter(
+                self.out,
+                split_duration_ns=None if seconds is None else round(seconds * 1e9),
+                split_bytes=self.split_bytes,
+            )
+            target = self.written = writer.path
+        else:
+            target = temporary_path(self.out) if self.out.exists() else self.out
+            try:
+                writer = RecordingWriter(target)
+            except LbdsError:
+                if target != self.out:
+                    target.unlink(missing_ok=True)
+                raise
         try:
             final = self._record(writer, on_status)
         except OSError as err:  # the disk is full or vanished: keep what is on it
@@ -328,7 +361,8 @@ class Recorder:
                 reader.join(timeout=2.0)
             raise OutputError(
                 f"{os_error(err, self.out)}; the recording so far is in {target}: "
-                f"`lbds recover {target} --out fixed.mcap` makes it whole"
+                f"`lbds recover {target} --out fixed{'.parts.json' if self.split else '.mcap'}` "
+                "makes it whole"
             ) from err
         except BaseException:
             self._stop.set()
@@ -337,16 +371,23 @@ class Recorder:
             if self.exposure is not None:
                 self.exposure.stop()
         if sum(s.samples for s in final) == 0:
-            target.unlink(missing_ok=True)
-            kept = f"; {self.out} is left as it was" if target != self.out else ""
+            for path in writer.files() if isinstance(writer, SplitWriter) else [target]:
+                path.unlink(missing_ok=True)
+            replacing = not self.split and target != self.out
+            kept = f"; {self.out} is left as it was" if replacing else ""
             raise OutputError(f"{self.out}: no device delivered any data, nothing recorded{kept}")
-        if target != self.out:
+        if not self.split and target != self.out:
             os.replace(target, self.out)
+        if self.ended_early is not None:
+            raise OutputError(
+                f"{self.written}: recording ended after {time.monotonic() - self._started:.1f} s: "
+                f"{self.ended_early}; it is finalised (free some space, or lower --min-free)"
+            )
         return final
 
     def _record(
         self,
-        writer: RecordingWriter,
+        writer: RecordingSink,
         on_status: Callable[[list[DeviceStatus], int], None] | None,
     ) -> list[DeviceStatus]:
         started_ns = host_now_ns()
@@ -405,10 +446,17 @@ class Recorder:
                     self._diagnostics(writer, statuses)
                     next_report += 1.0
                     self.bytes_written = writer.bytes_written
+                    low = self.guard.check(self.bytes_written)
+                    if low is not None and not self._stop.is_set():
+                        log.warning("%s: %s; ending the recording", self.written, low)
+                        self.ended_early = low
+                        self._stop.set()
                     if on_status:
                         on_status(statuses, self.bytes_written)
                 if self.duration_s is not None and now - start >= self.duration_s:
                     self._stop.set()
+                if isinstance(writer, SplitWriter) and not self._stop.is_set():
+                    writer.rotate_if_due(elapsed_ns=round((now - start) * 1e9))
                 readers_done = not any(r.is_alive() for r in self.readers)
                 if self._stop.is_set() and readers_done and self._queue.empty():
                     break
