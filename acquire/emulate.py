@@ -10,6 +10,7 @@ power-up, before anyone listens); frames the NatNet server drops on purpose are 
 
 import logging
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from lbds.acquire.natnet_server import NatNetServer
@@ -68,6 +69,10 @@ class Emulation:
             part.stop()
 
 
+def _link(folder: Path | None, name: str) -> str | None:
+    return None if folder is None else str(folder / name)
+
+
 def start_emulation(
     scenario: Scenario,
     *,
@@ -75,6 +80,7 @@ def start_emulation(
     natnet_ports: tuple[int, int] = (1510, 1511),
     render_workers: int = 2,
     prefetch: int = PREFETCH_FRAMES,
+    links: Path | None = None,
 ) -> Emulation:
     """Start every device of a SensoRHex scenario; returns once all listen.
 
@@ -83,6 +89,9 @@ def start_emulation(
         natnet_ports: Motive's command and data ports (0, 0 picks free ones).
         render_workers: processes rendering camera frames ahead of time.
         prefetch: frames the camera renders before it counts as started (the start-up buffer).
+        links: a folder where the FOG's and the IMU's ports also appear as ``fog`` and ``imu``
+            (symbolic links, as udev names USB adapters); the rig then names those, so that
+            the emulators can be replugged (``PtyEmulator.replug``).
     """
     if not isinstance(scenario, RobotScenario):
         raise ConfigError(
@@ -91,8 +100,8 @@ def start_emulation(
         )
     run = build_robot_run(replace(scenario, mocap_loss=0.0), seed)  # the server drops frames
     gx1 = Gx1Model()
-    fog = FogEmulator(run.streams["fog"], seed=seed)
-    imu = Gx1Emulator(run.streams["imu"], model=gx1, seed=seed)
+    fog = FogEmulator(run.streams["fog"], seed=seed, link=_link(links, "fog"))
+    imu = Gx1Emulator(run.streams["imu"], model=gx1, seed=seed, link=_link(links, "imu"))
     mocap = NatNetServer(
         run.streams["mocap"],
         model=MocapModel(),

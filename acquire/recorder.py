@@ -43,7 +43,10 @@ log = logging.getLogger(__name__)
 CHUNK_SECONDS = 0.25
 #: Samples the queue holds before a reader would have to drop (about a minute at full rates).
 QUEUE_SAMPLES = 100_000
-REOPEN_S = 1.0
+#: After a device vanished or failed to open, the next attempt waits this long, doubling with
+#: each failure up to ``REOPEN_MAX_S``: a replugged adapter is back within that of reappearing.
+REOPEN_FIRST_S = 0.05
+REOPEN_MAX_S = 0.5
 READ_TIMEOUT_S = 0.1
 
 
@@ -107,9 +110,14 @@ class DeviceReader(threading.Thread):
         try:
             self.device.open()
         except (LbdsError, OSError) as err:
+            said_before = self.last_error == str(err)
             self.state, self.last_error = "reopening", str(err)
-            log.warning(
-                "%s: cannot open: %s (retrying every %.0f s)", self.device.name, err, REOPEN_S
+            log.log(
+                logging.DEBUG if said_before else logging.WARNING,
+                "%s: cannot open: %s (retrying at least every %.1f s)",
+                self.device.name,
+                err,
+                REOPEN_MAX_S,
             )
             return False
         except Exception as err:  # a backend bug must not end the recording
@@ -124,12 +132,15 @@ class DeviceReader(threading.Thread):
 
     def run(self) -> None:
         is_open = False
+        wait_s = REOPEN_FIRST_S
         while not self.stop.is_set():
             if not is_open:
                 is_open = self._open()
                 if not is_open:
-                    self.stop.wait(REOPEN_S)
+                    self.stop.wait(wait_s)
+                    wait_s = min(2 * wait_s, REOPEN_MAX_S)
                     continue
+                wait_s = REOPEN_FIRST_S
             try:
                 batch = self.device.read(READ_TIMEOUT_S)
             except (LbdsError, OSError) as err:
@@ -151,7 +162,7 @@ class DeviceReader(threading.Thread):
             self.reopened += 1
             self._close()
             is_open = False
-            self.stop.wait(REOPEN_S)
+            self.stop.wait(REOPEN_FIRST_S)
 
         if is_open:
             self._close()

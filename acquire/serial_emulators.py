@@ -21,11 +21,16 @@ Behaviour worth knowing:
 * **A slow reader.** Writes are non-blocking. If the pty buffer (about 20 KiB on Linux) is full,
   the bytes that do not fit are discarded, like a UART overrun: the frame counts in
   ``overflowed`` (not ``sent``) and the reader may see it truncated. Nothing is lost silently.
+* **Replugging.** With ``link`` the port is also reachable at that path, a symbolic link to the
+  slave (as udev's ``/dev/serial/by-id/…`` names follow a USB adapter). :meth:`replug` pulls
+  the adapter out: the pty closes (a reader sees the port vanish), the link goes, and after
+  ``down_s`` a new pty appears behind the same link. The device never loses power: its clock
+  and counters run on, and the frames it produced while unplugged count in ``unplugged``.
 * **Counters.** ``sent``: stream frames written whole (for the GX1 its continuous-mode
   replies; its answers to commands count in ``replies``); ``dropped``: frames skipped on
   purpose (``loss``; their sample indices in ``dropped_indices``); ``garbage_bytes``: random
-  bytes inserted on purpose (``garbage_every``); ``garbled`` and ``overflowed`` as above.
-  ``finished`` is set once the last sample's time has passed.
+  bytes inserted on purpose (``garbage_every``); ``garbled``, ``overflowed`` and ``unplugged``
+  as above. ``finished`` is set once the last sample's time has passed.
 """
 
 import errno
@@ -62,11 +67,15 @@ class PtyEmulator:
         baud: the device's line speed, enforced as described in the module docs.
         seed: seeds the losses and the garbage.
         start_on_open: start the device clock when a reader first opens the slave.
+        link: also reach the port at this path (a symbolic link; see :meth:`replug`).
     """
 
-    def __init__(self, *, baud: int, seed: int, start_on_open: bool) -> None:
+    def __init__(
+        self, *, baud: int, seed: int, start_on_open: bool, link: str | None = None
+    ) -> None:
         self.baud = baud
         self.start_on_open = start_on_open
+        self.link = link
         self.rng = np.random.default_rng(seed)
         self.sent = 0
         self.dropped = 0
@@ -74,11 +83,14 @@ class PtyEmulator:
         self.garbage_bytes = 0
         self.garbled = 0
         self.overflowed = 0
+        self.unplugged = 0
+        self.replugs = 0
         self.path: str | None = None
         self.started = threading.Event()  # the device clock runs
         self.finished = threading.Event()  # the last sample's time has passed
         self._stop = threading.Event()
         self._master = -1
+        self._line = threading.Lock()  # held while the pty is written or swapped
         self._thread: threading.Thread | None = None
         self._speed = getattr(termios, f"B{baud}", None)
         if self._speed is None:
@@ -92,10 +104,21 @@ class PtyEmulator:
         """Open the pty and start the device thread.
 
         Returns:
-            The slave path to give to the backend, e.g. ``/dev/pts/4``.
+            The path to give to the backend: ``link`` if given, else the slave's, e.g.
+            ``/dev/pts/4``.
         """
         if self._thread is not None:
             raise RuntimeError("emulator already started")
+        self._plug_in()
+        self._thread = threading.Thread(
+            target=self._main, name=f"{type(self).__name__} {self.path}", daemon=True
+        )
+        self._thread.start()
+        log.info("%s on %s at %d baud", type(self).__name__, self.path, self.baud)
+        return self.link or str(self.path)
+
+    def _plug_in(self) -> None:
+        """A new pty (and the link to it): the port appears."""
         master, slave = os.openpty()
         tty.setraw(slave)
         if self._speed is not None:
@@ -105,22 +128,39 @@ class PtyEmulator:
         self.path = os.ttyname(slave)
         os.close(slave)  # the reader opens it by path; until then nobody listens
         os.set_blocking(master, False)
-        self._master = master
-        self._thread = threading.Thread(
-            target=self._main, name=f"{type(self).__name__} {self.path}", daemon=True
-        )
-        self._thread.start()
-        log.info("%s on %s at %d baud", type(self).__name__, self.path, self.baud)
-        return self.path
+        if self.link is not None:
+            staged = f"{self.link}.{os.getpid()}.new"
+            os.symlink(self.path, staged)
+            os.replace(staged, self.link)
+        with self._line:
+            self._master = master
+
+    def _pull_out(self) -> None:
+        """Close the pty and remove the link: the port vanishes."""
+        with self._line:
+            master, self._master = self._master, -1
+        if self.link is not None and os.path.islink(self.link):
+            os.unlink(self.link)
+        if master >= 0:
+            os.close(master)
+
+    def replug(self, *, down_s: float) -> None:
+        """Unplug the port, wait ``down_s``, plug a new one in behind ``link`` (module docs)."""
+        if self.link is None:
+            raise RuntimeError("replug needs the emulator's link path")
+        self._pull_out()
+        self._stop.wait(down_s)
+        if not self._stop.is_set():
+            self._plug_in()
+            self.replugs += 1
+            log.info("%s replugged on %s (%s)", type(self).__name__, self.link, self.path)
 
     def stop(self) -> None:
         """Stop the thread and close the pty (a reader then sees the port vanish)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        if self._master >= 0:
-            os.close(self._master)
-            self._master = -1
+        self._pull_out()
 
     def __enter__(self) -> Self:
         self.start()
@@ -146,9 +186,17 @@ class PtyEmulator:
 
     # --- the line ---------------------------------------------------------------------------
 
+    @property
+    def plugged_in(self) -> bool:
+        return self._master >= 0
+
     def reader_baud(self) -> int | None:
-        """The line speed the reader has set on the slave (None if not a standard one)."""
-        return SPEED_BAUD.get(termios.tcgetattr(self._master)[5])
+        """The line speed the reader has set on the slave (None if not a standard one, or
+        unplugged)."""
+        try:
+            return SPEED_BAUD.get(termios.tcgetattr(self._master)[5])
+        except termios.error:
+            return None
 
     def baud_matches(self) -> bool:
         if self._speed is None:
@@ -157,14 +205,17 @@ class PtyEmulator:
 
     def _poll_input(self) -> bytes | None:
         """What the reader wrote (maybe b""), or None while no reader has the slave open."""
-        try:
-            return os.read(self._master, 4096)
-        except BlockingIOError:
-            return b""
-        except OSError as err:
-            if err.errno == errno.EIO:
+        with self._line:
+            if self._master < 0:  # unplugged
                 return None
-            raise
+            try:
+                return os.read(self._master, 4096)
+            except BlockingIOError:
+                return b""
+            except OSError as err:
+                if err.errno == errno.EIO:
+                    return None
+                raise
 
     def _wait_for_reader(self) -> bool:
         """Wait until a reader opens the slave; keep what it wrote meanwhile in ``early_input``."""
@@ -178,11 +229,14 @@ class PtyEmulator:
         return False
 
     def _write(self, data: bytes) -> int:
-        """Write without blocking; how many bytes the pty took."""
-        try:
-            return os.write(self._master, data)
-        except BlockingIOError:
-            return 0
+        """Write without blocking; how many bytes the pty took (none while unplugged)."""
+        with self._line:
+            if self._master < 0:
+                return 0
+            try:
+                return os.write(self._master, data)
+            except BlockingIOError:
+                return 0
 
     def _garble(self, n_bytes: int) -> bytes:
         """What a reader at the wrong speed assembles from ``n_bytes`` of the device's bytes."""
@@ -192,7 +246,12 @@ class PtyEmulator:
 
     def _send_frame(self, frame: bytes) -> bool:
         """Put one frame on the line, honouring the baud check; True if it went out whole."""
-        if not self.baud_matches():
+        with self._line:
+            if self._master < 0:
+                self.unplugged += 1
+                return False
+            matches = self.baud_matches()
+        if not matches:
             self._write(self._garble(len(frame)))
             self.garbled += 1
             return False
@@ -220,6 +279,7 @@ class FogEmulator(PtyEmulator):
         seed: seeds the losses and the garbage.
         baud: the line speed (default: the spec's).
         start_on_open: see the module docs.
+        link: also reach the port at this path (module docs, "Replugging").
     """
 
     def __init__(
@@ -232,10 +292,14 @@ class FogEmulator(PtyEmulator):
         seed: int = 0,
         baud: int | None = None,
         start_on_open: bool = True,
+        link: str | None = None,
     ) -> None:
         self.spec = FrameSpec.load(spec)
         super().__init__(
-            baud=self.spec.baud if baud is None else baud, seed=seed, start_on_open=start_on_open
+            baud=self.spec.baud if baud is None else baud,
+            seed=seed,
+            start_on_open=start_on_open,
+            link=link,
         )
         self.samples = samples
         self.loss = loss
@@ -284,6 +348,7 @@ class Gx1Emulator(PtyEmulator):
         loss: probability that a streamed reply is skipped on purpose.
         baud: the line speed (default 115200, the rig's).
         start_on_open: see the module docs.
+        link: also reach the port at this path (module docs, "Replugging").
 
     Attributes:
         commands: every command received, as bytes, in order.
@@ -301,8 +366,9 @@ class Gx1Emulator(PtyEmulator):
         loss: float = 0.0,
         baud: int = gx1.DEFAULT_BAUD,
         start_on_open: bool = True,
+        link: str | None = None,
     ) -> None:
-        super().__init__(baud=baud, seed=seed, start_on_open=start_on_open)
+        super().__init__(baud=baud, seed=seed, start_on_open=start_on_open, link=link)
         self.samples = samples
         self.model = model
         self.loss = loss
@@ -403,4 +469,12 @@ class Gx1Emulator(PtyEmulator):
             wait = 0.005
             if self.continuous and self._next < len(self._ticks):
                 wait = min(wait, max(0.0, self._next * period - now))
-            select.select([self._master], [], [], wait)
+            with self._line:
+                master = self._master
+            if master < 0:  # unplugged
+                time.sleep(wait)
+                continue
+            try:
+                select.select([master], [], [], wait)
+            except (OSError, ValueError):  # unplugged meanwhile
+                continue
