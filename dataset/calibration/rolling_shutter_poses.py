@@ -115,7 +115,7 @@ def solve_rolling_shutter_poses(
         camera: the calibrated camera with its ``line_delay_s`` (> 0).
         frame_times_s: (V,) each view's frame time (row 0) on the camera's timeline; a view's
             pose is the camera's at its corners' mean row instant, as
-            :func:`lbds.dataset.calibration.camera_imu.view_poses` places it.
+            :func:`lbds.dataset.calibration.view_poses.view_poses` places it.
         R_target_camera: (V, 3, 3) and p_target_camera: (V, 3): starting poses.
         gyro_rotation: ``gyro_rotation(start_s, end_s)`` → rotation vectors (..., 3) of the
             gyro's rotation over each interval, gyro axes, on the gyro's clock.

@@ -17,10 +17,10 @@ from lbds.dataset.calibration.camera_imu import (
     CalibrationRefusedError,
     calibrate_camera_gyro,
     calibrate_views_gyro,
-    view_poses,
 )
 from lbds.dataset.calibration.detections import Detections, View
 from lbds.dataset.calibration.gyro_series import read_gyro_csv, stream_name
+from lbds.dataset.calibration.view_poses import view_poses
 from lbds.schemas import topics
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
