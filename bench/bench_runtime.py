@@ -17,6 +17,8 @@ cached)::
 """
 
 import argparse
+import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -84,6 +86,13 @@ def write_split(path: Path, blur_px: float, width: int, height: int, frames: int
         )
 
 
+def _cpu_seconds() -> dict[str, float]:
+    """CPU seconds (user + system) of this process and of its ended children (the workers)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    ended = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return {"self": own.ru_utime + own.ru_stime, "workers": ended.ru_utime + ended.ru_stime}
+
+
 RAIL = ("Sp02", "Sp03", "Sp05", "Sp06", "Sp07", "Sp09", "Sp11", "Sp13")
 TARGET_S = 600.0
 
@@ -98,6 +107,7 @@ def full_rail(folder: Path, workers: int, out: Path | None) -> None:
         raise SystemExit(f"{out} exists: the timing needs a fresh report (nothing cached)")
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
+        cpu = _cpu_seconds()
         run = run_bench(
             splits,
             methods=["none", "wiener", "rl", "krishnan", "mid"],
@@ -106,11 +116,16 @@ def full_rail(folder: Path, workers: int, out: Path | None) -> None:
             workers=workers,
         )
         wall = time.perf_counter() - start
+        cpu = {k: v - cpu[k] for k, v in _cpu_seconds().items()}
     frames = sum(entry["frames"] for entry in run.results["splits"].values())
     print(f"full rail bench: {len(splits)} splits, {frames} frames, 5 methods x 2 detectors, "
           f"{workers} workers, {run.computed} units: {wall:.0f} s "
           f"({wall / TARGET_S:.2f} of the {TARGET_S:.0f} s target: "
           f"{'PASS' if wall <= TARGET_S else 'FAIL'})")  # fmt: skip
+    # what the run itself used, whatever else the machine ran meanwhile
+    print(f"  CPU: workers {cpu['workers']:.0f} s, this process {cpu['self']:.0f} s; "
+          f"{cpu['workers'] / workers:.0f} s per worker, the wall time on {workers} idle cores "
+          f"at best; the machine's load average at the end {os.getloadavg()[0]:.1f}")  # fmt: skip
     for split, entry in run.results["splits"].items():
         cells = entry["detectors"]["harris"]
         timing = ", ".join(f"{m} {c['seconds_per_frame']:.2f}" for m, c in cells.items())
