@@ -8,12 +8,14 @@ discovery by id may pick another interface of a machine for the stream.
 
 import fcntl
 import itertools
+import queue
 import shutil
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
 from statistics import median
@@ -24,6 +26,7 @@ import pytest
 from lbds.acquire.aravis_camera import AravisCamera
 from lbds.acquire.camera_common import FrameIdTracker
 from lbds.acquire.device import Sample, host_now_ns
+from lbds.acquire.recorder import DeviceReader
 from lbds.schemas import topics
 from lbds.schemas.errors import ConfigError, DeviceError
 
@@ -389,3 +392,46 @@ def test_frame_id_tracker_64_bit() -> None:
     tracker = FrameIdTracker()
     assert [tracker.update(i) for i in (1, 2, 3, 7, 8)] == [0, 0, 0, 3, 0]
     assert tracker.update(8) == 0 and tracker.resets == 1
+
+
+@needs_aravis
+def test_a_restarted_camera_is_recording_again_within_a_second(fake_camera: FakeCamera) -> None:
+    """The recorder's reader reopens a camera that went away once it answers again."""
+    process = fake_camera()
+    camera = _camera(frame_rate_hz=20.0, lost_after_s=0.5)
+    sink: queue.Queue[Sample] = queue.Queue()
+    stop = threading.Event()
+    reader = DeviceReader(camera, sink, stop)
+
+    def first_info(within_s: float) -> Sample | None:
+        deadline = time.monotonic() + within_s
+        while time.monotonic() < deadline:
+            try:
+                sample = sink.get(timeout=0.01)
+            except queue.Empty:
+                continue
+            if sample.topic == topics.CAMERA_INFO:
+                return sample
+        return None
+
+    reader.start()
+    try:
+        assert first_info(10.0) is not None
+        process.kill()
+        process.wait()
+        deadline = time.monotonic() + 5.0
+        while reader.state != "reopening" and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert reader.state == "reopening" and reader.reopened == 1
+        fake_camera()  # returns once the new camera answers
+        answered = time.monotonic()
+        while not sink.empty():  # what came before it went away
+            sink.get_nowait()
+        assert first_info(5.0) is not None
+        took = time.monotonic() - answered
+        assert took < 1.0, took  # measured 0.19-0.20 s
+        assert reader.state == "recording" and reader.reopened == 1
+        assert camera.counters.device_lost == 0  # the new camera's ids start afresh: no gap
+    finally:
+        stop.set()
+        reader.join(timeout=5.0)
