@@ -87,6 +87,9 @@ class Device(ABC):
 
     #: The registry name, set by :func:`register`.
     backend: ClassVar[str] = ""
+    #: The recorder reads it in a process of its own (:mod:`lbds.acquire.device_process`):
+    #: backends that receive many small samples and would lose them to a busy recorder.
+    own_process: ClassVar[bool] = False
 
     def __init__(self, name: str, config: dict[str, Any]) -> None:
         self.name = name
@@ -111,6 +114,10 @@ class Device(ABC):
     def describe(self) -> dict[str, Any]:
         """What the rig record stores of this device (model, firmware, rates, gain scales …)."""
         return {"backend": self.backend, **self.config}
+
+    def shutdown(self) -> None:
+        """Close it for good: also ends what outlives a close (its reading process, if any)."""
+        self.close()
 
     def set_exposure(
         self, exposure_s: float, *, gain_db: float | None = None
@@ -150,17 +157,26 @@ def register(name: str) -> Callable[[DeviceType], DeviceType]:
     return decorate
 
 
-def create(name: str, config: dict[str, Any]) -> Device:
-    """The backend a rig-file entry asks for, e.g. ``{"backend": "gx1", "port": ...}``."""
+def create(name: str, config: dict[str, Any], *, own_process: bool = False) -> Device:
+    """The backend a rig-file entry asks for, e.g. ``{"backend": "gx1", "port": ...}``.
+
+    With ``own_process``, a backend whose class sets ``own_process`` is read in a child process
+    (:class:`lbds.acquire.device_process.ProcessDevice`; the recorder's choice).
+    """
     settings = dict(config)
     backend = settings.pop("backend", None)
     if backend not in BACKENDS:
         known = ", ".join(sorted(BACKENDS)) or "none registered"
         raise ConfigError(f"device {name!r}: unknown backend {backend!r} (known: {known})")
     try:
-        return BACKENDS[backend](name, settings)
+        device = BACKENDS[backend](name, settings)
     except (TypeError, ValueError, KeyError) as err:  # e.g. ``baud: fast``, a missing ``port``
         detail = f"missing setting {err}" if isinstance(err, KeyError) else str(err)
         raise ConfigError(
             f"device {name!r} ({backend}): bad settings ({detail}); fix them in the rig file"
         ) from err
+    if own_process and device.own_process:
+        from lbds.acquire.device_process import ProcessDevice
+
+        return ProcessDevice(device)
+    return device

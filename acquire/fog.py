@@ -413,6 +413,8 @@ class FogDevice(Device):
     then count as ``device_lost``.
     """
 
+    own_process = True  # the recorder reads it in a process of its own
+
     def __init__(self, name: str, config: dict[str, Any]) -> None:
         super().__init__(name, config)
         if "port" not in config:

@@ -288,6 +288,8 @@ class Gx1Device(Device):
     its MCAP sequence the raw timer. ``read`` raises DeviceError once no reply has come for 1 s.
     """
 
+    own_process = True  # the recorder reads it in a process of its own
+
     QUERY_TIMEOUT_S = 0.25
     QUERY_TRIES = 2
 

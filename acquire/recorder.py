@@ -164,8 +164,10 @@ class DeviceReader(threading.Thread):
             is_open = False
             self.stop.wait(REOPEN_FIRST_S)
 
-        if is_open:
-            self._close()
+        try:  # closes it if open, and ends what outlives a close (its reading process)
+            self.device.shutdown()
+        except (LbdsError, OSError) as err:
+            log.warning("%s: error while closing: %s", self.device.name, err)
         self.state = "closed"
 
     @property
@@ -242,7 +244,9 @@ class Recorder:
         self.split_bytes = split_bytes
         self.guard = FreeSpaceGuard(out.parent, min_free_bytes=min_free_bytes)
         self.ended_early: str | None = None
-        self.devices = {name: create(name, config) for name, config in rig.devices.items()}
+        self.devices = {
+            name: create(name, config, own_process=True) for name, config in rig.devices.items()
+        }
         self.exposure: AdaptiveExposure | None = None
         if adaptive_exposure is not None:
             camera = controllable_camera(self.devices)

@@ -1,27 +1,53 @@
-"""Emulate + record under load: do the recorder's queues hold the thesis's rates and more?
+"""Emulate + record under load: does the recorder hold the thesis's rates and more, losing nothing?
 
-    .venv/bin/python bench/record_load.py [--seconds 60] [--profiles thesis,stress]
+    .venv/bin/python bench/record_load.py [--seconds 60] [--profiles thesis,stress,2x]
+    .venv/bin/python bench/record_load.py --profiles soak [--duration 600]
+    .venv/bin/python bench/record_load.py --profiles 2x --knee-seconds 20
 
 Per profile it starts the FOG and 3DM-GX1 emulators on ptys, a NatNet server on 127.0.0.1 and
 Aravis's fake GigE Vision camera (1280×960 Mono8; the camera path the recorder really uses), then
 runs ``lbds record`` as a separate process for the given time and prints, per device, what the
-emulators sent and what the recording holds, the recorder-side losses from ``/diagnostics``
-(which must be zero), the recorder's CPU share of one core and the write rate in MB/s.
+emulators sent, what the recording holds, and where every missing frame was lost:
 
-Profiles: ``thesis`` (FOG 600 Hz, IMU 333 Hz, mocap 120 Hz, camera 15 fps) and ``stress`` (FOG
-and IMU 1000 Hz, mocap 1000 Hz, camera 30 fps; the serial lines run at 460800 / 921600 baud since
-115200 cannot carry 1000 frames a second).
+* ``device lost``: the device's (or its link's) own losses: sequence gaps that no host-side drop
+  explains (the emulators lose nothing here, so anything in this column is a misbooking);
+* ``recorder lost``: what reached the host and was dropped because the recorder did not take it
+  in time: samples its queue refused, datagrams the kernel dropped from a full socket buffer
+  (SO_RXQ_OVFL, from ``/diagnostics``), serial driver overruns (TIOCGICOUNT) and, since ptys
+  expose no overrun counter, the frames the pty could not buffer (the emulator counts them:
+  ``overflowed``) less nothing: their counter gaps are moved from ``device lost`` to here. The
+  camera's frame-id gaps and incomplete frames on 127.0.0.1 can only be packets the kernel
+  dropped from Aravis's socket: with UDP receive-buffer errors on the host during the run
+  (``/proc/net/snmp``, system-wide, less NatNet's) they are booked here too.
+
+It also prints the recorder's CPU share of one core, its peak resident memory, the write rate
+and the recorder's exit status (``lbds record`` fails when the recorder lost anything). When a
+profile loses, the bench looks for the knee: it reruns the profile's rates scaled down in steps
+(``--knee-seconds`` each, from the ``stress`` rates up) and prints per device the highest rate
+held without loss and the lowest that lost.
+
+Profiles: ``thesis`` (FOG 600 Hz, IMU 333 Hz, mocap 120 Hz, camera 15 fps), ``stress`` (FOG, IMU
+and mocap 1000 Hz, camera 30 fps), ``2x`` and ``4x`` (every stress rate doubled, quadrupled) and
+``soak`` (thesis rates for ``--duration`` seconds, 600 by default: the recorder's resident memory
+sampled every 10 s, its value after the first minute against the last one; PASS within 10 %).
+Serial lines run at the lowest standard rate that carries the profile's frames (115200 cannot
+carry 1000 a second).
 """
 
 import argparse
-import resource
+import itertools
+import math
+import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rosbags.highlevel import AnyReader
@@ -40,21 +66,65 @@ from lbds.acquire.virtual_rig.sensors import (
     simulate_mocap,
 )
 
+DEVICES = ("fog", "imu", "mocap", "camera")
+BAUDS = (115200, 230400, 460800, 921600, 1_000_000, 1_500_000, 2_000_000)
+FOG_FRAME_BITS = 17 * 10
+IMU_FRAME_BITS = 23 * 10
+RSS_EVERY_S = 10.0
+SOAK_TOLERANCE = 0.10
+
 
 @dataclass(frozen=True)
 class Profile:
     fog_hz: float
-    fog_baud: int
     imu_hz: float
-    imu_baud: int
     mocap_hz: float
     camera_fps: float
 
+    def scaled(self, factor: float) -> "Profile":
+        return Profile(*(factor * rate for rate in self.rates()))
 
+    def rates(self) -> tuple[float, float, float, float]:
+        return (self.fog_hz, self.imu_hz, self.mocap_hz, self.camera_fps)
+
+    def rate(self, device: str) -> float:
+        return self.rates()[DEVICES.index(device)]
+
+
+THESIS = Profile(600.0, 1 / 0.003, 120.0, 15.0)
+STRESS = Profile(1000.0, 1000.0, 1000.0, 30.0)
 PROFILES = {
-    "thesis": Profile(600.0, 115200, 1 / 0.003, 115200, 120.0, 15.0),
-    "stress": Profile(1000.0, 460800, 1000.0, 921600, 1000.0, 30.0),
+    "thesis": THESIS,
+    "stress": STRESS,
+    "2x": STRESS.scaled(2.0),
+    "4x": STRESS.scaled(4.0),
+    "soak": THESIS,
 }
+
+
+def baud_for(frames_per_s: float, bits_per_frame: int, *, least: int = 115200) -> int:
+    """The lowest standard line rate that carries the frames with 10 % to spare."""
+    need = 1.1 * frames_per_s * bits_per_frame
+    return next((b for b in BAUDS if b >= max(need, least)), BAUDS[-1])
+
+
+def udp_receive_buffer_errors() -> int:
+    """The host's UDP RcvbufErrors so far (all sockets): datagrams dropped from full buffers."""
+    lines = [line.split() for line in Path("/proc/net/snmp").read_text().splitlines()]
+    for names, values in itertools.pairwise(lines):
+        if names[0] == "Udp:" and values[0] == "Udp:" and "RcvbufErrors" in names:
+            return int(values[names.index("RcvbufErrors")])
+    return 0
+
+
+def rss_bytes(pid: int) -> int:
+    """Resident memory of a process (VmRSS), 0 once it has gone."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return 0
+    match = re.search(r"^VmRSS:\s+(\d+) kB", status, re.MULTILINE)
+    return int(match.group(1)) * 1024 if match else 0
 
 
 def start_fake_camera() -> subprocess.Popen[bytes]:
@@ -82,18 +152,47 @@ def start_fake_camera() -> subprocess.Popen[bytes]:
     sys.exit("arv-fake-gv-camera-0.8 did not answer on 127.0.0.1")
 
 
-def run_profile(name: str, profile: Profile, seconds: float, folder: Path) -> None:
+@dataclass
+class Result:
+    """One run of a profile: per device what was sent, written and lost where."""
+
+    name: str
+    profile: Profile
+    seconds: float
+    wall_s: float
+    cpu_s: float
+    exit_code: int
+    size_bytes: int
+    rss: list[tuple[float, int]]  # (seconds since start, bytes)
+    sent: dict[str, int]
+    written: dict[str, int]
+    device_lost: dict[str, int]
+    recorder_lost: dict[str, int]
+    host_drops: dict[str, str]
+    udp_errors: int
+
+    @property
+    def losing(self) -> list[str]:
+        return [d for d in DEVICES if self.device_lost[d] or self.recorder_lost[d]]
+
+
+def run_profile(
+    name: str, profile: Profile, seconds: float, folder: Path, *, quiet: bool = False
+) -> Result:
     rng = np.random.default_rng(1)
     motion = WalkingRobot(0.22, seconds + 15.0, seed=1)
     clock = draw_clock(rng, device_time_at_origin_s=50.0, drift_ppm=20)
     latency = Latency(min_s=0.0, jitter_s=0.0)
     fog = simulate_fog(motion, clock, latency, rng, model=FogModel(rate_hz=profile.fog_hz))
-    imu = simulate_gx1(motion, clock, latency, rng, model=Gx1Model(period_s=1 / profile.imu_hz))
+    imu_model = Gx1Model(period_s=1 / profile.imu_hz)
+    imu = simulate_gx1(motion, clock, latency, rng, model=imu_model)
     mocap_model = MocapModel(rate_hz=profile.mocap_hz, loss=0.0)
     mocap, _ = simulate_mocap(motion, clock, latency, rng, model=mocap_model)
+    fog_baud = baud_for(profile.fog_hz, FOG_FRAME_BITS)
+    imu_baud = baud_for(profile.imu_hz, IMU_FRAME_BITS)
     emulators = {
-        "fog": FogEmulator(fog, baud=profile.fog_baud),
-        "imu": Gx1Emulator(imu, model=Gx1Model(period_s=1 / profile.imu_hz), baud=profile.imu_baud),
+        "fog": FogEmulator(fog, baud=fog_baud),
+        "imu": Gx1Emulator(imu, model=imu_model, baud=imu_baud),
     }
     ports = {key: emulator.start() for key, emulator in emulators.items()}
     server = NatNetServer(mocap, model=mocap_model, command_port=0, data_port=0).start()
@@ -101,8 +200,8 @@ def run_profile(name: str, profile: Profile, seconds: float, folder: Path) -> No
     rig = Rig(
         f"bench {name}",
         {
-            "fog": {"backend": "fog_vg941", "port": ports["fog"], "baud": profile.fog_baud},
-            "imu": {"backend": "gx1", "port": ports["imu"], "baud": profile.imu_baud},
+            "fog": {"backend": "fog_vg941", "port": ports["fog"], "baud": fog_baud},
+            "imu": {"backend": "gx1", "port": ports["imu"], "baud": imu_baud},
             "mocap": {
                 "backend": "natnet",
                 "server": "127.0.0.1",
@@ -117,29 +216,48 @@ def run_profile(name: str, profile: Profile, seconds: float, folder: Path) -> No
                 "pixel_format": "Mono8",
                 "roi": [0, 0, 1280, 960],
                 "frame_rate_hz": profile.camera_fps,
-                "exposure_s": 0.01,
+                "exposure_s": min(0.01, 0.5 / profile.camera_fps),
             },
         },
     )
     rig_file, out = folder / f"{name}.yaml", folder / f"{name}.mcap"
     save_rig(rig, rig_file)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.monotonic()
+    out.unlink(missing_ok=True)
     lbds = str(Path(sys.executable).with_name("lbds"))
-    subprocess.run(
+    udp_before = udp_receive_buffer_errors()
+    start = time.monotonic()
+    process = subprocess.Popen(
         [lbds, "record", "--rig", str(rig_file), "--out", str(out), "--duration", str(seconds)],
-        check=True,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
+    rss: list[tuple[float, int]] = []
+    next_sample = start
+    tallies: list[tuple[int, dict[str, int]]] = []  # what the emulators had sent, when
+    while True:  # wait4: the recorder's own CPU time (the fake camera is a child too)
+        pid, status, usage = os.wait4(process.pid, os.WNOHANG)
+        if pid:
+            process.returncode = os.waitstatus_to_exitcode(status)
+            break
+        tallies.append(
+            (
+                time.time_ns(),
+                {
+                    "fog": emulators["fog"].sent,
+                    "imu": emulators["imu"].sent,
+                    "mocap": server.sent,
+                    "fog_overflowed": emulators["fog"].overflowed,
+                    "imu_overflowed": emulators["imu"].overflowed,
+                },
+            )
+        )
+        now = time.monotonic()
+        if now >= next_sample:
+            rss.append((now - start, rss_bytes(process.pid)))
+            next_sample += RSS_EVERY_S if seconds > 120 else 1.0
+        time.sleep(0.05)
     wall = time.monotonic() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    sent = {
-        "fog": emulators["fog"].sent,
-        "imu": emulators["imu"].sent,
-        "mocap": server.sent,
-        "camera": -1,
-    }
+    udp_errors = udp_receive_buffer_errors() - udp_before
     for emulator in emulators.values():
         emulator.stop()
     server.stop()
@@ -147,50 +265,163 @@ def run_profile(name: str, profile: Profile, seconds: float, folder: Path) -> No
     camera.wait()
 
     counts: dict[str, int] = {}
-    dropped: dict[str, int] = {}
-    lost: dict[str, int] = {}
+    values: dict[str, dict[str, str]] = {}
+    closed_ns = 0  # the last /diagnostics: written once the devices have closed
     with AnyReader([out]) as reader:
-        for connection, _, raw in reader.messages():
+        for connection, log_ns, raw in reader.messages():
             counts[connection.topic] = counts.get(connection.topic, 0) + 1
             if connection.topic == "/diagnostics":
-                for status in reader.deserialize(raw, connection.msgtype).status:
-                    values = {kv.key: kv.value for kv in status.values}
+                closed_ns = max(closed_ns, log_ns)
+                array: Any = reader.deserialize(raw, connection.msgtype)
+                for status in array.status:
                     device = status.name.removeprefix("lbds/")
-                    dropped[device] = int(values["recorder_dropped"])
-                    lost[device] = int(values["device_lost"])
+                    values[device] = {kv.key: kv.value for kv in status.values}
+    # the emulators' tallies when the devices had closed (a pty fills, and overflows, after that)
+    tally = next((t for ns, t in reversed(tallies) if ns <= closed_ns), tallies[-1][1])
+    sent = {"fog": tally["fog"], "imu": tally["imu"], "mocap": tally["mocap"], "camera": -1}
+    overflowed = {"fog": tally["fog_overflowed"], "imu": tally["imu_overflowed"]}
     topic = {
         "fog": "/fog",
         "imu": "/imu/raw",
         "mocap": "/mocap/frame",
         "camera": "/camera/image_raw",
     }
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    size_mb = out.stat().st_size / 1e6
-    print(f"\nprofile {name}: {seconds:.0f} s recorded ({wall:.1f} s with start-up)")
-    print("(sent: until the emulators stopped, after the recorder had closed its devices)")
+    device_lost: dict[str, int] = {}
+    recorder_lost: dict[str, int] = {}
+    host_drops: dict[str, str] = {}
+    for device in DEVICES:
+        v = values.get(device, {})
+        gaps = int(v.get("device_lost", 0))
+        recorder = int(v.get("recorder_dropped", 0))
+        host_drops[device] = v.get("host_drops", "?")
+        if device in overflowed:  # a pty: its overflow shows as counter gaps (FOG) or not at all
+            moved = min(gaps, overflowed[device])
+            gaps -= moved
+            recorder += overflowed[device]
+        if device == "camera":
+            camera_packets = udp_errors - int(values.get("mocap", {}).get("kernel_dropped", 0))
+            incomplete = int(v.get("incomplete_frames", 0))
+            if camera_packets > 0:
+                recorder += gaps + incomplete
+                gaps = 0
+                host_drops[device] = f"{camera_packets} UDP packets"
+        device_lost[device] = gaps
+        recorder_lost[device] = recorder
+    cpu = usage.ru_utime + usage.ru_stime
+    result = Result(
+        name=name,
+        profile=profile,
+        seconds=seconds,
+        wall_s=wall,
+        cpu_s=cpu,
+        exit_code=process.returncode,
+        size_bytes=out.stat().st_size,
+        rss=rss,
+        sent=sent,
+        written={d: counts.get(topic[d], 0) for d in DEVICES},
+        device_lost=device_lost,
+        recorder_lost=recorder_lost,
+        host_drops=host_drops,
+        udp_errors=udp_errors,
+    )
+    out.unlink()
+    if not quiet:
+        print_result(result)
+    return result
+
+
+def print_result(r: Result) -> None:
+    rates = ", ".join(f"{d} {r.profile.rate(d):g}" for d in DEVICES)
+    print(f"\nprofile {r.name} ({rates} Hz): {r.seconds:.0f} s recorded ({r.wall_s:.1f} s with "
+          "start-up)")  # fmt: skip
     print(f"{'device':<8}{'sent':>10}{'written':>10}{'written Hz':>12}{'device lost':>13}"
-          f"{'recorder lost':>15}")  # fmt: skip
-    for device, name_topic in topic.items():
-        written = counts.get(name_topic, 0)
-        shown = "n/a" if sent[device] < 0 else str(sent[device])
+          f"{'recorder lost':>15}  host drops counted by")  # fmt: skip
+    for d in DEVICES:
+        shown = "n/a" if r.sent[d] < 0 else str(r.sent[d])
         print(
-            f"{device:<8}{shown:>10}{written:>10}{written / seconds:>12.1f}"
-            f"{lost.get(device, 0):>13}{dropped.get(device, 0):>15}"
+            f"{d:<8}{shown:>10}{r.written[d]:>10}{r.written[d] / r.seconds:>12.1f}"
+            f"{r.device_lost[d]:>13}{r.recorder_lost[d]:>15}  {r.host_drops[d]}"
         )
+    peak = max((b for _, b in r.rss), default=0)
+    status = "ok" if r.exit_code == 0 else f"failed ({r.exit_code}: it lost samples)"
     print(
-        f"recorder CPU: {100 * cpu / wall:.0f} % of one core; file {size_mb:.0f} MB, "
-        f"{size_mb / wall:.1f} MB/s; recorder-side losses in total: {sum(dropped.values())}"
+        f"recorder CPU: {100 * r.cpu_s / r.wall_s:.0f} % of one core; peak RSS {peak / 2**20:.0f} "
+        f"MiB; file {r.size_bytes / 1e6:.0f} MB, {r.size_bytes / 1e6 / r.wall_s:.1f} MB/s; "
+        f"lost: device {sum(r.device_lost.values())}, recorder {sum(r.recorder_lost.values())}; "
+        f"lbds record {status}"
+    )
+    print("(sent: until the recorder had closed its devices, as the emulators counted it then)")
+
+
+def find_knee(name: str, result: Result, seconds: float, folder: Path) -> None:
+    """Rerun the profile's rates scaled from the stress rates up; print each device's knee."""
+    top = result.profile.fog_hz / STRESS.fog_hz
+    factors = [f for f in (0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 3.5) if f < top]
+    held: dict[str, float] = {}
+    lost: dict[str, float] = {d: result.profile.rate(d) for d in result.losing}
+    print(f"\nknee of {name}: rates scaled by {', '.join(f'{f:g}' for f in factors)}, "
+          f"{seconds:.0f} s each")  # fmt: skip
+    for factor in factors:
+        profile = STRESS.scaled(factor)
+        r = run_profile(f"{name}-knee-{factor:g}", profile, seconds, folder, quiet=True)
+        line = ", ".join(
+            f"{d} {100 * (r.device_lost[d] + r.recorder_lost[d]) / max(1, r.sent[d]):.1f} %"
+            if r.sent[d] > 0
+            else f"{d} {r.device_lost[d] + r.recorder_lost[d]} frames"
+            for d in DEVICES
+        )
+        print(f"  x{factor:<5g} lost: {line}")
+        for d in DEVICES:
+            rate = profile.rate(d)
+            if d in r.losing:
+                lost[d] = min(lost.get(d, math.inf), rate)
+            elif rate < lost.get(d, math.inf):
+                held[d] = max(held.get(d, 0.0), rate)
+    print(f"{'device':<8}{'held (Hz)':>12}{'lost from (Hz)':>16}")
+    for d in DEVICES:
+        first_loss = f"{lost[d]:g}" if d in lost else "—"
+        print(f"{d:<8}{held.get(d, 0.0):>12g}{first_loss:>16}")
+
+
+def soak_report(r: Result) -> None:
+    """Resident memory after the first minute against the end of the run."""
+    after_warmup = next((b for t, b in r.rss if t >= 60.0), 0)
+    final = next((b for _, b in reversed(r.rss) if b > 0), 0)
+    if not after_warmup or not final:
+        print("soak: too short for a first-minute RSS (give --duration of at least 120 s)")
+        return
+    ratio = final / after_warmup
+    verdict = "PASS" if abs(ratio - 1.0) <= SOAK_TOLERANCE else "FAIL"
+    print("RSS every 10 s (MiB): " + " ".join(f"{b / 2**20:.0f}" for _, b in r.rss))
+    print(
+        f"soak: RSS after the first minute {after_warmup / 2**20:.1f} MiB, at the end "
+        f"{final / 2**20:.1f} MiB, ratio {ratio:.3f} ({verdict}: within "
+        f"{100 * SOAK_TOLERANCE:.0f} %); losses {sum(r.device_lost.values())} device, "
+        f"{sum(r.recorder_lost.values())} recorder"
     )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--profiles", default="thesis,stress")
+    parser.add_argument("--seconds", type=float, default=60.0, help="per profile (not soak)")
+    parser.add_argument("--duration", type=float, default=600.0, help="of the soak profile")
+    parser.add_argument("--profiles", default="thesis,stress,2x")
+    parser.add_argument("--knee-seconds", type=float, default=20.0, help="0: no knee search")
     args = parser.parse_args()
+    names = args.profiles.split(",")
+    unknown = [n for n in names if n not in PROFILES]
+    if unknown:
+        parser.error(f"unknown profile(s) {', '.join(unknown)}; known: {', '.join(PROFILES)}")
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    print(f"host: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at the start")
     with tempfile.TemporaryDirectory() as folder:
-        for name in args.profiles.split(","):
-            run_profile(name, PROFILES[name], args.seconds, Path(folder))
+        for name in names:
+            seconds = args.duration if name == "soak" else args.seconds
+            result = run_profile(name, PROFILES[name], seconds, Path(folder))
+            if name == "soak":
+                soak_report(result)
+            elif result.losing and args.knee_seconds > 0 and name not in ("thesis",):
+                find_knee(name, result, args.knee_seconds, Path(folder))
 
 
 if __name__ == "__main__":

@@ -150,7 +150,17 @@ def test_a_vanished_device_is_reported_while_the_others_keep_recording(
 ) -> None:
     out = tmp_path / "unplugged.mcap"
     recorder = Recorder(emulation.rig, out, duration_s=3.0)
-    threading.Timer(1.2, emulation.fog.stop).start()  # the FOG's pty disappears
+
+    def unplug_the_fog() -> None:  # once it delivers (its reading process takes a while)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not any(
+            r.device.name == "fog" and r.samples for r in recorder.readers
+        ):
+            time.sleep(0.05)
+        time.sleep(0.5)
+        emulation.fog.stop()  # the FOG's pty disappears
+
+    threading.Thread(target=unplug_the_fog, daemon=True).start()
     final = {s.name: s for s in recorder.run()}
     assert final["fog"].state == "closed" and final["fog"].reopened >= 1
     assert emulation.rig.devices["fog"]["port"] in final["fog"].last_error

@@ -1,0 +1,127 @@
+"""A backend read in a process of its own (the recorder's choice for NatNet, FOG and GX1)."""
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from lbds.acquire.device import create
+from lbds.acquire.device_process import ProcessDevice
+from lbds.acquire.fog import FogDevice
+from lbds.acquire.natnet_client import NatNetClient
+from lbds.acquire.serial_emulators import FogEmulator
+from lbds.acquire.virtual_rig.clocks import Latency, draw_clock
+from lbds.acquire.virtual_rig.motion import WalkingRobot
+from lbds.acquire.virtual_rig.sensors import SensorSamples, simulate_fog
+from lbds.schemas import topics
+from lbds.schemas.errors import DeviceError
+
+
+@pytest.fixture(scope="module")
+def fog() -> SensorSamples:
+    """1 s of FOG frames (600)."""
+    rng = np.random.default_rng(3)
+    clock = draw_clock(rng, device_time_at_origin_s=20.0, drift_ppm=10)
+    return simulate_fog(WalkingRobot(0.2, 1.0, seed=2), clock, Latency(0.002, 0.0001), rng)
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_the_recorder_reads_natnet_fog_and_gx1_in_processes_of_their_own() -> None:
+    mocap = create("mocap", {"backend": "natnet", "server": "127.0.0.1"}, own_process=True)
+    assert isinstance(mocap, ProcessDevice) and isinstance(mocap.inner, NatNetClient)
+    assert mocap.backend == "natnet" and mocap.name == "mocap"
+    assert mocap.describe()["data_port"] == 1511  # before opening: the backend's settings
+    fog = create("fog", {"backend": "fog_vg941", "port": "/dev/null"}, own_process=True)
+    assert isinstance(fog, ProcessDevice) and fog.backend == "fog_vg941"
+    gx1 = create("imu", {"backend": "gx1", "port": "/dev/null"}, own_process=True)
+    assert isinstance(gx1, ProcessDevice) and gx1.backend == "gx1"
+    assert isinstance(create("fog", {"backend": "fog_vg941", "port": "/dev/null"}), FogDevice)
+
+
+def test_a_fog_read_in_its_own_process_delivers_every_frame_and_its_counters(
+    fog: SensorSamples,
+) -> None:
+    emulator = FogEmulator(fog)
+    device = ProcessDevice(FogDevice("fog", {"port": emulator.start()}))
+    try:
+        device.open()
+        described = device.describe()
+        assert described["model"] == "Fizoptika VG941-3MD" and described["own_process"] is True
+        got = []
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not emulator.finished.is_set():
+            got += device.read(0.05)
+        quiet = 0
+        while quiet < 4:
+            more = device.read(0.05)
+            got += more
+            quiet = 0 if more else quiet + 1
+        pid = device._process.pid
+    finally:
+        device.shutdown()
+        emulator.stop()
+    assert emulator.sent == len(fog) and len(got) == emulator.sent
+    assert {s.topic for s in got} == {topics.FOG}
+    assert [s.sequence for s in got] == [int(c) for c in fog.fields["counter"]]
+    assert device.counters.samples == len(got) and device.counters.device_lost == 0
+    assert device.counters.host_drops == "not exposed"  # a pty, as counted in the child
+    assert not alive(pid)  # shutdown ended the child
+
+
+def test_a_device_vanishing_in_its_process_is_a_device_error_then_a_failed_reopen(
+    fog: SensorSamples,
+) -> None:
+    emulator = FogEmulator(fog)
+    device = ProcessDevice(FogDevice("fog", {"port": emulator.start()}))
+    try:
+        device.open()
+        assert device.read(0.5)
+        emulator.stop()  # the pty closes: the backend in the child raises DeviceError
+        with pytest.raises(DeviceError, match=r"serial port lost|no frames"):
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline:
+                device.read(0.1)
+        with pytest.raises(DeviceError, match="cannot open the serial port"):
+            device.open()  # the child is still there to try again
+    finally:
+        device.shutdown()
+
+
+def test_the_reading_process_ends_with_the_recorder(tmp_path, fog: SensorSamples) -> None:
+    """A recorder killed outright leaves no process holding the device."""
+    emulator = FogEmulator(fog)
+    port = emulator.start()
+    script = (
+        "import os, sys\n"
+        "from lbds.acquire.device_process import ProcessDevice\n"
+        "from lbds.acquire.fog import FogDevice\n"
+        "if __name__ == '__main__':\n"
+        f"    d = ProcessDevice(FogDevice('fog', {{'port': {port!r}}}))\n"
+        "    d.open()\n"
+        "    print(d._process.pid, flush=True)\n"
+        "    os._exit(9)  # no clean-up at all, as after SIGKILL\n"
+    )
+    path = tmp_path / "recorder.py"
+    path.write_text(script)
+    try:
+        done = subprocess.run(
+            [sys.executable, str(path)], capture_output=True, text=True, timeout=60, check=False
+        )
+        assert done.returncode == 9, done.stderr
+        pid = int(done.stdout.split()[0])
+        deadline = time.monotonic() + 5.0
+        while alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not alive(pid)
+    finally:
+        emulator.stop()
