@@ -438,6 +438,9 @@ class Recorder:
                 },
             )
             start = self._started = time.monotonic()
+            # parts end by the samples' host time since here, taken after ``start``: a sample
+            # past the duration is then past the stop too, so no part begins after the last
+            start_host_ns = last_ns = host_now_ns()
             next_report = start + 1.0
             next_flush = start + CHUNK_SECONDS
             while True:
@@ -450,6 +453,7 @@ class Recorder:
                         publish_time_ns=sample.device_ns,
                         sequence=sample.sequence,
                     )
+                    last_ns = sample.host_ns
                 except queue.Empty:
                     pass
                 now = time.monotonic()
@@ -471,7 +475,7 @@ class Recorder:
                 if self.duration_s is not None and now - start >= self.duration_s:
                     self._stop.set()
                 if isinstance(writer, SplitWriter) and not self._stop.is_set():
-                    writer.rotate_if_due(elapsed_ns=round((now - start) * 1e9))
+                    writer.rotate_if_due(elapsed_ns=last_ns - start_host_ns)
                 readers_done = not any(r.is_alive() for r in self.readers)
                 if self._stop.is_set() and readers_done and self._queue.empty():
                     break

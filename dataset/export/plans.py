@@ -23,6 +23,7 @@ from lbds.dataset.exposure_motion import (
 from lbds.dataset.timeline import Timeline
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
+from lbds.schemas.recording.parts import recording_files, recording_stem
 from lbds.schemas.topics import META_RUN
 
 log = logging.getLogger(__name__)
@@ -73,15 +74,17 @@ class SequencePlan:
 
 def sequence_name(recording: Path) -> str:
     """A sequence name from a file name: letters, digits and ``_ . + -`` only."""
-    name = re.sub(r"[^A-Za-z0-9_.+-]", "_", recording.stem)
+    name = re.sub(r"[^A-Za-z0-9_.+-]", "_", recording_stem(recording))
     return name if name[:1].isalnum() else f"s{name}"
 
 
 def sha256_of(path: Path) -> str:
+    """The sha256 of a recording's bytes: its file, or its parts one after the other."""
     digest = hashlib.sha256()
-    with path.open("rb") as f:
-        while chunk := f.read(1 << 22):
-            digest.update(chunk)
+    for file in recording_files(path):
+        with file.open("rb") as f:
+            while chunk := f.read(1 << 22):
+                digest.update(chunk)
     return digest.hexdigest()
 
 

@@ -29,6 +29,7 @@ from lbds.schemas.calibration import with_overrides
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import ConfigError, RecordingError, SplitError
 from lbds.schemas.outputs import refuse_inputs
+from lbds.schemas.recording.parts import recording_stem
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import META_CALIBRATION
 
@@ -51,8 +52,9 @@ class ExportSummary:
 
 
 def default_sync_path(recording: Path) -> Path:
-    """``RUN.sync.json`` beside ``RUN.mcap`` (where ``lbds sync`` is told to write it)."""
-    return recording.with_name(recording.stem + ".sync.json")
+    """``RUN.sync.json`` beside ``RUN.mcap`` or ``RUN.parts.json`` (where ``lbds sync`` is told
+    to write it)."""
+    return recording.with_name(recording_stem(recording) + ".sync.json")
 
 
 def load_sync(

@@ -348,9 +348,9 @@ class Recording:
             with damage_as_error(part.path, part.summary):
                 for _schema, channel, message, decoded in part.reader.iter_decoded_messages(
                     topics=names,
-                    start_time=start_ns,
-                    end_time=end_ns,
                     log_time_order=in_log_time_order,
+                    starting_at=start_ns,
+                    ending_before=end_ns,
                 ):
                     yield RecordedMessage(
                         channel.topic,

@@ -344,7 +344,10 @@ def test_row9_record_onto_a_full_disk_keeps_what_it_recorded(
             time.sleep(0.2)
         fill(full_disk, leave_bytes=6_000_000)
         out = full_disk / "run.mcap"
-        result = lbds("record", "--rig", rig, "--out", out, "--duration", "60", timeout=120)
+        result = lbds(  # the free-space guard off: this row is the disk that does fill up
+            "record", "--rig", rig, "--out", out, "--duration", "60", "--min-free", "0",
+            timeout=120,
+        )  # fmt: skip
         line = one_line_error(result, "no space left on", "lbds recover", live=True)
         assert str(out) in line
     finally:

@@ -125,7 +125,10 @@ def _print_methods(specs: list[str]) -> None:
 
 @app.command("view")
 def view_command(
-    file: Annotated[Path, typer.Argument(help="A recording (.mcap) or a split (.h5).")],
+    file: Annotated[
+        Path,
+        typer.Argument(help="A recording (.mcap, or a split one's .parts.json) or a split (.h5)."),
+    ],
     port: Annotated[
         int, typer.Option(help="Port on 127.0.0.1; 0 picks a free one.", callback=_port)
     ] = 0,

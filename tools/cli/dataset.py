@@ -21,7 +21,9 @@ from lbds.tools.cli.options import (
 
 @app.command("sync")
 def sync_command(
-    recording: Annotated[Path, typer.Argument(help="A recording (.mcap).")],
+    recording: Annotated[
+        Path, typer.Argument(help="A recording (.mcap, or a split one's .parts.json).")
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="The clock maps to write (.json).")],
     exposure_start_offset: Annotated[
         float,
@@ -147,7 +149,8 @@ def _parse_grid(text: str | None) -> tuple[int, int] | None:
 @app.command("export")
 def export_command(
     recordings: Annotated[
-        list[Path], typer.Argument(help="Recordings (.mcap), one sequence each.")
+        list[Path],
+        typer.Argument(help="Recordings (.mcap, or a split one's .parts.json), one sequence each."),
     ],
     split: Annotated[str, typer.Option(help="The split's name: Sp02 … Sp13, zoom, SensoRHex.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The split file to write (.h5).")],

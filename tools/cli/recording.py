@@ -21,6 +21,7 @@ from lbds.acquire.virtual_rig.scenarios import (
 )
 from lbds.schemas.errors import ConfigError, LbdsError
 from lbds.schemas.recording.reader import Recording, describe
+from lbds.schemas.recording.split import DEFAULT_MIN_FREE_BYTES
 from lbds.tools.cli.app import _progress, app, console, err_console
 from lbds.tools.cli.options import (
     _fraction,
@@ -187,6 +188,17 @@ def _info_table(info: dict[str, Any]) -> None:
     for t in info["topics"]:
         table.add_row(t["topic"], t["type"], str(t["messages"]), f"{t['rate_hz']:.2f}")
     console.print(table)
+    if "parts" in info:
+        parts = Table("part", "from [s]", "to [s]", "messages", "MB")
+        for part in info["parts"]:
+            parts.add_row(
+                Path(part["file"]).name,
+                f"{(part['start_ns'] - info['start_ns']) / 1e9:.2f}",
+                f"{(part['end_ns'] - info['start_ns']) / 1e9:.2f}",
+                str(part["messages"]),
+                f"{part['size_bytes'] / 1e6:.1f}",
+            )
+        console.print(parts)
     for name, record in info["metadata"].items():
         console.print(f"[bold]{name}[/bold]")
         for key, value in record.items():
@@ -223,10 +235,21 @@ def _describe_split(path: Path) -> dict[str, Any]:
 
 @app.command("info")
 def info_command(
-    file: Annotated[Path, typer.Argument(help="A recording (.mcap) or a split (.h5).")],
+    files: Annotated[
+        list[Path],
+        typer.Argument(
+            metavar="FILE...",
+            help="A recording (.mcap), a split recording's manifest (.parts.json) or several "
+            "of its parts (read as one), or a split (.h5).",
+        ),
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
 ) -> None:
     """Summarise a recording (topics, counts, rates, metadata) or a split (its sequences)."""
+    file = files[0]
+    if len(files) > 1:
+        _show_recording(files, as_json=as_json)
+        return
     if file.is_dir():
         raise ConfigError(f"{file}: is a folder; give a recording (.mcap) or a split (.h5)")
     if file.suffix in (".h5", ".hdf5"):
@@ -248,7 +271,11 @@ def info_command(
             )
         console.print(table)
         return
-    with Recording(file) as recording:
+    _show_recording(file, as_json=as_json)
+
+
+def _show_recording(source: Path | list[Path], *, as_json: bool) -> None:
+    with Recording(source) as recording:
         info = describe(recording)
         if as_json:
             sys.stdout.write(json.dumps(info, indent=1) + "\n")
@@ -311,8 +338,38 @@ def record_command(
             callback=_positive("pixels", most=1000),
         ),
     ] = None,
+    split_duration: Annotated[
+        float | None,
+        typer.Option(
+            "--split-duration",
+            metavar="S",
+            help="Write OUT_0000.mcap, OUT_0001.mcap, ... and OUT.parts.json, a new part every "
+            "S seconds; every command takes the .parts.json as the recording.",
+            callback=_positive("seconds"),
+        ),
+    ] = None,
+    split_size: Annotated[
+        float | None,
+        typer.Option(
+            "--split-size",
+            metavar="MB",
+            help="Also (or instead) start a new part once one holds this many MB.",
+            callback=_positive("MB"),
+        ),
+    ] = None,
+    min_free: Annotated[
+        float,
+        typer.Option(
+            "--min-free",
+            metavar="MB",
+            help="End the recording cleanly (finalised, exit 1) when the disk has less free "
+            "space than this many MB or twice a second's writing; 0 turns the guard off.",
+            callback=_at_most("MB", 1e12),
+        ),
+    ] = DEFAULT_MIN_FREE_BYTES / 1e6,
 ) -> None:
-    """Record every device of a rig into one MCAP file; Ctrl-C or SIGTERM finalise it."""
+    """Record every device of a rig into one MCAP file (or numbered parts with a manifest);
+    Ctrl-C or SIGTERM finalise it."""
     import signal
 
     from lbds.acquire.recorder import Recorder
@@ -326,6 +383,9 @@ def record_command(
         duration_s=duration,
         overwrite=overwrite,
         adaptive_exposure=adaptive_exposure,
+        split_duration_s=split_duration,
+        split_bytes=None if split_size is None else max(1, round(split_size * 1e6)),
+        min_free_bytes=round(min_free * 1e6),
     )
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: recorder.stop())
@@ -333,6 +393,13 @@ def record_command(
 
 
 RIG_WAIT_S = 15.0
+
+
+def _parts_of(recording: Path) -> list[Path]:
+    """The parts a manifest lists (none for a plain recording)."""
+    from lbds.schemas.recording.parts import is_manifest, recording_files
+
+    return recording_files(recording) if is_manifest(recording) else []
 
 
 def _wait_for(path: Path, *, seconds: float) -> None:
@@ -363,8 +430,10 @@ def _record_with_live_view(recorder: Any, out: Path) -> None:
             raise
         show(final, recorder.bytes_written)  # rates over the whole recording
     dropped = sum(s.recorder_dropped for s in final)
+    written = getattr(recorder, "written", out)
+    parts = f" in {len(written_parts)} parts" if (written_parts := _parts_of(written)) else ""
     console.print(
-        f"{out}: {sum(s.samples for s in final)} samples from {len(final)} devices, "
+        f"{written}: {sum(s.samples for s in final)} samples from {len(final)} devices{parts}, "
         f"recorder-side losses: {dropped}"
     )
     if dropped:
@@ -438,14 +507,33 @@ def emulate_command(
 
 @app.command("recover")
 def recover_command(
-    broken: Annotated[Path, typer.Argument(help="A truncated or damaged recording.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="The valid recording to write.")],
+    broken: Annotated[
+        Path,
+        typer.Argument(help="A truncated or damaged recording, or a split one's .parts.json."),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out", "-o", help="The valid recording to write (.mcap; .parts.json for a manifest)."
+        ),
+    ],
 ) -> None:
-    """Rewrite a truncated or damaged recording, keeping every intact chunk around the damage."""
-    from lbds.schemas.recording.recover import recover
+    """Rewrite a truncated or damaged recording, keeping every intact chunk around the damage;
+    given a manifest, every part of it (OUT_0000.mcap, ... and OUT.parts.json)."""
+    from lbds.schemas.recording.parts import is_manifest
+    from lbds.schemas.recording.recover import recover, recover_parts
 
+    if is_manifest(broken):
+        _output(out, option="--out", suffixes=(".json",), inputs=(broken,))
+        for path, part_report in recover_parts(broken, out):
+            _recover_report(path, part_report)
+        console.print(f"{out}: the manifest of the recovered parts")
+        return
     _output(out, option="--out", suffixes=(".mcap",), inputs=(broken,))
-    report = recover(broken, out)
+    _recover_report(out, recover(broken, out))
+
+
+def _recover_report(out: Path, report: Any) -> None:
     lost = report.lost()
     table = Table("topic", "messages kept", "seconds kept", "messages lost")
     for topic, count in report.messages.items():

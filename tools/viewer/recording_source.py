@@ -20,8 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.reader import SeekingReader
-from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 
 from lbds.dataset.psf import blur_extent_px, psf_grid, rotations_from_rates, tile_paths
@@ -31,7 +29,8 @@ from lbds.schemas.clock import ClockMap
 from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S, gx1_counts_per_unit
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.images import image_array
-from lbds.schemas.recording.reader import Recording, damage_as_error
+from lbds.schemas.recording.parts import recording_stem
+from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,
@@ -63,8 +62,9 @@ _FRAME_CACHE = 8
 
 
 def sync_path_for(recording: Path) -> Path:
-    """Where ``lbds sync`` results of a recording are looked for: ``RUN.sync.json`` beside it."""
-    return recording.with_name(f"{recording.stem}.sync.json")
+    """Where ``lbds sync`` results of a recording are looked for: ``RUN.sync.json`` beside it
+    (beside ``RUN.mcap`` or a split recording's ``RUN.parts.json``)."""
+    return recording.with_name(f"{recording_stem(recording)}.sync.json")
 
 
 def load_sync(path: Path, recording: Path) -> dict[str, Any]:
@@ -135,10 +135,6 @@ class RecordingSource(Source):
             self.sync = load_sync(chosen, self.path) if self.sync_path else None
             self._meta = self._recording.metadata()
             self._lock = threading.Lock()
-            self._image_file = self.path.open("rb")
-            self._images = SeekingReader(
-                self._image_file, validate_crcs=True, decoder_factories=[DecoderFactory()]
-            )
             self._frames: OrderedDict[int, NDArray[np.uint8]] = OrderedDict()
             self._sequence = self._index()
         except BaseException:
@@ -173,11 +169,9 @@ class RecordingSource(Source):
             for key in fields[item.topic]:
                 col[key].append(getattr(item.message, key))
         if CAMERA_IMAGE.name in present:
-            with self._lock, damage_as_error(self.path, self._recording.summary):
-                for _schema, _channel, message in self._images.iter_messages(
-                    topics=[CAMERA_IMAGE.name]
-                ):
-                    images.append((message.log_time, message.sequence))
+            with self._lock:
+                for stamp in self._recording.stamps([CAMERA_IMAGE.name]):
+                    images.append((stamp.log_time_ns, stamp.sequence))
         return columns, images
 
     def _seconds(self, ns: list[int] | NDArray[Any]) -> FloatArray:
@@ -225,7 +219,7 @@ class RecordingSource(Source):
             ),
         ]
         sequence = SequenceData(
-            name=self.path.stem,
+            name=recording_stem(self.path),
             exposure=exposure,
             streams=streams,
             charts=charts,
@@ -389,12 +383,9 @@ class RecordingSource(Source):
             t = int(self._image_times[index])
             wanted = int(self._image_sequences[index])
             image = None
-            with damage_as_error(self.path, self._recording.summary):
-                for _s, _c, message, decoded in self._images.iter_decoded_messages(
-                    topics=[CAMERA_IMAGE.name], starting_at=t, ending_before=t + 1
-                ):
-                    if message.sequence == wanted or image is None:
-                        image = image_array(decoded)
+            for item in self._recording.messages([CAMERA_IMAGE.name], start_ns=t, end_ns=t + 1):
+                if item.sequence == wanted or image is None:
+                    image = image_array(item.message)
             if image is None:
                 raise RecordingError(f"{self.path}: frame {index} is no longer readable")
             self._frames[index] = image
@@ -457,5 +448,4 @@ class RecordingSource(Source):
         }
 
     def close(self) -> None:
-        self._image_file.close()
         self._recording.close()

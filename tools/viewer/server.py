@@ -77,13 +77,14 @@ def open_source(path: str | Path, *, sync_path: str | Path | None = None) -> Sou
         if sync_path is not None:
             raise ViewerError(f"{p}: --sync is for recordings; a split carries its sync")
         return SplitSource(p)
-    if head == MCAP_MAGIC or p.suffix.lower() == ".mcap":
+    if head == MCAP_MAGIC or p.suffix.lower() == ".mcap" or p.name.endswith(".parts.json"):
         from lbds.tools.viewer.recording_source import RecordingSource
 
         return RecordingSource(p, sync_path=sync_path)
     raise RecordingError(
         f"{p}: neither an MCAP recording nor an HDF5 split (unknown magic bytes); "
-        f"give a .mcap from `lbds record`/`lbds simulate` or a .h5 from `lbds export`"
+        f"give a .mcap (or .parts.json) from `lbds record`/`lbds simulate` or a .h5 from "
+        "`lbds export`"
     )
 
 
