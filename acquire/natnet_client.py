@@ -4,9 +4,11 @@ open() speaks to Motive's command port like OptiTrack's own client: NAT_CONNECT 
 server's application, its NatNet version, and from NatNet 3.0 the frequency of the clock that
 stamps every frame), then REQUEST_MODELDEF → MODELDEF (the rigid bodies' names). Frames arrive on
 the data port, multicast (joining the group) or unicast (kept alive with NAT_KEEPALIVE every
-``keepalive_s``). Each datagram's host time is the kernel's receive stamp (SO_TIMESTAMPNS, read
-with recvmsg), on the recorder's CLOCK_REALTIME; the receive buffer is made large (8 MiB asked)
-so that a busy recorder loses nothing.
+``keepalive_s``; after :data:`RECONNECT_S` without a frame, each keep-alive is a NAT_CONNECT
+every :data:`RECONNECT_S`, so that a restarted Motive, which forgot its clients, streams to this
+one again within that). Each datagram's host time is the kernel's receive stamp
+(SO_TIMESTAMPNS, read with recvmsg), on the recorder's CLOCK_REALTIME; the receive buffer is made
+large (8 MiB asked) so that a busy recorder loses nothing.
 
 Datagrams that reached the host but found the socket's receive buffer full (the recorder did not
 drain it in time) are dropped by the kernel, which counts them per socket; with SO_RXQ_OVFL the
@@ -65,6 +67,8 @@ MAX_DATAGRAM = 65535 + 4
 REQUEST_TRIES = 3
 MODELDEF_RETRY_S = 5.0
 MAX_DRAIN = 10_000  # datagrams taken from one socket per read, so a flood cannot stall read()
+#: Unicast: no frame for this long, and the keep-alives become NAT_CONNECTs this often.
+RECONNECT_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -533,10 +537,18 @@ class NatNetClient(Device):
         return None
 
     def _keep_alive(self, now: float) -> None:
+        silent = now - self._last_frame_at > RECONNECT_S
+        if silent and not self.settings.multicast:  # a restarted server must hear from us again
+            self._next_keepalive = min(self._next_keepalive, self._last_frame_at + RECONNECT_S)
         if now < self._next_keepalive:
             return
-        self._next_keepalive = now + self.settings.keepalive_s
-        if not self.settings.multicast:
+        if self.settings.multicast:
+            self._next_keepalive = now + self.settings.keepalive_s
+        elif silent:
+            self._next_keepalive = now + RECONNECT_S
+            self._send(nn.Connect())
+        else:
+            self._next_keepalive = now + self.settings.keepalive_s
             self._send(nn.KeepAlive())
 
     # --- frames ---------------------------------------------------------------------------------

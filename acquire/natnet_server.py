@@ -6,7 +6,9 @@ streams the virtual rig's mocap frames in real time: frame k leaves at the strea
 ``(mid_exposure_k - mid_exposure_0) / clock``, to every connected client (unicast: to the address
 its NAT_CONNECT came from, at the data port) or to a multicast group. It drops frames on purpose
 with a Gilbert burst process, as a congested network would, and counts what it sent and dropped,
-so that a test can check a client's loss accounting exactly.
+so that a test can check a client's loss accounting exactly. :meth:`NatNetServer.restart` quits
+and restarts it on the same ports (Motive restarted, the cameras running on): it forgets its
+clients, and the frames due meanwhile count as ``unheard``.
 
 Used by ``lbds emulate`` and by the tests (ports 0 pick free ones, so tests run in parallel).
 """
@@ -139,6 +141,8 @@ class NatNetServer:
         self.unheard = 0  # frames due while no client was connected (unicast)
         self.malformed = 0
         self.keepalives = 0
+        self.restarts = 0
+        self._down = threading.Event()  # quit for a restart: nothing is served
         self.sent_frame_numbers: list[int] = []
         self.dropped_frame_numbers: list[int] = []
 
@@ -150,25 +154,11 @@ class NatNetServer:
         Raises:
             DeviceError: a port cannot be bound.
         """
-        command_port, data_port = self._requested_ports
         try:
-            self._command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self._command.bind((self.address, command_port))
-            self._sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            if self.multicast:
-                self._sender.setsockopt(
-                    socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(self.address)
-                )
-                self._sender.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
-                self._sender.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
-            self._sender.bind((self.address, 0))
-            self._data_port = data_port or _free_udp_port(self.address)
-        except OSError as err:
+            self._bind(*self._requested_ports)
+        except DeviceError:
             self.stop()
-            raise DeviceError(
-                f"NatNet server: cannot serve on {self.address}:{command_port} "
-                f"({err.strerror or err}); is Motive or another emulator running?"
-            ) from err
+            raise
         self._stop.clear()
         self._threads = [
             threading.Thread(target=self._serve_commands, name="natnet-commands", daemon=True),
@@ -188,6 +178,52 @@ class NatNetServer:
             self._n,
         )
         return self
+
+    def _bind(self, command_port: int, data_port: int) -> None:
+        """Open the command socket on ``command_port`` and the sender (0: free ports)."""
+        try:
+            command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._command = command
+            command.bind((self.address, command_port))
+            sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._sender = sender
+            if self.multicast:
+                sender.setsockopt(
+                    socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(self.address)
+                )
+                sender.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+                sender.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            sender.bind((self.address, 0))
+            self._data_port = data_port or _free_udp_port(self.address)
+        except OSError as err:
+            raise DeviceError(
+                f"NatNet server: cannot serve on {self.address}:{command_port} "
+                f"({err.strerror or err}); is Motive or another emulator running?"
+            ) from err
+
+    def restart(self, *, down_s: float) -> None:
+        """Quit, stay away ``down_s``, and serve again on the same ports, streaming on.
+
+        Like Motive restarted while its cameras run on: the clients are forgotten (each must
+        connect again) and the frames due while it was away are ``unheard``; frame numbers go on.
+
+        Raises:
+            DeviceError: the ports cannot be bound again.
+        """
+        ports = (self.command_port, self.data_port)
+        self._down.set()
+        with self._lock:
+            self._clients.clear()
+            sockets, self._command, self._sender = (self._command, self._sender), None, None
+        for sock in sockets:
+            if sock is not None:
+                sock.close()
+        if self._stop.wait(down_s):
+            return
+        self._bind(*ports)
+        self._down.clear()
+        self.restarts += 1
+        log.info("NatNet server restarted on %s:%d", self.address, ports[0])
 
     def stop(self) -> None:
         """Stop serving and release the ports; safe to call twice."""
@@ -315,9 +351,11 @@ class NatNetServer:
     # --- threads --------------------------------------------------------------------------------
 
     def _serve_commands(self) -> None:
-        sock = self._command
-        assert sock is not None
         while not self._stop.is_set():
+            sock = self._command
+            if sock is None or self._down.is_set():  # away for a restart
+                self._stop.wait(0.01)
+                continue
             try:
                 ready, _, _ = select.select([sock], [], [], 0.05)
                 if not ready:
@@ -328,12 +366,11 @@ class NatNetServer:
                     return
                 continue
             try:
-                self._answer(datagram, source)
+                self._answer(sock, datagram, source)
             except OSError as err:
                 log.debug("NatNet server: cannot answer %s: %s", source, err)
 
-    def _answer(self, datagram: bytes, source: tuple[str, int]) -> None:
-        assert self._command is not None
+    def _answer(self, sock: socket.socket, datagram: bytes, source: tuple[str, int]) -> None:
         try:
             message = nn.decode(datagram, self.version, strict=False)
         except nn.NatNetError as err:
@@ -354,7 +391,7 @@ class NatNetServer:
             reply = self.model_definitions()
         elif isinstance(message, nn.RequestFrameOfData):
             if self._latest is not None:
-                self._command.sendto(self._latest, source)
+                sock.sendto(self._latest, source)
         elif isinstance(message, nn.KeepAlive):
             self.keepalives += 1
             with self._lock:
@@ -372,7 +409,7 @@ class NatNetServer:
         else:
             reply = nn.UnrecognizedRequest()
         if reply is not None:
-            self._command.sendto(nn.encode(reply, self.version), source)
+            sock.sendto(nn.encode(reply, self.version), source)
 
     def _destinations(self) -> list[tuple[str, int]]:
         if self.multicast:
@@ -401,12 +438,10 @@ class NatNetServer:
             datagram = nn.encode(self.frame(k), self.version)
             self._latest = datagram
             destinations = self._destinations()
-            if not destinations:
+            sender = self._sender
+            if not destinations or sender is None or self._down.is_set():
                 self.unheard += 1
                 continue
-            sender = self._sender
-            if sender is None:
-                break
             for destination in destinations:
                 try:
                     sender.sendto(datagram, destination)
