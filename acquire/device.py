@@ -115,6 +115,15 @@ class Device(ABC):
         """What the rig record stores of this device (model, firmware, rates, gain scales …)."""
         return {"backend": self.backend, **self.config}
 
+    def drain(self) -> list[Sample]:
+        """Close it, returning what it received but :meth:`read` had not returned yet.
+
+        The recorder's call once it stops reading; a backend that hands samples over as they
+        come has nothing held (the default: it just closes).
+        """
+        self.close()
+        return []
+
     def shutdown(self) -> None:
         """Close it for good: also ends what outlives a close (its reading process, if any)."""
         self.close()

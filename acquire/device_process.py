@@ -24,10 +24,12 @@ import contextlib
 import importlib
 import logging
 import multiprocessing.connection
+import queue
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import fields
 from typing import Any
@@ -40,6 +42,7 @@ log = logging.getLogger(__name__)
 #: The child sends what it has after this long, or this many samples.
 BATCH_S = 0.01
 BATCH_SAMPLES = 2000
+MAX_PENDING = 20_000  # batches waiting for the recorder (minutes of a device's samples)
 READ_S = 0.05
 START_TIMEOUT_S = 60.0  # spawning a Python that imports numpy on a loaded machine
 REPLY_MARGIN_S = 30.0  # beyond the backend's own time for open() and close()
@@ -51,6 +54,37 @@ def _counters(counters: DeviceCounters) -> tuple[Any, ...]:
     return tuple(getattr(counters, name) for name in _COUNTER_FIELDS)
 
 
+class _Sender(threading.Thread):
+    """Sends the child's messages in order, so that receiving never waits on the pipe.
+
+    The recorder may fall behind for a while (a loaded machine); its batches then wait here,
+    up to ``MAX_PENDING``, after which receiving waits and the kernel's buffers fill (and
+    count what they drop).
+    """
+
+    def __init__(self, conn: multiprocessing.connection.Connection) -> None:
+        super().__init__(name="lbds-device-sender", daemon=True)
+        self.conn = conn
+        self.pending: queue.Queue[Any] = queue.Queue(maxsize=MAX_PENDING)
+        self.broken = False
+
+    def send(self, message: Any) -> None:
+        if not self.broken:
+            self.pending.put(message)
+
+    def run(self) -> None:
+        while (message := self.pending.get()) is not None:
+            try:
+                self.conn.send(message)
+            except (EOFError, OSError):  # the recorder has gone
+                self.broken = True
+                return
+
+    def finish(self) -> None:
+        self.send(None)
+        self.join(timeout=5.0)
+
+
 def _serve(conn: multiprocessing.connection.Connection) -> None:
     """The child: open, read and close the device as the parent asks; send batches of samples."""
     from lbds.acquire.device import create
@@ -58,10 +92,12 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
     module, backend, name, config = conn.recv()
     importlib.import_module(module)  # registers the backend
     device = create(name, {"backend": backend, **config})
+    sender = _Sender(conn)
+    sender.start()
     is_open = False
     batch: list[Sample] = []
     batch_start = 0.0
-    while True:
+    while not sender.broken:
         try:
             command = conn.recv() if conn.poll(0.0 if is_open else READ_S) else None
         except (EOFError, OSError):  # the recorder has gone
@@ -71,17 +107,17 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
             try:
                 device.open()
             except Exception as err:  # the parent decides what to do with it
-                conn.send(("error", _text(err), _counters(device.counters)))
+                sender.send(("error", _text(err), _counters(device.counters)))
                 continue
             is_open = True
-            conn.send(("opened", device.describe(), _counters(device.counters)))
+            sender.send(("opened", device.describe(), _counters(device.counters)))
         elif command in ("close", "exit"):
             if batch:
-                conn.send(("samples", batch, _counters(device.counters)))
+                sender.send(("samples", batch, _counters(device.counters)))
                 batch = []
             is_open = False
             device.close()
-            conn.send(("closed", device.describe(), _counters(device.counters)))
+            sender.send(("closed", device.describe(), _counters(device.counters)))
             if command == "exit":
                 break
         if not is_open:
@@ -90,9 +126,9 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
             got = device.read(READ_S if not batch else BATCH_S)
         except Exception as err:
             if batch:
-                conn.send(("samples", batch, _counters(device.counters)))
+                sender.send(("samples", batch, _counters(device.counters)))
                 batch = []
-            conn.send(("error", _text(err), _counters(device.counters)))
+            sender.send(("error", _text(err), _counters(device.counters)))
             is_open = False
             device.close()
             continue
@@ -101,12 +137,10 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
                 batch_start = time.monotonic()
             batch += got
         if batch and (len(batch) >= BATCH_SAMPLES or time.monotonic() - batch_start >= BATCH_S):
-            try:
-                conn.send(("samples", batch, _counters(device.counters)))
-            except (EOFError, OSError):
-                break
+            sender.send(("samples", batch, _counters(device.counters)))
             batch = []
     device.close()
+    sender.finish()
 
 
 def _text(err: BaseException) -> str:
@@ -156,8 +190,8 @@ class ProcessDevice(Device):
         for name, value in zip(_COUNTER_FIELDS, counters, strict=True):
             setattr(self.counters, name, value)
 
-    def _reply(self, wanted: str, timeout_s: float) -> Any:
-        """The child's next reply of kind ``wanted`` (samples on the way are dropped: closing)."""
+    def _reply(self, wanted: str, timeout_s: float, *, samples: list[Sample] | None = None) -> Any:
+        """The child's next reply of kind ``wanted``; samples on the way go to ``samples``."""
         conn = self._conn
         assert conn is not None
         deadline = time.monotonic() + timeout_s
@@ -175,6 +209,8 @@ class ProcessDevice(Device):
                 raise DeviceError(payload)
             if kind == wanted:
                 return payload
+            if kind == "samples" and samples is not None:
+                samples += payload
 
     def open(self) -> None:
         """Start the child (first time) and open the device there.
@@ -221,15 +257,24 @@ class ProcessDevice(Device):
         return out
 
     def close(self) -> None:
-        """Close the device in the child (the child stays for a reopen); safe to call twice."""
-        if self._conn is None:
-            return
+        """Close the device in the child (the child stays for a reopen); safe to call twice.
+
+        Samples still on their way are dropped: :meth:`drain` returns them.
+        """
+        self.drain()
+
+    def drain(self) -> list[Sample]:
+        """Close the device in the child; the samples it had received and not handed over yet."""
+        if self._conn is None or not self._open:
+            return []
+        self._open = False
+        tail: list[Sample] = []
         try:
             self._conn.send("close")
-            self._reply("closed", REPLY_MARGIN_S)
+            self._reply("closed", REPLY_MARGIN_S, samples=tail)
         except (DeviceError, OSError) as err:
             log.debug("%s: closing in its process: %s", self.name, err)
-        self._open = False
+        return tail
 
     def shutdown(self) -> None:
         """Close the device and end the child."""

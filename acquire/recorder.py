@@ -150,25 +150,33 @@ class DeviceReader(threading.Thread):
                 log.exception("%s: unexpected error in its backend; reopening", self.device.name)
                 self.state, self.last_error = "reopening", f"{type(err).__name__}: {err}"
             else:
-                for sample in batch:
-                    if self.tap is not None:
-                        self.tap(sample)
-                    try:
-                        self.sink.put_nowait(sample)
-                    except queue.Full:
-                        self.recorder_dropped += 1
-                    self.per_topic[sample.topic.name] = self.per_topic.get(sample.topic.name, 0) + 1
+                self._deliver(batch)
                 continue
             self.reopened += 1
             self._close()
             is_open = False
             self.stop.wait(REOPEN_FIRST_S)
 
+        try:  # what it received but had not handed over yet (a reading process's last batch)
+            if is_open:
+                self._deliver(self.device.drain())
+        except (LbdsError, OSError) as err:
+            log.warning("%s: error while closing: %s", self.device.name, err)
         try:  # closes it if open, and ends what outlives a close (its reading process)
             self.device.shutdown()
         except (LbdsError, OSError) as err:
             log.warning("%s: error while closing: %s", self.device.name, err)
         self.state = "closed"
+
+    def _deliver(self, batch: list[Sample]) -> None:
+        for sample in batch:
+            if self.tap is not None:
+                self.tap(sample)
+            try:
+                self.sink.put_nowait(sample)
+            except queue.Full:
+                self.recorder_dropped += 1
+            self.per_topic[sample.topic.name] = self.per_topic.get(sample.topic.name, 0) + 1
 
     @property
     def samples(self) -> int:

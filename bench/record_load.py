@@ -177,7 +177,13 @@ class Result:
 
 
 def run_profile(
-    name: str, profile: Profile, seconds: float, folder: Path, *, quiet: bool = False
+    name: str,
+    profile: Profile,
+    seconds: float,
+    folder: Path,
+    *,
+    quiet: bool = False,
+    keep: bool = False,
 ) -> Result:
     rng = np.random.default_rng(1)
     motion = WalkingRobot(0.22, seconds + 15.0, seed=1)
@@ -266,26 +272,31 @@ def run_profile(
 
     counts: dict[str, int] = {}
     values: dict[str, dict[str, str]] = {}
-    closed_ns = 0  # the last /diagnostics: written once the devices have closed
+    last_ns: dict[str, int] = {}  # per topic: its last message's host time
     with AnyReader([out]) as reader:
         for connection, log_ns, raw in reader.messages():
             counts[connection.topic] = counts.get(connection.topic, 0) + 1
+            last_ns[connection.topic] = max(last_ns.get(connection.topic, 0), log_ns)
             if connection.topic == "/diagnostics":
-                closed_ns = max(closed_ns, log_ns)
                 array: Any = reader.deserialize(raw, connection.msgtype)
                 for status in array.status:
                     device = status.name.removeprefix("lbds/")
                     values[device] = {kv.key: kv.value for kv in status.values}
-    # the emulators' tallies when the devices had closed (a pty fills, and overflows, after that)
-    tally = next((t for ns, t in reversed(tallies) if ns <= closed_ns), tallies[-1][1])
-    sent = {"fog": tally["fog"], "imu": tally["imu"], "mocap": tally["mocap"], "camera": -1}
-    overflowed = {"fog": tally["fog_overflowed"], "imu": tally["imu_overflowed"]}
     topic = {
         "fog": "/fog",
         "imu": "/imu/raw",
         "mocap": "/mocap/frame",
         "camera": "/camera/image_raw",
     }
+
+    def tally(key: str, device: str) -> int:
+        """An emulator's count when the device's last recorded sample arrived (a pty fills, and
+        overflows, once the recorder has stopped reading it; a server goes on sending)."""
+        until = last_ns.get(topic[device], 0) + 20_000_000
+        return next((t[key] for ns, t in reversed(tallies) if ns <= until), 0)
+
+    sent = {d: tally(d, d) for d in ("fog", "imu", "mocap")} | {"camera": -1}
+    overflowed = {d: tally(f"{d}_overflowed", d) for d in ("fog", "imu")}
     device_lost: dict[str, int] = {}
     recorder_lost: dict[str, int] = {}
     host_drops: dict[str, str] = {}
@@ -324,7 +335,8 @@ def run_profile(
         host_drops=host_drops,
         udp_errors=udp_errors,
     )
-    out.unlink()
+    if not keep:
+        out.unlink()
     if not quiet:
         print_result(result)
     return result
@@ -350,7 +362,7 @@ def print_result(r: Result) -> None:
         f"lost: device {sum(r.device_lost.values())}, recorder {sum(r.recorder_lost.values())}; "
         f"lbds record {status}"
     )
-    print("(sent: until the recorder had closed its devices, as the emulators counted it then)")
+    print("(sent: what the emulators had sent when the device's last recorded sample arrived)")
 
 
 def find_knee(name: str, result: Result, seconds: float, folder: Path) -> None:
@@ -407,6 +419,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=600.0, help="of the soak profile")
     parser.add_argument("--profiles", default="thesis,stress,2x")
     parser.add_argument("--knee-seconds", type=float, default=20.0, help="0: no knee search")
+    parser.add_argument("--keep", type=Path, help="keep the recordings in this folder")
     args = parser.parse_args()
     names = args.profiles.split(",")
     unknown = [n for n in names if n not in PROFILES]
@@ -414,14 +427,16 @@ def main() -> None:
         parser.error(f"unknown profile(s) {', '.join(unknown)}; known: {', '.join(PROFILES)}")
     signal.signal(signal.SIGINT, signal.default_int_handler)
     print(f"host: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at the start")
-    with tempfile.TemporaryDirectory() as folder:
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = args.keep or Path(scratch)
+        folder.mkdir(parents=True, exist_ok=True)
         for name in names:
             seconds = args.duration if name == "soak" else args.seconds
-            result = run_profile(name, PROFILES[name], seconds, Path(folder))
+            result = run_profile(name, PROFILES[name], seconds, folder, keep=bool(args.keep))
             if name == "soak":
                 soak_report(result)
             elif result.losing and args.knee_seconds > 0 and name not in ("thesis",):
-                find_knee(name, result, args.knee_seconds, Path(folder))
+                find_knee(name, result, args.knee_seconds, folder)
 
 
 if __name__ == "__main__":
