@@ -40,6 +40,7 @@ name, or says the tracked models changed, the client asks for MODELDEF again (at
 import contextlib
 import dataclasses
 import errno
+import functools
 import ipaddress
 import logging
 import re
@@ -135,6 +136,12 @@ def _ipv4(value: Any, key: str) -> str:
         return str(ipaddress.IPv4Address(str(value)))
     except ValueError as err:
         raise ValueError(f"{key} {value!r} is not an IPv4 address") from err
+
+
+@functools.cache
+def _version_text(version: nn.Version) -> str:
+    """``"3.0.0.0"``, made once per version rather than once per frame."""
+    return str(version)
 
 
 def topic_token(name: str, body_id: int) -> str:
@@ -629,7 +636,7 @@ class NatNetClient(Device):
         ]
         message = natnet_frame(
             host_ns=host_ns,
-            natnet_version=str(self.server_info.natnet_version),
+            natnet_version=_version_text(self.server_info.natnet_version),
             frame_number=frame.frame_number,
             timestamp_s=frame.timestamp_s,
             stamp_camera_mid_exposure=frame.stamp_camera_mid_exposure,

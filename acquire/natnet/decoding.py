@@ -5,6 +5,7 @@ anything is allocated, and whatever does not fit raises :class:`MalformedPacketE
 :class:`UnknownVersionError`), both :class:`NatNetError`: nothing else.
 """
 
+import functools
 import struct
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
@@ -136,10 +137,59 @@ class _Reader:
             values[f.name] = got[0] if f.width == 1 else got
         return values
 
+    def records(self, fields: tuple[Field, ...], n: int) -> list[dict[str, Any]]:
+        """``n`` records of the same fields in a row, unpacked at once (what :meth:`record`
+        returns for each)."""
+        st, spans = _packed(fields)
+        size = st.size * n
+        if size > self.left:
+            raise self.fail(f"truncated, {size} more bytes needed")
+        view = memoryview(self.data)[self.pos : self.pos + size]
+        self.pos += size
+        return [
+            {name: values[a] if b is None else values[a:b] for name, a, b in spans}
+            for values in st.iter_unpack(view)
+        ]
+
     def check_size(self, start: int, size: int | None, what: str) -> None:
         """Raise unless ``size`` (4.1; ``None`` below) is what was read from ``start`` on."""
         if size is not None and self.pos - start != size:
             raise self.fail(f"{what} declares {size} bytes but holds {self.pos - start}")
+
+
+@functools.cache
+def _packed(
+    fields: tuple[Field, ...],
+) -> tuple[struct.Struct, tuple[tuple[str, int, int | None], ...]]:
+    """One struct for a record's fields, and where each field's values are in its tuple."""
+    spans = []
+    at = 0
+    for f in fields:
+        spans.append((f.name, at, None if f.width == 1 else at + f.width))
+        at += f.width
+    return struct.Struct("<" + "".join(f.st.format.lstrip("<=") for f in fields)), tuple(spans)
+
+
+def _labeled_markers(r: _Reader, lay: Layout, *, sized: bool) -> tuple[LabeledMarker, ...]:
+    """The labeled-marker section (count, 4.1's byte size, the records): all at once."""
+    n = r.i32()
+    size = r.u32() if sized else None
+    r.fits("labeled marker", n, lay.labeled_marker_bytes)
+    start = r.pos
+    markers = tuple(LabeledMarker(**values) for values in r.records(lay.labeled_marker_fields, n))
+    r.check_size(start, size, "labeled marker section")
+    return markers
+
+
+def _other_markers(r: _Reader, *, sized: bool) -> tuple[Vec3, ...]:
+    """The unlabeled-marker section (count, 4.1's byte size, the positions): all at once."""
+    n = r.i32()
+    size = r.u32() if sized else None
+    r.fits("other marker", n, 12)
+    start = r.pos
+    positions = r.vec3s(n)
+    r.check_size(start, size, "other marker section")
+    return positions
 
 
 def _items(
@@ -381,6 +431,12 @@ def _decode_frame(payload: bytes, lay: Layout | None) -> Frame:
     frame_number = r.u32()
     sections: dict[str, Any] = {}
     for name in lay.frame_sections:
+        if name == "labeled_markers":  # the frame's most numerous records, all at once
+            sections[name] = _labeled_markers(r, lay, sized=lay.sizes)
+            continue
+        if name == "other_markers":
+            sections[name] = _other_markers(r, sized=lay.sizes)
+            continue
         what, min_item_bytes, read = _SECTIONS[name]
         sections[name] = _items(r, lay, what, min_item_bytes(lay), read, sized=lay.sizes)
     tail = r.record(lay.frame_tail)
