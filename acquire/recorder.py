@@ -34,7 +34,7 @@ from lbds.schemas import lbds_version, topics
 from lbds.schemas.errors import LbdsError, OutputError
 from lbds.schemas.outputs import os_error, temporary_path
 from lbds.schemas.recording.parts import existing_outputs
-from lbds.schemas.recording.split import DEFAULT_MIN_FREE_BYTES, FreeSpaceGuard, SplitWriter
+from lbds.schemas.recording.parts_writer import DEFAULT_MIN_FREE_BYTES, FreeSpaceGuard, PartsWriter
 from lbds.schemas.recording.writer import RecordingSink, RecordingWriter
 
 log = logging.getLogger(__name__)
@@ -206,13 +206,13 @@ class Recorder:
         adaptive_exposure: keep the camera's predicted blur under this many pixels by setting
             its exposure from the gyro (None: the rig file's exposure throughout).
         split_duration_s, split_bytes: write ``out`` as numbered parts and a manifest
-            (:class:`~lbds.schemas.recording.split.SplitWriter`), a new part every so many
+            (:class:`~lbds.schemas.recording.parts_writer.PartsWriter`), a new part every so many
             seconds of recording or bytes.
         min_free_bytes: end the recording cleanly (finalised, then :class:`OutputError`) when
             the disk has less free space than this (or twice a second's writing); 0: never.
 
     Raises:
-        OutputError: ``out`` exists and ``overwrite`` is not given; a split recording's parts
+        OutputError: ``out`` exists and ``overwrite`` is not given; the parts of a recording
             or manifest exist.
         ConfigError: ``adaptive_exposure`` on a rig without a settable camera, a gyro with its
             rotation into the camera, or the camera matrix.
@@ -234,7 +234,7 @@ class Recorder:
         self.split = split_duration_s is not None or split_bytes is not None
         if self.split and (existing := existing_outputs(out)):
             raise OutputError(
-                f"--out {out}: {existing[0]} exists; give a new name (a split recording is "
+                f"--out {out}: {existing[0]} exists; give a new name (a recording in parts is "
                 "never replaced: remove the old parts and manifest first)"
             )
         if out.exists() and not overwrite and not self.split:
@@ -362,7 +362,7 @@ class Recorder:
         writer: RecordingSink
         if self.split:
             seconds = self.split_duration_s
-            writer = SplitWriter(
+            writer = PartsWriter(
                 self.out,
                 split_duration_ns=None if seconds is None else round(seconds * 1e9),
                 split_bytes=self.split_bytes,
@@ -394,7 +394,7 @@ class Recorder:
             if self.exposure is not None:
                 self.exposure.stop()
         if sum(s.samples for s in final) == 0:
-            for path in writer.files() if isinstance(writer, SplitWriter) else [target]:
+            for path in writer.files() if isinstance(writer, PartsWriter) else [target]:
                 path.unlink(missing_ok=True)
             replacing = not self.split and target != self.out
             kept = f"; {self.out} is left as it was" if replacing else ""
@@ -482,7 +482,7 @@ class Recorder:
                         on_status(statuses, self.bytes_written)
                 if self.duration_s is not None and now - start >= self.duration_s:
                     self._stop.set()
-                if isinstance(writer, SplitWriter) and not self._stop.is_set():
+                if isinstance(writer, PartsWriter) and not self._stop.is_set():
                     writer.rotate_if_due(elapsed_ns=last_ns - start_host_ns)
                 readers_done = not any(r.is_alive() for r in self.readers)
                 if self._stop.is_set() and readers_done and self._queue.empty():

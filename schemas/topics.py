@@ -67,4 +67,4 @@ def mocap_pose(body: str) -> Topic:
 META_RIG = "lbds.rig"
 META_CALIBRATION = "lbds.calibration"
 META_RUN = "lbds.run"
-META_SPLIT = "lbds.split"  # a part of a split recording: its recording's id and its part number
+META_PART = "lbds.part"  # a part of a recording in parts: its recording's id and its part number

@@ -1,4 +1,4 @@
-"""Split recordings: numbered parts and their manifest (``lbds record --split-duration S``).
+"""Recordings in parts: numbered parts and their manifest (``lbds record --split-duration S``).
 
 A long session can be written as several MCAP files, ``RUN_0000.mcap``, ``RUN_0001.mcap``, …,
 each a complete recording on its own (its own summary and the same metadata records, so any part
@@ -10,14 +10,14 @@ reads the parts as one stream.
 The manifest is JSON (as every other small lbds document: sync results, truth files), written
 atomically (a temporary file beside it, renamed) whenever a part opens or closes::
 
-    {"format": "lbds split recording", "version": 1, "id": "<hex>", "recording": "RUN",
+    {"format": "lbds recording parts", "version": 1, "id": "<hex>", "recording": "RUN",
      "complete": true, "split": {"duration_ns": 60000000000, "size_bytes": null},
      "parts": [{"file": "RUN_0000.mcap", "complete": true, "messages": 123456,
                 "start_ns": …, "end_ns": …, "size_bytes": …, "topics": {"/fog": 36000, …}}, …]}
 
 ``file`` is relative to the manifest's folder. ``complete`` is false while recording (and after
 a crash: ``lbds recover RUN.parts.json --out FIXED.parts.json`` rewrites every part). Each part
-also carries the metadata record ``lbds.split`` (the recording's ``id``, its ``part`` number and
+also carries the metadata record ``lbds.part`` (the recording's ``id``, its ``part`` number and
 the split settings), so that parts given as files are known to belong together.
 """
 
@@ -33,7 +33,7 @@ from lbds.schemas.errors import RecordingError
 from lbds.schemas.outputs import write_text
 
 MANIFEST_SUFFIX = ".parts.json"
-MANIFEST_FORMAT = "lbds split recording"
+MANIFEST_FORMAT = "lbds recording parts"
 MANIFEST_VERSION = 1
 _PART = re.compile(r"_(\d{4,})\.mcap$")
 
@@ -96,7 +96,7 @@ class PartEntry:
 
 @dataclass
 class Manifest:
-    """A split recording's manifest (see the module docstring)."""
+    """The manifest of a recording in parts (see the module docstring)."""
 
     id: str
     recording: str
@@ -121,8 +121,8 @@ class Manifest:
             "parts": [p.to_json() for p in self.parts],
         }
 
-    def split_record(self, index: int) -> dict[str, Any]:
-        """The ``lbds.split`` metadata record of part ``index``."""
+    def part_record(self, index: int) -> dict[str, Any]:
+        """The ``lbds.part`` metadata record of part ``index``."""
         return {
             "id": self.id,
             "recording": self.recording,
@@ -163,7 +163,7 @@ def load_manifest(path: str | os.PathLike[str]) -> Manifest:
     except ValueError as err:
         raise _bad(path, f"not JSON ({err})") from err
     if not isinstance(document, dict) or document.get("format") != MANIFEST_FORMAT:
-        raise _bad(path, 'not a split-recording manifest (no "format": "lbds split recording")')
+        raise _bad(path, 'not a recording-parts manifest (no "format": "lbds recording parts")')
     if document.get("version") != MANIFEST_VERSION:
         raise _bad(path, f"manifest version {document.get('version')!r} (lbds reads 1)")
     try:

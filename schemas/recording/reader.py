@@ -31,7 +31,7 @@ from lbds.schemas.calibration import check_calibration
 from lbds.schemas.errors import LbdsError, RecordingError
 from lbds.schemas.recording.parts import MANIFEST_SUFFIX, resolve_parts
 from lbds.schemas.recording.records import chunk_problem
-from lbds.schemas.topics import META_CALIBRATION, META_SPLIT, Topic
+from lbds.schemas.topics import META_CALIBRATION, META_PART, Topic
 
 log = logging.getLogger(__name__)
 
@@ -162,10 +162,10 @@ def _open_part(path: Path, *, fix: str) -> _Part:
     return _Part(path, file, reader, summary)
 
 
-def _split_record(part: _Part) -> dict[str, Any] | None:
-    """The part's ``lbds.split`` record (None when it is not a part of a split recording)."""
+def _part_record(part: _Part) -> dict[str, Any] | None:
+    """The part's ``lbds.part`` record (None when it is not a part of a recording in parts)."""
     for record in part.reader.iter_metadata():
-        if record.name == META_SPLIT:
+        if record.name == META_PART:
             try:
                 return {key: json.loads(value) for key, value in record.metadata.items()}
             except ValueError:
@@ -174,10 +174,10 @@ def _split_record(part: _Part) -> dict[str, Any] | None:
 
 
 class Recording:
-    """An open, complete recording: one MCAP file, or the parts of a split one read as one.
+    """An open, complete recording: one MCAP file, or the parts of one read as one.
 
     Args:
-        source: a ``.mcap`` file; a split recording's manifest ``RUN.parts.json``
+        source: a ``.mcap`` file; the manifest of a recording in parts ``RUN.parts.json``
             (:mod:`lbds.schemas.recording.parts`); or several ``.mcap`` parts of one split
             recording (in any order: they are put in part order). The parts read as one stream:
             messages in log-time order across them, every message once.
@@ -207,12 +207,12 @@ class Recording:
         """The (first) file's summary."""
 
     def _check_parts(self) -> None:
-        """Every part belongs to the same split recording, once; put them in part order."""
-        records = [_split_record(part) for part in self._parts]
+        """Every part belongs to the same recording, once; put them in part order."""
+        records = [_part_record(part) for part in self._parts]
         for part, record in zip(self._parts, records, strict=True):
             if record is None or "id" not in record or "part" not in record:
                 raise RecordingError(
-                    f"{part.path}: not a part of a split recording (no {META_SPLIT} record); "
+                    f"{part.path}: not a part of a recording in parts (no {META_PART} record); "
                     "give the parts of one recording, or its manifest"
                 )
         ids = {str(record["id"]) for record in records if record is not None}
@@ -285,8 +285,8 @@ class Recording:
     def metadata(self, *, checked: bool = True) -> dict[str, dict[str, Any]]:
         """The metadata records, by name, with their JSON values decoded.
 
-        A split recording's parts carry the same records; the first part's are returned, with
-        ``lbds.split`` describing the whole (its ``id``, ``parts`` and split settings).
+        The parts of a recording carry the same records; the first part's are returned, with
+        ``lbds.part`` describing the whole (its ``id``, ``parts`` and split settings).
 
         Args:
             checked: raise on a value that is not JSON and on an unsound calibration record
@@ -312,9 +312,9 @@ class Recording:
                     values[key] = value
             records[record.name] = values
         if len(self._parts) > 1 or self.manifest is not None:
-            split = dict(records.get(META_SPLIT, {}))
+            split = dict(records.get(META_PART, {}))
             split.pop("part", None)
-            records[META_SPLIT] = {**split, "parts": [p.name for p in self.parts]}
+            records[META_PART] = {**split, "parts": [p.name for p in self.parts]}
         if checked and META_CALIBRATION in records:
             check_calibration(records[META_CALIBRATION], source=str(first.path))
         return records
@@ -473,7 +473,7 @@ def describe(recording: Recording) -> dict[str, Any]:
 
 
 def _describe_part(path: Path) -> dict[str, Any]:
-    """One part of a split recording: its file, time range, messages and size."""
+    """One part of a recording in parts: its file, time range, messages and size."""
     with Recording(path) as part:
         return {
             "file": str(path),

@@ -361,7 +361,7 @@ def _rewrite(data: mmap.mmap, temporary: Path, broken: Path) -> RecoveryReport:
 
 
 def recover_parts(manifest: Path, out: Path) -> list[tuple[Path, RecoveryReport]]:
-    """Recover every part of a split recording into ``OUT_0000.mcap``, … and ``out``.
+    """Recover every part of a recording in parts into ``OUT_0000.mcap``, … and ``out``.
 
     Each part is rewritten by :func:`recover` (an intact part is copied whole); the new manifest
     ``out`` (``FIXED.parts.json``) lists them with their time ranges and counts, under the same

@@ -180,7 +180,7 @@ class RecordingWriter:
 
 class RecordingSink(Protocol):
     """What writes a recording: :class:`RecordingWriter`, or
-    :class:`~lbds.schemas.recording.split.SplitWriter` for a recording in parts."""
+    :class:`~lbds.schemas.recording.parts_writer.PartsWriter` for a recording in parts."""
 
     path: Path
     message_counts: dict[str, int]

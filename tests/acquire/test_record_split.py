@@ -34,7 +34,7 @@ def _stop_when_streams_end(emulation: Emulation, recorder: Recorder) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def test_a_split_recording_loses_nothing_at_its_seams(emulation: Emulation, tmp_path: Path) -> None:
+def test_a_part_recording_loses_nothing_at_its_seams(emulation: Emulation, tmp_path: Path) -> None:
     out = tmp_path / "run.mcap"
     recorder = Recorder(emulation.rig, out, split_duration_s=1.0)
     _stop_when_streams_end(emulation, recorder)
@@ -50,7 +50,7 @@ def test_a_split_recording_loses_nothing_at_its_seams(emulation: Emulation, tmp_
     for part, entry in zip(parts, document["parts"], strict=True):
         with Recording(part) as alone:  # every part is a recording of its own
             meta = alone.metadata()
-            assert {"lbds.run", "lbds.rig", "lbds.split"} <= set(meta)
+            assert {"lbds.run", "lbds.rig", "lbds.part"} <= set(meta)
             assert entry["messages"] == sum(t.message_count for t in alone.topics.values())
             assert (entry["start_ns"], entry["end_ns"]) == (alone.start_ns, alone.end_ns)
             for item in alone.messages(["/fog", "/imu/raw", "/camera/image_raw"]):

@@ -1,6 +1,6 @@
 """A recording in parts reads as the recording it was cut from (issue 14, item 3).
 
-The simulated robot run is cut into 2 s parts by :class:`SplitWriter` exactly as the recorder
+The simulated robot run is cut into 2 s parts by :class:`PartsWriter` exactly as the recorder
 drives it (``rotate_if_due`` between messages); ``lbds info``, ``sync``, ``export``, ``view``
 and ``recover`` then take the manifest, and give what they give on the whole file.
 """
@@ -16,9 +16,9 @@ import pytest
 from mcap.reader import make_reader
 
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.recording.parts_writer import PartsWriter
 from lbds.schemas.recording.reader import Recording
-from lbds.schemas.recording.split import SplitWriter
-from lbds.schemas.topics import META_SPLIT, Topic
+from lbds.schemas.topics import META_PART, Topic
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
 
@@ -29,7 +29,7 @@ def lbds(*args: str) -> subprocess.CompletedProcess[str]:
 
 def split_copy(source: Path, out: Path, *, seconds: float) -> Path:
     """``source`` written again in parts of ``seconds`` of log time; its manifest."""
-    with source.open("rb") as file, SplitWriter(out, split_duration_ns=round(seconds * 1e9)) as w:
+    with source.open("rb") as file, PartsWriter(out, split_duration_ns=round(seconds * 1e9)) as w:
         reader = make_reader(file)
         for record in reader.iter_metadata():
             w.add_metadata(record.name, {k: json.loads(v) for k, v in record.metadata.items()})
@@ -66,7 +66,7 @@ def test_the_parts_read_as_the_whole(robot_run, split_run: Path) -> None:
         assert sorted(ours) == sorted(theirs)  # every message once
         assert [t for _, t, _ in ours] == sorted(t for _, t, _ in ours)  # in log-time order
         meta = joined.metadata()
-        assert meta.pop(META_SPLIT)["parts"] == [p.name for p in parts]
+        assert meta.pop(META_PART)["parts"] == [p.name for p in parts]
         assert meta == whole.metadata()
     with Recording(list(reversed(parts))) as listed:  # the parts as files, in any order
         assert listed.parts == parts
@@ -145,7 +145,7 @@ def _manifest_copy(split_run: Path, folder: Path) -> Path:
         ("garbage", r"run\.parts\.json: not JSON .*give the \.parts\.json"),
         ("missing", r"run\.parts\.json: part 1 \(run_0001\.mcap\) is missing; put it back"),
         ("foreign", r"its parts belong to different recordings"),
-        ("not-a-manifest", r"run\.parts\.json: not a split-recording manifest"),
+        ("not-a-manifest", r"run\.parts\.json: not a recording-parts manifest"),
     ],
 )
 def test_bad_manifests_are_one_line(

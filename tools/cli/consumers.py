@@ -127,7 +127,7 @@ def _print_methods(specs: list[str]) -> None:
 def view_command(
     file: Annotated[
         Path,
-        typer.Argument(help="A recording (.mcap, or a split one's .parts.json) or a split (.h5)."),
+        typer.Argument(help="A recording (.mcap, or a RUN.parts.json) or a split (.h5)."),
     ],
     port: Annotated[
         int, typer.Option(help="Port on 127.0.0.1; 0 picks a free one.", callback=_port)

@@ -21,9 +21,7 @@ from lbds.tools.cli.options import (
 
 @app.command("sync")
 def sync_command(
-    recording: Annotated[
-        Path, typer.Argument(help="A recording (.mcap, or a split one's .parts.json).")
-    ],
+    recording: Annotated[Path, typer.Argument(help="A recording (.mcap, or a RUN.parts.json).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The clock maps to write (.json).")],
     exposure_start_offset: Annotated[
         float,
@@ -150,7 +148,7 @@ def _parse_grid(text: str | None) -> tuple[int, int] | None:
 def export_command(
     recordings: Annotated[
         list[Path],
-        typer.Argument(help="Recordings (.mcap, or a split one's .parts.json), one sequence each."),
+        typer.Argument(help="Recordings (.mcap, or a RUN.parts.json), one sequence each."),
     ],
     split: Annotated[str, typer.Option(help="The split's name: Sp02 … Sp13, zoom, SensoRHex.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The split file to write (.h5).")],

@@ -20,8 +20,8 @@ from lbds.acquire.virtual_rig.scenarios import (
     scenario,
 )
 from lbds.schemas.errors import ConfigError, LbdsError
+from lbds.schemas.recording.parts_writer import DEFAULT_MIN_FREE_BYTES
 from lbds.schemas.recording.reader import Recording, describe
-from lbds.schemas.recording.split import DEFAULT_MIN_FREE_BYTES
 from lbds.tools.cli.app import _progress, app, console, err_console
 from lbds.tools.cli.options import (
     _fraction,
@@ -239,8 +239,8 @@ def info_command(
         list[Path],
         typer.Argument(
             metavar="FILE...",
-            help="A recording (.mcap), a split recording's manifest (.parts.json) or several "
-            "of its parts (read as one), or a split (.h5).",
+            help="A recording (.mcap), the manifest of a recording in parts (.parts.json) or "
+            "several of its parts (read as one), or a split (.h5).",
         ),
     ],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
@@ -509,7 +509,7 @@ def emulate_command(
 def recover_command(
     broken: Annotated[
         Path,
-        typer.Argument(help="A truncated or damaged recording, or a split one's .parts.json."),
+        typer.Argument(help="A truncated or damaged recording, or a RUN.parts.json."),
     ],
     out: Annotated[
         Path,

@@ -63,7 +63,7 @@ _FRAME_CACHE = 8
 
 def sync_path_for(recording: Path) -> Path:
     """Where ``lbds sync`` results of a recording are looked for: ``RUN.sync.json`` beside it
-    (beside ``RUN.mcap`` or a split recording's ``RUN.parts.json``)."""
+    (beside ``RUN.mcap`` or the ``RUN.parts.json`` of a recording in parts)."""
     return recording.with_name(f"{recording_stem(recording)}.sync.json")
 
 

@@ -1,11 +1,11 @@
 """Writing a long recording as numbered parts, and the free-space guard of the recorder.
 
-:class:`SplitWriter` has the interface of :class:`~lbds.schemas.recording.writer.RecordingWriter`
+:class:`PartsWriter` has the interface of :class:`~lbds.schemas.recording.writer.RecordingWriter`
 and rolls over to ``RUN_0001.mcap``, ``RUN_0002.mcap``, … when its caller says a part may end
-(:meth:`SplitWriter.rotate_if_due`, called by the recorder between two samples) and a part has
+(:meth:`PartsWriter.rotate_if_due`, called by the recorder between two samples) and a part has
 lasted the split duration or reached the split size, as rosbag2's ``--max-bag-duration`` and
 ``--max-bag-size`` do. Every part is a complete recording: the metadata records given so far are
-written again at its start, with ``lbds.split`` naming the recording and the part. The manifest
+written again at its start, with ``lbds.part`` naming the recording and the part. The manifest
 (:mod:`lbds.schemas.recording.parts`) is rewritten atomically whenever a part opens or closes.
 
 **No sample is cut at a seam.** A device sample can be several messages with the same stamps
@@ -37,7 +37,7 @@ from lbds.schemas.recording.parts import (
     write_manifest,
 )
 from lbds.schemas.recording.writer import DEFAULT_CHUNK_BYTES, RecordingWriter
-from lbds.schemas.topics import META_SPLIT, Topic
+from lbds.schemas.topics import META_PART, Topic
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +68,7 @@ class _Part:
         entry.end_ns = log_time_ns if entry.end_ns is None else max(entry.end_ns, log_time_ns)
 
 
-class SplitWriter:
+class PartsWriter:
     """Writes one recording as ``RUN_0000.mcap``, ``RUN_0001.mcap``, … and ``RUN.parts.json``.
 
     Args:
@@ -92,7 +92,7 @@ class SplitWriter:
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
     ) -> None:
         if split_duration_ns is None and split_bytes is None:
-            raise InputError("a split recording needs a split duration or a split size")
+            raise InputError("a recording in parts needs a split duration or a split size")
         if (split_duration_ns is not None and split_duration_ns <= 0) or (
             split_bytes is not None and split_bytes <= 0
         ):
@@ -130,7 +130,7 @@ class SplitWriter:
         part = _Part(writer, PartEntry(file=path.name))
         self.manifest.parts.append(part.entry)
         try:
-            writer.add_metadata(META_SPLIT, self.manifest.split_record(index))
+            writer.add_metadata(META_PART, self.manifest.part_record(index))
             for name, record in self._metadata:
                 writer.add_metadata(name, record)
             writer.flush()  # the part's metadata on disk now: a crash keeps them
