@@ -1,6 +1,6 @@
 """Issue 14 item 3's acceptance: a 3-minute session recorded in 60 s parts reads as one recording.
 
-    .venv/bin/python bench/split_recording.py [--scenario sensorhex-22] [--duration 180]
+    .venv/bin/python bench/recording_parts.py [--scenario sensorhex-22] [--duration 180]
         [--split-duration 60] [--seed 0] [--keep DIR]
 
 ``lbds emulate SCENARIO --duration D`` serves the virtual SensoRHex on its real transports (ptys,
