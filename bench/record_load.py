@@ -15,10 +15,11 @@ emulators sent, what the recording holds, and where every missing frame was lost
   in time: samples its queue refused, datagrams the kernel dropped from a full socket buffer
   (SO_RXQ_OVFL, from ``/diagnostics``), serial driver overruns (TIOCGICOUNT) and, since ptys
   expose no overrun counter, the frames the pty could not buffer (the emulator counts them:
-  ``overflowed``) less nothing: their counter gaps are moved from ``device lost`` to here. The
-  camera's frame-id gaps and incomplete frames on 127.0.0.1 can only be packets the kernel
-  dropped from Aravis's socket: with UDP receive-buffer errors on the host during the run
-  (``/proc/net/snmp``, system-wide, less NatNet's) they are booked here too.
+  ``overflowed``; the FOG's counter gaps they leave move from ``device lost`` to here). The
+  fake camera skips no frame ids, so on 127.0.0.1 its frame-id gaps and incomplete frames are
+  packets lost in the host: booked here too. (The host's UDP RcvbufErrors are no measure of the
+  camera: they grew by about 13 000 a second at 15 fps with no frame lost, as if Aravis, run as
+  root, read the stream through a packet socket beside a UDP socket it never reads.)
 
 It also prints the recorder's CPU share of one core, its peak resident memory, the write rate
 and the recorder's exit status (``lbds record`` fails when the recorder lost anything). When a
@@ -35,7 +36,6 @@ carry 1000 a second).
 """
 
 import argparse
-import itertools
 import math
 import os
 import re
@@ -108,15 +108,6 @@ def baud_for(frames_per_s: float, bits_per_frame: int, *, least: int = 115200) -
     return next((b for b in BAUDS if b >= max(need, least)), BAUDS[-1])
 
 
-def udp_receive_buffer_errors() -> int:
-    """The host's UDP RcvbufErrors so far (all sockets): datagrams dropped from full buffers."""
-    lines = [line.split() for line in Path("/proc/net/snmp").read_text().splitlines()]
-    for names, values in itertools.pairwise(lines):
-        if names[0] == "Udp:" and values[0] == "Udp:" and "RcvbufErrors" in names:
-            return int(values[names.index("RcvbufErrors")])
-    return 0
-
-
 def rss_bytes(pid: int) -> int:
     """Resident memory of a process (VmRSS), 0 once it has gone."""
     try:
@@ -169,7 +160,6 @@ class Result:
     device_lost: dict[str, int]
     recorder_lost: dict[str, int]
     host_drops: dict[str, str]
-    udp_errors: int
 
     @property
     def losing(self) -> list[str]:
@@ -230,7 +220,6 @@ def run_profile(
     save_rig(rig, rig_file)
     out.unlink(missing_ok=True)
     lbds = str(Path(sys.executable).with_name("lbds"))
-    udp_before = udp_receive_buffer_errors()
     start = time.monotonic()
     process = subprocess.Popen(
         [lbds, "record", "--rig", str(rig_file), "--out", str(out), "--duration", str(seconds)],
@@ -263,7 +252,6 @@ def run_profile(
             next_sample += RSS_EVERY_S if seconds > 120 else 1.0
         time.sleep(0.05)
     wall = time.monotonic() - start
-    udp_errors = udp_receive_buffer_errors() - udp_before
     for emulator in emulators.values():
         emulator.stop()
     server.stop()
@@ -309,13 +297,10 @@ def run_profile(
             moved = min(gaps, overflowed[device])
             gaps -= moved
             recorder += overflowed[device]
-        if device == "camera":
-            camera_packets = udp_errors - int(values.get("mocap", {}).get("kernel_dropped", 0))
-            incomplete = int(v.get("incomplete_frames", 0))
-            if camera_packets > 0:
-                recorder += gaps + incomplete
-                gaps = 0
-                host_drops[device] = f"{camera_packets} UDP packets"
+        if device == "camera":  # on 127.0.0.1 a frame-id gap or incomplete frame is the host's
+            recorder += gaps + int(v.get("incomplete_frames", 0))
+            gaps = 0
+            host_drops[device] = "frame-id gaps, incomplete frames (127.0.0.1)"
         device_lost[device] = gaps
         recorder_lost[device] = recorder
     cpu = usage.ru_utime + usage.ru_stime
@@ -333,7 +318,6 @@ def run_profile(
         device_lost=device_lost,
         recorder_lost=recorder_lost,
         host_drops=host_drops,
-        udp_errors=udp_errors,
     )
     if not keep:
         out.unlink()

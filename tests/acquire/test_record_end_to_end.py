@@ -176,3 +176,11 @@ def test_a_vanished_device_is_reported_while_the_others_keep_recording(
         ]
     fog_levels = [s.level for array in statuses for s in array.status if s.name == "lbds/fog"]
     assert 1 in fog_levels  # reported as WARN while it was gone
+    # the recorder-side losses per device, and where the host's count comes from
+    last = {s.name: {kv.key: kv.value for kv in s.values} for s in statuses[-1].status}
+    assert last["lbds/mocap"]["host_drops"] == "SO_RXQ_OVFL"
+    assert last["lbds/fog"]["host_drops"] == last["lbds/imu"]["host_drops"] == "not exposed"
+    for device in ("fog", "imu", "mocap"):
+        values = last[f"lbds/{device}"]
+        parts = ("queue_dropped", "kernel_dropped", "driver_overruns")
+        assert int(values["recorder_dropped"]) == sum(int(values[k]) for k in parts) == 0
