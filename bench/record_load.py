@@ -11,8 +11,9 @@ emulators sent, what the recording holds, and where every missing frame was lost
 
 * ``device lost``: the device's (or its link's) own losses: sequence gaps that no host-side drop
   explains (the emulators lose nothing here, so anything in this column is a misbooking);
-* ``recorder lost``: what reached the host and was dropped because the recorder did not take it
-  in time: samples its queue refused, datagrams the kernel dropped from a full socket buffer
+* ``recorder lost``: frames the emulators sent and the recording lacks, less the device's: what
+  reached the host and was dropped because the recorder did not take it in time, i.e. samples
+  its queue refused, datagrams the kernel dropped from a full socket buffer
   (SO_RXQ_OVFL, from ``/diagnostics``), serial driver overruns (TIOCGICOUNT) and, since ptys
   expose no overrun counter, the frames the pty could not buffer (the emulator counts them:
   ``overflowed``; the FOG's counter gaps they leave move from ``device lost`` to here). The
@@ -301,6 +302,9 @@ def run_profile(
             recorder += gaps + int(v.get("incomplete_frames", 0))
             gaps = 0
             host_drops[device] = "frame-id gaps, incomplete frames (127.0.0.1)"
+        if device != "camera":  # the emulators lose nothing: what is not written was lost
+            missing = max(0, sent[device] - counts.get(topic[device], 0))
+            recorder = max(0, missing - gaps)  # frames (the queue counts a frame and its pose)
         device_lost[device] = gaps
         recorder_lost[device] = recorder
     cpu = usage.ru_utime + usage.ru_stime
@@ -361,12 +365,15 @@ def find_knee(name: str, result: Result, seconds: float, folder: Path) -> None:
         profile = STRESS.scaled(factor)
         r = run_profile(f"{name}-knee-{factor:g}", profile, seconds, folder, quiet=True)
         line = ", ".join(
-            f"{d} {100 * (r.device_lost[d] + r.recorder_lost[d]) / max(1, r.sent[d]):.1f} %"
-            if r.sent[d] > 0
-            else f"{d} {r.device_lost[d] + r.recorder_lost[d]} frames"
+            f"{d} {r.device_lost[d] + r.recorder_lost[d]}"
+            + (
+                f" ({100 * (r.device_lost[d] + r.recorder_lost[d]) / r.sent[d]:.2f} %)"
+                if r.sent[d] > 0
+                else ""
+            )
             for d in DEVICES
         )
-        print(f"  x{factor:<5g} lost: {line}")
+        print(f"  x{factor:<5g} frames lost: {line}")
         for d in DEVICES:
             rate = profile.rate(d)
             if d in r.losing:
@@ -402,7 +409,9 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0, help="per profile (not soak)")
     parser.add_argument("--duration", type=float, default=600.0, help="of the soak profile")
     parser.add_argument("--profiles", default="thesis,stress,2x")
-    parser.add_argument("--knee-seconds", type=float, default=20.0, help="0: no knee search")
+    parser.add_argument(
+        "--knee-seconds", type=float, default=60.0, help="per knee step; 0: no knee search"
+    )
     parser.add_argument("--keep", type=Path, help="keep the recordings in this folder")
     args = parser.parse_args()
     names = args.profiles.split(",")
