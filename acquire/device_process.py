@@ -153,9 +153,13 @@ class ProcessDevice(Device):
     Args:
         inner: the backend as created from the rig file (the parent keeps it for ``describe``
             before the first open; the child creates its own from the same settings).
+        start: start the child now (else at the first :meth:`open`), so that it has started
+            and imported its backend by the time the recorder opens the device.
     """
 
-    def __init__(self, inner: Device) -> None:
+    own_process = True  # read in a process of its own
+
+    def __init__(self, inner: Device, *, start: bool = True) -> None:
         super().__init__(inner.name, inner.config)
         setattr(self, "backend", inner.backend)  # noqa: B010 (an instance's, not the class's)
         self.inner = inner
@@ -164,6 +168,8 @@ class ProcessDevice(Device):
         self._described: dict[str, Any] = inner.describe()
         self._open = False
         self._pending_error: str | None = None
+        if start:  # the interpreter starts and imports while the recorder sets up the rest
+            self._start()
 
     def _start(self) -> multiprocessing.connection.Connection:
         if self._conn is not None and self._process is not None and self._process.poll() is None:

@@ -429,8 +429,17 @@ class Recorder:
             )
             if self.rig.calibration:
                 writer.add_metadata(topics.META_CALIBRATION, self.rig.calibration)
-            for reader in self.readers:
+            # devices read in processes of their own first: their interpreters take a while to
+            # start, and the streams should begin together (a camera that opened first would
+            # have seconds of frames queued ahead of the gyros' first samples)
+            own = [r for r in self.readers if r.device.own_process]
+            for reader in own:
                 reader.start()
+            for reader in own:
+                reader.first_attempt.wait(timeout=15.0)
+            for reader in self.readers:
+                if reader not in own:
+                    reader.start()
             if self.exposure is not None:
                 self.exposure.start()  # acts once the camera has opened and the gyro delivers
             for reader in self.readers:

@@ -38,14 +38,18 @@ def alive(pid: int) -> bool:
 
 def test_the_recorder_reads_natnet_fog_and_gx1_in_processes_of_their_own() -> None:
     mocap = create("mocap", {"backend": "natnet", "server": "127.0.0.1"}, own_process=True)
-    assert isinstance(mocap, ProcessDevice) and isinstance(mocap.inner, NatNetClient)
-    assert mocap.backend == "natnet" and mocap.name == "mocap"
-    assert mocap.describe()["data_port"] == 1511  # before opening: the backend's settings
     fog = create("fog", {"backend": "fog_vg941", "port": "/dev/null"}, own_process=True)
-    assert isinstance(fog, ProcessDevice) and fog.backend == "fog_vg941"
     gx1 = create("imu", {"backend": "gx1", "port": "/dev/null"}, own_process=True)
-    assert isinstance(gx1, ProcessDevice) and gx1.backend == "gx1"
-    assert isinstance(create("fog", {"backend": "fog_vg941", "port": "/dev/null"}), FogDevice)
+    try:
+        assert isinstance(mocap, ProcessDevice) and isinstance(mocap.inner, NatNetClient)
+        assert mocap.backend == "natnet" and mocap.name == "mocap"
+        assert mocap.describe()["data_port"] == 1511  # before opening: the backend's settings
+        assert isinstance(fog, ProcessDevice) and fog.backend == "fog_vg941"
+        assert isinstance(gx1, ProcessDevice) and gx1.backend == "gx1"
+        assert isinstance(create("fog", {"backend": "fog_vg941", "port": "/dev/null"}), FogDevice)
+    finally:
+        for device in (mocap, fog, gx1):
+            device.shutdown()
 
 
 def test_a_fog_read_in_its_own_process_delivers_every_frame_and_its_counters(
