@@ -11,8 +11,9 @@ take the manifest ``run.parts.json`` as the recording, and ``lbds validate`` che
 Checked, and printed one line each: the number of parts and that each opens alone; every message
 the emulators sent is in exactly one part (per device: sent, recorded, recorded twice); at every
 seam the FOG's sample counter goes on by one and the camera's frame ids by one (or by the frames
-the camera itself dropped); every frame has its image and its frame info in the same part; the
-export's frames around each seam come one frame period apart. Then PASS or FAIL.
+the camera itself dropped); every frame has its image and its frame info in the same part; every
+recorded frame is exported, each exposure as many frame periods after the last as its frame id
+is after the last one's. Then PASS or FAIL.
 
 Run it alone: the emulated camera renders 15 frames a second in real time on the machine's cores.
 About 7 minutes on two cores (3 of recording, then sync and export of 2700 frames).
@@ -100,9 +101,11 @@ def record(folder: Path, *, scenario: str, duration: float, split: float, seed: 
     return dict(json.loads(line.removeprefix("emulators stopped: ")))
 
 
-def seams(manifest: Path, counts: dict[str, Any]) -> tuple[list[str], bool]:
-    """The checks of the parts and their seams: lines, and whether all hold."""
+def seams(manifest: Path, counts: dict[str, Any]) -> tuple[list[str], bool, list[int]]:
+    """The checks of the parts and their seams: lines, whether all hold, and the camera's frame
+    ids in recording order."""
     lines: list[str] = []
+    camera_ids: list[int] = []
     ok = True
     document = json.loads(manifest.read_text())
     files = [manifest.with_name(p["file"]) for p in document["parts"]]
@@ -152,6 +155,7 @@ def seams(manifest: Path, counts: dict[str, Any]) -> tuple[list[str], bool]:
         else:  # the camera's frame ids: every frame sent is recorded (counted above), in order
             good = bool(np.all(step >= 1))
             what = f"rising: {'yes' if good else 'NO'}, largest step {int(step.max())}"
+            camera_ids = [sequence for _, sequence, _ in merged]
         ok &= good
         lines.append(f"{topic} across the seams: {at_seams}; {what}")
     split_frames = all(
@@ -160,21 +164,23 @@ def seams(manifest: Path, counts: dict[str, Any]) -> tuple[list[str], bool]:
     )
     ok &= split_frames
     lines.append(f"every frame's image and info in one part: {'yes' if split_frames else 'NO'}")
-    return lines, ok
+    return lines, ok, camera_ids
 
 
-def export_seams(split: Path, frame_rate: float) -> tuple[str, bool]:
-    """The exported frames' spacing (none missing at a seam: one frame period apart)."""
+def export_seams(split: Path, frame_rate: float, camera_ids: list[int]) -> tuple[str, bool]:
+    """Every recorded frame exported, spaced as the camera's frame ids say (a frame the emulated
+    camera itself did not deliver is a gap of its id and of its exposure alike, not a seam's)."""
     with h5py.File(split, "r") as h5:
         (sequence,) = h5["sequences"].values()
         starts = np.asarray(sequence["frames/t_exposure"])[:, 0]
-    gaps = np.diff(starts)
-    period = 1.0 / frame_rate
-    worst = float(gaps.max()) if gaps.size else float("nan")
-    good = bool(gaps.size and worst < 1.5 * period)
+    periods = np.rint(np.diff(starts) * frame_rate).astype(int)
+    id_steps = np.diff(camera_ids)
+    good = starts.size == len(camera_ids) and bool(np.array_equal(periods, id_steps))
+    skipped = int(np.sum(id_steps - 1)) if id_steps.size else 0
     return (
-        f"export: {starts.size} frames, largest spacing {worst * 1e3:.1f} ms "
-        f"(period {period * 1e3:.1f} ms) {'ok' if good else 'GAP'}",
+        f"export: {starts.size} frames of {len(camera_ids)} recorded, each exposure "
+        f"{'as far from the last as its frame id' if good else 'NOT where its frame id says'} "
+        f"(the camera skipped {skipped} ids itself) {'ok' if good else 'GAP'}",
         good,
     )
 
@@ -206,7 +212,7 @@ def main() -> None:
             f"{len(parts)} parts ({', '.join(p.name for p in parts)}) + {manifest.name}"
         )
         ok = len(parts) == expected
-        lines, seams_ok = seams(manifest, counts)
+        lines, seams_ok, camera_ids = seams(manifest, counts)
         ok &= seams_ok
         for line in lines:
             print(line)
@@ -222,7 +228,7 @@ def main() -> None:
         )
         run_lbds("validate", str(folder / "SensoRHex.h5"))
         rate = float(sync["camera"].get("frame_rate_hz") or 15.0)
-        line, good = export_seams(folder / "SensoRHex.h5", rate)
+        line, good = export_seams(folder / "SensoRHex.h5", rate, camera_ids)
         print(line)
         ok &= good
         print(
