@@ -186,10 +186,6 @@ class PtyEmulator:
 
     # --- the line ---------------------------------------------------------------------------
 
-    @property
-    def plugged_in(self) -> bool:
-        return self._master >= 0
-
     def reader_baud(self) -> int | None:
         """The line speed the reader has set on the slave (None if not a standard one, or
         unplugged)."""
