@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]
 
 
-def _plan_rail(
+def plan_rail(
     recording: Path,
     timeline: Timeline,
     name: str | None,

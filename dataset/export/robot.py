@@ -54,7 +54,7 @@ log = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]
 
 
-def _plan_robot(
+def plan_robot(
     recording: Path,
     timeline: Timeline,
     name: str | None,

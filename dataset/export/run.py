@@ -20,8 +20,8 @@ from lbds.acquire.virtual_rig.sharp_references import SharpReferences
 from lbds.dataset import psf
 from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.export.plans import SPLIT_NAMES, SequencePlan, sequence_name
-from lbds.dataset.export.rail import _plan_rail
-from lbds.dataset.export.robot import _plan_robot
+from lbds.dataset.export.rail import plan_rail
+from lbds.dataset.export.robot import plan_robot
 from lbds.dataset.split_writer import SplitWriter
 from lbds.dataset.timeline import generic_gyro, iter_images, read_timeline
 from lbds.schemas.arrays import FloatArray
@@ -154,9 +154,9 @@ def plan_sequence(
         if key not in calibration:
             raise RecordingError(f"{recording}: the calibration record has no {key}")
     if "rail" in timeline.motion:
-        plan = _plan_rail(recording, timeline, name, grid, progress)
+        plan = plan_rail(recording, timeline, name, grid, progress)
     elif "fog" in timeline.motion or _has_generic_gyro(timeline):
-        plan = _plan_robot(recording, timeline, name, grid, progress)
+        plan = plan_robot(recording, timeline, name, grid, progress)
     else:
         raise RecordingError(
             f"{recording}: neither FOG nor rail encoder samples nor an IMU topic the sync used "
