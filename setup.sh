@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up everything lbds needs on a fresh Debian machine: system packages, a virtual environment
-# in .venv, and lbds with its test tools installed into it (editable). Safe to run again.
+# in .venv with the pinned versions of requirements.lock, and lbds with its test tools installed
+# into it (editable). Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -19,10 +20,19 @@ fi
 }
 
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+# Exactly the versions in requirements.lock (every package pinned with its hashes: the versions CI
+# passed with, so the same seed gives the same bytes), then lbds itself without resolving anything.
+# `.ci/lock` re-resolves the lock (`.ci/lock --upgrade` moves every pin to its newest release).
 stamp=.venv/.lbds-installed
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ setup.sh -nt "$stamp" ]; then
-  .venv/bin/python -m pip install --quiet --upgrade pip
-  .venv/bin/python -m pip install --quiet -e '.[test,aravis,harvesters]'
+if [ ! -f "$stamp" ] || [ requirements.lock -nt "$stamp" ] || [ pyproject.toml -nt "$stamp" ] ||
+  [ setup.sh -nt "$stamp" ]; then
+  .venv/bin/python -m pip install --quiet --no-deps --require-hashes -r requirements.lock
+  .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .
+  .venv/bin/python -m pip check >/dev/null || {
+    .venv/bin/python -m pip check >&2
+    echo "setup: the packages in .venv do not fit together (above): remove .venv and run again" >&2
+    exit 1
+  }
   touch "$stamp"
 fi
 echo "setup: ready (.venv/bin/lbds $(.venv/bin/lbds --version | cut -d' ' -f2))"

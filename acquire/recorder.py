@@ -8,7 +8,7 @@ frames) and what the recorder lost (which must stay zero: samples its queue coul
 datagrams the kernel dropped from a full socket buffer, serial driver overruns). A device that
 vanishes is closed, reported and reopened while the others keep recording.
 
-With ``adaptive_exposure`` (``lbds record --adaptive-exposure MAX_BLUR_PX``) the gyros' readers
+With ``adaptive_exposure`` (a blur limit in pixels) the gyros' readers
 also hand each sample, as it arrives, to :class:`lbds.acquire.adaptive_exposure.AdaptiveExposure`,
 whose thread sets the camera's exposure and gain from them from the moment the camera has opened;
 each frame's ``/camera/frame_info`` carries the exposure it was taken with, and ``lbds.run`` the
@@ -30,7 +30,7 @@ from lbds.acquire import backends, messages
 from lbds.acquire.adaptive_exposure import AdaptiveExposure, controllable_camera, gyro_rotations
 from lbds.acquire.device import Device, Sample, create, host_now_ns
 from lbds.acquire.rig import Rig
-from lbds.schemas import lbds_version, topics
+from lbds.schemas import lbds_version, software_versions, topics
 from lbds.schemas.errors import LbdsError, OutputError
 from lbds.schemas.outputs import os_error, temporary_path
 from lbds.schemas.recording.parts import existing_outputs
@@ -234,16 +234,16 @@ class Recorder:
         self.split = split_duration_s is not None or split_bytes is not None
         if self.split and (existing := existing_outputs(out)):
             raise OutputError(
-                f"--out {out}: {existing[0]} exists; give a new name (a recording in parts is "
-                "never replaced: remove the old parts and manifest first)"
+                f"{out}: {existing[0]} exists; give a new name (a recording in parts is "
+                "never replaced: remove the old parts and manifest first)",
+                parameter="out",
             )
         if out.exists() and not overwrite and not self.split:
             raise OutputError(
-                f"--out {out}: exists; give a new name, or --overwrite to replace it once the new "
-                "recording has data"
+                f"{out}: exists; give a new name", parameter="out", remedy="overwrite"
             )
         if out.is_dir():
-            raise OutputError(f"--out {out}: is a folder; give a file name (.mcap)")
+            raise OutputError(f"{out}: is a folder; give a file name (.mcap)", parameter="out")
         self.rig = rig
         self.out = out
         self.written = out  # the recording's handle: ``out``, or the manifest of its parts
@@ -384,8 +384,7 @@ class Recorder:
                 reader.join(timeout=2.0)
             raise OutputError(
                 f"{os_error(err, self.out)}; the recording so far is in {target}: "
-                f"`lbds recover {target} --out fixed{'.parts.json' if self.split else '.mcap'}` "
-                "makes it whole"
+                f"`lbds recover {target}` into a new file makes it whole"
             ) from err
         except BaseException:
             self._stop.set()
@@ -404,7 +403,8 @@ class Recorder:
         if self.ended_early is not None:
             raise OutputError(
                 f"{self.written}: recording ended after {time.monotonic() - self._started:.1f} s: "
-                f"{self.ended_early}; it is finalised (free some space, or lower --min-free)"
+                f"{self.ended_early}; it is finalised; free some space",
+                remedy="min_free_bytes",
             )
         return final
 
@@ -424,6 +424,7 @@ class Recorder:
                     "host": socket.gethostname(),
                     "time_origin_ns": started_ns,
                     "lbds_version": lbds_version(),
+                    "software": software_versions(),
                     **({} if self.exposure is None else {"adaptive_exposure": self._controller()}),
                 },
             )

@@ -1,6 +1,6 @@
 """``lbds calibrate`` on real data: EuRoC's ``imu_april`` calibration sequence.
 
-    .venv/bin/python bench/euroc_calibration.py [--fixture ../shared/fixtures/euroc-imu-april]
+    .venv/bin/python bench/euroc_calibration.py [--fixture tests/data/fixtures/euroc-imu-april]
 
 Runs, through the command line, ``lbds calibrate camera`` on the fixture's AprilGrid detections
 and ``lbds calibrate camera-imu`` against its gyro, once with lbds's own ``camera.yaml`` and once
@@ -52,9 +52,10 @@ def published(fixture: Path) -> tuple[dict[str, object], np.ndarray]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--fixture", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "fixtures"
-        / "euroc-imu-april",
-    )  # fmt: skip
+        "--fixture",
+        type=Path,
+        default=Path(__file__).resolve().parents[1] / "tests/data/fixtures/euroc-imu-april",
+    )
     args = parser.parse_args()
     detections, gyro = args.fixture / "cam0_aprilgrid.csv.gz", args.fixture / "imu0.csv.gz"
     camera_true, r_true = published(args.fixture)

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lbds.dataset.split import FORMAT, format_version, split_layout
-from lbds.schemas import lbds_version
+from lbds.schemas import lbds_version, software_versions
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import RecordingError, SplitError
 from lbds.schemas.outputs import os_error, temporary_path
@@ -154,6 +154,7 @@ class SplitWriter:
             attrs["split"] = split
             attrs["source"] = source
             attrs["lbds_version"] = lbds_version()
+            attrs["software_versions"] = json.dumps(software_versions())
             attrs["created"] = (
                 datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
             )

@@ -202,7 +202,8 @@ class _Walker:
     def attrs(self, obj: h5py.Group, spec: dict[str, Any]) -> None:
         for name, rule in spec.items():
             if name not in obj.attrs:
-                self.add(obj.name, f"missing attribute {name} ({rule['type']}); set it")
+                if not rule.get("optional"):
+                    self.add(obj.name, f"missing attribute {name} ({rule['type']}); set it")
                 continue
             value = attr_value(obj.attrs[name])
             kind = rule["type"]

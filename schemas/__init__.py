@@ -7,6 +7,7 @@ a type: its own definition followed by every type it depends on, in the ``ros2ms
 Foxglove, ``ros2 bag`` and rosbags read.
 """
 
+import platform
 import re
 from functools import cache
 from importlib.metadata import PackageNotFoundError, version
@@ -83,6 +84,27 @@ def lbds_version() -> str:
         return version("lbds")
     except PackageNotFoundError:
         return "0+unknown"
+
+
+#: The libraries whose versions shape what lbds writes (rendered pixels, PSFs, compression).
+DATA_LIBRARIES = ("numpy", "scipy", "opencv-python-headless", "scikit-image", "h5py", "mcap")
+
+
+@cache
+def software_versions() -> dict[str, str]:
+    """Python's, lbds's and :data:`DATA_LIBRARIES`' installed versions (``"absent"`` if not).
+
+    Written into every recording's ``lbds.run`` record and every split, so that two files made
+    from the same seed with different versions can be told apart (the same seed gives the same
+    bytes only with the same versions: ``requirements.lock`` pins them).
+    """
+    versions = {"python": platform.python_version(), "lbds": lbds_version()}
+    for name in DATA_LIBRARIES:
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = "absent"
+    return versions
 
 
 @cache

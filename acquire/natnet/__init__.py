@@ -44,9 +44,9 @@ every model description by its byte size; the decoder checks them. Sources: Opti
 SDK samples (``PacketClient.cpp`` of SDK 2.x and 4.x, ``NatNetClient.py`` of SDK 4.x), the
 natnet-decode Rust crate (tested on Motive 1.5 / 1.7 / 1.9 traffic, for the 2.x suffix: latency
 before the timecode, no timestamp or params in 2.5) and the real Motive 2.1 (NatNet 3.0) traffic
-in ``fixtures/natnet-3.0``, which decodes exactly to OptiTrack's SampleClient output. Skeleton
-bones below 3.0 follow the official Python client (the same layout as rigid bodies); no real
-capture with skeletons or force plates was available.
+in ``tests/data/fixtures/natnet-3.0``, which decodes exactly to OptiTrack's SampleClient output.
+Skeleton bones below 3.0 follow the official Python client (the same layout as rigid bodies); no
+real capture with skeletons or force plates was available.
 
 Anything the decoder cannot read raises :class:`MalformedPacketError` (or
 :class:`UnknownVersionError`), both :class:`NatNetError`; it never raises anything else and never

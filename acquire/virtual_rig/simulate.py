@@ -29,7 +29,7 @@ from lbds.acquire.virtual_rig.runs import VirtualRun, build_run
 from lbds.acquire.virtual_rig.scenarios import CameraModel, RailScenario, Scenario
 from lbds.acquire.virtual_rig.sensors import MocapModel, SensorSamples
 from lbds.acquire.virtual_rig.sharp_references import SharpReferenceWriter, sharp_path
-from lbds.schemas import lbds_version, topics
+from lbds.schemas import lbds_version, software_versions, topics
 from lbds.schemas.errors import ConfigError
 from lbds.schemas.outputs import atomic_output, create_folder, write_text
 from lbds.schemas.recording.writer import RecordingWriter
@@ -77,8 +77,8 @@ def render_frame(
     """Frame ``index`` of the run set up by ``init_render_worker``: (mono8 bytes, blur_px, the
     sharp reference's mono8 bytes or None).
 
-    ``exposure_s`` and ``gain_db`` (the live virtual camera's, set by ``lbds record
-    --adaptive-exposure``) replace the camera model's: the exposure starts when the run's does and
+    ``exposure_s`` and ``gain_db`` (the live virtual camera's, set by the recorder's adaptive
+    exposure) replace the camera model's: the exposure starts when the run's does and
     lasts ``exposure_s``; the gain multiplies the read-out by ``10^((gain_db − model gain) / 20)``
     (shot noise stays that of the electrons the shorter exposure collects).
 
@@ -343,7 +343,7 @@ def simulate(
         progress: called as ``progress(stage, done, total)``.
     """
     if out.suffix != ".mcap":
-        raise ConfigError(f"--out {out}: the recording must be a .mcap file")
+        raise ConfigError(f"{out}: the recording must be a .mcap file", parameter="out")
     run = build_run(scenario, seed)
     origin_ns = TIME_ORIGIN_NS + (seed % ORIGIN_DAYS) * DAY_NS
     end_s = float(run.motion.duration_s)
@@ -404,6 +404,7 @@ def _write_recording(
                 "speed_m_s": scenario.speed_m_s,
                 "time_origin_ns": origin_ns,
                 "lbds_version": lbds_version(),
+                "software": software_versions(),
             },
         )
         writer.add_metadata(topics.META_RIG, rig_record(run))

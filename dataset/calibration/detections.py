@@ -1,8 +1,8 @@
 """Views of a calibration target: where its corners were seen in each frame.
 
 A :class:`Detections` comes from a detections CSV (the layout of Kalibr's and yac's AprilGrid
-exports, as in ``../shared/fixtures/euroc-imu-april/cam0_aprilgrid.csv.gz``), from a folder of
-images or from a recording's camera topic (corners found by :mod:`.targets`).
+exports, as in ``tests/data/fixtures/euroc-imu-april/cam0_aprilgrid.csv.gz``), from a folder
+of images or from a recording's camera topic (corners found by :mod:`.targets`).
 """
 
 import csv

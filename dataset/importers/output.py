@@ -29,7 +29,7 @@ from typing import Any
 
 from lbds.acquire import messages
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
-from lbds.schemas import lbds_version
+from lbds.schemas import lbds_version, software_versions
 from lbds.schemas.calibration import check_calibration
 from lbds.schemas.errors import InputError
 from lbds.schemas.recording.writer import RecordingWriter, header
@@ -353,6 +353,7 @@ class ImportWriter:
                 "scene": "unknown",
                 "time_origin_ns": int(time_origin_ns),
                 "lbds_version": lbds_version(),
+                "software": software_versions(),
             },
         )
         self.writer.add_metadata(META_RIG, self.rig(kind))

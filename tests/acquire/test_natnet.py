@@ -4,7 +4,6 @@ import ast
 import contextlib
 import importlib.util
 import itertools
-import os
 import re
 import struct
 import sys
@@ -20,13 +19,10 @@ from hypothesis import strategies as st
 
 from lbds.acquire import natnet as nn
 
-FIXTURES = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "natnet-3.0"
+FIXTURES = Path(__file__).resolve().parents[1] / "data" / "fixtures" / "natnet-3.0"
 V3 = nn.Version(3, 0, 0, 0)
 VERSIONS = [nn.Version(*mm) for mm in nn.KNOWN_VERSIONS]
 
-if not FIXTURES.is_dir() and os.environ.get("CI"):  # CI has shared/ beside the clone: never skip
-    pytest.fail(f"the NatNet fixtures are missing at {FIXTURES}", pytrace=False)
-pytestmark = pytest.mark.skipif(not FIXTURES.is_dir(), reason=f"no NatNet fixtures at {FIXTURES}")
 
 
 def _load_pcapng() -> ModuleType:

@@ -21,7 +21,7 @@ from lbds.dataset.calibration.targets import TargetSpec, check_object_points, pa
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
 
-FIXTURE = Path(__file__).parents[2].parent / "shared/fixtures/euroc-imu-april"
+FIXTURE = Path(__file__).resolve().parents[1] / "data/fixtures/euroc-imu-april"
 CSV = FIXTURE / "cam0_aprilgrid.csv.gz"
 K_TRUE = np.array([[620.0, 0.0, 331.0], [0.0, 615.0, 238.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)

@@ -18,7 +18,7 @@ from lbds.dataset.importers.codecs import (
 )
 from lbds.schemas.errors import ConfigError, InputError
 
-EUROC = Path("/work/shared/fixtures/euroc-imu-april")
+EUROC = Path(__file__).resolve().parents[1] / "data" / "fixtures" / "euroc-imu-april"
 ENCODINGS = (
     "mono8, 8uc1, rgb8, bgr8, rgba8, bgra8, mono16, 16uc1, bayer_rggb8, bayer_bggr8, "
     "bayer_gbrg8, bayer_grbg8"

@@ -26,7 +26,7 @@ from lbds.schemas.camera import Camera
 from lbds.schemas.recording.writer import RecordingWriter
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
-FIXTURE = Path(__file__).resolve().parents[3] / "shared/fixtures/euroc-imu-april"
+FIXTURE = Path(__file__).resolve().parents[1] / "data/fixtures/euroc-imu-april"
 CSV = FIXTURE / "cam0_aprilgrid.csv.gz"
 APRILGRID = "aprilgrid:6x6:0.088:0.3"
 SQUARE_PX = 40

@@ -2,7 +2,6 @@
 bad input, run as users run it: the installed script in a subprocess."""
 
 import gzip
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -15,13 +14,10 @@ from scipy.spatial.transform import Rotation
 from lbds.schemas.calibration import read_calibration_file
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
-#: ../shared beside the repository (as laid for sessions and CI).
-FIXTURE = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "euroc-imu-april"
+#: A copy of ../shared/fixtures/euroc-imu-april (its README says what it is).
+FIXTURE = Path(__file__).resolve().parents[1] / "data" / "fixtures" / "euroc-imu-april"
 TARGET = "aprilgrid:6x6:0.088:0.3"
 
-if not FIXTURE.is_dir() and os.environ.get("CI"):  # CI has shared/ beside the clone: never skip
-    pytest.fail(f"the EuRoC fixture is missing at {FIXTURE}", pytrace=False)
-pytestmark = pytest.mark.skipif(not FIXTURE.is_dir(), reason=f"no EuRoC fixture at {FIXTURE}")
 
 
 def lbds(*args: str | Path) -> subprocess.CompletedProcess[str]:

@@ -1,8 +1,9 @@
 """The virtual rig's real camera: lens distortion, rolling shutter, gyro mounting error."""
 
-import hashlib
 import json
+import re
 from dataclasses import dataclass
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -27,13 +28,26 @@ from lbds.schemas import topics
 from lbds.schemas.camera import Camera
 from lbds.schemas.recording.reader import Recording, stream_arrays
 
-#: Frames rendered before lens distortion and rolling shutter existed (OpenCV 5.1.0, NumPy
-#: 2.4): the default pinhole camera must still render them bit for bit.
-PINHOLE_HASHES = {
-    ("sensorhex-22", 0, None): {0: "d9512b49c0048257", 20: "0e0dfb4abbf7f11a"},
-    ("sensorhex-48", 4, "pebble"): {0: "02906b8ef6ec9a76", 11: "dd27e44599580708"},
+#: Frames of the default pinhole camera (no lens distortion, no rolling shutter), stored as PNG in
+#: tests/data/render/ when they were rendered with the versions requirements.lock pins.
+REFERENCE_FRAMES = {
+    ("sensorhex-22", 0, None): (0, 20),
+    ("sensorhex-48", 4, "pebble"): (0, 11),
 }
-HASHED_WITH = ("5.1.0", "2.")
+REFERENCE_DIR = Path(__file__).parents[2] / "data" / "render"
+#: The libraries whose versions the rendered pixels depend on.
+RENDER_LIBRARIES = ("numpy", "scipy", "opencv-python-headless", "scikit-image")
+
+
+def _locked_versions() -> dict[str, str]:
+    """``name == version`` of every package requirements.lock pins."""
+    lock = Path(__file__).parents[3] / "requirements.lock"
+    pins = re.findall(r"^([A-Za-z0-9._-]+)==([^\s;]+)", lock.read_text(), flags=re.MULTILINE)
+    return {name.lower(): version for name, version in pins}
+
+
+def _reference_path(name: str, seed: int, scene: str | None, index: int) -> Path:
+    return REFERENCE_DIR / f"{name}-seed{seed}-{scene or 'default'}-{index:03d}.png"
 
 
 def _frame(run: VirtualRun, index: int) -> tuple[NDArray[np.uint8], float]:
@@ -43,16 +57,23 @@ def _frame(run: VirtualRun, index: int) -> tuple[NDArray[np.uint8], float]:
     return np.frombuffer(data, np.uint8).reshape(camera.height, camera.width), blur
 
 
-@pytest.mark.skipif(
-    cv2.__version__ != HASHED_WITH[0] or not np.__version__.startswith(HASHED_WITH[1]),
-    reason="the stored hashes were computed with OpenCV 5.1.0 and NumPy 2",
-)
-@pytest.mark.parametrize(("name", "seed", "scene"), list(PINHOLE_HASHES))
+@pytest.mark.parametrize(("name", "seed", "scene"), list(REFERENCE_FRAMES))
 def test_the_default_camera_renders_as_before(name: str, seed: int, scene: str | None) -> None:
+    """Bit for bit with the locked versions; within one grey level with any others."""
+    locked = _locked_versions()
+    installed = {lib: metadata.version(lib) for lib in RENDER_LIBRARIES}
+    exact = all(locked.get(lib) == version for lib, version in installed.items())
     run = build_run(scenario(name, duration_s=2.0, scene=scene), seed)
-    for index, expected in PINHOLE_HASHES[(name, seed, scene)].items():
+    for index in REFERENCE_FRAMES[(name, seed, scene)]:
         image, _ = _frame(run, index)
-        assert hashlib.sha256(image.tobytes()).hexdigest()[:16] == expected
+        path = _reference_path(name, seed, scene, index)
+        reference = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        assert reference is not None, path
+        difference = np.abs(image.astype(np.int16) - reference)
+        if exact:
+            assert not difference.any(), (path.name, int(difference.max()), installed)
+        else:  # other versions may round a pixel the other way, never more
+            assert difference.max() <= 1, (path.name, int(difference.max()), installed, locked)
 
 
 def test_casting_rays_through_a_pinhole_matches_the_homography_warp() -> None:
@@ -368,3 +389,21 @@ def test_simulate_refuses_a_bad_rig_option(option: str, value: str, tmp_path: Pa
                                       option, value])  # fmt: skip
     assert result.exit_code != 0 and "Invalid value" in result.output
     assert not (tmp_path / "x.mcap").exists()
+
+
+def write_references() -> None:
+    """Render :data:`REFERENCE_FRAMES` again into tests/data/render/ (after a lock upgrade)."""
+    for (name, seed, scene), indices in REFERENCE_FRAMES.items():
+        run = build_run(scenario(name, duration_s=2.0, scene=scene), seed)
+        for index in indices:
+            image, _ = _frame(run, index)
+            path = _reference_path(name, seed, scene, index)
+            cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] != ["--write-references"]:
+        sys.exit(f"usage: {sys.argv[0]} --write-references")
+    write_references()
