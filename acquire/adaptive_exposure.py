@@ -1,4 +1,4 @@
-"""``lbds record --adaptive-exposure``: the recorder's side of the adaptive exposure.
+"""The recorder's side of the adaptive exposure (the Recorder's ``adaptive_exposure``).
 
 :class:`AdaptiveExposure` sees every gyro sample the recorder receives (:meth:`observe`, called
 by the gyros' reader threads as samples arrive: an append under a lock), and a thread of its own,
@@ -57,12 +57,16 @@ def controllable_camera(devices: Mapping[str, Device]) -> Device:
     cameras = [d for d in devices.values() if type(d).set_exposure is not Device.set_exposure]
     if not cameras:
         raise ConfigError(
-            "--adaptive-exposure: the rig has no camera whose exposure lbds sets (backends "
-            "aravis, harvesters, virtual_camera)"
+            "adaptive_exposure: the rig has no camera whose exposure lbds sets (backends "
+            "aravis, harvesters, virtual_camera)",
+            parameter="adaptive_exposure",
         )
     if len(cameras) > 1:
         names = ", ".join(d.name for d in cameras)
-        raise ConfigError(f"--adaptive-exposure drives one camera; the rig has several ({names})")
+        raise ConfigError(
+            f"adaptive_exposure drives one camera; the rig has several ({names})",
+            parameter="adaptive_exposure",
+        )
     return cameras[0]
 
 
@@ -75,8 +79,9 @@ def gyro_rotations(calibration: Mapping[str, Any], devices: Mapping[str, Device]
     """
     if "camera_matrix" not in calibration:
         raise ConfigError(
-            "--adaptive-exposure: the rig file's calibration has no camera_matrix (the focal "
-            "length turns angular rate into image speed); add it, or lbds calibrate's camera.yaml"
+            "adaptive_exposure: the rig file's calibration has no camera_matrix (the focal "
+            "length turns angular rate into image speed); add it, or lbds calibrate's camera.yaml",
+            parameter="adaptive_exposure",
         )
     backends = {d.backend for d in devices.values()}
     found: dict[str, Any] = {}
@@ -86,8 +91,9 @@ def gyro_rotations(calibration: Mapping[str, Any], devices: Mapping[str, Device]
             found[topic] = np.asarray(calibration[key], dtype=np.float64)
     if not found:
         raise ConfigError(
-            "--adaptive-exposure needs a gyro: a fog_vg941 device with R_camera_fog or a gx1 "
-            "with R_camera_imu in the rig file's calibration"
+            "adaptive_exposure needs a gyro: a fog_vg941 device with R_camera_fog or a gx1 "
+            "with R_camera_imu in the rig file's calibration",
+            parameter="adaptive_exposure",
         )
     return found
 
@@ -145,7 +151,10 @@ class AdaptiveExposure:
         fog_span: int = 6,
     ) -> None:
         if not (math.isfinite(max_blur_px) and max_blur_px > 0):
-            raise ConfigError(f"--adaptive-exposure {max_blur_px}: give a blur limit in px (> 0)")
+            raise ConfigError(
+                f"adaptive_exposure={max_blur_px}: give a blur limit in px (> 0)",
+                parameter="adaptive_exposure",
+            )
         self.camera = camera
         self.max_blur_px = float(max_blur_px)
         self.calibration = dict(calibration)
@@ -236,11 +245,12 @@ class AdaptiveExposure:
         try:
             model = Camera.from_calibration(record, source="rig file calibration")
         except RecordingError as err:
-            raise ConfigError(f"--adaptive-exposure: {err}") from err
+            raise ConfigError(f"adaptive_exposure: {err}", parameter="adaptive_exposure") from err
         if model.image_size is None:
             raise ConfigError(
-                "--adaptive-exposure: the calibration has no image_size and the camera reports "
-                "no width and height"
+                "adaptive_exposure: the calibration has no image_size and the camera reports "
+                "no width and height",
+                parameter="adaptive_exposure",
             )
         self._model, self._limits = model, limits
         if self.period_s is None:

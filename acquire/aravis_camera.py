@@ -15,7 +15,7 @@ Rig-file settings (all optional)::
       buffers: 16              # buffers queued on the stream
       packet_resend: true      # GigE Vision: ask the camera to resend lost packets
       lost_after_s: 2.0        # free_run: no buffer for this long → the camera vanished
-      exposure_latency_frames: 2  # lbds record --adaptive-exposure: see below
+      exposure_latency_frames: 2  # the adaptive exposure's: see below
 
 Time (docs/architecture.md, "Time"): the host stamp is the buffer's system timestamp, which Aravis
 takes with ``g_get_real_time`` (CLOCK_REALTIME, µs resolution) when the buffer completes. The device
@@ -39,7 +39,7 @@ came in on: on a machine with several interfaces (the fake camera on 127.0.0.1 b
 Ethernet port) that may be the wrong one, and no buffer ever arrives. Give the camera's IP address
 as ``device`` to be sure.
 
-Exposure changes (``set_exposure``, ``lbds record --adaptive-exposure``) write ``ExposureTime``
+Exposure changes (``set_exposure``, the recorder's adaptive exposure) write ``ExposureTime``
 (``ExposureTimeAbs`` on older cameras) and ``Gain`` (``GainRaw``) through Aravis, with their auto
 modes off, and read back what the camera took (it rounds to its own steps). Buffers carry no
 exposure without chunk data, so each frame's ``exposure_s``/``gain_db`` in frame info follow

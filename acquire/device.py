@@ -133,7 +133,7 @@ class Device(ABC):
     ) -> tuple[float, float | None]:
         """Set a camera's exposure (and gain) for the frames it starts from now on.
 
-        Only cameras implement it (``lbds record --adaptive-exposure``); their ``describe()``
+        Only cameras implement it (the recorder's adaptive exposure); their ``describe()``
         then reports ``exposure_range_s`` and ``gain_range_db`` (None: no gain). Each frame's
         ``/camera/frame_info`` carries the exposure and gain it was taken with.
 

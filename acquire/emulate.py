@@ -27,7 +27,7 @@ log = logging.getLogger(__name__)
 
 #: Frames the virtual camera renders ahead before the emulation counts as started (about 4 s at
 #: 15 fps, 80 MB): on 2 cores the recorder and the renderer share the CPU, and this buffer absorbs
-#: the moments the renderer falls behind. Once ``lbds record --adaptive-exposure`` sets the
+#: the moments the renderer falls behind. Once the recorder's adaptive exposure sets the
 #: exposure, the camera renders only :data:`CONTROL_AHEAD_FRAMES` ahead (its control latency) and
 #: renders this buffer again as it comes due (``lbds.acquire.virtual_camera_server``).
 PREFETCH_FRAMES = 64

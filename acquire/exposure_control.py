@@ -1,7 +1,7 @@
 """The adaptive exposure's control law (pure numpy): recent angular rates → exposure and gain.
 
-``lbds record --adaptive-exposure MAX_BLUR_PX`` (thesis §6.2) shortens the camera's exposure while
-the rig turns fast, so that the blur a frame is predicted to have stays under ``MAX_BLUR_PX``, and
+The adaptive exposure of ``lbds record`` (thesis §6.2) shortens the camera's exposure while the
+rig turns fast, so that the blur a frame is predicted to have stays under ``MAX_BLUR_PX``, and
 raises the gain to keep the image as bright as at the nominal exposure. This module is the law;
 :mod:`lbds.acquire.adaptive_exposure` feeds it the gyro samples the recorder receives and applies
 its answer through the camera backend.

@@ -17,7 +17,7 @@ producer)::
       trigger_source: Line0
       buffers: 16
       lost_after_s: 2.0
-      exposure_latency_frames: 2          # lbds record --adaptive-exposure: see below
+      exposure_latency_frames: 2          # the adaptive exposure's: see below
 
 Harvesters is imported on first use (``pip install 'lbds[harvesters]'``). Time: GenTL gives no
 system timestamp, so the host stamp is taken when the fetch returns (the buffer was complete
@@ -28,7 +28,7 @@ time = host time. Harvesters discards incomplete buffers itself; its ``INCOMPLET
 counts them in ``counters.incomplete_frames``, and they leave frame-id gaps that are not counted
 as device loss.
 
-Exposure changes (``set_exposure``, ``lbds record --adaptive-exposure``) write the node map's
+Exposure changes (``set_exposure``, the recorder's adaptive exposure) write the node map's
 ``ExposureTime`` (``ExposureTimeAbs``) and ``Gain`` within their ``min``/``max``, with
 ``ExposureAuto``/``GainAuto`` off, and read back what the camera took; each frame's exposure and
 gain in frame info follow :class:`lbds.acquire.camera_common.ExposureSchedule` (a change applies

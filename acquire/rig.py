@@ -22,7 +22,7 @@ from typing import Any
 import yaml
 
 from lbds.schemas.calibration import with_overrides
-from lbds.schemas.errors import ConfigError, LbdsError, OutputError
+from lbds.schemas.errors import ConfigError, InputError, LbdsError, OutputError
 from lbds.schemas.outputs import temporary_path, write_text
 
 
@@ -40,10 +40,13 @@ def load_rig(path: Path) -> Rig:
     """Read and check a rig file.
 
     Raises:
-        ConfigError: the file is missing, not YAML, or a device lacks a backend.
+        InputError: there is no such file.
+        ConfigError: the file cannot be read, is not YAML, or a device lacks a backend.
     """
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise InputError(f"rig file {path}: no such file") from err
     except OSError as err:
         raise ConfigError(f"rig file {path}: cannot read ({err.strerror})") from err
     except UnicodeDecodeError as err:
@@ -78,28 +81,31 @@ def _calibration(data: dict[str, Any], path: Path) -> dict[str, Any]:
         raise ConfigError(str(err)) from err
 
 
-def check_rig_output(path: Path, *, option: str = "--rig-out") -> None:
+def check_rig_output(path: Path) -> None:
     """Refuse to write a rig file over anything but a ``.yaml`` rig file.
 
     Raises:
         OutputError: the name does not end in ``.yaml``/``.yml``, the file exists and is not a
             rig file (a recording, say), which writing would destroy, or its folder cannot be
-            written (checked now, before any emulator starts).
+            written (checked now, before any emulator starts). Its ``parameter`` is ``"rig_out"``.
     """
     if path.suffix not in (".yaml", ".yml"):
-        raise OutputError(f"{option} {path}: a rig file ends in .yaml; give such a name")
+        raise OutputError(
+            f"{path}: a rig file ends in .yaml; give such a name", parameter="rig_out"
+        )
     if path.exists():
         try:
             load_rig(path)
         except ConfigError as err:
             raise OutputError(
-                f"{option} {path}: exists and is not a rig file; remove it or choose another name"
+                f"{path}: exists and is not a rig file; remove it or choose another name",
+                parameter="rig_out",
             ) from err
     temporary_path(path).unlink()  # raises the one-line "cannot write …" of a read-only folder
 
 
 def save_rig(rig: Rig, path: Path) -> None:
-    """Write a rig file (what ``lbds emulate --rig-out`` does), all at once.
+    """Write a rig file (the one ``lbds emulate`` writes for its emulators), all at once.
 
     A recorder waiting for the file never reads half of it
     (:func:`~lbds.schemas.outputs.write_text`).
@@ -107,4 +113,4 @@ def save_rig(rig: Rig, path: Path) -> None:
     body: dict[str, Any] = {"name": rig.name, "devices": rig.devices}
     if rig.calibration:
         body["calibration"] = rig.calibration
-    write_text(path, yaml.safe_dump(body, sort_keys=False), option="--rig-out")
+    write_text(path, yaml.safe_dump(body, sort_keys=False), label="rig file")

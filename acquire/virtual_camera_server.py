@@ -12,7 +12,7 @@ frames are while its host is away. After the last frame the server sends an end 
 closes. The wire format is :mod:`lbds.acquire.virtual_camera_wire`.
 
 **Exposure and gain** (GenICam's ``ExposureTime``/``Gain``): a client sets them with a control
-message on the same connection (``lbds record --adaptive-exposure``). Every frame is rendered with
+message on the same connection (the recorder's adaptive exposure). Every frame is rendered with
 the setting in force when its rendering started, and its header carries that exposure and gain.
 The exposure starts at the run's exposure start (the camera's timestamp plus its delay) and lasts
 the set time, so the frame comes due earlier when it is shorter.

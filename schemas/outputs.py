@@ -38,12 +38,15 @@ def refuse_inputs(
     output: str | os.PathLike[str],
     inputs: Iterable[str | os.PathLike[str] | None],
     *,
-    option: str = "--out",
+    label: str | None = None,
 ) -> None:
     """Raise when ``output`` is (by identity, or by path where it does not exist yet) an input.
 
+    Args:
+        label: a word naming the output in messages, put before its path (``"report"``).
+
     Raises:
-        OutputError: naming the option, the output and the input it would destroy.
+        OutputError: naming the output and the input it would destroy.
     """
     out_id = file_identity(output)
     out_path = Path(os.path.abspath(output))
@@ -55,8 +58,14 @@ def refuse_inputs(
         )
         if same:
             raise OutputError(
-                f"{option} {output}: that is the input {source}; write the output to another file"
+                f"{_named(output, label)}: that is the input {source}; write the output to another "
+                "file"
             )
+
+
+def _named(path: str | os.PathLike[str], label: str | None) -> str:
+    """``path``, after ``label`` when there is one: the thing an output's message begins with."""
+    return f"{label} {path}" if label else str(path)
 
 
 def os_error(err: OSError, path: str | os.PathLike[str]) -> OutputError:
@@ -97,23 +106,23 @@ def atomic_output(
     path: str | os.PathLike[str],
     *,
     inputs: Iterable[str | os.PathLike[str] | None] = (),
-    option: str = "--out",
+    label: str | None = None,
 ) -> Iterator[Path]:
     """Write a file all at once: yields a temporary path, renamed to ``path`` on success.
 
     Args:
         path: the output.
         inputs: files the output must not be (:func:`refuse_inputs`).
-        option: the command-line option that named ``path``, for messages.
+        label: a word naming the output in messages, put before its path (``"report"``).
 
     Raises:
         OutputError: the output is an input, or it cannot be written (disk full, no permission);
             the temporary file is removed and an existing ``path`` is untouched.
     """
     target = Path(path)
-    refuse_inputs(target, inputs, option=option)
+    refuse_inputs(target, inputs, label=label)
     if target.is_dir():
-        raise OutputError(f"{option} {target}: is a folder; give a file name")
+        raise OutputError(f"{_named(target, label)}: is a folder; give a file name")
     temporary = temporary_path(target)
     try:
         yield temporary
@@ -131,18 +140,18 @@ def write_text(
     text: str,
     *,
     inputs: Iterable[str | os.PathLike[str] | None] = (),
-    option: str = "--out",
+    label: str | None = None,
 ) -> None:
     """Write a text file atomically (:func:`atomic_output`)."""
-    with atomic_output(path, inputs=inputs, option=option) as temporary:
+    with atomic_output(path, inputs=inputs, label=label) as temporary:
         temporary.write_text(text)
 
 
-def create_folder(path: str | os.PathLike[str], *, option: str = "--out") -> Path:
+def create_folder(path: str | os.PathLike[str], *, label: str | None = None) -> Path:
     """Make an output folder (and its parents), or say in one line why it cannot be made."""
     folder = Path(path)
     if folder.exists() and not folder.is_dir():
-        raise OutputError(f"{option} {folder}: exists and is not a folder; give a folder")
+        raise OutputError(f"{_named(folder, label)}: exists and is not a folder; give a folder")
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:

@@ -35,7 +35,7 @@ def save_figure(fig: Any, out: Path, *, option: str = "--plot", **options: Any) 
         plt.close(fig)
         raise OutputError(f"{option} {out}: unknown image format .{fmt}; give a .png or .svg name")
     try:
-        with atomic_output(out, option=option) as temporary:
+        with atomic_output(out, label=option) as temporary:
             fig.savefig(temporary, format=fmt, **({"dpi": 110} | options))
     finally:
         plt.close(fig)
@@ -67,7 +67,7 @@ def contact_sheet(recording: Recording, out: Path, *, frames: int = 12, columns:
     ok, encoded = cv2.imencode(out.suffix or ".png", np.vstack(rows))
     if not ok:
         raise OutputError(f"{out}: OpenCV cannot write this image type; give a .png or .jpg name")
-    with atomic_output(out, option="contact sheet") as temporary:
+    with atomic_output(out, label="contact sheet") as temporary:
         temporary.write_bytes(encoded.tobytes())
     return out
 

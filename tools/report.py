@@ -249,7 +249,7 @@ def _write_samples(units: Sequence[Mapping[str, Any]], out: Path) -> dict[str, d
             pictures["sharp"] = sample["sharp"]
         for name, data in pictures.items():
             path = folder / f"{label}_{name}.png"
-            with atomic_output(path, option="report") as temporary:
+            with atomic_output(path, label="report") as temporary:
                 temporary.write_bytes(base64.b64decode(data))
             entry[name] = f"samples/{path.name}"
     return samples
@@ -324,8 +324,8 @@ def write_report(
     """
     create_folder(out)
     files = [out / "results.json", out / "tables.md"]
-    write_text(files[0], json.dumps(document, indent=1), option="report")
-    write_text(files[1], markdown_tables(document), option="report")
+    write_text(files[0], json.dumps(document, indent=1), label="report")
+    write_text(files[1], markdown_tables(document), label="report")
     create_folder(out / "roc")
     plots: dict[str, list[str]] = {}
     for label in document["splits"]:
@@ -337,7 +337,7 @@ def write_report(
     samples = _write_samples(units, out)
     files += [out / p for entry in samples.values() for p in entry.values()]
     index = out / "index.html"
-    write_text(index, _index_html(document, plots, samples), option="report")
+    write_text(index, _index_html(document, plots, samples), label="report")
     files.append(index)
     log.info("report: %d files in %s", len(files), out)
     return files

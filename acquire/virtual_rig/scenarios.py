@@ -11,12 +11,12 @@
 * ``calib-checkerboard``: the rig moved by hand in front of a checkerboard (camera and
   camera–gyro calibration), with FOG, IMU and OptiTrack.
 
-Every scenario runs on one physical rig (:class:`RigModel`): its lens (``--lens``), its rolling
-shutter (``--readout``) and how far the gyros' mounting is off the drawing (``--mounting-error``,
-drawn from ``--rig-seed``). The defaults are the thesis's rig: a distortion-free global-shutter
-camera with the gyros mounted as drawn.
+Every scenario runs on one physical rig (:class:`RigModel`): its lens (``lens``), its rolling
+shutter (``readout_s``) and how far the gyros' mounting is off the drawing
+(``mounting_error_deg``, drawn from ``rig_seed``), the arguments of :func:`scenario`. The defaults
+are the thesis's rig: a distortion-free global-shutter camera with the gyros mounted as drawn.
 
-Lenses (``--lens``):
+Lenses (``lens``):
 
 * ``pinhole``: the thesis's Flea2 with its 8 mm lens as an ideal pinhole, ``f`` = 8 / 0.00465 px.
 * ``radtan``: the same 8 mm lens with the barrel distortion of a real machine-vision lens
@@ -46,8 +46,8 @@ RADTAN_DISTORTION = (-0.25, 0.07, 4e-4, -3e-4, 0.0)
 #: The fisheye's focal length in Flea2 pixels (2.98 mm / 4.65 µm) and ``k1 k2 k3 k4``.
 FISHEYE_FOCAL_PX = 640.0
 FISHEYE_DISTORTION = (-0.0125, 0.0040, -0.0020, 0.0002)
-#: Largest --readout (s; a frame read out for longer than a 15 fps frame period cannot stream)
-#: and --mounting-error (degrees).
+#: Largest ``readout_s`` (a frame read out for longer than a 15 fps frame period cannot stream)
+#: and ``mounting_error_deg``.
 MAX_READOUT_S = 0.066
 MAX_MOUNTING_ERROR_DEG = 20.0
 
@@ -155,7 +155,7 @@ class RailScenario:
 
 #: The free-running camera's true rate: 0.13 % slow of its nominal 15 fps, which over a 40 s run
 #: drifts by 50 ms if one trusted the nominal rate. The thesis's own case, 14 fps where 15 were
-#: configured (§4.5.3), is ``--true-fps 14``.
+#: configured (§4.5.3), is ``true_fps=14``.
 THESIS_LIKE_TRUE_FPS = 14.98
 
 
@@ -233,7 +233,12 @@ def scenario(
     mounting_error_deg: float | None = None,
     rig_seed: int | None = None,
 ) -> Scenario:
-    """Look up a scenario and apply the command line's overrides, checking each."""
+    """Look up a scenario and apply the overrides given, checking each.
+
+    Raises:
+        ConfigError: an unknown name, or an override out of range or for another kind of
+            scenario; its ``parameter`` names the argument (``duration_s``, ``true_fps``, …).
+    """
     if name not in SCENARIOS:
         raise ConfigError(f"unknown scenario {name!r}; choose one of: {', '.join(SCENARIOS)}")
     chosen = _with_rig(SCENARIOS[name], lens, readout_s, mounting_error_deg, rig_seed)
@@ -248,26 +253,36 @@ def scenario(
         width, height = CAMERA_MODES[camera_mode]
         camera = replace(camera, width=width, height=height)
     if isinstance(chosen, RailScenario):
-        for option, value in (("--duration", duration_s), ("--true-fps", true_fps)):
+        for parameter, value in (("duration_s", duration_s), ("true_fps", true_fps)):
             if value is not None:
                 raise ConfigError(
-                    f"{option} applies to sensorhex scenarios; a rail set is triggered by "
-                    "position and lasts as long as its trigger programme"
+                    f"{parameter} applies to sensorhex scenarios; a rail set is triggered by "
+                    "position and lasts as long as its trigger programme",
+                    parameter=parameter,
                 )
         if mocap_loss is not None:
-            raise ConfigError("--mocap-loss applies to sensorhex scenarios (the rail has no mocap)")
+            raise ConfigError(
+                "mocap_loss applies to sensorhex scenarios (the rail has no mocap)",
+                parameter="mocap_loss",
+            )
         return replace(chosen, camera=camera)
     if duration_s is not None:
         if not 1.0 <= duration_s <= 600.0:
-            raise ConfigError(f"--duration {duration_s}: give 1 to 600 seconds")
+            raise ConfigError(
+                f"duration_s={duration_s}: give 1 to 600 seconds", parameter="duration_s"
+            )
         chosen = replace(chosen, duration_s=duration_s)
     if true_fps is not None:
         if not 1.0 <= true_fps <= 60.0:
-            raise ConfigError(f"--true-fps {true_fps}: give 1 to 60 frames per second")
+            raise ConfigError(
+                f"true_fps={true_fps}: give 1 to 60 frames per second", parameter="true_fps"
+            )
         camera = replace(camera, true_fps=true_fps)
     if mocap_loss is not None:
         if not 0.0 <= mocap_loss < 0.9:
-            raise ConfigError(f"--mocap-loss {mocap_loss}: give a fraction in [0, 0.9)")
+            raise ConfigError(
+                f"mocap_loss={mocap_loss}: give a fraction in [0, 0.9)", parameter="mocap_loss"
+            )
         chosen = replace(chosen, mocap_loss=mocap_loss)
     return replace(chosen, camera=camera)
 
@@ -287,18 +302,22 @@ def _with_rig(
         camera = replace(camera, lens=lens)
     if readout_s is not None:
         if not (np.isfinite(readout_s) and 0.0 <= readout_s <= MAX_READOUT_S):
-            raise ConfigError(f"--readout {readout_s}: give 0 to {MAX_READOUT_S} seconds")
+            raise ConfigError(
+                f"readout_s={readout_s}: give 0 to {MAX_READOUT_S} seconds", parameter="readout_s"
+            )
         camera = replace(camera, readout_s=float(readout_s))
     if mounting_error_deg is not None:
         if not (
             np.isfinite(mounting_error_deg) and 0 <= mounting_error_deg <= MAX_MOUNTING_ERROR_DEG
         ):
             raise ConfigError(
-                f"--mounting-error {mounting_error_deg}: give 0 to {MAX_MOUNTING_ERROR_DEG} degrees"
+                f"mounting_error_deg={mounting_error_deg}: give 0 to {MAX_MOUNTING_ERROR_DEG} "
+                "degrees",
+                parameter="mounting_error_deg",
             )
         rig = replace(rig, mounting_error_deg=float(mounting_error_deg))
     if rig_seed is not None:
         if not 0 <= rig_seed <= 2**32 - 1:
-            raise ConfigError(f"--rig-seed {rig_seed}: give 0 … 2³²−1")
+            raise ConfigError(f"rig_seed={rig_seed}: give 0 … 2³²−1", parameter="rig_seed")
         rig = replace(rig, rig_seed=int(rig_seed))
     return replace(chosen, camera=camera, rig=rig)

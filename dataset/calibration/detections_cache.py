@@ -73,7 +73,7 @@ def store(recording: Path, target_spec: str, found: Detections) -> None:
     views = found.views
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_output(path, option="cache") as temporary, temporary.open("wb") as sink:
+        with atomic_output(path, label="cache") as temporary, temporary.open("wb") as sink:
             np.savez(
                 sink,
                 t_ns=np.array([v.t_ns for v in views], dtype=np.int64),

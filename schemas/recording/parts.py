@@ -1,4 +1,4 @@
-"""Recordings in parts: numbered parts and their manifest (``lbds record --split-duration S``).
+"""Recordings in parts: numbered parts and their manifest (``lbds record`` with a split duration).
 
 A long session can be written as several MCAP files, ``RUN_0000.mcap``, ``RUN_0001.mcap``, …,
 each a complete recording on its own (its own summary and the same metadata records, so any part
@@ -16,7 +16,7 @@ atomically (a temporary file beside it, renamed) whenever a part opens or closes
                 "start_ns": …, "end_ns": …, "size_bytes": …, "topics": {"/fog": 36000, …}}, …]}
 
 ``file`` is relative to the manifest's folder. ``complete`` is false while recording (and after
-a crash: ``lbds recover RUN.parts.json --out FIXED.parts.json`` rewrites every part). Each part
+a crash: :func:`lbds.schemas.recording.recover.recover_parts` rewrites every part). Each part
 also carries the metadata record ``lbds.part`` (the recording's ``id``, its ``part`` number and
 the split settings), so that parts given as files are known to belong together.
 """
@@ -139,8 +139,8 @@ def write_manifest(path: Path, manifest: Manifest) -> None:
 
 def _bad(path: Path, what: str) -> RecordingError:
     return RecordingError(
-        f"{path}: {what}; give the {MANIFEST_SUFFIX} that `lbds record --split-duration` wrote, "
-        "or the part files (.mcap) themselves"
+        f"{path}: {what}; give the {MANIFEST_SUFFIX} written with a recording's parts, or the "
+        "part files (.mcap) themselves"
     )
 
 

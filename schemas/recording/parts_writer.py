@@ -3,8 +3,8 @@
 :class:`PartsWriter` has the interface of :class:`~lbds.schemas.recording.writer.RecordingWriter`
 and rolls over to ``RUN_0001.mcap``, ``RUN_0002.mcap``, … when its caller says a part may end
 (:meth:`PartsWriter.rotate_if_due`, called by the recorder between two samples) and a part has
-lasted the split duration or reached the split size, as rosbag2's ``--max-bag-duration`` and
-``--max-bag-size`` do. Every part is a complete recording: the metadata records given so far are
+lasted the split duration or reached the split size, as rosbag2's maximum bag duration and size
+do. Every part is a complete recording: the metadata records given so far are
 written again at its start, with ``lbds.part`` naming the recording and the part. The manifest
 (:mod:`lbds.schemas.recording.parts`) is rewritten atomically whenever a part opens or closes.
 
@@ -291,8 +291,7 @@ class FreeSpaceGuard:
 
     Args:
         folder: where the recording is written.
-        min_free_bytes: the floor of the margin (``lbds record --min-free MB``; 0 turns the guard
-            off).
+        min_free_bytes: the floor of the margin (0 turns the guard off).
     """
 
     def __init__(self, folder: Path, *, min_free_bytes: int = DEFAULT_MIN_FREE_BYTES) -> None:

@@ -326,7 +326,7 @@ def recover(broken: Path, out: Path) -> RecoveryReport:
                 raise RecordingError(
                     f"{broken}: not an MCAP file (wrong magic bytes); nothing to recover"
                 )
-            with atomic_output(out, inputs=[broken], option="--out") as temporary:
+            with atomic_output(out, inputs=[broken]) as temporary:
                 report = _rewrite(data, temporary, broken)
     log.info("%s: recovered into %s (%d damaged ranges)", broken, out, len(report.damaged))
     return report
@@ -376,7 +376,9 @@ def recover_parts(manifest: Path, out: Path) -> list[tuple[Path, RecoveryReport]
     """
     source = parts.load_manifest(manifest)
     if not out.name.endswith(parts.MANIFEST_SUFFIX):
-        raise OutputError(f"--out {out}: give a manifest name ending in {parts.MANIFEST_SUFFIX}")
+        raise OutputError(
+            f"{out}: give a manifest name ending in {parts.MANIFEST_SUFFIX}", parameter="out"
+        )
     broken = [manifest.with_name(entry.file) for entry in source.parts]
     for index, path in enumerate(broken):
         if not path.exists():
@@ -386,7 +388,7 @@ def recover_parts(manifest: Path, out: Path) -> list[tuple[Path, RecoveryReport]
             )
     targets = [parts.part_path(out, index) for index in range(len(broken))]
     for target in [*targets, out]:
-        refuse_inputs(target, [manifest, *broken], option="--out")
+        refuse_inputs(target, [manifest, *broken])
     fixed = parts.Manifest(
         id=source.id,
         recording=parts.recording_stem(out),

@@ -179,8 +179,9 @@ def test_a_rig_that_cannot_adapt_is_refused_in_one_line(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no camera_matrix"):
         gyro_rotations({"R_camera_fog": R_CAMERA_FOG}, {"fog": fog})
     rig = Rig("no camera", {"fog": {"backend": "fog_vg941", "port": "/dev/null"}}, CALIBRATION)
-    with pytest.raises(ConfigError, match="--adaptive-exposure"):
+    with pytest.raises(ConfigError, match="adaptive_exposure: the rig has no camera") as refused:
         Recorder(rig, tmp_path / "run.mcap", adaptive_exposure=10.0)
+    assert refused.value.parameter == "adaptive_exposure"  # the CLI names its option for it
     with pytest.raises(ConfigError, match="cannot set an exposure"):
         create("fog", {"backend": "fog_vg941", "port": "/dev/null"}).set_exposure(0.01)
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from lbds.acquire.rig import Rig, load_rig, save_rig
-from lbds.schemas.errors import ConfigError
+from lbds.schemas.errors import ConfigError, InputError
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "rig.example.yaml"
 
@@ -41,7 +41,7 @@ def test_broken_rig_files_name_the_problem(tmp_path: Path, text: str, message: s
     path.write_text(text)
     with pytest.raises(ConfigError, match=message):
         load_rig(path)
-    with pytest.raises(ConfigError, match="cannot read"):
+    with pytest.raises(InputError, match=r"missing\.yaml: no such file"):
         load_rig(tmp_path / "missing.yaml")
 
 

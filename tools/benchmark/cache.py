@@ -79,4 +79,4 @@ def load_cached(cache: Path, unit: Unit) -> dict[str, Any] | None:
 
 def store(cache: Path, result: dict[str, Any]) -> None:
     """Store a unit's result (:func:`lbds.tools.benchmark.run_unit`) in the folder ``cache``."""
-    write_text(_cache_path(cache, result["key"]), json.dumps(result), option="cache")
+    write_text(_cache_path(cache, result["key"]), json.dumps(result), label="cache")

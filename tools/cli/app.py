@@ -40,7 +40,7 @@ def _root(
     )
 
 
-def _progress() -> Progress:
+def new_progress() -> Progress:
     return Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -51,7 +51,7 @@ def _progress() -> Progress:
     )
 
 
-class _Bars:
+class ProgressBars:
     """One rich progress bar per step name, for the library's ``progress(step, done, total)``."""
 
     def __init__(self, progress: Progress) -> None:

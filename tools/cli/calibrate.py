@@ -12,8 +12,8 @@ from rich.table import Table
 
 from lbds.schemas.errors import ConfigError, InputError
 from lbds.schemas.outputs import write_text
-from lbds.tools.cli.app import _Bars, _progress, app, console
-from lbds.tools.cli.options import _output
+from lbds.tools.cli.app import ProgressBars, app, console, new_progress
+from lbds.tools.cli.options import check_output
 
 if TYPE_CHECKING:
     from lbds.dataset.calibration.detections import Detections
@@ -61,7 +61,9 @@ def _image_size(text: str | None) -> tuple[int, int] | None:
     return width, height
 
 
-def _read_views(source: Path, target: "TargetSpec", bars: "_Bars") -> tuple["Detections", str]:
+def _read_views(
+    source: Path, target: "TargetSpec", bars: "ProgressBars"
+) -> tuple["Detections", str]:
     """The source's views and what kind of source it is (``csv``, ``images``, ``recording``)."""
     from lbds.dataset.calibration.detections import (
         read_detections_csv,
@@ -140,13 +142,15 @@ def camera_command(
     from lbds.tools.calibration_plots import coverage_plot
 
     spec = parse_target(target)
-    _output(out, option="--out", suffixes=(".yaml", ".yml"), inputs=(source,))
+    check_output(out, option="--out", suffixes=(".yaml", ".yml"), inputs=(source,))
     coverage = coverage or out.with_name(f"{out.stem}.coverage.png")
-    _output(coverage, option="--coverage", suffixes=(".png", ".svg", ".pdf"), inputs=(source, out))
+    check_output(
+        coverage, option="--coverage", suffixes=(".png", ".svg", ".pdf"), inputs=(source, out)
+    )
     size = _image_size(image_size)
     start = time.perf_counter()
-    with _progress() as progress:
-        bars = _Bars(progress)
+    with new_progress() as progress:
+        bars = ProgressBars(progress)
         detections, kind = _read_views(source, spec, bars)
         if detections.image_size is not None:
             if size is not None and size != detections.image_size:

@@ -12,9 +12,9 @@ import yaml
 from rich.table import Table
 
 from lbds.schemas.outputs import write_text
-from lbds.tools.cli.app import _Bars, _progress, console
+from lbds.tools.cli.app import ProgressBars, console, new_progress
 from lbds.tools.cli.calibrate import calibrate_app
-from lbds.tools.cli.options import _output, _positive
+from lbds.tools.cli.options import check_output, positive_finite
 
 if TYPE_CHECKING:
     from lbds.dataset.calibration.camera_imu import CameraGyroCalibration
@@ -99,7 +99,7 @@ def camera_imu_command(
         float,
         typer.Option(
             help="Search the time offset over ± this many seconds.",
-            callback=_positive("seconds", most=5.0),
+            callback=positive_finite("seconds", most=5.0),
         ),
     ] = 0.5,
     bootstrap: Annotated[
@@ -119,15 +119,17 @@ def camera_imu_command(
 
     kind = gyro_source_kind(source, gyro)
     gyro_file = Path(gyro) if kind == "csv" and gyro is not None else None
-    _output(out, option="--out", suffixes=(".yaml", ".yml"), inputs=(source, camera, gyro_file))
+    check_output(
+        out, option="--out", suffixes=(".yaml", ".yml"), inputs=(source, camera, gyro_file)
+    )
     cam = Camera.from_calibration(read_calibration_file(camera), source=str(camera))
     if kind == "csv":
         assert gyro_file is not None
         inputs = csv_inputs(source, gyro_file, target=target)
     else:
-        with _progress() as progress:
+        with new_progress() as progress:
             inputs = recording_inputs(
-                source, target=target, gyro_topic=gyro, progress=_Bars(progress)
+                source, target=target, gyro_topic=gyro, progress=ProgressBars(progress)
             )
     found = calibrate_views_gyro(
         inputs.views,

@@ -6,10 +6,10 @@ from typing import Annotated, Any
 import typer
 
 from lbds.schemas.outputs import create_folder, refuse_inputs
-from lbds.tools.cli.app import _progress, app, console
+from lbds.tools.cli.app import app, console, new_progress
 from lbds.tools.cli.options import (
-    _count,
-    _port,
+    at_least_one,
+    port_number,
 )
 
 
@@ -46,18 +46,19 @@ def bench_command(
         typer.Option(help="tcp://host:port of a Dask scheduler, or 'synchronous' (no Dask)."),
     ] = None,
     workers: Annotated[
-        int | None, typer.Option(help="Local cluster workers (default: cores).", callback=_count)
+        int | None,
+        typer.Option(help="Local cluster workers (default: cores).", callback=at_least_one),
     ] = None,
     frames: Annotated[
-        int | None, typer.Option(help="At most N frames per sequence.", callback=_count)
+        int | None, typer.Option(help="At most N frames per sequence.", callback=at_least_one)
     ] = None,
-    batch: Annotated[int, typer.Option(help="Frames per work unit.", callback=_count)] = 4,
+    batch: Annotated[int, typer.Option(help="Frames per work unit.", callback=at_least_one)] = 4,
     threads: Annotated[
         int | None,
         typer.Option(
             help="OpenCV and FFT threads per worker (default 1; synchronous: LBDS_THREADS or "
             "all cores).",
-            callback=_count,
+            callback=at_least_one,
         ),
     ] = None,
     thresholds: Annotated[
@@ -82,12 +83,12 @@ def bench_command(
         raise ConfigError("lbds bench needs split files and --out REPORT (or --list-methods)")
     for split_path in splits:
         refuse_inputs(out, [split_path])
-    create_folder(out)
+    create_folder(out, label="--out")
     overrides: dict[str, dict[str, Any]] = {}
     for text in param or []:
         name, key, value = parse_param(text)
         overrides.setdefault(name, {})[key] = value
-    with _progress() as bar:
+    with new_progress() as bar:
         task = bar.add_task("bench", total=None)
         run = run_bench(
             splits,
@@ -130,7 +131,7 @@ def view_command(
         typer.Argument(help="A recording (.mcap, or a RUN.parts.json) or a split (.h5)."),
     ],
     port: Annotated[
-        int, typer.Option(help="Port on 127.0.0.1; 0 picks a free one.", callback=_port)
+        int, typer.Option(help="Port on 127.0.0.1; 0 picks a free one.", callback=port_number)
     ] = 0,
     no_browser: Annotated[
         bool, typer.Option("--no-browser", help="Only print the address.")
@@ -143,5 +144,5 @@ def view_command(
     from lbds.tools.viewer import serve
 
     if sync is not None:
-        refuse_inputs(sync, [file], option="--sync")
+        refuse_inputs(sync, [file], label="--sync")
     serve(file, port=port, open_browser=not no_browser, sync_path=sync, announce=console.print)

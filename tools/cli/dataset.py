@@ -10,12 +10,12 @@ from rich.table import Table
 
 from lbds.schemas.errors import ConfigError, LbdsError
 from lbds.schemas.outputs import create_folder, write_text
-from lbds.tools.cli.app import _Bars, _progress, app, console, err_console
+from lbds.tools.cli.app import ProgressBars, app, console, err_console, new_progress
 from lbds.tools.cli.options import (
-    _offset_s,
-    _output,
-    _positive,
-    _seed,
+    check_output,
+    offset_within_1s,
+    positive_finite,
+    seed_in_range,
 )
 
 
@@ -27,7 +27,7 @@ def sync_command(
         float,
         typer.Option(
             help="Seconds from the camera's timestamp to its exposure start (datasheet).",
-            callback=_offset_s,
+            callback=offset_within_1s,
         ),
     ] = 0.0,
     plot: Annotated[
@@ -51,9 +51,9 @@ def sync_command(
     from lbds.dataset.camera_sync import synchronise
 
     files = list(calibration or [])
-    _output(out, option="--out", suffixes=(".json",), inputs=(recording, *files))
+    check_output(out, option="--out", suffixes=(".json",), inputs=(recording, *files))
     if plot is not None:
-        _output(
+        check_output(
             plot, option="--plot", suffixes=(".png", ".svg", ".pdf"),
             inputs=(recording, out, *files),
         )  # fmt: skip
@@ -172,7 +172,7 @@ def export_command(
     """Export recordings to a benchmark split: frames, exposures, PSF grids, corners, motion."""
     from lbds.dataset.export import export_split
 
-    _output(
+    check_output(
         out,
         option="--out",
         suffixes=(".h5", ".hdf5"),
@@ -180,7 +180,7 @@ def export_command(
     )
     if sync and len(sync) != len(recordings):
         raise ConfigError(f"give one --sync per recording ({len(recordings)}), or none")
-    with _progress() as progress:
+    with new_progress() as progress:
         summary = export_split(
             recordings,
             split=split,
@@ -188,7 +188,7 @@ def export_command(
             grid=_parse_grid(grid),
             sync_paths=list(sync) if sync else None,
             calibration_files=list(calibration or []),
-            progress=_Bars(progress),
+            progress=ProgressBars(progress),
         )
     frames = sum(summary.sequences.values())
     table = Table("sequence", "frames", "left out", title=f"{out} ({split})")
@@ -210,7 +210,8 @@ def build_benchmark_command(
         "splits"
     ),
     seed: Annotated[
-        int, typer.Option(help="Random seed of every simulation (0 … 2³²−1).", callback=_seed)
+        int,
+        typer.Option(help="Random seed of every simulation (0 … 2³²−1).", callback=seed_in_range),
     ] = 0,
     splits: Annotated[
         str | None, typer.Option(help="Comma-separated subset, e.g. Sp02,Sp05 (default all).")
@@ -223,23 +224,23 @@ def build_benchmark_command(
         float | None,
         typer.Option(
             help="Cut every robot run to this many seconds.",
-            callback=_positive("seconds"),
+            callback=positive_finite("seconds"),
         ),
     ] = None,
 ) -> None:
     """Simulate, sync and export every split (Sp02 … Sp13, zoom, SensoRHex); resumable."""
     from lbds.dataset.benchmark_build import SPLITS, build_benchmark
 
-    create_folder(out)
+    create_folder(out, label="--out")
     start = time.perf_counter()
-    with _progress() as progress:
+    with new_progress() as progress:
         written = build_benchmark(
             out,
             seed=seed,
             splits=splits.split(",") if splits else SPLITS,
             scenes=scenes.split(",") if scenes else None,
             robot_duration_s=robot_duration,
-            progress=_Bars(progress),
+            progress=ProgressBars(progress),
         )
     for path in written:
         console.print(f"{path}: {path.stat().st_size / 2**20:.0f} MiB")

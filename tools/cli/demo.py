@@ -14,9 +14,9 @@ from lbds.tools.cli.app import app, console
 from lbds.tools.cli.consumers import bench_command
 from lbds.tools.cli.dataset import export_command, sync_command, validate_command
 from lbds.tools.cli.options import (
-    _seed,
+    seed_in_range,
 )
-from lbds.tools.cli.recording import _info_table, _record_with_live_view
+from lbds.tools.cli.recording import info_table, record_with_live_view
 
 
 @app.command("demo")
@@ -24,7 +24,7 @@ def demo_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for every output.")] = Path(
         "demo-out"
     ),
-    seed: Annotated[int, typer.Option(help="Random seed (0 … 2³²−1).", callback=_seed)] = 0,
+    seed: Annotated[int, typer.Option(help="Random seed (0 … 2³²−1).", callback=seed_in_range)] = 0,
     view: Annotated[
         bool, typer.Option("--view", help="Then open the viewer on the demo's recording.")
     ] = False,
@@ -37,7 +37,7 @@ def demo_command(
     from lbds.acquire.rig import save_rig
     from lbds.tools.plots import contact_sheet, motion_plot
 
-    create_folder(out)
+    create_folder(out, label="--out")
     recording_path = out / "sensorhex-22.mcap"
     sync_path = out / "sensorhex-22.sync.json"
     split_path = out / "SensoRHex.h5"
@@ -59,7 +59,7 @@ def demo_command(
             recorder.stop()
 
         threading.Thread(target=stop_after_the_run, daemon=True).start()
-        _record_with_live_view(recorder, recording_path)
+        record_with_live_view(recorder, recording_path)
     finally:
         emulation.stop()
     console.print(f"   emulators sent: {json.dumps(emulation.counts())}")
@@ -67,7 +67,7 @@ def demo_command(
     with Recording(recording_path) as recording:
         info = describe(recording)
         write_text(out / "info.json", json.dumps(info, indent=1))
-        _info_table(info)
+        info_table(info)
         console.print("4/7 contact sheet and motion plot")
         sheet = contact_sheet(recording, out / "contact_sheet.png")
         plot = motion_plot(recording, out / "motion.png")

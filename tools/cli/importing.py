@@ -7,8 +7,8 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from lbds.tools.cli.app import _Bars, _progress, app, console, err_console
-from lbds.tools.cli.options import _output
+from lbds.tools.cli.app import ProgressBars, app, console, err_console, new_progress
+from lbds.tools.cli.options import check_output
 
 
 @app.command("import")
@@ -60,12 +60,12 @@ def import_command(
     """Import a ROS bag, an ASL folder or a video + .gcsv as a recording (source: imported)."""
     from lbds.dataset.importers import TopicChoice, import_recording
 
-    _output(out, option="--out", suffixes=(".mcap",), inputs=(source, calibration, gyro))
+    check_output(out, option="--out", suffixes=(".mcap",), inputs=(source, calibration, gyro))
     choice = TopicChoice(image=image, imu=imu, pose=pose, camera_info=camera_info)
-    with _progress() as progress:
+    with new_progress() as progress:
         summary = import_recording(
             source, out=out, exposure_s=exposure, choice=choice, calibration_file=calibration,
-            gyro_log=gyro, progress=_Bars(progress),
+            gyro_log=gyro, progress=ProgressBars(progress),
         )  # fmt: skip
     table = Table("role", "source stream", title=f"{source} ({summary.kind}) → {out}")
     for role, stream in summary.topics.items():

@@ -22,14 +22,27 @@ from lbds.acquire.virtual_rig.scenarios import (
 from lbds.schemas.errors import ConfigError, LbdsError
 from lbds.schemas.recording.parts_writer import DEFAULT_MIN_FREE_BYTES
 from lbds.schemas.recording.reader import Recording, describe
-from lbds.tools.cli.app import _progress, app, console, err_console
+from lbds.tools.cli.app import app, console, err_console, new_progress
 from lbds.tools.cli.options import (
-    _fraction,
-    _output,
-    _port,
-    _positive,
-    _seed,
+    OUT,
+    check_output,
+    fraction_below_one,
+    options_named,
+    port_number,
+    positive_finite,
+    seed_in_range,
 )
+
+#: The options of ``simulate`` (and ``demo``) for the scenario's and the simulation's arguments.
+SIMULATE_OPTIONS = {
+    **OUT,
+    "duration_s": "--duration",
+    "true_fps": "--true-fps",
+    "mocap_loss": "--mocap-loss",
+    "readout_s": "--readout",
+    "mounting_error_deg": "--mounting-error",
+    "rig_seed": "--rig-seed",
+}
 
 
 def run_simulation(
@@ -59,7 +72,7 @@ def run_simulation(
         mounting_error_deg=mounting_error,
         rig_seed=rig_seed,
     )
-    with _progress() as progress:
+    with new_progress() as progress:
         task = progress.add_task(f"simulating {name}", total=None)
 
         def report(_stage: str, done: int, total: int) -> None:
@@ -88,6 +101,7 @@ def _at_most(unit: str, most: float) -> Callable[[float], float]:
 
 
 @app.command("simulate")
+@options_named(SIMULATE_OPTIONS)
 def simulate_command(
     scenario_name: Annotated[
         str, typer.Argument(metavar="SCENARIO", help=f"One of: {', '.join(SCENARIOS)}.")
@@ -95,14 +109,16 @@ def simulate_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
     seed: Annotated[
         int,
-        typer.Option(help="Random seed (0 … 2³²−1); same seed, same recording.", callback=_seed),
+        typer.Option(
+            help="Random seed (0 … 2³²−1); same seed, same recording.", callback=seed_in_range
+        ),
     ] = 0,
     duration: Annotated[
         float | None,
         typer.Option(
             help="Seconds of robot walk or of hand-held calibration (sensorhex, "
             "calib-checkerboard; default Table 4.3, 60 s).",
-            callback=_positive("seconds"),
+            callback=positive_finite("seconds"),
         ),
     ] = None,
     scene: Annotated[str | None, typer.Option(help=f"One of: {', '.join(SCENES)}.")] = None,
@@ -111,13 +127,14 @@ def simulate_command(
         float | None,
         typer.Option(
             help="True camera frame rate (sensorhex; default 14.98 of nominal 15; thesis: 14).",
-            callback=_positive("frames per second", most=200),
+            callback=positive_finite("frames per second", most=200),
         ),
     ] = None,
     mocap_loss: Annotated[
         float | None,
         typer.Option(
-            help="Fraction of mocap frames lost (sensorhex; default 0.1).", callback=_fraction
+            help="Fraction of mocap frames lost (sensorhex; default 0.1).",
+            callback=fraction_below_one,
         ),
     ] = None,
     lens: Annotated[
@@ -147,7 +164,7 @@ def simulate_command(
         int,
         typer.Option(
             help="Seed of the rig itself (its mounting error), not of the run (0 … 2³²−1).",
-            callback=_seed,
+            callback=seed_in_range,
         ),
     ] = 0,
 ) -> None:
@@ -156,7 +173,7 @@ def simulate_command(
     The truth's "calibration" is the rig's true one (lens, rolling shutter, mounting); the
     recording carries the uncalibrated one a rig file holds ("recorded_calibration").
     """
-    _output(out, option="--out", suffixes=(".mcap",))
+    check_output(out, option="--out", suffixes=(".mcap",))
     start = time.perf_counter()
     result = run_simulation(
         scenario_name,
@@ -179,7 +196,7 @@ def simulate_command(
     )
 
 
-def _info_table(info: dict[str, Any]) -> None:
+def info_table(info: dict[str, Any]) -> None:
     console.print(
         f"[bold]{info['file']}[/bold]  {info['size_bytes'] / 1e6:.1f} MB, "
         f"{info['duration_s']:.2f} s, {info['messages']} messages in {info['chunks']} chunks"
@@ -280,7 +297,7 @@ def _show_recording(source: Path | list[Path], *, as_json: bool) -> None:
         if as_json:
             sys.stdout.write(json.dumps(info, indent=1) + "\n")
         else:
-            _info_table(info)
+            info_table(info)
         recording.metadata()  # shown as stored above; now say what is wrong with it, if anything
 
 
@@ -313,13 +330,21 @@ def _status_table(statuses: list[Any], bytes_written: int, elapsed_s: float) -> 
 
 
 @app.command("record")
+@options_named(
+    {**OUT, "adaptive_exposure": "--adaptive-exposure"},
+    {
+        "overwrite": ", or --overwrite to replace it once the new recording has data",
+        "min_free_bytes": " (or lower --min-free)",
+    },
+)
 def record_command(
     rig: Annotated[Path, typer.Option("--rig", help="The rig file (YAML).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
     duration: Annotated[
         float | None,
         typer.Option(
-            help="Stop after this many seconds (default: Ctrl-C).", callback=_positive("seconds")
+            help="Stop after this many seconds (default: Ctrl-C).",
+            callback=positive_finite("seconds"),
         ),
     ] = None,
     overwrite: Annotated[
@@ -335,7 +360,7 @@ def record_command(
             metavar="MAX_BLUR_PX",
             help="Set the camera's exposure (and gain) from the gyro so that the predicted blur "
             "stays under this many pixels (never longer than the rig file's exposure).",
-            callback=_positive("pixels", most=1000),
+            callback=positive_finite("pixels", most=1000),
         ),
     ] = None,
     split_duration: Annotated[
@@ -345,7 +370,7 @@ def record_command(
             metavar="S",
             help="Write OUT_0000.mcap, OUT_0001.mcap, ... and OUT.parts.json, a new part every "
             "S seconds; every command takes the .parts.json as the recording.",
-            callback=_positive("seconds"),
+            callback=positive_finite("seconds"),
         ),
     ] = None,
     split_size: Annotated[
@@ -354,7 +379,7 @@ def record_command(
             "--split-size",
             metavar="MB",
             help="Also (or instead) start a new part once one holds this many MB.",
-            callback=_positive("MB"),
+            callback=positive_finite("MB"),
         ),
     ] = None,
     min_free: Annotated[
@@ -375,7 +400,7 @@ def record_command(
     from lbds.acquire.recorder import Recorder
     from lbds.acquire.rig import load_rig
 
-    _output(out, option="--out", suffixes=(".mcap",), inputs=(rig,))
+    check_output(out, option="--out", suffixes=(".mcap",), inputs=(rig,))
     _wait_for(rig, seconds=RIG_WAIT_S)
     recorder = Recorder(
         load_rig(rig),
@@ -389,7 +414,7 @@ def record_command(
     )
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: recorder.stop())
-    _record_with_live_view(recorder, out)
+    record_with_live_view(recorder, out)
 
 
 RIG_WAIT_S = 15.0
@@ -412,7 +437,7 @@ def _wait_for(path: Path, *, seconds: float) -> None:
         time.sleep(0.1)
 
 
-def _record_with_live_view(recorder: Any, out: Path) -> None:
+def record_with_live_view(recorder: Any, out: Path) -> None:
     """Run a recorder with the live table of rates and losses; fail if it dropped anything."""
     from rich.live import Live
 
@@ -441,31 +466,42 @@ def _record_with_live_view(recorder: Any, out: Path) -> None:
 
 
 @app.command("emulate")
+@options_named(
+    {
+        "rig_out": "--rig-out",
+        "duration_s": "--duration",
+        "true_fps": "--true-fps",
+        "mocap_loss": "--mocap-loss",
+    }
+)
 def emulate_command(
     scenario_name: Annotated[
         str, typer.Argument(metavar="SCENARIO", help="A sensorhex-* scenario.")
     ],
     rig_out: Annotated[Path, typer.Option("--rig-out", help="The rig file to write (YAML).")],
     seed: Annotated[
-        int, typer.Option(help="Random seed of the virtual run (0 … 2³²−1).", callback=_seed)
+        int,
+        typer.Option(help="Random seed of the virtual run (0 … 2³²−1).", callback=seed_in_range),
     ] = 0,
     duration: Annotated[
         float | None,
-        typer.Option(help="Seconds of walk to serve.", callback=_positive("seconds")),
+        typer.Option(help="Seconds of walk to serve.", callback=positive_finite("seconds")),
     ] = None,
     mocap_loss: Annotated[
         float | None,
-        typer.Option(help="Fraction of NatNet frames the server drops.", callback=_fraction),
+        typer.Option(
+            help="Fraction of NatNet frames the server drops.", callback=fraction_below_one
+        ),
     ] = None,
     natnet_port: Annotated[
         int,
-        typer.Option(help="Motive's command port (data: +1; 0: free ports).", callback=_port),
+        typer.Option(help="Motive's command port (data: +1; 0: free ports).", callback=port_number),
     ] = 1510,
     true_fps: Annotated[
         float | None,
         typer.Option(
             help="The camera's true frame rate (default 14.98; thesis: 14).",
-            callback=_positive("frames per second", most=200),
+            callback=positive_finite("frames per second", most=200),
         ),
     ] = None,
 ) -> None:
@@ -506,6 +542,7 @@ def emulate_command(
 
 
 @app.command("recover")
+@options_named()
 def recover_command(
     broken: Annotated[
         Path,
@@ -524,12 +561,12 @@ def recover_command(
     from lbds.schemas.recording.recover import recover, recover_parts
 
     if is_manifest(broken):
-        _output(out, option="--out", suffixes=(".json",), inputs=(broken,))
+        check_output(out, option="--out", suffixes=(".json",), inputs=(broken,))
         for path, part_report in recover_parts(broken, out):
             _recover_report(path, part_report)
         console.print(f"{out}: the manifest of the recovered parts")
         return
-    _output(out, option="--out", suffixes=(".mcap",), inputs=(broken,))
+    check_output(out, option="--out", suffixes=(".mcap",), inputs=(broken,))
     _recover_report(out, recover(broken, out))
 
 
