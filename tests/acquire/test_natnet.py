@@ -24,7 +24,6 @@ V3 = nn.Version(3, 0, 0, 0)
 VERSIONS = [nn.Version(*mm) for mm in nn.KNOWN_VERSIONS]
 
 
-
 def _load_pcapng() -> ModuleType:
     """tests/acquire/pcapng.py (tests are not a package; pytest runs in importlib mode)."""
     name = "lbds_tests_pcapng"

@@ -19,7 +19,6 @@ FIXTURE = Path(__file__).resolve().parents[1] / "data" / "fixtures" / "euroc-imu
 TARGET = "aprilgrid:6x6:0.088:0.3"
 
 
-
 def lbds(*args: str | Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run([LBDS, *map(str, args)], capture_output=True, text=True, timeout=600)
 
