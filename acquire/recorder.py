@@ -240,7 +240,9 @@ class Recorder:
             )
         if out.exists() and not overwrite and not self.split:
             raise OutputError(
-                f"{out}: exists; give a new name", parameter="out", remedy="overwrite"
+                f"{out}: exists; give a new name, or overwrite it",
+                parameter="out",
+                remedy="overwrite",
             )
         if out.is_dir():
             raise OutputError(f"{out}: is a folder; give a file name (.mcap)", parameter="out")
@@ -403,7 +405,8 @@ class Recorder:
         if self.ended_early is not None:
             raise OutputError(
                 f"{self.written}: recording ended after {time.monotonic() - self._started:.1f} s: "
-                f"{self.ended_early}; it is finalised; free some space",
+                f"{self.ended_early}; it is finalised; free some space or lower the guard's "
+                "floor",
                 remedy="min_free_bytes",
             )
         return final

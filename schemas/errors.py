@@ -5,9 +5,10 @@ names the thing at fault (a file, a field, a device, an argument's value) and th
 command-line option. A front end that took the value under its own name adds that name:
 :attr:`LbdsError.parameter` says which argument's value is at fault (the message then begins with
 that value), :attr:`LbdsError.remedy` which argument, given or changed, would remedy it (the one
-that supplies what is missing, say). The command line (``lbds.tools.cli``) puts its option's name
-before the value and says after the message which option to give, and turns any
-:class:`LbdsError` into one line on stderr and exit status 1.
+that supplies what is missing, say; the message then ends with that remedy in the library's
+words). The command line (``lbds.tools.cli``) puts its option's name before the value and after
+the remedy (``--out run.mcap: exists; give a new name, or overwrite it (--overwrite)``), and turns
+any :class:`LbdsError` into one line on stderr and exit status 1.
 
 A file that is not there ("no such file") is an error of what the file should have been: a
 recording's is a :class:`RecordingError`, a split's a :class:`SplitError`, and that of every other
@@ -28,8 +29,9 @@ class LbdsError(Exception):
             ``<parameter>=<value>`` where the value alone would not name the thing, or with the
             parameter's name where the value is not the problem (``"duration_s applies to …"``).
         remedy: the library's name of the argument that, given or changed, would remedy the
-            error (``"calibration"``, ``"gyro"``, ``"exposure_s"``, ``"overwrite"``). The message
-            then leaves that remedy to the front end, or words it without an option's name.
+            error (``"calibration"``, ``"gyro"``, ``"exposure_s"``, ``"overwrite"``); the message
+            then ends with that remedy in words (``…; give a calibration file``), after which a
+            front end can name its own option for the argument.
     """
 
     def __init__(

@@ -11,7 +11,7 @@ sensor (in ``SOURCE`` or ``SOURCE/mav0``), each with ``data.csv`` and ``sensor.y
 * a pose: ``vicon0`` or ``state_groundtruth_estimate0`` rows ``timestamp [ns], p_x, p_y, p_z
   [m], q_w, q_x, q_y, q_z, …`` (the body's pose in the world frame).
 
-Kinds are told by the CSV header, streams named by their folder (``--image cam0``). The
+Kinds are told by the CSV header, streams named by their folder (``TopicChoice(image="cam0")``). The
 calibration record: the camera's fields, ``T_BS_camera`` and ``T_BS_imu`` (4 × 4) and
 ``R_camera_imu = R_BS_cameraᵀ · R_BS_imu`` (IMU axes → camera axes). An ASL folder has one clock
 and no receive times: a sample's timestamp is both its device and its host time.
@@ -38,9 +38,9 @@ from lbds.schemas.errors import InputError
 log = logging.getLogger(__name__)
 
 CAMERA, IMU, POSE = "asl camera (data.csv + data/)", "asl imu (data.csv)", "asl pose (data.csv)"
-IMAGE_ROLE = Role("image", "--image", (CAMERA,), True)
-IMU_ROLE = Role("IMU", "--imu", (IMU,))
-POSE_ROLE = Role("pose", "--pose", (POSE,))
+IMAGE_ROLE = Role("image", "image", (CAMERA,), True)
+IMU_ROLE = Role("IMU", "imu", (IMU,))
+POSE_ROLE = Role("pose", "pose", (POSE,))
 _LENSES = {"radial-tangential": "radtan", "radtan": "radtan", "equidistant": "fisheye"}
 
 
@@ -117,7 +117,8 @@ def camera_calibration(camera: dict[str, Any], imu: dict[str, Any], source: Path
         if model not in _LENSES:
             raise InputError(
                 f"{path}: distortion_model {model!r} has no lbds lens "
-                f"({', '.join(_LENSES)}); give --calibration FILE"
+                f"({', '.join(_LENSES)}); give a calibration file",
+                remedy="calibration",
             )
         coefficients = [float(x) for x in camera.get("distortion_coefficients", [])]
         record |= {

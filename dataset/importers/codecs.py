@@ -254,7 +254,8 @@ def camera_info_calibration(message: Any) -> dict[str, Any]:
     if not (k[0, 0] > 0 and k[1, 1] > 0) or width <= 0 or height <= 0:
         raise InputError(
             f"CameraInfo holds no calibration (K {k.ravel().tolist()}, {width}×{height}); "
-            "give --calibration FILE"
+            "give a calibration file",
+            remedy="calibration",
         )
     d = [float(x) for x in _field(message, "d")]
     model = str(message.distortion_model).lower()
@@ -279,5 +280,6 @@ def _lens(model: str, d: Sequence[float]) -> str:
         return "fisheye"
     raise InputError(
         f"CameraInfo distortion model {model!r} with {len(d)} coefficients has no lbds lens "
-        "(plumb_bob, equidistant); give --calibration FILE"
+        "(plumb_bob, equidistant); give a calibration file",
+        remedy="calibration",
     )

@@ -23,7 +23,7 @@ Gyroflow's telemetry-parser):
 axis that becomes expected axis i, a lower-case letter that axis negated (``YxZ``: expected
 (x, y, z) = (raw y, −raw x, raw z)). :func:`gcsv_sample` applies the scales and this mapping, and
 gives the acceleration in m/s² (× 9.80665). Which way Gyroflow's expected axes point in the
-camera is not lbds's to assume: the recording's ``R_camera_imu`` (``--calibration``) ties them to
+camera is not lbds's to assume: the recording's ``R_camera_imu`` (a calibration file) ties them to
 the camera's.
 """
 

@@ -6,7 +6,7 @@ a video file: a video with its Gyroflow ``.gcsv`` gyro log), opens it (which pic
 streams every sample into :class:`lbds.dataset.importers.output.ImportWriter` on a temporary
 file beside ``out`` and renames it on success. The calibration record is the source's own (a
 bag's ``CameraInfo``, an ASL camera's ``sensor.yaml``, a gyro log's rolling-shutter readout)
-with ``--calibration FILE`` laid over it (:func:`lbds.schemas.calibration.with_overrides`).
+with a calibration file laid over it (:func:`lbds.schemas.calibration.with_overrides`).
 """
 
 import logging
@@ -64,26 +64,35 @@ def open_source(path: Path, choice: TopicChoice, gyro_log: Path | None = None) -
 
     Raises:
         InputError: no such path, or neither a bag, an ASL folder nor a video.
-        ConfigError: a topic option that does not fit the source.
+        ConfigError: a topic choice that does not fit the source (its ``parameter`` names the
+            :class:`TopicChoice` field, or ``gyro_log``).
     """
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
     if is_video(path):
-        named = [option for option, value in (
-            ("--image", choice.image), ("--imu", choice.imu), ("--pose", choice.pose),
-            ("--camera-info", choice.camera_info)) if value is not None]  # fmt: skip
+        named = [name for name, value in (
+            ("image", choice.image), ("imu", choice.imu), ("pose", choice.pose),
+            ("camera_info", choice.camera_info)) if value is not None]  # fmt: skip
         if named:
             raise ConfigError(
-                f"{path}: a video has no topics; {', '.join(named)} are for bags and ASL folders"
+                f"{named[0]}: {path} is a video, which has no topics; topics are for bags and "
+                "ASL folders",
+                parameter=named[0],
             )
         return VideoSource(path, gyro_log)
     if gyro_log is not None:
-        raise ConfigError(f"--gyro {gyro_log}: a gyro log goes with a video source, not {path}")
+        raise ConfigError(
+            f"{gyro_log}: a gyro log goes with a video source, not {path}", parameter="gyro_log"
+        )
     if bag_kind(path) is not None:
         return BagSource(path, choice)
     if path.is_dir() and asl_root(path) is not None:
         if choice.camera_info is not None:
-            raise ConfigError(f"{path}: an ASL folder has no topics; --camera-info is for bags")
+            raise ConfigError(
+                f"camera_info: {path} is an ASL folder, which has no topics; a camera info topic "
+                "is for bags",
+                parameter="camera_info",
+            )
         return AslSource(path, choice)
     raise InputError(
         f"{path}: neither a ROS 1 bag (.bag), a ROS 2 bag (a folder with metadata.yaml, or an "
@@ -106,13 +115,13 @@ def _notes(source: Source, record: dict[str, Any]) -> list[str]:
     notes = list(source.notes)
     if "camera_matrix" not in record:
         notes.append(
-            "no camera calibration (no CameraInfo, no sensor.yaml intrinsics): give "
-            "--calibration camera.yaml (lbds import, sync or export)"
+            "no camera calibration (no CameraInfo, no sensor.yaml intrinsics): give a "
+            "calibration file (camera.yaml) to lbds import, sync or export"
         )
     if "imu" in source.topics and "R_camera_imu" not in record:
         notes.append(
-            f"no R_camera_imu: the IMU's axes are not tied to the camera's; lbds sync --gyro "
-            f"{IMU_TOPIC.name} needs it (--calibration FILE of lbds import, sync or export)"
+            f"no R_camera_imu: the IMU's axes are not tied to the camera's; a sync against "
+            f"{IMU_TOPIC.name} needs it (a calibration file given to lbds import, sync or export)"
         )
     return notes
 
@@ -142,8 +151,8 @@ def import_recording(
         progress: ``progress(what, done, total)``.
 
     Raises:
-        InputError: the source cannot be read, has no image stream, or an image or message lbds
-            cannot convert (the topic is named).
+        InputError: the source or the calibration file is not there or cannot be read, has no
+            image stream, or an image or message lbds cannot convert (the topic is named).
         ConfigError: a topic is ambiguous or not there, the exposure is missing or not positive,
             ``out`` is not a ``.mcap`` file.
         OutputError: ``out`` is the source or cannot be written.
@@ -151,19 +160,23 @@ def import_recording(
     began = time.perf_counter()
     path, target = Path(source), Path(out)
     if target.suffix != ".mcap":
-        raise ConfigError(f"--out {target}: the recording must be a .mcap file")
+        raise ConfigError(f"{target}: the recording must be a .mcap file", parameter="out")
     choice = choice or TopicChoice()
     overrides = None if calibration_file is None else Path(calibration_file)
     if overrides is not None and not overrides.is_file():
-        raise ConfigError(f"--calibration {overrides}: no such file")
+        raise InputError(f"{overrides}: no such file", parameter="calibration_file")
     gyro = None if gyro_log is None else Path(gyro_log)
     with open_source(path, choice, gyro) as opened:
         if exposure_s is None:
             raise ConfigError(
-                f"{path}: the source does not state the camera's exposure; give --exposure SECONDS"
+                f"{path}: the source does not state the camera's exposure; give it",
+                remedy="exposure_s",
             )
         if not 0.0 < exposure_s < 10.0:
-            raise ConfigError(f"--exposure {exposure_s}: give the exposure time in seconds (> 0)")
+            raise ConfigError(
+                f"exposure_s={exposure_s}: give the exposure time in seconds (> 0)",
+                parameter="exposure_s",
+            )
         log_path = opened.log_path if isinstance(opened, VideoSource) else None
         step = f"importing {path.name}"
         with atomic_output(target, inputs=[path, overrides, gyro]) as temporary:

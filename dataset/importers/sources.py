@@ -13,18 +13,18 @@ from typing import Any, Literal, Protocol, Self
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
 from lbds.dataset.importers.topics import Role
 
-IMAGE = Role("image", "--image", ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"), True)
-IMU = Role("IMU", "--imu", ("sensor_msgs/msg/Imu",))
+IMAGE = Role("image", "image", ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"), True)
+IMU = Role("IMU", "imu", ("sensor_msgs/msg/Imu",))
 POSE = Role(
     "pose",
-    "--pose",
+    "pose",
     (
         "geometry_msgs/msg/PoseStamped",
         "geometry_msgs/msg/TransformStamped",
         "nav_msgs/msg/Odometry",
     ),
 )
-CAMERA_INFO = Role("camera info", "--camera-info", ("sensor_msgs/msg/CameraInfo",))
+CAMERA_INFO = Role("camera info", "camera_info", ("sensor_msgs/msg/CameraInfo",))
 
 
 @dataclass(frozen=True)

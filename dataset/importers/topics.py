@@ -3,7 +3,8 @@
 A source (a bag's topics, an ASL folder's sensor folders) offers named streams of some types.
 Per role (image, IMU, pose, camera info) :func:`choose` takes the one the user named, or the only
 one of the role's types; with none it returns None (or refuses, for a required role), with
-several it refuses with one line listing the candidates and naming the option to pass.
+several it refuses with one line listing the candidates (the error's ``remedy`` is the role's
+:class:`~lbds.dataset.importers.sources.TopicChoice` field, for a front end to name its option).
 """
 
 from collections.abc import Mapping
@@ -18,13 +19,14 @@ class Role:
 
     Attributes:
         name: for messages ("image", "IMU", ...).
-        option: the command-line option that names its topic.
+        parameter: the :class:`~lbds.dataset.importers.sources.TopicChoice` field that names its
+            topic (``image``, ``imu``, ``pose``, ``camera_info``).
         types: the message types that can fill it.
         required: whether an import without it is refused.
     """
 
     name: str
-    option: str
+    parameter: str
     types: tuple[str, ...]
     required: bool = False
 
@@ -33,18 +35,20 @@ def choose(source: str, available: Mapping[str, str], role: Role, given: str | N
     """The stream of ``role`` among ``available`` (name → type).
 
     Raises:
-        ConfigError: ``given`` is not there or of another type; several candidates and none given.
+        ConfigError: ``given`` is not there or of another type (its ``parameter`` is the role's);
+            several candidates and none given (its ``remedy`` is the role's).
         InputError: a required role has no candidate at all.
     """
     if given is not None:
         if given not in available:
             raise ConfigError(
-                f"{source}: {role.option} {given}: no such topic; it has {_listing(available)}"
+                f"{given}: {source} has no such topic; it has {_listing(available)}",
+                parameter=role.parameter,
             )
         if available[given] not in role.types:
             raise ConfigError(
-                f"{source}: {role.option} {given} is a {available[given]}, not "
-                f"{' or '.join(role.types)}"
+                f"{given} is a {available[given]} in {source}, not {' or '.join(role.types)}",
+                parameter=role.parameter,
             )
         return given
     candidates = sorted(name for name, type_name in available.items() if type_name in role.types)
@@ -52,8 +56,8 @@ def choose(source: str, available: Mapping[str, str], role: Role, given: str | N
         return candidates[0]
     if len(candidates) > 1:
         raise ConfigError(
-            f"{source}: {len(candidates)} {role.name} topics ({', '.join(candidates)}); choose "
-            f"one with {role.option} TOPIC"
+            f"{source}: {len(candidates)} {role.name} topics ({', '.join(candidates)}); choose one",
+            remedy=role.parameter,
         )
     if role.required:
         raise InputError(

@@ -1,6 +1,6 @@
 """A video file and its Gyroflow ``.gcsv`` gyro log as an import source.
 
-The gyro log is ``--gyro FILE`` or, without it, the file beside the video with the same stem and
+The gyro log is the one given or, without it, the file beside the video with the same stem and
 the suffix ``.gcsv`` (``clip.mp4`` → ``clip.gcsv``: Gyroflow's own sidecar rule).
 
 Frames are decoded by OpenCV's FFmpeg backend one at a time; each frame's time is the
@@ -56,13 +56,17 @@ def gyro_log_of(video: Path, given: Path | None) -> Path:
     """The gyro log: ``given``, else the ``.gcsv`` beside ``video`` with its stem.
 
     Raises:
-        InputError: there is none.
+        InputError: there is none (``given``: its ``parameter`` is ``gyro_log``; none beside the
+            video: its ``remedy``).
     """
     log_path = given if given is not None else video.with_suffix(".gcsv")
     if not log_path.is_file():
         if given is not None:
-            raise InputError(f"--gyro {given}: no such file")
-        raise InputError(f"{video}: no gyro log beside it ({log_path.name}); give --gyro FILE.gcsv")
+            raise InputError(f"{given}: no such file", parameter="gyro_log")
+        raise InputError(
+            f"{video}: no gyro log beside it ({log_path.name}); give its gyro log",
+            remedy="gyro_log",
+        )
     return log_path
 
 

@@ -244,12 +244,14 @@ def test_two_imu_topics_without_imu_is_one_line_and_imu_chooses(
 def test_a_missing_exposure_and_a_wrong_topic_type_are_refused(tmp_path: Path) -> None:
     bag = _bag(tmp_path / "bag", {"/cam/image": "sensor_msgs/msg/Image",
                                   "/imu": "sensor_msgs/msg/Imu"})  # fmt: skip
-    with pytest.raises(ConfigError, match="give --exposure SECONDS"):
+    with pytest.raises(ConfigError, match="does not state the camera's exposure") as no_exposure:
         import_recording(bag, out=tmp_path / "a.mcap", exposure_s=None)
-    with pytest.raises(ConfigError, match=r"--imu /cam/image is a sensor_msgs/msg/Image, not"):
+    assert no_exposure.value.remedy == "exposure_s"  # the CLI adds "with --exposure SECONDS"
+    with pytest.raises(ConfigError, match=r"^/cam/image is a sensor_msgs/msg/Image in ") as wrong:
         import_recording(
             bag, out=tmp_path / "a.mcap", exposure_s=0.01, choice=TopicChoice(imu="/cam/image")
         )
+    assert wrong.value.parameter == "imu"  # the CLI puts "--imu " in front
     with pytest.raises(InputError, match="neither a ROS 1 bag"):
         import_recording(tmp_path, out=tmp_path / "a.mcap", exposure_s=0.01)
 

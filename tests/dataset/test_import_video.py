@@ -248,7 +248,8 @@ def test_a_gcsv_whose_header_is_not_gyroflows_is_one_line(
     assert not out.exists() and not list(tmp_path.glob(".out.mcap.*"))
     line = import_refused(video, "--out", out, "--exposure", "0.01")  # no --gyro, no small.gcsv
     assert (
-        line == f"lbds: error: {video}: no gyro log beside it (small.gcsv); give --gyro FILE.gcsv"
+        line == f"lbds: error: {video}: no gyro log beside it (small.gcsv); give its gyro log "
+        "with --gyro FILE.gcsv"
     )
 
 
@@ -283,12 +284,14 @@ def test_topic_options_for_a_video_and_a_gyro_log_for_a_bag_are_refused(
 
     video = _small_clip(tmp_path)
     out = tmp_path / "x.mcap"
-    with pytest.raises(ConfigError, match="a video has no topics; --imu, --pose are for bags"):
+    with pytest.raises(ConfigError, match=r"^imu: .* is a video, which has no topics") as topics:
         import_recording(video, out=out, exposure_s=0.01, choice=TopicChoice(imu="/a", pose="/b"))
+    assert topics.value.parameter == "imu"
     with pytest.raises(ConfigError, match="a gyro log goes with a video source, not"):
         import_recording(import_sources.ros1, out=out, exposure_s=0.01, gyro_log=video)
-    with pytest.raises(InputError, match=r"--gyro .*missing\.gcsv: no such file"):
+    with pytest.raises(InputError, match=r"missing\.gcsv: no such file") as missing:
         import_recording(video, out=out, exposure_s=0.01, gyro_log=tmp_path / "missing.gcsv")
+    assert missing.value.parameter == "gyro_log"
     assert not out.exists()
 
 

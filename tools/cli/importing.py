@@ -8,10 +8,33 @@ import typer
 from rich.table import Table
 
 from lbds.tools.cli.app import ProgressBars, app, console, err_console, new_progress
-from lbds.tools.cli.options import check_output
+from lbds.tools.cli.options import OUT, check_output, options_named
+
+#: The options of ``import`` for :func:`lbds.dataset.importers.import_recording`'s arguments.
+IMPORT_OPTIONS = {
+    **OUT,
+    "exposure_s": "--exposure",
+    "image": "--image",
+    "imu": "--imu",
+    "pose": "--pose",
+    "camera_info": "--camera-info",
+    "calibration_file": "--calibration",
+    "gyro_log": "--gyro",
+}
+#: What each option gives, after a message that it would remedy.
+IMPORT_REMEDIES = {
+    "exposure_s": " with --exposure SECONDS",
+    "image": " with --image TOPIC",
+    "imu": " with --imu TOPIC",
+    "pose": " with --pose TOPIC",
+    "camera_info": " with --camera-info TOPIC",
+    "calibration": " with --calibration FILE",
+    "gyro_log": " with --gyro FILE.gcsv",
+}
 
 
 @app.command("import")
+@options_named(IMPORT_OPTIONS, IMPORT_REMEDIES)
 def import_command(
     source: Annotated[
         Path,

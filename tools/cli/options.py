@@ -31,9 +31,9 @@ def in_option_words(err: LbdsError, options: Mapping[str, str], remedies: Mappin
             for a message about that argument's value: a leading ``duration_s=`` becomes
             ``--duration ``, a leading ``duration_s`` (the argument's name) ``--duration``, and
             before any other message (it begins with the value) the option is put.
-        remedies: library argument → what to give, with its separator
-            (``{"calibration": "; give --calibration FILE"}``), put after a message that the
-            argument would remedy.
+        remedies: library argument → its option, as words to put after a message that the
+            argument would remedy (it ends with the remedy: ``…; give a calibration file``), with
+            their separator: ``{"calibration": " (--calibration FILE)"}``.
     """
     message = str(err)
     name = err.parameter

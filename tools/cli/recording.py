@@ -333,8 +333,8 @@ def _status_table(statuses: list[Any], bytes_written: int, elapsed_s: float) -> 
 @options_named(
     {**OUT, "adaptive_exposure": "--adaptive-exposure"},
     {
-        "overwrite": ", or --overwrite to replace it once the new recording has data",
-        "min_free_bytes": " (or lower --min-free)",
+        "overwrite": " (--overwrite: replaced once the new recording has data)",
+        "min_free_bytes": " (--min-free MB)",
     },
 )
 def record_command(
