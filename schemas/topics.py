@@ -53,6 +53,20 @@ DIAGNOSTICS = Topic(
 
 STREAMS: tuple[Topic, ...] = (CAMERA_IMAGE, CAMERA_INFO, FOG, IMU, MOCAP_FRAME, RAIL, DIAGNOSTICS)
 
+# A camera's own per-frame orientation records (an imported GoPro clip's CORI and IORI).
+CAMERA_ORIENTATION = Topic(
+    "/camera/orientation",
+    "geometry_msgs/msg/QuaternionStamped",
+    "per frame: the camera body's orientation since the clip began, as the camera estimated it "
+    "(GoPro CORI); header.stamp = the frame's stamp",
+)
+IMAGE_ORIENTATION = Topic(
+    "/camera/image_orientation",
+    "geometry_msgs/msg/QuaternionStamped",
+    "per frame: the image's rotation relative to the camera body, the in-camera stabilisation "
+    "(GoPro IORI; identity: none); header.stamp = the frame's stamp",
+)
+
 
 def mocap_pose(body: str) -> Topic:
     """The standard-type pose topic of one rigid body, for viewers that know no lbds messages."""

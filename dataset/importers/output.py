@@ -9,6 +9,9 @@ writes:
   exposure given to the import, the nominal frame rate where the source states one (else 0);
 * :data:`IMU_TOPIC` (``sensor_msgs/msg/Imu``) per IMU sample, its ``header.stamp`` the source's
   own stamp (``lbds sync --gyro /imu/data`` reads the stamps there);
+* a camera's own per-frame orientation records (a GoPro's ``CORI``, ``IORI``) on
+  ``/camera/orientation`` and ``/camera/image_orientation``
+  (``geometry_msgs/msg/QuaternionStamped``, stamped as their frame);
 * the pose stream as a mocap rigid body: ``/mocap/frame`` (``lbds_msgs/msg/NatNetFrame``, its
   stamps the source's in ns, ``hires_clock_hz`` 10⁹) and ``/mocap/<body>/pose``;
 * metadata ``lbds.run`` (``source: imported``, the source's path, kind and sha256,
@@ -29,6 +32,7 @@ from typing import Any
 
 from lbds.acquire import messages
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
+from lbds.dataset.importers.sources import OrientationSample
 from lbds.schemas import lbds_version, software_versions
 from lbds.schemas.calibration import check_calibration
 from lbds.schemas.errors import InputError
@@ -36,6 +40,8 @@ from lbds.schemas.recording.writer import RecordingWriter, header
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,
+    CAMERA_ORIENTATION,
+    IMAGE_ORIENTATION,
     META_CALIBRATION,
     META_RIG,
     META_RUN,
@@ -219,8 +225,13 @@ class ImportWriter:
         info.add(stamp)
         return info.count
 
-    def image(self, pixels: Pixels, *, log_time_ns: int, stamp_ns: int, topic: str) -> None:
-        """One camera frame: its image and its frame info, frame id 1, 2, …"""
+    def image(
+        self, pixels: Pixels, *, log_time_ns: int, stamp_ns: int, topic: str,
+        exposure_s: float | None = None,
+    ) -> None:  # fmt: skip
+        """One camera frame: its image and its frame info, frame id 1, 2, …; its exposure is
+        ``exposure_s`` where the source states the frame's own (a GoPro's ``SHUT``), else the
+        import's."""
         frame_id = self._stream("camera", topic, stamp_ns)
         self.pixel_format = self.pixel_format or pixels.encoding
         self.size = (pixels.width, pixels.height)
@@ -237,7 +248,8 @@ class ImportWriter:
             CAMERA_INFO,
             messages.camera_frame_info(
                 host_ns=log_time_ns, frame_id=frame_id, device_timestamp=stamp_ns,
-                timestamp_tick_hz=1_000_000_000, exposure_s=self.exposure_s, gain_db=0.0,
+                timestamp_tick_hz=1_000_000_000,
+                exposure_s=self.exposure_s if exposure_s is None else exposure_s, gain_db=0.0,
                 frame_rate_hz=self.frame_rate_hz, trigger_mode="free_run",
                 pixel_format=pixels.encoding,
             ),
@@ -261,6 +273,21 @@ class ImportWriter:
         }
         self._send(
             IMU_TOPIC, message, log_time_ns=log_time_ns, publish_time_ns=sample.stamp_ns,
+            sequence=count,
+        )  # fmt: skip
+
+    def orientation(self, sample: OrientationSample, *, log_time_ns: int, topic: str) -> None:
+        """One frame's orientation record on :data:`~lbds.schemas.topics.CAMERA_ORIENTATION`
+        (``camera``) or :data:`~lbds.schemas.topics.IMAGE_ORIENTATION` (``image``)."""
+        out = CAMERA_ORIENTATION if sample.which == "camera" else IMAGE_ORIENTATION
+        count = self._stream(f"{sample.which} orientation", topic, sample.stamp_ns)
+        w, x, y, z = sample.wxyz
+        message = {
+            "header": header(sample.stamp_ns, "camera_body"),
+            "quaternion": messages.quaternion((x, y, z, w)),
+        }
+        self._send(
+            out, message, log_time_ns=log_time_ns, publish_time_ns=sample.stamp_ns,
             sequence=count,
         )  # fmt: skip
 

@@ -2,7 +2,8 @@
 
 :func:`import_recording` tells the source's kind (a ``.bag`` file: ROS 1; a folder with
 ``metadata.yaml`` or a ``.mcap`` file: ROS 2, sqlite3 or MCAP; a folder of sensor folders: ASL;
-a video file: a video with its Gyroflow ``.gcsv`` gyro log), opens it (which picks its streams),
+a video file: a video with its Gyroflow ``.gcsv`` gyro log, or without one a GoPro clip with its
+own GPMF telemetry, :mod:`lbds.dataset.importers.gopro_video`), opens it (which picks its streams),
 streams every sample into :class:`lbds.dataset.importers.output.ImportWriter` on a temporary
 file beside ``out`` and renames it on success. The calibration record is the source's own (a
 bag's ``CameraInfo``, an ASL camera's ``sensor.yaml``, a gyro log's rolling-shutter readout)
@@ -19,8 +20,9 @@ from typing import Any
 from lbds.dataset.importers.asl import AslSource, asl_root
 from lbds.dataset.importers.bags import BagSource, bag_kind
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
+from lbds.dataset.importers.gopro_video import GoproSource, gpmf_track
 from lbds.dataset.importers.output import IMU_TOPIC, ImportWriter, SourceDigests
-from lbds.dataset.importers.sources import Source, TopicChoice
+from lbds.dataset.importers.sources import OrientationSample, Source, TopicChoice
 from lbds.dataset.importers.video import VIDEO_SUFFIXES, VideoSource, is_video
 from lbds.schemas.calibration import with_overrides
 from lbds.schemas.errors import ConfigError, InputError
@@ -78,6 +80,15 @@ def open_source(path: Path, choice: TopicChoice, gyro_log: Path | None = None) -
                 f"{named[0]}: {path} is a video, which has no topics; topics are for bags and "
                 "ASL folders",
                 parameter=named[0],
+            )
+        beside = path.with_suffix(".gcsv")
+        if gyro_log is None and not beside.is_file():  # the camera's own telemetry, if any
+            if gpmf_track(path) is not None:
+                return GoproSource(path)
+            raise InputError(
+                f"{path}: no gyro data: no GoPro telemetry track (gpmd) in it and no gyro log "
+                f"beside it ({beside.name}); give its Gyroflow gyro log (.gcsv)",
+                remedy="gyro_log",
             )
         return VideoSource(path, gyro_log)
     if gyro_log is not None:
@@ -167,6 +178,14 @@ def import_recording(
         raise InputError(f"{overrides}: no such file", parameter="calibration_file")
     gyro = None if gyro_log is None else Path(gyro_log)
     with open_source(path, choice, gyro) as opened:
+        stated = opened.exposure_s if isinstance(opened, GoproSource) else None  # GoPro SHUT
+        per_frame = exposure_s is None and stated is not None
+        if stated is not None and exposure_s is not None:
+            opened.notes.append(
+                f"the exposure given ({exposure_s} s) replaces the camera's own per-frame "
+                f"exposures (SHUT, median {stated:.6f} s)"
+            )
+        exposure_s = stated if exposure_s is None else exposure_s
         if exposure_s is None:
             raise ConfigError(
                 f"{path}: the source does not state the camera's exposure; give it",
@@ -188,12 +207,16 @@ def import_recording(
                 for done, event in enumerate(opened.events(), start=1):
                     sample = event.sample
                     if isinstance(sample, Pixels):
+                        own = event.exposure_s if per_frame else None
                         writer.image(sample, log_time_ns=event.log_time_ns,
-                                     stamp_ns=event.stamp_ns, topic=event.topic)  # fmt: skip
+                                     stamp_ns=event.stamp_ns, topic=event.topic,
+                                     exposure_s=own)  # fmt: skip
                     elif isinstance(sample, ImuSample):
                         writer.imu(sample, log_time_ns=event.log_time_ns, topic=event.topic)
                     elif isinstance(sample, PoseSample):
                         writer.pose(sample, log_time_ns=event.log_time_ns, topic=event.topic)
+                    elif isinstance(sample, OrientationSample):
+                        writer.orientation(sample, log_time_ns=event.log_time_ns, topic=event.topic)
                     if progress is not None and done % _PROGRESS_EVERY == 0:
                         progress(step, done, opened.total)
                 frames = writer.streams.get("camera")
@@ -202,6 +225,8 @@ def import_recording(
                 record = _calibration(opened, writer.size, overrides)
                 checksums = digests.result()
                 companions: dict[str, Any] = {}
+                if isinstance(opened, GoproSource):  # its telemetry and stabilisation
+                    companions = dict(opened.run_fields)
                 if log_path is not None:  # the gyro log is the other half of the source
                     companions = {
                         "imported_gyro_log": str(log_path.resolve()),

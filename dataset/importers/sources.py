@@ -38,22 +38,40 @@ class TopicChoice:
 
 
 @dataclass(frozen=True)
+class OrientationSample:
+    """A camera's own orientation record of one frame (a GoPro's ``CORI`` or ``IORI``).
+
+    Attributes:
+        stamp_ns: the frame's stamp, integer ns.
+        which: ``camera`` (the body's orientation since the clip began) or ``image`` (the
+            image's rotation relative to the body: the in-camera stabilisation).
+        wxyz: (4,) the unit quaternion, w first.
+    """
+
+    stamp_ns: int
+    which: Literal["camera", "image"]
+    wxyz: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
 class Event:
     """One sample of a source.
 
     Attributes:
-        kind: ``image``, ``imu`` or ``pose``.
+        kind: ``image``, ``imu``, ``pose`` or ``orientation``.
         log_time_ns: its receive time (a bag's record time), integer ns.
         stamp_ns: its own stamp (header), integer ns.
         topic: the source stream it came from.
         sample: the decoded sample.
+        exposure_s: a frame's exposure as the source states it (None: the source states none).
     """
 
-    kind: Literal["image", "imu", "pose"]
+    kind: Literal["image", "imu", "pose", "orientation"]
     log_time_ns: int
     stamp_ns: int
     topic: str
-    sample: Pixels | ImuSample | PoseSample
+    sample: Pixels | ImuSample | PoseSample | OrientationSample
+    exposure_s: float | None = None
 
 
 class Source(Protocol):
