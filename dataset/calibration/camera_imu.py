@@ -312,8 +312,8 @@ def calibrate_camera_gyro(
     if not abs(coarse) <= max_offset_s - EDGE_MARGIN_S:
         raise CalibrationRefusedError(
             f"the time offset's best value {coarse * 1e3:+.1f} ms lies at the edge of the search "
-            f"(±{max_offset_s * 1e3:.0f} ms, peak ratio {peak_ratio:.2f}); widen --max-offset or "
-            "check that the views and the gyro are on the same clock"
+            f"(±{max_offset_s * 1e3:.0f} ms, peak ratio {peak_ratio:.2f}); widen the search "
+            "(max_offset_s) or check that the views and the gyro are on the same clock"
         )
     # The fine fit also takes the pairs near the gyro's ends that the search's window left out.
     pairs = _within(every_pair, gyro, coarse - FINE_MARGIN_S, coarse + FINE_MARGIN_S)

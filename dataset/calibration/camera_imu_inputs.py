@@ -40,7 +40,7 @@ from lbds.schemas.topics import CAMERA_INFO
 
 log = logging.getLogger(__name__)
 
-#: Largest distance (metres) of a CSV's target points from those of ``--target``'s target.
+#: Largest distance (metres) of a CSV's target points from those of the target named.
 TARGET_TOLERANCE_M = 1e-3
 
 
@@ -66,7 +66,8 @@ def csv_inputs(detections: Path, gyro_csv: Path, *, target: str) -> CameraImuInp
     """A detections CSV and a gyro CSV on their shared clock.
 
     Raises:
-        InputError: a file cannot be read, or the CSV's target points are not ``target``'s.
+        InputError: a file cannot be read, or the CSV's target points are not ``target``'s (its
+            ``remedy`` is ``target``).
     """
     spec = parse_target(target)
     found = read_detections_csv(detections)
@@ -76,12 +77,15 @@ def csv_inputs(detections: Path, gyro_csv: Path, *, target: str) -> CameraImuInp
         worst = max(check_object_points(spec, v.ids, v.object_points) for v in found.views)
     except InputError as err:
         raise InputError(
-            f"{detections}: its corners are not those of --target {target} ({err})"
+            f"{detections}: its corners are not those of the target {target} ({err}); give the "
+            "target the detections were made with",
+            remedy="target",
         ) from err
     if worst > TARGET_TOLERANCE_M:
         raise InputError(
-            f"{detections}: its target points lie up to {worst * 1e3:.1f} mm from those of "
-            f"--target {target}; give the target the detections were made with"
+            f"{detections}: its target points lie up to {worst * 1e3:.1f} mm from those of the "
+            f"target {target}; give the target the detections were made with",
+            remedy="target",
         )
     origin = found.views[0].t_ns
     gyro = read_gyro_csv(gyro_csv, origin_ns=origin)
@@ -140,7 +144,8 @@ def recording_inputs(
     if not views:
         raise RecordingError(
             f"{recording}: the target ({target}) was found in none of the "
-            f"{CAMERA_INFO.name}-matched images; check --target and the images"
+            f"{CAMERA_INFO.name}-matched images; check the images and the target",
+            remedy="target",
         )
     times = np.array([frame_time[v.frame_id] for v in views], dtype=np.float64)
     order = np.argsort(times, kind="stable")
@@ -151,7 +156,7 @@ def gyro_source_kind(path: Path, gyro: str | None) -> str:
     """``"csv"`` for a detections CSV with a gyro CSV, ``"recording"`` for an ``.mcap``.
 
     Raises:
-        ConfigError: a CSV without ``--gyro FILE``, or a source that is neither.
+        ConfigError: a CSV without ``gyro`` (its ``remedy``), or a source that is neither.
     """
     name = path.name.lower()
     if name.endswith(".mcap"):
@@ -159,9 +164,10 @@ def gyro_source_kind(path: Path, gyro: str | None) -> str:
     if name.endswith((".csv", ".csv.gz")):
         if gyro is None:
             raise ConfigError(
-                f"{path}: a detections CSV needs --gyro FILE, the gyro CSV (ts,wx,wy,wz)"
+                f"{path}: a detections CSV needs its gyro CSV (ts,wx,wy,wz); give it",
+                remedy="gyro",
             )
         return "csv"
     raise ConfigError(
-        f"{path}: give a detections CSV (.csv, .csv.gz) with --gyro FILE, or a recording (.mcap)"
+        f"{path}: give a detections CSV (.csv, .csv.gz) and its gyro CSV, or a recording (.mcap)"
     )

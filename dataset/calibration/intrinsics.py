@@ -105,7 +105,9 @@ def infer_image_size(views: Sequence[View]) -> tuple[int, int]:
     """The smallest image (width, height) holding every detected corner."""
     points = np.concatenate([v.image_points for v in views]) if views else np.zeros((0, 2))
     if points.size == 0:
-        raise InputError("no corners to infer the image size from; give --image-size WxH")
+        raise InputError(
+            "no corners to infer the image size from; give the image size", remedy="image_size"
+        )
     top = np.nanmax(points, axis=0)
     return int(np.ceil(top[0])) + 1, int(np.ceil(top[1])) + 1
 
@@ -201,7 +203,7 @@ def _solve(
     except cv2.error as err:
         raise InputError(
             f"OpenCV could not calibrate a {lens_model} lens from {len(views)} views "
-            f"({err.msg.strip()}); check --target and --lens"
+            f"({err.msg.strip()}); check the target and the lens model"
         ) from err
     _rms, K, D, rvecs, tvecs, std_intrinsics = result[:6]
     distortion = np.zeros(0) if lens_model == "pinhole" else np.ravel(D)[:4]
@@ -338,7 +340,7 @@ def calibrate_intrinsics(
         )
     chosen = select_views(usable, image_size=image_size, max_views=max_views)
     if len(chosen) < len(usable):
-        notes.append(f"{len(chosen)} of {len(usable)} usable views chosen (--max-views)")
+        notes.append(f"{len(chosen)} of {len(usable)} usable views chosen (max_views)")
     dropped: list[ViewError] = []
     total_steps = OUTLIER_ROUNDS + 1
     for round_index in range(OUTLIER_ROUNDS + 1):
@@ -356,7 +358,7 @@ def calibrate_intrinsics(
             raise InputError(
                 f"{int(bad.sum())} of {len(chosen)} views reproject worse than {limit:.2f} px "
                 f"(median {np.median(rms):.2f} px), leaving fewer than {MIN_VIEWS}; check the "
-                "detections, --target and --lens"
+                "detections, the target and the lens model"
             )
         dropped += [e for e, b in zip(per_view, bad, strict=True) if b]
         chosen = [v for v, b in zip(chosen, bad, strict=True) if not b]
@@ -382,11 +384,11 @@ def calibrate_intrinsics(
         f"{len(chosen)} views"
     )
     if not np.all(np.isfinite([fx, fy, cx, cy, rms_px])) or min(fx, fy) <= 0:
-        raise InputError(f"the calibration failed ({figures}); check --target and --lens")
+        raise InputError(f"the calibration failed ({figures}); check the target and the lens model")
     if not (0.0 <= cx <= W and 0.0 <= cy <= H):
         raise InputError(
             f"degenerate calibration: the principal point is outside the {W}x{H} image "
-            f"({figures}); check --image-size, or show the target tilted and in every part"
+            f"({figures}); check the image size, or show the target tilted and in every part"
         )
     relative = np.asarray(sigma[:2]) / np.array([fx, fy])
     if (
@@ -400,8 +402,8 @@ def calibrate_intrinsics(
         )
     if rms_px > MAX_RMS_PX:
         raise InputError(
-            f"the views do not fit one {lens_model} camera ({figures}); check --target, --lens "
-            "and the detections"
+            f"the views do not fit one {lens_model} camera ({figures}); check the target, the "
+            "lens model and the detections"
         )
     return IntrinsicsResult(
         camera=camera,

@@ -1,6 +1,6 @@
 """Calibration targets: their corners in the target frame and how to find them in an image.
 
-A target is named by a one-line spec (``lbds calibrate camera --target SPEC``):
+A target is named by a one-line spec (the target ``lbds calibrate`` is given):
 
 * ``checkerboard:COLSxROWS:SQUARE_M``: a chessboard of COLS × ROWS *inner* corners, squares
   SQUARE_M metres; found by ``cv2.findChessboardCornersSB``. Corner id ``r · COLS + c`` at
@@ -233,7 +233,7 @@ def _none() -> tuple[FloatArray, IntArray]:
 
 
 def _bad(spec: str, problem: str) -> InputError:
-    return InputError(f"--target {spec!r}: {problem}; give {SPEC_FORMS}")
+    return InputError(f"target {spec!r}: {problem}; give {SPEC_FORMS}", parameter="target")
 
 
 def _grid(spec: str, text: str, what: str) -> tuple[int, int]:

@@ -134,7 +134,7 @@ def test_a_bad_gyro_csv_is_one_line(tmp_path: Path, small_inputs: tuple[Path, Pa
     one_line_error(lbds(*args, "--gyro", gyro, "--out", out), "gyro.csv", "not a gyro CSV", "wx")
     gyro.write_text("#ts,wx,wy,wz\n1000,0.1,0.2,0.3\n2000,0.1,zero,0.3\n")
     one_line_error(lbds(*args, "--gyro", gyro, "--out", out), "line 3", "not numeric")
-    one_line_error(lbds(*args, "--out", out), "needs --gyro FILE")
+    one_line_error(lbds(*args, "--out", out), "needs its gyro CSV", "give it with --gyro FILE")
     one_line_error(lbds(*args, "--gyro", tmp_path / "none.csv", "--out", out), "none.csv")
     assert not out.exists()
 
@@ -148,7 +148,8 @@ def test_a_wrong_target_and_too_short_a_run_are_one_line(
     base = ("calibrate", "camera-imu", detections, "--camera", camera, "--gyro", gyro)
     one_line_error(
         lbds(*base, "--target", "aprilgrid:6x6:0.1:0.3", "--out", out),
-        "mm from those of --target aprilgrid:6x6:0.1:0.3",
+        "mm from those of the target aprilgrid:6x6:0.1:0.3; give the target the detections "
+        "were made with (--target SPEC)",
     )
     one_line_error(lbds(*base, "--target", TARGET, "--out", out), "views", "at least 20")
     one_line_error(lbds(*base, "--target", TARGET, "--out", tmp_path / "ci.txt"), "--out", ".yaml")

@@ -13,7 +13,7 @@ from rich.table import Table
 from lbds.schemas.errors import ConfigError, InputError
 from lbds.schemas.outputs import write_text
 from lbds.tools.cli.app import ProgressBars, app, console, new_progress
-from lbds.tools.cli.options import check_output
+from lbds.tools.cli.options import OUT, check_output, options_named
 
 if TYPE_CHECKING:
     from lbds.dataset.calibration.detections import Detections
@@ -100,6 +100,10 @@ def _read_views(
 
 
 @calibrate_app.command("camera")
+@options_named(
+    {**OUT, "target": "--target"},
+    {"target": " (--target SPEC)", "image_size": " with --image-size WxH"},
+)
 def camera_command(
     source: Annotated[
         Path,

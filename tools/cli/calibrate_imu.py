@@ -14,7 +14,7 @@ from rich.table import Table
 from lbds.schemas.outputs import write_text
 from lbds.tools.cli.app import ProgressBars, console, new_progress
 from lbds.tools.cli.calibrate import calibrate_app
-from lbds.tools.cli.options import check_output, positive_finite
+from lbds.tools.cli.options import OUT, check_output, options_named, positive_finite
 
 if TYPE_CHECKING:
     from lbds.dataset.calibration.camera_imu import CameraGyroCalibration
@@ -75,6 +75,10 @@ _HEADER = """\
 
 
 @calibrate_app.command("camera-imu")
+@options_named(
+    {**OUT, "target": "--target"},
+    {"target": " (--target SPEC)", "gyro": " with --gyro FILE"},
+)
 def camera_imu_command(
     source: Annotated[
         Path,
