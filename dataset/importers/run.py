@@ -87,7 +87,7 @@ def open_source(path: Path, choice: TopicChoice, gyro_log: Path | None = None) -
                 return GoproSource(path)
             raise InputError(
                 f"{path}: no gyro data: no GoPro telemetry track (gpmd) in it and no gyro log "
-                f"beside it ({beside.name}); give its Gyroflow gyro log (.gcsv)",
+                f"beside it ({beside.name}); give its Gyroflow gyro log",
                 remedy="gyro_log",
             )
         return VideoSource(path, gyro_log)

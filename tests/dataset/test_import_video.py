@@ -247,9 +247,9 @@ def test_a_gcsv_whose_header_is_not_gyroflows_is_one_line(
     )
     assert not out.exists() and not list(tmp_path.glob(".out.mcap.*"))
     line = import_refused(video, "--out", out, "--exposure", "0.01")  # no --gyro, no small.gcsv
-    assert (
-        line == f"lbds: error: {video}: no gyro log beside it (small.gcsv); give its gyro log "
-        "with --gyro FILE.gcsv"
+    assert line == (
+        f"lbds: error: {video}: no gyro data: no GoPro telemetry track (gpmd) in it and no gyro "
+        "log beside it (small.gcsv); give its Gyroflow gyro log with --gyro FILE.gcsv"
     )
 
 
