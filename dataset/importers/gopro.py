@@ -61,6 +61,9 @@ class Series:
         key: its FourCC.
         values: (N, k) the samples, divided by ``SCAL``.
         counts: (P,) samples in each payload that holds the stream.
+        first_index: (P,) the index of each such payload's first sample in the stream, from 0:
+            from ``TSMP`` (samples delivered so far) where every payload states it consistently,
+            so that a payload missing from the file leaves a gap; else the counts' running sum.
         stamps_us: (P,) each such payload's ``STMP`` (None when a payload lacks it).
         payloads: (P,) the index of each such payload in the track.
         first: the stream as found in the first payload (its properties).
@@ -69,9 +72,24 @@ class Series:
     key: str
     values: NDArray[np.float64] = field(repr=False)
     counts: NDArray[np.int64] = field(repr=False)
+    first_index: NDArray[np.int64] = field(repr=False)
     stamps_us: NDArray[np.float64] | None = field(repr=False)
     payloads: NDArray[np.int64] = field(repr=False)
     first: Stream = field(repr=False)
+
+    @property
+    def indices(self) -> NDArray[np.int64]:
+        """(N,) each sample's index in the stream (:attr:`first_index` + its place in its
+        payload)."""
+        parts = [
+            start + np.arange(n) for start, n in zip(self.first_index, self.counts, strict=True)
+        ]
+        return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
+
+    @property
+    def missing(self) -> int:
+        """Samples that :attr:`first_index` says the file lacks (payloads left out)."""
+        return int(self.first_index[-1] + self.counts[-1] - np.sum(self.counts))
 
 
 def series(payloads: Sequence[Sequence[Stream]], key: str) -> Series | None:
@@ -89,10 +107,19 @@ def series(payloads: Sequence[Sequence[Stream]], key: str) -> Series | None:
     width = widths.pop() if widths else 0
     values = [s.values.reshape(-1, width) for _, s in found]
     stamps = [s.stamp_us for _, s in found]
+    counts = np.array([len(v) for v in values], dtype=np.int64)
+    first_index = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    totals = [s.total for _, s in found]
+    if all(total is not None for total in totals):
+        delivered = np.array(totals, dtype=np.int64) - counts
+        delivered -= delivered[0]
+        if np.all(delivered[1:] >= delivered[:-1] + counts[:-1]):  # consistent: use it
+            first_index = delivered
     return Series(
         key=key,
         values=np.concatenate(values) if values else np.zeros((0, width)),
-        counts=np.array([len(v) for v in values], dtype=np.int64),
+        counts=counts,
+        first_index=first_index,
         stamps_us=None if any(t is None for t in stamps) else np.array(stamps, dtype=np.float64),
         payloads=np.array([k for k, _ in found], dtype=np.int64),
         first=found[0][1],
@@ -119,25 +146,32 @@ class SampleLine:
     def rate_hz(self) -> float:
         return 1e6 / self.period_us
 
-    def times_us(self, count: int) -> NDArray[np.float64]:
-        """(count,) the sample times, µs."""
-        return self.intercept_us + self.period_us * np.arange(count)
+    def times_us(self, indices: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(N,) the times of the samples of these indices, µs."""
+        return self.intercept_us + self.period_us * indices.astype(np.float64)
 
 
 def sample_line(
-    counts: NDArray[np.int64], stamps_us: NDArray[np.float64], *, span_us: float | None = None
+    counts: NDArray[np.int64],
+    stamps_us: NDArray[np.float64],
+    *,
+    first_index: NDArray[np.int64] | None = None,
+    span_us: float | None = None,
 ) -> SampleLine:
-    """The line through (samples before each payload, its stamp) (module docstring).
+    """The line through (each payload's first sample index, its stamp) (module docstring).
 
     Args:
         counts: (P,) samples in each payload.
         stamps_us: (P,) each payload's first-sample time, µs.
+        first_index: (P,) each payload's first sample index (None: the counts' running sum).
         span_us: the payloads' total duration, µs (used with a single payload only).
 
     Raises:
         InputError: no samples, stamps that do not increase, or one payload and no span.
     """
-    before = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.float64)
+    before = (
+        np.concatenate([[0], np.cumsum(counts)[:-1]]) if first_index is None else first_index
+    ).astype(np.float64)
     total = int(np.sum(counts))
     if total == 0:
         raise InputError("no samples")
@@ -210,7 +244,8 @@ class Telemetry:
         orin: the ``ORIN`` string ("" without one).
         frame_zero_us: frame 0's time on the telemetry clock, µs.
         frame_period_us: the per-frame streams' period, µs (0 without one).
-        shutter_s: (F,) ``SHUT``, one per frame from frame 0 (empty without one).
+        shutter_s: (F,) ``SHUT``, one per frame from frame 0 (empty without one; NaN for a frame
+            whose payload the file lacks, as in the next two).
         cori_wxyz: (F, 4) ``CORI``, w first (empty (0, 4) without one).
         iori_wxyz: (F, 4) ``IORI``, w first (empty (0, 4) without one).
         notes: what a user should know (streams left out, stamps missing, …).
@@ -234,7 +269,8 @@ class Telemetry:
     @property
     def iori_max_deg(self) -> float:
         """The largest rotation of ``IORI`` from identity, degrees (0 without ``IORI``)."""
-        return float(np.max(quaternion_angles_deg(self.iori_wxyz), initial=0.0))
+        angles = quaternion_angles_deg(self.iori_wxyz)
+        return float(np.max(angles[np.isfinite(angles)], initial=0.0))
 
     @property
     def stabilised(self) -> bool:
@@ -248,7 +284,7 @@ def _line(item: Series, payload_us: NDArray[np.float64], span_us: float) -> Samp
     if stamps is None:
         stamps = payload_us[item.payloads]
     try:
-        line = sample_line(item.counts, stamps, span_us=span_us)
+        line = sample_line(item.counts, stamps, first_index=item.first_index, span_us=span_us)
     except InputError as err:
         raise InputError(f"GPMF {item.key}: {err}") from err
     return SampleLine(line.intercept_us, line.period_us, line.residual_max_us, from_stamps)
@@ -259,7 +295,10 @@ def _per_frame(item: Series | None, width: int) -> NDArray[np.float64]:
         return np.zeros((0, width))
     if item.values.shape[1] != width:
         raise InputError(f"GPMF {item.key}: samples of {item.values.shape[1]} values, not {width}")
-    return item.values
+    indices = item.indices
+    values = np.full((int(indices[-1]) + 1 if len(indices) else 0, width), np.nan)
+    values[indices] = item.values  # sample k belongs to frame k; a missing payload leaves NaN
+    return values
 
 
 def telemetry(
@@ -312,7 +351,17 @@ def telemetry(
             accel_values = accel.values @ mapping.T
         else:
             notes.append("GPMF ACCL: not on the gyro's samples and stamps; left out")
-    times_us = line.times_us(len(gyro.values)) - frame_zero
+    if gyro.missing:
+        notes.append(
+            f"GPMF GYRO: its sample counts (TSMP) say {gyro.missing} samples are missing from "
+            "the file (payloads left out); the samples around the gap keep their own times"
+        )
+    if line.residual_max_us > 1000.0:
+        notes.append(
+            f"GPMF GYRO: payload stamps up to {line.residual_max_us / 1000:.1f} ms off a constant "
+            "sample rate"
+        )
+    times_us = line.times_us(gyro.indices) - frame_zero
     scale = gyro.first.properties.get("SCAL")
     shutter = _per_frame(series(payloads, "SHUT"), 1)[:, 0]
     return Telemetry(

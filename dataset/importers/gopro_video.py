@@ -28,10 +28,11 @@ import logging
 from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from lbds.dataset.importers.codecs import ImuSample
 from lbds.dataset.importers.gopro import Telemetry, telemetry
@@ -125,7 +126,8 @@ class GoproSource:
             self.calibration["R_camera_imu"] = np.eye(3).tolist()
         self.notes: list[str] = list(t.notes)
         shutter = t.shutter_s
-        self.exposure_s: float | None = float(np.median(shutter)) if len(shutter) else None
+        known = shutter[np.isfinite(shutter)]
+        self.exposure_s: float | None = float(np.median(known)) if len(known) else None
         frames = len(self.frame_ns)
         self.total = frames + len(t.gyro_ns) + len(t.cori_wxyz[:frames]) + len(t.iori_wxyz[:frames])
         self.run_fields: dict[str, Any] = self._run_fields()
@@ -156,10 +158,11 @@ class GoproSource:
         }
         if len(t.iori_wxyz):
             fields["in_camera_stabilisation_deg"] = round(t.iori_max_deg, 3)
-        if 0 < len(t.shutter_s) < frames:
+        known = np.isfinite(t.shutter_s[:frames])
+        if len(t.shutter_s) and int(np.sum(known)) < frames:
             self.notes.append(
-                f"GPMF SHUT: {len(t.shutter_s)} exposures for {frames} frames; the frames past "
-                "the last have their median"
+                f"GPMF SHUT: {int(np.sum(known))} exposures for {frames} frames; the frames "
+                "without one have their median"
             )
         if t.stabilised:
             self.notes.append(
@@ -183,22 +186,25 @@ class GoproSource:
             if grey is None:
                 grey = is_grey(frame)
             stamp = self.base_ns + int(relative)
-            exposure = float(shutter[number]) if number < len(shutter) else self.exposure_s
+            own = float(shutter[number]) if number < len(shutter) else float("nan")
+            exposure = own if np.isfinite(own) else self.exposure_s
             yield stamp, Event("image", stamp, stamp, self.path.name,
                                frame_pixels(frame, grey), exposure)  # fmt: skip
 
     def _orientations(self) -> Iterator[tuple[int, Event]]:
         t = self.telemetry
         frames = len(self.frame_ns)
-        for which, key, records in (
+        streams: tuple[tuple[Literal["camera", "image"], str, NDArray[np.float64]], ...] = (
             ("camera", "CORI", t.cori_wxyz),
             ("image", "IORI", t.iori_wxyz),
-        ):
+        )
+        for which, key, records in streams:
             for k, wxyz in enumerate(records[:frames]):
+                if not np.all(np.isfinite(wxyz)):  # its payload is not in the file
+                    continue
                 stamp = self.base_ns + int(self.frame_ns[k])
                 w, x, y, z = (float(v) for v in wxyz)
-                sample = OrientationSample(stamp, "camera" if which == "camera" else "image",
-                                           (w, x, y, z))  # fmt: skip
+                sample = OrientationSample(stamp, which, (w, x, y, z))
                 yield stamp, Event("orientation", stamp, stamp, f"{self.path.name} GPMF {key}",
                                    sample)  # fmt: skip
 

@@ -378,3 +378,38 @@ def test_garbled_telemetry_is_one_line(tmp_path: Path) -> None:
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     assert "telemetry payload 1" in lines[0] and "not a FourCC" in lines[0]
+
+
+def _payload(p: int) -> list[Any]:
+    """Payload ``p`` of a made-up clip: 4 gyro samples every 5 ms from 1 ms, 2 frames' SHUT
+    every 10 ms from 2 ms (TSMP counting from the recording's start)."""
+    gyro = nest(
+        "STRM",
+        klv("STMP", "J", 8, 1, struct.pack(">Q", 1000 + p * 4 * 5000)),
+        klv("TSMP", "L", 4, 1, struct.pack(">I", 4 * (p + 1))),
+        klv("ORIN", "c", 1, 3, b"XzY"),
+        klv("SCAL", "s", 2, 1, struct.pack(">h", 100)),
+        klv("GYRO", "s", 6, 4, struct.pack(">12h", *range(12 * p, 12 * p + 12))),
+    )
+    shut = nest(
+        "STRM",
+        klv("STMP", "J", 8, 1, struct.pack(">Q", 2000 + p * 2 * 10000)),
+        klv("TSMP", "L", 4, 1, struct.pack(">I", 2 * (p + 1))),
+        klv("SHUT", "f", 4, 2, struct.pack(">2f", 0.001 * (2 * p + 1), 0.001 * (2 * p + 2))),
+    )
+    return payload_streams(nest("DEVC", klv("DVNM", "c", 4, 1, b"Test"), gyro, shut))
+
+
+def test_a_payload_missing_from_the_file_leaves_a_gap() -> None:
+    from lbds.dataset.importers.gopro import telemetry
+
+    payloads = [_payload(0), _payload(1), _payload(3)]  # payload 2 is not in the file
+    t = telemetry(payloads, np.array([0.0, 20_000.0, 60_000.0]), 80_000.0)
+    indices = np.r_[0:8, 12:16]
+    np.testing.assert_array_equal(t.gyro_ns, (1000 + 5000 * indices - 2000) * 1000)
+    assert t.gyro_line.residual_max_us < 1e-6 and t.gyro_line.rate_hz == pytest.approx(200.0)
+    assert any("4 samples are missing" in note for note in t.notes)
+    np.testing.assert_allclose(t.shutter_s, [0.001, 0.002, 0.003, 0.004, np.nan, np.nan,
+                                             0.007, 0.008], rtol=1e-6)  # fmt: skip
+    # stored channels (ch0, ch1, ch2) / SCAL → camera (−ch0, +ch1, −ch2)
+    np.testing.assert_allclose(t.gyro_rad_s[0], [-0.0, 0.01, -0.02])
