@@ -153,7 +153,8 @@ def import_recording(
     Args:
         source: the ``.bag`` file, ROS 2 bag folder, ASL folder or video file.
         out: the ``.mcap`` to write (written to a temporary file beside it, renamed on success).
-        exposure_s: the camera's exposure time in seconds (no source states it).
+        exposure_s: the camera's exposure time in seconds (None: the source's own, which only a
+            GoPro clip states, per frame; given, it replaces that).
         choice: the topics (ASL: sensor folders) the user named; the rest (None: all) found
             automatically.
         calibration_file: a calibration record (``lbds calibrate``'s YAML or JSON) laid over

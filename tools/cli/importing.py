@@ -41,13 +41,16 @@ def import_command(
         typer.Argument(
             help="A ROS 1 bag (.bag), a ROS 2 bag (folder: sqlite3 or MCAP; or a .mcap file), an "
             "ASL / EuRoC folder (cam0/data.csv, imu0/data.csv, …) or a video (.mp4, .mov, .mkv, "
-            "…) with its Gyroflow gyro log (--gyro)."
+            "…) with its Gyroflow gyro log (--gyro), or a GoPro clip with its own GPMF telemetry."
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="The recording to write (.mcap).")],
     exposure: Annotated[
         float | None,
-        typer.Option(help="The camera's exposure time, seconds (no source states it)."),
+        typer.Option(
+            help="The camera's exposure time, seconds (a GoPro clip states each frame's own; "
+            "no other source states it)."
+        ),
     ] = None,
     gyro: Annotated[
         Path | None,
