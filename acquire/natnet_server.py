@@ -29,7 +29,7 @@ from lbds.acquire import natnet as nn
 from lbds.acquire.virtual_rig.sensors import (
     MocapModel,
     SensorSamples,
-    _burst_losses,  # the virtual rig's own Gilbert loss process
+    burst_losses,  # the virtual rig's own Gilbert loss process
     marker_layout,
 )
 from lbds.schemas.errors import ConfigError, DeviceError
@@ -121,9 +121,7 @@ class NatNetServer:
         self.stream_on_connect = stream_on_connect
         self._fields = frames.fields
         self._n = len(frames)
-        self._lost = _burst_losses(
-            np.random.default_rng(seed), self._n, loss, model.mean_loss_burst
-        )
+        self._lost = burst_losses(np.random.default_rng(seed), self._n, loss, model.mean_loss_burst)
         self._requested_ports = (command_port, data_port)
         self._command: socket.socket | None = None
         self._sender: socket.socket | None = None

@@ -300,7 +300,7 @@ def blur_estimates_sequence(
     if windowing not in ("blocks", "sliding"):
         raise InputError(f"windowing must be 'blocks' or 'sliding', got {windowing!r}")
     stds = np.array([image_std(frame) for frame in stack])
-    references = _references(stds, window, windowing)
+    references = reference_indices(stds, window, windowing)
     functions: dict[int, BlurFunction] = {}
     blur = np.empty(len(stack))
     for i, ref in enumerate(references):
@@ -370,7 +370,7 @@ def _structure_tensor(grey: FloatArray) -> FloatArray:
     return np.array([[np.mean(gx * gx), np.mean(gx * gy)], [np.mean(gx * gy), np.mean(gy * gy)]])
 
 
-def _references(stds: FloatArray, window: int, windowing: Windowing) -> NDArray[np.intp]:
+def reference_indices(stds: FloatArray, window: int, windowing: Windowing) -> NDArray[np.intp]:
     """Index of each frame's reference: the highest σ in its window."""
     n = len(stds)
     references = np.empty(n, dtype=np.intp)

@@ -7,8 +7,8 @@ command-line option. A front end that took the value under its own name adds tha
 that value), :attr:`LbdsError.remedy` which argument, given or changed, would remedy it (the one
 that supplies what is missing, say; the message then ends with that remedy in the library's
 words). The command line (``lbds.tools.cli``) puts its option's name before the value and after
-the remedy (``--out run.mcap: exists; give a new name, or overwrite it (--overwrite)``), and turns
-any :class:`LbdsError` into one line on stderr and exit status 1.
+the remedy (:func:`lbds.tools.cli.options.in_option_words`), and turns any :class:`LbdsError`
+into one line on stderr and exit status 1.
 
 A file that is not there ("no such file") is an error of what the file should have been: a
 recording's is a :class:`RecordingError`, a split's a :class:`SplitError`, and that of every other

@@ -44,7 +44,7 @@ CameraLike: TypeAlias = Camera | ArrayLike
 
 #: The level is floor(log2(texels per pixel) + this), so its texel spans (2**(this - 1), 2**this]
 #: = (0.54, 1.07] image pixels: never below half a pixel (aliasing), never much above one.
-_LEVEL_TOLERANCE = 0.1
+LEVEL_TOLERANCE = 0.1
 #: Grid of image points (columns, rows) used to probe the texel footprint and the motion.
 _FOOTPRINT_GRID = (3, 3)
 _MOTION_GRID = (9, 7)
@@ -75,7 +75,7 @@ def homography(
     """
     poses_R = np.asarray(R_wc, dtype=np.float64)[None]
     poses_p = np.asarray(p_wc, dtype=np.float64)[None]
-    return _homographies(np.asarray(K, dtype=np.float64), poses_R, poses_p, scene, level)[0]
+    return texture_homographies(np.asarray(K, dtype=np.float64), poses_R, poses_p, scene, level)[0]
 
 
 def render_exposure(
@@ -120,7 +120,7 @@ def render_exposure(
         out.fill(0.0)
     warped = np.empty_like(out)
     level0_from_image = np.asarray(
-        np.linalg.inv(_homographies(np.asarray(K, np.float64), Rs, ps, scene, 0)), np.float64
+        np.linalg.inv(texture_homographies(np.asarray(K, np.float64), Rs, ps, scene, 0)), np.float64
     )  # (S, 3, 3)
     inverse_depth = level0_from_image[:, 2] @ _image_corners_h(image_size).T  # (S, 4)
     whole_view = np.all(inverse_depth > 0.0, axis=1)
@@ -138,7 +138,7 @@ def render_exposure(
         if whole_view[s]:
             source = sources[int(levels[s])]
         else:
-            source = _WarpSource(scene.pyramid[levels[s]], 0, 0, _wrap_or_black(scene))
+            source = WarpSource(scene.pyramid[levels[s]], 0, 0, wrap_or_black(scene))
         window_from_image = texture_from_image.copy()
         window_from_image[:2] -= np.outer([source.col0, source.row0], texture_from_image[2])
         cv2.warpPerspective(
@@ -281,7 +281,7 @@ def pixel_trajectories(
     pixels_xy = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
     if camera.is_distorted or camera.lens_model == "fisheye":
         return _lens_trajectories(scene, camera, Rs, ps, pixels_xy, reference_index)
-    image_from_texture = _homographies(camera.camera_matrix, Rs, ps, scene, 0)  # (S, 3, 3)
+    image_from_texture = texture_homographies(camera.camera_matrix, Rs, ps, scene, 0)  # (S, 3, 3)
     pixels_h = np.column_stack([pixels_xy, np.ones(len(pixels_xy))])
     texels_h = pixels_h @ np.linalg.inv(image_from_texture[reference_index]).T  # (P, 3)
     hits_plane = texels_h[:, 2] > 0.0  # the third component is 1 / depth
@@ -303,7 +303,7 @@ def _lens_trajectories(
 ) -> FloatArray:
     """:func:`pixel_trajectories` through a lens: unproject, meet the plane, project."""
     rays = camera.unproject(pixels_xy)  # (P, 3)
-    ray_from_texture = _homographies(np.eye(3), Rs, ps, scene, 0)[reference_index]
+    ray_from_texture = texture_homographies(np.eye(3), Rs, ps, scene, 0)[reference_index]
     texels_h = rays @ np.linalg.inv(ray_from_texture).T  # (c, r, 1) / depth scale
     hits_plane = texels_h[:, 2] > 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -404,7 +404,7 @@ def _as_poses(poses_R: ArrayLike, poses_p: ArrayLike) -> tuple[FloatArray, Float
     return Rs, ps
 
 
-def _homographies(
+def texture_homographies(
     K: FloatArray, Rs: FloatArray, ps: FloatArray, scene: PlanarScene, level: int
 ) -> FloatArray:
     """(S, 3, 3) image-from-texture homographies: ``K [s R^T u, s R^T v, R^T (o - p)]``."""
@@ -456,7 +456,7 @@ def _levels_from_footprints(
     if np.any(seen):
         median = np.nanmedian(texels_per_pixel[seen], axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            raw = np.floor(np.log2(median) + _LEVEL_TOLERANCE)
+            raw = np.floor(np.log2(median) + LEVEL_TOLERANCE)
         levels[seen] = np.clip(np.nan_to_num(raw, nan=0.0, posinf=0.0, neginf=0.0), 0, n_levels - 1)
     return levels
 
@@ -469,7 +469,7 @@ def _level_scaling(levels: NDArray[np.intp]) -> FloatArray:
     return scaling
 
 
-class _WarpSource(NamedTuple):
+class WarpSource(NamedTuple):
     """The image warped for one level: texture (or window of it) whose texel (0, 0) is the
     level's texel (col0, row0)."""
 
@@ -479,13 +479,13 @@ class _WarpSource(NamedTuple):
     border: int
 
 
-def _wrap_or_black(scene: PlanarScene) -> int:
+def wrap_or_black(scene: PlanarScene) -> int:
     return cv2.BORDER_WRAP if scene.tile else cv2.BORDER_CONSTANT
 
 
 def _warp_source(
     scene: PlanarScene, level: int, level_from_image: FloatArray, image_size: tuple[int, int]
-) -> _WarpSource:
+) -> WarpSource:
     """What to warp at ``level`` for views that lie wholly in front of the camera.
 
     A finite scene, or a tiled one whose views stay inside one period, warps the level itself.
@@ -495,7 +495,7 @@ def _warp_source(
         level_from_image: (n, 3, 3) image-to-level-texture homographies of those views.
     """
     if not scene.tile or len(level_from_image) == 0:
-        return _WarpSource(scene.pyramid[level], 0, 0, _wrap_or_black(scene))
+        return WarpSource(scene.pyramid[level], 0, 0, wrap_or_black(scene))
     image_corners = _image_corners_h(image_size)
     mapped = np.einsum("sij,nj->sni", level_from_image, image_corners)
     texels = (mapped[..., :2] / mapped[..., 2:]).reshape(-1, 2)
@@ -504,7 +504,7 @@ def _warp_source(
 
 def warp_source_for_texels(
     scene: PlanarScene, level: int, texels: FloatArray, *, margin: int
-) -> "_WarpSource":
+) -> "WarpSource":
     """What to warp at ``level`` to reach ``texels`` (n, 2) (level coordinates, in front).
 
     Args:
@@ -512,21 +512,21 @@ def warp_source_for_texels(
     """
     texture = scene.pyramid[level]
     if not scene.tile or len(texels) == 0:
-        return _WarpSource(texture, 0, 0, _wrap_or_black(scene))
+        return WarpSource(texture, 0, 0, wrap_or_black(scene))
     col0, row0 = np.floor(texels.min(axis=0)).astype(int) - margin
     col1, row1 = np.ceil(texels.max(axis=0)).astype(int) + margin + 1
     height, width = texture.shape
     if col0 >= 0 and row0 >= 0 and col1 <= width and row1 <= height:
-        return _WarpSource(texture, 0, 0, cv2.BORDER_WRAP)
+        return WarpSource(texture, 0, 0, cv2.BORDER_WRAP)
     if (col1 - col0) * (row1 - row0) > _MAX_WINDOW_TEXELS:
         log.debug(
             "tiled view of %d x %d texels: warping with BORDER_WRAP", col1 - col0, row1 - row0
         )
-        return _WarpSource(texture, 0, 0, cv2.BORDER_WRAP)
+        return WarpSource(texture, 0, 0, cv2.BORDER_WRAP)
     rows = np.arange(row0, row1) % height
     cols = np.arange(col0, col1) % width
     window = np.ascontiguousarray(texture.take(rows, axis=0).take(cols, axis=1))
-    return _WarpSource(window, int(col0), int(row0), cv2.BORDER_REPLICATE)
+    return WarpSource(window, int(col0), int(row0), cv2.BORDER_REPLICATE)
 
 
 def _blank_rays_missing_plane(image: Image, texture_from_image: FloatArray) -> None:

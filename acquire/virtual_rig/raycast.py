@@ -220,7 +220,7 @@ def render_bands(
         out.fill(0.0)
     n_sub = Rs.shape[0]
     # Level-0 texture from normalised coordinates, per sub-pose and band.
-    ray_from_texture = imaging._homographies(
+    ray_from_texture = imaging.texture_homographies(
         np.eye(3), Rs.reshape(-1, 3, 3), ps.reshape(-1, 3), scene, 0
     )
     texture_from_ray = np.linalg.inv(ray_from_texture).reshape(n_sub, n_bands, 3, 3)
@@ -246,8 +246,8 @@ def render_bands(
             if whole[s, k]:
                 source = sources[level]
             else:
-                source = imaging._WarpSource(
-                    scene.pyramid[level], 0, 0, imaging._wrap_or_black(scene)
+                source = imaging.WarpSource(
+                    scene.pyramid[level], 0, 0, imaging.wrap_or_black(scene)
                 )
             A = np.diag([0.5**level, 0.5**level, 1.0]) @ T[s, k]
             A[:2] -= np.outer([source.col0, source.row0], A[2])
@@ -260,7 +260,7 @@ def render_bands(
 
 
 def _add_tile(
-    out: imaging.Image, tile: _Tile, source: "imaging._WarpSource", A: FloatArray, *, partial: bool
+    out: imaging.Image, tile: _Tile, source: "imaging.WarpSource", A: FloatArray, *, partial: bool
 ) -> None:
     """Remap one tile of one sub-pose and add it to ``out``."""
     shape = (tile.r1 - tile.r0, tile.c1 - tile.c0)
@@ -283,7 +283,7 @@ def _add_tile(
 
 
 def _warp_tile(
-    out: imaging.Image, tile: _Tile, source: "imaging._WarpSource", A: FloatArray, *, partial: bool
+    out: imaging.Image, tile: _Tile, source: "imaging.WarpSource", A: FloatArray, *, partial: bool
 ) -> None:
     """One tile of one sub-pose of a lens-free camera: warp by the homography ``A`` (texture
     from tile pixel) and add it to ``out``."""
@@ -334,7 +334,7 @@ def _tile_levels(
     if np.any(seen):
         median = np.nanmedian(texels_per_pixel[seen], axis=-1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            raw = np.floor(np.log2(median) + imaging._LEVEL_TOLERANCE)
+            raw = np.floor(np.log2(median) + imaging.LEVEL_TOLERANCE)
         levels[seen] = np.clip(np.nan_to_num(raw, nan=0.0, posinf=0.0, neginf=0.0), 0, n_levels - 1)
     return levels, in_front
 
@@ -345,7 +345,7 @@ def _sources(
     probes_q: FloatArray,
     levels: NDArray[np.intp],
     whole: NDArray[np.bool_],
-) -> dict[int, "imaging._WarpSource"]:
+) -> dict[int, "imaging.WarpSource"]:
     """Per level, the texture (or unrolled window of a tiled one) its whole tiles sample."""
     sources = {}
     for level in np.unique(levels[whole]):

@@ -222,7 +222,7 @@ def marker_layout(rng: np.random.Generator, n: int = 11) -> FloatArray:
     return rng.uniform([-0.12, 0.0, -0.15], [0.12, 0.08, 0.10], (n, 3))
 
 
-def _burst_losses(
+def burst_losses(
     rng: np.random.Generator, n: int, loss: float, mean_burst: float
 ) -> NDArray[np.bool_]:
     """A two-state (Gilbert) loss process with the given loss fraction and mean burst length."""
@@ -282,7 +282,7 @@ def simulate_mocap(
         (model.transmit_s + rng.exponential(0.0002, k.size)) * model.hires_clock_hz
     )
     transmit_host = clock.host_time(transmit_ticks / model.hires_clock_hz)
-    lost = _burst_losses(rng, k.size, model.loss, model.mean_loss_burst)
+    lost = burst_losses(rng, k.size, model.loss, model.mean_loss_burst)
     keep = ~lost
     frame_number = k + 100_000
     samples = SensorSamples(

@@ -177,7 +177,7 @@ class _Solution:
     sigma: FloatArray | None  # fx fy cx cy, when OpenCV gives them
 
 
-def _solve(
+def solve_views(
     views: Sequence[View], image_size: tuple[int, int], lens_model: LensModel, line_delay_s: float
 ) -> _Solution:
     objects = [v.object_points.astype(np.float64).reshape(-1, 1, 3) for v in views]
@@ -346,7 +346,7 @@ def calibrate_intrinsics(
     for round_index in range(OUTLIER_ROUNDS + 1):
         if progress is not None:
             progress("calibrating", round_index, total_steps)
-        solution = _solve(chosen, image_size, lens_model, line_delay_s)
+        solution = solve_views(chosen, image_size, lens_model, line_delay_s)
         errors = _view_errors(solution, chosen)
         per_view = _errors_of(chosen, errors)
         rms = np.array([e.rms_px for e in per_view])

@@ -84,7 +84,7 @@ class RollingShutterFit:
 
 
 @dataclass(frozen=True)
-class _Corners:
+class CornerSet:
     """Every used corner of every view, flattened: what the residuals need."""
 
     view: NDArray[np.intp]  # (M,) index of the corner's view (0 … V − 1)
@@ -126,11 +126,11 @@ def solve_rolling_shutter_poses(
     c = np.asarray(p_target_camera, dtype=np.float64).copy()
     Q = np.asarray(R_camera_gyro, dtype=np.float64)
     focal = float(np.sqrt(abs(np.linalg.det(camera.camera_matrix[:2, :2]))))
-    rms_before = focal * float(np.sqrt(np.mean(_residuals(R_ct, c, Q, corners)[0] ** 2)))
+    rms_before = focal * float(np.sqrt(np.mean(corner_residuals(R_ct, c, Q, corners)[0] ** 2)))
     damping, iterations = 1e-6, 0
     while iterations < MAX_ITERATIONS:
         iterations += 1
-        residual, J = _residuals(R_ct, c, Q, corners, jacobian=True)
+        residual, J = corner_residuals(R_ct, c, Q, corners, jacobian=True)
         assert J is not None
         weights = _huber(residual)  # re-weighted each iteration, fixed within it
         cost = float(np.sum(weights * residual**2))
@@ -139,8 +139,8 @@ def solve_rolling_shutter_poses(
         accepted = None
         while accepted is None and damping <= MAX_DAMPING:
             step = -np.asarray(spsolve((H + diags(damping * H.diagonal())).tocsc(), g))
-            trial = _apply(R_ct, c, Q, step)
-            if float(np.sum(weights * _residuals(*trial, corners)[0] ** 2)) <= cost:
+            trial = apply_step(R_ct, c, Q, step)
+            if float(np.sum(weights * corner_residuals(*trial, corners)[0] ** 2)) <= cost:
                 accepted = trial
             else:
                 damping *= 10.0
@@ -150,7 +150,7 @@ def solve_rolling_shutter_poses(
         damping = max(damping / 10.0, 1e-9)
         if np.max(np.abs(step)) < STEP_TOLERANCE:
             break
-    residual, _ = _residuals(R_ct, c, Q, corners)
+    residual, _ = corner_residuals(R_ct, c, Q, corners)
     rms_after = focal * float(np.sqrt(np.mean(residual**2)))
     log.info("rolling-shutter poses: %d views, RMS %.3f → %.3f px in %d iterations",
              len(views), rms_before, rms_after, iterations)  # fmt: skip
@@ -171,7 +171,7 @@ def _gather(
     gyro_rotation: GyroRotation,
     time_offset_s: float,
     bias: FloatArray,
-) -> _Corners:
+) -> CornerSet:
     """The corners with finite rays, their row instants and the gyro's rotation to them."""
     sizes = [len(v.image_points) for v in views]
     pixels = np.concatenate([np.asarray(v.image_points, float).reshape(-1, 2) for v in views])
@@ -187,11 +187,11 @@ def _gather(
     tau = t_k - t_ref[view]
     rotvec = gyro_rotation(t_ref[view] + time_offset_s, t_k + time_offset_s)
     rotvec = rotvec - np.asarray(bias, dtype=np.float64)[None, :] * tau[:, None]
-    centre_views, weights = _centre_interpolation(t_ref, view, t_k)
-    return _Corners(view, objects, rays[:, :2] / rays[:, 2:3], tau, rotvec, centre_views, weights)
+    centre_views, weights = centre_interpolation(t_ref, view, t_k)
+    return CornerSet(view, objects, rays[:, :2] / rays[:, 2:3], tau, rotvec, centre_views, weights)
 
 
-def _centre_interpolation(
+def centre_interpolation(
     t_ref: FloatArray, view: NDArray[np.intp], t_k: FloatArray
 ) -> tuple[NDArray[np.intp], FloatArray]:
     """Per corner the views (M, 3) (previous, own, next) and Lagrange weights (M, 3) whose
@@ -231,8 +231,8 @@ def _skew(a: FloatArray) -> FloatArray:
     )
 
 
-def _residuals(
-    R_ct: FloatArray, c: FloatArray, Q: FloatArray, corners: _Corners, *, jacobian: bool = False
+def corner_residuals(
+    R_ct: FloatArray, c: FloatArray, Q: FloatArray, corners: CornerSet, *, jacobian: bool = False
 ) -> tuple[FloatArray, csr_matrix | None]:
     """Normalised reprojection residuals (2M,) and, if asked, their Jacobian (2M, 6V + 3).
 
@@ -281,7 +281,7 @@ def _residuals(
     return residual, J
 
 
-def _apply(
+def apply_step(
     R_ct: FloatArray, c: FloatArray, Q: FloatArray, step: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     n = R_ct.shape[0]

@@ -142,7 +142,7 @@ class RecoveryReport:
         return "\n".join(self.lines())
 
 
-class _Sink:
+class SyncedSink:
     """The file being written: buffered, flushed and fsynced when closed (before the rename)."""
 
     def __init__(self, path: Path) -> None:
@@ -336,7 +336,7 @@ def _rewrite(data: mmap.mmap, temporary: Path, broken: Path) -> RecoveryReport:
     summary = records.read_summary(data)
     if summary is None:
         log.info("%s: no summary section; resynchronising on the records themselves", broken)
-    with _Sink(temporary) as sink:
+    with SyncedSink(temporary) as sink:
         writer = Writer(
             cast(IO[Any], sink), chunk_size=DEFAULT_CHUNK_BYTES, compression=CompressionType.ZSTD
         )

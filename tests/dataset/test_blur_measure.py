@@ -92,9 +92,9 @@ def test_sequence_picks_sharpest_per_block_and_estimates(camera: NDArray[np.uint
 
 def test_sliding_windows_are_centred_and_clamped() -> None:
     stds = np.array([1.0, 5.0, 2.0, 3.0, 9.0, 1.0, 1.0])
-    refs = bm._references(stds, 3, "sliding")
+    refs = bm.reference_indices(stds, 3, "sliding")
     assert list(refs) == [1, 1, 1, 4, 4, 4, 4]
-    assert list(bm._references(stds, 3, "blocks")) == [1, 1, 1, 4, 4, 4, 6]
+    assert list(bm.reference_indices(stds, 3, "blocks")) == [1, 1, 1, 4, 4, 4, 6]
 
 
 def test_vertical_blur_needs_vertical_curve(camera: NDArray[np.uint8]) -> None:

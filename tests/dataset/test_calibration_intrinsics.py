@@ -253,9 +253,9 @@ def test_radtan_calibration_and_its_sigma_agree_with_opencv() -> None:
     assert np.abs(got.distortion - truth.distortion).max() < 0.02
     assert got.line_delay_s == 3e-5 and result.sigma_method == "opencv"
     # the Jacobian estimate (used for fisheye) is OpenCV's for the same solution
-    from lbds.dataset.calibration.intrinsics import _solve
+    from lbds.dataset.calibration.intrinsics import solve_views
 
-    solution = _solve(views, SIZE, "radtan", 0.0)
+    solution = solve_views(views, SIZE, "radtan", 0.0)
     ours = intrinsics_sigma(solution.camera, views, solution.rvecs, solution.tvecs)
     assert solution.sigma is not None
     assert np.allclose(ours, solution.sigma, rtol=1e-3)

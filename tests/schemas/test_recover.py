@@ -476,7 +476,7 @@ def test_a_full_disk_leaves_no_half_file(
     out.write_bytes(b"an older output")
     before = _sha256(broken)
     written = {"bytes": 0}
-    write = recover_module._Sink.write
+    write = recover_module.SyncedSink.write
 
     def full_after_a_while(self: object, data: bytes) -> int:
         if written["bytes"] + len(data) > 20_000:
@@ -484,7 +484,7 @@ def test_a_full_disk_leaves_no_half_file(
         written["bytes"] += len(data)
         return write(self, data)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(recover_module._Sink, "write", full_after_a_while)
+    monkeypatch.setattr(recover_module.SyncedSink, "write", full_after_a_while)
     with pytest.raises(OutputError, match="no space left on"):
         recover(broken, out)
     assert written["bytes"] > 0  # the temporary file had been written to

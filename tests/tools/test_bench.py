@@ -489,8 +489,8 @@ def test_sharp_references_score_above_the_blurred_frames_on_a_rendered_rail_spli
 FAULTS = """
 import resource, sys
 import numpy as np
-from lbds.tools.benchmark.execute import _keep_freed_memory
-print(_keep_freed_memory() if sys.argv[1] == "keep" else None)
+from lbds.tools.benchmark.execute import keep_freed_memory
+print(keep_freed_memory() if sys.argv[1] == "keep" else None)
 np.ones((960, 1280))  # first use of the heap
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(20):

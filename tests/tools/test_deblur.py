@@ -207,14 +207,14 @@ def test_methods_restoring_one_frame_estimate_its_padding_once(
     monkeypatch: pytest.MonkeyPatch, blurred: np.ndarray, psf: np.ndarray
 ) -> None:
     estimates: list[int] = []
-    estimate = boundary._padding
+    estimate = boundary.unseen_padding
 
     def counted(*args: Any, **kwargs: Any) -> np.ndarray:
         estimates.append(1)
         return estimate(*args, **kwargs)
 
-    monkeypatch.setattr(boundary, "_padding", counted)
-    monkeypatch.setattr(boundary, "_PADDINGS", boundary._RecentPaddings(size=8))
+    monkeypatch.setattr(boundary, "unseen_padding", counted)
+    monkeypatch.setattr(boundary, "PADDINGS", boundary.RecentPaddings(size=8))
     frame = blurred.astype(np.float32)
     first = d.wiener(frame, psf, nsr=0.01)
     assert len(estimates) == 2  # right and bottom
@@ -227,7 +227,7 @@ def test_methods_restoring_one_frame_estimate_its_padding_once(
     d.wiener(np.ascontiguousarray(frame[::-1]), psf, nsr=0.01)  # another frame
     assert len(estimates) == 5
     # what was kept is what a fresh estimate gives
-    monkeypatch.setattr(boundary, "_PADDINGS", boundary._RecentPaddings(size=8))
+    monkeypatch.setattr(boundary, "PADDINGS", boundary.RecentPaddings(size=8))
     np.testing.assert_array_equal(d.krishnan_fergus(frame, psf), krishnan)
     assert len(estimates) == 7
 
@@ -267,7 +267,7 @@ def test_scipy_fft_fallback_gives_the_same_results(
         d.richardson_lucy(blurred, horizontal, iterations=5),
         d.krishnan_fergus(blurred, psf),
     ]
-    monkeypatch.setattr(restoration_fft, "_POCKETFFT", None)
+    monkeypatch.setattr(restoration_fft, "POCKETFFT", None)
     slow = [
         d.richardson_lucy(blurred, psf, iterations=5),
         d.richardson_lucy(blurred, horizontal, iterations=5),
@@ -504,16 +504,16 @@ def test_filter_flow_adjoint_is_the_transpose_of_its_blur() -> None:
     kernels = [[ff.prepare_psf(linear_psf(5 + 4 * (i + j), 0.4 * j), np.float64) for j in range(3)]
                for i in range(2)]  # fmt: skip
     shape = (70, 90)
-    terms = ff._terms(
+    terms = ff.flow_terms(
         shape,
         kernels,
-        ff._padded_windows(np.array([20.0, 50.0]), 60, shape[0], 0.5),  # 10 rows of padding
-        ff._padded_windows(np.array([15.0, 45.0, 75.0]), 90, shape[1], 1.0),
+        ff.padded_windows(np.array([20.0, 50.0]), 60, shape[0], 0.5),  # 10 rows of padding
+        ff.padded_windows(np.array([15.0, 45.0, 75.0]), 90, shape[1], 1.0),
         np.float64,
     )
     f, r = rng.random(shape), rng.random(shape)
-    hf = ff._forward(f, terms, np.empty(shape))
-    htr = ff._adjoint(r, terms, np.empty(shape))
+    hf = ff.apply_flow(f, terms, np.empty(shape))
+    htr = ff.apply_flow_adjoint(r, terms, np.empty(shape))
     assert float(np.sum(hf * r)) == pytest.approx(float(np.sum(f * htr)), rel=1e-12)
     assert float(hf.sum()) == pytest.approx(float(f.sum()), rel=1e-12)  # each kernel sums to 1
 

@@ -99,7 +99,7 @@ def test_pairs_within_the_radius_are_exactly_the_brute_force_ones(radius: float)
     rng = np.random.default_rng(int(radius * 10))
     detections = rng.uniform(-5, 405, size=(3000, 2))
     corners = np.vstack([rng.uniform(0, 400, size=(400, 2)), detections[:40] + 0.3])
-    near, graph = fdaroc._near_pair_graph(detections, corners, radius)
+    near, graph = fdaroc.near_pair_graph(detections, corners, radius)
     distances = np.hypot(*(detections[:, None, :] - corners[None, :, :]).transpose(2, 0, 1))
     expected = distances <= radius
     assert near.tolist() == np.flatnonzero(expected.any(axis=1)).tolist()

@@ -43,14 +43,14 @@ def _worker_setup(threads: int = 1) -> None:
     :mod:`lbds.tools.restoration`, and glibc's malloc keeping freed frames for reuse."""
     cv2.setNumThreads(threads)
     restoration.set_fft_threads(threads)
-    _keep_freed_memory()
+    keep_freed_memory()
 
 
 #: glibc's ``mallopt`` parameters (malloc.h).
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 
 
-def _keep_freed_memory() -> bool:
+def keep_freed_memory() -> bool:
     """Let glibc reuse freed frame-sized arrays instead of mapping them afresh.
 
     Dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also turns off

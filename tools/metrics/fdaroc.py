@@ -270,7 +270,7 @@ def corner_spacing(corners: npt.NDArray[Any]) -> float:
 
 def _pair_graph(detections: FloatArray, corners: FloatArray, radius: float) -> csr_matrix:
     """Biadjacency (detections x corners) of the pairs at distance <= radius."""
-    near, graph = _near_pair_graph(detections, corners, radius)
+    near, graph = near_pair_graph(detections, corners, radius)
     full = csr_matrix((len(detections), len(corners)), dtype=np.int8)
     if len(near) == 0:
         return full
@@ -280,7 +280,7 @@ def _pair_graph(detections: FloatArray, corners: FloatArray, radius: float) -> c
     )
 
 
-def _near_pair_graph(
+def near_pair_graph(
     detections: FloatArray, corners: FloatArray, radius: float
 ) -> tuple[npt.NDArray[np.intp], csr_matrix]:
     """The detections with a corner within ``radius`` and their biadjacency to the corners.
@@ -468,7 +468,7 @@ def roc_from_candidates(
         raise InputError("thresholds must be a non-empty array without NaN")
     order = np.argsort(-resp, kind="stable")
     pts, resp = pts[order], resp[order]
-    near, graph = _near_pair_graph(pts, gt, float(radius))
+    near, graph = near_pair_graph(pts, gt, float(radius))
     # number of candidates with response >= t (responses are sorted in decreasing order)
     counts = np.searchsorted(-resp, -th, side="right").astype(np.int64)
     # of those, the ones with a corner within the radius (only they can be true positives)

@@ -76,22 +76,22 @@ def extend_frame(
     height, width = frame.shape
     if shape[1] > width and psf.shape[1] > 1:  # the right-hand padding depends on its width
         key = _padding_key(frame, psf, f"right {shape[1]} {iterations}")
-        right = _PADDINGS.get(key)
+        right = PADDINGS.get(key)
         if right is None:
-            right = _PADDINGS.put(key, _padding(out[:height], width, psf, iterations))
+            right = PADDINGS.put(key, unseen_padding(out[:height], width, psf, iterations))
         out[:height, width:] = right
     if shape[0] > height and psf.shape[0] > 1:  # the bottom one on the whole grid
         key = _padding_key(frame, psf, f"bottom {shape} {iterations}")
-        bottom = _PADDINGS.get(key)
+        bottom = PADDINGS.get(key)
         if bottom is None:
             turned = Psf(np.ascontiguousarray(psf.values.T), (psf.center[1], psf.center[0]))
-            strip = _padding(np.ascontiguousarray(out.T), height, turned, iterations)
-            bottom = _PADDINGS.put(key, strip.T)
+            strip = unseen_padding(np.ascontiguousarray(out.T), height, turned, iterations)
+            bottom = PADDINGS.put(key, strip.T)
         out[height:] = bottom
     return out
 
 
-class _RecentPaddings:
+class RecentPaddings:
     """The last few paddings :func:`extend_frame` estimated, by frame, PSF and grid.
 
     The benchmark restores each frame with several methods, and those on the same grid (for a
@@ -121,7 +121,7 @@ class _RecentPaddings:
         return padding
 
 
-_PADDINGS = _RecentPaddings(size=8)
+PADDINGS = RecentPaddings(size=8)
 
 
 def _padding_key(frame: AnyFloatArray, psf: Psf, which: str) -> bytes:
@@ -133,7 +133,7 @@ def _padding_key(frame: AnyFloatArray, psf: Psf, which: str) -> bytes:
     return digest.digest()
 
 
-def _padding(padded: AnyFloatArray, width: int, psf: Psf, iterations: int) -> AnyFloatArray:
+def unseen_padding(padded: AnyFloatArray, width: int, psf: Psf, iterations: int) -> AnyFloatArray:
     """``(H, Nx - width)``: the blurred unseen scene right of a frame's ``width`` columns.
 
     ``padded`` ``(H, Nx)`` is the frame with its padding's first guess. The strip is ``[last

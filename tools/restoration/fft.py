@@ -143,13 +143,13 @@ class RFFT2:
 
         The buffer is overwritten by the next call.
         """
-        if _POCKETFFT is None:
+        if POCKETFFT is None:
             if self.rows_only:
                 self.spec = sfft.rfft(x, axis=1, workers=_WORKERS)
             else:
                 self.spec = sfft.rfft2(x, workers=_WORKERS)
             return self.spec
-        _POCKETFFT.r2c(x, (1,) if self.rows_only else (0, 1), True, 0, self.spec, _NTHREADS)
+        POCKETFFT.r2c(x, (1,) if self.rows_only else (0, 1), True, 0, self.spec, _NTHREADS)
         return self.spec
 
     def inverse(self, spec: npt.NDArray[np.complexfloating[Any, Any]]) -> AnyFloatArray:
@@ -160,7 +160,7 @@ class RFFT2:
         overwritten by the next call.
         """
         norm = "backward" if self.normalise else "forward"
-        if _POCKETFFT is None:
+        if POCKETFFT is None:
             if self.rows_only:
                 self.real = sfft.irfft(
                     spec, n=self.shape[1], axis=1, norm=norm, workers=_WORKERS, overwrite_x=True
@@ -171,8 +171,8 @@ class RFFT2:
                 )
             return self.real
         if not self.rows_only:
-            _POCKETFFT.c2c(spec, (0,), False, 0, spec, _NTHREADS)
-        _POCKETFFT.c2r(spec, (1,), self.shape[1], False, 0, self.real, _NTHREADS)
+            POCKETFFT.c2c(spec, (0,), False, 0, spec, _NTHREADS)
+        POCKETFFT.c2r(spec, (1,), self.shape[1], False, 0, self.real, _NTHREADS)
         if self.normalise:
             self.real *= self.scale
         return self.real
@@ -202,7 +202,7 @@ def _load_pocketfft() -> Any:
         return None
 
 
-_POCKETFFT = _load_pocketfft()
+POCKETFFT = _load_pocketfft()
 
 
 def fft_shape(

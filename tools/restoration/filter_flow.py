@@ -85,7 +85,7 @@ def blend_windows(coords: npt.NDArray[np.float64], n: int, blend: float) -> npt.
     return np.stack([u - v for u, v in zip([np.ones(n), *past], [*past, np.zeros(n)], strict=True)])
 
 
-def _padded_windows(
+def padded_windows(
     coords: npt.NDArray[np.float64], length: int, padded: int, blend: float
 ) -> npt.NDArray[np.float64]:
     """(G, padded) windows of one axis of the padded frame, a partition of unity around it.
@@ -150,7 +150,7 @@ def _pieces(rows: tuple[int, int], cols: tuple[int, int], shape: tuple[int, int]
     return [((fy, fx), (ty, tx)) for fy, ty in ys for fx, tx in xs]
 
 
-def _terms(
+def flow_terms(
     shape: tuple[int, int],
     kernels: list[list[Psf]],
     wy: npt.NDArray[np.float64],
@@ -193,7 +193,7 @@ def _terms(
     return terms
 
 
-def _forward(f: AnyFloatArray, terms: list[_Term], out: AnyFloatArray) -> AnyFloatArray:
+def apply_flow(f: AnyFloatArray, terms: list[_Term], out: AnyFloatArray) -> AnyFloatArray:
     """``out = H f`` (module docstring), the terms wrapping around the frame."""
     out.fill(0)
     for t in terms:
@@ -209,7 +209,7 @@ def _forward(f: AnyFloatArray, terms: list[_Term], out: AnyFloatArray) -> AnyFlo
     return out
 
 
-def _adjoint(r: AnyFloatArray, terms: list[_Term], out: AnyFloatArray) -> AnyFloatArray:
+def apply_flow_adjoint(r: AnyFloatArray, terms: list[_Term], out: AnyFloatArray) -> AnyFloatArray:
     """``out = Hᵀ r``: each term's correlation with its kernel, windowed, summed."""
     out.fill(0)
     for t in terms:
@@ -265,11 +265,11 @@ def richardson_lucy_varying(
     )
     shape = fft_shape(img.shape[:2], kmax, boundary, pad_factor=1)
     height, width = img.shape[:2]
-    terms = _terms(
+    terms = flow_terms(
         shape,
         kernels,
-        _padded_windows(ys, height, shape[0], blend),
-        _padded_windows(xs, width, shape[1], blend),
+        padded_windows(ys, height, shape[0], blend),
+        padded_windows(xs, width, shape[1], blend),
         img.dtype,
     )
     floor = img.dtype.type(eps)
@@ -283,10 +283,10 @@ def richardson_lucy_varying(
         f = g.copy()
         reblur = np.empty_like(g)
         for _ in range(iterations):
-            _forward(f, terms, reblur)
+            apply_flow(f, terms, reblur)
             np.maximum(reblur, floor, out=reblur)
             np.divide(g, reblur, out=reblur)
-            f *= _adjoint(reblur, terms, correction)
+            f *= apply_flow_adjoint(reblur, terms, correction)
             np.maximum(f, 0, out=f)
         return crop(f, channel.shape, img.dtype)
 
