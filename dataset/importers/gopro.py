@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.importers.gcsv import orientation_axes
-from lbds.dataset.importers.gpmf import Stream, numbers
+from lbds.dataset.importers.gpmf import NESTED, Stream, numbers, parse, text
 from lbds.schemas.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -49,6 +49,10 @@ log = logging.getLogger(__name__)
 CAMERA_FROM_BODY = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
 #: An ``IORI`` further than this from identity (degrees) marks in-camera stabilisation.
 STABILISED_DEG = 0.5
+#: The global settings (a GoPro MP4's ``udta/GPMF``) an import keeps: camera model, firmware,
+#: electronic stabilisation on (``EISE``) and which (``EISA``), horizon control, sensor read-out
+#: time in ms (``SROT``), diagonal field of view in degrees (``ZFOV``) and its style (``VFOV``).
+SETTINGS = ("MINF", "FMWR", "EISE", "EISA", "HCTL", "SROT", "ZFOV", "VFOV")
 #: The per-frame stream whose line puts frame 0 on the telemetry clock, in order of preference.
 FRAME_CLOCK_KEYS = ("SHUT", "CORI", "IORI", "GRAV", "ISOE")
 
@@ -380,3 +384,24 @@ def telemetry(
         iori_wxyz=_per_frame(series(payloads, "IORI"), 4),
         notes=notes,
     )
+
+
+def settings(data: bytes) -> dict[str, str | float]:
+    """The :data:`SETTINGS` among a GoPro MP4's global settings (the ``udta/GPMF`` box's payload:
+    GPMF of one or more ``DEVC``), text as text and numbers as their first value.
+
+    Raises:
+        InputError: the bytes are not GPMF.
+    """
+    found: dict[str, str | float] = {}
+    for device in parse(data):
+        if device.key != "DEVC" or device.type != NESTED:
+            continue
+        for item in device.children:
+            if item.key not in SETTINGS or item.key in found or item.type == NESTED:
+                continue
+            if item.type in ("c", "U", "F"):
+                found[item.key] = "".join(text(item))
+            elif item.repeat:
+                found[item.key] = float(numbers(item).reshape(-1)[0])
+    return found

@@ -15,7 +15,12 @@ container's presentation time of the ``k``-th frame in display order (the video 
 * the run record's ``imported_telemetry`` (the device, the gyro's rate, the line's residual, the
   axes) and ``in_camera_stabilisation`` (``IORI`` beyond
   :data:`lbds.dataset.importers.gopro.STABILISED_DEG`), with ``in_camera_stabilisation_deg``
-  (the largest ``IORI`` rotation).
+  (the largest ``IORI`` rotation); a clip without ``IORI`` counts as stabilised when the
+  camera's settings say so (``EISE`` ``Y``);
+* the camera's global settings (the movie's ``udta/GPMF``: model, firmware, ``EISE``/``EISA``,
+  ``HCTL``, ``SROT``, ``ZFOV``, ``VFOV``) in ``imported_telemetry.camera_settings``, and for a
+  clip not stabilised in the camera ``line_delay_s`` = ``SROT`` (the sensor's read-out time, which
+  Gyroflow takes as the frame's) ÷ the frame height.
 
 Time: one clock, the video's, with the movie's creation time (``mvhd``, UNIX seconds: the
 camera's clock, often its local time) as ``base``: every stamp is ``base`` + its time on the
@@ -35,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.importers.codecs import ImuSample
-from lbds.dataset.importers.gopro import Telemetry, telemetry
+from lbds.dataset.importers.gopro import STABILISED_DEG, Telemetry, settings, telemetry
 from lbds.dataset.importers.gpmf import payload_streams
 from lbds.dataset.importers.mp4 import Movie, Track, read_movie, read_samples
 from lbds.dataset.importers.output import DEFAULT_BODY
@@ -125,6 +130,14 @@ class GoproSource:
         if t.axes is not None:  # the samples are given in the camera's axes
             self.calibration["R_camera_imu"] = np.eye(3).tolist()
         self.notes: list[str] = list(t.notes)
+        self.settings: dict[str, str | float] = {}
+        if "GPMF" in movie.user_data:
+            try:
+                self.settings = settings(movie.user_data["GPMF"])
+            except InputError as err:
+                self.notes.append(f"the movie's global settings (udta GPMF) left out: {err}")
+        self.stabilised = t.stabilised if len(t.iori_wxyz) else self.settings.get("EISE") == "Y"
+        self._line_delay(int(self._capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
         shutter = t.shutter_s
         known = shutter[np.isfinite(shutter)]
         self.exposure_s: float | None = float(np.median(known)) if len(known) else None
@@ -133,6 +146,19 @@ class GoproSource:
         self.run_fields: dict[str, Any] = self._run_fields()
         log.info("%s: %d frames, %d gyro samples at %.3f Hz (GPMF)", path, frames,
                  len(t.gyro_ns), t.gyro_line.rate_hz)  # fmt: skip
+
+    def _line_delay(self, height: int) -> None:
+        readout_ms = self.settings.get("SROT")
+        if not isinstance(readout_ms, float) or readout_ms <= 0 or height <= 0:
+            return
+        if self.stabilised:
+            self.notes.append(
+                f"the camera's sensor read-out time (SROT {readout_ms:.2f} ms) does not give "
+                "line_delay_s for a clip stabilised in the camera (its rows are not the "
+                "sensor's); left out"
+            )
+            return
+        self.calibration["line_delay_s"] = readout_ms / 1000.0 / height
 
     def _run_fields(self) -> dict[str, Any]:
         t = self.telemetry
@@ -153,8 +179,9 @@ class GoproSource:
                 "first_gyro_ms_from_frame_zero": round(float(t.gyro_ns[0]) / 1e6, 4),
                 "shutter_samples": len(t.shutter_s),
                 "frames": frames,
+                "camera_settings": self.settings,
             },
-            "in_camera_stabilisation": t.stabilised,
+            "in_camera_stabilisation": self.stabilised,
         }
         if len(t.iori_wxyz):
             fields["in_camera_stabilisation_deg"] = round(t.iori_max_deg, 3)
@@ -168,6 +195,16 @@ class GoproSource:
             self.notes.append(
                 f"the clip is stabilised in the camera (IORI turns the image up to "
                 f"{t.iori_max_deg:.1f}° from the body): its frames do not show the gyro's shake"
+            )
+        elif self.stabilised:
+            self.notes.append(
+                f"the camera's settings say its stabilisation was on (EISE Y, EISA "
+                f"{self.settings.get('EISA', '?')}) and the clip has no IORI to undo it by"
+            )
+        elif self.settings.get("EISE") == "Y":
+            self.notes.append(
+                f"the camera's settings say its stabilisation was on (EISE Y), yet IORI stays "
+                f"within {STABILISED_DEG}° of identity: taken as not stabilised"
             )
         return fields
 

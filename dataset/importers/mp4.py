@@ -263,11 +263,14 @@ class Movie:
         creation_unix_s: ``mvhd`` creation time in UNIX seconds (None when unset: 0 in the file).
         timescale: the ``mvhd`` units per second.
         tracks: every track, in file order.
+        user_data: the ``udta`` boxes' payloads by type (a GoPro's ``GPMF`` global settings,
+            ``FIRM``, …), the first of each type.
     """
 
     creation_unix_s: int | None
     timescale: int
     tracks: tuple[Track, ...]
+    user_data: dict[str, bytes] = field(default_factory=dict, repr=False)
 
     def track(self, *, handler: str, sample_format: str | None = None) -> Track | None:
         """The first track with ``handler`` (and ``sample_format``), None without one."""
@@ -298,7 +301,11 @@ def parse_moov(data: bytes) -> Movie:
     unix = int(created) - MP4_EPOCH_TO_UNIX_S
     traks = [box for box in boxes(data) if box.kind == "trak"]
     tracks = tuple(_track(data, box, k, int(timescale)) for k, box in enumerate(traks, start=1))
-    return Movie(unix if created and unix > 0 else None, int(timescale), tracks)
+    user_data: dict[str, bytes] = {}
+    for udta in (box for box in boxes(data) if box.kind == "udta"):
+        for item in boxes(data, udta.start, udta.end):
+            user_data.setdefault(item.kind, bytes(data[item.start : item.end]))
+    return Movie(unix if created and unix > 0 else None, int(timescale), tracks, user_data)
 
 
 def read_moov(path: Path) -> bytes:

@@ -312,6 +312,8 @@ def test_import_writes_the_camera_telemetry(imported: Path, clip_telemetry: Any)
     assert telemetry["format"] == "GPMF" and telemetry["gyro_samples"] == 2082
     assert telemetry["camera_from_channels"] == np.diag([-1.0, 1.0, -1.0]).tolist()
     np.testing.assert_array_equal(metadata[META_CALIBRATION]["R_camera_imu"], np.eye(3))
+    assert "line_delay_s" not in metadata[META_CALIBRATION]  # SROT is not the stabilised rows'
+    assert telemetry["camera_settings"]["EISA"] == "HS HLevel"
     stamps = np.array([_ns(m) for m in infos]) - base
     np.testing.assert_allclose(stamps, np.arange(FRAMES) * FRAME_S * 1e9, atol=1)
     np.testing.assert_allclose([m.exposure_s for m in infos], t.shutter_s[:FRAMES], rtol=1e-12)
@@ -413,3 +415,13 @@ def test_a_payload_missing_from_the_file_leaves_a_gap() -> None:
                                              0.007, 0.008], rtol=1e-6)  # fmt: skip
     # stored channels (ch0, ch1, ch2) / SCAL → camera (−ch0, +ch1, −ch2)
     np.testing.assert_allclose(t.gyro_rad_s[0], [-0.0, 0.01, -0.02])
+
+
+def test_fixture_global_settings() -> None:
+    from lbds.dataset.importers.gopro import settings
+
+    found = settings(read_movie(CLIP).user_data["GPMF"])
+    assert found["MINF"] == "GoPro Max" and found["FMWR"] == "H19.03.01.30.00"
+    assert found["EISE"] == "Y" and found["EISA"] == "HS HLevel"
+    assert found["SROT"] == pytest.approx(20.6008, abs=1e-4)
+    assert found["ZFOV"] == pytest.approx(137.388, abs=1e-3)
