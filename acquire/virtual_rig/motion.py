@@ -1,4 +1,4 @@
-"""True camera motion of the virtual rig: the rail cart and the walking hexapod.
+"""True camera motion of the virtual rig: the rail cart, the walking hexapod, the hand.
 
 Pure numpy, no I/O. A motion is a function of time: ``pose(t_s)`` returns the camera centre and
 orientation in the world frame for any array of times, so every sensor samples the same truth at
@@ -416,3 +416,75 @@ class HandHeld:
         if any(self.field_deg):  # turned away from the board, in the rolled camera's axes
             r = r @ rotation_xyz(self._offsets(t, distance), "yx")
         return p, r @ rotation_xyz(twists, "xyz")
+
+
+# --- the camera carried forward at walking speed ------------------------------------------------
+
+#: The walker's step frequency (Hz) and the hand's sway about the camera's axes (degrees).
+WALK_STEP_HZ = 1.9
+WALK_SWAY_DEG = (1.2, 1.0, 0.8)
+
+
+@dataclass
+class HandCarriedForward:
+    """A camera carried by hand at walking speed past a wall, with small turns and a last turn.
+
+    The walker goes along world -z at ``speed_m_s`` (a surge at the step frequency on top) from
+    the origin, the camera held sideways facing the wall at ``x = -distance_m`` (camera x along
+    the walk, y
+    down, z at the wall), so the walk moves the image sideways at ``speed_m_s / distance_m``
+    rad/s: strong translation against small rotations. The hand bobs with each step (2 cm up
+    and down, 1 cm sideways) and sways about the three camera axes by :data:`WALK_SWAY_DEG`
+    at the step frequency and below; in the record's last second the camera turns by
+    ``last_turn_deg`` about its y axis (a smooth step over 0.6 s, starting 0.9 s before the
+    end), the only strong turn of the run.
+
+    Args:
+        speed_m_s: walking speed.
+        duration_s: length of the run.
+        distance_m: the camera's distance from the wall.
+        seed: draws the sway's phases and amplitudes.
+        height_m: the camera's height above the floor (world y).
+        last_turn_deg: the last second's turn about the camera's y axis.
+    """
+
+    speed_m_s: float
+    duration_s: float
+    distance_m: float = 2.5
+    seed: int = 0
+    height_m: float = 1.4
+    last_turn_deg: float = 25.0
+
+    def __post_init__(self) -> None:
+        rng = np.random.default_rng(self.seed)
+        self.phases = rng.uniform(0.0, 2 * np.pi, (3, 3))
+        self.sway_rad = np.deg2rad(WALK_SWAY_DEG) * rng.uniform(0.7, 1.3, 3)
+        #: Camera axes in the world at rest: x along the walk (-z), y down, z at the wall (-x).
+        self.at_rest: FloatArray = np.array([[0.0, 0.0, -1.0], [0.0, -1.0, 0.0], [-1.0, 0.0, 0.0]])
+
+    def pose(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=float)
+        step = 2 * np.pi * WALK_STEP_HZ * t
+        p = np.empty((t.shape[0], 3))
+        p[:, 0] = 0.01 * np.sin(0.5 * step + self.phases[0, 0])
+        p[:, 1] = self.height_m + 0.02 * np.sin(step + self.phases[0, 1])
+        surge = 0.1 * self.speed_m_s / (2 * np.pi * WALK_STEP_HZ) * np.sin(step)
+        p[:, 2] = -(self.speed_m_s * t + surge)
+        # the sway: the step frequency, half of it, and a slow wander (0.3 Hz), per camera axis
+        sway = np.stack(
+            [
+                self.sway_rad[k]
+                * (
+                    0.6 * np.sin(step + self.phases[k, 0])
+                    + 0.5 * np.sin(0.5 * step + self.phases[k, 1])
+                    + 0.8 * np.sin(2 * np.pi * 0.3 * t + self.phases[k, 2])
+                )
+                for k in range(3)
+            ],
+            axis=1,
+        )
+        ramp = np.clip((t - (self.duration_s - 0.9)) / 0.6, 0.0, 1.0)
+        sway[:, 1] += np.deg2rad(self.last_turn_deg) * ramp * ramp * (3.0 - 2.0 * ramp)
+        # pitch about x, yaw about y, roll about z, in the camera's axes (as the robot's)
+        r = self.at_rest @ rotation_xyz(sway[:, [1, 0, 2]], "yxz")
+        return p, r

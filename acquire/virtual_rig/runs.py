@@ -18,6 +18,7 @@ from lbds.acquire.virtual_rig.clocks import Latency, draw_clock
 from lbds.acquire.virtual_rig.frames import mounting_rotations
 from lbds.acquire.virtual_rig.motion import (
     CART_CONTROL_HZ,
+    HandCarriedForward,
     HandHeld,
     Motion,
     RailCart,
@@ -26,6 +27,7 @@ from lbds.acquire.virtual_rig.motion import (
 )
 from lbds.acquire.virtual_rig.scenarios import (
     CalibScenario,
+    HandheldScenario,
     RailScenario,
     RobotScenario,
     Scenario,
@@ -91,6 +93,8 @@ def build_robot_run(s: RobotScenario, seed: int) -> VirtualRun:
     :class:`CalibScenario`, the hand-held rig in front of its board: :func:`build_calib_run`)."""
     if isinstance(s, CalibScenario):
         return build_calib_run(s, seed)
+    if isinstance(s, HandheldScenario):
+        return build_handheld_run(s, seed)
     rng = _rngs(seed, s.name)
     motion = WalkingRobot(s.speed_m_s, s.duration_s, seed=int(rng["motion"].integers(2**31)))
     start_height = float(motion.start_w[1])
@@ -161,6 +165,30 @@ def _sensor_run(
         R_camera_fog=r_camera_fog,
         R_camera_imu=r_camera_imu,
     )
+
+
+def build_handheld_run(s: HandheldScenario, seed: int) -> VirtualRun:
+    """The rig carried forward past a wall, with its FOG, IMU and OptiTrack."""
+    rng = _rngs(seed, s.name)
+    motion = HandCarriedForward(
+        s.speed_m_s,
+        s.duration_s,
+        distance_m=s.distance_m,
+        seed=int(rng["motion"].integers(2**31)),
+        last_turn_deg=s.last_turn_deg,
+    )
+    scene = scenes.make_scene(
+        s.scene,
+        center_w=np.array([-s.distance_m, motion.height_m, -0.5 * s.speed_m_s * s.duration_s]),
+        normal_w=np.array([1.0, 0.0, 0.0]),
+        up_w=np.array([0.0, 1.0, 0.0]),
+        width_m=2.0,
+        texel_m=0.001,
+        tile=True,
+        square_m=0.08,
+        seed=seed,
+    )
+    return _sensor_run(s, seed, rng, motion, scene)
 
 
 #: The board's centre in the hand-held run's world (OptiTrack's, y up): on a stand 1.2 m high.

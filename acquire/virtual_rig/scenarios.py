@@ -10,6 +10,9 @@
   with the pattern, with FOG, IMU and OptiTrack.
 * ``calib-checkerboard``: the rig moved by hand in front of a checkerboard (camera and
   camera–gyro calibration), with FOG, IMU and OptiTrack.
+* ``handheld-forward``: the rig carried by hand at walking speed past a wall it faces, with small
+  turns and one strong turn in the record's last second: translation that a rotation-only image
+  model takes for a steady turn (a sync's hard case, as on a drone's or a walker's clip).
 
 Every scenario runs on one physical rig (:class:`RigModel`): its lens (``lens``), its rolling
 shutter (``readout_s``) and how far the gyros' mounting is off the drawing
@@ -204,6 +207,25 @@ class CalibScenario(RobotScenario):
         return f"checkerboard:{cols}x{rows}:{self.square_m:g}"
 
 
+@dataclass(frozen=True)
+class HandheldScenario(RobotScenario):
+    """The rig carried by hand at walking speed past a wall (``distance_m`` away) that it faces.
+
+    Its sensors are the robot's (FOG, IMU, OptiTrack), so everything that handles a SensoRHex
+    run handles it; the motion is :class:`lbds.acquire.virtual_rig.motion.HandCarriedForward`:
+    ``speed_m_s / distance_m`` rad/s of sideways image motion from the walk against sways of a
+    degree, and a turn of ``last_turn_deg`` in the last second. A short exposure, as daylight
+    and a hand-held camera give.
+    """
+
+    distance_m: float = 2.5
+    last_turn_deg: float = 25.0
+    scene: str = "pebble"
+    camera: CameraModel = CameraModel(
+        true_fps=THESIS_LIKE_TRUE_FPS, exposure_s=0.008, reference_exposure_s=0.008
+    )
+
+
 Scenario = RailScenario | RobotScenario
 
 _RAIL_SPEEDS_CM_S = (2, 3, 5, 6, 7, 9, 11, 13)
@@ -217,6 +239,7 @@ SCENARIOS: dict[str, Scenario] = {
         for v, d in _ROBOT_RUNS
     },
     "calib-checkerboard": CalibScenario("calib-checkerboard", 0.0, 60.0, mocap_loss=0.02),
+    "handheld-forward": HandheldScenario("handheld-forward", 1.3, 10.0, mocap_loss=0.02),
 }
 
 
