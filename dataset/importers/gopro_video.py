@@ -51,7 +51,7 @@ from lbds.schemas.errors import InputError
 log = logging.getLogger(__name__)
 
 #: Suffixes of the containers a ``gpmd`` track is looked for in (MP4 / QuickTime).
-MP4_SUFFIXES = (".mp4", ".mov", ".m4v", ".360", ".lrv")
+MP4_SUFFIXES = (".mp4", ".mov", ".m4v")
 
 
 def gpmf_track(path: Path) -> tuple[Movie, Track] | None:

@@ -276,6 +276,13 @@ def _scaled(item: Klv, scale: Klv | None) -> NDArray[np.float64]:
     return values / divisor
 
 
+def _first_integer(item: Klv) -> int:
+    values = integers(item)
+    if values.size == 0:
+        raise InputError(f"GPMF {item.key}: no value")
+    return int(values[0, 0])
+
+
 def _stream(device: str, strm: Klv) -> Stream | None:
     children = strm.children
     data = [child for child in children if child.key not in PROPERTIES]
@@ -295,8 +302,8 @@ def _stream(device: str, strm: Klv) -> Stream | None:
     return Stream(
         device=device, key=key, name="" if name is None else "".join(text(name)),
         items=items, properties=properties, values=values,
-        stamp_us=None if stamp is None else int(integers(stamp)[0, 0]),
-        total=None if total is None else int(integers(total)[0, 0]),
+        stamp_us=None if stamp is None else _first_integer(stamp),
+        total=None if total is None else _first_integer(total),
     )  # fmt: skip
 
 

@@ -29,6 +29,8 @@ log = logging.getLogger(__name__)
 
 #: Seconds from 1904-01-01 (the MP4 epoch) to 1970-01-01 (the UNIX epoch).
 MP4_EPOCH_TO_UNIX_S = 2_082_844_800
+#: The most samples a track may have (10 hours at 1,800 frames/s); more is a garbled table.
+MAX_SAMPLES = 1 << 26
 #: Boxes whose payload is a sequence of boxes (the ones the tracks are found in).
 _CONTAINERS = frozenset({"moov", "trak", "mdia", "minf", "stbl", "edts"})
 
@@ -224,24 +226,26 @@ def _track(data: bytes, trak: Box, number: int, movie_timescale: int) -> Track:
     stsd = _need(data, stbl, "stsd", number)
     sample_format = data[stsd.start + 12 : stsd.start + 16].decode("latin-1")
     stsz = _need(data, stbl, "stsz", number)
-    (uniform,) = struct.unpack_from(">I", data, stsz.start + 4)
+    stts = _full_box_table(data, _need(data, stbl, "stts", number), ">II")
+    timed = int(np.sum(stts[:, 0]))
+    (uniform, count) = struct.unpack_from(">II", data, stsz.start + 4)
+    if count != timed:  # checked before anything is allocated by these counts
+        raise InputError(f"track {number}: 'stts' times {timed} samples, 'stsz' lists {count}")
+    if count > MAX_SAMPLES:
+        raise InputError(f"track {number}: {count} samples (garbled: more than {MAX_SAMPLES})")
     if uniform:
-        (count,) = struct.unpack_from(">I", data, stsz.start + 8)
         sizes = np.full(count, uniform, dtype=np.int64)
     else:
         sizes = _full_box_table(data, stsz, ">I", skip=4)[:, 0]
-    stts = _full_box_table(data, _need(data, stbl, "stts", number), ">II")
     durations = np.repeat(stts[:, 1], stts[:, 0])
-    if len(durations) != len(sizes):
-        raise InputError(
-            f"track {number}: 'stts' times {len(durations)} samples, 'stsz' lists {len(sizes)}"
-        )
     ctts_box = _child(data, stbl, "ctts")
     if ctts_box is None:
         composition = np.zeros(len(sizes), dtype=np.int64)
     else:  # version 1 offsets are signed; version 0 ones are read as signed too (as FFmpeg does)
         ctts = _full_box_table(data, ctts_box, ">Ii")
-        composition = np.repeat(ctts[:, 1], ctts[:, 0])[: len(sizes)]
+        if int(np.sum(ctts[:, 0])) > len(sizes):
+            raise InputError(f"track {number}: 'ctts' covers more samples than 'stsz' lists")
+        composition = np.repeat(ctts[:, 1], ctts[:, 0])
         composition = np.pad(composition, (0, len(sizes) - len(composition)))
     stsc = _full_box_table(data, _need(data, stbl, "stsc", number), ">III")
     offsets = _sample_offsets(sizes, _chunk_offsets(data, stbl, number), stsc, number)
@@ -287,8 +291,16 @@ def parse_moov(data: bytes) -> Movie:
         data: the ``moov`` box's payload (after its 8- or 16-byte header).
 
     Raises:
-        InputError: no ``mvhd``, or a track whose boxes do not fit or disagree.
+        InputError: no ``mvhd``, or a track whose boxes do not fit, are shorter than their fixed
+            fields, or disagree.
     """
+    try:
+        return _movie(data)
+    except (struct.error, IndexError) as err:  # a box shorter than its fixed fields
+        raise InputError("a box in 'moov' is shorter than its fixed fields (truncated)") from err
+
+
+def _movie(data: bytes) -> Movie:
     top = Box("moov", 0, len(data))
     mvhd = _child(data, top, "mvhd")
     if mvhd is None:
@@ -354,8 +366,6 @@ def read_movie(path: Path) -> Movie:
         return parse_moov(moov)
     except InputError as err:
         raise InputError(f"{path}: {err}") from err
-    except struct.error as err:  # a box shorter than its fixed fields
-        raise InputError(f"{path}: a box in 'moov' is shorter than its fields") from err
 
 
 def read_samples(path: Path, track: Track) -> list[bytes]:

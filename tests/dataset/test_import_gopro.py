@@ -16,6 +16,8 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from lbds.dataset.importers import import_recording
 from lbds.dataset.importers.gopro import CAMERA_FROM_BODY, sample_line
@@ -29,7 +31,13 @@ from lbds.dataset.importers.gpmf import (
     structs,
     text,
 )
-from lbds.dataset.importers.mp4 import MP4_EPOCH_TO_UNIX_S, parse_moov, read_movie
+from lbds.dataset.importers.mp4 import (
+    MP4_EPOCH_TO_UNIX_S,
+    parse_moov,
+    read_moov,
+    read_movie,
+    read_samples,
+)
 from lbds.schemas.errors import InputError
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import (
@@ -46,6 +54,8 @@ FIXTURE = Path(__file__).resolve().parents[1] / "data" / "fixtures" / "gopro-max
 CLIP = FIXTURE / "max-heromode.mp4"
 FRAMES = 315
 FRAME_S = 1001 / 30000
+_FIXTURE_MOOV = read_moov(CLIP)
+_FIXTURE_PAYLOAD = read_samples(CLIP, read_movie(CLIP).tracks[3])[1]  # the gpmd track's second
 
 
 # --- hand-built GPMF --------------------------------------------------------------------------
@@ -418,10 +428,30 @@ def test_a_payload_missing_from_the_file_leaves_a_gap() -> None:
 
 
 def test_fixture_global_settings() -> None:
-    from lbds.dataset.importers.gopro import settings
+    from lbds.dataset.importers.gopro import settings as global_settings
 
-    found = settings(read_movie(CLIP).user_data["GPMF"])
+    found = global_settings(read_movie(CLIP).user_data["GPMF"])
     assert found["MINF"] == "GoPro Max" and found["FMWR"] == "H19.03.01.30.00"
     assert found["EISE"] == "Y" and found["EISA"] == "HS HLevel"
     assert found["SROT"] == pytest.approx(20.6008, abs=1e-4)
     assert found["ZFOV"] == pytest.approx(137.388, abs=1e-3)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_damaged_bytes_raise_only_input_errors(data: st.DataObject) -> None:
+    """A real payload and the clip's moov with bytes overwritten or cut: decoded, or refused with
+    an InputError, never another exception."""
+    source = data.draw(st.sampled_from(["payload", "moov"]))
+    original = _FIXTURE_PAYLOAD if source == "payload" else _FIXTURE_MOOV
+    damaged = bytearray(original[: data.draw(st.integers(0, len(original)))])
+    for _ in range(data.draw(st.integers(0, 8))):
+        if damaged:
+            damaged[data.draw(st.integers(0, len(damaged) - 1))] = data.draw(st.integers(0, 255))
+    try:
+        if source == "payload":
+            payload_streams(bytes(damaged))
+        else:
+            parse_moov(bytes(damaged))
+    except InputError as err:
+        assert "\n" not in str(err)
