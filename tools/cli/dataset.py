@@ -12,14 +12,23 @@ from lbds.schemas.errors import ConfigError, LbdsError
 from lbds.schemas.outputs import create_folder, write_text
 from lbds.tools.cli.app import ProgressBars, app, console, err_console, new_progress
 from lbds.tools.cli.options import (
+    OUT,
     check_output,
     offset_within_1s,
+    options_named,
     positive_finite,
     seed_in_range,
 )
 
+#: What ``--calibration`` and ``--gyro`` give, after a message that they would remedy.
+SYNC_REMEDIES = {"calibration": " with --calibration FILE", "gyro_topic": " with --gyro TOPIC"}
+
 
 @app.command("sync")
+@options_named(
+    {**OUT, "gyro_topic": "--gyro", "exposure_start_offset_s": "--exposure-start-offset"},
+    SYNC_REMEDIES,
+)
 def sync_command(
     recording: Annotated[Path, typer.Argument(help="A recording (.mcap, or a RUN.parts.json).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The clock maps to write (.json).")],
@@ -145,6 +154,16 @@ def _parse_grid(text: str | None) -> tuple[int, int] | None:
 
 
 @app.command("export")
+@options_named(
+    {
+        **OUT,
+        "split": "--split",
+        "grid": "--grid",
+        "sync_paths": "--sync",
+        "calibration_files": "--calibration",
+    },
+    {"calibration": " with --calibration FILE", "gyro_topic": " (lbds sync --gyro TOPIC)"},
+)
 def export_command(
     recordings: Annotated[
         list[Path],
@@ -205,6 +224,7 @@ def export_command(
 
 
 @app.command("build-benchmark")
+@options_named()
 def build_benchmark_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the splits.")] = Path(
         "splits"
