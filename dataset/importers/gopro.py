@@ -18,12 +18,15 @@ payloads stand in for it (a note says so).
 Axes. ``ORIN`` names, for each stored channel, the camera-body axis it measures (a lower-case
 letter: that axis negated; ``XzY``: channels (X, −Z, Y)); ``MTRX`` maps the channels onto the
 order ``ORIO`` names, which checks ``ORIN`` (a note where they disagree; ``ORIN`` is used).
-GoPro draws its body axes in a figure only (gpmf-parser's "IMU Orientation Uses These Axis
-Labels"): :data:`CAMERA_FROM_BODY` states them in the camera's axes (x right, y down, z
-forward): X to the left, Y to the back, Z up. The gyro and accelerometer samples are given in the
-camera's axes, ``CAMERA_FROM_BODY · ORIN⁻¹``: on the GoPro MAX fixture (``ORIN XzY``) that is
-(−ch0, +ch1, −ch2), the mapping its README measured independently (image rotations against the
-gyro), and the accelerometer at rest points up (−y), as it must. A clip without ``ORIN`` keeps
+GoPro states its body axes in a figure only (gpmf-parser's "IMU Orientation Uses These Axis
+Labels"), which lbds has not read: :data:`CAMERA_FROM_BODY` gives them in the camera's axes
+(x right, y down, z forward) as the GoPro MAX fixture fixes them: X to the left, Y to the back,
+Z up, the one proper rotation that turns its ``ORIN XzY`` into the mapping its README measured
+independently (image rotations against the gyro), (−ch0, +ch1, −ch2). The gyro and
+accelerometer samples are given in the camera's axes, ``CAMERA_FROM_BODY · ORIN⁻¹``; on the
+fixture the accelerometer so mapped points up (−y) at rest, as it must. Another model's ``ORIN``
+(HERO5 ``ZXY``, HERO6 ``YxZ`` in GoPro's tables) goes through the same body axes, which no
+clip of those models has checked here. A clip without ``ORIN`` keeps
 its channels as stored (a note says so, and no ``R_camera_imu`` is claimed).
 
 Stabilisation. ``IORI`` is the image's rotation relative to the body (GoPro's in-camera
