@@ -188,7 +188,7 @@ def test_export_refuses_to_write_onto_its_own_input(robot_run, tmp_path: Path) -
     before = sha256_of(robot_run.recording)
     link = tmp_path / "split.h5"
     os.link(robot_run.recording, link)  # the same file under another name
-    with pytest.raises(OutputError, match=f"--out {link}: that is the input"):
+    with pytest.raises(OutputError, match=f"{link}: that is the input"):
         export_split([robot_run.recording], split="SensoRHex", out=link)
     sync = tmp_path / "run.sync.json"
     sync.write_text("{}")
