@@ -8,7 +8,7 @@ writes:
   frame: ``device_timestamp`` = the source's stamp in ns (``timestamp_tick_hz`` 10⁹), the
   exposure given to the import, the nominal frame rate where the source states one (else 0);
 * :data:`IMU_TOPIC` (``sensor_msgs/msg/Imu``) per IMU sample, its ``header.stamp`` the source's
-  own stamp (``lbds sync --gyro /imu/data`` reads the stamps there);
+  own stamp (a sync with ``/imu/data`` as its rotation source reads the stamps there);
 * a camera's own per-frame orientation records (a GoPro's ``CORI``, ``IORI``) on
   ``/camera/orientation`` and ``/camera/image_orientation``
   (``geometry_msgs/msg/QuaternionStamped``, stamped as their frame);
