@@ -83,7 +83,6 @@ BEING_REWRITTEN = {
     "schemas/recording/reader.py",
     "dataset/timeline.py",
     "dataset/camera_sync.py",
-    "dataset/calibration/gyro_series.py",
     "dataset/export/rail.py",
     "dataset/export/robot.py",
     "dataset/export/run.py",
