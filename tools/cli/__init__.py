@@ -22,6 +22,7 @@ for _module in (
     "calibrate",
     "calibrate_imu",
     "consumers",
+    "devices",
     "demo",
 ):  # registers them, in --help's order
     importlib.import_module(f"lbds.tools.cli.{_module}")
