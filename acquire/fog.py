@@ -31,6 +31,7 @@ from lbds.acquire.device import Device, DeviceCounters, Sample, register
 from lbds.acquire.serial_port import FrameScanner, SerialPort, Unwrapper
 from lbds.schemas import frame_spec
 from lbds.schemas.errors import ConfigError, DeviceError
+from lbds.schemas.recording.rig_devices import FogDescription
 from lbds.schemas.topics import FOG
 
 log = logging.getLogger(__name__)
@@ -502,19 +503,24 @@ class FogDevice(Device):
             self._port = None
 
     def describe(self) -> dict[str, Any]:
+        """Its :class:`~lbds.schemas.recording.rig_devices.FogDescription`, with the frame
+        format's declaration."""
         s = self.spec
-        return {
-            "backend": self.backend,
-            "model": "Fizoptika VG941-3MD",
-            "port": self.port_path,
-            "baud": self.baud,
-            "rate_hz": s.rate_hz,
-            "spec": s.name,
-            "frame_bytes": s.length,
-            "sync": s.sync.hex(" "),
-            "byte_order": s.byte_order,
-            "checksum": s.checksum_algorithm,
-            "fields": [
-                {"name": f.name, "type": f.type, "scale": f.scale, "unit": f.unit} for f in s.fields
-            ],
-        }
+        return FogDescription(
+            backend=self.backend,
+            model="Fizoptika VG941-3MD",
+            port=self.port_path,
+            baud=self.baud,
+            rate_hz=s.rate_hz,
+            spec=s.name,
+            frame_bytes=s.length,
+            extra={
+                "sync": s.sync.hex(" "),
+                "byte_order": s.byte_order,
+                "checksum": s.checksum_algorithm,
+                "fields": [
+                    {"name": f.name, "type": f.type, "scale": f.scale, "unit": f.unit}
+                    for f in s.fields
+                ],
+            },
+        ).to_json()

@@ -32,6 +32,7 @@ from lbds.acquire.device import Device, DeviceCounters, Sample, register
 from lbds.acquire.serial_port import FrameScanner, SerialPort, Unwrapper
 from lbds.schemas.devices import GX1_TICK_NS, gx1_counts_per_unit
 from lbds.schemas.errors import ConfigError, DeviceError
+from lbds.schemas.recording.rig_devices import Gx1Description
 from lbds.schemas.topics import IMU
 
 log = logging.getLogger(__name__)
@@ -471,14 +472,17 @@ class Gx1Device(Device):
         port.close()
 
     def describe(self) -> dict[str, Any]:
-        return {
-            "backend": self.backend,
-            "model": "MicroStrain 3DM-GX1",
-            "port": self.port_path,
-            "baud": self.baud,
-            "command": self.command,
-            "firmware": self.firmware,
-            "serial_number": self.serial_number,
-            "gain_scales": None if self.gain_scales is None else self.gain_scales.as_dict(),
-            "timer_tick_s": TICK_NS / 1e9,
-        }
+        """Its :class:`~lbds.schemas.recording.rig_devices.Gx1Description`."""
+        return Gx1Description(
+            backend=self.backend,
+            model="MicroStrain 3DM-GX1",
+            port=self.port_path,
+            baud=self.baud,
+            timer_tick_s=TICK_NS / 1e9,
+            gain_scales=None if self.gain_scales is None else self.gain_scales.as_dict(),
+            extra={
+                "command": self.command,
+                "firmware": self.firmware,
+                "serial_number": self.serial_number,
+            },
+        ).to_json()

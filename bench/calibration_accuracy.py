@@ -54,11 +54,12 @@ from lbds.dataset import psf
 from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.clock_fit import fit_clock
 from lbds.dataset.export import plan_sequence
-from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams, seconds_since
+from lbds.dataset.sync_streams import fit_sensor_clocks, seconds_since
 from lbds.schemas.calibration import with_overrides
 from lbds.schemas.camera import Camera
-from lbds.schemas.recording.reader import Recording, stream_arrays
-from lbds.schemas.topics import CAMERA_INFO, META_CALIBRATION, META_RIG, META_RUN
+from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.streams import read_sensor_streams
+from lbds.schemas.topics import META_CALIBRATION, META_RUN
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
 GYROS = {"fog": "/fog", "imu": "/imu/raw"}
@@ -81,13 +82,13 @@ def true_offsets_s(recording: Path, truth: dict[str, Any]) -> dict[str, float]:
     with Recording(recording) as rec:
         meta = rec.metadata()
         origin = int(meta[META_RUN]["time_origin_ns"])
-        fits = fit_sensor_clocks(read_streams(rec, None), meta[META_RIG]["devices"], origin, [])
-        info = stream_arrays(
-            rec, CAMERA_INFO, ["frame_id", "device_timestamp", "timestamp_tick_hz"]
-        )
-    device_s = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
-    camera_map = fit_clock(device_s, seconds_since(info["log_time_ns"], origin))
-    ids = info["frame_id"].astype(int).tolist()
+        streams = read_sensor_streams(rec, imu_topics=[])
+    fits = fit_sensor_clocks(streams, origin, [])
+    info = streams.camera
+    assert info is not None
+    device_s = info.device_s
+    camera_map = fit_clock(device_s, seconds_since(info.log_time_ns, origin))
+    ids = info.frame_id.astype(int).tolist()
     mapped = dict(zip(ids, camera_map.host_time(device_s), strict=True))
     frames = [f for f in truth["frames"] if int(f["frame_id"]) in mapped]
     mid = np.array([f["t_exposure_s"][0] for f in frames]) + 0.5 * truth["camera"]["exposure_s"]

@@ -77,149 +77,36 @@ from lbds.dataset.sync_checks import (
     check_shift,
     refuse_without_images,
 )
+from lbds.dataset.sync_result import SyncResult
 from lbds.dataset.sync_streams import (
-    RotationSource,
     angle_track,
     fit_sensor_clocks,
-    read_streams,
     rotation_source,
     seconds_since,
 )
 from lbds.schemas.arrays import FloatArray
+from lbds.schemas.calibration import Calibration, check_calibration, resolve_calibration
 from lbds.schemas.camera import Camera
 from lbds.schemas.clock import ClockMap
 from lbds.schemas.errors import RecordingError
-from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.reader import Recording, recording_identity
+from lbds.schemas.recording.rotation_source import RotationSource
+from lbds.schemas.recording.streams import SensorStreams, read_sensor_streams
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,
-    FOG,
     META_CALIBRATION,
-    META_RIG,
     META_RUN,
     RAIL,
 )
+
+__all__ = ["SyncResult", "synchronise"]
 
 log = logging.getLogger(__name__)
 
 #: Margin of the refinement around the coarse optimum (its ±3 ms fine search, the bootstrap's
 #: ±10 ms fine grid): frame pairs the gyro covers within it take part in the refinement.
 REFINE_MARGIN_S = 0.02
-
-
-@dataclass(frozen=True)
-class SyncResult:
-    """Every clock map of a recording and the camera's exposure timing (module docstring).
-
-    Attributes:
-        clocks: ``camera``, ``fog``, ``imu``, ``mocap`` (those present) → map onto host seconds.
-        exposure_start_offset_s: the exposure starts this long after the camera's stamp (given).
-        exposure_s: exposure length (the camera's report when the images agree, else estimated).
-        exposure_s_reported: what ``/camera/frame_info`` says.
-        exposure_s_estimated: the length that best explains the images against the gyro (NaN when
-            it was not estimated).
-        frame_rate_hz: the camera's true frame rate from its stamps; nominal: as configured.
-        camera_latency_s: host receive stamp − exposure end, lowest over the frames (transfer).
-        fits: the envelope fit of each stream (quality figures).
-        shift: the image/gyro alignment.
-        time_origin_ns: host ns of ``t_host_s = 0``.
-    """
-
-    clocks: dict[str, ClockMap]
-    exposure_start_offset_s: float
-    exposure_s: float
-    exposure_s_reported: float
-    exposure_s_estimated: float
-    frame_rate_hz: float
-    nominal_frame_rate_hz: float
-    camera_latency_s: float
-    fits: dict[str, ClockFit]
-    shift: ShiftFit | None
-    time_origin_ns: int
-    notes: list[str] = field(default_factory=list)
-    #: For the plot of Fig. 4.19/4.20: per frame pair (N − 1,) its time ``t_s`` on the host
-    #: timeline and the rotation (rad) the images show and the gyro predicts before and after
-    #: the alignment: keys t_s, image, gyro_before, gyro_after, each (N − 1, 3) but t_s.
-    curves: dict[str, FloatArray] = field(default_factory=dict)
-    #: A rail set: the camera placed from the controller's triggers (None otherwise).
-    rail: RailCameraFit | None = None
-    #: Exposure start − the camera's stamp event as measured (rail: the trigger), NaN if unseen.
-    trigger_to_exposure_s: float = float("nan")
-    #: Frames matched by id and left out (:mod:`lbds.dataset.frame_match`): matched, left_out,
-    #: info_without_image, image_without_info, repeated_ids, pairs, pairs_tracked, pairs_used
-    #: (in the final fit), outside_gyro_search (frames whose exposure ± the search margin the
-    #: gyro record does not cover) and outside_gyro (± the refinement's margin: never used).
-    frames: dict[str, int] = field(default_factory=dict)
-    #: The topic whose rotation the images were aligned with (``/fog``, ``/imu/raw``, …), "".
-    rotation_source: str = ""
-
-    @property
-    def frames_left_out(self) -> int:
-        """Frames left out of the image alignment for a missing image or frame info."""
-        return int(self.frames.get("left_out", 0))
-
-    @property
-    def camera_exposure_start_offset_s(self) -> float:
-        """Offset of the map from camera device time to exposure start (observable part)."""
-        return self.clocks["camera"].offset_s + self.exposure_start_offset_s
-
-    @property
-    def camera_exposure_start_ci_s(self) -> tuple[float, float] | None:
-        """The bootstrap confidence interval of :attr:`camera_exposure_start_offset_s` (the
-        shift's, :attr:`ShiftFit.ci_low_s`), None without an image/gyro alignment."""
-        if self.shift is None or not np.isfinite(self.shift.ci_low_s):
-            return None
-        centre = self.camera_exposure_start_offset_s - self.shift.start_offset_s
-        return centre + self.shift.ci_low_s, centre + self.shift.ci_high_s
-
-    def to_json(self) -> dict[str, Any]:
-        """The clock maps and exposure timing in the truth file's layout, plus quality figures."""
-        fits = {
-            name: {
-                "latency_median_s": f.latency_median_s,
-                "latency_p95_s": f.latency_p95_s,
-                "n_points": f.n_points,
-                "n_rejected": f.n_rejected,
-            }
-            for name, f in self.fits.items()
-        }
-        shift = None if self.shift is None else self.shift.__dict__
-        rail = None
-        if self.rail is not None:
-            d = self.rail.delay
-            rail = {
-                "trigger_rms_s": self.rail.trigger_rms_s,
-                "n_triggers": self.rail.n_triggers,
-                "trigger_to_exposure_s": self.trigger_to_exposure_s,
-                "delay_std_s": float("nan") if d is None else d.delay_std_s,
-                "delay_frames": 0 if d is None else d.n_frames,
-            }
-        ci = self.camera_exposure_start_ci_s
-        return {
-            "time_origin_ns": self.time_origin_ns,
-            "clocks": {name: c.to_json() for name, c in self.clocks.items()},
-            "camera": {
-                "exposure_start_offset_s": self.exposure_start_offset_s,
-                # clocks.camera.offset_s + exposure_start_offset_s lies in this interval (95 %)
-                "exposure_start_ci_s": None if ci is None else [ci[0], ci[1]],
-                "exposure_start_ci_level": None if self.shift is None else self.shift.ci_level,
-                "exposure_s": self.exposure_s,
-                "exposure_s_reported": self.exposure_s_reported,
-                "exposure_s_estimated": self.exposure_s_estimated,
-                "frame_rate_hz": self.frame_rate_hz,
-                "nominal_frame_rate_hz": self.nominal_frame_rate_hz,
-                "latency_s": self.camera_latency_s,
-            },
-            "frames_left_out": self.frames_left_out,
-            "quality": {
-                "fits": fits,
-                "shift": shift,
-                "rail": rail,
-                "frames": self.frames,
-                "rotation_source": self.rotation_source,
-            },
-            "notes": self.notes,
-        }
 
 
 # --- the whole recording ------------------------------------------------------------------------
@@ -232,7 +119,7 @@ def synchronise(
     search_s: float = 0.5,
     image_scale: float = 0.5,
     exposure_tolerance_s: float = 0.005,
-    calibration: Mapping[str, Any] | None = None,
+    calibration: Mapping[str, Any] | Calibration | None = None,
     gyro_topic: str | None = None,
 ) -> SyncResult:
     """Synchronise a recording: every stream's clock map and the camera's exposure timing.
@@ -251,12 +138,14 @@ def synchronise(
         image_scale: downscaling of the images before tracking.
         exposure_tolerance_s: the reported exposure is kept when the images' estimate is within
             this of it.
-        calibration: the calibration record to use instead of the recording's (``lbds sync
-            --calibration FILE``: :func:`lbds.schemas.calibration.with_overrides`).
+        calibration: the calibration to use instead of the recording's record: resolved
+            (:func:`lbds.schemas.calibration.resolve_calibration`, the record with override
+            files), or a record; its content hash goes into the result.
         gyro_topic: the rotation source: ``/fog``, ``/imu/raw`` or a ``sensor_msgs/msg/Imu``
-            topic (its rates turned into camera axes by ``R_camera_<topic>``, the topic's name
-            without the leading ``/`` and with ``/`` as ``_``, else ``R_camera_imu``); None: the
-            FOG if recorded, else the 3DM-GX1.
+            topic (its rates turned into camera axes by ``R_camera_<stream>``,
+            :func:`lbds.schemas.recording.rotation_source.stream_name`, else ``R_camera_imu``);
+            None: the one rule's choice (the FOG, else the 3DM-GX1, else the only
+            ``sensor_msgs/msg/Imu`` topic).
 
     Returns:
         The maps and timing.
@@ -265,64 +154,65 @@ def synchronise(
         RecordingError: the file is not a complete recording, has fewer than two frame infos,
             or has a gyro but the images do not fix the camera's timing (none, flat, too
             few tracked pairs, no distinct minimum: :mod:`lbds.dataset.sync_checks`).
-        InputError: ``gyro_topic`` is not in the recording or not a rotation source.
+        InputError: ``gyro_topic`` is not in the recording or not a rotation source, or
+            several ``sensor_msgs/msg/Imu`` topics and no FOG or 3DM-GX1.
     """
     notes: list[str] = []
     rail_images: dict[int, NDArray[Any]] = {}
     with Recording(recording_path) as rec:
         meta = rec.metadata()
         origin_ns = int(meta.get(META_RUN, {}).get("time_origin_ns", rec.start_ns))
-        devices: dict[str, Any] = meta.get(META_RIG, {}).get("devices", {})
-        if calibration is None:
-            calibration = meta.get(META_CALIBRATION, {})
-        calibration = dict(calibration)
+        resolved = _calibration(calibration, meta.get(META_CALIBRATION), recording_path)
+        record = resolved.as_dict()
+        identity = recording_identity(rec)
         is_rail = RAIL.name in rec.topics
         source = None if is_rail else rotation_source(recording_path, rec, gyro_topic)
         tracker = None
         if source is not None:
-            tracker = _tracker(recording_path, rec, calibration, image_scale, source)
+            tracker = _tracker(recording_path, rec, record, image_scale, source)
         sink: Callable[[NDArray[Any], int], None] | None = None
         if tracker is not None:
             sink = tracker.add
-        elif is_rail and CAMERA_IMAGE.name in rec.topics and _rail_px_per_m(calibration):
+        elif is_rail and CAMERA_IMAGE.name in rec.topics and _rail_px_per_m(record):
 
             def sink(image: NDArray[Any], frame_id: int) -> None:
                 rail_images[frame_id] = image
 
-        imu_topic = source.topic if source is not None and source.generic else None
-        streams = read_streams(rec, sink, imu_topic=imu_topic)
-    fits = fit_sensor_clocks(streams, devices, origin_ns, notes)
-    info = streams.get(CAMERA_INFO.name)
-    if info is None or info["log_time_ns"].size < 2:
-        found = 0 if info is None else int(info["log_time_ns"].size)
+        generic = [source.topic] if source is not None and source.generic else []
+        streams = read_sensor_streams(rec, on_image=sink, imu_topics=generic)
+    fits = fit_sensor_clocks(streams, origin_ns, notes)
+    info = streams.camera
+    if info is None or info.log_time_ns.size < 2:
+        found = 0 if info is None else int(info.log_time_ns.size)
         raise RecordingError(
             f"{recording_path}: {CAMERA_INFO.name} has {found} message(s); synchronising needs "
             "the camera's frame info (device stamps) of at least two frames"
         )
-    cam_dev = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
-    cam_host = seconds_since(info["log_time_ns"], origin_ns)
-    exposure = float(np.median(info["exposure_s"]))
+    made_of = {"recording_id": identity, "calibration_hash": resolved.content_hash}
+    cam_dev = info.device_s
+    cam_host = seconds_since(info.log_time_ns, origin_ns)
+    exposure = float(np.median(info.exposure_s))
     # A frame arrives its own exposure after its start: with a changing exposure (lbds record
     # --adaptive-exposure) the envelope is fitted to the arrivals less each frame's excess over
     # the median, and the alignment (a window of the median length) is centred on each frame's.
-    excess = np.asarray(info["exposure_s"], dtype=float) - exposure
+    excess = np.asarray(info.exposure_s, dtype=float) - exposure
     if not np.all(np.isfinite(excess)) or not np.any(excess != 0.0):
         excess = np.zeros_like(cam_host)
     else:
         notes.append(
-            f"camera exposure changes from frame to frame ({np.min(info['exposure_s']) * 1e3:.2f}"
-            f" … {np.max(info['exposure_s']) * 1e3:.2f} ms, median {exposure * 1e3:.2f}): each "
+            f"camera exposure changes from frame to frame ({np.min(info.exposure_s) * 1e3:.2f}"
+            f" … {np.max(info.exposure_s) * 1e3:.2f} ms, median {exposure * 1e3:.2f}): each "
             "frame's window is its own"
         )
     cam = fits["camera"] = fit_clock(cam_dev, cam_host - excess)
-    nominal_fps = float(np.median(info["frame_rate_hz"]))
+    nominal_fps = float(np.median(info.frame_rate_hz))
     fps = float(1.0 / (np.median(np.diff(np.sort(cam_dev))) * cam.rate))
     if is_rail:
-        images, counts = _rail_frames(info["frame_id"], rail_images, notes)
+        images, counts = _rail_frames(info.frame_id, rail_images, notes)
         return _synchronise_rail(
-            recording_path, streams, fits, devices, calibration, images, origin_ns, notes,
+            recording_path, streams, fits, record, images, origin_ns, notes,
             cam_dev=cam_dev, cam_host=cam_host, exposure=exposure,
-            exposure_start_offset_s=exposure_start_offset_s, frames=counts,
+            exposure_start_offset_s=exposure_start_offset_s, frames=counts, made_of=made_of,
         )  # fmt: skip
     if nominal_fps > 0 and abs(fps - nominal_fps) > 0.01 * nominal_fps:
         notes.append(f"camera runs at {fps:.3f} fps, configured {nominal_fps:.3f}")
@@ -333,8 +223,8 @@ def synchronise(
     start_offset = cam.offset_s - exposure
     aligned = _Alignment()
     if tracker is not None and source is not None:
-        gyro = angle_track(recording_path, source, streams, fits, devices, calibration, origin_ns)
-        if source.topic != FOG.name:
+        gyro = angle_track(recording_path, source, streams, fits, record, origin_ns)
+        if source.kind != "fog":
             notes.append(f"camera timed against the angular velocity of {source.topic}")
         aligned = _align_images(
             recording_path, tracker, streams, gyro, source, base_starts,
@@ -371,10 +261,25 @@ def synchronise(
         curves=aligned.curves,
         frames=aligned.frames,
         rotation_source="" if aligned.shift is None or source is None else source.topic,
+        **made_of,
     )
     log.info("synchronised %s: camera exposure start offset %.6f s", recording_path,
              result.camera_exposure_start_offset_s)  # fmt: skip
     return result
+
+
+def _calibration(
+    given: Mapping[str, Any] | Calibration | None,
+    recorded: Mapping[str, Any] | None,
+    path: str | Path,
+) -> Calibration:
+    """The calibration the sync uses: ``given`` (resolved by the caller, or a record to check)
+    else the recording's record."""
+    if isinstance(given, Calibration):
+        return given
+    if given is not None:
+        return Calibration(check_calibration(given, source=f"{path}: calibration"))
+    return resolve_calibration(recorded, source=str(path))
 
 
 def _tracker(
@@ -396,7 +301,7 @@ def _tracker(
         raise refuse_without_images(
             path, frames, f"no {CAMERA_IMAGE.name} messages", gyro=source.label
         )
-    keys = [source.rotation_key] + (["R_camera_imu"] if source.generic else [])
+    keys = source.rotation_keys
     missing = [] if "camera_matrix" in calibration else ["camera_matrix"]
     if not any(key in calibration for key in keys):
         missing.append(source.rotation_key)
@@ -440,7 +345,7 @@ class _Alignment:
 def _align_images(
     path: str | Path,
     tracker: RotationTracker,
-    streams: dict[str, dict[str, NDArray[Any]]],
+    streams: SensorStreams,
     gyro: AngleTrack,
     source: RotationSource,
     base_starts: FloatArray,
@@ -466,8 +371,9 @@ def _align_images(
     Raises:
         RecordingError: the images do not fix the timing (:mod:`lbds.dataset.sync_checks`).
     """
-    info_ids = streams[CAMERA_INFO.name]["frame_id"]
-    image_ids = streams.get(CAMERA_IMAGE.name, {}).get("frame_id", np.zeros(0, np.int64))
+    assert streams.camera is not None
+    info_ids = streams.camera.frame_id
+    image_ids = np.zeros(0, np.int64) if streams.images is None else streams.images.frame_id
     match = match_frames(info_ids, image_ids)
     for note in match.notes():
         notes.append(note)
@@ -580,9 +486,8 @@ def _rail_px_per_m(calibration: dict[str, Any]) -> float | None:
 
 def _synchronise_rail(
     recording_path: str | Path,
-    streams: dict[str, dict[str, NDArray[Any]]],
+    streams: SensorStreams,
     fits: dict[str, ClockFit],
-    devices: dict[str, Any],
     calibration: dict[str, Any],
     images: list[NDArray[Any] | None] | None,
     origin_ns: int,
@@ -593,26 +498,28 @@ def _synchronise_rail(
     exposure: float,
     exposure_start_offset_s: float,
     frames: dict[str, int],
+    made_of: dict[str, str],
 ) -> SyncResult:
     """A rail set: controller clock, camera from the triggers, exposure delay from the images."""
-    enc = streams[RAIL.name]
-    rate_hz = float(devices.get("rail", {}).get("rate_hz", 0) or 0)
-    if rate_hz <= 0 or enc["log_time_ns"].size < 2:
+    enc = streams.rail
+    assert enc is not None
+    rate_hz = enc.rate_hz
+    if rate_hz <= 0 or enc.log_time_ns.size < 2:
         raise RecordingError(
-            f"{recording_path}: the rail needs its controller rate (lbds.rig devices.rail.rate_hz)"
-            f" and at least two {RAIL.name} samples; found rate {rate_hz}, "
-            f"{enc['log_time_ns'].size} sample(s)"
+            f"{recording_path}: the rail needs its controller's rate (rate_hz in the description "
+            f"of the device recording {RAIL.name}) and at least two {RAIL.name} samples; found "
+            f"rate {rate_hz}, {enc.log_time_ns.size} sample(s)"
         )
-    rail_dev = enc["sample_index"].astype(float) / rate_hz
-    rail = fits["rail"] = fit_clock(rail_dev, seconds_since(enc["log_time_ns"], origin_ns))
+    rail_dev = enc.device_s
+    rail = fits["rail"] = fit_clock(rail_dev, seconds_since(enc.log_time_ns, origin_ns))
     try:
         placed: RailCameraFit = rail_camera(
             camera_device_s=cam_dev,
             encoder_host_s=rail.host_time(rail_dev),
-            sample_index=enc["sample_index"],
-            trigger_count=enc["trigger_count"],
-            position_m=enc["position_m"].astype(float),
-            setpoint_m_s=enc["velocity_setpoint_m_s"].astype(float),
+            sample_index=enc.sample_index,
+            trigger_count=enc.trigger_count,
+            position_m=enc.position_m,
+            setpoint_m_s=enc.velocity_setpoint_m_s,
             rate_hz=rate_hz,
             rail_map=(rail.rate, rail.offset_s),
             images=images,
@@ -649,6 +556,7 @@ def _synchronise_rail(
         rail=placed,
         trigger_to_exposure_s=stamp_to_exposure,
         frames=frames,
+        **made_of,
     )
     log.info("synchronised rail set %s: camera exposure start offset %.6f s", recording_path,
              result.camera_exposure_start_offset_s)  # fmt: skip

@@ -125,6 +125,26 @@ class GyroTrack:
         steps = 0.5 * (w[1:] + w[:-1]) * np.diff(times)[:, None]
         return cls(times, cumulative_rotations(steps))
 
+    @classmethod
+    def from_angles(cls, t: ArrayLike, angle_c: ArrayLike) -> "GyroTrack":
+        """From a FOG's integrated angles: each step is the difference of two samples' angles
+        (the FOG's own increment; no rate is differentiated and integrated back).
+
+        Args:
+            t: (G,) seconds, sorted (a repeated time keeps its first sample).
+            angle_c: (G, 3) integrated angles about the camera's axes, rad.
+
+        Raises:
+            InputError: fewer than two distinct times.
+        """
+        times = np.asarray(t, dtype=np.float64)
+        angles = np.asarray(angle_c, dtype=np.float64)
+        keep = np.concatenate([[True], np.diff(times) > 0])
+        times, angles = times[keep], angles[keep]
+        if len(times) < 2:
+            raise InputError(f"{len(times)} gyro sample(s): at least 2 are needed to integrate")
+        return cls(times, cumulative_rotations(np.diff(angles, axis=0)))
+
     def covers(self, t_s: ArrayLike) -> bool:
         values = np.asarray(t_s, dtype=np.float64)
         return bool(values.min() >= self.t[0] and values.max() <= self.t[-1])
@@ -142,28 +162,6 @@ class GyroTrack:
             )
         at = self._slerp(np.append(t_eval, t_ref_s))
         return (at[-1].inv() * at[:-1]).as_matrix()
-
-
-def gyro_rates_camera(
-    t: ArrayLike, angle_rad: ArrayLike, R_camera_fog: ArrayLike
-) -> tuple[FloatArray, FloatArray]:
-    """The FOG's integrated angles → angular rates in camera axes.
-
-    Args:
-        t: (T,) sample times, seconds (sorted; repeated times are dropped).
-        angle_rad: (T, 3) integrated angles about the FOG's axes.
-        R_camera_fog: (3, 3) FOG axes → camera axes.
-
-    Returns:
-        ``t`` (T',) strictly increasing and ``omega_c`` (T', 3) rad/s.
-    """
-    times = np.asarray(t, dtype=np.float64)
-    angles = np.asarray(angle_rad, dtype=np.float64) @ np.asarray(R_camera_fog, dtype=float).T
-    keep = np.concatenate([[True], np.diff(times) > 0])
-    times, angles = times[keep], angles[keep]
-    if times.size < 2:
-        raise InputError("need at least two FOG samples")
-    return times, np.gradient(angles, times, axis=0)
 
 
 def sub_instants(t_exposure: ArrayLike, samples: int = SUB_INSTANTS) -> FloatArray:

@@ -70,6 +70,20 @@ class ShiftFit:
     bootstrap_std_s: float = float("nan")
 
 
+def without_mean_rate(t_s: FloatArray, rate: FloatArray) -> FloatArray:
+    """A MEMS gyro's rates less their mean over the record (taken as its bias), (M, 3).
+
+    ``lbds sync`` and ``lbds export`` remove the same bias, the record's trapezoid mean, from an
+    IMU's rates before turning them into rotations (a walk with no net turn over the record).
+
+    Args:
+        t_s: (M,) ascending seconds; rate: (M, 3) rad/s.
+    """
+    if t_s.size < 2:
+        return rate
+    return rate - np.trapezoid(rate, t_s, axis=0) / (t_s[-1] - t_s[0])
+
+
 @dataclass(frozen=True)
 class AngleTrack:
     """The FOG's integrated rotation in camera axes on host time, prepared for window means.
@@ -115,8 +129,8 @@ class AngleTrack:
         order = np.argsort(t_host_s)
         t = np.asarray(t_host_s, dtype=float)[order]
         rate = np.asarray(rate_rad_s, dtype=float)[order] @ np.asarray(r_camera_gyro).T
-        if remove_mean and t.size > 1:
-            rate = rate - np.trapezoid(rate, t, axis=0) / (t[-1] - t[0])
+        if remove_mean:
+            rate = without_mean_rate(t, rate)
         steps = 0.5 * (rate[1:] + rate[:-1]) * np.diff(t)[:, None]
         angle = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
         return cls.from_fog(t, angle, np.eye(3))

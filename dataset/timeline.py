@@ -1,10 +1,12 @@
 """A recording's streams on the rig timeline, by the clock maps of its sync result.
 
 ``lbds sync`` writes each stream's map ``t_host_s = rate · t_device_s + offset_s`` and the camera's
-exposure timing (``run.sync.json``, :meth:`lbds.dataset.camera_sync.SyncResult.to_json`). This
-module reads a recording's samples once (of the images only their frame ids) and places them on
-that timeline (seconds from the run's ``time_origin_ns``), with the device times the sync used
-(module docstring of :mod:`lbds.dataset.camera_sync`). The images are read separately, in order
+exposure timing (``run.sync.json``, :meth:`lbds.dataset.sync_result.SyncResult.to_json`). This
+module reads a recording's samples once (:func:`lbds.schemas.recording.streams.
+read_sensor_streams`; of the images only their frame ids) and places them on that timeline
+(seconds from the run's ``time_origin_ns``) with the device times the sync used: the gyro the
+sync aligned the images with gets exactly the sample times the sync gave it
+(:func:`lbds.dataset.sync_streams.gyro_sample_times`). The images are read separately, in order
 and one at a time (:func:`iter_images`), so that a sequence never has to be in memory whole.
 """
 
@@ -18,24 +20,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.frame_match import match_frames
-from lbds.dataset.sync_streams import IMU_MESSAGE_TYPE, imu_sample_seconds
+from lbds.dataset.sync_streams import imu_message_seconds
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.clock import ClockMap
-from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.images import image_array
 from lbds.schemas.recording.reader import Recording
-from lbds.schemas.topics import (
-    CAMERA_IMAGE,
-    CAMERA_INFO,
-    FOG,
-    IMU,
-    META_CALIBRATION,
-    META_RIG,
-    META_RUN,
-    MOCAP_FRAME,
-    RAIL,
-)
+from lbds.schemas.recording.rotation_source import RotationSource, choose_rotation_source
+from lbds.schemas.recording.streams import SensorStreams, read_sensor_streams
+from lbds.schemas.topics import CAMERA_IMAGE, META_CALIBRATION, META_RUN
 
 log = logging.getLogger(__name__)
 
@@ -69,31 +62,30 @@ class Timeline:
         frames: the camera's frames and their exposure windows.
         motion: per stream (``fog``, ``imu``, ``mocap``, ``rail``), ``t`` (T,) seconds and fields:
             fog ``angle_rad`` (T, 3) in FOG axes, ``counter``; imu ``angular_velocity_rad_s``,
-            ``acceleration_g``, ``magnetic_field_gauss`` (T, 3) in IMU axes, ``timer_ticks``;
+            ``acceleration_g``, ``magnetic_field_gauss`` (T, 3) in IMU axes, ``timer_ticks``
+            (``t`` the samples' times, half a tick after their stamps, as the sync placed them);
             mocap ``position_m`` (T, 3), ``orientation_xyzw`` (T, 4) (rigid body in the mocap
             world), ``tracking_valid`` (T,), ``frame_number``; rail ``position_m``,
             ``velocity_setpoint_m_s``, ``trigger_count``, ``sample_index``; a
-            ``sensor_msgs/msg/Imu`` topic the sync used as its rotation source
-            (:func:`generic_gyro`, e.g. ``imu_data`` for ``/imu/data``):
-            ``angular_velocity_rad_s`` and ``linear_acceleration_m_s2`` (T, 3) in its axes.
-            Sorted by ``t``.
+            ``sensor_msgs/msg/Imu`` topic that is the rotation source (by its
+            :attr:`~lbds.schemas.recording.rotation_source.RotationSource.stream`, e.g.
+            ``imu_data`` for ``/imu/data``): ``angular_velocity_rad_s`` and
+            ``linear_acceleration_m_s2`` (T, 3) in its axes. Sorted by ``t``.
         metadata: the recording's metadata records by name.
         sync: the sync result (JSON form) the times come from.
+        rotation: the rotation source (:func:`~lbds.schemas.recording.rotation_source.
+            choose_rotation_source`, the sync's when it names one), None without a gyro.
     """
 
     frames: CameraFrames
     motion: Streams
     metadata: dict[str, dict[str, Any]]
     sync: dict[str, Any]
+    rotation: RotationSource | None = None
 
     @property
     def calibration(self) -> dict[str, Any]:
         return self.metadata.get(META_CALIBRATION, {})
-
-    @property
-    def devices(self) -> dict[str, Any]:
-        devices: dict[str, Any] = self.metadata.get(META_RIG, {}).get("devices", {})
-        return devices
 
 
 def _clock(sync: Mapping[str, Any], name: str, path: Path) -> ClockMap:
@@ -105,58 +97,19 @@ def _clock(sync: Mapping[str, Any], name: str, path: Path) -> ClockMap:
     return ClockMap.from_json(clocks[name])
 
 
-#: Fields read of each topic: message attribute → column name.
-_FIELDS: dict[str, dict[str, str]] = {
-    CAMERA_INFO.name: {
-        "frame_id": "frame_id",
-        "device_timestamp": "device_timestamp",
-        "timestamp_tick_hz": "tick_hz",
-        "exposure_s": "exposure_s",
-    },
-    FOG.name: {"counter_unwrapped": "counter", "angle_rad": "angle_rad"},
-    IMU.name: {
-        "timer_ticks_unwrapped": "timer_ticks",
-        "angular_velocity_rad_s": "angular_velocity_rad_s",
-        "acceleration_g": "acceleration_g",
-        "magnetic_field_gauss": "magnetic_field_gauss",
-    },
-    MOCAP_FRAME.name: {
-        "frame_number": "frame_number",
-        "stamp_camera_mid_exposure": "stamp",
-        "hires_clock_hz": "hires_clock_hz",
-    },
-    RAIL.name: {
-        "sample_index": "sample_index",
-        "position_m": "position_m",
-        "velocity_setpoint_m_s": "velocity_setpoint_m_s",
-        "trigger_count": "trigger_count",
-    },
-}
+def sync_rotation_source(
+    rec: Recording, sync: Mapping[str, Any], *, source: str
+) -> RotationSource | None:
+    """The rotation source of a recording as its sync result names it (``quality.
+    rotation_source``), else by the one rule.
 
-
-@dataclass(frozen=True)
-class GenericGyro:
-    """A ``sensor_msgs/msg/Imu`` topic that ``lbds sync --gyro`` aligned the images with.
-
-    Attributes:
-        topic: its topic, e.g. ``/imu/data``.
-        stream: its name in :attr:`Timeline.motion` (the topic, ``/`` as ``_``: ``imu_data``).
-        rotation_key: the calibration field of its axes, ``R_camera_<stream>``; the export falls
-            back on ``R_camera_imu`` as the sync does.
+    Raises:
+        InputError: the rule cannot choose (several ``sensor_msgs/msg/Imu`` topics).
     """
-
-    topic: str
-    stream: str
-    rotation_key: str
-
-
-def generic_gyro(sync: Mapping[str, Any]) -> GenericGyro | None:
-    """The sync's rotation source when it is a generic IMU topic (not the FOG or the GX1)."""
-    topic = str(sync.get("quality", {}).get("rotation_source", "") or "")
-    if not topic or topic in (FOG.name, IMU.name):
-        return None
-    stream = topic.strip("/").replace("/", "_")
-    return GenericGyro(topic, stream, f"R_camera_{stream}")
+    named = str(sync.get("quality", {}).get("rotation_source", "") or "") or None
+    if named is not None and named not in rec.topics:
+        named = None
+    return choose_rotation_source(rec.topics, topic=named, source=source)
 
 
 def read_timeline(
@@ -167,7 +120,7 @@ def read_timeline(
     Args:
         path: the ``.mcap``.
         sync: its sync result (``run.sync.json`` as a dict).
-        body: the mocap rigid body to take (default: the first one of each frame).
+        body: the mocap rigid body to take (default: the first one seen).
 
     Frames are those with both an image and frame info, matched by frame id (the image's MCAP
     sequence, :mod:`lbds.dataset.frame_match`); the others are left out and counted.
@@ -176,78 +129,41 @@ def read_timeline(
         RecordingError: not a complete recording, no camera frames, or a map is missing.
     """
     path = Path(path)
-    image_ids: list[int] = []
     with Recording(path) as rec:
         metadata = rec.metadata()
-        present = [name for name in _FIELDS if name in rec.topics]
-        columns: dict[str, dict[str, list[Any]]] = {
-            name: {key: [] for key in ("log_time_ns", *_FIELDS[name].values())} for name in present
-        }
-        if MOCAP_FRAME.name in columns:
-            columns[MOCAP_FRAME.name] |= {"position_m": [], "orientation_xyzw": [], "valid": []}
-        topics = present + [CAMERA_IMAGE.name] * (CAMERA_IMAGE.name in rec.topics)
-        gyro = generic_gyro(sync)
-        summary = None if gyro is None else rec.topics.get(gyro.topic)
-        if gyro is not None and summary is not None and summary.type_name == IMU_MESSAGE_TYPE:
-            topics.append(gyro.topic)
-        imu_rows: list[tuple[Any, ...]] = []
-        for item in rec.messages(topics, in_log_time_order=False):  # sorted by t below
-            if item.topic == CAMERA_IMAGE.name:
-                image_ids.append(item.sequence)
-                continue
-            if gyro is not None and item.topic == gyro.topic:
-                m = item.message
-                w, a = m.angular_velocity, m.linear_acceleration
-                imu_rows.append((m.header.stamp.sec, m.header.stamp.nanosec,
-                                 item.publish_time_ns, item.log_time_ns,
-                                 w.x, w.y, w.z, a.x, a.y, a.z))  # fmt: skip
-                continue
-            col = columns[item.topic]
-            col["log_time_ns"].append(item.log_time_ns)
-            msg = item.message
-            for attr, key in _FIELDS[item.topic].items():
-                col[key].append(getattr(msg, attr))
-            if item.topic == MOCAP_FRAME.name:
-                _append_body(col, msg.rigid_bodies, body)
-    arrays = {
-        name: {key: np.asarray(values) for key, values in col.items()}
-        for name, col in columns.items()
-    }
-    info = arrays.get(CAMERA_INFO.name)
-    if info is None or info["frame_id"].size == 0:
+        rotation = sync_rotation_source(rec, sync, source=str(path))
+        generic = [rotation.topic] if rotation is not None and rotation.generic else []
+        streams = read_sensor_streams(rec, imu_topics=generic, body=body)
+    info = streams.camera
+    if info is None or info.frame_id.size == 0:
         raise RecordingError(f"{path}: no camera frames (/camera/frame_info) to export")
-    match = match_frames(info["frame_id"], image_ids)
+    image_ids = np.zeros(0, np.int64) if streams.images is None else streams.images.frame_id
+    match = match_frames(info.frame_id, image_ids)
     for note in match.notes():  # the export logs them as warnings with its other notes
         log.info("%s: %s", path, note)
     if match.frame_ids.size == 0:
         raise RecordingError(
             f"{path}: no camera frame has both an image and frame info "
-            f"({info['frame_id'].size} frame infos, {len(image_ids)} images); nothing to export"
+            f"({info.frame_id.size} frame infos, {image_ids.size} images); nothing to export"
         )
     row = match.info_index
     camera = sync.get("camera", {})
-    device_s = info["device_timestamp"][row].astype(np.float64) / info["tick_hz"][row].astype(
-        np.float64
-    )
-    start = _clock(sync, "camera", path).host_time(device_s) + float(
+    start = _clock(sync, "camera", path).host_time(info.device_s[row]) + float(
         camera.get("exposure_start_offset_s", 0.0)
     )
     frames = CameraFrames(
         frame_id=match.frame_ids,
-        t_exposure=np.column_stack(
-            [start, start + exposure_lengths(info["exposure_s"][row], camera)]
-        ),
-        log_time_ns=info["log_time_ns"][row].astype(np.int64),
+        t_exposure=np.column_stack([start, start + exposure_lengths(info.exposure_s[row], camera)]),
+        log_time_ns=info.log_time_ns[row],
         left_out=match.left_out,
         notes=tuple(match.notes()),
     )
-    devices = metadata.get(META_RIG, {}).get("devices", {})
-    motion = _motion(arrays, devices, sync, path)
-    if gyro is not None and len(imu_rows) > 1:
-        motion[gyro.stream] = _generic_imu(imu_rows, sync, path, gyro)
+    motion = _motion(streams, sync, path, rotation)
     if META_RUN not in metadata:
         log.warning("%s: no lbds.run record; times count from the sync result's origin", path)
-    return Timeline(frames=frames, motion=motion, metadata=metadata, sync=dict(sync))
+    return Timeline(
+        frames=frames, motion=motion, metadata=metadata, sync=dict(sync), rotation=rotation
+    )
 
 
 def exposure_lengths(reported_s: NDArray[Any], camera: Mapping[str, Any]) -> FloatArray:
@@ -272,83 +188,64 @@ def exposure_lengths(reported_s: NDArray[Any], camera: Mapping[str, Any]) -> Flo
     return np.full(reported.shape, length)
 
 
-def _append_body(col: dict[str, list[Any]], bodies: Any, name: str | None) -> None:
-    chosen = next((b for b in bodies if name is None or b.name == name), None)
-    if chosen is None:
-        col["position_m"].append([np.nan] * 3)
-        col["orientation_xyzw"].append([np.nan] * 4)
-        col["valid"].append(False)
-        return
-    p, q = chosen.position, chosen.orientation
-    col["position_m"].append([p.x, p.y, p.z])
-    col["orientation_xyzw"].append([q.x, q.y, q.z, q.w])
-    col["valid"].append(bool(chosen.tracking_valid))
-
-
 def _motion(
-    arrays: dict[str, dict[str, NDArray[Any]]],
-    devices: Mapping[str, Any],
-    sync: Mapping[str, Any],
-    path: Path,
+    streams: SensorStreams, sync: Mapping[str, Any], path: Path, rotation: RotationSource | None
 ) -> Streams:
     """Each motion stream with ``t`` from its device time and map, sorted by ``t``."""
     motion: Streams = {}
-    fog = arrays.get(FOG.name)
-    if fog is not None and fog["counter"].size:
-        hz = float(devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ))
+    fog = streams.fog
+    if fog is not None and fog.counter.size:
         motion["fog"] = {
-            "t": _clock(sync, "fog", path).host_time(fog["counter"].astype(np.float64) / hz),
-            "angle_rad": fog["angle_rad"].astype(np.float64).reshape(-1, 3),
-            "counter": fog["counter"].astype(np.int64),
+            "t": _clock(sync, "fog", path).host_time(fog.device_s),
+            "angle_rad": fog.angle_rad,
+            "counter": fog.counter,
         }
-    imu = arrays.get(IMU.name)
-    if imu is not None and imu["timer_ticks"].size:
-        tick = float(devices.get("imu", {}).get("timer_tick_s", GX1_TICK_S))
+    imu = streams.gx1
+    if imu is not None and imu.timer_ticks.size:
         motion["imu"] = {
-            "t": _clock(sync, "imu", path).host_time(imu["timer_ticks"].astype(np.float64) * tick),
-            "angular_velocity_rad_s": imu["angular_velocity_rad_s"].astype(np.float64),
-            "acceleration_g": imu["acceleration_g"].astype(np.float64),
-            "magnetic_field_gauss": imu["magnetic_field_gauss"].astype(np.float64),
-            "timer_ticks": imu["timer_ticks"].astype(np.int64),
+            "t": _clock(sync, "imu", path).host_time(imu.sample_s),
+            "angular_velocity_rad_s": imu.angular_velocity_rad_s,
+            "acceleration_g": imu.acceleration_g,
+            "magnetic_field_gauss": imu.magnetic_field_gauss,
+            "timer_ticks": imu.timer_ticks,
         }
-    mocap = arrays.get(MOCAP_FRAME.name)
-    if mocap is not None and mocap["stamp"].size:
-        clock_hz = mocap["hires_clock_hz"].astype(np.float64)
-        ok = clock_hz > 0
+    mocap = streams.mocap
+    if mocap is not None and mocap.log_time_ns.size:
+        ok = mocap.has_clock
         motion["mocap"] = {
-            "t": _clock(sync, "mocap", path).host_time(mocap["stamp"][ok] / clock_hz[ok]),
-            "position_m": mocap["position_m"][ok].astype(np.float64),
-            "orientation_xyzw": mocap["orientation_xyzw"][ok].astype(np.float64),
-            "tracking_valid": mocap["valid"][ok].astype(bool),
-            "frame_number": mocap["frame_number"][ok].astype(np.int64),
+            "t": _clock(sync, "mocap", path).host_time(mocap.device_s(mocap.stamp_mid_exposure)),
+            "position_m": mocap.position_m[ok],
+            "orientation_xyzw": mocap.orientation_xyzw[ok],
+            "tracking_valid": mocap.tracking_valid[ok],
+            "frame_number": mocap.frame_number[ok],
         }
-    rail = arrays.get(RAIL.name)
-    if rail is not None and rail["sample_index"].size:
-        hz = float(devices.get("rail", {}).get("rate_hz", 1000.0))
+    rail = streams.rail
+    if rail is not None and rail.sample_index.size:
         motion["rail"] = {
-            "t": _clock(sync, "rail", path).host_time(rail["sample_index"] / hz),
-            "position_m": rail["position_m"].astype(np.float64),
-            "velocity_setpoint_m_s": rail["velocity_setpoint_m_s"].astype(np.float64),
-            "trigger_count": rail["trigger_count"].astype(np.int64),
-            "sample_index": rail["sample_index"].astype(np.int64),
+            "t": _clock(sync, "rail", path).host_time(rail.device_s),
+            "position_m": rail.position_m,
+            "velocity_setpoint_m_s": rail.velocity_setpoint_m_s,
+            "trigger_count": rail.trigger_count,
+            "sample_index": rail.sample_index,
         }
     for fields in motion.values():
         order = np.argsort(fields["t"], kind="stable")
         for key in fields:
             fields[key] = fields[key][order]
+    if rotation is not None and rotation.generic:
+        data = streams.imu_messages.get(rotation.topic)
+        if data is not None and data.log_time_ns.size > 1:
+            motion[rotation.stream] = _generic_imu(streams, sync, path, rotation)
     return motion
 
 
 def _generic_imu(
-    rows: list[tuple[Any, ...]], sync: Mapping[str, Any], path: Path, gyro: GenericGyro
+    streams: SensorStreams, sync: Mapping[str, Any], path: Path, gyro: RotationSource
 ) -> dict[str, NDArray[Any]]:
     """A generic IMU topic's samples on the timeline, as the sync placed them, sorted by ``t``."""
-    table = np.asarray(rows, dtype=object)
+    data = streams.imu_messages[gyro.topic]
     origin = int(sync.get("time_origin_ns", 0))
-    t = imu_sample_seconds(
-        table[:, 0].astype(np.int64), table[:, 1].astype(np.int64), table[:, 2].astype(np.int64),
-        table[:, 3].astype(np.int64), origin, label=f"{path}: {gyro.topic}",
-    )  # fmt: skip
+    t = imu_message_seconds(data, origin, label=f"{path}: {gyro.topic}")
     order = np.argsort(t, kind="stable")
     t = t[order]
     keep = np.concatenate([[True], np.diff(t) > 0])  # a repeated stamp: its first sample
@@ -358,8 +255,8 @@ def _generic_imu(
     order = order[keep]
     return {
         "t": t[keep],
-        "angular_velocity_rad_s": table[order, 4:7].astype(np.float64),
-        "linear_acceleration_m_s2": table[order, 7:10].astype(np.float64),
+        "angular_velocity_rad_s": data.angular_velocity_rad_s[order],
+        "linear_acceleration_m_s2": data.linear_acceleration_m_s2[order],
     }
 
 

@@ -7,7 +7,10 @@ here; a stage that needs a field says so) and raises one line naming the field a
 instead of a ``LinAlgError`` deep inside a stage.
 """
 
+import hashlib
+import json
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -142,3 +145,48 @@ def with_overrides(
                 merged.pop(key, None)
         merged |= fields
     return check_calibration(merged, source=", ".join([source, *map(str, files)]))
+
+
+def calibration_hash(record: Mapping[str, Any]) -> str:
+    """The sha256 of a calibration record's content (its canonical JSON: keys sorted)."""
+    text = json.dumps(record, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A recording's calibration, resolved once: its record with the override files laid over it
+    (:func:`with_overrides`), checked (:func:`check_calibration`).
+
+    Attributes:
+        record: the checked fields.
+        files: the override files, in the order they were laid over the record.
+        source: where the record came from, for messages.
+    """
+
+    record: Mapping[str, Any] = field(default_factory=dict)
+    files: tuple[Path, ...] = ()
+    source: str = "calibration"
+
+    @property
+    def content_hash(self) -> str:
+        """:func:`calibration_hash` of :attr:`record`: what a sync result made with it carries."""
+        return calibration_hash(self.record)
+
+    def as_dict(self) -> dict[str, Any]:
+        """A copy of the record."""
+        return dict(self.record)
+
+
+def resolve_calibration(
+    recorded: Mapping[str, Any] | None, files: Sequence[Path] = (), *, source: str = "calibration"
+) -> Calibration:
+    """The calibration every stage uses: ``recorded`` (the recording's ``lbds.calibration``
+    record, None: none) with ``files`` laid over it (:func:`with_overrides`), checked.
+
+    Raises:
+        InputError: a file cannot be read; RecordingError: a field is unsound.
+    """
+    paths = tuple(Path(f) for f in files)
+    merged = with_overrides(recorded or {}, list(paths), source=source)
+    return Calibration(merged, paths, source)

@@ -19,7 +19,8 @@ from lbds.schemas import topics
 from lbds.schemas.errors import OutputError, RecordingError
 from lbds.schemas.images import image_array
 from lbds.schemas.outputs import atomic_output
-from lbds.schemas.recording.reader import Recording, stream_arrays
+from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.streams import read_sensor_streams
 
 log = logging.getLogger(__name__)
 
@@ -74,48 +75,43 @@ def contact_sheet(recording: Recording, out: Path, *, frames: int = 12, columns:
 
 def motion_plot(recording: Recording, out: Path) -> Path:
     """The run's motion streams over time, with the camera frames' receive times marked."""
-    present = recording.topics
+    streams = read_sensor_streams(recording, imu_topics=[])
     t0 = recording.start_ns
     panels: list[tuple[str, np.ndarray, np.ndarray, list[str]]] = []
-    if topics.FOG.name in present:
-        fog = stream_arrays(recording, topics.FOG, ["angle_rad"])
+    if streams.fog is not None:
+        fog = streams.fog
         panels.append(
-            ("FOG angle [deg]", fog["log_time_ns"], np.rad2deg(fog["angle_rad"]), ["x", "y", "z"])
+            ("FOG angle [deg]", fog.log_time_ns, np.rad2deg(fog.angle_rad), ["x", "y", "z"])
         )
-    if topics.IMU.name in present:
-        imu = stream_arrays(recording, topics.IMU, ["angular_velocity_rad_s"])
+    if streams.gx1 is not None:
+        imu = streams.gx1
         panels.append(
             (
                 "IMU rate [deg/s]",
-                imu["log_time_ns"],
-                np.rad2deg(imu["angular_velocity_rad_s"]),
+                imu.log_time_ns,
+                np.rad2deg(imu.angular_velocity_rad_s),
                 ["x", "y", "z"],
             )
         )
-    if topics.MOCAP_FRAME.name in present:
-        mocap = stream_arrays(recording, topics.MOCAP_FRAME, ["rigid_bodies"])
-        quats = np.array(
-            [
-                [b[0].orientation.x, b[0].orientation.y, b[0].orientation.z, b[0].orientation.w]
-                for b in mocap["rigid_bodies"]
-            ]
-        )
-        euler = Rotation.from_quat(quats).as_euler("YXZ", degrees=True)
+    if streams.mocap is not None:
+        mocap = streams.mocap
+        seen = np.all(np.isfinite(mocap.orientation_xyzw), axis=1)
+        euler = Rotation.from_quat(mocap.orientation_xyzw[seen]).as_euler("YXZ", degrees=True)
         panels.append(
             (
                 "mocap orientation [deg]",
-                mocap["log_time_ns"],
+                mocap.log_time_ns[seen],
                 euler,
                 ["yaw (y)", "pitch (x)", "roll (z)"],
             )
         )
-    if topics.RAIL.name in present:
-        rail = stream_arrays(recording, topics.RAIL, ["position_m", "velocity_setpoint_m_s"])
-        values = np.stack([rail["position_m"] * 100, rail["velocity_setpoint_m_s"] * 100], axis=1)
+    if streams.rail is not None:
+        rail = streams.rail
+        values = np.stack([rail.position_m * 100, rail.velocity_setpoint_m_s * 100], axis=1)
         panels.append(
-            ("rail", rail["log_time_ns"], values, ["position [cm]", "speed set-point [cm/s]"])
+            ("rail", rail.log_time_ns, values, ["position [cm]", "speed set-point [cm/s]"])
         )
-    frames = stream_arrays(recording, topics.CAMERA_INFO, ["frame_id"])["log_time_ns"]
+    frames = np.zeros(0, np.int64) if streams.camera is None else streams.camera.log_time_ns
     fig, axes = plt.subplots(max(len(panels), 1), 1, figsize=(11, 2.6 * max(len(panels), 1)),
                              sharex=True, squeeze=False)  # fmt: skip
     for ax, (title, t, values, labels) in zip(axes[:, 0], panels, strict=False):

@@ -20,76 +20,93 @@ from lbds.acquire.virtual_rig.sensors import (
     MocapModel,
     marker_layout,
 )
+from lbds.schemas import frame_spec
 from lbds.schemas.devices import GX1_TICK_S
+from lbds.schemas.recording.rig_devices import (
+    CameraDescription,
+    FogDescription,
+    Gx1Description,
+    MocapDescription,
+    RailDescription,
+)
 
 
 def rig_record(run: VirtualRun) -> dict[str, Any]:
     s = run.scenario
     camera = s.camera
     devices: dict[str, Any] = {
-        "camera": {
-            "backend": "simulated",
-            "model": "Point Grey Flea2 (virtual, GenICam view)",
-            "width": camera.width,
-            "height": camera.height,
-            "pixel_format": camera.pixel_format,
-            "exposure_s": camera.exposure_s,
-            "gain_db": camera.gain_db,
-            "nominal_frame_rate_hz": camera.nominal_fps,
-            "trigger_mode": "hardware" if camera.triggered else "free_run",
-            "timestamp_tick_hz": camera.tick_hz,
-        }
+        "camera": CameraDescription(
+            backend="simulated",
+            model="Point Grey Flea2 (virtual, GenICam view)",
+            extra={
+                "width": camera.width,
+                "height": camera.height,
+                "pixel_format": camera.pixel_format,
+                "exposure_s": camera.exposure_s,
+                "gain_db": camera.gain_db,
+                "nominal_frame_rate_hz": camera.nominal_fps,
+                "trigger_mode": "hardware" if camera.triggered else "free_run",
+                "timestamp_tick_hz": camera.tick_hz,
+            },
+        ).to_json()
     }
     if isinstance(s, RobotScenario):
         fog, gx1, mocap = FogModel(), Gx1Model(), MocapModel(loss=s.mocap_loss)
-        devices["fog"] = {
-            "backend": "simulated",
-            "model": "Fizoptika VG941-3MD",
-            "port": "virtual",
-            "baud": 115200,
-            "rate_hz": fog.rate_hz,
-            "frame_spec": "fog_vg941_3md",
-            "angle_lsb_rad": fog.angle_lsb_rad,
-        }
-        devices["imu"] = {
-            "backend": "simulated",
-            "model": "MicroStrain 3DM-GX1",
-            "port": "virtual",
-            "baud": 115200,
-            "firmware": gx1.firmware,
-            "serial_number": gx1.serial_number,
-            "command": "0x01 raw sensor, continuous",
-            "period_s": gx1.period_s,
-            "timer_tick_s": GX1_TICK_S,
-            "gain_scales": {
+        devices["fog"] = FogDescription(
+            backend="simulated",
+            model="Fizoptika VG941-3MD",
+            port="virtual",
+            baud=115200,
+            rate_hz=fog.rate_hz,
+            spec="fog_vg941_3md",
+            frame_bytes=float(frame_spec("fog_vg941_3md")["length"]),
+            extra={"angle_lsb_rad": fog.angle_lsb_rad},
+        ).to_json()
+        devices["imu"] = Gx1Description(
+            backend="simulated",
+            model="MicroStrain 3DM-GX1",
+            port="virtual",
+            baud=115200,
+            timer_tick_s=GX1_TICK_S,
+            gain_scales={
                 "gyro": gx1.gain_scale_gyro,
                 "accel": gx1.gain_scale_accel,
                 "mag": gx1.gain_scale_mag,
             },
-        }
-        devices["mocap"] = {
-            "backend": "simulated",
-            "model": "OptiTrack S250e, Motive",
-            "server": "virtual",
-            "natnet_version": mocap.natnet_version,
-            "rate_hz": mocap.rate_hz,
-            "hires_clock_hz": mocap.hires_clock_hz,
-            "rigid_bodies": [
-                {
-                    "id": mocap.body_id,
-                    "name": mocap.body_name,
-                    "markers_body_m": marker_layout(np.random.default_rng(7)).round(5).tolist(),
-                }
-            ],
-        }
+            extra={
+                "firmware": gx1.firmware,
+                "serial_number": gx1.serial_number,
+                "command": "0x01 raw sensor, continuous",
+                "period_s": gx1.period_s,
+            },
+        ).to_json()
+        devices["mocap"] = MocapDescription(
+            backend="simulated",
+            model="OptiTrack S250e, Motive",
+            extra={
+                "server": "virtual",
+                "natnet_version": mocap.natnet_version,
+                "rate_hz": mocap.rate_hz,
+                "hires_clock_hz": mocap.hires_clock_hz,
+                "rigid_bodies": [
+                    {
+                        "id": mocap.body_id,
+                        "name": mocap.body_name,
+                        "markers_body_m": marker_layout(np.random.default_rng(7)).round(5).tolist(),
+                    }
+                ],
+            },
+        ).to_json()
     else:
-        devices["rail"] = {
-            "backend": "simulated",
-            "model": "Quanser IP02 cart, Simulink speed controller",
-            "rate_hz": CART_CONTROL_HZ,
-            "encoder_m_per_count": ENCODER_M_PER_COUNT,
-            "trigger_spacing_m": s.trigger_spacing_m,
-        }
+        devices["rail"] = RailDescription(
+            backend="simulated",
+            model="Quanser IP02 cart, Simulink speed controller",
+            rate_hz=CART_CONTROL_HZ,
+            extra={
+                "encoder_m_per_count": ENCODER_M_PER_COUNT,
+                "trigger_spacing_m": s.trigger_spacing_m,
+            },
+        ).to_json()
     return {"devices": devices}
 
 

@@ -27,15 +27,15 @@ from lbds.dataset.calibration.detections import (
 from lbds.dataset.calibration.gyro_series import (
     GyroSeries,
     default_gyro_topic,
+    read_gyro_and_frames,
     read_gyro_csv,
-    read_gyro_topic,
 )
 from lbds.dataset.calibration.targets import check_object_points, parse_target
 from lbds.dataset.clock_fit import fit_clock
 from lbds.dataset.sync_streams import seconds_since
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.errors import ConfigError, InputError, RecordingError
-from lbds.schemas.recording.reader import Recording, stream_arrays
+from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import CAMERA_INFO
 
 log = logging.getLogger(__name__)
@@ -116,22 +116,19 @@ def recording_inputs(
     spec = parse_target(target)
     with Recording(recording) as rec:
         topic = gyro_topic if gyro_topic is not None else default_gyro_topic(rec)
-        gyro = read_gyro_topic(rec, topic)
-        if CAMERA_INFO.name not in rec.topics:
-            raise RecordingError(
-                f"{recording}: no {CAMERA_INFO.name}; the frames cannot be placed on the rig "
-                "timeline without the camera's device stamps"
-            )
-        info = stream_arrays(
-            rec, CAMERA_INFO, ["frame_id", "device_timestamp", "timestamp_tick_hz"]
+        gyro, info = read_gyro_and_frames(rec, topic)
+    if info is None:
+        raise RecordingError(
+            f"{recording}: no {CAMERA_INFO.name}; the frames cannot be placed on the rig "
+            "timeline without the camera's device stamps"
         )
-    if info["log_time_ns"].size < 2:
+    if info.log_time_ns.size < 2:
         raise RecordingError(f"{recording}: {CAMERA_INFO.name} has fewer than two messages")
-    device_s = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
-    camera_map = fit_clock(device_s, seconds_since(info["log_time_ns"], gyro.origin_ns))
+    device_s = info.device_s
+    camera_map = fit_clock(device_s, seconds_since(info.log_time_ns, gyro.origin_ns))
     frame_time = dict(
         zip(
-            info["frame_id"].astype(np.int64).tolist(),
+            info.frame_id.tolist(),
             camera_map.host_time(device_s).tolist(),
             strict=True,
         )

@@ -4,10 +4,13 @@
   before the header allowed, ``.csv`` or ``.csv.gz``), as EuRoC's and Kalibr's ``imu0.csv``.
 * :func:`read_gyro_topic`: one stream of an lbds recording on the rig timeline (host seconds
   from the run's ``time_origin_ns``, each device clock mapped as ``lbds sync`` maps it,
-  :func:`lbds.dataset.sync_streams.fit_sensor_clocks`): the FOG (its integrated angles
-  differentiated, as :func:`lbds.dataset.exposure_motion.gyro_rates_camera` does), the 3DM-GX1
-  (``angular_velocity_rad_s`` on its timer's clock) or any ``sensor_msgs/msg/Imu`` topic
-  (``angular_velocity`` at ``header.stamp``, a host or device stamp taken as it is).
+  :func:`lbds.dataset.sync_streams.fit_sensor_clocks`, its samples placed as the sync places
+  them, :func:`lbds.dataset.sync_streams.gyro_sample_times`): the FOG (its integrated angles
+  differentiated: calibration compares rates), the 3DM-GX1 (``angular_velocity_rad_s`` at its
+  samples' times, half a tick after their stamps) or any ``sensor_msgs/msg/Imu`` topic
+  (``angular_velocity`` at ``header.stamp``, placed by
+  :func:`lbds.dataset.sync_streams.imu_message_seconds`). The topic is chosen by the one rule
+  of sync, export and calibrate (:func:`default_gyro_topic`).
 """
 
 import csv
@@ -21,19 +24,26 @@ from typing import Any
 
 import numpy as np
 
-from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams, seconds_since
+from lbds.dataset.sync_streams import fit_sensor_clocks, gyro_sample_times
 from lbds.schemas.arrays import FloatArray
-from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S
+from lbds.schemas.clock import ClockMap
 from lbds.schemas.errors import InputError, RecordingError
-from lbds.schemas.recording.reader import Recording, stream_arrays
-from lbds.schemas.topics import FOG, IMU, META_RIG, META_RUN
+from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.rotation_source import choose_rotation_source
+from lbds.schemas.recording.rotation_source import stream_name as rotation_stream_name
+from lbds.schemas.recording.streams import (
+    IMU_MESSAGE_TYPE,
+    CameraInfoStream,
+    read_sensor_streams,
+)
+from lbds.schemas.topics import FOG, IMU, META_RUN
 
 log = logging.getLogger(__name__)
 
 #: The gyro CSV's columns (others may follow or sit between).
 GYRO_COLUMNS = ("ts", "wx", "wy", "wz")
 #: The ROS 2 message type whose ``angular_velocity`` any other topic may give.
-IMU_MSG = "sensor_msgs/msg/Imu"
+IMU_MSG = IMU_MESSAGE_TYPE
 
 
 @dataclass(frozen=True)
@@ -128,97 +138,61 @@ def sanitise(topic: str) -> str:
 
 
 def stream_name(topic: str) -> str:
-    """``fog`` for the FOG, ``imu`` for the 3DM-GX1, else the sanitised topic."""
-    if topic == FOG.name or topic.startswith("/fog"):
-        return "fog"
-    if topic == IMU.name:
-        return "imu"
-    return sanitise(topic)
+    """``fog`` for the FOG, ``imu`` for the 3DM-GX1, else the topic as ``lbds sync`` and
+    ``lbds export`` name it (:func:`lbds.schemas.recording.rotation_source.stream_name`)."""
+    return rotation_stream_name(topic)
 
 
 def default_gyro_topic(recording: Recording) -> str:
-    """The FOG if present, else the 3DM-GX1, else the only ``sensor_msgs/msg/Imu`` topic.
+    """The rotation source by the one rule of sync, export and calibrate: the FOG if present,
+    else the 3DM-GX1, else the only ``sensor_msgs/msg/Imu`` topic
+    (:func:`~lbds.schemas.recording.rotation_source.choose_rotation_source`).
 
     Raises:
-        RecordingError: no gyro topic, or several Imu topics to choose from.
+        RecordingError: no gyro topic. InputError: several Imu topics to choose from.
     """
-    topics = recording.topics
-    for name in (FOG.name, IMU.name):
-        if topics.get(name) and topics[name].message_count > 1:
-            return name
-    imu = [name for name, t in topics.items() if t.type_name == IMU_MSG and t.message_count > 1]
-    if len(imu) == 1:
-        return imu[0]
-    if imu:
+    chosen = choose_rotation_source(recording.topics, source=str(recording.path))
+    if chosen is None:
         raise RecordingError(
-            f"{recording.path}: several {IMU_MSG} topics ({', '.join(imu)}); give --gyro TOPIC"
+            f"{recording.path}: no gyro topic ({FOG.name}, {IMU.name} or any {IMU_MSG}); "
+            "record a gyro, or name a gyro topic",
+            remedy="gyro_topic",
         )
-    raise RecordingError(
-        f"{recording.path}: no gyro topic ({FOG.name}, {IMU.name} or any {IMU_MSG}); "
-        "give --gyro TOPIC or record a gyro"
-    )
+    return chosen.topic
 
 
 def read_gyro_topic(recording: Recording, topic: str) -> GyroSeries:
-    """One gyro stream of a recording on the rig timeline (module docstring).
+    """One gyro stream of a recording on the rig timeline (module docstring), its samples placed
+    as ``lbds sync`` places them (:func:`lbds.dataset.sync_streams.gyro_sample_times`).
 
     Raises:
-        RecordingError: the topic is missing, of another type, or has fewer than two samples.
+        InputError: the topic is missing, of another type, or has fewer than two samples.
     """
-    topics = recording.topics
-    if topic not in topics:
-        raise RecordingError(
-            f"{recording.path}: no topic {topic}; its topics are {', '.join(topics)}"
-        )
+    return read_gyro_and_frames(recording, topic)[0]
+
+
+def read_gyro_and_frames(
+    recording: Recording, topic: str
+) -> tuple[GyroSeries, CameraInfoStream | None]:
+    """:func:`read_gyro_topic` and the camera's frame info, read in the same one pass.
+
+    Raises:
+        InputError: the topic is missing, of another type, or has fewer than two samples.
+    """
+    label = f"{recording.path}:{topic}"
+    source = choose_rotation_source(recording.topics, topic=topic, source=str(recording.path))
+    assert source is not None
     meta = recording.metadata()
     origin = int(meta.get(META_RUN, {}).get("time_origin_ns", recording.start_ns))
-    devices: dict[str, Any] = meta.get(META_RIG, {}).get("devices", {})
-    name = stream_name(topic)
-    if topic in (FOG.name, IMU.name):
-        streams = read_streams(recording, None)
-        fits = fit_sensor_clocks(streams, devices, origin, [])
-        if name not in fits:
-            raise RecordingError(f"{recording.path}: {topic} has fewer than two samples")
-        if topic == FOG.name:
-            fog = streams[FOG.name]
-            device_s = fog["counter_unwrapped"].astype(float) / float(
-                devices.get("fog", {}).get("rate_hz", FOG_RATE_HZ)
-            )
-            t_host = fits["fog"].host_time(device_s)
-            angles = np.asarray(fog["angle_rad"], dtype=np.float64)
-            order = np.argsort(t_host, kind="stable")
-            t_host, angles = t_host[order], angles[order]
-            keep = np.concatenate([[True], np.diff(t_host) > 0])
-            t_host, angles = t_host[keep], angles[keep]
-            omega = np.gradient(angles, t_host, axis=0)
-            return GyroSeries(t_host, omega, origin, name, f"{recording.path}:{topic}")
-        columns = stream_arrays(recording, IMU, ["timer_ticks_unwrapped", "angular_velocity_rad_s"])
-        device_s = columns["timer_ticks_unwrapped"].astype(float) * float(
-            devices.get("imu", {}).get("timer_tick_s", GX1_TICK_S)
-        )
-        t_host = fits["imu"].host_time(device_s)
-        omega = np.asarray(columns["angular_velocity_rad_s"], dtype=np.float64).reshape(-1, 3)
-        t_host, omega = _sorted(t_host, omega, f"{recording.path}:{topic}")
-        return GyroSeries(t_host, omega, origin, name, f"{recording.path}:{topic}")
-    if topics[topic].type_name != IMU_MSG:
-        raise RecordingError(
-            f"{recording.path}: {topic} is {topics[topic].type_name}, not a gyro; give "
-            f"{FOG.name}, {IMU.name} or a {IMU_MSG} topic"
-        )
-    columns = stream_arrays(
-        recording,
-        topic,
-        ["header.stamp.sec", "header.stamp.nanosec", "angular_velocity.x",
-         "angular_velocity.y", "angular_velocity.z"],
-    )  # fmt: skip
-    if columns["log_time_ns"].size < 2:
-        raise RecordingError(f"{recording.path}: {topic} has fewer than two samples")
-    stamp_ns = columns["header.stamp.sec"].astype(np.int64) * 1_000_000_000 + columns[
-        "header.stamp.nanosec"
-    ].astype(np.int64)
-    stamp_ns = np.where(stamp_ns > 0, stamp_ns, columns["log_time_ns"].astype(np.int64))
-    omega = np.column_stack(
-        [columns[f"angular_velocity.{axis}"].astype(np.float64) for axis in "xyz"]
-    )
-    t_ns, omega = _sorted(stamp_ns, omega, f"{recording.path}:{topic}")
-    return GyroSeries(seconds_since(t_ns, origin), omega, origin, name, f"{recording.path}:{topic}")
+    streams = read_sensor_streams(recording, imu_topics=[topic] if source.generic else [])
+    clocks: dict[str, ClockMap] = dict(fit_sensor_clocks(streams, origin, []))
+    t_host, samples = gyro_sample_times(recording.path, source, streams, clocks, origin)
+    if source.kind == "fog":  # the rates of the FOG's integrated angles
+        order = np.argsort(t_host, kind="stable")
+        t_host, angles = t_host[order], samples[order]
+        keep = np.concatenate([[True], np.diff(t_host) > 0])
+        t_host, angles = t_host[keep], angles[keep]
+        omega = np.gradient(angles, t_host, axis=0)
+        return GyroSeries(t_host, omega, origin, source.stream, label), streams.camera
+    t_host, omega = _sorted(t_host, samples, label)
+    return GyroSeries(t_host, omega, origin, source.stream, label), streams.camera

@@ -38,15 +38,17 @@ from lbds.dataset.exposure_motion import (
     ExposureMotion,
     GyroTrack,
     grid_row_delays,
-    gyro_rates_camera,
     interpolate_positions,
     plane_depths,
     robot_exposure_motion,
 )
-from lbds.dataset.timeline import Timeline, generic_gyro, iter_images
+from lbds.dataset.gyro_alignment import without_mean_rate
+from lbds.dataset.timeline import Timeline, iter_images
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import RecordingError
+from lbds.schemas.recording.rotation_source import camera_rotation
+from lbds.schemas.recording.streams import IMU_MESSAGE_TYPE
 
 log = logging.getLogger(__name__)
 
@@ -145,36 +147,32 @@ def plan_robot(
 
 
 def _gyro_track(recording: Path, timeline: Timeline, notes: list[str]) -> tuple[GyroTrack, str]:
-    """The camera's rotation over the run: the FOG's, else the generic IMU topic the sync aligned
-    the images with (``lbds sync --gyro TOPIC``, e.g. an imported recording's ``/imu/data``),
-    its rates turned into camera axes by ``R_camera_<stream>``, else ``R_camera_imu``.
+    """The camera's rotation over the run from the timeline's rotation source (the one rule:
+    the FOG, else the 3DM-GX1, else the only ``sensor_msgs/msg/Imu`` topic, or the sync's),
+    turned into camera axes by its ``R_camera_<stream>``: the FOG's integrated angles as they
+    are, an IMU's rates less their mean over the record (the bias the sync removes too).
 
     Raises:
-        RecordingError: neither is in the timeline, or the IMU's rotation is not calibrated.
+        RecordingError: no rotation source, or too few of its samples.
+        CalibrationMissing: the calibration has no rotation for its axes.
     """
-    calibration = timeline.calibration
-    fog = timeline.motion.get("fog")
-    if fog is not None:
-        R_camera_fog = np.asarray(calibration.get("R_camera_fog", np.eye(3)), dtype=np.float64)
-        return GyroTrack.from_rates(*gyro_rates_camera(fog["t"], fog["angle_rad"], R_camera_fog)), (
-            "FOG"
-        )  # fmt: skip
-    generic = generic_gyro(timeline.sync)
-    if generic is None or generic.stream not in timeline.motion:
+    source = timeline.rotation
+    if source is None:
         raise RecordingError(
-            f"{recording}: no FOG samples and no IMU topic from the sync (lbds sync --gyro "
-            "TOPIC); nothing gives the camera's motion"
+            f"{recording}: no FOG, 3DM-GX1 or {IMU_MESSAGE_TYPE} samples; nothing gives the "
+            "camera's rotation"
         )
-    key = generic.rotation_key if generic.rotation_key in calibration else "R_camera_imu"
-    if key not in calibration:
-        raise RecordingError(
-            f"{recording}: the calibration has no {generic.rotation_key} or R_camera_imu for "
-            f"{generic.topic}; give lbds export --calibration FILE"
-        )
-    imu = timeline.motion[generic.stream]
-    R = np.asarray(calibration[key], dtype=np.float64)
-    notes.append(f"rotation from {generic.topic} (the sync's rotation source; no FOG)")
-    return GyroTrack.from_rates(imu["t"], imu["angular_velocity_rad_s"] @ R.T), generic.topic
+    R = camera_rotation(timeline.calibration, source, source=str(recording))
+    data = timeline.motion.get(source.stream)
+    if data is None or data["t"].size < 2:
+        raise RecordingError(f"{recording}: fewer than two {source.label} samples")
+    if source.kind == "fog":
+        return GyroTrack.from_angles(data["t"], data["angle_rad"] @ R.T), source.label
+    t = data["t"]
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, rates = t[keep], data["angular_velocity_rad_s"][keep] @ R.T
+    notes.append(f"rotation from {source.topic} (no FOG), its mean rate removed as its bias")
+    return GyroTrack.from_rates(t, without_mean_rate(t, rates)), source.label
 
 
 def _sharp_file(recording: Path, frame_ids: NDArray[np.int64], notes: list[str]) -> Path | None:

@@ -23,14 +23,16 @@ from lbds.dataset.export.plans import SPLIT_NAMES, SequencePlan, sequence_name
 from lbds.dataset.export.rail import plan_rail
 from lbds.dataset.export.robot import plan_robot
 from lbds.dataset.split_writer import SplitWriter
-from lbds.dataset.timeline import generic_gyro, iter_images, read_timeline
+from lbds.dataset.sync_result import SyncResult
+from lbds.dataset.timeline import iter_images, read_timeline
 from lbds.schemas.arrays import FloatArray
-from lbds.schemas.calibration import with_overrides
+from lbds.schemas.calibration import Calibration, resolve_calibration
 from lbds.schemas.camera import Camera
-from lbds.schemas.errors import ConfigError, RecordingError, SplitError
+from lbds.schemas.errors import ConfigError, RecordingError, SplitError, SyncResultError
 from lbds.schemas.outputs import refuse_inputs
 from lbds.schemas.recording.parts import recording_stem
-from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.reader import Recording, recording_identity
+from lbds.schemas.recording.streams import IMU_MESSAGE_TYPE
 from lbds.schemas.topics import META_CALIBRATION
 
 log = logging.getLogger(__name__)
@@ -62,35 +64,63 @@ def load_sync(
     sync_path: Path | None = None,
     *,
     calibration_files: Sequence[Path] = (),
+    calibration: Calibration | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """The recording's sync result: ``sync_path``, else ``RUN.sync.json`` beside it, else computed.
 
-    A sync computed here is a visible stage of the export: a progress step
-    (``synchronising RUN.mcap``), a log line, and a note in its result (and so in the sequence's
-    ``sync`` notes and the export's summary). It is not kept; a later export computes it again,
-    so run ``lbds sync`` first to keep one. It uses the recording's calibration with
-    ``calibration_files`` laid over it, as the export does (a sync file must have been made with
-    the same ``lbds sync --calibration`` files: its exposure windows are row 0's of that camera).
+    A sync file is read and validated (:meth:`~lbds.dataset.sync_result.SyncResult.from_json`)
+    and refused when it was made of another recording or with another calibration than the
+    export's (:meth:`~lbds.dataset.sync_result.SyncResult.check_made_of`; a file written
+    before sync results recorded them is used with a note). A sync computed here is a visible
+    stage of the export: a progress step (``synchronising RUN.mcap``), a log line, a note, and
+    ``computed_during_export`` in its result. It is not kept; a later export computes it again,
+    so run ``lbds sync`` first to keep one.
+
+    Args:
+        recording: the recording.
+        sync_path: its sync file; None: ``RUN.sync.json`` beside it, else computed.
+        calibration_files: laid over the recording's calibration (used when ``calibration`` is
+            None).
+        calibration: the export's resolved calibration
+            (:func:`lbds.schemas.calibration.resolve_calibration`).
+        progress: ``progress(what, done, total)``.
+
+    Returns:
+        The result's JSON form (:meth:`~lbds.dataset.sync_result.SyncResult.to_json`).
 
     Raises:
-        RecordingError: the sync file cannot be read, or the computed sync refuses
-            (:func:`~lbds.dataset.camera_sync.synchronise`).
+        SyncResultError: the sync file cannot be read or is not a sync result.
+        SyncMismatch: it was made of another recording or with another calibration.
+        RecordingError: the computed sync refuses (:func:`~lbds.dataset.camera_sync.synchronise`).
     """
+    with Recording(recording) as rec:
+        identity = recording_identity(rec)
+        if calibration is None:
+            calibration = resolve_calibration(
+                rec.metadata().get(META_CALIBRATION), list(calibration_files), source=str(recording)
+            )
     candidate = sync_path or default_sync_path(recording)
     if candidate.exists():
         try:
-            sync: dict[str, Any] = json.loads(candidate.read_text())
+            document = json.loads(candidate.read_text())
         except (OSError, ValueError) as err:
-            raise RecordingError(
-                f"{candidate}: not a sync result ({err}); rerun `lbds sync {recording}`"
+            raise SyncResultError(
+                f"{candidate}: not a sync result ({err}); synchronise {recording} again"
             ) from err
-        if "clocks" not in sync or "camera" not in sync:
-            raise RecordingError(f"{candidate}: no clocks or camera timing; rerun `lbds sync`")
+        result = SyncResult.from_json(document, source=str(candidate))
+        notes = result.check_made_of(
+            recording_id=identity,
+            calibration_hash=calibration.content_hash,
+            source=str(candidate),
+            recording=str(recording),
+        )
+        for note in notes:
+            log.warning("%s", note)
         log.info("%s: using the sync result %s", recording, candidate)
-        return sync
+        return dataclasses.replace(result, notes=[*result.notes, *notes]).to_json()
     if sync_path is not None:
-        raise RecordingError(f"{sync_path}: no such sync file; run `lbds sync` first")
+        raise SyncResultError(f"{sync_path}: no such sync file; synchronise {recording} first")
     log.info(
         "%s: no sync result %s beside it; synchronising it now (run `lbds sync %s --out %s` "
         "to keep one)", recording, candidate.name, recording, candidate,
@@ -98,19 +128,13 @@ def load_sync(
     step = f"synchronising {recording.name} (no {candidate.name})"
     if progress is not None:
         progress(step, 0, 1)
-    calibration = None
-    if calibration_files:
-        with Recording(recording) as rec:
-            record = rec.metadata().get(META_CALIBRATION, {})
-        calibration = with_overrides(record, list(calibration_files))
-    computed = synchronise(recording, calibration=calibration).to_json()
+    computed = synchronise(recording, calibration=calibration)
     if progress is not None:
         progress(step, 1, 1)
-    computed["notes"] = [
-        *computed.get("notes", []),
-        f"sync computed during export: no {candidate.name} beside the recording",
-    ]
-    return computed
+    note = f"sync computed during export: no {candidate.name} beside the recording"
+    return dataclasses.replace(
+        computed, notes=[*computed.notes, note], computed_during_export=True
+    ).to_json()
 
 
 def plan_sequence(
@@ -120,6 +144,7 @@ def plan_sequence(
     name: str | None = None,
     grid: tuple[int, int] | None = None,
     calibration_files: Sequence[Path] = (),
+    calibration: Calibration | None = None,
     progress: Progress | None = None,
 ) -> SequencePlan:
     """Read a recording and compute everything of its sequence but the kernels' rasters.
@@ -132,46 +157,46 @@ def plan_sequence(
         calibration_files: ``--calibration`` files laid over the recording's calibration record
             in order (:func:`lbds.schemas.calibration.with_overrides`) before anything is
             computed: a ``camera.yaml`` replaces the camera (lens, shutter), a rig calibration
-            the ``R_camera_*`` rotations.
+            the ``R_camera_*`` rotations. Used when ``calibration`` is None.
+        calibration: the resolved calibration (:func:`lbds.schemas.calibration.
+            resolve_calibration`), as the export resolved it once.
         progress: ``progress(what, done, total)``.
 
     Raises:
-        RecordingError: the recording lacks what its rig needs (FOG for the robot, the encoder
-            and references for the rail, the calibration), or a calibration file is unsound.
+        RecordingError: the recording lacks what its rig needs (a gyro for the robot, the
+            encoder and references for the rail, the calibration), or a calibration file is
+            unsound.
         InputError: a calibration file cannot be read.
     """
     timeline = read_timeline(recording, sync)
-    if calibration_files:
-        merged = with_overrides(timeline.calibration, list(calibration_files))
-        metadata = {**timeline.metadata, META_CALIBRATION: merged}
+    if calibration is None:
+        calibration = resolve_calibration(
+            timeline.calibration, list(calibration_files), source=str(recording)
+        )
+    files = calibration.files
+    if files:
+        metadata = {**timeline.metadata, META_CALIBRATION: calibration.as_dict()}
         timeline = dataclasses.replace(timeline, metadata=metadata)
         log.info(
             "%s: calibration from %s over the recording's",
-            recording, ", ".join(str(f) for f in calibration_files),
+            recording, ", ".join(str(f) for f in files),
         )  # fmt: skip
-    calibration = timeline.calibration
+    record = timeline.calibration
     for key in ("camera_matrix", "image_size"):
-        if key not in calibration:
+        if key not in record:
             raise RecordingError(f"{recording}: the calibration record has no {key}")
     if "rail" in timeline.motion:
         plan = plan_rail(recording, timeline, name, grid, progress)
-    elif "fog" in timeline.motion or _has_generic_gyro(timeline):
+    elif timeline.rotation is not None:
         plan = plan_robot(recording, timeline, name, grid, progress)
     else:
         raise RecordingError(
-            f"{recording}: neither FOG nor rail encoder samples nor an IMU topic the sync used "
-            "(lbds sync --gyro TOPIC); nothing gives the camera's motion"
+            f"{recording}: neither rail encoder samples nor a FOG, 3DM-GX1 or "
+            f"{IMU_MESSAGE_TYPE} topic; nothing gives the camera's motion"
         )
-    if calibration_files:
-        plan.notes.append(
-            "calibration overridden by " + ", ".join(Path(f).name for f in calibration_files)
-        )
+    if files:
+        plan.notes.append("calibration overridden by " + ", ".join(Path(f).name for f in files))
     return plan
-
-
-def _has_generic_gyro(timeline: Any) -> bool:
-    gyro = generic_gyro(timeline.sync)
-    return gyro is not None and gyro.stream in timeline.motion
 
 
 def _frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]]:
@@ -305,21 +330,18 @@ def export_split(
     refuse_inputs(out, [*paths, *syncs, *beside, *overrides])
     plans: list[SequencePlan] = []
     for path, sync_path, label in zip(paths, syncs, labels, strict=True):
+        with Recording(path) as rec:
+            recorded = rec.metadata().get(META_CALIBRATION)
+        calibration = resolve_calibration(recorded, overrides, source=str(path))
         sync = load_sync(
             path,
             None if sync_path is None else Path(sync_path),
-            calibration_files=overrides,
+            calibration=calibration,
             progress=progress,
         )
         plan = plan_sequence(
-            path, sync, name=label, grid=grid, calibration_files=overrides, progress=progress
+            path, sync, name=label, grid=grid, calibration=calibration, progress=progress
         )
-        computed = any(n.startswith("sync computed") for n in sync.get("notes", []))
-        if overrides and not computed:
-            plan.notes.append(
-                "the sync result was read from a file: it must come from `lbds sync "
-                "--calibration` with the same files (a camera's line delay moves its timing)"
-            )
         plans.append(plan)
     sources = {plan.attrs["recording_source"] for plan in plans}
     source = "simulated" if sources == {"simulated"} else "recorded"
@@ -354,8 +376,10 @@ def export_split(
 
 
 def _export_notes(plan: SequencePlan) -> list[str]:
-    """What a user should read about one sequence: frames left out, a sync computed here."""
-    computed = [n for n in plan.sync.get("notes", []) if n.startswith("sync computed")]
+    """What a user should read about one sequence: frames left out, a sync computed here (its
+    last note says so)."""
+    notes = list(plan.sync.get("notes", []))
+    computed = notes[-1:] if plan.sync.get("computed_during_export", False) else []
     return computed + plan.notes
 
 

@@ -7,6 +7,7 @@ parse) fails the same way (:func:`damage_as_error`), naming its byte offset and 
 """
 
 import contextlib
+import hashlib
 import heapq
 import itertools
 import json
@@ -31,7 +32,7 @@ from lbds.schemas.calibration import check_calibration
 from lbds.schemas.errors import LbdsError, RecordingError
 from lbds.schemas.recording.parts import MANIFEST_SUFFIX, resolve_parts
 from lbds.schemas.recording.records import chunk_problem
-from lbds.schemas.topics import META_CALIBRATION, META_PART, Topic
+from lbds.schemas.topics import META_CALIBRATION, META_PART, META_RUN, Topic
 
 log = logging.getLogger(__name__)
 
@@ -439,6 +440,27 @@ def stream_arrays(
         for name in names:
             columns[name].append(_field(item.message, name))
     return {name: np.asarray(values) for name, values in columns.items()}
+
+
+def recording_identity(recording: Recording) -> str:
+    """What names a recording in the results made of it (a sync file): ``run:<id>`` of its
+    ``lbds.run`` record's ``id`` when it has one, else ``summary:<sha256>`` of that record, its
+    topics (name, type, message count) and its first and last log times.
+
+    The parts of a recording and its manifest have the identity of the whole; a recovered or
+    cut copy has another.
+    """
+    run = recording.metadata(checked=False).get(META_RUN, {})
+    if isinstance(run, dict) and run.get("id"):
+        return f"run:{run['id']}"
+    content = {
+        "run": run,
+        "topics": sorted((t.name, t.type_name, t.message_count) for t in recording.topics.values()),
+        "start_ns": recording.start_ns,
+        "end_ns": recording.end_ns,
+    }
+    text = json.dumps(content, sort_keys=True, separators=(",", ":"), default=str)
+    return "summary:" + hashlib.sha256(text.encode()).hexdigest()
 
 
 def describe(recording: Recording) -> dict[str, Any]:

@@ -13,9 +13,10 @@ from lbds.acquire.virtual_rig.simulate import simulate
 from lbds.dataset.camera_sync import SyncResult, synchronise
 from lbds.dataset.gyro_alignment import AngleTrack, align_shift
 from lbds.dataset.image_rotations import RotationTracker, homography_rotation, pair_homography
-from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams
+from lbds.dataset.sync_streams import fit_sensor_clocks
 from lbds.schemas.recording.reader import Recording
-from lbds.schemas.topics import CAMERA_INFO, FOG, META_RIG, META_RUN
+from lbds.schemas.recording.streams import read_sensor_streams
+from lbds.schemas.topics import META_RUN
 
 
 @pytest.fixture(scope="module")
@@ -175,18 +176,16 @@ def test_align_shift_does_not_depend_on_the_coarse_grid(
     with Recording(out) as rec:
         meta = rec.metadata()
         tracker = RotationTracker(np.asarray(truth["calibration"]["camera_matrix"], float))
-        streams = read_streams(rec, tracker.add)
-    fog_fit = fit_sensor_clocks(
-        streams, meta[META_RIG]["devices"], int(meta[META_RUN]["time_origin_ns"]), []
-    )["fog"]
+        streams = read_sensor_streams(rec, on_image=tracker.add)
+    fog_fit = fit_sensor_clocks(streams, int(meta[META_RUN]["time_origin_ns"]), [])["fog"]
+    assert streams.fog is not None and streams.camera is not None
     gyro = AngleTrack.from_fog(
-        fog_fit.host_time(streams[FOG.name]["counter_unwrapped"].astype(float) / 600.0),
-        np.asarray(streams[FOG.name]["angle_rad"], float),
+        fog_fit.host_time(streams.fog.device_s),
+        streams.fog.angle_rad,
         np.asarray(truth["calibration"]["R_camera_fog"], float),
     )
     measured = tracker.result()
-    info = streams[CAMERA_INFO.name]
-    cam_s = info["device_timestamp"].astype(float) / info["timestamp_tick_hz"].astype(float)
+    cam_s = streams.camera.device_s
     clock = truth["clocks"]["camera"]
     true_starts = (
         clock["rate"] * cam_s + clock["offset_s"] + truth["camera"]["exposure_start_offset_s"]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lbds.dataset.exposure_motion import GyroTrack, gyro_rates_camera, sub_instants
+from lbds.dataset.exposure_motion import GyroTrack, sub_instants
 from lbds.schemas.errors import InputError
 
 
@@ -19,16 +19,18 @@ def test_a_constant_rate_turns_by_rate_times_time() -> None:
         track.relative(0.5, [1.5])
 
 
-def test_fog_angles_become_camera_rates_through_the_mounting() -> None:
+def test_fog_angles_turn_the_camera_through_the_mounting_without_rates() -> None:
     t = np.arange(0.0, 0.1, 1 / 600)
     r_camera_fog = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
     angles = np.outer(t, [0.3, 0.0, 0.0])  # 0.3 rad/s about the FOG's x
-    times, omega = gyro_rates_camera(np.append(t, t[-1]), np.vstack([angles, angles[-1]]),
-                                     r_camera_fog)  # fmt: skip
-    assert times.size == t.size  # the repeated last time is dropped
-    np.testing.assert_allclose(omega, np.tile([0.0, 0.0, -0.3], (t.size, 1)), atol=1e-9)
-    with pytest.raises(InputError, match="two FOG samples"):
-        gyro_rates_camera([0.0], [[0.0, 0.0, 0.0]], r_camera_fog)
+    track = GyroTrack.from_angles(
+        np.append(t, t[-1]), np.vstack([angles, angles[-1]]) @ r_camera_fog.T
+    )
+    assert track.t.size == t.size  # the repeated last time is dropped
+    rotvec = Rotation.from_matrix(track.relative(0.0, [0.05])).as_rotvec()
+    np.testing.assert_allclose(rotvec, [[0.0, 0.0, -0.3 * 0.05]], atol=1e-12)
+    with pytest.raises(InputError, match="1 gyro sample"):
+        GyroTrack.from_angles([0.0], [[0.0, 0.0, 0.0]])
 
 
 def test_sub_instants_span_the_exposure_with_the_middle_at_mid_exposure() -> None:

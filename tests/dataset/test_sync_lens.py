@@ -227,18 +227,18 @@ def test_a_sensor_msgs_imu_topic_is_a_rotation_source(robot_run: Any, tmp_path: 
     from mcap.writer import CompressionType, Writer
     from mcap_ros2._dynamic import serialize_dynamic
 
-    from lbds.dataset.sync_streams import fit_sensor_clocks, read_streams
-    from lbds.schemas.devices import GX1_TICK_S
+    from lbds.dataset.sync_streams import fit_sensor_clocks
     from lbds.schemas.recording.reader import Recording
-    from lbds.schemas.topics import META_RIG, META_RUN
+    from lbds.schemas.recording.streams import read_sensor_streams
+    from lbds.schemas.topics import META_RUN
 
     with Recording(robot_run.recording) as rec:
         meta = rec.metadata()
-        streams = read_streams(rec, None)
+        streams = read_sensor_streams(rec)
     origin = int(meta[META_RUN]["time_origin_ns"])
-    imu_fit = fit_sensor_clocks(streams, meta[META_RIG]["devices"], origin, [])["imu"]
-    imu = streams[IMU.name]
-    sample_s = imu_fit.host_time((imu["timer_ticks_unwrapped"] + 0.5) * GX1_TICK_S)
+    imu_fit = fit_sensor_clocks(streams, origin, [])["imu"]
+    assert streams.gx1 is not None
+    sample_s = imu_fit.host_time(streams.gx1.sample_s)
     encode = serialize_dynamic("sensor_msgs/msg/Imu", _IMU_MSG)["sensor_msgs/msg/Imu"]
     out = tmp_path / "ros-imu.mcap"
     with robot_run.recording.open("rb") as src, out.open("wb") as dst:
@@ -265,9 +265,9 @@ def test_a_sensor_msgs_imu_topic_is_a_rotation_source(robot_run: Any, tmp_path: 
                     channels[channel.id], message.log_time, message.data,
                     message.publish_time, message.sequence,
                 )  # fmt: skip
-        for k, (t_s, log_ns) in enumerate(zip(sample_s, imu["log_time_ns"], strict=True)):
+        for k, (t_s, log_ns) in enumerate(zip(sample_s, streams.gx1.log_time_ns, strict=True)):
             stamp = origin + round(t_s * 1e9)
-            w = imu["angular_velocity_rad_s"][k]
+            w = streams.gx1.angular_velocity_rad_s[k]
             data = encode(
                 {
                     "header": {"stamp": {"sec": stamp // 10**9, "nanosec": stamp % 10**9},
@@ -282,12 +282,12 @@ def test_a_sensor_msgs_imu_topic_is_a_rotation_source(robot_run: Any, tmp_path: 
             )  # fmt: skip
             writer.add_message(imu_channel, int(log_ns), data, int(log_ns), k)
         writer.finish()
-    assert synchronise(out).shift is None  # no FOG, no GX1: the receive envelope
-    result = synchronise(
-        out, gyro_topic="/imu/data"
-    )  # rotated by R_camera_imu (no R_camera_imu_data)
+    # no FOG, no GX1, one Imu topic: the one rule takes it without being told (rotated by
+    # R_camera_imu, the calibration having no R_camera_imu_data), as it does when named
+    result = synchronise(out)
     assert result.rotation_source == "/imu/data"
     assert _start_error_s(result, robot_run.truth) < 0.001
+    assert synchronise(out, gyro_topic="/imu/data") == result
 
 
 def test_lbds_sync_times_a_fisheye_rolling_shutter_run_with_its_true_calibration(

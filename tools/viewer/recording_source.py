@@ -23,23 +23,26 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.psf import blur_extent_px, psf_grid, rotations_from_rates, tile_paths
+from lbds.dataset.sync_result import SyncResult
 from lbds.dataset.timeline import exposure_lengths
 from lbds.schemas.camera import Camera
 from lbds.schemas.clock import ClockMap
-from lbds.schemas.devices import FOG_RATE_HZ, GX1_TICK_S, gx1_counts_per_unit
-from lbds.schemas.errors import RecordingError
+from lbds.schemas.devices import gx1_counts_per_unit
+from lbds.schemas.errors import RecordingError, SyncMismatch
 from lbds.schemas.images import image_array
 from lbds.schemas.recording.parts import recording_stem
-from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.reader import Recording, recording_identity
+from lbds.schemas.recording.streams import (
+    CameraInfoStream,
+    FogStream,
+    Gx1Stream,
+    MocapStream,
+    read_sensor_streams,
+)
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
-    CAMERA_INFO,
-    FOG,
-    IMU,
     META_CALIBRATION,
-    META_RIG,
     META_RUN,
-    MOCAP_FRAME,
 )
 from lbds.tools.viewer.model import Chart, ChartEntry, Psf, SequenceData, Source, ViewerError, Which
 from lbds.tools.viewer.series import (
@@ -68,10 +71,15 @@ def sync_path_for(recording: Path) -> Path:
 
 
 def load_sync(path: Path, recording: Path) -> dict[str, Any]:
-    """A ``lbds sync`` result, checked for what the viewer uses.
+    """A ``lbds sync`` result of ``recording``, validated
+    (:meth:`~lbds.dataset.sync_result.SyncResult.from_json`) and checked to be of that
+    recording (:func:`~lbds.schemas.recording.reader.recording_identity`).
+
+    Returns:
+        Its JSON form.
 
     Raises:
-        RecordingError: unreadable, not JSON, or without the camera's clock and exposure.
+        RecordingError: unreadable, not JSON, not a sync result, or one of another recording.
     """
     redo = f"make it with `lbds sync {recording} --out {sync_path_for(recording)}`"
     try:
@@ -82,19 +90,12 @@ def load_sync(path: Path, recording: Path) -> dict[str, Any]:
         ) from err
     except ValueError as err:
         raise RecordingError(f"{path}: not JSON ({err}); {redo}") from err
-    try:
-        clocks = {
-            name: (float(c["rate"]), float(c["offset_s"]))
-            for name, c in dict(document["clocks"]).items()
-        }
-        float(document["camera"]["exposure_s"])
-        float(document["camera"].get("exposure_start_offset_s", 0.0))
-        int(document["time_origin_ns"])
-    except (KeyError, TypeError, ValueError, AttributeError) as err:
-        raise RecordingError(f"{path}: not a sync result (missing or bad {err}); {redo}") from err
-    if "camera" not in clocks:
-        raise RecordingError(f"{path}: sync result without a camera clock; {redo}")
-    return dict(document)
+    result = SyncResult.from_json(document, source=str(path))
+    with Recording(recording) as rec:
+        identity = recording_identity(rec)
+    if result.recording_id and result.recording_id != identity:
+        raise SyncMismatch(f"{path}: made of another recording than {recording}; {redo}")
+    return result.to_json()
 
 
 def _host_time(clock: dict[str, Any] | None, device_s: FloatArray) -> FloatArray | None:
@@ -148,42 +149,16 @@ class RecordingSource(Source):
             return int(self.sync["time_origin_ns"])
         return int(self._meta.get(META_RUN, {}).get("time_origin_ns", self._recording.start_ns))
 
-    def _read(self) -> tuple[dict[str, dict[str, list[Any]]], list[tuple[int, int]]]:
-        """One pass: the wanted fields of the motion topics and the images' (log time, sequence)."""
-        fields: dict[str, tuple[str, ...]] = {
-            FOG.name: ("counter_unwrapped", "angle_rad"),
-            IMU.name: ("timer_ticks_unwrapped", "gyro_counts", "angular_velocity_rad_s"),
-            MOCAP_FRAME.name: ("stamp_camera_mid_exposure", "hires_clock_hz", "rigid_bodies"),
-            CAMERA_INFO.name: ("device_timestamp", "timestamp_tick_hz", "exposure_s"),
-        }
-        present = set(self._recording.topics)
-        wanted = [name for name in fields if name in present]
-        columns: dict[str, dict[str, list[Any]]] = {
-            name: {key: [] for key in ("log_time_ns", "sequence", *fields[name])} for name in wanted
-        }
-        images: list[tuple[int, int]] = []
-        for item in self._recording.messages(wanted):
-            col = columns[item.topic]
-            col["log_time_ns"].append(item.log_time_ns)
-            col["sequence"].append(item.sequence)
-            for key in fields[item.topic]:
-                col[key].append(getattr(item.message, key))
-        if CAMERA_IMAGE.name in present:
-            with self._lock:
-                for stamp in self._recording.stamps([CAMERA_IMAGE.name]):
-                    images.append((stamp.log_time_ns, stamp.sequence))
-        return columns, images
-
     def _seconds(self, ns: list[int] | NDArray[Any]) -> FloatArray:
         return (np.asarray(ns, dtype=np.int64) - np.int64(self._origin_ns())).astype(float) / 1e9
 
     def _index(self) -> SequenceData:
-        columns, images = self._read()
-        if not images:
+        streams_read = read_sensor_streams(self._recording, imu_topics=[])
+        images = streams_read.images
+        if images is None or images.frame_id.size == 0:
             raise RecordingError(
                 f"{self.path}: no camera frames ({CAMERA_IMAGE.name}); the viewer needs images"
             )
-        devices: dict[str, Any] = self._meta.get(META_RIG, {}).get("devices", {})
         calibration: dict[str, Any] = self._meta.get(META_CALIBRATION, {})
         clocks: dict[str, Any] = self.sync["clocks"] if self.sync else {}
         if self.sync is None:
@@ -192,24 +167,23 @@ class RecordingSource(Source):
                 f"the synchronised timeline, exposure windows and PSFs"
             )
         streams: dict[str, Stream] = {}
-        fog = columns.get(FOG.name)
-        if fog and fog["log_time_ns"]:
-            streams["fog"] = self._fog(fog, devices.get("fog", {}), clocks.get("fog"), calibration)
-        imu = columns.get(IMU.name)
-        if imu and imu["log_time_ns"]:
-            streams["imu"] = self._imu(imu, devices.get("imu", {}), clocks.get("imu"), calibration)
-        mocap = columns.get(MOCAP_FRAME.name)
-        if mocap and mocap["log_time_ns"]:
-            body = self._mocap(mocap, clocks.get("mocap"), calibration)
+        if streams_read.fog is not None and streams_read.fog.log_time_ns.size:
+            streams["fog"] = self._fog(streams_read.fog, clocks.get("fog"), calibration)
+        if streams_read.gx1 is not None and streams_read.gx1.log_time_ns.size:
+            streams["imu"] = self._imu(streams_read.gx1, clocks.get("imu"), calibration)
+        if streams_read.mocap is not None and streams_read.mocap.log_time_ns.size:
+            body = self._mocap(streams_read.mocap, clocks.get("mocap"), calibration)
             if body is not None:
                 streams["mocap"] = body
         for name in ("fog", "imu", "mocap"):
             if name not in streams:
                 self.notes.append(f"no {name} data in the recording")
-        self._image_times = np.asarray([t for t, _ in images], dtype=np.int64)
-        self._image_sequences = np.asarray([s for _, s in images], dtype=np.int64)
-        exposure, exposure_source = self._exposure(columns.get(CAMERA_INFO.name), devices)
-        camera = devices.get("camera", {})
+        self._image_times = images.log_time_ns
+        self._image_sequences = images.frame_id
+        camera = streams_read.devices.camera.extra
+        exposure, exposure_source = self._exposure(
+            streams_read.camera, float(camera.get("exposure_s", 0.0) or 0.0)
+        )
         size = calibration.get("image_size") or [camera.get("width", 0), camera.get("height", 0)]
         self._calibration = calibration
         charts = [
@@ -248,68 +222,47 @@ class RecordingSource(Source):
         return attrs
 
     def _fog(
-        self,
-        col: dict[str, list[Any]],
-        device: dict[str, Any],
-        clock: dict[str, Any] | None,
-        calibration: dict[str, Any],
+        self, fog: FogStream, clock: dict[str, Any] | None, calibration: dict[str, Any]
     ) -> Stream:
-        device_s = np.asarray(col["counter_unwrapped"], float) / float(
-            device.get("rate_hz", FOG_RATE_HZ)
-        )
-        t = _host_time(clock, device_s)
-        t = self._seconds(col["log_time_ns"]) if t is None else t
+        t = _host_time(clock, fog.device_s)
+        t = self._seconds(fog.log_time_ns) if t is None else t
         r, _ = _rotation(calibration, "R_camera_fog")
-        angle = np.asarray(col["angle_rad"], dtype=float).reshape(-1, 3)
+        angle = fog.angle_rad
         order = np.argsort(t, kind="stable")
         t, angle = spread_duplicates(t[order]), (angle[order] - angle[order][0]) @ r.T
         return Stream("fog", t, {"angle": angle, "rate": derivative(t, angle)})
 
     def _imu(
-        self,
-        col: dict[str, list[Any]],
-        device: dict[str, Any],
-        clock: dict[str, Any] | None,
-        calibration: dict[str, Any],
+        self, imu: Gx1Stream, clock: dict[str, Any] | None, calibration: dict[str, Any]
     ) -> Stream:
-        tick_s = float(device.get("timer_tick_s", GX1_TICK_S))
-        t = _host_time(clock, np.asarray(col["timer_ticks_unwrapped"], float) * tick_s)
-        t = self._seconds(col["log_time_ns"]) if t is None else t
-        gain = float(device.get("gain_scales", {}).get("gyro", 0) or 0)
+        t = _host_time(clock, imu.sample_s)  # as sync and export place its samples
+        t = self._seconds(imu.log_time_ns) if t is None else t
+        gain = float((imu.gain_scales or {}).get("gyro", 0) or 0)
         if gain > 0:
-            rates = np.asarray(col["gyro_counts"], float).reshape(-1, 3) / gx1_counts_per_unit(gain)
+            rates = imu.gyro_counts / gx1_counts_per_unit(gain)
         else:
-            rates = np.asarray(col["angular_velocity_rad_s"], float).reshape(-1, 3)
+            rates = imu.angular_velocity_rad_s
         r, _ = _rotation(calibration, "R_camera_imu")
         order = np.argsort(t, kind="stable")
         t, rates = spread_duplicates(t[order]), rates[order] @ r.T
         return Stream("imu", t, {"angle": integral(t, rates), "rate": rates})
 
     def _mocap(
-        self, col: dict[str, list[Any]], clock: dict[str, Any] | None, calibration: dict[str, Any]
+        self, mocap: MocapStream, clock: dict[str, Any] | None, calibration: dict[str, Any]
     ) -> Stream | None:
-        body_id: int | None = None
-        times: list[float] = []
-        quats: list[list[float]] = []
-        host = self._seconds(col["log_time_ns"])
-        for k, bodies in enumerate(col["rigid_bodies"]):
-            if body_id is None and bodies:
-                body_id = int(bodies[0].id)
-            for body in bodies:
-                if int(body.id) != body_id or not body.tracking_valid:
-                    continue
-                q = body.orientation
-                hz = float(col["hires_clock_hz"][k])
-                stamp = float(col["stamp_camera_mid_exposure"][k])
-                mapped = _host_time(clock, np.array([stamp / hz])) if hz > 0 and stamp > 0 else None
-                times.append(float(host[k] if mapped is None else mapped[0]))
-                quats.append([q.x, q.y, q.z, q.w])
-        if len(times) < 2:
+        host = self._seconds(mocap.log_time_ns)
+        stamp = mocap.stamp_mid_exposure
+        hz = mocap.hires_clock_hz
+        ok = (hz > 0) & (stamp > 0)
+        mapped = _host_time(clock, np.where(ok, stamp / np.where(ok, hz, 1.0), 0.0))
+        t_all = host if mapped is None else np.where(ok, mapped, host)
+        valid = mocap.tracking_valid
+        if int(np.count_nonzero(valid)) < 2:
             self.notes.append("mocap: fewer than two tracked poses")
             return None
-        t = np.asarray(times)
+        t = t_all[valid]
         order = np.argsort(t, kind="stable")
-        t, q_arr = t[order], np.asarray(quats)[order]
+        t, q_arr = t[order], mocap.orientation_xyzw[valid][order]
         keep = np.r_[True, np.diff(t) > 0]
         t, q_arr = t[keep], q_arr[keep]
         r, _ = _rotation(calibration, "R_camera_body")
@@ -319,22 +272,19 @@ class RecordingSource(Source):
         on_samples = np.stack([np.interp(t, t_mid, rates[:, i]) for i in range(3)], axis=1)
         return Stream("mocap", t, {"angle": angle, "rate": on_samples})
 
-    def _exposure(
-        self, info: dict[str, list[Any]] | None, devices: dict[str, Any]
-    ) -> tuple[FloatArray, str]:
+    def _exposure(self, info: CameraInfoStream | None, fallback: float) -> tuple[FloatArray, str]:
         """(N, 2) exposure windows of the images and what they are based on."""
         received = self._seconds(self._image_times)
-        fallback = float(devices.get("camera", {}).get("exposure_s", 0.0) or 0.0)
-        by_sequence: dict[int, tuple[int, int, float]] = {}
-        if info:
-            for seq, stamp, hz, exp in zip(
-                info["sequence"],
-                info["device_timestamp"],
-                info["timestamp_tick_hz"],
-                info["exposure_s"],
+        by_sequence: dict[int, tuple[int, float, float]] = {}
+        if info is not None:
+            for frame, stamp, hz, exp in zip(
+                info.frame_id.tolist(),
+                info.device_timestamp.tolist(),
+                info.tick_hz.tolist(),
+                info.exposure_s.tolist(),
                 strict=True,
             ):
-                by_sequence[int(seq)] = (int(stamp), int(hz), float(exp))
+                by_sequence[int(frame)] = (int(stamp), float(hz), float(exp))
         reported = np.array(
             [by_sequence.get(int(s), (0, 0, fallback))[2] for s in self._image_sequences]
         )
