@@ -288,6 +288,16 @@ def test_a_sensor_msgs_imu_topic_is_a_rotation_source(robot_run: Any, tmp_path: 
     assert result.rotation_source == "/imu/data"
     assert _start_error_s(result, robot_run.truth) < 0.001
     assert synchronise(out, gyro_topic="/imu/data") == result
+    # … and exports by the same rule, its rotation from /imu/data
+    import h5py
+
+    from lbds.dataset.export import export_split
+
+    summary = export_split([out], split="SensoRHex", out=tmp_path / "imu.h5")
+    assert summary.sequences["ros-imu"] > 50
+    with h5py.File(summary.path) as split:
+        motion = split["sequences/ros-imu/motion"]
+        assert "imu_data" in motion and "fog" not in motion
 
 
 def test_lbds_sync_times_a_fisheye_rolling_shutter_run_with_its_true_calibration(
