@@ -132,8 +132,8 @@ class BagSource:
                 else:
                     pose = pose_sample(message, self.types[topic])
                     yield Event("pose", int(log_time_ns), stamp, topic, pose)
-            except InputError as err:
-                raise InputError(f"{self.path}: {topic}: {err}") from err
+            except InputError as err:  # still ends with its remedy (a calibration file, say)
+                raise InputError(f"{self.path}: {topic}: {err}", remedy=err.remedy) from err
             except AnyReaderError as err:
                 raise InputError(
                     f"{self.path}: {topic}: a message does not decode ({err})"
