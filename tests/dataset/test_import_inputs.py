@@ -272,3 +272,43 @@ def test_a_repeated_imu_stamp_leaves_the_timeline_strictly_increasing(tmp_path: 
     imu = read_timeline(out, sync).motion["imu_data"]
     np.testing.assert_allclose(imu["t"], [0.0, 0.05, 0.1, 0.2], atol=1e-9)
     assert imu["angular_velocity_rad_s"].shape == (4, 3)
+
+
+def test_a_camera_info_without_calibration_asks_for_a_calibration_file(
+    tmp_path: Path, import_refused: Callable[..., str]
+) -> None:
+    """The library says what to give in its words and marks the remedy; lbds import names its
+    option after it, through the bag's wrapping of the message's error."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types = store.types
+    bag = tmp_path / "uncalibrated"
+    with Writer(bag, version=9) as writer:
+        image = writer.add_connection("/cam/image", "sensor_msgs/msg/Image", typestore=store)
+        info = writer.add_connection("/cam/info", "sensor_msgs/msg/CameraInfo", typestore=store)
+        for k in range(2):
+            head = types["std_msgs/msg/Header"](
+                stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=k * 50_000_000),
+                frame_id="x",
+            )
+            ns = 1_000_000_000 + k * 50_000_000
+            pixels = types["sensor_msgs/msg/Image"](header=head, height=2, width=4,
+                                                    encoding="mono8", is_bigendian=0, step=4,
+                                                    data=np.zeros(8, np.uint8))  # fmt: skip
+            zero = types["sensor_msgs/msg/CameraInfo"](
+                header=head, height=2, width=4, distortion_model="plumb_bob", d=np.zeros(5),
+                k=np.zeros(9), r=np.zeros(9), p=np.zeros(12), binning_x=0, binning_y=0,
+                roi=types["sensor_msgs/msg/RegionOfInterest"](
+                    x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                ),
+            )  # fmt: skip
+            writer.write(image, ns, store.serialize_cdr(pixels, "sensor_msgs/msg/Image"))
+            writer.write(info, ns, store.serialize_cdr(zero, "sensor_msgs/msg/CameraInfo"))
+    with pytest.raises(InputError, match="holds no calibration") as caught:
+        import_recording(bag, out=tmp_path / "a.mcap", exposure_s=0.01)
+    assert caught.value.remedy == "calibration"
+    line = import_refused(bag, "--out", tmp_path / "a.mcap", "--exposure", "0.01")
+    assert line.startswith(f"lbds: error: {bag}: /cam/info: CameraInfo holds no calibration")
+    assert line.endswith("; give a calibration file with --calibration FILE"), line
