@@ -18,6 +18,7 @@ from lbds.acquire.emulate import Emulation, start_emulation
 from lbds.acquire.recorder import Recorder
 from lbds.acquire.rig import save_rig
 from lbds.acquire.virtual_rig.scenarios import scenario
+from lbds.dataset.clock_fit import fit_clock
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.recording.recover import recover
 
@@ -62,9 +63,11 @@ def test_every_sample_an_emulator_sent_is_recorded(emulation: Emulation, tmp_pat
     # frames the NatNet server dropped on purpose show up as sequence gaps, nothing else does
     assert 0 < final["mocap"].device_lost <= sent["mocap"]["dropped"]
     assert final["fog"].device_lost == final["imu"].device_lost == 0
+    # 600 frames a second as received: the lower envelope of the receive times (a loaded
+    # machine delays reads, never hastens them), not a least-squares line through the delays
     fog_s = (np.asarray(times["/fog"]) - times["/fog"][0]) / 1e9
-    fog_rate, _ = np.polyfit(fog_s, np.arange(fog_s.size), 1)  # robust to one late read
-    assert abs(fog_rate / 600 - 1) < 0.02
+    envelope = fit_clock(np.arange(fog_s.size) / 600.0, fog_s)
+    assert abs(envelope.rate - 1) < 0.005, envelope
 
 
 STREAMS = ("/fog", "/imu/raw", "/mocap/frame", "/camera/image_raw")

@@ -55,20 +55,27 @@ def test_a_part_recording_loses_nothing_at_its_seams(emulation: Emulation, tmp_p
             assert (entry["start_ns"], entry["end_ns"]) == (alone.start_ns, alone.end_ns)
             for item in alone.messages(["/fog", "/imu/raw", "/camera/image_raw"]):
                 whole.setdefault(item.topic, []).append((item.log_time_ns, item.sequence))
+    # What the FOG sent is recorded or booked lost by its counter (an emulator starved for a
+    # second on a loaded machine goes silent, and is reopened); the recorder itself loses nothing
+    fog_lost = final["fog"].device_lost
     with Recording(manifest) as joined:
         assert joined.parts == parts
-        assert joined.topics["/fog"].message_count == sent["fog"]["sent"]
+        assert joined.topics["/fog"].message_count + fog_lost == sent["fog"]["sent"]
         assert joined.topics["/camera/image_raw"].message_count == sent["camera"]["sent"]
         t = [item.log_time_ns for item in joined.messages()]
         assert t == sorted(t)
         images = [m.sequence for m in joined.messages(["/camera/image_raw"])]
         infos = [m.sequence for m in joined.messages(["/camera/frame_info"])]
     assert images == infos  # no frame's image and info split apart, none lost
+    lost = {"/fog": fog_lost, "/imu/raw": final["imu"].device_lost, "/camera/image_raw": 0}
     for topic, device in (("/fog", "fog"), ("/imu/raw", "imu"), ("/camera/image_raw", "camera")):
-        assert len(whole[topic]) == sent[device]["sent"], topic  # none lost, none twice
+        assert len(whole[topic]) + lost[topic] == sent[device]["sent"], topic  # none twice
+    # The FOG's sample counter in the files: every hole in it is one its reader saw on the line
+    # (device_lost, 0 on a quiet machine); a sample the writer lost at a seam would be a hole
+    # the reader did not see
     counter = np.sort([sequence for _, sequence in whole["/fog"]])
-    assert np.all(np.diff(counter) == 1)  # the FOG's sample counter: contiguous across the seams
-    assert final["fog"].device_lost == 0 and all(s.recorder_dropped == 0 for s in final.values())
+    assert len(set(counter)) == len(counter) and np.sum(np.diff(counter) - 1) == fog_lost
+    assert all(s.recorder_dropped == 0 for s in final.values())
     # an image and its frame info in the same part, every time
     for part in parts:
         with Recording(part) as alone:
