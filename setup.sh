@@ -26,8 +26,15 @@ fi
 stamp=.venv/.lbds-installed
 if [ ! -f "$stamp" ] || [ requirements.lock -nt "$stamp" ] || [ pyproject.toml -nt "$stamp" ] ||
   [ setup.sh -nt "$stamp" ]; then
-  .venv/bin/python -m pip install --quiet --no-deps --require-hashes -r requirements.lock
-  .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .
+  log=$(mktemp)
+  trap 'rm -f "$log"' EXIT
+  # pip's and setuptools' chatter (the editable install's notes) only when something fails
+  { .venv/bin/python -m pip install --quiet --no-deps --require-hashes -r requirements.lock &&
+    .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .; } >"$log" 2>&1 || {
+    cat "$log" >&2
+    echo "setup: pip failed (above)" >&2
+    exit 1
+  }
   .venv/bin/python -m pip check >/dev/null || {
     .venv/bin/python -m pip check >&2
     echo "setup: the packages in .venv do not fit together (above): remove .venv and run again" >&2

@@ -1,0 +1,39 @@
+"""The wheel holds every file of the package folders (a data file missed is a broken install)."""
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The package folders and the import names they install as (pyproject.toml's package-dir).
+FOLDERS = {"acquire": "lbds/acquire", "dataset": "lbds/dataset", "schemas": "lbds/schemas",
+           "tools": "lbds/tools"}  # fmt: skip
+
+
+def test_the_wheel_holds_every_tracked_file_of_the_packages(tmp_path: Path) -> None:
+    built = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
+         "--wheel-dir", str(tmp_path), str(ROOT)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert built.returncode == 0, built.stderr
+    assert "warning" not in built.stderr.lower().replace("byte-compiling is disabled", ""), (
+        built.stderr
+    )
+    (wheel,) = tmp_path.glob("lbds-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    tracked = subprocess.run(
+        ["git", "ls-files", *FOLDERS], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    assert tracked
+    missing = [
+        path
+        for path in tracked
+        if FOLDERS[path.split("/", 1)[0]] + "/" + path.split("/", 1)[1] not in names
+    ]
+    assert missing == []
+    metadata = next(n for n in names if n.endswith(".dist-info/METADATA"))
+    text = zipfile.ZipFile(wheel).read(metadata).decode()
+    assert "License-Expression: BSD-3-Clause" in text
+    assert "pyusb" not in text
