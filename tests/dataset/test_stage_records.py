@@ -113,6 +113,17 @@ def test_sync_result_round_trips_and_names_what_it_was_made_of(
     with pytest.raises(SyncMismatch, match="another calibration"):
         load_sync(robot_run.recording, sync, calibration_files=[rotated])
     assert SyncResult.from_json(load_sync(robot_run.recording, sync)) == result
+    # a sync file written before format 2 (no identity, no hash, the fits' figures only) reads
+    old = result.to_json()
+    for key in ("format_version", "recording_id", "calibration_hash", "computed_during_export"):
+        del old[key]
+    for fit in old["quality"]["fits"].values():
+        for key in ("rate", "offset_s", "span_s", "support"):
+            del fit[key]
+    sync.write_text(json.dumps(old))
+    loaded = SyncResult.from_json(load_sync(other, sync))  # not checked: said in its notes
+    assert loaded.clocks == result.clocks and loaded.recording_id == ""
+    assert any("which recording it was made of; not checked" in n for n in loaded.notes)
 
 
 def test_a_gx1_only_recording_syncs_and_exports_with_the_times_the_sync_used(
