@@ -117,7 +117,8 @@ class FogDescription(DeviceDescription):
         baud: the line's baud rate (0: unknown; its frames' transmission time is then not
             removed from the receive stamps).
         rate_hz: its output rate: ``counter_unwrapped / rate_hz`` are device seconds.
-        spec: the frame format's name (:func:`lbds.schemas.frame_spec`).
+        spec: the frame format's name (:func:`lbds.schemas.frame_spec`), or the declaration a
+            rig file gave inline (a device that did not open stores its settings).
         frame_bytes: bytes per frame on the wire.
     """
 
@@ -141,8 +142,10 @@ class FogDescription(DeviceDescription):
             return described
         from lbds.schemas import frame_spec  # the frame formats live beside the package
 
+        spec: Any = described.spec  # a name, or a rig file's inline declaration
         try:
-            length = float(frame_spec(str(described.spec))["length"])
+            declared = spec if isinstance(spec, Mapping) else frame_spec(str(spec))
+            length = float(declared["length"])
         except Exception as err:
             raise RecordingError(
                 f"{source}: FOG frame spec {described.spec!r} is unknown and the description "

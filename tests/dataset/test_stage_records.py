@@ -17,6 +17,7 @@ from lbds.dataset.camera_sync import synchronise
 from lbds.dataset.export import export_split, load_sync
 from lbds.dataset.sync_result import SyncResult
 from lbds.dataset.sync_streams import angle_track, fit_sensor_clocks, rotation_source
+from lbds.schemas import frame_spec
 from lbds.schemas.errors import CalibrationMissing, InputError, SyncMismatch
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.recording.rig_devices import (
@@ -65,6 +66,10 @@ def test_device_descriptions_round_trip_from_describe_and_the_virtual_rig(robot_
            "rate_hz": 600.0, "frame_spec": "fog_vg941_3md"}  # fmt: skip
     read = RigDevices.from_record({"devices": {"whatever": old}}).fog
     assert (read.spec, read.frame_bytes, read.baud) == ("fog_vg941_3md", 17, 115200)
+    # a FOG that did not open at the start: its rig-file settings, the spec given inline
+    inline = {"backend": "fog_vg941", "port": "/dev/ttyUSB7", "spec": frame_spec("fog_vg941_3md"),
+              "not_open_at_start": "no such port"}  # fmt: skip
+    assert RigDevices.from_record({"devices": {"g": inline}}).fog.frame_bytes == 17
 
 
 def test_a_rig_whose_fog_is_called_gyro_syncs_as_one_called_fog(
