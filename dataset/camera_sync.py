@@ -20,7 +20,7 @@ Steps (:func:`synchronise` runs them on a recording; every other function is pur
    tracked rows). The gyro is the FOG, else the 3DM-GX1, or any ``sensor_msgs/msg/Imu`` topic
    (``gyro_topic``; :func:`lbds.dataset.sync_streams.rotation_source`). Frames the gyro record
    does not cover over the search are left out of it (never a prediction held past the record's
-   end). A coarse search of the shift over ±0.5 s, then a sub-millisecond parabolic refinement,
+   end). A coarse-to-fine search of the shift over ±2 s, then a sub-millisecond parabolic refinement,
    aligns them; a moving-block bootstrap over the frame pairs gives the 95 % interval
    (:func:`lbds.dataset.gyro_alignment.bootstrap_shift`). Without evidence for one shift (too
    few tracked pairs, no distinct minimum, an optimum at the window's edge, an interval wider
@@ -46,11 +46,28 @@ camera_exposure_start_offset_s`) is the quantity to compare with the truth's
 ``clocks.camera.offset_s + camera.exposure_start_offset_s``. Its interval (``camera.
 exposure_start_ci_s`` in the JSON) is that of the image/gyro alignment; the gyro's own clock map
 (the FOG's envelope: up to 0.3 ms on the virtual rig) is not in it.
+
+Timing models (``SyncResult.timing_model``; no silent fallback, docs/architecture.md "Time"):
+
+* ``gyro``: the image/gyro alignment above, the default when the recording has a rotation source;
+  the exposure start is measured, so ``exposure_start_offset_s`` only splits it between the
+  camera's clock offset and the given delay.
+* ``envelope``: each exposure ends as its frame arrives (the camera's receive envelope), then
+  moved by ``exposure_start_offset_s``.
+* ``stamp``: each exposure starts at the frame's stamp plus ``exposure_start_offset_s`` (a phone's
+  ``SENSOR_TIMESTAMP`` is its exposure start). Stamps within a second of the receive times are
+  on the host clock and taken as they are, as a ``sensor_msgs/msg/Imu`` topic's
+  (:func:`lbds.dataset.sync_streams.imu_message_seconds`); others are mapped by their receive
+  envelope.
+* ``rail``: a rail set, placed by the controller's triggers.
+
+Without a rotation source, synchronising refuses unless the caller names ``envelope`` or
+``stamp``; with one, a named model is used instead of the alignment (and a note says so).
 """
 
 import logging
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -64,15 +81,16 @@ from lbds.dataset.gyro_alignment import (
     ShiftFit,
     align_shift,
     estimate_exposure,
+    frames_window,
     gyro_covers,
     pair_starts,
     pair_weights,
     predicted_rotations,
+    shift_coverage,
 )
 from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.rail_sync import RailCameraFit, rail_camera
 from lbds.dataset.sync_checks import (
-    EDGE_MARGIN_S,
     check_pairs,
     check_shift,
     refuse_without_images,
@@ -88,25 +106,26 @@ from lbds.schemas.arrays import FloatArray
 from lbds.schemas.calibration import Calibration, check_calibration, resolve_calibration
 from lbds.schemas.camera import Camera
 from lbds.schemas.clock import ClockMap
-from lbds.schemas.errors import RecordingError
+from lbds.schemas.errors import InputError, RecordingError
 from lbds.schemas.recording.reader import Recording, recording_identity
 from lbds.schemas.recording.rotation_source import RotationSource
-from lbds.schemas.recording.streams import SensorStreams, read_sensor_streams
+from lbds.schemas.recording.streams import IMU_MESSAGE_TYPE, SensorStreams, read_sensor_streams
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,
+    FOG,
+    IMU,
     META_CALIBRATION,
     META_RUN,
     RAIL,
 )
 
-__all__ = ["SyncResult", "synchronise"]
+__all__ = ["TIMING_MODELS", "SyncResult", "synchronise"]
 
 log = logging.getLogger(__name__)
 
-#: Margin of the refinement around the coarse optimum (its ±3 ms fine search, the bootstrap's
-#: ±10 ms fine grid): frame pairs the gyro covers within it take part in the refinement.
-REFINE_MARGIN_S = 0.02
+#: The timing models a caller may name (module docstring); ``rail`` is a rail set's own.
+TIMING_MODELS = ("gyro", "envelope", "stamp")
 
 
 # --- the whole recording ------------------------------------------------------------------------
@@ -116,11 +135,12 @@ def synchronise(
     recording_path: str | Path,
     *,
     exposure_start_offset_s: float = 0.0,
-    search_s: float = 0.5,
+    search_s: float = 2.0,
     image_scale: float = 0.5,
     exposure_tolerance_s: float = 0.005,
     calibration: Mapping[str, Any] | Calibration | None = None,
     gyro_topic: str | None = None,
+    timing: str | None = None,
 ) -> SyncResult:
     """Synchronise a recording: every stream's clock map and the camera's exposure timing.
 
@@ -146,6 +166,8 @@ def synchronise(
             :func:`lbds.schemas.recording.rotation_source.stream_name`, else ``R_camera_imu``);
             None: the one rule's choice (the FOG, else the 3DM-GX1, else the only
             ``sensor_msgs/msg/Imu`` topic).
+        timing: the timing model (:data:`TIMING_MODELS`, module docstring); None: ``gyro``.
+            ``envelope`` or ``stamp`` is used even where a gyro is present.
 
     Returns:
         The maps and timing.
@@ -153,10 +175,17 @@ def synchronise(
     Raises:
         RecordingError: the file is not a complete recording, has fewer than two frame infos,
             or has a gyro but the images do not fix the camera's timing (none, flat, too
-            few tracked pairs, no distinct minimum: :mod:`lbds.dataset.sync_checks`).
-        InputError: ``gyro_topic`` is not in the recording or not a rotation source, or
-            several ``sensor_msgs/msg/Imu`` topics and no FOG or 3DM-GX1.
+            few tracked pairs, no distinct minimum: :mod:`lbds.dataset.sync_checks`), or has
+            no gyro and ``timing`` names no model that needs none (remedy ``timing``).
+        InputError: ``timing`` is not a timing model; ``gyro_topic`` is not in the recording or
+            not a rotation source, or several ``sensor_msgs/msg/Imu`` topics and no FOG or
+            3DM-GX1.
     """
+    if timing is not None and timing not in TIMING_MODELS:
+        raise InputError(
+            f"timing={timing!r} is not a timing model; choose from {', '.join(TIMING_MODELS)}",
+            parameter="timing",
+        )
     notes: list[str] = []
     rail_images: dict[int, NDArray[Any]] = {}
     with Recording(recording_path) as rec:
@@ -167,6 +196,12 @@ def synchronise(
         identity = recording_identity(rec)
         is_rail = RAIL.name in rec.topics
         source = None if is_rail else rotation_source(recording_path, rec, gyro_topic)
+        model = "rail" if is_rail else (timing or "gyro")
+        if source is not None and model != "gyro":
+            notes.append(
+                f"timing model {model} as chosen: the images were not aligned with {source.topic}"
+            )
+            source = None
         tracker = None
         if source is not None:
             tracker = _tracker(recording_path, rec, record, image_scale, source)
@@ -188,6 +223,8 @@ def synchronise(
             f"{recording_path}: {CAMERA_INFO.name} has {found} message(s); synchronising needs "
             "the camera's frame info (device stamps) of at least two frames"
         )
+    if model == "gyro" and source is None:
+        raise _no_gyro(recording_path)
     made_of = {"recording_id": identity, "calibration_hash": resolved.content_hash}
     cam_dev = info.device_s
     cam_host = seconds_since(info.log_time_ns, origin_ns)
@@ -223,13 +260,34 @@ def synchronise(
     start_offset = cam.offset_s - exposure
     aligned = _Alignment()
     if tracker is not None and source is not None:
-        gyro = angle_track(recording_path, source, streams, fits, record, origin_ns)
+        # An IMU's bias: its mean rate over the frames' exposure span (export's, once the
+        # shift places the frames; found with the first guess, then again at the shift).
+        window = frames_window(base_starts, base_starts + exposure + excess)
+        gyro = angle_track(
+            recording_path, source, streams, fits, record, origin_ns, bias_window_s=window
+        )
         if source.kind != "fog":
             notes.append(f"camera timed against the angular velocity of {source.topic}")
         aligned = _align_images(
             recording_path, tracker, streams, gyro, source, base_starts,
             exposure=exposure, fps=fps, search_s=search_s, notes=notes,
         )  # fmt: skip
+        assert aligned.shift is not None
+        moved = aligned.shift.start_offset_s
+        if source.kind != "fog" and abs(moved) > 1e-3:
+            window = (window[0] + moved, window[1] + moved)
+            gyro = angle_track(
+                recording_path, source, streams, fits, record, origin_ns, bias_window_s=window
+            )
+            aligned = _align_images(
+                recording_path, tracker, streams, gyro, source, base_starts,
+                exposure=exposure, fps=fps, search_s=search_s, notes=[],
+            )  # fmt: skip
+        if source.kind != "fog":
+            notes.append(
+                f"{source.label} bias: its mean rate over the frames' span {window[0]:.2f} … "
+                f"{window[1]:.2f} s"
+            )
         if abs(aligned.exposure_s - exposure) > exposure_tolerance_s:
             notes.append(
                 f"images suggest {aligned.exposure_s * 1e3:.1f} ms exposure, camera reports "
@@ -237,14 +295,23 @@ def synchronise(
             )
         assert aligned.shift is not None
         start_offset += aligned.shift.start_offset_s
-    else:
+    camera_rate = cam.rate
+    if model == "envelope":
+        start_offset += exposure_start_offset_s
         notes.append(
-            "no FOG or IMU: camera offset from the receive envelope (exposure ends on arrival)"
+            "timing model envelope: each exposure ends as its frame arrives (the camera's "
+            "receive envelope), moved by the exposure start offset"
         )
+    elif model == "stamp":
+        stamp_map, how = _stamp_clock(info.device_timestamp, info.tick_hz, cam_host, origin_ns)
+        stamp_map = stamp_map if stamp_map is not None else ClockMap(cam.rate, cam.offset_s)
+        camera_rate = stamp_map.rate
+        start_offset = stamp_map.offset_s + exposure_start_offset_s
+        notes.append(f"timing model stamp: each exposure starts at its frame's stamp ({how})")
 
     clocks = {name: ClockMap(f.rate, f.offset_s) for name, f in fits.items()}
-    clocks["camera"] = ClockMap(cam.rate, start_offset - exposure_start_offset_s)
-    ends = cam.rate * cam_dev + start_offset + exposure + excess
+    clocks["camera"] = ClockMap(camera_rate, start_offset - exposure_start_offset_s)
+    ends = camera_rate * cam_dev + start_offset + exposure + excess
     result = SyncResult(
         clocks=clocks,
         exposure_start_offset_s=exposure_start_offset_s,
@@ -261,11 +328,37 @@ def synchronise(
         curves=aligned.curves,
         frames=aligned.frames,
         rotation_source="" if aligned.shift is None or source is None else source.topic,
+        timing_model=model,
         **made_of,
     )
     log.info("synchronised %s: camera exposure start offset %.6f s", recording_path,
              result.camera_exposure_start_offset_s)  # fmt: skip
     return result
+
+
+def _no_gyro(path: str | Path) -> RecordingError:
+    """The refusal of a recording without a rotation source when no timing model is named."""
+    return RecordingError(
+        f"{path}: no gyro (no {FOG.name}, {IMU.name} or {IMU_MESSAGE_TYPE} topic) to time "
+        "the camera's exposures against; choose a timing model: envelope (each exposure ends "
+        "as its frame arrives) or stamp (each exposure starts at its frame's stamp)",
+        remedy="timing",
+    )
+
+
+def _stamp_clock(
+    device_timestamp: NDArray[Any], tick_hz: FloatArray, host_s: FloatArray, origin_ns: int
+) -> tuple[ClockMap | None, str]:
+    """The map from the frames' stamps to the host timeline for the ``stamp`` model.
+
+    Stamps in ns within a second of the receive times are on the host clock: taken as they are
+    (rate 1). None otherwise (the caller maps them by the receive envelope).
+    """
+    if np.all(tick_hz == 1e9):
+        stamp_s = seconds_since(np.asarray(device_timestamp, np.int64), origin_ns)
+        if abs(float(np.median(host_s - stamp_s))) <= 1.0:
+            return ClockMap(1.0, -origin_ns / 1e9), "the stamps on the host clock, as they are"
+    return None, "a device clock, mapped by the frames' receive envelope"
 
 
 def _calibration(
@@ -357,12 +450,13 @@ def _align_images(
 ) -> _Alignment:
     """Match images to frame info, align their rotations with the gyro's, estimate the exposure.
 
-    Frames whose exposure window (to the rolling shutter's last row), widened by the search
-    margin ``search_s`` on both sides, the gyro record does not cover are left out of the search
-    (``frames["outside_gyro_search"]``): holding the record's last angle there would predict no
-    rotation where the images show one (a false 15° spike on a real clip). Once the optimum is
-    found, the refinement takes back those covered within ±:data:`REFINE_MARGIN_S` of it; the
-    rest are counted as ``frames["outside_gyro"]`` (and a note).
+    A frame pair takes part at every candidate shift at which the gyro record covers its two
+    exposure windows (:func:`lbds.dataset.gyro_alignment.shift_coverage`), never with a
+    prediction held past the record's end (holding the record's last angle would predict no
+    rotation where the images show one: a false 15° spike on a real clip). ``frames`` counts
+    those the record covers at every shift of the search (``pairs_covered_whole_search``), the
+    frames outside it at the widest shift (``outside_gyro_search``) and at the optimum
+    (``outside_gyro``, and a note).
 
     Args:
         gyro: the rotation source's angles in camera axes on host time.
@@ -396,10 +490,13 @@ def _align_images(
         hi = starts + shift_s + exposure + last_row_s + margin_s
         return int(np.count_nonzero((lo < gyro.t_s[0]) | (hi > gyro.t_s[-1])))
 
-    all_measured = measured.copy()
-    measured[~covered] = np.nan
-    tracked = int(np.count_nonzero(np.all(np.isfinite(all_measured), axis=1)))
-    usable = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
+    tracked = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
+    # Pairs the record covers at some shift of the search (each takes part at every shift
+    # whose prediction it has: gyro_alignment.shift_coverage).
+    reach = gyro_covers(gyro, windows, exposure_s=exposure, margin_s=0.0) | np.any(
+        shift_coverage(gyro, windows, np.array([-search_s, search_s]), exposure), axis=0
+    )
+    usable = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1) & reach))
     frames = {
         "matched": int(match.frame_ids.size),
         "left_out": match.left_out,
@@ -409,42 +506,26 @@ def _align_images(
         "pairs": int(measured.shape[0]) - gaps,
         "pairs_tracked": tracked,
         "outside_gyro_search": outside(0.0, search_s),
+        "pairs_covered_whole_search": int(np.count_nonzero(covered)),
     }
     check_pairs(
         path, tracked=usable, pairs=frames["pairs"], spread=tracker.spread,
-        left_out=match.left_out, outside_gyro=frames["outside_gyro_search"],
+        left_out=match.left_out, outside_gyro=int(np.count_nonzero(~reach)),
     )  # fmt: skip
     shift = align_shift(
         gyro, measured, windows, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps
     )
-    # The pairs near the record's ends left out for the whole search come back for the refinement
-    # once the optimum is known: the gyro covers them at every shift within ±REFINE_MARGIN_S.
-    near = gyro_covers(
-        gyro, windows + shift.start_offset_s, exposure_s=exposure, margin_s=REFINE_MARGIN_S
-    )
-    if np.count_nonzero(near & ~covered & np.all(np.isfinite(all_measured), axis=1)):
-        measured = np.where(near[:, None], all_measured, np.nan)
-        local = align_shift(
-            gyro, measured, windows + shift.start_offset_s, exposure_s=exposure,
-            search_s=REFINE_MARGIN_S - EDGE_MARGIN_S, frame_period_s=1.0 / fps,
-        )  # fmt: skip
-        shift = replace(
-            local,
-            start_offset_s=shift.start_offset_s + local.start_offset_s,
-            ci_low_s=shift.start_offset_s + local.ci_low_s,
-            ci_high_s=shift.start_offset_s + local.ci_high_s,
-            peak_ratio=shift.peak_ratio,  # judged over the whole search, above
-        )
-    # Judged after the refinement: the peak ratio is the whole search's, the interval and the
-    # correlation those of every pair the gyro covers near the optimum (a short recording keeps
-    # few pairs for the whole search: 16 of a 2.7 s one, whose bootstrap then strays 50 ms).
     check_shift(
         path, shift_s=shift.start_offset_s, search_s=search_s, peak_ratio=shift.peak_ratio,
         correlation=shift.correlation, n_pairs=shift.n_pairs, gyro=source.label,
         rotation_key=source.rotation_key, ci_s=(shift.ci_low_s, shift.ci_high_s),
         frame_period_s=1.0 / fps,
     )  # fmt: skip
-    frames["outside_gyro"] = outside(shift.start_offset_s, REFINE_MARGIN_S)
+    at_optimum = gyro_covers(
+        gyro, windows + shift.start_offset_s, exposure_s=exposure, margin_s=0.0
+    )
+    frames["outside_gyro"] = outside(shift.start_offset_s, 0.0)
+    measured = np.where(at_optimum[:, None], measured, np.nan)
     frames["pairs_used"] = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
     if frames["outside_gyro"]:
         note = (
@@ -556,6 +637,7 @@ def _synchronise_rail(
         rail=placed,
         trigger_to_exposure_s=stamp_to_exposure,
         frames=frames,
+        timing_model="rail",
         **made_of,
     )
     log.info("synchronised rail set %s: camera exposure start offset %.6f s", recording_path,

@@ -127,7 +127,7 @@ class SplitWriter:
     Args:
         path: the ``.h5`` file to write (replaced if it exists).
         split: the split's name (``Sp05``, ``SensoRHex``, ``zoom``, …).
-        source: ``"recorded"`` or ``"simulated"``.
+        source: ``"recorded"``, ``"simulated"`` or ``"imported"``.
         description: free text stored in the root attributes.
 
     Raises:

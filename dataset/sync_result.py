@@ -25,6 +25,9 @@ from lbds.schemas.arrays import FloatArray
 from lbds.schemas.clock import ClockMap
 from lbds.schemas.errors import SyncMismatch, SyncResultError
 
+#: How a result may have timed the exposures (:attr:`SyncResult.timing_model`).
+TIMING_MODELS = ("gyro", "envelope", "stamp", "rail")
+
 #: The version of the JSON layout :meth:`SyncResult.to_json` writes.
 FORMAT_VERSION = 2
 
@@ -52,6 +55,8 @@ class SyncResult:
             written before lbds recorded it).
         calibration_hash: the content hash of the calibration it was made with ("": not known).
         computed_during_export: made by ``lbds export`` for want of a sync file (not kept).
+        timing_model: how the exposures were timed (:mod:`lbds.dataset.camera_sync`, "Timing
+            models"): ``gyro`` (the image/gyro alignment), ``envelope``, ``stamp`` or ``rail``.
     """
 
     clocks: dict[str, ClockMap]
@@ -85,6 +90,7 @@ class SyncResult:
     recording_id: str = ""
     calibration_hash: str = ""
     computed_during_export: bool = False
+    timing_model: str = "gyro"
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SyncResult):
@@ -155,6 +161,7 @@ class SyncResult:
             "recording_id": self.recording_id,
             "calibration_hash": self.calibration_hash,
             "computed_during_export": self.computed_during_export,
+            "timing_model": self.timing_model,
             "time_origin_ns": int(self.time_origin_ns),
             "clocks": {name: c.to_json() for name, c in self.clocks.items()},
             "camera": {
@@ -231,6 +238,7 @@ class SyncResult:
             recording_id=str(d.get("recording_id", "") or ""),
             calibration_hash=str(d.get("calibration_hash", "") or ""),
             computed_during_export=bool(d.get("computed_during_export", False)),
+            timing_model=_timing_model(d.get("timing_model"), shift=shift, rail=rail),
         )
 
     def check_made_of(
@@ -262,6 +270,25 @@ class SyncResult:
                 "synchronise it again with the same calibration files"
             )
         return notes
+
+
+def timing_model_of(document: Mapping[str, Any]) -> str:
+    """The timing model of a sync result's JSON form (:meth:`SyncResult.to_json`), inferred for a
+    file written before it was recorded (as :meth:`SyncResult.from_json` does)."""
+    quality = dict(document.get("quality") or {})
+    return _timing_model(
+        document.get("timing_model"), shift=quality.get("shift"), rail=quality.get("rail")
+    )
+
+
+def _timing_model(value: Any, *, shift: Any, rail: Any) -> str:
+    """The timing model read back; a file written before it was recorded: ``gyro`` with an
+    image/gyro shift, ``rail`` for a rail set, else ``envelope`` (the fallback of then)."""
+    if value is None:
+        return "gyro" if shift is not None else "rail" if rail is not None else "envelope"
+    if value not in TIMING_MODELS:
+        raise ValueError(f"timing_model {value!r}")
+    return str(value)
 
 
 def _canonical(document: Mapping[str, Any]) -> str:

@@ -130,12 +130,15 @@ def motion_plot(recording: Recording, out: Path) -> Path:
     return out
 
 
-def sync_plot(curves: dict[str, np.ndarray], out: Path, *, title: str) -> Path:
+def sync_plot(
+    curves: dict[str, np.ndarray], out: Path, *, title: str, gyro: str = "the gyro"
+) -> Path:
     """Image rotation against the gyro's prediction per frame pair, before and after the
     alignment (the thesis's Fig. 4.19 / 4.20, with rotation magnitudes for flow averages).
 
     Args:
         curves: ``SyncResult.curves``: t_s (P,), image, gyro_before, gyro_after (P, 3) rad.
+        gyro: the rotation source's name in the legend (``FOG``, ``IMU``, an Imu topic).
     """
     t = curves["t_s"]
     image = np.rad2deg(np.linalg.norm(curves["image"], axis=1))
@@ -145,7 +148,7 @@ def sync_plot(curves: dict[str, np.ndarray], out: Path, *, title: str) -> Path:
         (axes[1], "gyro_after", "after: synchronised exposure windows"),
     ):
         gyro = np.rad2deg(np.linalg.norm(curves[key], axis=1))
-        ax.plot(t, gyro, color="tab:red", lw=0.9, label="from the FOG")
+        ax.plot(t, gyro, color="tab:red", lw=0.9, label=f"from {gyro}")
         ax.plot(t, image, color="tab:blue", lw=0.9, label="from the images")
         ax.set_title(label, fontsize=10)
         ax.set_ylabel("rotation per frame [deg]")

@@ -20,6 +20,7 @@ from lbds.dataset import psf
 from lbds.dataset.exposure_motion import (
     ExposureMotion,
 )
+from lbds.dataset.sync_result import timing_model_of
 from lbds.dataset.timeline import Timeline
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
@@ -45,6 +46,11 @@ BLUR_WINDOW = 10
 #: The benchmark's splits (docs/architecture.md, "Splits"; ``benchmark_build.SPLITS`` builds them
 #: all): the rail sets at 2 … 13 cm/s, the zoom set and the robot.
 SPLIT_NAMES = ("Sp02", "Sp03", "Sp05", "Sp06", "Sp07", "Sp09", "Sp11", "Sp13", "zoom", "SensoRHex")
+#: The thesis's splits of the robot; the others of :data:`SPLIT_NAMES` are rail sets. A user's
+#: own split name (any :data:`SPLIT_NAME_PATTERN`) takes what its recordings are.
+ROBOT_SPLITS = ("SensoRHex",)
+#: A split's name: as a sequence's (:func:`sequence_name`).
+SPLIT_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
 
 
 @dataclass
@@ -110,6 +116,7 @@ def _run_attrs(timeline: Timeline, recording: Path) -> dict[str, Any]:
         "scenario": str(run.get("scenario", "")),
         "seed": int(run.get("seed", -1)),
         "recording_source": str(run.get("source", "recorded")),
+        "timing_model": timing_model_of(timeline.sync),
     }
 
 

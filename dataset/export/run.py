@@ -6,6 +6,7 @@ import dataclasses
 import json
 import logging
 import os
+import re
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import closing
@@ -19,7 +20,13 @@ from numpy.typing import NDArray
 from lbds.acquire.virtual_rig.sharp_references import SharpReferences
 from lbds.dataset import psf
 from lbds.dataset.camera_sync import synchronise
-from lbds.dataset.export.plans import SPLIT_NAMES, SequencePlan, sequence_name
+from lbds.dataset.export.plans import (
+    ROBOT_SPLITS,
+    SPLIT_NAME_PATTERN,
+    SPLIT_NAMES,
+    SequencePlan,
+    sequence_name,
+)
 from lbds.dataset.export.rail import plan_rail
 from lbds.dataset.export.robot import plan_robot
 from lbds.dataset.split_writer import SplitWriter
@@ -33,7 +40,7 @@ from lbds.schemas.outputs import refuse_inputs
 from lbds.schemas.recording.parts import recording_stem
 from lbds.schemas.recording.reader import Recording, recording_identity
 from lbds.schemas.recording.streams import IMU_MESSAGE_TYPE
-from lbds.schemas.topics import META_CALIBRATION
+from lbds.schemas.topics import META_CALIBRATION, RAIL
 
 log = logging.getLogger(__name__)
 
@@ -289,7 +296,9 @@ def export_split(
 
     Args:
         recordings: the ``.mcap`` files, one sequence each.
-        split: the split's name, one of :data:`SPLIT_NAMES`.
+        split: the split's name: one of the thesis's (:data:`SPLIT_NAMES`: its rail sets take
+            rail recordings, ``SensoRHex`` robot ones) or a user's own (letters, digits and
+            ``_ . + -``), whose sequences take the layout their recordings imply.
         out: the ``.h5`` to write (replaced; written to a hidden temporary file beside it and
             renamed at the end); never one of the recordings or sync files (by file identity).
         grid: PSF grid (Gy, Gx); None: :data:`DEFAULT_GRID`, 1 × 1 for a sideways rail set.
@@ -302,14 +311,19 @@ def export_split(
         progress: ``progress(what, done, total)``.
 
     Raises:
-        ConfigError: an unknown split name (the message lists the names).
+        ConfigError: a split name with other characters, or a thesis split of the other rig
+            (a robot recording in a rail set, a rail one in ``SensoRHex``).
         OutputError: ``out`` is an input, or cannot be written (disk full: "no space left on");
             nothing is left behind and an existing ``out`` is untouched.
         LbdsError: a recording cannot be exported.
     """
     began = time.perf_counter()
-    if split not in SPLIT_NAMES:
-        raise ConfigError(f"unknown split {split!r}; choose from {', '.join(SPLIT_NAMES)}")
+    if not re.match(SPLIT_NAME_PATTERN, split):
+        raise ConfigError(
+            f"split={split!r} is not a split name: letters, digits and _ . + - only, starting "
+            "with a letter or digit",
+            parameter="split",
+        )
     paths = [Path(r) for r in recordings]
     if not paths:
         raise SplitError("give at least one recording to export")
@@ -332,6 +346,7 @@ def export_split(
     for path, sync_path, label in zip(paths, syncs, labels, strict=True):
         with Recording(path) as rec:
             recorded = rec.metadata().get(META_CALIBRATION)
+            _check_thesis_layout(split, path, is_rail=RAIL.name in rec.topics)
         calibration = resolve_calibration(recorded, overrides, source=str(path))
         sync = load_sync(
             path,
@@ -344,7 +359,11 @@ def export_split(
         )
         plans.append(plan)
     sources = {plan.attrs["recording_source"] for plan in plans}
-    source = "simulated" if sources == {"simulated"} else "recorded"
+    source = (
+        "imported" if "imported" in sources
+        else "simulated" if sources == {"simulated"}
+        else "recorded"
+    )  # fmt: skip
     first = plans[0].calibration
     _check_same_camera(plans)
     with SplitWriter(out, split=split, source=source, description=description) as writer:
@@ -373,6 +392,22 @@ def export_split(
         seconds=time.perf_counter() - began,
         notes={plan.name: _export_notes(plan) for plan in plans},
     )
+
+
+def _check_thesis_layout(split: str, path: Path, *, is_rail: bool) -> None:
+    """Refuse a recording of the other rig in one of the thesis's splits (a user's split name
+    takes either)."""
+    if split not in SPLIT_NAMES:
+        return
+    robot = split in ROBOT_SPLITS
+    if robot == is_rail:
+        wants = "the robot's recordings" if robot else "rail recordings (with rail encoder)"
+        has = "a rail recording" if is_rail else "a robot recording (no rail encoder)"
+        raise ConfigError(
+            f"split={split!r} is the thesis's split of {wants}; {path} is {has}: give the split "
+            "a name of your own",
+            parameter="split",
+        )
 
 
 def _export_notes(plan: SequencePlan) -> list[str]:

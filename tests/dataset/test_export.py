@@ -158,6 +158,27 @@ def test_rail_split_pairs_each_blurred_frame_with_its_sharp_reference(rail_run, 
             assert residual < 0.1 * unblurred, (i, residual, unblurred)
 
 
+def test_a_split_says_how_its_exposures_were_timed_and_one_without_it_still_validates(
+    robot_split: Path, rail_split: Path, tmp_path: Path
+) -> None:
+    for path, model in ((robot_split, "gyro"), (rail_split, "rail")):
+        with h5py.File(path) as split:
+            assert split.attrs["source"] == "simulated"
+            for sequence in split["sequences"].values():
+                assert sequence.attrs["timing_model"] == model
+    old = tmp_path / "old.h5"  # a split written before the attribute
+    shutil.copy(robot_split, old)
+    with h5py.File(old, "a") as split:
+        for sequence in split["sequences"].values():
+            del sequence.attrs["timing_model"]
+    assert validate_split(old) == []
+    with h5py.File(old, "a") as split:
+        next(iter(split["sequences"].values())).attrs["timing_model"] = "guessed"
+    assert [p.message for p in validate_split(old)] == [
+        "attribute timing_model is 'guessed', must be one of ['gyro', 'envelope', 'stamp', 'rail']"
+    ]
+
+
 def test_export_errors_name_the_problem(robot_run, tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="no such recording"):
         export_split([tmp_path / "none.mcap"], split="SensoRHex", out=tmp_path / "x.h5")
@@ -173,13 +194,23 @@ def test_export_errors_name_the_problem(robot_run, tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["again", "run.sync.json"]
 
 
-def test_an_unknown_split_name_lists_the_choices(robot_run, tmp_path: Path) -> None:
+def test_a_split_name_of_other_characters_or_a_thesis_split_of_the_other_rig_is_refused(
+    robot_run, tmp_path: Path
+) -> None:
     assert SPLIT_NAMES == SPLITS  # the names build-benchmark builds
     with pytest.raises(ConfigError) as caught:
-        export_split([robot_run.recording], split="Bogus", out=tmp_path / "x.h5")
+        export_split([robot_run.recording], split="my/split", out=tmp_path / "x.h5")
     assert str(caught.value) == (
-        "unknown split 'Bogus'; choose from Sp02, Sp03, Sp05, Sp06, Sp07, Sp09, Sp11, Sp13, zoom, "
-        "SensoRHex"
+        "split='my/split' is not a split name: letters, digits and _ . + - only, starting with a "
+        "letter or digit"
+    )
+    assert caught.value.parameter == "split"
+    with pytest.raises(ConfigError) as caught:  # Sp05 is the thesis's rail set at 5 cm/s
+        export_split([robot_run.recording], split="Sp05", out=tmp_path / "x.h5")
+    assert str(caught.value) == (
+        "split='Sp05' is the thesis's split of rail recordings (with rail encoder); "
+        f"{robot_run.recording} is a robot recording (no rail encoder): give the split a name of "
+        "your own"
     )
     assert list(tmp_path.iterdir()) == []
 

@@ -285,7 +285,7 @@ def test_a_sensor_msgs_imu_topic_is_a_rotation_source(robot_run: Any, tmp_path: 
     # no FOG, no GX1, one Imu topic: the one rule takes it without being told (rotated by
     # R_camera_imu, the calibration having no R_camera_imu_data), as it does when named
     result = synchronise(out)
-    assert result.rotation_source == "/imu/data"
+    assert result.rotation_source == "/imu/data" and result.timing_model == "gyro"
     assert _start_error_s(result, robot_run.truth) < 0.001
     assert synchronise(out, gyro_topic="/imu/data") == result
     # … and exports by the same rule, its rotation from /imu/data

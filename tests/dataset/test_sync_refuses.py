@@ -263,16 +263,22 @@ def test_fog_and_images_without_a_calibration_refuse(robot_run: Any, tmp_path: P
         synchronise(path)
 
 
-def test_no_gyro_keeps_the_envelope_fallback(robot_run: Any, tmp_path: Path) -> None:
+def test_no_gyro_refuses_and_the_envelope_fallback_is_named(robot_run: Any, tmp_path: Path) -> None:
+    """Its channels kept, their messages gone: no gyro (tests/dataset/test_sync_timing.py has
+    the rest of the timing models)."""
     early = _first_seconds(2.0, robot_run)
     path = copy_recording(
         robot_run.recording,
         tmp_path / "nofog.mcap",
         lambda topic, m: m.data if topic not in ("/fog", "/imu/raw") and early(topic, m) else None,
     )
-    result = synchronise(path)
+    with pytest.raises(RecordingError, match=r"no gyro .* choose a timing model: envelope"):
+        synchronise(path)
+    result = synchronise(path, timing="envelope")
     assert result.shift is None and "fog" not in result.clocks
-    assert any("no FOG or IMU: camera offset from the receive envelope" in n for n in result.notes)
+    assert result.timing_model == "envelope"
+    assert any("timing model envelope: each exposure ends as its frame arrives" in n
+               for n in result.notes)  # fmt: skip
 
 
 # --- the command line -----------------------------------------------------------------------

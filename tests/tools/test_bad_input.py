@@ -477,7 +477,7 @@ def test_row18_non_finite_options_unknown_split_folder_and_nan_corners(
         one_line_error(lbds("record", "--rig", rig, "--out", tmp_path / "r.mcap",
                             "--duration", duration), "--duration")  # fmt: skip
     one_line_error(
-        lbds("export", run, "--split", "Bogus", "--out", tmp_path / "b.h5"), "Bogus", "SensoRHex"
+        lbds("export", run, "--split", "Bo/gus", "--out", tmp_path / "b.h5"), "--split 'Bo/gus'"
     )
     one_line_error(lbds("validate", tmp_path), "is a folder")
     nan = _broken_split(split, tmp_path / "Nan.h5", "nan corners")

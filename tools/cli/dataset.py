@@ -1,5 +1,6 @@
 """Commands from recordings to splits: ``sync``, ``validate``, ``export``, ``build-benchmark``."""
 
+import enum
 import json
 import time
 from pathlib import Path
@@ -20,13 +21,30 @@ from lbds.tools.cli.options import (
     seed_in_range,
 )
 
+
+class TimingModel(enum.StrEnum):
+    """``lbds sync --timing`` (:mod:`lbds.dataset.camera_sync`, "Timing models")."""
+
+    envelope = "envelope"
+    stamp = "stamp"
+
+
 #: What ``--calibration`` and ``--gyro`` give, after a message that they would remedy.
-SYNC_REMEDIES = {"calibration": " with --calibration FILE", "gyro_topic": " with --gyro TOPIC"}
+SYNC_REMEDIES = {
+    "calibration": " with --calibration FILE",
+    "gyro_topic": " with --gyro TOPIC",
+    "timing": " with --timing envelope or --timing stamp",
+}
 
 
 @app.command("sync")
 @options_named(
-    {**OUT, "gyro_topic": "--gyro", "exposure_start_offset_s": "--exposure-start-offset"},
+    {
+        **OUT,
+        "gyro_topic": "--gyro",
+        "exposure_start_offset_s": "--exposure-start-offset",
+        "timing": "--timing",
+    },
     SYNC_REMEDIES,
 )
 def sync_command(
@@ -52,7 +70,16 @@ def sync_command(
         str | None,
         typer.Option(
             help="Rotation source topic: /fog, /imu/raw or a sensor_msgs/msg/Imu topic "
-            "(default: the FOG, else the IMU)."
+            "(default: the FOG, else the 3DM-GX1, else the only sensor_msgs/msg/Imu topic)."
+        ),
+    ] = None,
+    timing: Annotated[
+        TimingModel | None,
+        typer.Option(
+            help="Timing model instead of the image/gyro alignment: envelope (each exposure "
+            "ends as its frame arrives) or stamp (each starts at its frame's stamp); both "
+            "moved by --exposure-start-offset. Needed when the recording has no gyro.",
+            case_sensitive=False,
         ),
     ] = None,
 ) -> None:
@@ -77,7 +104,7 @@ def sync_command(
             record = with_overrides(rec.metadata().get(META_CALIBRATION, {}), files)
     result = synchronise(
         recording, exposure_start_offset_s=exposure_start_offset, calibration=record,
-        gyro_topic=gyro,
+        gyro_topic=gyro, timing=None if timing is None else timing.value,
     )  # fmt: skip
     document = result.to_json()
     write_text(out, json.dumps(document, indent=1), inputs=(recording,))
@@ -111,15 +138,23 @@ def sync_command(
             f"{document['camera']['exposure_start_ci_level'] * 100:.0f} % interval "
             f"{ci[0]:.6f} … {ci[1]:.6f} s (± {(ci[1] - ci[0]) / 2 * 1e3:.2f} ms)"
         )
+    console.print(f"timing model: {result.timing_model}")
     for note in document.get("notes", []):
         console.print(f"note: {note}")
-    if plot is not None:
-        if not result.curves:
-            raise LbdsError(f"{recording}: no image/gyro curves to plot (no FOG or calibration)")
+    if plot is not None and not result.curves:  # the sync is written: a warning, not a failure
+        err_console.print(
+            f"warning: --plot {plot} not written: timing model {result.timing_model} has no "
+            "image/gyro curves to plot",
+            markup=False, highlight=False, soft_wrap=True,
+        )  # fmt: skip
+    elif plot is not None:
+        from lbds.schemas.recording.rotation_source import source_of_topic
         from lbds.tools.plots import sync_plot
 
-        source = result.rotation_source or "FOG"
-        sync_plot(result.curves, plot, title=f"{recording.name}: camera against {source}")
+        label = source_of_topic(result.rotation_source).label
+        sync_plot(
+            result.curves, plot, title=f"{recording.name}: camera against {label}", gyro=label
+        )
         console.print(f"plot: {plot}")
     console.print(f"synchronised in {time.perf_counter() - start:.1f} s")
 
