@@ -13,6 +13,8 @@ import hashlib
 import json
 import subprocess
 import sys
+import urllib.error
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -153,6 +155,7 @@ def test_an_imported_run_syncs_on_its_imu_exports_and_validates(
     with h5py.File(split) as f:
         (sequence,) = f["sequences"].values()
         assert sequence.attrs["recording_source"] == "imported"
+        assert f.attrs["source"] == "imported" and sequence.attrs["timing_model"] == "gyro"
         assert "imu_data" in sequence["motion"] and "mocap" in sequence["motion"]
         blur = sequence["frames/blur_px"][()]
         assert sequence["corners/points"].shape[0] > 1000
@@ -161,3 +164,65 @@ def test_an_imported_run_syncs_on_its_imu_exports_and_validates(
     # PSFs from the IMU's noisy rates (measured: median 0.4 px off the truth, correlation 0.99)
     assert np.median(np.abs(blur - true_blur)) < 1.0
     assert np.corrcoef(blur, true_blur)[0, 1] > 0.95
+
+
+def _get(url: str) -> tuple[int, bytes]:
+    try:
+        with urllib.request.urlopen(url, timeout=60) as response:
+            return response.status, response.read()
+    except urllib.error.HTTPError as err:
+        return err.code, err.read()
+
+
+def _strict_json(body: bytes) -> Any:
+    """JSON as a browser parses it: NaN and Infinity are not JSON."""
+
+    def refuse(word: str) -> None:
+        raise AssertionError(f"{word} in the viewer's JSON")
+
+    return json.loads(body, parse_constant=refuse)
+
+
+def test_lbds_view_of_an_imported_recording_and_its_split(
+    imported: dict[str, Path], tmp_path: Path
+) -> None:
+    """An imported ASL folder synced with no --gyro (the one rule takes /imu/data): the viewer
+    shows its IMU, its PSFs and its sync as a recorded run's; its split (a name of the user's,
+    whose speed is NaN: an ASL folder does not say) is served with null for NaN."""
+    from lbds.tools.viewer import BackgroundViewer
+
+    recording = tmp_path / "V101.mcap"
+    recording.symlink_to(imported["asl"])
+    done = _lbds("sync", recording, "--out", tmp_path / "V101.sync.json")
+    assert "timing model: gyro" in done.stdout
+    with BackgroundViewer(recording) as viewer:
+        status, body = _get(viewer.url + "api/info")
+        assert status == 200, body
+        info = _strict_json(body)
+        assert not any("no gyro" in note or "no imu" in note for note in info["notes"]), info
+        assert info["sequences"][0]["attrs"]["synchronised"] is True
+        status, body = _get(viewer.url + "api/sequence")
+        assert status == 200, body
+        streams = _strict_json(body)
+        assert "imu_data" in json.dumps(streams)
+        status, body = _get(viewer.url + "api/psf_info?i=20")
+        assert status == 200, body
+        psf = _strict_json(body)["psf"]
+        assert psf is not None and psf["source"].startswith("computed from the synchronised "
+                                                            "/imu/data")  # fmt: skip
+        status, png = _get(viewer.url + "api/psf?i=20")
+        assert status == 200 and png[:4] == b"\x89PNG", png[:200]
+    split = tmp_path / "V101.h5"
+    _lbds("export", recording, "--split", "V101", "--out", split, "--grid", "1x1")
+    _lbds("validate", split)
+    with h5py.File(split) as f:
+        assert f.attrs["split"] == "V101" and f.attrs["source"] == "imported"
+        (sequence,) = f["sequences"].values()
+        assert np.isnan(sequence.attrs["speed"])  # the NaN the viewer must send as null
+    with BackgroundViewer(split) as viewer:
+        for api in ("api/info", "api/sequence"):
+            status, body = _get(viewer.url + api)
+            assert status == 200, body
+            document = _strict_json(body)
+        assert document["attrs"]["speed"] is None
+        assert _strict_json(_get(viewer.url + "api/info")[1])["attrs"]["source"] == "imported"

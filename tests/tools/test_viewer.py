@@ -363,6 +363,35 @@ def test_page_of_a_synchronised_recording_shows_the_psf(
         page.close()
 
 
+def test_a_split_whose_attributes_hold_nan_is_served_with_null(
+    split: tuple[Path, dict[str, Any]], tmp_path: Path
+) -> None:
+    """JSON has no NaN: Starlette's own response refuses it (HTTP 500), a browser's parser too."""
+    import h5py
+
+    path = tmp_path / "nan.h5"
+    shutil.copy(split[0], path)
+    with h5py.File(path, "a") as f:
+        first = next(iter(f["sequences"].values()))
+        first.attrs["speed"] = np.nan
+        first.attrs["frame_rate"] = np.inf
+
+    def strict(body: bytes) -> Any:
+        def refuse(word: str) -> None:
+            raise AssertionError(f"{word} in the viewer's JSON")
+
+        return json.loads(body, parse_constant=refuse)
+
+    with BackgroundViewer(path) as viewer:
+        status, body = _get(viewer.url + "api/info")
+        assert status == 200, body
+        attrs = strict(body)["sequences"][0]["attrs"]
+        assert attrs["speed"] is None and attrs["frame_rate"] is None
+        status, body = _get(viewer.url + "api/sequence")
+        assert status == 200, body
+        assert strict(body)["attrs"]["speed"] is None
+
+
 def test_page_of_a_split_sequences_sharp_blur_psf_truth(
     browser: Any, split: tuple[Path, dict[str, Any]], tmp_path: Path
 ) -> None:

@@ -9,7 +9,10 @@ was received.
 
 Motion is shown in the camera's axes (the calibration's ``R_camera_*``): the FOG's integrated
 angles and their derivative, the IMU's rates (raw counts × the gain scales read from the device)
-and their integral, the mocap body's rotation from its first pose and its rates.
+and their integral, each ``sensor_msgs/msg/Imu`` topic's rates (an imported recording's IMU,
+placed as sync and export place it: :func:`lbds.dataset.sync_streams.imu_message_seconds`) and
+their integral, the mocap body's rotation from its first pose and its rates. A frame's PSF comes
+from the gyro the sync aligned the images with, else the one rule's (FOG, 3DM-GX1, an Imu topic).
 """
 
 import json
@@ -24,6 +27,7 @@ from numpy.typing import NDArray
 
 from lbds.dataset.psf import blur_extent_px, psf_grid, rotations_from_rates, tile_paths
 from lbds.dataset.sync_result import SyncResult
+from lbds.dataset.sync_streams import imu_message_seconds
 from lbds.dataset.timeline import exposure_lengths
 from lbds.schemas.camera import Camera
 from lbds.schemas.clock import ClockMap
@@ -32,15 +36,19 @@ from lbds.schemas.errors import RecordingError, SyncMismatch
 from lbds.schemas.images import image_array
 from lbds.schemas.recording.parts import recording_stem
 from lbds.schemas.recording.reader import Recording, recording_identity
+from lbds.schemas.recording.rotation_source import RotationSource, source_of_topic, stream_name
 from lbds.schemas.recording.streams import (
     CameraInfoStream,
     FogStream,
     Gx1Stream,
+    ImuMessageStream,
     MocapStream,
     read_sensor_streams,
 )
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
+    FOG,
+    IMU,
     META_CALIBRATION,
     META_RUN,
 )
@@ -110,6 +118,16 @@ def _rotation(calibration: dict[str, Any], key: str) -> tuple[FloatArray, bool]:
     return (r, True) if r.shape == (3, 3) else (np.eye(3), False)
 
 
+def _gyro_rotation(calibration: dict[str, Any], gyro: RotationSource) -> tuple[FloatArray, bool]:
+    """The gyro's rotation into camera axes (its first :attr:`RotationSource.rotation_keys` the
+    calibration holds) and whether it held one (else the identity)."""
+    for key in gyro.rotation_keys:
+        r, known = _rotation(calibration, key)
+        if known:
+            return r, True
+    return np.eye(3), False
+
+
 class RecordingSource(Source):
     """An MCAP recording, indexed (see the module docstring).
 
@@ -153,7 +171,7 @@ class RecordingSource(Source):
         return (np.asarray(ns, dtype=np.int64) - np.int64(self._origin_ns())).astype(float) / 1e9
 
     def _index(self) -> SequenceData:
-        streams_read = read_sensor_streams(self._recording, imu_topics=[])
+        streams_read = read_sensor_streams(self._recording)  # every sensor_msgs/msg/Imu topic
         images = streams_read.images
         if images is None or images.frame_id.size == 0:
             raise RecordingError(
@@ -167,17 +185,32 @@ class RecordingSource(Source):
                 f"the synchronised timeline, exposure windows and PSFs"
             )
         streams: dict[str, Stream] = {}
+        #: stream name → the gyro it shows (the PSF's choice, :meth:`_psf_gyro`)
+        self._gyros: dict[str, RotationSource] = {}
         if streams_read.fog is not None and streams_read.fog.log_time_ns.size:
             streams["fog"] = self._fog(streams_read.fog, clocks.get("fog"), calibration)
+            self._gyros["fog"] = source_of_topic(FOG.name)
         if streams_read.gx1 is not None and streams_read.gx1.log_time_ns.size:
             streams["imu"] = self._imu(streams_read.gx1, clocks.get("imu"), calibration)
+            self._gyros["imu"] = source_of_topic(IMU.name)
+        for topic, messages in streams_read.imu_messages.items():
+            if messages.log_time_ns.size < 2:
+                continue
+            gyro = source_of_topic(topic)
+            name = stream_name(topic)
+            name = name if name not in streams else f"{name}_{len(streams)}"
+            streams[name] = self._imu_message(name, messages, gyro, calibration)
+            self._gyros[name] = gyro
         if streams_read.mocap is not None and streams_read.mocap.log_time_ns.size:
             body = self._mocap(streams_read.mocap, clocks.get("mocap"), calibration)
             if body is not None:
                 streams["mocap"] = body
-        for name in ("fog", "imu", "mocap"):
-            if name not in streams:
-                self.notes.append(f"no {name} data in the recording")
+        if not self._gyros:
+            self.notes.append(
+                "no gyro data in the recording (no FOG, 3DM-GX1 or sensor_msgs/msg/Imu topic)"
+            )
+        if "mocap" not in streams:
+            self.notes.append("no mocap data in the recording")
         self._image_times = images.log_time_ns
         self._image_sequences = images.frame_id
         camera = streams_read.devices.camera.extra
@@ -246,6 +279,22 @@ class RecordingSource(Source):
         order = np.argsort(t, kind="stable")
         t, rates = spread_duplicates(t[order]), rates[order] @ r.T
         return Stream("imu", t, {"angle": integral(t, rates), "rate": rates})
+
+    def _imu_message(
+        self,
+        name: str,
+        messages: ImuMessageStream,
+        gyro: RotationSource,
+        calibration: dict[str, Any],
+    ) -> Stream:
+        """A ``sensor_msgs/msg/Imu`` topic's rates in camera axes (``R_camera_<stream>``, else
+        ``R_camera_imu``) on the timeline as sync and export place them."""
+        t = imu_message_seconds(messages, self._origin_ns(), label=f"{self.path}: {gyro.topic}")
+        r = _gyro_rotation(calibration, gyro)[0]
+        order = np.argsort(t, kind="stable")
+        t = spread_duplicates(t[order])
+        rates = messages.angular_velocity_rad_s[order] @ r.T
+        return Stream(name, t, {"angle": integral(t, rates), "rate": rates})
 
     def _mocap(
         self, mocap: MocapStream, clock: dict[str, Any] | None, calibration: dict[str, Any]
@@ -343,17 +392,26 @@ class RecordingSource(Source):
                 self._frames.popitem(last=False)
             return image
 
+    def _psf_gyro(self, sequence: SequenceData) -> tuple[Stream, RotationSource] | None:
+        """The stream a PSF is computed from: the gyro the sync aligned the images with, else the
+        first of the FOG, the 3DM-GX1 and the Imu topics whose rotation the calibration holds."""
+        aligned = str((self.sync or {}).get("quality", {}).get("rotation_source", "") or "")
+        ordered = sorted(self._gyros.items(), key=lambda item: item[1].topic != aligned)
+        for stream, gyro in ordered:
+            if stream in sequence.streams and _gyro_rotation(self._calibration, gyro)[1]:
+                return sequence.streams[stream], gyro
+        return None
+
     def psf(self, name: str, index: int) -> Psf | None:
-        """PSF grid from the synchronised FOG over the frame's exposure (rotation only), through
-        the calibration's lens; with a rolling shutter each grid row over its own window."""
+        """PSF grid from the synchronised gyro (:meth:`_psf_gyro`) over the frame's exposure
+        (rotation only), through the calibration's lens; with a rolling shutter each grid row
+        over its own window."""
         sequence = self.sequence(name)
         sequence.check_index(index)
-        fog = sequence.streams.get("fog")
-        if self.sync is None or fog is None or "camera_matrix" not in self._calibration:
+        chosen = self._psf_gyro(sequence)
+        if self.sync is None or chosen is None or "camera_matrix" not in self._calibration:
             return None
-        _, known = _rotation(self._calibration, "R_camera_fog")
-        if not known:
-            return None
+        gyro_stream, gyro = chosen
         try:
             camera = Camera.from_calibration(self._calibration, source=str(self.path))
         except RecordingError as err:
@@ -365,8 +423,8 @@ class RecordingSource(Source):
         try:
             rows = [
                 rotations_from_rates(
-                    fog.t,
-                    fog.columns["rate"],
+                    gyro_stream.t,
+                    gyro_stream.columns["rate"],
                     0.5 * (start + end) + float(delay),
                     np.linspace(start, end, PSF_SUBSTEPS) + float(delay),
                 )
@@ -384,8 +442,8 @@ class RecordingSource(Source):
             parts.append(f"{camera.lens_model} lens")
         if camera.is_rolling_shutter:
             parts.append("rolling shutter")
-        return Psf(kernels, centers, f"computed from the synchronised FOG ({', '.join(parts)})",
-                   blur)  # fmt: skip
+        what = f"computed from the synchronised {gyro.label} ({', '.join(parts)})"
+        return Psf(kernels, centers, what, blur)
 
     def truth_corners(self, name: str, index: int) -> NDArray[np.float64] | None:
         self.sequence(name).check_index(index)

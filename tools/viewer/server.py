@@ -14,7 +14,9 @@ Routes (every ``seq`` is a sequence name, empty for a recording's one):
 Errors answer JSON ``{"error": "one line"}`` with 400/404 (500 for a bug, logged), never a trace.
 """
 
+import json
 import logging
+import math
 import socket
 import threading
 import time
@@ -100,6 +102,33 @@ def _nan_to_none(values: Any) -> Any:
     if isinstance(values, list):
         return [_nan_to_none(v) for v in values]
     return None if isinstance(values, float) and values != values else values
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` as strict JSON takes it: NaN and ±inf → None (JSON has no NaN), numpy scalars
+    and arrays → Python numbers and lists, tuples → lists, at any depth (a split's attributes
+    hold NaN where a figure is not known)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+class StrictJSONResponse(JSONResponse):
+    """A JSON response that never holds NaN or infinity (:func:`jsonable`): a browser's
+    ``JSON.parse`` refuses them, and Starlette's own refuses to write them (HTTP 500)."""
+
+    def render(self, content: Any) -> bytes:
+        return json.dumps(
+            jsonable(content), ensure_ascii=False, allow_nan=False, separators=(",", ":")
+        ).encode("utf-8")
 
 
 class Viewer:
@@ -311,19 +340,19 @@ def build_app(source: Source) -> Starlette:
         return FileResponse(static / "index.html", headers={"Cache-Control": "no-cache"})
 
     def info(request: Request) -> Response:
-        return JSONResponse(viewer.info())
+        return StrictJSONResponse(viewer.info())
 
     def sequence(request: Request) -> Response:
-        return JSONResponse(viewer.sequence(seq(request)))
+        return StrictJSONResponse(viewer.sequence(seq(request)))
 
     def series(request: Request) -> Response:
         width = _width(request, None) or 1000
-        return JSONResponse(
+        return StrictJSONResponse(
             viewer.series(seq(request), _float(request, "t0"), _float(request, "t1"), width)
         )
 
     def exposure(request: Request) -> Response:
-        return JSONResponse(viewer.exposure(seq(request), _int(request, "i")))
+        return StrictJSONResponse(viewer.exposure(seq(request), _int(request, "i")))
 
     def frame(request: Request) -> Response:
         fmt = request.query_params.get("format", "png")
@@ -337,12 +366,12 @@ def build_app(source: Source) -> Starlette:
         return image_response(viewer.psf_png(seq(request), _int(request, "i")), "png")
 
     def psf_info(request: Request) -> Response:
-        return JSONResponse({"psf": viewer.psf_info(seq(request), _int(request, "i"))})
+        return StrictJSONResponse({"psf": viewer.psf_info(seq(request), _int(request, "i"))})
 
     def corners(request: Request) -> Response:
         method = request.query_params.get("method", "harris")
         which = request.query_params.get("which", "blurred")
-        return JSONResponse(viewer.corners(seq(request), _int(request, "i"), method, which))
+        return StrictJSONResponse(viewer.corners(seq(request), _int(request, "i"), method, which))
 
     async def lbds_error(request: Request, exc: Exception) -> Response:
         status = 404 if "out of range" in str(exc) or "no sequence" in str(exc) else 400
