@@ -147,8 +147,8 @@ def sync_plot(
         (axes[0], "gyro_before", "before: frames at their receive time, no exposure model"),
         (axes[1], "gyro_after", "after: synchronised exposure windows"),
     ):
-        gyro = np.rad2deg(np.linalg.norm(curves[key], axis=1))
-        ax.plot(t, gyro, color="tab:red", lw=0.9, label=f"from {gyro}")
+        predicted = np.rad2deg(np.linalg.norm(curves[key], axis=1))
+        ax.plot(t, predicted, color="tab:red", lw=0.9, label=f"from {gyro}")
         ax.plot(t, image, color="tab:blue", lw=0.9, label="from the images")
         ax.set_title(label, fontsize=10)
         ax.set_ylabel("rotation per frame [deg]")

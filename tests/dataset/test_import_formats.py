@@ -11,6 +11,7 @@ frames' mean device time is 0.455 ms off the truth from each bag, 0.458 ms from 
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import urllib.error
@@ -193,8 +194,19 @@ def test_lbds_view_of_an_imported_recording_and_its_split(
 
     recording = tmp_path / "V101.mcap"
     recording.symlink_to(imported["asl"])
-    done = _lbds("sync", recording, "--out", tmp_path / "V101.sync.json")
+    rc = tmp_path / "matplotlibrc"
+    rc.write_text("svg.fonttype: none\n")  # the plot's words stay words in the SVG
+    plot = tmp_path / "sync.svg"
+    done = subprocess.run(
+        [LBDS, "sync", str(recording), "--out", str(tmp_path / "V101.sync.json"),
+         "--plot", str(plot)],
+        capture_output=True, text=True, timeout=300, check=False,
+        env={**os.environ, "MATPLOTLIBRC": str(rc)},
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
     assert "timing model: gyro" in done.stdout
+    svg = plot.read_text()  # the gyro's own name in the legend and title, not "FOG"
+    assert "from /imu/data" in svg and "camera against /imu/data" in svg and "FOG" not in svg
     with BackgroundViewer(recording) as viewer:
         status, body = _get(viewer.url + "api/info")
         assert status == 200, body
