@@ -213,6 +213,7 @@ def test_lbds_view_of_an_imported_recording_and_its_split(
         info = _strict_json(body)
         assert not any("no gyro" in note or "no imu" in note for note in info["notes"]), info
         assert info["sequences"][0]["attrs"]["synchronised"] is True
+        assert info["sequences"][0]["attrs"]["timing_model"] == "gyro"
         status, body = _get(viewer.url + "api/sequence")
         assert status == 200, body
         streams = _strict_json(body)

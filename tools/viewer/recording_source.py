@@ -252,6 +252,8 @@ class RecordingSource(Source):
         attrs["frames"] = int(exposure.shape[0])
         attrs["exposure_ms"] = round(float(np.median(exposure[:, 1] - exposure[:, 0])) * 1e3, 3)
         attrs["synchronised"] = self.sync is not None
+        if self.sync is not None:
+            attrs["timing_model"] = str(self.sync.get("timing_model", ""))
         return attrs
 
     def _fog(
