@@ -18,10 +18,11 @@ Steps (:func:`synchronise` runs them on a recording; every other function is pur
    the two exposures' centroids (the image "position" of a blurred frame is its orientation
    averaged over the exposure window; with a rolling shutter, over the window of the pair's
    tracked rows). The gyro is the FOG, else the 3DM-GX1, or any ``sensor_msgs/msg/Imu`` topic
-   (``gyro_topic``; :func:`lbds.dataset.sync_streams.rotation_source`). Frames the gyro record
-   does not cover over the search are left out of it (never a prediction held past the record's
-   end). A coarse search of the shift over ±0.5 s, then a sub-millisecond parabolic refinement,
-   aligns them; a moving-block bootstrap over the frame pairs gives the 95 % interval
+   (``gyro_topic``; :func:`lbds.dataset.sync_streams.rotation_source`). A frame pair takes part
+   at every candidate shift at which the gyro record covers it (never a prediction held past the
+   record's end; the cost is the mean over the pairs each shift has). A coarse-to-fine search of
+   the shift over ±2 s (``search_s``), then a sub-millisecond parabolic refinement, aligns them;
+   a moving-block bootstrap over the frame pairs gives the 95 % interval
    (:func:`lbds.dataset.gyro_alignment.bootstrap_shift`). Without evidence for one shift (too
    few tracked pairs, no distinct minimum, an optimum at the window's edge, an interval wider
    than a quarter frame) synchronising refuses (:mod:`lbds.dataset.sync_checks`) rather than
@@ -67,7 +68,7 @@ Without a rotation source, synchronising refuses unless the caller names ``envel
 
 import logging
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -81,15 +82,16 @@ from lbds.dataset.gyro_alignment import (
     ShiftFit,
     align_shift,
     estimate_exposure,
+    frames_window,
     gyro_covers,
     pair_starts,
     pair_weights,
     predicted_rotations,
+    shift_coverage,
 )
 from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.rail_sync import RailCameraFit, rail_camera
 from lbds.dataset.sync_checks import (
-    EDGE_MARGIN_S,
     check_pairs,
     check_shift,
     refuse_without_images,
@@ -123,10 +125,6 @@ __all__ = ["TIMING_MODELS", "SyncResult", "synchronise"]
 
 log = logging.getLogger(__name__)
 
-#: Margin of the refinement around the coarse optimum (its ±3 ms fine search, the bootstrap's
-#: ±10 ms fine grid): frame pairs the gyro covers within it take part in the refinement.
-REFINE_MARGIN_S = 0.02
-
 #: The timing models a caller may name (module docstring); ``rail`` is a rail set's own.
 TIMING_MODELS = ("gyro", "envelope", "stamp")
 
@@ -138,7 +136,7 @@ def synchronise(
     recording_path: str | Path,
     *,
     exposure_start_offset_s: float = 0.0,
-    search_s: float = 0.5,
+    search_s: float = 2.0,
     image_scale: float = 0.5,
     exposure_tolerance_s: float = 0.005,
     calibration: Mapping[str, Any] | Calibration | None = None,
@@ -263,13 +261,34 @@ def synchronise(
     start_offset = cam.offset_s - exposure
     aligned = _Alignment()
     if tracker is not None and source is not None:
-        gyro = angle_track(recording_path, source, streams, fits, record, origin_ns)
+        # An IMU's bias: its mean rate over the frames' exposure span (export's, once the
+        # shift places the frames; found with the first guess, then again at the shift).
+        window = frames_window(base_starts, base_starts + exposure + excess)
+        gyro = angle_track(
+            recording_path, source, streams, fits, record, origin_ns, bias_window_s=window
+        )
         if source.kind != "fog":
             notes.append(f"camera timed against the angular velocity of {source.topic}")
         aligned = _align_images(
             recording_path, tracker, streams, gyro, source, base_starts,
             exposure=exposure, fps=fps, search_s=search_s, notes=notes,
         )  # fmt: skip
+        assert aligned.shift is not None
+        moved = aligned.shift.start_offset_s
+        if source.kind != "fog" and abs(moved) > 1e-3:
+            window = (window[0] + moved, window[1] + moved)
+            gyro = angle_track(
+                recording_path, source, streams, fits, record, origin_ns, bias_window_s=window
+            )
+            aligned = _align_images(
+                recording_path, tracker, streams, gyro, source, base_starts,
+                exposure=exposure, fps=fps, search_s=search_s, notes=[],
+            )  # fmt: skip
+        if source.kind != "fog":
+            notes.append(
+                f"{source.label} bias: its mean rate over the frames' span {window[0]:.2f} … "
+                f"{window[1]:.2f} s"
+            )
         if abs(aligned.exposure_s - exposure) > exposure_tolerance_s:
             notes.append(
                 f"images suggest {aligned.exposure_s * 1e3:.1f} ms exposure, camera reports "
@@ -432,12 +451,13 @@ def _align_images(
 ) -> _Alignment:
     """Match images to frame info, align their rotations with the gyro's, estimate the exposure.
 
-    Frames whose exposure window (to the rolling shutter's last row), widened by the search
-    margin ``search_s`` on both sides, the gyro record does not cover are left out of the search
-    (``frames["outside_gyro_search"]``): holding the record's last angle there would predict no
-    rotation where the images show one (a false 15° spike on a real clip). Once the optimum is
-    found, the refinement takes back those covered within ±:data:`REFINE_MARGIN_S` of it; the
-    rest are counted as ``frames["outside_gyro"]`` (and a note).
+    A frame pair takes part at every candidate shift at which the gyro record covers its two
+    exposure windows (:func:`lbds.dataset.gyro_alignment.shift_coverage`), never with a
+    prediction held past the record's end (holding the record's last angle would predict no
+    rotation where the images show one: a false 15° spike on a real clip). ``frames`` counts
+    those the record covers at every shift of the search (``pairs_covered_whole_search``), the
+    frames outside it at the widest shift (``outside_gyro_search``) and at the optimum
+    (``outside_gyro``, and a note).
 
     Args:
         gyro: the rotation source's angles in camera axes on host time.
@@ -471,10 +491,13 @@ def _align_images(
         hi = starts + shift_s + exposure + last_row_s + margin_s
         return int(np.count_nonzero((lo < gyro.t_s[0]) | (hi > gyro.t_s[-1])))
 
-    all_measured = measured.copy()
-    measured[~covered] = np.nan
-    tracked = int(np.count_nonzero(np.all(np.isfinite(all_measured), axis=1)))
-    usable = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
+    tracked = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
+    # Pairs the record covers at some shift of the search (each takes part at every shift
+    # whose prediction it has: gyro_alignment.shift_coverage).
+    reach = gyro_covers(gyro, windows, exposure_s=exposure, margin_s=0.0) | np.any(
+        shift_coverage(gyro, windows, np.array([-search_s, search_s]), exposure), axis=0
+    )
+    usable = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1) & reach))
     frames = {
         "matched": int(match.frame_ids.size),
         "left_out": match.left_out,
@@ -484,42 +507,26 @@ def _align_images(
         "pairs": int(measured.shape[0]) - gaps,
         "pairs_tracked": tracked,
         "outside_gyro_search": outside(0.0, search_s),
+        "pairs_covered_whole_search": int(np.count_nonzero(covered)),
     }
     check_pairs(
         path, tracked=usable, pairs=frames["pairs"], spread=tracker.spread,
-        left_out=match.left_out, outside_gyro=frames["outside_gyro_search"],
+        left_out=match.left_out, outside_gyro=int(np.count_nonzero(~reach)),
     )  # fmt: skip
     shift = align_shift(
         gyro, measured, windows, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps
     )
-    # The pairs near the record's ends left out for the whole search come back for the refinement
-    # once the optimum is known: the gyro covers them at every shift within ±REFINE_MARGIN_S.
-    near = gyro_covers(
-        gyro, windows + shift.start_offset_s, exposure_s=exposure, margin_s=REFINE_MARGIN_S
-    )
-    if np.count_nonzero(near & ~covered & np.all(np.isfinite(all_measured), axis=1)):
-        measured = np.where(near[:, None], all_measured, np.nan)
-        local = align_shift(
-            gyro, measured, windows + shift.start_offset_s, exposure_s=exposure,
-            search_s=REFINE_MARGIN_S - EDGE_MARGIN_S, frame_period_s=1.0 / fps,
-        )  # fmt: skip
-        shift = replace(
-            local,
-            start_offset_s=shift.start_offset_s + local.start_offset_s,
-            ci_low_s=shift.start_offset_s + local.ci_low_s,
-            ci_high_s=shift.start_offset_s + local.ci_high_s,
-            peak_ratio=shift.peak_ratio,  # judged over the whole search, above
-        )
-    # Judged after the refinement: the peak ratio is the whole search's, the interval and the
-    # correlation those of every pair the gyro covers near the optimum (a short recording keeps
-    # few pairs for the whole search: 16 of a 2.7 s one, whose bootstrap then strays 50 ms).
     check_shift(
         path, shift_s=shift.start_offset_s, search_s=search_s, peak_ratio=shift.peak_ratio,
         correlation=shift.correlation, n_pairs=shift.n_pairs, gyro=source.label,
         rotation_key=source.rotation_key, ci_s=(shift.ci_low_s, shift.ci_high_s),
         frame_period_s=1.0 / fps,
     )  # fmt: skip
-    frames["outside_gyro"] = outside(shift.start_offset_s, REFINE_MARGIN_S)
+    at_optimum = gyro_covers(
+        gyro, windows + shift.start_offset_s, exposure_s=exposure, margin_s=0.0
+    )
+    frames["outside_gyro"] = outside(shift.start_offset_s, 0.0)
+    measured = np.where(at_optimum[:, None], measured, np.nan)
     frames["pairs_used"] = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))
     if frames["outside_gyro"]:
         note = (

@@ -27,6 +27,7 @@ error of the alignment alone (the FOG map's own error removed), mean |error| ove
 """
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,18 +71,61 @@ class ShiftFit:
     bootstrap_std_s: float = float("nan")
 
 
-def without_mean_rate(t_s: FloatArray, rate: FloatArray) -> FloatArray:
-    """A MEMS gyro's rates less their mean over the record (taken as its bias), (M, 3).
+def gyro_bias(
+    t_s: FloatArray, rate: FloatArray, *, window_s: tuple[float, float] | None = None
+) -> FloatArray:
+    """A MEMS gyro's bias: its mean rate over the window where its rates are used, (3,).
 
-    ``lbds sync`` and ``lbds export`` remove the same bias, the record's trapezoid mean, from an
-    IMU's rates before turning them into rotations (a walk with no net turn over the record).
+    The window is the frames' exposure span (``lbds sync`` and ``lbds export`` pass the same,
+    :func:`frames_window`): a bias taken over a long record (mostly flight) is off over the
+    frames' few seconds (EuRoC V1_01: 0.005 rad/s over 4.7 s, against a motion of 0.02° per
+    frame). A mean over the frames' own span takes the bias as what the rates add up to there,
+    right for a camera with no net turn over it (a still MAV, a walk). Without a window, or one
+    holding fewer than two samples, the record's trapezoid mean.
 
     Args:
         t_s: (M,) ascending seconds; rate: (M, 3) rad/s.
+        window_s: the span (start, end), s, on ``t_s``'s timeline.
     """
-    if t_s.size < 2:
+    t = np.asarray(t_s, dtype=float)
+    rate = np.asarray(rate, dtype=float)
+    if t.size < 2:
+        return np.zeros(rate.shape[1])
+    if window_s is not None:
+        lo, hi = max(window_s[0], float(t[0])), min(window_s[1], float(t[-1]))
+        inside = (t > lo) & (t < hi)
+        if hi > lo and np.count_nonzero(inside) >= 2:
+            tw = np.concatenate([[lo], t[inside], [hi]])
+            rw = np.stack([np.interp(tw, t, rate[:, i]) for i in range(rate.shape[1])], 1)
+            rw[1:-1] = rate[inside]
+            return np.asarray(np.trapezoid(rw, tw, axis=0) / (hi - lo), dtype=float)
+    return np.asarray(np.trapezoid(rate, t, axis=0) / (t[-1] - t[0]), dtype=float)
+
+
+def frames_window(starts_s: FloatArray, ends_s: FloatArray) -> tuple[float, float]:
+    """The frames' exposure span (first start, last end), s: where a gyro's bias is fitted.
+
+    Args:
+        starts_s, ends_s: (N,) the frames' exposure starts and ends on the host timeline.
+    """
+    return float(np.min(starts_s)), float(np.max(ends_s))
+
+
+def without_mean_rate(
+    t_s: FloatArray, rate: FloatArray, *, window_s: tuple[float, float] | None = None
+) -> FloatArray:
+    """A MEMS gyro's rates less their bias (:func:`gyro_bias` over ``window_s``), (M, 3).
+
+    ``lbds sync`` and ``lbds export`` remove the same bias, fitted over the frames' exposure
+    span (:func:`frames_window`), before turning an IMU's rates into rotations.
+
+    Args:
+        t_s: (M,) ascending seconds; rate: (M, 3) rad/s.
+        window_s: the span the bias is fitted over; None: the whole record.
+    """
+    if np.asarray(t_s).size < 2:
         return rate
-    return rate - np.trapezoid(rate, t_s, axis=0) / (t_s[-1] - t_s[0])
+    return rate - gyro_bias(t_s, rate, window_s=window_s)
 
 
 @dataclass(frozen=True)
@@ -118,19 +162,20 @@ class AngleTrack:
         r_camera_gyro: FloatArray,
         *,
         remove_mean: bool = True,
+        bias_window_s: tuple[float, float] | None = None,
     ) -> "AngleTrack":
         """From a rate gyro (an IMU): host times (M,), angular velocity about its axes (M, 3).
 
         The rates are turned into camera axes and integrated (trapezoid). A MEMS gyro's bias
         (the 3DM-GX1's is some 0.3 °/s) would add ``bias · Δt`` to every frame pair's predicted
-        rotation; with ``remove_mean`` the record's mean rate is taken as the bias and removed,
-        which is right for a walk with no net turn over the record.
+        rotation; with ``remove_mean`` the mean rate over ``bias_window_s`` (the frames'
+        exposure span; None: the record) is taken as the bias and removed (:func:`gyro_bias`).
         """
         order = np.argsort(t_host_s)
         t = np.asarray(t_host_s, dtype=float)[order]
         rate = np.asarray(rate_rad_s, dtype=float)[order] @ np.asarray(r_camera_gyro).T
         if remove_mean:
-            rate = without_mean_rate(t, rate)
+            rate = without_mean_rate(t, rate, window_s=bias_window_s)
         steps = 0.5 * (rate[1:] + rate[:-1]) * np.diff(t)[:, None]
         angle = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
         return cls.from_fog(t, angle, np.eye(3))
@@ -197,6 +242,33 @@ def gyro_covers(
     return np.asarray((lo >= gyro.t_s[0]) & (hi <= gyro.t_s[-1]), dtype=bool)
 
 
+def shift_coverage(
+    gyro: AngleTrack, base_starts_s: FloatArray, shifts_s: FloatArray, exposure_s: float
+) -> NDArray[np.bool_]:
+    """Which frame pairs the gyro record covers at each candidate shift, (S, N − 1).
+
+    A pair takes part at a shift when both its windows, moved by it, lie inside the record
+    (:func:`gyro_covers` with no margin): a pair near an end of the record counts at every shift
+    whose prediction it has, so a turn in the record's last half second still fixes the shift.
+
+    Args:
+        base_starts_s: (N,) or (N − 1, 2) window starts as :func:`predicted_rotations` takes them.
+        shifts_s: (S,) candidate shifts, s.
+    """
+    starts = np.asarray(base_starts_s, dtype=float)
+    if starts.ndim == 1:
+        starts = np.stack([starts[:-1], starts[1:]], axis=1)
+    lo = np.min(starts, axis=1)[None, :] + np.asarray(shifts_s, dtype=float)[:, None]
+    hi = np.max(starts, axis=1)[None, :] + exposure_s + np.asarray(shifts_s, dtype=float)[:, None]
+    return np.asarray((lo >= gyro.t_s[0]) & (hi <= gyro.t_s[-1]), dtype=bool)
+
+
+#: Fewest of the pairs with weight that a candidate shift must cover, as a fraction of the most
+#: any shift covers: a shift that keeps only a few pairs is no candidate (its mean cost rests on
+#: too little).
+MIN_COVERED_FRACTION = 0.5
+
+
 def _cost(
     gyro: AngleTrack,
     measured: FloatArray,
@@ -214,6 +286,10 @@ def _cost(
     axis of the prediction is scaled by its least-squares gain first, so a systematic
     under-estimate of the image rotation (parallax, blur) does not bias the shift.
 
+    At each shift only the pairs the gyro record covers there take part (:func:`shift_coverage`)
+    and the cost is their mean; a shift covering fewer than :data:`MIN_COVERED_FRACTION` of the
+    most covered gets ``inf``.
+
     With ``robust_chi2`` the weights are inverse variances and each pair's normalised squared
     residual ``q = Σ w r²`` enters through Tukey's biweight, ``ρ(q) = c²/3 · (1 − (1 − q/c²)³)``
     for ``q < c² = robust_chi2`` and ``c²/3`` beyond: a pair is an outlier or not at each shift
@@ -223,18 +299,24 @@ def _cost(
     out = np.empty(shifts_s.shape[0])
     w = weights if weights.ndim == 2 else weights[:, None]
     used = np.any(w > 0, axis=1)
-    total = max(float(np.sum(w)), 1e-300)
+    cover = shift_coverage(gyro, base_starts_s, shifts_s, exposure_s) & used[None, :]
+    counts = np.count_nonzero(cover, axis=1)
+    least = MIN_COVERED_FRACTION * max(int(np.max(counts, initial=0)), 1)
     for k, shift in enumerate(shifts_s):
+        if counts[k] < least or counts[k] == 0:
+            out[k] = np.inf
+            continue
+        wk = w * cover[k][:, None]
         pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
         if fit_gain:
-            gain = np.sum(w * measured * pred, 0) / np.maximum(np.sum(w * pred * pred, 0), 1e-30)
+            gain = np.sum(wk * measured * pred, 0) / np.maximum(np.sum(wk * pred * pred, 0), 1e-30)
             pred = pred * np.clip(gain, 0.0, None)
         r = measured - pred
         if robust_chi2 is None:
-            out[k] = float(np.sum(w * r * r) / total)
+            out[k] = float(np.sum(wk * r * r) / max(float(np.sum(wk)), 1e-300))
             continue
-        q = np.minimum(np.sum(w * r * r, axis=1)[used] / robust_chi2, 1.0)
-        out[k] = float(robust_chi2 / 3 * np.mean(1.0 - (1.0 - q) ** 3)) if q.size else 0.0
+        q = np.minimum(np.sum(w * r * r, axis=1)[cover[k]] / robust_chi2, 1.0)
+        out[k] = float(robust_chi2 / 3 * np.mean(1.0 - (1.0 - q) ** 3))
     return out
 
 
@@ -247,14 +329,71 @@ def _pair_losses(
     weights: FloatArray,
     robust_chi2: float,
 ) -> FloatArray:
-    """Each pair's Tukey-biweight loss ``ρ(Σ w r²)`` at each shift (as :func:`_cost`), (S, P)."""
+    """Each pair's Tukey-biweight loss ``ρ(Σ w r²)`` at each shift (as :func:`_cost`), (S, P);
+    NaN where the gyro record does not cover the pair at that shift."""
     w = weights if weights.ndim == 2 else weights[:, None]
     out = np.empty((shifts_s.shape[0], measured.shape[0]))
     for k, shift in enumerate(shifts_s):
         r = measured - predicted_rotations(gyro, base_starts_s + shift, exposure_s)
         q = np.minimum(np.sum(w * r * r, axis=1) / robust_chi2, 1.0)
         out[k] = robust_chi2 / 3 * (1.0 - (1.0 - q) ** 3)
+    out[~shift_coverage(gyro, base_starts_s, shifts_s, exposure_s)] = np.nan
     return out
+
+
+#: Margin around the coarse optimum within which the gyro must cover a pair for it to take part
+#: in the sub-millisecond refinement (its ±3 ms grid and more).
+REFINE_MARGIN_S = 0.02
+
+#: Half-width within which the search steps at its fine step throughout (a frame-rate camera
+#: against its host stamps, the search before it widened to ±2 s); beyond, coarse to fine.
+DENSE_SEARCH_S = 0.5
+
+
+def search_grid(
+    cost: Callable[[FloatArray], FloatArray],
+    *,
+    search_s: float,
+    step_s: float,
+    coarse_factor: int = 4,
+    minima: int = 5,
+) -> tuple[FloatArray, FloatArray]:
+    """Coarse to fine: the cost at every ``step_s`` within ±:data:`DENSE_SEARCH_S`, at every
+    ``coarse_factor · step_s`` beyond it up to ±``search_s``, then at every ``step_s`` within
+    ±2 coarse steps of the ``minima`` lowest local minima found beyond.
+
+    Args:
+        cost: the cost of an array of shifts, (S,) → (S,).
+        search_s: the search's half-width, s; step_s: its fine step, s.
+
+    Returns:
+        The shifts evaluated (ascending) and their costs, (S,) each.
+    """
+    dense_s = min(search_s, DENSE_SEARCH_S)
+    dense = np.arange(-dense_s, dense_s + step_s / 2, step_s)
+    if search_s <= DENSE_SEARCH_S + 1e-9:
+        return dense, cost(dense)
+    coarse_step = coarse_factor * step_s
+    outer = np.arange(dense_s + coarse_step, search_s + coarse_step / 2, coarse_step)
+    coarse = np.concatenate([-outer[::-1], dense, outer])
+    c = cost(coarse)
+    finite = np.isfinite(c)
+    lower = np.r_[True, c[1:] <= c[:-1]] & np.r_[c[:-1] <= c[1:], True] & finite
+    lower &= np.abs(coarse) > dense_s
+    picks = np.flatnonzero(lower)
+    picks = picks[np.argsort(c[picks])][:minima]
+    fine_all = np.arange(-search_s, search_s + step_s / 2, step_s)
+    near = np.zeros(fine_all.size, dtype=bool)
+    for k in picks:
+        near |= np.abs(fine_all - coarse[k]) <= 2 * coarse_step + 1e-12
+    near &= np.abs(fine_all) > dense_s + 1e-9
+    extra = fine_all[near]
+    shifts = np.concatenate([coarse, extra])
+    costs = np.concatenate([c, cost(extra)])
+    order = np.argsort(shifts, kind="stable")
+    shifts, costs = shifts[order], costs[order]
+    keep = np.r_[True, np.diff(shifts) > 1e-9]
+    return shifts[keep], costs[keep]
 
 
 def bootstrap_shift(
@@ -300,18 +439,26 @@ def bootstrap_shift(
         return float("nan"), float("nan"), float("nan")
     meas = np.where(valid[:, None], measured, 0.0)
     step = 2 * coarse_step_s  # far from the estimate a replicate's minimum needs no finer grid
-    coarse = np.arange(-search_s, search_s + step / 2, step)
+    dense_s = min(search_s, DENSE_SEARCH_S)
+    outer = np.arange(dense_s + 2 * step, search_s + step, 2 * step)  # coarser still beyond
+    coarse = np.concatenate([-outer[::-1], np.arange(-dense_s, dense_s + step / 2, step), outer])
     fine = shift_s + np.arange(-0.01, 0.01 + 5e-5, 1e-4)
     grid = np.unique(np.concatenate([coarse, fine]))
     losses = _pair_losses(gyro, meas, base_starts_s, grid, exposure_s, weights, robust_chi2)
     losses = losses[:, used]
+    covered = np.isfinite(losses)
+    losses = np.where(covered, losses, 0.0)
     rng = np.random.default_rng(seed)
     block = max(1, min(block_pairs, used.size))
     n_blocks = -(-used.size // block)
     first = rng.integers(0, used.size - block + 1, (replicates, n_blocks))
     drawn = (first[:, :, None] + np.arange(block)).reshape(replicates, -1)[:, : used.size]
     counts = np.stack([np.bincount(row, minlength=used.size) for row in drawn])
-    costs = counts @ losses.T  # (B, S)
+    # Each replicate's mean loss over the drawn pairs the record covers at each shift.
+    n_cover = counts @ covered.T.astype(float)
+    least = MIN_COVERED_FRACTION * np.max(n_cover, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        costs = np.where(n_cover >= np.maximum(least, 1), (counts @ losses.T) / n_cover, np.inf)
     shifts = np.empty(replicates)
     for b in range(replicates):
         k = int(np.argmin(costs[b]))
@@ -365,8 +512,10 @@ def _residuals_and_noise_weights(
 ) -> tuple[FloatArray, FloatArray]:
     """The rotation residuals (N − 1, 3; 0 where NaN) and :func:`pair_noise_weights`."""
     valid = np.all(np.isfinite(measured), axis=1)
+    valid &= gyro_covers(gyro, starts_s, exposure_s=exposure_s, margin_s=0.0)
     meas = np.where(valid[:, None], measured, 0.0)
     r = meas - predicted_rotations(gyro, starts_s, exposure_s)
+    r[~valid] = 0.0
     if not valid.any():
         return r, np.zeros_like(meas)
     flat = np.asarray(starts_s, dtype=float).ravel()
@@ -446,18 +595,32 @@ def align_shift(
     valid = np.all(np.isfinite(measured), axis=1)
     weights = valid.astype(float)
     meas = np.where(valid[:, None], measured, 0.0)
-    shifts = np.arange(-search_s, search_s + coarse_step_s / 2, coarse_step_s)
-    coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, weights)
+
+    def search(w: FloatArray, robust: float | None) -> tuple[FloatArray, FloatArray]:
+        return search_grid(
+            lambda sh: _cost(gyro, meas, base_starts_s, sh, exposure_s, w, robust_chi2=robust),
+            search_s=search_s,
+            step_s=coarse_step_s,
+        )
+
+    shifts, coarse = search(weights, None)
     best = float(shifts[np.argmin(coarse)])
     # Weigh the axes and pairs by their noise around that first optimum, search again with a
     # robust cost that judges each pair by its residual at every candidate shift.
     cut = 3 * biweight_sigmas**2
     for _ in range(2):
         noise = pair_noise_weights(gyro, measured, base_starts_s + best, exposure_s=exposure_s)
-        coarse = _cost(gyro, meas, base_starts_s, shifts, exposure_s, noise, robust_chi2=cut)
+        shifts, coarse = search(noise, cut)
         best = float(shifts[np.argmin(coarse)])
 
-    noise = pair_noise_weights(gyro, measured, base_starts_s + best, exposure_s=exposure_s)
+    # The refinement's pairs are those the record covers within ±REFINE_MARGIN_S of the coarse
+    # optimum, one set for its whole grid: a pair entering or leaving within it would make the
+    # cost the parabola is fitted to jump.
+    fixed = gyro_covers(gyro, base_starts_s + best, exposure_s=exposure_s, margin_s=REFINE_MARGIN_S)
+    noise = pair_noise_weights(
+        gyro, np.where(fixed[:, None], measured, np.nan), base_starts_s + best,
+        exposure_s=exposure_s,
+    )  # fmt: skip
     local = np.arange(best - 3 * coarse_step_s, best + 3 * coarse_step_s + 1e-12, 1e-4)
     fine = _cost(gyro, meas, base_starts_s, local, exposure_s, noise, robust_chi2=cut)
     centre = float(local[np.argmin(fine)])
@@ -474,6 +637,7 @@ def align_shift(
     corr = float(np.sum(meas[w] * pred[w]) / np.sqrt(np.sum(meas[w] ** 2) * np.sum(pred[w] ** 2)))
     far = np.abs(shifts - shift) > frame_period_s / 4
     coarse_w = _cost(gyro, meas, base_starts_s, shifts[far], exposure_s, weights)
+    coarse_w = coarse_w[np.isfinite(coarse_w)]
     best_cost = float(_cost(gyro, meas, base_starts_s, np.array([shift]), exposure_s, weights)[0])
     h = 1e-4
     jac = (

@@ -128,8 +128,13 @@ def angle_track(
     fits: dict[str, ClockFit],
     calibration: dict[str, Any],
     origin_ns: int,
+    *,
+    bias_window_s: tuple[float, float] | None = None,
 ) -> AngleTrack:
     """The rotation source's angles in camera axes on the host timeline.
+
+    An IMU's bias is its mean rate over ``bias_window_s`` (the frames' exposure span,
+    :func:`lbds.dataset.gyro_alignment.frames_window`, as export removes it).
 
     Raises:
         CalibrationMissing: the calibration has no rotation for its axes.
@@ -139,7 +144,7 @@ def angle_track(
     t, samples = gyro_sample_times(path, source, streams, clocks, origin_ns)
     if source.kind == "fog":
         return AngleTrack.from_fog(t, samples, rotation)
-    return AngleTrack.from_rates(t, samples, rotation)
+    return AngleTrack.from_rates(t, samples, rotation, bias_window_s=bias_window_s)
 
 
 def imu_message_seconds(stream: ImuMessageStream, origin_ns: int, *, label: str) -> FloatArray:

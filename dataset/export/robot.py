@@ -42,7 +42,7 @@ from lbds.dataset.exposure_motion import (
     plane_depths,
     robot_exposure_motion,
 )
-from lbds.dataset.gyro_alignment import without_mean_rate
+from lbds.dataset.gyro_alignment import frames_window, without_mean_rate
 from lbds.dataset.timeline import Timeline, iter_images
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
@@ -150,7 +150,8 @@ def _gyro_track(recording: Path, timeline: Timeline, notes: list[str]) -> tuple[
     """The camera's rotation over the run from the timeline's rotation source (the one rule:
     the FOG, else the 3DM-GX1, else the only ``sensor_msgs/msg/Imu`` topic, or the sync's),
     turned into camera axes by its ``R_camera_<stream>``: the FOG's integrated angles as they
-    are, an IMU's rates less their mean over the record (the bias the sync removes too).
+    are, an IMU's rates less their mean over the frames' exposure span (the bias the sync
+    removes too: :func:`~lbds.dataset.gyro_alignment.gyro_bias` over the same span).
 
     Raises:
         RecordingError: no rotation source, or too few of its samples.
@@ -171,8 +172,12 @@ def _gyro_track(recording: Path, timeline: Timeline, notes: list[str]) -> tuple[
     t = data["t"]
     keep = np.concatenate([[True], np.diff(t) > 0])
     t, rates = t[keep], data["angular_velocity_rad_s"][keep] @ R.T
-    notes.append(f"rotation from {source.topic} (no FOG), its mean rate removed as its bias")
-    return GyroTrack.from_rates(t, without_mean_rate(t, rates)), source.label
+    window = frames_window(timeline.frames.t_exposure[:, 0], timeline.frames.t_exposure[:, 1])
+    notes.append(
+        f"rotation from {source.topic} (no FOG), its mean rate over the frames' span "
+        f"({window[0]:.2f} … {window[1]:.2f} s) removed as its bias"
+    )
+    return GyroTrack.from_rates(t, without_mean_rate(t, rates, window_s=window)), source.label
 
 
 def _sharp_file(recording: Path, frame_ids: NDArray[np.int64], notes: list[str]) -> Path | None:
