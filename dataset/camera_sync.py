@@ -148,8 +148,8 @@ def synchronise(
     Images are matched with their frame info by frame id (:mod:`lbds.dataset.frame_match`);
     frames that lack one of the two are left out and counted (``frames_left_out``, a note).
     The images' rotations are compared with the FOG's, or without a FOG (or with
-    ``gyro_topic``) with an IMU's angular velocity; without any gyro the camera's offset comes
-    from its receive envelope (a note says so).
+    ``gyro_topic``) with an IMU's angular velocity; without any gyro synchronising refuses
+    unless ``timing`` names ``envelope`` or ``stamp`` (module docstring, "Timing models").
 
     Args:
         recording_path: the ``.mcap``.
@@ -428,7 +428,8 @@ def _rail_frames(
 
 @dataclass(frozen=True)
 class _Alignment:
-    """What the images add to the camera's timing (empty: the envelope fallback)."""
+    """What the images add to the camera's timing (empty: a named ``envelope`` or ``stamp``
+    model)."""
 
     shift: ShiftFit | None = None
     exposure_s: float = float("nan")

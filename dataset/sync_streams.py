@@ -79,7 +79,7 @@ def fit_sensor_clocks(
 def rotation_source(
     path: str | Path, rec: Recording, gyro_topic: str | None
 ) -> RotationSource | None:
-    """The rotation source of a robot recording, None when it has none (envelope fallback) or
+    """The rotation source of a robot recording, None when it has none (a named timing model) or
     too few frame infos to time against it.
 
     Raises:
