@@ -168,7 +168,7 @@ def read_timeline(
 
 def exposure_lengths(reported_s: NDArray[Any], camera: Mapping[str, Any]) -> FloatArray:
     """Each frame's exposure length, s: its own frame info's where the sync kept the camera's
-    report (a camera whose exposure changes, ``lbds record --adaptive-exposure``), else the sync
+    report (a camera whose exposure changes: the recorder's adaptive exposure), else the sync
     result's one length.
 
     Args:

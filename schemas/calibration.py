@@ -32,7 +32,8 @@ def _matrix(record: Mapping[str, Any], key: str, shape: tuple[int, ...], source:
     if value.shape != shape:
         raise RecordingError(
             f"{source}: calibration {key} has shape {value.shape}, expected {shape}; fix the "
-            "calibration record (lbds export --calibration FILE overrides it)"
+            "calibration record, or give a calibration file that replaces it",
+            remedy="calibration",
         )
     if not np.all(np.isfinite(value)):
         raise RecordingError(f"{source}: calibration {key} holds NaN or infinity")
@@ -126,7 +127,7 @@ def with_overrides(
 ) -> dict[str, Any]:
     """A recording's calibration record with the fields of each file laid over it, in order.
 
-    This is ``--calibration FILE`` of ``lbds sync`` and ``lbds export``: a ``camera.yaml`` from
+    What ``lbds sync`` and ``lbds export`` lay over a recording's record: a ``camera.yaml`` from
     ``lbds calibrate camera`` replaces the camera fields, a ``rig-calibration.yaml`` from
     ``lbds calibrate camera-imu`` the ``R_camera_*`` rotations. Camera fields travel together: a
     file with a ``camera_matrix`` but no ``lens_model``/``distortion``/``line_delay_s`` resets

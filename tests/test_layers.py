@@ -79,9 +79,6 @@ QUOTED_IMPORT = re.compile(r"from\s+lbds[\w.]*\s+import\s+\(?[^)\n]*?(?<![\w.])(
 #: test is written; their flags and private imports are listed in that work's hand-over. Remove an
 #: entry once its file passes.
 BEING_REWRITTEN = {
-    "schemas/calibration.py",
-    "schemas/recording/reader.py",
-    "dataset/timeline.py",
     "dataset/camera_sync.py",
     "dataset/export/rail.py",
     "dataset/export/robot.py",

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from lbds.schemas.calibration import check_calibration
 from lbds.schemas.errors import LbdsError, RecordingError
-from lbds.schemas.recording.parts import MANIFEST_SUFFIX, resolve_parts
+from lbds.schemas.recording.parts import resolve_parts
 from lbds.schemas.recording.records import chunk_problem
 from lbds.schemas.topics import META_CALIBRATION, META_PART, META_RUN, Topic
 
@@ -72,7 +72,7 @@ def damaged_chunk(path: Path, summary: Summary | None) -> tuple[int, str] | None
 
 def read_error(path: Path, summary: Summary | None, err: BaseException) -> RecordingError:
     """The one-line error for ``err``, met while reading messages of ``path``."""
-    fix = f"`lbds recover {path} --out fixed.mcap` keeps every intact chunk"
+    fix = f"`lbds recover {path}` into a new file keeps every intact chunk"
     found = damaged_chunk(path, summary)
     if found is not None:
         offset, reason = found
@@ -196,8 +196,7 @@ class Recording:
         try:
             for file in found.files:
                 target = self.path if found.manifest is not None else file
-                suffix = MANIFEST_SUFFIX if found.manifest is not None else ".mcap"
-                fix = f"`lbds recover {target} --out fixed{suffix}` rewrites its complete chunks"
+                fix = f"`lbds recover {target}` into a new file rewrites its complete chunks"
                 self._parts.append(_open_part(file, fix=fix))
             if found.manifest is not None or len(self._parts) > 1:
                 self._check_parts()

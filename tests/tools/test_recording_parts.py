@@ -178,7 +178,7 @@ def test_recover_rewrites_every_part_of_a_manifest(split_run: Path, tmp_path: Pa
     manifest = _manifest_copy(split_run, tmp_path)
     last = tmp_path / "run_0002.mcap"
     last.write_bytes(last.read_bytes()[: last.stat().st_size * 2 // 3])  # a crash in part 2
-    with pytest.raises(RecordingError, match=r"lbds recover .*run\.parts\.json --out fixed"):
+    with pytest.raises(RecordingError, match=r"lbds recover .*run\.parts\.json` into a new file"):
         Recording(manifest)
     fixed = tmp_path / "fixed.parts.json"
     result = lbds("recover", str(manifest), "--out", str(fixed))
