@@ -303,14 +303,17 @@ class RigDevices:
 
     def for_topic(self, topic: str, kind: type[D]) -> D:
         """The description of the device recording ``topic``, or the kind's defaults (a
-        recording without one, e.g. an imported one: logged).
+        recording without one: a warning says so).
 
         Raises:
             RecordingError: the device recording it is of another kind.
         """
         found = self.by_topic.get(topic)
         if found is None:
-            log.info("%s: no device description records it; %s defaults", topic, kind.__name__)
+            log.warning(
+                "%s: no device in lbds.rig records it; the defaults of a %s are used",
+                topic, kind.__name__,
+            )  # fmt: skip
             return kind()
         if not isinstance(found, kind):
             raise RecordingError(

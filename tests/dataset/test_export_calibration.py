@@ -169,11 +169,23 @@ def _camera_yaml(recording: Path, path: Path) -> dict[str, Any]:
 def test_export_with_a_calibration_file_stores_its_camera(run_22: Path, tmp_path: Path) -> None:
     record = _camera_yaml(run_22, tmp_path / "camera.yaml")
     out = tmp_path / "SensoRHex.h5"
-    result = subprocess.run(
-        [LBDS, "export", str(run_22), "--split", "SensoRHex", "--out", str(out), "--grid", "3x3",
-         "--calibration", str(tmp_path / "camera.yaml")],
-        capture_output=True, text=True, timeout=900,
+    export = [LBDS, "export", str(run_22), "--split", "SensoRHex", "--out", str(out), "--grid",
+              "3x3", "--calibration", str(tmp_path / "camera.yaml")]  # fmt: skip
+    # the sync file beside the run was made with the recording's calibration: refused
+    result = subprocess.run(export, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 1
+    assert "run22.sync.json: made with another calibration" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    sync = tmp_path / "with-camera.sync.json"
+    made = subprocess.run(
+        [LBDS, "sync", str(run_22), "--calibration", str(tmp_path / "camera.yaml"), "--out",
+         str(sync)],
+        capture_output=True, text=True, timeout=600,
     )  # fmt: skip
+    assert made.returncode == 0, made.stderr
+    result = subprocess.run(
+        [*export, "--sync", str(sync)], capture_output=True, text=True, timeout=900
+    )
     assert result.returncode == 0, result.stderr
     assert "calibration overridden by camera.yaml" in result.stdout
     assert validate_split(out) == []
