@@ -80,9 +80,6 @@ QUOTED_IMPORT = re.compile(r"from\s+lbds[\w.]*\s+import\s+\(?[^)\n]*?(?<![\w.])(
 #: entry once its file passes.
 BEING_REWRITTEN = {
     "dataset/camera_sync.py",
-    "dataset/export/rail.py",
-    "dataset/export/robot.py",
-    "dataset/export/run.py",
 }
 
 

@@ -97,13 +97,13 @@ def sha256_of(path: Path) -> str:
 # --- planning a sequence ------------------------------------------------------------------------
 
 
-def _camera(calibration: dict[str, Any], recording: Path) -> tuple[Camera, tuple[int, int]]:
+def split_camera(calibration: dict[str, Any], recording: Path) -> tuple[Camera, tuple[int, int]]:
     """The recording's camera (lens, shutter) and its image size (width, height)."""
     width, height = (int(v) for v in calibration["image_size"])
     return Camera.from_calibration(calibration, source=str(recording)), (width, height)
 
 
-def _run_attrs(timeline: Timeline, recording: Path) -> dict[str, Any]:
+def run_attrs(timeline: Timeline, recording: Path) -> dict[str, Any]:
     run = timeline.metadata.get(META_RUN, {})
     camera = timeline.sync.get("camera", {})
     return {
@@ -120,7 +120,7 @@ def _run_attrs(timeline: Timeline, recording: Path) -> dict[str, Any]:
     }
 
 
-def _motion_slice(timeline: Timeline, t_exposure: FloatArray) -> dict[str, dict[str, Any]]:
+def motion_slice(timeline: Timeline, t_exposure: FloatArray) -> dict[str, dict[str, Any]]:
     lo = float(t_exposure[:, 0].min()) - MOTION_MARGIN_S
     hi = float(t_exposure[:, 1].max()) + MOTION_MARGIN_S
     out: dict[str, dict[str, Any]] = {}
@@ -130,7 +130,7 @@ def _motion_slice(timeline: Timeline, t_exposure: FloatArray) -> dict[str, dict[
     return out
 
 
-def _trajectories(
+def tile_trajectories(
     camera: Camera,
     motion: ExposureMotion,
     centers: FloatArray,
@@ -154,7 +154,7 @@ def _trajectories(
     return paths - centers.reshape(1, -1, 2)
 
 
-def _bounded(
+def wait_until_at_most(
     pending: list[concurrent.futures.Future[None]], limit: int
 ) -> list[concurrent.futures.Future[None]]:
     """Wait for the oldest jobs until at most ``limit`` are in flight (bounded memory)."""
@@ -163,7 +163,7 @@ def _bounded(
     return pending
 
 
-def _kernel_size(paths: FloatArray) -> int:
+def kernel_size_of(paths: FloatArray) -> int:
     size = psf.kernel_size_for(paths)
     if size > MAX_KERNEL_SIZE:
         log.warning("blur needs %d-px kernels; clipped to %d", size, MAX_KERNEL_SIZE)
@@ -171,7 +171,7 @@ def _kernel_size(paths: FloatArray) -> int:
     return size
 
 
-def _blur_px(paths: FloatArray) -> FloatArray:
+def blur_extents_px(paths: FloatArray) -> FloatArray:
     """(N,) the largest trajectory diameter of each frame over its tiles."""
     n, s, p, _ = paths.shape
     flat = np.transpose(paths, (1, 0, 2, 3)).reshape(s, n * p, 2)

@@ -19,13 +19,13 @@ from lbds.dataset.export.plans import (
     DEFAULT_GRID,
     REST_TRAVEL_M,
     SequencePlan,
-    _blur_px,
-    _camera,
-    _kernel_size,
-    _motion_slice,
-    _run_attrs,
-    _trajectories,
+    blur_extents_px,
+    kernel_size_of,
+    motion_slice,
+    run_attrs,
     sequence_name,
+    split_camera,
+    tile_trajectories,
 )
 from lbds.dataset.exposure_motion import (
     grid_row_delays,
@@ -49,7 +49,7 @@ def plan_rail(
     progress: Progress | None,
 ) -> SequencePlan:
     calibration = timeline.calibration
-    camera, image_size = _camera(calibration, recording)
+    camera, image_size = split_camera(calibration, recording)
     for key in ("target_distance_m", "rail_direction_camera"):
         if key not in calibration:
             raise RecordingError(f"{recording}: a rail recording's calibration needs {key}")
@@ -97,7 +97,7 @@ def plan_rail(
             row_delays_s=delays,
         )
         depth = distance - float(reference_position[k]) * direction[2]
-        paths.append(_trajectories(camera, motion, centers, depth))
+        paths.append(tile_trajectories(camera, motion, centers, depth))
     path_array = np.stack(paths)
     sharp_ids = frames.frame_id[references][nearest]
     estimates, reference_corner_sets = _rail_images(
@@ -105,7 +105,7 @@ def plan_rail(
     )
     t_exposure = frames.t_exposure[moving]
     speed = float(np.median((end[moving] - start[moving]) / np.diff(t_exposure, axis=1)[:, 0]))
-    attrs = _run_attrs(timeline, recording) | {"psf_reference": "sharp_reference"}
+    attrs = run_attrs(timeline, recording) | {"psf_reference": "sharp_reference"}
     if not np.isfinite(attrs["speed"]):
         attrs["speed"] = speed
     return SequencePlan(
@@ -115,12 +115,12 @@ def plan_rail(
         t_exposure=t_exposure,
         paths=path_array,
         centers=centers,
-        kernel_size=_kernel_size(path_array),
-        blur_px=_blur_px(path_array),
+        kernel_size=kernel_size_of(path_array),
+        blur_px=blur_extents_px(path_array),
         blur_estimate_px=estimates,
         corners=[reference_corner_sets[int(s)] for s in sharp_ids],
         attrs=attrs,
-        motion=_motion_slice(timeline, t_exposure),
+        motion=motion_slice(timeline, t_exposure),
         sync=timeline.sync,
         calibration=calibration,
         sharp_ids=sharp_ids,

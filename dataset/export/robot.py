@@ -25,14 +25,14 @@ from lbds.dataset.export.plans import (
     BLUR_WINDOW,
     DEFAULT_GRID,
     SequencePlan,
-    _blur_px,
-    _bounded,
-    _camera,
-    _kernel_size,
-    _motion_slice,
-    _run_attrs,
-    _trajectories,
+    blur_extents_px,
+    kernel_size_of,
+    motion_slice,
+    run_attrs,
     sequence_name,
+    split_camera,
+    tile_trajectories,
+    wait_until_at_most,
 )
 from lbds.dataset.exposure_motion import (
     ExposureMotion,
@@ -64,7 +64,7 @@ def plan_robot(
     progress: Progress | None,
 ) -> SequencePlan:
     calibration = timeline.calibration
-    camera, image_size = _camera(calibration, recording)
+    camera, image_size = split_camera(calibration, recording)
     R_camera_body = np.asarray(calibration.get("R_camera_body", np.eye(3)), dtype=np.float64)
     notes: list[str] = []
     gyro, gyro_label = _gyro_track(recording, timeline, notes)
@@ -104,7 +104,7 @@ def plan_robot(
             )
         else:
             corners.append(np.zeros((0, 2)))
-        paths.append(_trajectories(camera, motion, centers, depth))
+        paths.append(tile_trajectories(camera, motion, centers, depth))
         if progress is not None and done % 10 == 0:
             progress("PSFs", done, len(index))
     if index.size == 0:
@@ -132,12 +132,12 @@ def plan_robot(
         t_exposure=t_exposure,
         paths=path_array,
         centers=centers,
-        kernel_size=_kernel_size(path_array),
-        blur_px=_blur_px(path_array),
+        kernel_size=kernel_size_of(path_array),
+        blur_px=blur_extents_px(path_array),
         blur_estimate_px=estimates,
         corners=corners,
-        attrs=_run_attrs(timeline, recording) | {"psf_reference": "mid_exposure"},
-        motion=_motion_slice(timeline, t_exposure),
+        attrs=run_attrs(timeline, recording) | {"psf_reference": "mid_exposure"},
+        motion=motion_slice(timeline, t_exposure),
         sync=timeline.sync,
         calibration=calibration,
         skipped=len(frames.frame_id) - index.size + frames.left_out,
@@ -268,7 +268,7 @@ def _robot_blur_estimates(
                 if len(block) == BLUR_WINDOW:
                     pending.append(pool.submit(measure, block))
                     block = []
-                    pending = _bounded(pending, 2 * workers)
+                    pending = wait_until_at_most(pending, 2 * workers)
             if progress is not None and done % 10 == 0:
                 progress("blur estimates", done, len(frame_ids))
         if block:

@@ -35,7 +35,13 @@ from lbds.dataset.timeline import iter_images, read_timeline
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.calibration import Calibration, resolve_calibration
 from lbds.schemas.camera import Camera
-from lbds.schemas.errors import ConfigError, RecordingError, SplitError, SyncResultError
+from lbds.schemas.errors import (
+    ConfigError,
+    InputError,
+    RecordingError,
+    SplitError,
+    SyncResultError,
+)
 from lbds.schemas.outputs import refuse_inputs
 from lbds.schemas.recording.parts import recording_stem
 from lbds.schemas.recording.reader import Recording, recording_identity
@@ -129,8 +135,8 @@ def load_sync(
     if sync_path is not None:
         raise SyncResultError(f"{sync_path}: no such sync file; synchronise {recording} first")
     log.info(
-        "%s: no sync result %s beside it; synchronising it now (run `lbds sync %s --out %s` "
-        "to keep one)", recording, candidate.name, recording, candidate,
+        "%s: no sync result %s beside it; synchronising it now (`lbds sync %s` into %s "
+        "keeps one)", recording, candidate.name, recording, candidate,
     )  # fmt: skip
     step = f"synchronising {recording.name} (no {candidate.name})"
     if progress is not None:
@@ -161,7 +167,7 @@ def plan_sequence(
         sync: its sync result.
         name: the sequence name; default from the file name.
         grid: PSF grid (Gy, Gx), or None for the rig's default.
-        calibration_files: ``--calibration`` files laid over the recording's calibration record
+        calibration_files: calibration files laid over the recording's calibration record
             in order (:func:`lbds.schemas.calibration.with_overrides`) before anything is
             computed: a ``camera.yaml`` replaces the camera (lens, shutter), a rig calibration
             the ``R_camera_*`` rotations. Used when ``calibration`` is None.
@@ -306,13 +312,14 @@ def export_split(
             (:func:`load_sync`).
         names: sequence names; default from the file names.
         description: stored in the file's root attributes.
-        calibration_files: ``--calibration`` files laid over every recording's calibration
+        calibration_files: calibration files laid over every recording's calibration
             record, in order (:func:`plan_sequence`); the split stores the result.
         progress: ``progress(what, done, total)``.
 
     Raises:
         ConfigError: a split name with other characters, or a thesis split of the other rig
             (a robot recording in a rail set, a rail one in ``SensoRHex``).
+        InputError: a calibration file that is not there (``parameter`` calibration_files).
         OutputError: ``out`` is an input, or cannot be written (disk full: "no space left on");
             nothing is left behind and an existing ``out`` is untouched.
         LbdsError: a recording cannot be exported.
@@ -339,7 +346,7 @@ def export_split(
     overrides = [Path(f) for f in calibration_files]
     for file in overrides:
         if not file.is_file():
-            raise ConfigError(f"--calibration {file}: no such file")
+            raise InputError(f"{file}: no such file", parameter="calibration_files")
     beside = [default_sync_path(p) for p in paths]
     refuse_inputs(out, [*paths, *syncs, *beside, *overrides])
     plans: list[SequencePlan] = []
