@@ -1,5 +1,6 @@
 """The wheel holds every file of the package folders (a data file missed is a broken install)."""
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -12,9 +13,17 @@ FOLDERS = {"acquire": "lbds/acquire", "dataset": "lbds/dataset", "schemas": "lbd
 
 
 def test_the_wheel_holds_every_tracked_file_of_the_packages(tmp_path: Path) -> None:
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    source = tmp_path / "source"  # a copy: setuptools builds in the tree it is given
+    for path in tracked:
+        if (ROOT / path).is_file():
+            (source / path).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / path, source / path)
     built = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
-         "--wheel-dir", str(tmp_path), str(ROOT)],
+         "--wheel-dir", str(tmp_path), str(source)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert built.returncode == 0, built.stderr
@@ -23,13 +32,11 @@ def test_the_wheel_holds_every_tracked_file_of_the_packages(tmp_path: Path) -> N
     )
     (wheel,) = tmp_path.glob("lbds-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    tracked = subprocess.run(
-        ["git", "ls-files", *FOLDERS], cwd=ROOT, capture_output=True, text=True, check=True
-    ).stdout.split()
-    assert tracked
+    packaged = [path for path in tracked if path.split("/", 1)[0] in FOLDERS]
+    assert packaged
     missing = [
         path
-        for path in tracked
+        for path in packaged
         if FOLDERS[path.split("/", 1)[0]] + "/" + path.split("/", 1)[1] not in names
     ]
     assert missing == []

@@ -413,34 +413,6 @@ class Recording:
         self.close()
 
 
-def _field(message: Any, path: str) -> Any:
-    for part in path.split("."):
-        message = getattr(message, part)
-    return message
-
-
-def stream_arrays(
-    recording: Recording, topic: Topic | str, fields: Iterable[str]
-) -> dict[str, NDArray[Any]]:
-    """One topic's messages as columns: ``log_time_ns``, ``publish_time_ns`` and each field.
-
-    Args:
-        fields: dotted paths into the message, e.g. ``"angle_rad"`` or ``"header.stamp.sec"``.
-
-    Returns:
-        (N,) or (N, ...) arrays by name, in log-time order.
-    """
-    names = list(fields)
-    columns: dict[str, list[Any]] = {"log_time_ns": [], "publish_time_ns": []}
-    columns |= {name: [] for name in names}
-    for item in recording.messages([topic]):
-        columns["log_time_ns"].append(item.log_time_ns)
-        columns["publish_time_ns"].append(item.publish_time_ns)
-        for name in names:
-            columns[name].append(_field(item.message, name))
-    return {name: np.asarray(values) for name, values in columns.items()}
-
-
 def recording_identity(recording: Recording) -> str:
     """What names a recording in the results made of it (a sync file): ``run:<id>`` of its
     ``lbds.run`` record's ``id`` when it has one, else ``summary:<sha256>`` of that record, its

@@ -21,8 +21,9 @@ import numpy as np
 import pytest
 
 from lbds.schemas.errors import LbdsError
-from lbds.schemas.recording.reader import Recording, stream_arrays
-from lbds.schemas.topics import CAMERA_IMAGE, CAMERA_INFO, META_RUN
+from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.streams import read_sensor_streams
+from lbds.schemas.topics import CAMERA_IMAGE, META_RUN
 from lbds.tools.viewer import BackgroundViewer, open_source
 from lbds.tools.viewer.imaging import detect_corners
 from lbds.tools.viewer.series import (
@@ -83,9 +84,10 @@ def _camera_windows(path: Path) -> np.ndarray:
     """(N, 2) exposure windows from the camera stamps: each ends when its frame was received."""
     with Recording(path) as rec:
         origin = int(rec.metadata()[META_RUN]["time_origin_ns"])
-        info = stream_arrays(rec, CAMERA_INFO, ["exposure_s"])
-    received = (info["log_time_ns"].astype(np.int64) - origin) / 1e9
-    return np.stack([received - info["exposure_s"], received], axis=1)
+        info = read_sensor_streams(rec).camera
+    assert info is not None
+    received = (info.log_time_ns.astype(np.int64) - origin) / 1e9
+    return np.stack([received - info.exposure_s, received], axis=1)
 
 
 def _image(path: Path, index: int) -> np.ndarray:

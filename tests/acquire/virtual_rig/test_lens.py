@@ -26,7 +26,8 @@ from lbds.acquire.virtual_rig.runs import VirtualRun, build_run
 from lbds.acquire.virtual_rig.scenarios import FOCAL_PX, CameraModel, scenario
 from lbds.schemas import topics
 from lbds.schemas.camera import Camera
-from lbds.schemas.recording.reader import Recording, stream_arrays
+from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.streams import read_sensor_streams
 
 #: Frames of the default pinhole camera (no lens distortion, no rolling shutter), stored as PNG in
 #: tests/data/render/ when they were rendered with the versions requirements.lock pins.
@@ -268,10 +269,11 @@ def test_fog_samples_turned_by_the_true_mounting_give_the_camera_rate(
 ) -> None:
     truth, recording = mounted_run
     with Recording(recording) as reader:
-        fog = stream_arrays(reader, topics.FOG, ["counter_unwrapped", "angle_rad"])
+        fog = read_sensor_streams(reader).fog
+    assert fog is not None
     clock = truth["clocks"]["fog"]
-    t = clock["rate"] * fog["counter_unwrapped"] / 600 + clock["offset_s"]
-    rate_fog = np.diff(fog["angle_rad"], axis=0) / np.diff(t)[:, None]
+    t = clock["rate"] * fog.counter / 600 + clock["offset_s"]
+    rate_fog = np.diff(fog.angle_rad, axis=0) / np.diff(t)[:, None]
     t_mid = 0.5 * (t[1:] + t[:-1])
     with np.load(recording.with_name(truth["arrays"])) as npz:
         t_truth, q = npz["t_s"], npz["q_wc_xyzw"]
