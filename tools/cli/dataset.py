@@ -94,16 +94,17 @@ def sync_command(
             inputs=(recording, out, *files),
         )  # fmt: skip
     start = time.perf_counter()
-    record = None
-    if files:
-        from lbds.schemas.calibration import with_overrides
+    calibration = None
+    if files:  # resolved once, as export resolves it (the sync file carries its hash)
+        from lbds.schemas.calibration import resolve_calibration
         from lbds.schemas.recording.reader import Recording
         from lbds.schemas.topics import META_CALIBRATION
 
         with Recording(recording) as rec:
-            record = with_overrides(rec.metadata().get(META_CALIBRATION, {}), files)
+            recorded = rec.metadata().get(META_CALIBRATION)
+        calibration = resolve_calibration(recorded, files, source=str(recording))
     result = synchronise(
-        recording, exposure_start_offset_s=exposure_start_offset, calibration=record,
+        recording, exposure_start_offset_s=exposure_start_offset, calibration=calibration,
         gyro_topic=gyro, timing=None if timing is None else timing.value,
     )  # fmt: skip
     document = result.to_json()
