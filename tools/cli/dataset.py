@@ -44,6 +44,7 @@ SYNC_REMEDIES = {
         "gyro_topic": "--gyro",
         "exposure_start_offset_s": "--exposure-start-offset",
         "timing": "--timing",
+        "search_s": "--search",
     },
     SYNC_REMEDIES,
 )
@@ -82,6 +83,15 @@ def sync_command(
             case_sensitive=False,
         ),
     ] = None,
+    search: Annotated[
+        float,
+        typer.Option(
+            help="Half-width of the image/gyro shift search, seconds (a video's gyro log can "
+            "start seconds away).",
+            min=0.01,
+            max=60.0,
+        ),
+    ] = 2.0,
 ) -> None:
     """Map every stream's clock onto the host timeline and time the camera's exposures."""
     from lbds.dataset.camera_sync import synchronise
@@ -105,7 +115,7 @@ def sync_command(
         calibration = resolve_calibration(recorded, files, source=str(recording))
     result = synchronise(
         recording, exposure_start_offset_s=exposure_start_offset, calibration=calibration,
-        gyro_topic=gyro, timing=None if timing is None else timing.value,
+        gyro_topic=gyro, timing=None if timing is None else timing.value, search_s=search,
     )  # fmt: skip
     document = result.to_json()
     write_text(out, json.dumps(document, indent=1), inputs=(recording,))
