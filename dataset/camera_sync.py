@@ -513,6 +513,8 @@ def _align_images(
     check_pairs(
         path, tracked=usable, pairs=frames["pairs"], spread=tracker.spread,
         left_out=match.left_out, outside_gyro=int(np.count_nonzero(~reach)),
+        untracked=frames["pairs"] - tracked, frames=frames["matched"],
+        gyro_late_s=float(gyro.t_s[0] - np.min(starts)),
     )  # fmt: skip
     shift = align_shift(
         gyro, measured, windows, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps

@@ -95,16 +95,30 @@ def check_pairs(
     spread: Sequence[float],
     left_out: int,
     outside_gyro: int = 0,
+    untracked: int | None = None,
+    frames: int | None = None,
+    gyro_late_s: float = math.nan,
 ) -> None:
-    """Refuse when fewer than :data:`MIN_PAIRS` frame pairs were tracked.
+    """Refuse when fewer than :data:`MIN_PAIRS` frame pairs were tracked within the gyro record.
+
+    The message names each cause with its figure, so that a short clip is not called untextured:
+    too few frames (``frames`` give ``pairs`` consecutive pairs), pairs the gyro record does not
+    reach at any shift of the search (``outside_gyro``, and by how much the record starts after
+    the first frame's exposure, ``gyro_late_s``), pairs the images did not give (``untracked``,
+    with the images' median grey-level spread); "cannot be measured without textured images"
+    only when untracked pairs are what is missing.
 
     Args:
         source: the recording.
-        tracked: pairs of consecutive frames whose rotation the images gave.
+        tracked: pairs of consecutive frames whose rotation the images gave, within the record.
         pairs: pairs of consecutive matched frames.
         spread: (M,) each image's grey-level standard deviation.
         left_out: frames left out for a missing image or frame info.
-        outside_gyro: frames left out because the gyro record does not cover them.
+        outside_gyro: pairs the gyro record covers at no shift of the search.
+        untracked: pairs the images did not give (None: ``pairs − tracked − outside_gyro``).
+        frames: matched frames (None: not stated).
+        gyro_late_s: how much later the gyro record starts than the first frame's exposure
+            (≤ 0 or NaN: not late).
 
     Raises:
         RecordingError: too few pairs; the message gives the counts, the minimum and the images'
@@ -114,12 +128,27 @@ def check_pairs(
         return
     median = float(np.median(spread)) if len(spread) else math.nan
     flat = ", flat (lens cap, darkness?)" if median < FLAT_SPREAD else ""
-    uncovered = f", {outside_gyro} outside the gyro record" if outside_gyro else ""
+    missing = max(pairs - tracked - outside_gyro, 0) if untracked is None else untracked
+    causes = []
+    if pairs < MIN_PAIRS:
+        shown = f"{frames} matched frames give " if frames is not None else ""
+        causes.append(f"too few frames ({shown}{pairs} consecutive pairs)")
+    if outside_gyro:
+        late = (
+            f", which starts {gyro_late_s * 1e3:.0f} ms after the first frame's exposure"
+            if gyro_late_s > 0
+            else ""
+        )
+        causes.append(f"{outside_gyro} pairs outside the gyro record at every shift{late}")
+    if missing:
+        causes.append(f"{missing} pairs untracked")
+    cause = "; ".join(causes) if causes else "no cause measured"
+    untimed = f"; {UNTIMED}" if missing * 2 >= max(pairs - tracked, 1) else ""
     raise RecordingError(
         f"{source}: only {tracked} of {pairs} consecutive frame pairs could be tracked, at least "
-        f"{MIN_PAIRS} are needed; the {len(spread)} images' median grey-level spread is "
+        f"{MIN_PAIRS} are needed ({cause}); the {len(spread)} images' median grey-level spread is "
         f"{median:.1f} of 255{flat}; {left_out} frames left out for a missing image or frame "
-        f"info{uncovered}; {UNTIMED}"
+        f"info{untimed}"
     )
 
 

@@ -23,6 +23,7 @@ from lbds.dataset.gyro_alignment import (
     shift_coverage,
 )
 from lbds.dataset.importers import import_recording
+from lbds.schemas.errors import RecordingError
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.recording.streams import read_sensor_streams
 
@@ -143,3 +144,46 @@ def test_a_turn_at_the_end_of_the_gyro_record_fixes_the_shift() -> None:
     fit = align_shift(gyro, measured, guess, exposure_s=0.004, search_s=2.0, frame_period_s=1 / 30)
     assert fit.start_offset_s == pytest.approx(-0.3, abs=1e-3)
     assert fit.ci_low_s <= -0.3 <= fit.ci_high_s
+
+
+def _cut_copy(tmp: Path, frames: int, imu_from_ns: int) -> Path:
+    """The fixture with its first ``frames`` frames only and the IMU rows from ``imu_from_ns``."""
+    copy = tmp / f"euroc-cut-{frames}"
+    shutil.copytree(FIXTURE, copy)
+    for name, keep in (
+        ("cam0", lambda stamp, k: k < frames),
+        ("imu0", lambda stamp, k: stamp >= imu_from_ns),
+    ):
+        csv = copy / "mav0" / name / "data.csv"
+        csv.chmod(0o644)
+        rows = [line for line in csv.read_text().splitlines() if line]
+        body = [r for r in rows if not r.startswith("#")]
+        kept = [r for k, r in enumerate(body) if keep(int(r.split(",")[0]), k)]
+        csv.write_text("\n".join([r for r in rows if r.startswith("#")] + kept) + "\n")
+    return copy
+
+
+def test_a_short_clip_is_refused_as_too_few_frames_not_as_untextured(tmp_path: Path) -> None:
+    out = tmp_path / "short.mcap"
+    import_recording(_cut_copy(tmp_path, 8, 0), out=out, exposure_s=0.002)
+    with pytest.raises(RecordingError) as caught:
+        synchronise(out)
+    message = str(caught.value)
+    assert "only 7 of 7 consecutive frame pairs could be tracked" in message
+    assert "too few frames (8 matched frames give 7 consecutive pairs)" in message
+    assert "untracked" not in message and "textured" not in message
+
+
+def test_a_gyro_starting_late_is_named_with_its_delay(tmp_path: Path) -> None:
+    # 25 frames (1.2 s); the IMU's rows from 2.6 s after the first frame: with the ±2 s search
+    # the first 12 pairs lie outside the record at every shift.
+    out = tmp_path / "late.mcap"
+    late_ns = int(STAMPS_NS[0]) + 2_600_000_000
+    import_recording(_cut_copy(tmp_path, 25, late_ns), out=out, exposure_s=0.002)
+    with pytest.raises(RecordingError) as caught:
+        synchronise(out)
+    message = str(caught.value)
+    assert "consecutive frame pairs could be tracked" in message
+    assert "pairs outside the gyro record at every shift, which starts 26" in message
+    assert "ms after the first frame's exposure" in message
+    assert "textured" not in message
