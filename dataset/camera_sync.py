@@ -519,15 +519,24 @@ def _align_images(
     shift = align_shift(
         gyro, measured, windows, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps
     )
+    at_optimum = gyro_covers(
+        gyro, windows + shift.start_offset_s, exposure_s=exposure, margin_s=0.0
+    )
+    turn = np.linalg.norm(
+        predicted_rotations(gyro, windows + shift.start_offset_s, exposure), axis=1
+    )
+    turn_at = at_optimum & np.all(np.isfinite(measured), axis=1)
+    counts = {
+        "pairs": frames["pairs"], "tracked": tracked, "inliers": shift.n_pairs,
+        "outside": int(np.count_nonzero(~at_optimum & np.all(np.isfinite(measured), axis=1))),
+    }  # fmt: skip
     check_shift(
         path, shift_s=shift.start_offset_s, search_s=search_s, peak_ratio=shift.peak_ratio,
         correlation=shift.correlation, n_pairs=shift.n_pairs, gyro=source.label,
         rotation_key=source.rotation_key, ci_s=(shift.ci_low_s, shift.ci_high_s),
-        frame_period_s=1.0 / fps,
+        frame_period_s=1.0 / fps, pair_counts=counts,
+        motion_rad=(float(np.median(turn[turn_at])) if turn_at.any() else 0.0, shift.rms_rad),
     )  # fmt: skip
-    at_optimum = gyro_covers(
-        gyro, windows + shift.start_offset_s, exposure_s=exposure, margin_s=0.0
-    )
     frames["outside_gyro"] = outside(shift.start_offset_s, 0.0)
     measured = np.where(at_optimum[:, None], measured, np.nan)
     frames["pairs_used"] = int(np.count_nonzero(np.all(np.isfinite(measured), axis=1)))

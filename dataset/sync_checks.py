@@ -34,7 +34,7 @@ and correlation 0.42: refused by both checks.
 """
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -164,6 +164,8 @@ def check_shift(
     rotation_key: str = "R_camera_fog",
     ci_s: tuple[float, float] | None = None,
     frame_period_s: float | None = None,
+    pair_counts: Mapping[str, int] | None = None,
+    motion_rad: tuple[float, float] | None = None,
 ) -> None:
     """Refuse an image/gyro alignment without a distinct, interior minimum.
 
@@ -178,6 +180,10 @@ def check_shift(
         ci_s: the shift's bootstrap confidence interval (``ShiftFit.ci_low_s``, ``ci_high_s``);
             refused when wider than :data:`MAX_CI_FRAMES` of ``frame_period_s``.
         frame_period_s: the camera's frame period, s.
+        pair_counts: what each check had and what was left out, for the message: ``pairs``,
+            ``tracked``, ``outside`` (the record at the optimum) and ``inliers``.
+        motion_rad: the gyro's median rotation per pair at the optimum and the residual's RMS,
+            rad (too little motion: the first not above the second).
 
     Raises:
         RecordingError: too few inlier pairs, no distinct minimum, or the optimum at the edge of
@@ -187,6 +193,19 @@ def check_shift(
         f"shift {shift_s * 1e3:+.1f} ms of ±{search_s * 1e3:.0f} ms, peak ratio {peak_ratio:.2f}, "
         f"correlation {correlation:.2f}, {n_pairs} inlier pairs"
     )
+    if pair_counts is not None:
+        c = pair_counts
+        figures += (
+            f"; of {c['pairs']} pairs {c['tracked']} tracked ({c['pairs'] - c['tracked']} "
+            f"untracked), {c['outside']} outside the gyro record at the optimum, "
+            f"{c['inliers']} inliers ({max(c['tracked'] - c['outside'] - c['inliers'], 0)} "
+            "outliers)"
+        )
+    if motion_rad is not None:
+        figures += (
+            f"; the gyro turns a median {math.degrees(motion_rad[0]):.3f}° per pair against a "
+            f"residual of {math.degrees(motion_rad[1]):.3f}° RMS"
+        )
     width = math.nan
     if ci_s is not None and all(math.isfinite(v) for v in ci_s):
         width = ci_s[1] - ci_s[0]
@@ -202,6 +221,8 @@ def check_shift(
         )
     if not abs(shift_s) <= search_s - EDGE_MARGIN_S:
         problems.append(f"optimum within {EDGE_MARGIN_S * 1e3:g} ms of the search's edge")
+    if motion_rad is not None and problems and not motion_rad[0] > motion_rad[1]:
+        problems.append("too little motion (the gyro's turn per pair within the residual)")
     if frame_period_s is not None and width > MAX_CI_FRAMES * frame_period_s:
         problems.append(f"the confidence interval is wider than {MAX_CI_FRAMES:g} frame period")
     if problems:

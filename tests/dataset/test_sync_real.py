@@ -6,6 +6,7 @@ still, so a bias taken over the wrong window flattens the alignment; each image 
 exposure's middle within about 1 ms; a copy with every IMU stamp +10 ms moves the answer by 10 ms.
 """
 
+import re
 import shutil
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from lbds.dataset.importers import import_recording
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.recording.streams import read_sensor_streams
+from lbds.schemas.topics import META_CALIBRATION
 
 FIXTURE = Path(__file__).resolve().parents[1] / "data" / "fixtures" / "euroc-v101-micro"
 STAMPS_NS = np.array(
@@ -187,3 +189,22 @@ def test_a_gyro_starting_late_is_named_with_its_delay(tmp_path: Path) -> None:
     assert "pairs outside the gyro record at every shift, which starts 26" in message
     assert "ms after the first frame's exposure" in message
     assert "textured" not in message
+
+
+def test_a_refused_alignment_counts_its_pairs_and_the_motion(imported: dict[str, Path]) -> None:
+    # The EuRoC sample with the camera-IMU rotation spoiled (identity: the IMU's axes are not
+    # the camera's): refused, with what each check had and what was left out.
+    with Recording(imported["0.002"]) as rec:
+        record = dict(rec.metadata()[META_CALIBRATION])
+    key = next(k for k in record if k.startswith("R_camera_imu"))
+    record[key] = np.eye(3).tolist()
+    with pytest.raises(RecordingError) as caught:
+        synchronise(imported["0.002"], calibration=record)
+    message = str(caught.value)
+    assert "the images do not fix the camera's timing" in message
+    assert re.search(
+        r"of 94 pairs 94 tracked \(0 untracked\), \d+ outside the gyro record at the optimum, "
+        r"\d+ inliers \(\d+ outliers\)",
+        message,
+    ), message
+    assert re.search(r"the gyro turns a median 0\.0\d\d° per pair against a residual", message)
