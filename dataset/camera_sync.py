@@ -107,7 +107,7 @@ from lbds.schemas.arrays import FloatArray
 from lbds.schemas.calibration import Calibration, check_calibration, resolve_calibration
 from lbds.schemas.camera import Camera
 from lbds.schemas.clock import ClockMap
-from lbds.schemas.errors import InputError, RecordingError
+from lbds.schemas.errors import CalibrationMissing, InputError, RecordingError
 from lbds.schemas.recording.reader import Recording, recording_identity
 from lbds.schemas.recording.rotation_source import RotationSource
 from lbds.schemas.recording.streams import IMU_MESSAGE_TYPE, SensorStreams, read_sensor_streams
@@ -230,9 +230,10 @@ def synchronise(
     cam_dev = info.device_s
     cam_host = seconds_since(info.log_time_ns, origin_ns)
     exposure = float(np.median(info.exposure_s))
-    # A frame arrives its own exposure after its start: with a changing exposure (lbds record
-    # --adaptive-exposure) the envelope is fitted to the arrivals less each frame's excess over
-    # the median, and the alignment (a window of the median length) is centred on each frame's.
+    # A frame arrives its own exposure after its start: with a changing exposure (the
+    # recorder's adaptive exposure) the envelope is fitted to the arrivals less each frame's
+    # excess over the median, and the alignment (a window of the median length) is centred on
+    # each frame's.
     excess = np.asarray(info.exposure_s, dtype=float) - exposure
     if not np.all(np.isfinite(excess)) or not np.any(excess != 0.0):
         excess = np.zeros_like(cam_host)
@@ -400,11 +401,11 @@ def _tracker(
     if not any(key in calibration for key in keys):
         missing.append(source.rotation_key)
     if missing:
-        raise RecordingError(
+        raise CalibrationMissing(
             f"{path}: has {source.label} samples and images, but its {META_CALIBRATION} record "
             f"has no {' or '.join(missing)}, without which the images cannot be compared with "
             f"the {source.label}; add the calibration to the rig file (or the recording's "
-            "metadata) and record again, or give it with lbds sync --calibration FILE"
+            "metadata) and record again, or give a calibration file that has it"
         )
     camera = Camera.from_calibration(calibration, source=str(path))
     return RotationTracker(camera, scale=image_scale)

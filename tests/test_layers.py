@@ -75,23 +75,14 @@ FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9]*(?:-[a-z0-9]+)*\b")
 #: ``from lbds… import _name`` inside a string (a script a test runs in a subprocess).
 QUOTED_IMPORT = re.compile(r"from\s+lbds[\w.]*\s+import\s+\(?[^)\n]*?(?<![\w.])(_[A-Za-z]\w*)")
 
-#: Files that another change of issue 20 (one stream reader, typed records) is rewriting as this
-#: test is written; their flags and private imports are listed in that work's hand-over. Remove an
-#: entry once its file passes.
-BEING_REWRITTEN = {
-    "dataset/camera_sync.py",
-}
-
 
 def _python_files(*trees: str) -> list[Path]:
-    """The trees' Python files, but those being rewritten and this one (it plants cases)."""
+    """The trees' Python files, but this one (it plants cases)."""
     return sorted(
         path
         for tree in trees
         for path in (ROOT / tree).rglob("*.py")
-        if "__pycache__" not in path.parts
-        and path.relative_to(ROOT).as_posix() not in BEING_REWRITTEN
-        and path != Path(__file__).resolve()
+        if "__pycache__" not in path.parts and path != Path(__file__).resolve()
     )
 
 

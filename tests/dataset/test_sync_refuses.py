@@ -333,7 +333,7 @@ def test_lbds_sync_calibration_file_supplies_a_missing_rotation(
     )  # fmt: skip
     refused = _lbds("sync", path, "--out", tmp_path / "a.json")
     assert refused.returncode == 1 and "has no R_camera_fog" in refused.stderr
-    assert "lbds sync --calibration FILE" in refused.stderr
+    assert "give a calibration file that has it with --calibration FILE" in refused.stderr
     fix = tmp_path / "rig-calibration.yaml"
     fix.write_text(yaml.safe_dump({"R_camera_fog": robot_run.truth["calibration"]["R_camera_fog"]}))
     out = tmp_path / "b.json"
