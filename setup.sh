@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up everything lbds needs on a fresh Debian machine: system packages, a virtual environment
-# in .venv with the pinned versions of requirements.lock, and lbds with its test tools installed
+# in .venv with the pinned versions of requirements.txt, and lbds with its test tools installed
 # into it (editable). Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -20,16 +20,16 @@ fi
 }
 
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
-# Exactly the versions in requirements.lock (every package pinned with its hashes: the versions CI
+# Exactly the versions in requirements.txt (every package pinned with its hashes: the versions CI
 # passed with, so the same seed gives the same bytes), then lbds itself without resolving anything.
 # `.ci/lock` re-resolves the lock (`.ci/lock --upgrade` moves every pin to its newest release).
 stamp=.venv/.lbds-installed
-if [ ! -f "$stamp" ] || [ requirements.lock -nt "$stamp" ] || [ pyproject.toml -nt "$stamp" ] ||
+if [ ! -f "$stamp" ] || [ requirements.txt -nt "$stamp" ] || [ pyproject.toml -nt "$stamp" ] ||
   [ setup.sh -nt "$stamp" ]; then
   log=$(mktemp)
   trap 'rm -f "$log"' EXIT
   # pip's and setuptools' chatter (the editable install's notes) only when something fails
-  { .venv/bin/python -m pip install --quiet --no-deps --require-hashes -r requirements.lock &&
+  { .venv/bin/python -m pip install --quiet --no-deps --require-hashes -r requirements.txt &&
     .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .; } >"$log" 2>&1 || {
     cat "$log" >&2
     echo "setup: pip failed (above)" >&2

@@ -96,7 +96,7 @@ def software_versions() -> dict[str, str]:
 
     Written into every recording's ``lbds.run`` record and every split, so that two files made
     from the same seed with different versions can be told apart (the same seed gives the same
-    bytes only with the same versions: ``requirements.lock`` pins them).
+    bytes only with the same versions: ``requirements.txt`` pins them).
     """
     versions = {"python": platform.python_version(), "lbds": lbds_version()}
     for name in DATA_LIBRARIES:

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from lbds.schemas.calibration import read_calibration_file
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
-#: A copy of ../shared/fixtures/euroc-imu-april (its README says what it is).
+#: The EuRoC imu_april fixture in the repository (its README says what it is).
 FIXTURE = Path(__file__).resolve().parents[1] / "data" / "fixtures" / "euroc-imu-april"
 TARGET = "aprilgrid:6x6:0.088:0.3"
 

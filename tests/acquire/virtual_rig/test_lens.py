@@ -30,7 +30,7 @@ from lbds.schemas.recording.reader import Recording
 from lbds.schemas.recording.streams import read_sensor_streams
 
 #: Frames of the default pinhole camera (no lens distortion, no rolling shutter), stored as PNG in
-#: tests/data/render/ when they were rendered with the versions requirements.lock pins.
+#: tests/data/render/ when they were rendered with the versions requirements.txt pins.
 REFERENCE_FRAMES = {
     ("sensorhex-22", 0, None): (0, 20),
     ("sensorhex-48", 4, "pebble"): (0, 11),
@@ -41,8 +41,8 @@ RENDER_LIBRARIES = ("numpy", "scipy", "opencv-python-headless", "scikit-image")
 
 
 def _locked_versions() -> dict[str, str]:
-    """``name == version`` of every package requirements.lock pins."""
-    lock = Path(__file__).parents[3] / "requirements.lock"
+    """``name == version`` of every package requirements.txt pins."""
+    lock = Path(__file__).parents[3] / "requirements.txt"
     pins = re.findall(r"^([A-Za-z0-9._-]+)==([^\s;]+)", lock.read_text(), flags=re.MULTILINE)
     return {name.lower(): version for name, version in pins}
 
