@@ -3,13 +3,19 @@
 import shutil
 import subprocess
 import sys
+import tomllib
 import zipfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: The package folders and the import names they install as (pyproject.toml's package-dir).
-FOLDERS = {"acquire": "lbds/acquire", "dataset": "lbds/dataset", "schemas": "lbds/schemas",
-           "tools": "lbds/tools"}  # fmt: skip
+#: The top-level package folders and where they install (pyproject.toml's package-dir).
+FOLDERS = {
+    folder: package.replace(".", "/")
+    for package, folder in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"][
+        "setuptools"
+    ]["package-dir"].items()
+    if "/" not in folder
+}
 
 
 def test_the_wheel_holds_every_tracked_file_of_the_packages(tmp_path: Path) -> None:
