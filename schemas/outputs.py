@@ -3,7 +3,8 @@
 Every command that writes a file keeps three promises (as rosbag2, ``mcap recover`` and SQLite do):
 
 1. **No output is an input.** :func:`refuse_inputs` compares files by identity (device and
-   inode), so a symlink, a hard link or ``./x`` for ``x`` counts as the same file.
+   inode), so a symlink, a hard link or ``./x`` for ``x`` counts as the same file; an input that
+   is a folder (a ROS 2 bag, an ASL folder) counts as every file inside it.
 2. **Either the old file or the new one, never half of one.** :func:`atomic_output` hands out a
    temporary path in the output's folder and renames it over the output only when the block ends
    without an exception; on any failure (or a signal that ends the block with an exception) the
@@ -40,7 +41,8 @@ def refuse_inputs(
     *,
     label: str | None = None,
 ) -> None:
-    """Raise when ``output`` is (by identity, or by path where it does not exist yet) an input.
+    """Raise when ``output`` is (by identity, or by path where it does not exist yet) an input,
+    or a file inside an input that is a folder.
 
     Args:
         label: a word naming the output in messages, put before its path (``"report"``).
@@ -56,11 +58,31 @@ def refuse_inputs(
         same = (out_id is not None and out_id == file_identity(source)) or (
             out_path == Path(os.path.abspath(source))
         )
-        if same:
+        inside = None if same or out_id is None else _file_in_folder(out_id, Path(source))
+        if same or inside is not None:
+            what = source if inside is None else f"{inside} (in the input {source})"
             raise OutputError(
-                f"{_named(output, label)}: that is the input {source}; write the output to another "
+                f"{_named(output, label)}: that is the input {what}; write the output to another "
                 "file"
             )
+
+
+def _file_in_folder(identity: tuple[int, int], folder: Path) -> Path | None:
+    """The file inside ``folder`` (at any depth, symlinks followed once) that has ``identity``,
+    or None (also when ``folder`` is not a folder)."""
+    if not folder.is_dir():
+        return None
+    seen: set[tuple[int, int] | None] = set()
+    for root, folders, files in os.walk(folder, followlinks=True):
+        here = file_identity(root)
+        if here in seen:  # a symlink loop
+            folders.clear()
+            continue
+        seen.add(here)
+        for name in files:
+            if file_identity(os.path.join(root, name)) == identity:
+                return Path(root, name)
+    return None
 
 
 def _named(path: str | os.PathLike[str], label: str | None) -> str:

@@ -199,7 +199,7 @@ def import_recording(
             )
         log_path = opened.log_path if isinstance(opened, VideoSource) else None
         step = f"importing {path.name}"
-        with atomic_output(target, inputs=[path, overrides, gyro]) as temporary:
+        with atomic_output(target, inputs=[path, overrides, log_path]) as temporary:
             writer = ImportWriter(
                 temporary, exposure_s, frame_rate_hz=opened.frame_rate_hz, body=opened.body
             )

@@ -40,6 +40,17 @@ def _root(
     )
 
 
+#: What an interrupted command keeps (``lbds: interrupted; <this>``); None: nothing written.
+interrupted_keeps: str | None = None
+
+
+def keep_on_interrupt(note: str) -> None:
+    """Say what the command keeps if Ctrl-C or SIGTERM ends it from now on (the outputs it has
+    finished, say), instead of "nothing written"."""
+    global interrupted_keeps
+    interrupted_keeps = note
+
+
 def new_progress() -> Progress:
     return Progress(
         TextColumn("{task.description}"),
