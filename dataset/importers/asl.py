@@ -29,6 +29,7 @@ from typing import Any, Self
 import numpy as np
 import yaml
 
+from lbds.dataset.importers.checks import check_stamp
 from lbds.dataset.importers.codecs import ImuSample, PoseSample, decode_compressed
 from lbds.dataset.importers.output import DEFAULT_BODY
 from lbds.dataset.importers.sources import Event, TopicChoice
@@ -41,6 +42,8 @@ CAMERA, IMU, POSE = "asl camera (data.csv + data/)", "asl imu (data.csv)", "asl 
 IMAGE_ROLE = Role("image", "image", (CAMERA,), True)
 IMU_ROLE = Role("IMU", "imu", (IMU,))
 POSE_ROLE = Role("pose", "pose", (POSE,))
+#: A sensor.yaml's camera fields (its intrinsics and lens).
+_CAMERA_FIELDS = ("intrinsics", "distortion_model", "distortion_coefficients")
 _LENSES = {"radial-tangential": "radtan", "radtan": "radtan", "equidistant": "fisheye"}
 
 
@@ -141,15 +144,46 @@ def camera_calibration(camera: dict[str, Any], imu: dict[str, Any], source: Path
     return record
 
 
-def _rows(csv_path: Path) -> Iterator[list[str]]:
+def _rows(csv_path: Path) -> Iterator[tuple[int, list[str]]]:
+    """(line number, cells) of every data row."""
     with csv_path.open(newline="") as f:
-        for row in csv.reader(f):
+        reader = csv.reader(f)
+        for row in reader:
             if row and not row[0].lstrip().startswith("#"):
-                yield [cell.strip() for cell in row]
+                yield reader.line_num, [cell.strip() for cell in row]
 
 
 def _count(csv_path: Path) -> int:
     return sum(1 for _ in _rows(csv_path))
+
+
+def row_stamp(cells: list[str], where: str) -> int:
+    """A row's first cell as a stamp in integer ns.
+
+    Raises:
+        InputError: not an integer, or outside what a recording holds (``where`` named).
+    """
+    try:
+        stamp = int(cells[0])
+    except ValueError as err:
+        raise InputError(f"{where}: timestamp {cells[0]!r} is not an integer of ns") from err
+    check_stamp(stamp, where)
+    return stamp
+
+
+def row_numbers(cells: list[str], count: int, where: str) -> list[float]:
+    """The ``count`` numbers after a row's stamp (NaN and infinity kept: the import drops and
+    counts such samples).
+
+    Raises:
+        InputError: fewer cells, or one that is not a number (``where`` named).
+    """
+    if len(cells) < count + 1:
+        raise InputError(f"{where}: {len(cells)} values, where the row needs {count + 1}")
+    try:
+        return [float(x) for x in cells[1 : count + 1]]
+    except ValueError as err:
+        raise InputError(f"{where}: a value is not a number ({err})") from err
 
 
 class AslSource:
@@ -183,18 +217,35 @@ class AslSource:
         camera_yaml = read_sensor_yaml(root / self.topics["image"] / "sensor.yaml")
         imu_yaml = read_sensor_yaml(root / self.topics["imu"] / "sensor.yaml") if (
             "imu" in self.topics) else {}  # fmt: skip
-        self.calibration = camera_calibration(camera_yaml, imu_yaml, root / self.topics["image"])
+        folder = root / self.topics["image"]
+        self.calibration_problem: InputError | None = None
+        try:
+            self.calibration = camera_calibration(camera_yaml, imu_yaml, folder)
+        except InputError as err:  # a lens lbds has none for: a calibration file may replace it
+            if err.remedy != "calibration":
+                raise
+            self.calibration_problem = err
+            rest = {k: v for k, v in camera_yaml.items() if k not in _CAMERA_FIELDS}
+            self.calibration = camera_calibration(rest, imu_yaml, folder)
         self.frame_rate_hz = float(camera_yaml.get("rate_hz", 0.0) or 0.0)
         self.notes: list[str] = []
         self.body = DEFAULT_BODY
         self.total = sum(_count(root / name / "data.csv") for name in self.topics.values())
-        firsts = [next(_rows(root / name / "data.csv"), None) for name in self.topics.values()]
-        self.time_origin_ns = min((int(row[0]) for row in firsts if row), default=0)
+        firsts = []
+        for name in self.topics.values():
+            csv_path = root / name / "data.csv"
+            first = next(_rows(csv_path), None)
+            if first is not None:
+                firsts.append(row_stamp(first[1], f"{csv_path}: line {first[0]}"))
+        self.time_origin_ns = min(firsts, default=0)
 
     def _images(self, name: str) -> Iterator[tuple[int, Event]]:
         folder = self.root / name
-        for row in _rows(folder / "data.csv"):
-            stamp = int(row[0])
+        for number, row in _rows(folder / "data.csv"):
+            where = f"{folder / 'data.csv'}: line {number}"
+            stamp = row_stamp(row, where)
+            if len(row) < 2 or not row[1]:
+                raise InputError(f"{where}: no file name after the timestamp")
             file = folder / "data" / row[1]
             try:
                 data = file.read_bytes()
@@ -207,20 +258,23 @@ class AslSource:
             yield stamp, Event("image", stamp, stamp, name, pixels)
 
     def _imu(self, name: str) -> Iterator[tuple[int, Event]]:
-        for row in _rows(self.root / name / "data.csv"):
-            stamp = int(row[0])
-            v = [float(x) for x in row[1:7]]
+        csv_path = self.root / name / "data.csv"
+        for number, row in _rows(csv_path):
+            where = f"{csv_path}: line {number}"
+            stamp = row_stamp(row, where)
+            v = row_numbers(row, 6, where)
             sample = ImuSample(stamp, (v[0], v[1], v[2]), (v[3], v[4], v[5]), (0.0, 0.0, 0.0, 0.0))
             yield stamp, Event("imu", stamp, stamp, name, sample)
 
     def _poses(self, name: str) -> Iterator[tuple[int, Event]]:
-        for row in _rows(self.root / name / "data.csv"):
-            stamp = int(row[0])
-            p = [float(x) for x in row[1:4]]
-            w, x, y, z = (float(v) for v in row[4:8])
+        csv_path = self.root / name / "data.csv"
+        for number, row in _rows(csv_path):
+            where = f"{csv_path}: line {number}"
+            stamp = row_stamp(row, where)
+            p0, p1, p2, w, x, y, z = row_numbers(row, 7, where)
             norm = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
             sample = PoseSample(
-                stamp, (p[0], p[1], p[2]), (x / norm, y / norm, z / norm, w / norm), "world", name
+                stamp, (p0, p1, p2), (x / norm, y / norm, z / norm, w / norm), "world", name
             )
             yield stamp, Event("pose", stamp, stamp, name, sample)
 
@@ -228,17 +282,13 @@ class AslSource:
         """Every sample of the chosen folders, merged in timestamp order.
 
         Raises:
-            InputError: a frame file is missing or does not decode, or a CSV row is malformed.
+            InputError: a frame file is missing or does not decode, or a CSV row is malformed
+                (its file and line named).
         """
         readers = {"image": self._images, "imu": self._imu, "pose": self._poses}
         streams = [readers[role](name) for role, name in self.topics.items()]
-        try:
-            for _, event in heapq.merge(*streams, key=lambda item: item[0]):
-                yield event
-        except InputError:
-            raise
-        except (ValueError, IndexError) as err:
-            raise InputError(f"{self.path}: a data.csv row is malformed ({err})") from err
+        for _, event in heapq.merge(*streams, key=lambda item: item[0]):
+            yield event
 
     def __enter__(self) -> Self:
         return self

@@ -76,6 +76,7 @@ class BagSource:
         self.path = path
         self.kind = bag_kind(path) or "ros2"
         self.calibration: dict[str, Any] = {}
+        self.calibration_problem: InputError | None = None
         self.notes: list[str] = []
         self.frame_rate_hz = 0.0
         try:
@@ -121,7 +122,7 @@ class BagSource:
                 message: Any = self._reader.deserialize(raw, connection.msgtype)
                 if role == "camera_info":
                     if not self.calibration:
-                        self.calibration = camera_info_calibration(message)
+                        self._camera_info(message, topic)
                     continue
                 stamp = stamp_ns(message.header)
                 if role == "image":
@@ -138,6 +139,20 @@ class BagSource:
                 raise InputError(
                     f"{self.path}: {topic}: a message does not decode ({err})"
                 ) from err
+
+    def _camera_info(self, message: Any, topic: str) -> None:
+        """The calibration of the first usable ``CameraInfo``; an unusable one is kept as
+        :attr:`calibration_problem` (a calibration file's camera fields may take its place)."""
+        try:
+            self.calibration = camera_info_calibration(message)
+            self.calibration_problem = None
+        except InputError as err:
+            if err.remedy != "calibration":
+                raise
+            if self.calibration_problem is None:
+                self.calibration_problem = InputError(
+                    f"{self.path}: {topic}: {err}", remedy=err.remedy
+                )
 
     def __enter__(self) -> Self:
         return self

@@ -207,8 +207,10 @@ def imu_sample(message: Any) -> ImuSample:
 def pose_sample(message: Any, type_name: str) -> PoseSample:
     """The pose of a ``PoseStamped``, ``TransformStamped`` or ``Odometry`` message.
 
+    A NaN or infinite value is kept as it is (the import drops and counts such poses).
+
     Raises:
-        InputError: another type, or a quaternion that is not of unit length.
+        InputError: another type, or a finite quaternion that is not of unit length.
     """
     if type_name.endswith("PoseStamped"):
         pose, body = message.pose, ""
@@ -223,7 +225,9 @@ def pose_sample(message: Any, type_name: str) -> PoseSample:
         raise InputError(f"{type_name} is not a pose type ({', '.join(POSE_TYPES)})")
     q = _xyzw(orientation)
     norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])  # np.linalg: 70 µs
-    if not 0.99 < norm < 1.01:
+    if not math.isfinite(norm):
+        norm = 1.0
+    elif not 0.99 < norm < 1.01:
         raise InputError(f"a {type_name} orientation has length {norm:.3f}, not 1")
     return PoseSample(
         stamp_ns=stamp_ns(message.header),

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.dataset.importers.checks import MAX_STAMP_NS
 from lbds.dataset.importers.codecs import ImuSample
 from lbds.schemas.errors import InputError
 
@@ -164,21 +165,31 @@ def parse_header(lines: Sequence[str]) -> GcsvHeader:
         tscale=_scale(fields, "tscale"), gscale=_scale(fields, "gscale"),
         ascale=_scale(fields, "ascale") if has_accel else None, columns=columns, lines=number,
     )  # fmt: skip
-    for name in ("timestamp", "frame_readout_time"):
-        if name in fields:
-            try:
-                float(fields[name])
-            except ValueError as err:
-                raise InputError(f"{name} {fields[name]!r} is not a number") from err
+    _optional(fields, "timestamp", MAX_STAMP_NS / 1e9, "UNIX seconds from 1970 to 2038")
+    _optional(fields, "frame_readout_time", 1000.0, "ms from 0 to 1000")
     return header
+
+
+def _optional(fields: dict[str, str], name: str, most: float, meaning: str) -> None:
+    if name not in fields:
+        return
+    try:
+        value = float(fields[name])
+    except ValueError as err:
+        raise InputError(f"{name} {fields[name]!r} is not a number") from err
+    if not 0.0 <= value <= most:  # NaN too
+        raise InputError(f"{name} {fields[name]!r} is not a time in {meaning}")
 
 
 def gcsv_sample(cells: Sequence[str], header: GcsvHeader) -> ImuSample:
     """One data row as an IMU sample: stamp ``t × tscale`` in integer ns, rates in rad/s and
     acceleration in m/s², both in the expected axes (module docstring).
 
+    A NaN or infinite rate or acceleration is kept (the import drops and counts such samples).
+
     Raises:
-        InputError: a row of another length than the columns, or a cell that is not a number.
+        InputError: a row of another length than the columns, a cell that is not a number, or a
+            ``t`` that is no time a recording holds (NaN, infinite, beyond ±68 years).
     """
     if len(cells) != len(header.columns):
         raise InputError(f"{len(cells)} values where the columns are {','.join(header.columns)}")
@@ -186,7 +197,13 @@ def gcsv_sample(cells: Sequence[str], header: GcsvHeader) -> ImuSample:
         values = [float(cell) for cell in cells]
     except ValueError as err:
         raise InputError(f"a value is not a number ({err})") from err
-    stamp = round(values[0] * header.tscale * 1e9)
+    seconds = values[0] * header.tscale
+    if not abs(seconds) <= MAX_STAMP_NS / 1e9:  # NaN too
+        raise InputError(
+            f"t {cells[0]} is no time a recording holds (t × tscale = {seconds:g} s; finite, "
+            f"within ±{MAX_STAMP_NS / 1e9:.0f} s)"
+        )
+    stamp = round(seconds * 1e9)
     w = header.axes @ (np.asarray(values[1:4]) * header.gscale)
     if header.ascale is None:
         a = np.zeros(3)

@@ -45,7 +45,7 @@ from lbds.dataset.importers.gpmf import payload_streams
 from lbds.dataset.importers.mp4 import Movie, Track, read_movie, read_samples
 from lbds.dataset.importers.output import DEFAULT_BODY
 from lbds.dataset.importers.sources import Event, OrientationSample
-from lbds.dataset.importers.video import frame_pixels, is_grey
+from lbds.dataset.importers.video import frame_pixels, is_grey, open_capture
 from lbds.schemas.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -114,9 +114,7 @@ class GoproSource:
             raise InputError(f"{path}: no video track")
         self.frame_ns = video.presentation_ns()
         self.telemetry = read_telemetry(path, track)
-        self._capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
-        if not self._capture.isOpened():
-            raise InputError(f"{path}: OpenCV (FFmpeg) cannot open it as a video")
+        self._capture = open_capture(path)
         durations = video.durations[video.durations > 0]
         self.frame_rate_hz = (
             float(video.timescale / np.median(durations)) if len(durations) else 0.0
@@ -127,6 +125,7 @@ class GoproSource:
         self.body = DEFAULT_BODY
         t = self.telemetry
         self.calibration: dict[str, Any] = {}
+        self.calibration_problem: InputError | None = None
         if t.axes is not None:  # the samples are given in the camera's axes
             self.calibration["R_camera_imu"] = np.eye(3).tolist()
         self.notes: list[str] = list(t.notes)

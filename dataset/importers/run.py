@@ -19,12 +19,13 @@ from typing import Any
 
 from lbds.dataset.importers.asl import AslSource, asl_root
 from lbds.dataset.importers.bags import BagSource, bag_kind
+from lbds.dataset.importers.checks import SampleChecks
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
 from lbds.dataset.importers.gopro_video import GoproSource, gpmf_track
 from lbds.dataset.importers.output import IMU_TOPIC, ImportWriter, SourceDigests
 from lbds.dataset.importers.sources import OrientationSample, Source, TopicChoice
-from lbds.dataset.importers.video import VIDEO_SUFFIXES, VideoSource, is_video
-from lbds.schemas.calibration import with_overrides
+from lbds.dataset.importers.video import VIDEO_SUFFIXES, VideoSource, is_video, video_container
+from lbds.schemas.calibration import read_calibration_file, with_overrides
 from lbds.schemas.errors import ConfigError, InputError
 from lbds.schemas.outputs import atomic_output
 
@@ -72,6 +73,7 @@ def open_source(path: Path, choice: TopicChoice, gyro_log: Path | None = None) -
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
     if is_video(path):
+        video_container(path)  # before FFmpeg sees it
         named = [name for name, value in (
             ("image", choice.image), ("imu", choice.imu), ("pose", choice.pose),
             ("camera_info", choice.camera_info)) if value is not None]  # fmt: skip
@@ -114,12 +116,29 @@ def open_source(path: Path, choice: TopicChoice, gyro_log: Path | None = None) -
 def _calibration(
     source: Source, size: tuple[int, int], calibration_file: Path | None
 ) -> dict[str, Any]:
+    """The source's calibration record with the calibration file laid over it; the file's
+    camera fields take the place of an unusable one of the source's (else that is refused)."""
     record = dict(source.calibration)
     if "image_size" not in record and size != (0, 0):
         record["image_size"] = [size[0], size[1]]
-    if calibration_file is not None:
-        record = with_overrides(record, [calibration_file], source=str(source.topics["image"]))
-    return record
+    problem = source.calibration_problem
+    if calibration_file is None:
+        if problem is not None:
+            raise problem
+        return record
+    if problem is not None:
+        if "camera_matrix" not in read_calibration_file(calibration_file):
+            why = str(problem).split("; give ", 1)[0]  # its remedy was given, and falls short
+            raise InputError(
+                f"{calibration_file}: no camera_matrix to take the place of the source's "
+                f"unusable calibration ({why})",
+                parameter="calibration_file",
+            )
+        source.notes.append(
+            f"the source's own camera calibration is unusable; {calibration_file.name}'s "
+            "camera fields used"
+        )
+    return with_overrides(record, [calibration_file], source=str(source.topics["image"]))
 
 
 def _notes(source: Source, record: dict[str, Any]) -> list[str]:
@@ -204,8 +223,13 @@ def import_recording(
                 temporary, exposure_s, frame_rate_hz=opened.frame_rate_hz, body=opened.body
             )
             digests = SourceDigests([path] if log_path is None else [path, log_path])
+            checks = SampleChecks(str(path))
             try:
                 for done, event in enumerate(opened.events(), start=1):
+                    if progress is not None and done % _PROGRESS_EVERY == 0:
+                        progress(step, done, opened.total)
+                    if not checks.keep(event):
+                        continue
                     sample = event.sample
                     if isinstance(sample, Pixels):
                         own = event.exposure_s if per_frame else None
@@ -218,18 +242,17 @@ def import_recording(
                         writer.pose(sample, log_time_ns=event.log_time_ns, topic=event.topic)
                     elif isinstance(sample, OrientationSample):
                         writer.orientation(sample, log_time_ns=event.log_time_ns, topic=event.topic)
-                    if progress is not None and done % _PROGRESS_EVERY == 0:
-                        progress(step, done, opened.total)
+                checks.finish()
                 frames = writer.streams.get("camera")
                 if frames is None or frames.count == 0:
                     raise InputError(f"{path}: {opened.topics['image']} holds no frames")
                 record = _calibration(opened, writer.size, overrides)
                 checksums = digests.result()
-                companions: dict[str, Any] = {}
+                companions: dict[str, Any] = {"imported_dropped": checks.dropped()}
                 if isinstance(opened, GoproSource):  # its telemetry and stabilisation
-                    companions = dict(opened.run_fields)
+                    companions |= opened.run_fields
                 if log_path is not None:  # the gyro log is the other half of the source
-                    companions = {
+                    companions |= {
                         "imported_gyro_log": str(log_path.resolve()),
                         "imported_gyro_log_sha256": checksums[log_path],
                     }
@@ -244,7 +267,7 @@ def import_recording(
                 raise
         if progress is not None:
             progress(step, opened.total, opened.total)
-    notes = _notes(opened, record)
+    notes = checks.notes() + _notes(opened, record)
     for note in notes:
         log.warning("%s: %s", target, note)
     return ImportSummary(

@@ -12,6 +12,7 @@ from typing import Any, Literal, Protocol, Self
 
 from lbds.dataset.importers.codecs import ImuSample, Pixels, PoseSample
 from lbds.dataset.importers.topics import Role
+from lbds.schemas.errors import InputError
 
 IMAGE = Role("image", "image", ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"), True)
 IMU = Role("IMU", "imu", ("sensor_msgs/msg/Imu",))
@@ -83,6 +84,10 @@ class Source(Protocol):
     #: The calibration record the source itself holds (CameraInfo, sensor.yaml), maybe empty;
     #: complete only once :meth:`events` is exhausted.
     calibration: dict[str, Any]
+    #: Why the source's own camera calibration is unusable (a zero ``CameraInfo``, a lens lbds
+    #: has none for), None when it is usable or absent: raised unless a calibration file's
+    #: camera fields take its place; complete only once :meth:`events` is exhausted.
+    calibration_problem: InputError | None
     frame_rate_hz: float
     body: str
     time_origin_ns: int

@@ -24,6 +24,7 @@ note. The log's ``frame_readout_time`` (top to bottom) gives the calibration's `
 import dataclasses
 import heapq
 import logging
+import os
 from collections.abc import Iterator
 from itertools import islice
 from pathlib import Path
@@ -33,6 +34,7 @@ from typing import Any, Self
 import cv2
 import numpy as np
 
+from lbds.dataset.importers.checks import check_stamp
 from lbds.dataset.importers.codecs import Pixels
 from lbds.dataset.importers.gcsv import MAX_HEADER_LINES, GcsvHeader, gcsv_sample, parse_header
 from lbds.dataset.importers.output import DEFAULT_BODY
@@ -50,6 +52,57 @@ GREY_TOLERANCE = 1.5
 def is_video(path: Path) -> bool:
     """Whether ``path`` is a file with one of :data:`VIDEO_SUFFIXES` (any case)."""
     return path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES
+
+
+def video_container(path: Path) -> str:
+    """The container of a video file by its first bytes (before FFmpeg sees it: on a file that
+    is not a video FFmpeg and OpenCV print their own warnings).
+
+    Raises:
+        InputError: it cannot be read, or its first bytes are no container of
+            :data:`VIDEO_SUFFIXES`'s (MP4 / QuickTime, Matroska / WebM, AVI, MPEG-TS, MXF).
+    """
+    try:
+        with path.open("rb") as f:
+            head = f.read(200)
+    except OSError as err:
+        raise InputError(f"{path}: cannot read it ({err.strerror})") from err
+    if head[4:8] in (b"ftyp", b"moov", b"mdat", b"free", b"skip", b"wide", b"pnot", b"uuid"):
+        return "MP4 / QuickTime"
+    if head[:4] == b"\x1a\x45\xdf\xa3":
+        return "Matroska / WebM"
+    if head[:4] == b"RIFF" and head[8:12] == b"AVI ":
+        return "AVI"
+    if head[:1] == b"\x47" and head[188:189] in (b"", b"\x47"):  # 188-byte packets
+        return "MPEG-TS"
+    if head[4:5] == b"\x47" and head[196:197] in (b"", b"\x47"):  # 192-byte packets (.mts)
+        return "MPEG-TS"
+    if head[:4] == b"\x06\x0e\x2b\x34":
+        return "MXF"
+    raise InputError(
+        f"{path}: not a video: its first bytes are no MP4 / QuickTime, Matroska / WebM, AVI, "
+        "MPEG-TS or MXF container"
+    )
+
+
+def open_capture(path: Path) -> "cv2.VideoCapture":
+    """OpenCV's FFmpeg capture of ``path``, opened without FFmpeg's and OpenCV's own log lines
+    (a failure is the caller's to say, in one line).
+
+    Raises:
+        InputError: OpenCV cannot open it.
+    """
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET; read on opening
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    try:
+        capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+    if not capture.isOpened():
+        capture.release()
+        raise InputError(f"{path}: OpenCV (FFmpeg) cannot open it as a video")
+    return capture
 
 
 def gyro_log_of(video: Path, given: Path | None) -> Path:
@@ -133,9 +186,7 @@ class VideoSource:
         self.path = path
         self.log_path = gyro_log_of(path, gyro_log)
         self.header = read_gcsv_header(self.log_path)
-        self._capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
-        if not self._capture.isOpened():
-            raise InputError(f"{path}: OpenCV (FFmpeg) cannot open it as a video")
+        self._capture = open_capture(path)
         fps = float(self._capture.get(cv2.CAP_PROP_FPS))
         self.frame_rate_hz = fps if np.isfinite(fps) and fps > 0 else 0.0
         frames = max(int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
@@ -143,6 +194,7 @@ class VideoSource:
         self.total = frames + rows
         self.topics = {"image": path.name, "imu": self.log_path.name}
         self.calibration: dict[str, Any] = {}
+        self.calibration_problem: InputError | None = None
         self.notes: list[str] = []
         self.body = DEFAULT_BODY
         unix = self.header.unix_start_ns
@@ -203,6 +255,7 @@ class VideoSource:
             if stamp < 0:
                 dropped += 1
                 continue
+            check_stamp(stamp, f"{self.log_path}: line {number}")
             sample = dataclasses.replace(sample, stamp_ns=stamp)
             yield stamp, Event("imu", stamp, stamp, name, sample)
         if dropped:
