@@ -197,6 +197,8 @@ class AdaptiveExposure:
         if topic not in self.rotations:
             return
         message = sample.message
+        if message is None:  # the recorder keeps the messages of the devices it taps
+            raise ValueError(f"{topic}: a sample without its message reached the exposure control")
         with self._lock:
             if topic == FOG.name:
                 counter = message["counter_unwrapped"]

@@ -11,13 +11,15 @@ the wire as the OS allows) and the device's own time.
 """
 
 import logging
+import struct
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar, TypeVar
 
-from lbds.schemas.errors import ConfigError
+from lbds.schemas.cdr import encode
+from lbds.schemas.errors import ConfigError, DeviceError
 from lbds.schemas.topics import Topic
 
 log = logging.getLogger(__name__)
@@ -35,19 +37,52 @@ def host_now_ns() -> int:
 class Sample:
     """One message for the writer, with both stamps.
 
+    A backend makes it with ``message``; :meth:`encoded` adds its CDR bytes where it is made (a
+    device's own process, a camera's reader thread), so the one writer only appends bytes.
+
     Attributes:
         topic: where it goes.
-        message: the message as a dict shaped like the topic's ``.msg`` definition.
+        message: the message as a dict shaped like the topic's ``.msg`` definition (None once
+            only its bytes travel on, see :meth:`encoded`).
         host_ns: host receive time (becomes MCAP ``log_time``).
         device_ns: device time converted with the nominal rate (becomes ``publish_time``).
         sequence: the device's own sequence number (counter, frame id), for MCAP ``sequence``.
+        cdr: the message's CDR bytes (None until :meth:`encoded`).
     """
 
     topic: Topic
-    message: dict[str, Any]
+    message: dict[str, Any] | None
     host_ns: int
     device_ns: int
     sequence: int = 0
+    cdr: bytes | None = None
+
+    def __post_init__(self) -> None:
+        if self.message is None and self.cdr is None:
+            raise ValueError(f"a {self.topic.name} sample needs its message or its CDR bytes")
+
+    def encoded(self, *, keep_message: bool = False) -> "Sample":
+        """This sample with its CDR bytes, and its message dict only if ``keep_message``.
+
+        Raises:
+            DeviceError: the backend built a message its type cannot hold (a backend bug).
+        """
+        data = self.cdr
+        if data is None:
+            assert self.message is not None
+            try:
+                data = encode(self.topic.type_name, self.message)
+            except (KeyError, TypeError, ValueError, struct.error) as err:
+                raise DeviceError(
+                    f"{self.topic.name}: a sample does not encode as {self.topic.type_name} "
+                    f"({type(err).__name__}: {err})"
+                ) from err
+        return replace(self, message=self.message if keep_message else None, cdr=data)
+
+    @property
+    def nbytes(self) -> int:
+        """Its CDR bytes' length (0 before :meth:`encoded`)."""
+        return 0 if self.cdr is None else len(self.cdr)
 
 
 @dataclass

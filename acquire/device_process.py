@@ -6,9 +6,9 @@ system call it makes (``recvmsg``, ``select``, a serial ``read``) lets go and wa
 few thousand samples a second the socket's receive buffer, or the pty's, fills meanwhile and
 the kernel drops what does not fit. :class:`ProcessDevice` runs a backend (the NatNet client,
 the FOG and GX1 serial backends: those whose class sets ``own_process``) in a child process
-that only receives and decodes, and hands the samples to the recorder in batches (every
-``BATCH_S`` or ``BATCH_SAMPLES``, whichever comes first) over a pipe: the recorder's reader
-thread wakes a hundred times a second instead of once a datagram.
+that only receives, decodes and encodes each sample's CDR bytes, and hands the samples to the
+recorder in batches (every ``BATCH_S`` or ``BATCH_SAMPLES``, whichever comes first) over a
+pipe: the recorder's reader thread wakes a hundred times a second instead of once a datagram.
 
 The child is a new interpreter (``python -m lbds.acquire.device_process``: no fork of a
 recorder that has camera threads, and it imports only its backend's module), started at the
@@ -95,6 +95,7 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
     sender = _Sender(conn)
     sender.start()
     is_open = False
+    keep_messages = False
     batch: list[Sample] = []
     batch_start = 0.0
     while not sender.broken:
@@ -102,7 +103,8 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
             command = conn.recv() if conn.poll(0.0 if is_open else READ_S) else None
         except (EOFError, OSError):  # the recorder has gone
             break
-        if command == "open":
+        if command in ("open", "open-keep-messages"):
+            keep_messages = command == "open-keep-messages"
             device.close()
             try:
                 device.open()
@@ -135,7 +137,13 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
         if got:
             if not batch:
                 batch_start = time.monotonic()
-            batch += got
+            try:  # encoded here, where the sample is made: the recorder's writer only appends
+                batch += [sample.encoded(keep_message=keep_messages) for sample in got]
+            except DeviceError as err:
+                sender.send(("error", _text(err), _counters(device.counters)))
+                is_open = False
+                device.close()
+                continue
         if batch and (len(batch) >= BATCH_SAMPLES or time.monotonic() - batch_start >= BATCH_S):
             sender.send(("samples", batch, _counters(device.counters)))
             batch = []
@@ -158,6 +166,8 @@ class ProcessDevice(Device):
     """
 
     own_process = True  # read in a process of its own
+    #: the samples keep their message dicts beside their CDR bytes (for a tap that reads them)
+    keep_messages = False
 
     def __init__(self, inner: Device, *, start: bool = True) -> None:
         super().__init__(inner.name, inner.config)
@@ -226,7 +236,7 @@ class ProcessDevice(Device):
         """
         self._pending_error = None
         conn = self._start()
-        conn.send("open")
+        conn.send("open-keep-messages" if self.keep_messages else "open")
         self._described = self._reply("opened", START_TIMEOUT_S + REPLY_MARGIN_S)
         self._open = True
 

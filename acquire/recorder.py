@@ -1,12 +1,13 @@
 """``lbds record``: read every device of a rig and write one MCAP recording, losing nothing.
 
-One reader thread per device puts samples into one bounded queue without ever waiting (a full
-queue would be a recorder-side loss, counted and reported, never silent); the calling thread is
-the one writer that owns the MCAP file. Once a second it writes a ``/diagnostics`` message per
-device: its rate, what the device or its link lost (sequence gaps, bad checksums, incomplete
-frames) and what the recorder lost (which must stay zero: samples its queue could not take,
-datagrams the kernel dropped from a full socket buffer, serial driver overruns). A device that
-vanishes is closed, reported and reopened while the others keep recording.
+One reader thread per device puts samples, encoded to CDR where they are made (a device's own
+process, or the reader thread), into one queue bounded in bytes without ever waiting (a full queue
+would be a recorder-side loss, counted and reported, never silent); the calling thread is the one
+writer that owns the MCAP file, and only appends those bytes. Once a second it writes a
+``/diagnostics`` message per device: its rate, what the device or its link lost (sequence gaps, bad
+checksums, incomplete frames) and what the recorder lost (which must stay zero: samples its queue
+could not take, datagrams the kernel dropped from a full socket buffer, serial driver overruns). A
+device that vanishes is closed, reported and reopened while the others keep recording.
 
 With ``adaptive_exposure`` (a blur limit in pixels) the gyros' readers
 also hand each sample, as it arrives, to :class:`lbds.acquire.adaptive_exposure.AdaptiveExposure`,
@@ -17,7 +18,6 @@ controller's settings.
 
 import logging
 import os
-import queue
 import socket
 import threading
 import time
@@ -30,8 +30,9 @@ from lbds.acquire import backends, messages
 from lbds.acquire.adaptive_exposure import AdaptiveExposure, controllable_camera, gyro_rotations
 from lbds.acquire.device import Device, Sample, create, host_now_ns
 from lbds.acquire.rig import Rig
+from lbds.acquire.sample_queue import QueueFullError, SampleQueue
 from lbds.schemas import lbds_version, software_versions, topics
-from lbds.schemas.errors import LbdsError, OutputError
+from lbds.schemas.errors import DeviceError, LbdsError, OutputError
 from lbds.schemas.outputs import os_error, temporary_path
 from lbds.schemas.recording.parts import existing_outputs
 from lbds.schemas.recording.parts_writer import DEFAULT_MIN_FREE_BYTES, FreeSpaceGuard, PartsWriter
@@ -41,8 +42,6 @@ log = logging.getLogger(__name__)
 
 #: A chunk is closed after this long even when not full, so a crash loses at most this much.
 CHUNK_SECONDS = 0.25
-#: Samples the queue holds before a reader would have to drop (about a minute at full rates).
-QUEUE_SAMPLES = 100_000
 #: After a device vanished or failed to open, the next attempt waits this long, doubling with
 #: each failure up to ``REOPEN_MAX_S``: a replugged adapter is back within that of reappearing.
 REOPEN_FIRST_S = 0.05
@@ -88,7 +87,7 @@ class DeviceReader(threading.Thread):
     def __init__(
         self,
         device: Device,
-        sink: "queue.Queue[Sample]",
+        sink: SampleQueue,
         stop: threading.Event,
         *,
         tap: Callable[[Sample], None] | None = None,
@@ -172,9 +171,15 @@ class DeviceReader(threading.Thread):
         for sample in batch:
             if self.tap is not None:
                 self.tap(sample)
+            try:  # a sample from a device's own process comes encoded already
+                encoded = sample.encoded()
+            except DeviceError as err:  # a backend bug: the sample is counted, not written
+                self.device.counters.malformed += 1
+                log.warning("%s: %s", self.device.name, err)
+                continue
             try:
-                self.sink.put_nowait(sample)
-            except queue.Full:
+                self.sink.put_nowait(encoded)
+            except QueueFullError:
                 self.recorder_dropped += 1
             self.per_topic[sample.topic.name] = self.per_topic.get(sample.topic.name, 0) + 1
 
@@ -268,8 +273,10 @@ class Recorder:
                 describe=camera.describe,
             )
         self._stop = threading.Event()
-        self._queue: queue.Queue[Sample] = queue.Queue(maxsize=QUEUE_SAMPLES)
+        self._queue = SampleQueue()
         taps = self.exposure.gyro_devices(self.devices) if self.exposure is not None else set()
+        for name in taps:  # the adaptive exposure reads their samples' messages
+            setattr(self.devices[name], "keep_messages", True)  # noqa: B010 (only some have it)
         self.readers = [
             DeviceReader(
                 d,
@@ -465,18 +472,17 @@ class Recorder:
             next_report = start + 1.0
             next_flush = start + CHUNK_SECONDS
             while True:
-                try:
-                    sample = self._queue.get(timeout=0.05)
-                    writer.write(
+                sample = self._queue.get(0.05)
+                if sample is not None:
+                    assert sample.cdr is not None  # the readers queue samples encoded
+                    writer.write_cdr(
                         sample.topic,
-                        sample.message,
+                        sample.cdr,
                         log_time_ns=sample.host_ns,
                         publish_time_ns=sample.device_ns,
                         sequence=sample.sequence,
                     )
                     last_ns = sample.host_ns
-                except queue.Empty:
-                    pass
                 now = time.monotonic()
                 if now >= next_flush:
                     writer.flush()

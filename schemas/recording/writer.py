@@ -195,6 +195,16 @@ class RecordingSink(Protocol):
         sequence: int = 0,
     ) -> None: ...
 
+    def write_cdr(
+        self,
+        topic: Topic,
+        data: bytes,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        sequence: int = 0,
+    ) -> None: ...
+
     def add_metadata(self, name: str, record: dict[str, Any]) -> None: ...
 
     def flush(self) -> None: ...

@@ -4,9 +4,12 @@ import os
 import subprocess
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import pytest
+from mcap.records import Schema
+from mcap_ros2.decoder import DecoderFactory
 
 from lbds.acquire.device import create
 from lbds.acquire.device_process import ProcessDevice
@@ -16,7 +19,8 @@ from lbds.acquire.serial_emulators import FogEmulator
 from lbds.acquire.virtual_rig.clocks import Latency, draw_clock
 from lbds.acquire.virtual_rig.motion import WalkingRobot
 from lbds.acquire.virtual_rig.sensors import SensorSamples, simulate_fog
-from lbds.schemas import topics
+from lbds.schemas import msg_definition, topics
+from lbds.schemas.cdr import encode
 from lbds.schemas.errors import DeviceError
 
 
@@ -80,6 +84,36 @@ def test_a_fog_read_in_its_own_process_delivers_every_frame_and_its_counters(
     assert device.counters.samples == len(got) and device.counters.device_lost == 0
     assert device.counters.host_drops == "not exposed"  # a pty, as counted in the child
     assert not alive(pid)  # shutdown ended the child
+    # encoded in the child: only the CDR bytes travel, and they decode to the frame
+    assert all(s.message is None and s.cdr for s in got)
+    decoded = [fog_decoder()(s.cdr) for s in (got[0], got[-1])]
+    assert [d.counter for d in decoded] == [got[0].sequence, got[-1].sequence]
+
+
+def fog_decoder() -> Any:
+    schema = Schema(id=1, name=topics.FOG.type_name, encoding="ros2msg",
+                    data=msg_definition(topics.FOG.type_name).encode())  # fmt: skip
+    return DecoderFactory().decoder_for("cdr", schema)
+
+
+def test_a_tapped_device_keeps_its_messages_beside_their_bytes(fog: SensorSamples) -> None:
+    """The adaptive exposure reads the gyros' messages: the recorder asks their child for them."""
+    emulator = FogEmulator(fog)
+    device = ProcessDevice(FogDevice("fog", {"port": emulator.start()}))
+    device.keep_messages = True
+    try:
+        device.open()
+        got = []
+        deadline = time.monotonic() + 10.0
+        while len(got) < 50 and time.monotonic() < deadline:
+            got += device.read(0.05)
+    finally:
+        device.shutdown()
+        emulator.stop()
+    assert len(got) >= 50
+    for sample in got:
+        assert sample.message is not None and sample.cdr is not None
+        assert encode(topics.FOG.type_name, sample.message) == sample.cdr
 
 
 def test_a_device_vanishing_in_its_process_is_a_device_error_then_a_failed_reopen(
