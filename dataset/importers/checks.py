@@ -7,8 +7,8 @@ Per stream (a source's topic or folder):
 * IMU samples and poses: stamps that never go back (a stream whose clock runs backwards is
   refused); a sample whose stamp repeats the previous one's is dropped and counted; a sample
   with a NaN or infinite value, or a physically impossible one (:data:`MAX_RATE_RAD_S`,
-  :data:`MAX_ACCELERATION_M_S2`, :data:`MAX_POSITION_M`), is dropped and counted, and a stream
-  where most samples are so dropped is refused;
+  :data:`MAX_ACCELERATION_M_S2`, :data:`MAX_POSITION_M`), is dropped and counted; a stream of
+  which most samples are dropped is refused;
 * every stamp: within what a recording holds (:data:`MAX_STAMP_NS`: ``builtin_interfaces/Time``
   has 32-bit seconds, MCAP's times are unsigned).
 
@@ -168,18 +168,19 @@ class SampleChecks:
             )
 
     def finish(self) -> None:
-        """Refuse a stream where most samples were dropped for their values.
+        """Refuse a stream of which most samples were dropped (:data:`MAX_BAD_SHARE`).
 
         Raises:
-            InputError: naming the stream and the count.
+            InputError: naming the stream, the count and the commonest reason.
         """
         for stream in self.streams.values():
-            bad = stream.dropped.get(BAD_VALUES.get(stream.kind, ""), 0)
-            if bad > MAX_BAD_SHARE * stream.seen:
+            dropped = sum(stream.dropped.values())
+            if dropped > MAX_BAD_SHARE * stream.seen:
+                why = max(stream.dropped, key=lambda reason: stream.dropped[reason])
                 raise InputError(
-                    f"{self.source}: {stream.topic}: {bad} of {stream.seen} "
-                    f"{_NOUN[stream.kind]}s hold {BAD_VALUES[stream.kind]}; too few are left "
-                    "to import"
+                    f"{self.source}: {stream.topic}: {dropped} of {stream.seen} "
+                    f"{_NOUN[stream.kind]}s dropped, {stream.dropped[why]} for {why}; too few "
+                    "are left to import"
                 )
 
     def notes(self) -> list[str]:

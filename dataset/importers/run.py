@@ -268,8 +268,8 @@ def import_recording(
         if progress is not None:
             progress(step, opened.total, opened.total)
     notes = checks.notes() + _notes(opened, record)
-    for note in notes:
-        log.warning("%s: %s", target, note)
+    for note in notes:  # the summary carries them to the user
+        log.info("%s: %s", target, note)
     return ImportSummary(
         target, opened.kind, dict(opened.topics), counts, time.perf_counter() - began, notes
     )

@@ -6,6 +6,8 @@ the inputs unchanged and nothing left beside the output; each drop is counted in
 and in the run record's ``imported_dropped``. Every input is a few generated samples."""
 
 import hashlib
+import subprocess
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -21,6 +23,7 @@ from lbds.schemas.errors import InputError
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.topics import META_CALIBRATION, META_RUN
 
+LBDS = str(Path(sys.executable).with_name("lbds"))
 IMAGE, IMU, INFO = "sensor_msgs/msg/Image", "sensor_msgs/msg/Imu", "sensor_msgs/msg/CameraInfo"
 T0 = 1_000_000_000
 CAMERA = {"camera_matrix": [[100.0, 0.0, 2.0], [0.0, 100.0, 1.0], [0.0, 0.0, 1.0]],
@@ -192,8 +195,31 @@ def test_a_stream_of_mostly_bad_rates_is_one_line(
     bag = _bag(tmp_path / "bag", imu=rows)
     assert (
         refused(bag)
-        == f"{bag}: /imu: 6 of 10 IMU samples hold {BAD_VALUES['imu']}; too few are left to import"
+        == f"{bag}: /imu: 6 of 10 IMU samples dropped, 6 for {BAD_VALUES['imu']}; too few are left "
+        "to import"
     )
+
+
+@pytest.mark.parametrize("stamp", [0, T0])
+def test_imu_samples_of_one_stamp_are_one_line(
+    tmp_path: Path, refused: Callable[..., str], stamp: int
+) -> None:
+    bag = _bag(tmp_path / "bag", imu=[(stamp, rates) for _, rates in _imu_rows(8)])
+    assert refused(bag) == (
+        f"{bag}: /imu: 7 of 8 IMU samples dropped, 7 for {REPEATED}; too few are left to import"
+    )
+
+
+def test_a_drop_is_a_note_of_the_summary_not_a_warning_beside_it(tmp_path: Path) -> None:
+    bag = _bag(tmp_path / "bag", imu=_imu_rows(10, {2: (float("nan"), 0.0, 0.0)}))
+    done = subprocess.run(
+        [LBDS, "import", bag, "--out", tmp_path / "out.mcap", "--exposure", "0.01"],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    notes = " ".join(done.stderr.split())
+    assert f"note: /imu: 1 of 10 IMU samples dropped: {BAD_VALUES['imu']}" in notes
+    assert "WARNING" not in done.stderr and done.stderr.count("note: ") == 3  # no calibration
 
 
 def test_an_imu_clock_running_backwards_is_one_line(
@@ -239,7 +265,8 @@ def test_nan_mocap_positions_are_dropped_and_counted_and_all_nan_is_refused(
     asl = _asl(tmp_path / "all_nan", poses=nan)
     assert (
         refused(asl)
-        == f"{asl}: vicon0: 4 of 4 poses hold {BAD_VALUES['pose']}; too few are left to import"
+        == f"{asl}: vicon0: 4 of 4 poses dropped, 4 for {BAD_VALUES['pose']}; too few are left to "
+        "import"
     )
 
 
