@@ -21,6 +21,7 @@ also carries the metadata record ``lbds.part`` (the recording's ``id``, its ``pa
 the split settings), so that parts given as files are known to belong together.
 """
 
+import collections
 import json
 import os
 import re
@@ -144,57 +145,129 @@ def _bad(path: Path, what: str) -> RecordingError:
     )
 
 
-def _optional_int(value: Any) -> int | None:
-    return None if value is None else int(value)
+#: A manifest is a few kB a part; anything larger is not one (and is not read whole).
+MAX_MANIFEST_BYTES = 64 << 20
+_INT64_MAX = 2**63 - 1
+
+
+def _count(value: Any, what: str, *, optional: bool = False) -> int | None:
+    """A JSON integer from 0 to 2⁶³−1 (None where ``optional``), else ValueError naming it."""
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= _INT64_MAX:
+        raise ValueError(f"{what} is {_shown(value)}, not a whole number from 0 to 2^63-1")
+    return value
+
+
+def _text(value: Any, what: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{what} is {_shown(value)}, not a non-empty text")
+    return value
+
+
+def _object(value: Any, what: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ValueError(f"{what} is {_shown(value)}, not an object")
+    return value
+
+
+def _shown(value: Any) -> str:
+    """A value for a message: its JSON, cut to 40 characters."""
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError, RecursionError):
+        text = type(value).__name__
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _part_entry(value: Any, index: int) -> PartEntry:
+    """One entry of ``parts``, checked (ValueError naming the field at fault)."""
+    what = f"part {index}"
+    entry = _object(value, what)
+    file = _text(entry.get("file"), f"{what} file")
+    if (
+        Path(file).name != file
+        or file in (".", "..")
+        or "\0" in file
+        or not file.lower().endswith(".mcap")
+    ):
+        raise ValueError(f"{what} file {_shown(file)} is not a .mcap file name beside the manifest")
+    complete = entry.get("complete", False)
+    if not isinstance(complete, bool):
+        raise ValueError(f"{what} complete is {_shown(complete)}, not true or false")
+    topics = _object(entry.get("topics", {}), f"{what} topics")
+    return PartEntry(
+        file=file,
+        complete=complete,
+        messages=_count(entry.get("messages", 0), f"{what} messages") or 0,
+        start_ns=_count(entry.get("start_ns"), f"{what} start_ns", optional=True),
+        end_ns=_count(entry.get("end_ns"), f"{what} end_ns", optional=True),
+        size_bytes=_count(entry.get("size_bytes", 0), f"{what} size_bytes") or 0,
+        topics={
+            str(topic): _count(n, f"{what} topic {_shown(topic)}") or 0
+            for topic, n in topics.items()
+        },
+    )
+
+
+def _read_document(path: Path) -> Any:
+    """The manifest's JSON, or RecordingError: missing, too large, not JSON, nested too deep."""
+    try:
+        with path.open("rb") as file:
+            data = file.read(MAX_MANIFEST_BYTES + 1)
+    except OSError as err:
+        raise RecordingError(f"{path}: cannot open ({err.strerror})") from err
+    if len(data) > MAX_MANIFEST_BYTES:
+        raise _bad(path, f"over {MAX_MANIFEST_BYTES >> 20} MiB, too large for a manifest")
+    try:
+        return json.loads(data)
+    except RecursionError as err:
+        raise _bad(path, "not JSON lbds reads (nested too deeply)") from err
+    except ValueError as err:  # also UnicodeDecodeError
+        raise _bad(path, f"not JSON ({' '.join(str(err).split())})") from err
 
 
 def load_manifest(path: str | os.PathLike[str]) -> Manifest:
-    """Read and check a manifest.
+    """Read and check a manifest: the one place where its values are checked, so that every
+    reader (info, sync, export, view, recover) refuses the same manifests with the same line.
 
     Raises:
-        RecordingError: one line naming the file: missing, not JSON, not a manifest, or a part
-            entry that is not one.
+        RecordingError: one line naming the file: missing, not JSON, not a manifest, a field
+            that is not what it must be (a part's file that is not a ``.mcap`` name beside the
+            manifest, a count that is not a whole number from 0 to 2⁶³−1), or a part listed
+            twice.
     """
     path = Path(path)
-    try:
-        document = json.loads(path.read_text())
-    except OSError as err:
-        raise RecordingError(f"{path}: cannot open ({err.strerror})") from err
-    except ValueError as err:
-        raise _bad(path, f"not JSON ({err})") from err
+    document = _read_document(path)
     if not isinstance(document, dict) or document.get("format") != MANIFEST_FORMAT:
         raise _bad(path, 'not a recording-parts manifest (no "format": "lbds recording parts")')
-    if document.get("version") != MANIFEST_VERSION:
-        raise _bad(path, f"manifest version {document.get('version')!r} (lbds reads 1)")
+    version = document.get("version")
+    if isinstance(version, bool) or version != MANIFEST_VERSION:
+        raise _bad(path, f"manifest version {_shown(version)} (lbds reads {MANIFEST_VERSION})")
     try:
-        split = document.get("split") or {}
-        parts = [
-            PartEntry(
-                file=str(p["file"]),
-                complete=bool(p.get("complete", False)),
-                messages=int(p.get("messages", 0)),
-                start_ns=_optional_int(p.get("start_ns")),
-                end_ns=_optional_int(p.get("end_ns")),
-                size_bytes=int(p.get("size_bytes", 0)),
-                topics={str(k): int(v) for k, v in dict(p.get("topics", {})).items()},
-            )
-            for p in document["parts"]
-        ]
+        split = _object(document.get("split") or {}, "split")
+        entries = document.get("parts")
+        if not isinstance(entries, list):
+            raise ValueError(f"parts is {_shown(entries)}, not a list")
+        parts = [_part_entry(entry, index) for index, entry in enumerate(entries)]
+        complete = document.get("complete", False)
+        if not isinstance(complete, bool):
+            raise ValueError(f"complete is {_shown(complete)}, not true or false")
         manifest = Manifest(
-            id=str(document["id"]),
-            recording=str(document.get("recording", recording_stem(path))),
-            split_duration_ns=_optional_int(split.get("duration_ns")),
-            split_bytes=_optional_int(split.get("size_bytes")),
+            id=_text(document.get("id"), "id"),
+            recording=_text(document.get("recording", recording_stem(path)), "recording"),
+            split_duration_ns=_count(split.get("duration_ns"), "split duration_ns", optional=True),
+            split_bytes=_count(split.get("size_bytes"), "split size_bytes", optional=True),
             parts=parts,
-            complete=bool(document.get("complete", False)),
+            complete=complete,
         )
-    except (KeyError, TypeError, ValueError, AttributeError) as err:
-        raise _bad(path, f"a bad or missing entry ({err})") from err
+    except ValueError as err:
+        raise _bad(path, str(err)) from err
     if not parts:
         raise _bad(path, "lists no parts")
-    for entry in parts:
-        if Path(entry.file).name != entry.file:
-            raise _bad(path, f"part {entry.file!r} is not a file name beside the manifest")
+    name, times = collections.Counter(entry.file for entry in parts).most_common(1)[0]
+    if times > 1:
+        raise _bad(path, f"part {name} is listed {times} times")
     return manifest
 
 

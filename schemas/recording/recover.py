@@ -13,9 +13,11 @@ The output is written beside ``out`` under a temporary name and renamed only whe
 """
 
 import contextlib
+import json
 import logging
 import mmap
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -26,9 +28,10 @@ from mcap.writer import CompressionType, Writer
 
 from lbds.schemas import lbds_version
 from lbds.schemas.errors import OutputError, RecordingError
-from lbds.schemas.outputs import atomic_output, refuse_inputs
+from lbds.schemas.outputs import atomic_output, os_error, refuse_inputs, temporary_path
 from lbds.schemas.recording import parts, records, scan
 from lbds.schemas.recording.writer import DEFAULT_CHUNK_BYTES
+from lbds.schemas.topics import META_PART
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +86,8 @@ class RecoveryReport:
             match; used only as hints) or "missing" (the new file gets a new one either way).
         stopped_at: where the readable part ended: "end of file", or the byte at which the file
             is cut off and why.
+        part: the kept ``lbds.part`` record (the recording's ``id`` and the ``part`` number of a
+            part of a recording in parts), None when there is no intact one.
     """
 
     messages: dict[str, int] = field(default_factory=dict)
@@ -96,6 +101,7 @@ class RecoveryReport:
     size_bytes: int = 0
     summary: str = "intact"
     stopped_at: str = "end of file"
+    part: dict[str, Any] | None = None
 
     def span_s(self, topic: str) -> float:
         """Seconds between the topic's first and last kept message."""
@@ -236,6 +242,8 @@ class _Copy:
         elif isinstance(item, Metadata):
             self.writer.add_metadata(item.name, item.metadata)
             report.metadata += 1
+            if item.name == META_PART:
+                report.part = _decoded(item.metadata)
         elif isinstance(item, Attachment):
             self.writer.add_attachment(
                 item.create_time, item.log_time, item.name, item.media_type, item.data
@@ -298,6 +306,36 @@ def _damage_report(copy: _Copy, summary: records.SummaryIndex | None) -> list[Da
     return out
 
 
+def _decoded(record: dict[str, str]) -> dict[str, Any] | None:
+    """A metadata record's JSON values, None when one is not JSON."""
+    try:
+        return {key: json.loads(value) for key, value in record.items()}
+    except (ValueError, RecursionError):
+        return None
+
+
+@contextlib.contextmanager
+def _mapped(broken: Path) -> Iterator[mmap.mmap]:
+    """The broken file's bytes, once it is known to start as an MCAP file.
+
+    Raises:
+        RecordingError: it cannot be opened, or is not an MCAP file.
+    """
+    try:
+        source = broken.open("rb")
+    except OSError as err:
+        raise RecordingError(f"{broken}: cannot open ({err.strerror})") from err
+    with source:
+        if os.fstat(source.fileno()).st_size < len(records.MAGIC):
+            raise RecordingError(f"{broken}: not an MCAP file (too short); nothing to recover")
+        with mmap.mmap(source.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            if not scan.looks_like_mcap(data):
+                raise RecordingError(
+                    f"{broken}: not an MCAP file (wrong magic bytes); nothing to recover"
+                )
+            yield data
+
+
 def recover(broken: Path, out: Path) -> RecoveryReport:
     """Copy every intact record of ``broken`` into a new, valid recording ``out``.
 
@@ -314,20 +352,8 @@ def recover(broken: Path, out: Path) -> RecoveryReport:
         OutputError: ``out`` is ``broken`` (by path, symlink or hard link), or it cannot be
             written (no space left, no permission); no partial output is left behind.
     """
-    try:
-        source = broken.open("rb")
-    except OSError as err:
-        raise RecordingError(f"{broken}: cannot open ({err.strerror})") from err
-    with source:
-        if os.fstat(source.fileno()).st_size < len(records.MAGIC):
-            raise RecordingError(f"{broken}: not an MCAP file (too short); nothing to recover")
-        with mmap.mmap(source.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            if not scan.looks_like_mcap(data):
-                raise RecordingError(
-                    f"{broken}: not an MCAP file (wrong magic bytes); nothing to recover"
-                )
-            with atomic_output(out, inputs=[broken]) as temporary:
-                report = _rewrite(data, temporary, broken)
+    with _mapped(broken) as data, atomic_output(out, inputs=[broken]) as temporary:
+        report = _rewrite(data, temporary, broken)
     log.info("%s: recovered into %s (%d damaged ranges)", broken, out, len(report.damaged))
     return report
 
@@ -360,19 +386,32 @@ def _rewrite(data: mmap.mmap, temporary: Path, broken: Path) -> RecoveryReport:
     return report
 
 
-def recover_parts(manifest: Path, out: Path) -> list[tuple[Path, RecoveryReport]]:
+def recover_parts(
+    manifest: Path, out: Path, *, overwrite: bool = False
+) -> list[tuple[Path, RecoveryReport]]:
     """Recover every part of a recording in parts into ``OUT_0000.mcap``, … and ``out``.
 
-    Each part is rewritten by :func:`recover` (an intact part is copied whole); the new manifest
-    ``out`` (``FIXED.parts.json``) lists them with their time ranges and counts, under the same
-    recording id, and is written last. On a failure the parts written so far are removed.
+    Each part is rewritten as :func:`recover` does (an intact part is copied whole) into a
+    temporary file beside its new name, and must hold the ``lbds.part`` record of the manifest's
+    recording (its ``id``, each part number once), as every reader requires. Only when every part
+    is recovered are they renamed, and the new manifest ``out`` (``FIXED.parts.json``, listing
+    them with their time ranges and counts under the same recording id) written last; on any
+    failure or signal before that the temporary files are removed and nothing existing is
+    touched.
+
+    Args:
+        overwrite: replace an existing ``out`` and its numbered parts (and remove its numbered
+            parts beyond the new ones) once the new set is complete; without it an existing
+            manifest or part of ``out`` is refused before anything is written.
 
     Returns:
         Per new part, its path and its :class:`RecoveryReport`.
 
     Raises:
-        RecordingError: the manifest is bad, or a part it lists is missing or holds nothing.
-        OutputError: an output would be an input, or cannot be written.
+        RecordingError: the manifest is bad, or a part it lists is missing, holds nothing, or is
+            not a part of the manifest's recording (another recording's, a part given twice).
+        OutputError: an output would be an input, exists (without ``overwrite``), or cannot be
+            written.
     """
     source = parts.load_manifest(manifest)
     if not out.name.endswith(parts.MANIFEST_SUFFIX):
@@ -389,6 +428,15 @@ def recover_parts(manifest: Path, out: Path) -> list[tuple[Path, RecoveryReport]
     targets = [parts.part_path(out, index) for index in range(len(broken))]
     for target in [*targets, out]:
         refuse_inputs(target, [manifest, *broken])
+    existing = sorted({*parts.existing_outputs(out), *(t for t in targets if t.exists())})
+    if existing and not overwrite:
+        names = ", ".join(p.name for p in existing[:3]) + (", …" if len(existing) > 3 else "")
+        raise OutputError(
+            f"{out}: {names} exist already; give a new name, or overwrite them (replaced once "
+            "every part is recovered)",
+            parameter="out",
+            remedy="overwrite",
+        )
     fixed = parts.Manifest(
         id=source.id,
         recording=parts.recording_stem(out),
@@ -397,9 +445,16 @@ def recover_parts(manifest: Path, out: Path) -> list[tuple[Path, RecoveryReport]
         complete=True,
     )
     done: list[tuple[Path, RecoveryReport]] = []
+    temporaries: list[Path] = []
+    numbers: dict[int, str] = {}
+    writing = out
     try:
-        for path, target in zip(broken, targets, strict=True):
-            report = recover(path, target)
+        for index, (path, target) in enumerate(zip(broken, targets, strict=True)):
+            writing = target
+            temporaries.append(temporary_path(target))
+            with _mapped(path) as data:
+                report = _rewrite(data, temporaries[-1], path)
+            _check_part(manifest, index, path, report, source.id, numbers)
             done.append((target, report))
             fixed.parts.append(
                 parts.PartEntry(
@@ -408,13 +463,59 @@ def recover_parts(manifest: Path, out: Path) -> list[tuple[Path, RecoveryReport]
                     messages=sum(report.messages.values()),
                     start_ns=min(report.first_ns.values(), default=None),
                     end_ns=max(report.last_ns.values(), default=None),
-                    size_bytes=target.stat().st_size,
+                    size_bytes=temporaries[-1].stat().st_size,
                     topics=dict(report.messages),
                 )
             )
-        parts.write_manifest(out, fixed)
+        for temporary, target in zip(temporaries, targets, strict=True):
+            writing = target
+            os.replace(temporary, target)
+    except OSError as err:
+        _remove(temporaries)
+        raise os_error(err, writing) from err
     except BaseException:
-        for target, _report in done:
-            target.unlink(missing_ok=True)
+        _remove(temporaries)
         raise
+    for stale in sorted(set(existing) - {*targets, out}):  # the old set's parts beyond the new
+        stale.unlink(missing_ok=True)
+        log.info("%s: removed (a part of the recording %s replaced)", stale, out)
+    parts.write_manifest(out, fixed)
     return done
+
+
+def _check_part(
+    manifest: Path,
+    index: int,
+    path: Path,
+    report: RecoveryReport,
+    recording_id: str,
+    numbers: dict[int, str],
+) -> None:
+    """Refuse a recovered part that every reader of the new manifest would refuse: one without
+    an ``lbds.part`` record, another recording's, or a part number already seen."""
+    where = f"{manifest}: part {index} ({path.name})"
+    record = report.part
+    if record is None or "id" not in record or "part" not in record:
+        raise RecordingError(
+            f"{where} holds no intact {META_PART} record, so nothing ties it to this recording; "
+            "recover it on its own into a .mcap"
+        )
+    if str(record["id"]) != recording_id:
+        raise RecordingError(
+            f"{where} is a part of another recording (id {record['id']!r}, the manifest's "
+            f"{recording_id!r}); list the parts of one recording"
+        )
+    number = record["part"]
+    if not isinstance(number, int) or isinstance(number, bool):
+        raise RecordingError(f"{where}: its {META_PART} record's part is {number!r}, not a number")
+    if number in numbers:
+        raise RecordingError(
+            f"{where} is part {number} of the recording again ({numbers[number]} is too); list "
+            "each part once"
+        )
+    numbers[number] = path.name
+
+
+def _remove(paths: list[Path]) -> None:
+    for path in paths:
+        path.unlink(missing_ok=True)

@@ -19,7 +19,7 @@ from lbds.acquire.virtual_rig.scenarios import (
     SCENES,
     scenario,
 )
-from lbds.schemas.errors import ConfigError, LbdsError
+from lbds.schemas.errors import ConfigError, LbdsError, OutputError
 from lbds.schemas.recording.parts_writer import DEFAULT_MIN_FREE_BYTES
 from lbds.schemas.recording.reader import Recording, describe
 from lbds.tools.cli.app import app, console, err_console, new_progress
@@ -542,7 +542,7 @@ def emulate_command(
 
 
 @app.command("recover")
-@options_named()
+@options_named(OUT, {"overwrite": " (--overwrite)"})
 def recover_command(
     broken: Annotated[
         Path,
@@ -554,6 +554,14 @@ def recover_command(
             "--out", "-o", help="The valid recording to write (.mcap; .parts.json for a manifest)."
         ),
     ],
+    overwrite: Annotated[
+        bool,
+        typer.Option(
+            "--overwrite",
+            help="Replace an existing --out (and its numbered parts), once the whole new "
+            "recording is recovered.",
+        ),
+    ] = False,
 ) -> None:
     """Rewrite a truncated or damaged recording, keeping every intact chunk around the damage;
     given a manifest, every part of it (OUT_0000.mcap, ... and OUT.parts.json)."""
@@ -562,11 +570,16 @@ def recover_command(
 
     if is_manifest(broken):
         check_output(out, option="--out", suffixes=(".json",), inputs=(broken,))
-        for path, part_report in recover_parts(broken, out):
+        for path, part_report in recover_parts(broken, out, overwrite=overwrite):
             _recover_report(path, part_report)
         console.print(f"{out}: the manifest of the recovered parts")
         return
     check_output(out, option="--out", suffixes=(".mcap",), inputs=(broken,))
+    if out.exists() and not overwrite:
+        raise OutputError(
+            f"--out {out}: exists; give a new name, or --overwrite (replaced once the recovered "
+            "recording is complete)"
+        )
     _recover_report(out, recover(broken, out))
 
 
