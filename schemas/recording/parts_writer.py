@@ -28,6 +28,7 @@ from typing import Any, Self
 
 from lbds.schemas.cdr import encode
 from lbds.schemas.errors import InputError
+from lbds.schemas.recording.compression import DEFAULT_COMPRESSION, ChunkCompression
 from lbds.schemas.recording.parts import (
     Manifest,
     PartEntry,
@@ -76,7 +77,7 @@ class PartsWriter:
         split_duration_ns: a part ends at the first sample boundary after this long (counted on
             the caller's clock, :meth:`rotate_if_due`), at multiples of it from the start.
         split_bytes: a part ends at the first sample boundary after it holds this many bytes.
-        chunk_bytes: as :class:`RecordingWriter`.
+        chunk_bytes, compression: as :class:`RecordingWriter`.
 
     Raises:
         InputError: neither limit is given, or one is not positive.
@@ -90,6 +91,7 @@ class PartsWriter:
         split_duration_ns: int | None = None,
         split_bytes: int | None = None,
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
+        compression: ChunkCompression = DEFAULT_COMPRESSION,
     ) -> None:
         if split_duration_ns is None and split_bytes is None:
             raise InputError("a recording in parts needs a split duration or a split size")
@@ -106,6 +108,7 @@ class PartsWriter:
             split_bytes=split_bytes,
         )
         self._chunk_bytes = chunk_bytes
+        self.compression = compression
         self._metadata: list[tuple[str, dict[str, Any]]] = []
         self._closed_bytes = 0
         self._next_boundary_ns = split_duration_ns
@@ -126,7 +129,7 @@ class PartsWriter:
 
     def _open(self, index: int) -> _Part:
         path = part_path(self.out, index)
-        writer = RecordingWriter(path, chunk_bytes=self._chunk_bytes)
+        writer = RecordingWriter(path, chunk_bytes=self._chunk_bytes, compression=self.compression)
         part = _Part(writer, PartEntry(file=path.name))
         self.manifest.parts.append(part.entry)
         try:

@@ -1,7 +1,8 @@
 """The one writer of lbds recordings, shared by the recorder and the virtual rig.
 
-It owns the MCAP file: ROS 2 CDR messages with embedded ``ros2msg`` schemas, zstd-compressed
-chunks (a crash loses at most the unfinished chunk), and metadata records whose values are JSON.
+It owns the MCAP file: ROS 2 CDR messages with embedded ``ros2msg`` schemas, compressed chunks
+(zstd at level 1 unless told otherwise, see :mod:`~lbds.schemas.recording.compression`; a crash
+loses at most the unfinished chunk), and metadata records whose values are JSON.
 """
 
 import json
@@ -11,11 +12,12 @@ from types import TracebackType
 from typing import IO, Any, Protocol, Self, cast
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import Writer
 
 from lbds.schemas import lbds_version, msg_definition
 from lbds.schemas.cdr import encode
 from lbds.schemas.outputs import os_error
+from lbds.schemas.recording.compression import DEFAULT_COMPRESSION, ChunkCompression, ZstdLevel
 from lbds.schemas.topics import Topic
 
 log = logging.getLogger(__name__)
@@ -68,20 +70,29 @@ class RecordingWriter:
         path: the file to create (overwritten: callers check first, see
             :mod:`lbds.schemas.outputs`).
         chunk_bytes: uncompressed chunk size; smaller chunks lose less in a crash.
+        compression: how each chunk is compressed.
 
     Raises:
         OutputError: the file cannot be created.
     """
 
-    def __init__(self, path: str | Path, *, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        chunk_bytes: int = DEFAULT_CHUNK_BYTES,
+        compression: ChunkCompression = DEFAULT_COMPRESSION,
+    ) -> None:
         self.path = Path(path)
+        self.compression = compression
+        self._level = ZstdLevel(compression)
         try:
             self._file = _WriteThrough(self.path)
         except OSError as err:
             raise os_error(err, self.path) from err
         self._closed = False
         self._writer = Writer(
-            cast(IO[Any], self._file), chunk_size=chunk_bytes, compression=CompressionType.ZSTD
+            cast(IO[Any], self._file), chunk_size=chunk_bytes, compression=compression.mcap_type
         )
         self._writer.start(profile="ros2", library=f"lbds {lbds_version()}")
         self._channels: dict[str, int] = {}
@@ -127,13 +138,15 @@ class RecordingWriter:
         sequence: int = 0,
     ) -> None:
         """Append one message already encoded as CDR (a copy of another recording's message)."""
-        self._writer.add_message(
-            channel_id=self._channel(topic),
-            log_time=int(log_time_ns),
-            data=data,
-            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
-            sequence=int(sequence) & 0xFFFFFFFF,
-        )
+        channel = self._channel(topic)
+        with self._level:  # a full chunk is compressed within this call
+            self._writer.add_message(
+                channel_id=channel,
+                log_time=int(log_time_ns),
+                data=data,
+                publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+                sequence=int(sequence) & 0xFFFFFFFF,
+            )
         self.message_counts[topic.name] = self.message_counts.get(topic.name, 0) + 1
 
     def add_metadata(self, name: str, record: dict[str, Any]) -> None:
@@ -142,7 +155,8 @@ class RecordingWriter:
 
     def flush(self) -> None:
         """Close the chunk being filled and hand it to the OS (bounds what a crash can lose)."""
-        self._writer.flush()
+        with self._level:
+            self._writer.flush()
 
     @property
     def bytes_written(self) -> int:
@@ -155,7 +169,8 @@ class RecordingWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()
+            with self._level:
+                self._writer.finish()
         finally:
             self._file.close()
         log.info("wrote %s (%d messages)", self.path, sum(self.message_counts.values()))
