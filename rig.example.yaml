@@ -40,3 +40,5 @@ calibration:                    # optional; stored as the recording's lbds.calib
 # calibration_files:            # optional: lbds calibrate's outputs (relative to this file),
 #   - camera.yaml               # laid over calibration: in order
 #   - rig-calibration.yaml
+compression: zstd               # optional: the chunks' codec: zstd (= zstd:1, the default), zstd:LEVEL (1-22),
+                                # lz4 or none (lbds record --compression overrides it)

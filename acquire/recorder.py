@@ -375,12 +375,13 @@ class Recorder:
                 self.out,
                 split_duration_ns=None if seconds is None else round(seconds * 1e9),
                 split_bytes=self.split_bytes,
+                compression=self.rig.compression,
             )
             target = self.written = writer.path
         else:
             target = temporary_path(self.out) if self.out.exists() else self.out
             try:
-                writer = RecordingWriter(target)
+                writer = RecordingWriter(target, compression=self.rig.compression)
             except LbdsError:
                 if target != self.out:
                     target.unlink(missing_ok=True)
@@ -435,6 +436,7 @@ class Recorder:
                     "time_origin_ns": started_ns,
                     "lbds_version": lbds_version(),
                     "software": software_versions(),
+                    "chunk_compression": str(self.rig.compression),
                     **({} if self.exposure is None else {"adaptive_exposure": self._controller()}),
                 },
             )

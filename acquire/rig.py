@@ -13,6 +13,7 @@ A rig file is YAML (``rig.example.yaml`` is the annotated example)::
     calibration_files:         # optional: lbds calibrate's outputs, laid over calibration:
       - camera.yaml            # (paths relative to the rig file)
       - rig-calibration.yaml
+    compression: zstd          # optional: the chunks' codec (zstd = zstd:1, zstd:LEVEL, lz4, none)
 """
 
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ import yaml
 from lbds.schemas.calibration import with_overrides
 from lbds.schemas.errors import ConfigError, InputError, LbdsError, OutputError
 from lbds.schemas.outputs import temporary_path, write_text
+from lbds.schemas.recording.compression import DEFAULT_COMPRESSION, ChunkCompression
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,7 @@ class Rig:
     devices: dict[str, dict[str, Any]]
     calibration: dict[str, Any] = field(default_factory=dict)
     source: str = ""
+    compression: ChunkCompression = DEFAULT_COMPRESSION
 
 
 def load_rig(path: Path) -> Rig:
@@ -62,7 +65,12 @@ def load_rig(path: Path) -> Rig:
         devices[str(name)] = dict(settings)
     if not devices:
         raise ConfigError(f"rig file {path}: no devices")
-    return Rig(str(data.get("name", path.stem)), devices, _calibration(data, path), str(path))
+    try:
+        compression = ChunkCompression.parse(str(data.get("compression", DEFAULT_COMPRESSION)))
+    except ConfigError as err:
+        raise ConfigError(f"rig file {path}: {err}") from err
+    name = str(data.get("name", path.stem))
+    return Rig(name, devices, _calibration(data, path), str(path), compression)
 
 
 def _calibration(data: dict[str, Any], path: Path) -> dict[str, Any]:
@@ -113,4 +121,6 @@ def save_rig(rig: Rig, path: Path) -> None:
     body: dict[str, Any] = {"name": rig.name, "devices": rig.devices}
     if rig.calibration:
         body["calibration"] = rig.calibration
+    if rig.compression != DEFAULT_COMPRESSION:
+        body["compression"] = str(rig.compression)
     write_text(path, yaml.safe_dump(body, sort_keys=False), label="rig file")

@@ -6,6 +6,7 @@ import pytest
 
 from lbds.acquire.rig import Rig, load_rig, save_rig
 from lbds.schemas.errors import ConfigError, InputError
+from lbds.schemas.recording.compression import ChunkCompression
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "rig.example.yaml"
 
@@ -15,6 +16,13 @@ def test_the_example_rig_file_loads() -> None:
     assert set(rig.devices) == {"fog", "imu", "mocap", "camera"}
     assert rig.devices["imu"] == {"backend": "gx1", "port": "/dev/ttyUSB1", "baud": 115200}
     assert rig.calibration["image_size"] == [1280, 960]
+    assert str(rig.compression) == "zstd:1"
+
+
+def test_the_compression_is_read_and_written_back(tmp_path: Path) -> None:
+    rig = Rig("x", {"fog": {"backend": "fog_vg941"}}, compression=ChunkCompression("lz4", None))
+    save_rig(rig, tmp_path / "r.yaml")
+    assert load_rig(tmp_path / "r.yaml").compression == ChunkCompression("lz4", None)
 
 
 def test_round_trip(tmp_path: Path) -> None:
@@ -34,6 +42,7 @@ def test_round_trip(tmp_path: Path) -> None:
         ("devices: [1, 2]", "needs a 'devices:' mapping"),
         ("devices:\n  fog: {port: /dev/ttyS0}", "device 'fog' needs a 'backend:' key"),
         ("devices: {a: {backend: x}\n", "not valid YAML"),
+        ("devices: {a: {backend: x}}\ncompression: gzip", "compression 'gzip': give zstd"),
     ],
 )
 def test_broken_rig_files_name_the_problem(tmp_path: Path, text: str, message: str) -> None:
