@@ -322,14 +322,17 @@ def test_a_gcsv_time_that_is_no_time_is_one_line_naming_the_line(
     assert line.startswith(f"{video.with_suffix('.gcsv')}: line 9: t {t} is no time a recording")
 
 
-@pytest.mark.parametrize("value", ["nan", "inf", "1e25", "-5"])
-def test_a_gcsv_timestamp_that_is_no_time_is_one_line(
-    tmp_path: Path, refused: Callable[..., str], value: str
+@pytest.mark.parametrize(
+    ("field", "value", "meaning"),
+    [("timestamp", v, "UNIX seconds from 1970 to 2038") for v in ("nan", "inf", "1e25", "-5")]
+    + [("frame_readout_time", v, "ms from 0 to 1000") for v in ("nan", "-inf")],
+)
+def test_a_gcsv_header_time_that_is_no_time_is_one_line(
+    tmp_path: Path, refused: Callable[..., str], field: str, value: str, meaning: str
 ) -> None:
-    video = _clip(tmp_path / "clip", ["0,1,2,3", "10,1,2,3"], fields=[f"timestamp,{value}"])
+    video = _clip(tmp_path / "clip", ["0,1,2,3", "10,1,2,3"], fields=[f"{field},{value}"])
     assert refused(video) == (
-        f"{video.with_suffix('.gcsv')}: timestamp '{value}' is not a time in UNIX seconds from "
-        "1970 to 2038"
+        f"{video.with_suffix('.gcsv')}: {field} '{value}' is not a time in {meaning}"
     )
 
 
@@ -354,6 +357,14 @@ def test_a_file_that_is_no_video_is_one_line_without_ffmpegs_warnings(
         f"{fake}: not a video: its first bytes are no MP4 / QuickTime, Matroska / WebM, AVI, "
         "MPEG-TS or MXF container"
     )
+
+
+def test_a_truncated_video_is_one_line_without_ffmpegs_warnings(
+    tmp_path: Path, refused: Callable[..., str]
+) -> None:
+    video = _clip(tmp_path / "clip", ["0,1,2,3", "10,1,2,3"])
+    video.write_bytes(video.read_bytes()[:60])  # its EBML header begun, no more
+    assert refused(video) == f"{video}: OpenCV (FFmpeg) cannot open it as a video"
 
 
 # --- N: a stamp beyond what a recording holds --------------------------------------------------
