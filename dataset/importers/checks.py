@@ -58,9 +58,8 @@ def check_stamp(stamp_ns: int, what: str) -> None:
 
 
 def _finite_within(values: Sequence[float], limit: float) -> bool:
-    if not all(math.isfinite(v) for v in values):
-        return False
-    return math.sqrt(sum(v * v for v in values)) <= limit
+    """Whether ``values`` are finite with a norm of at most ``limit`` (NaN: False)."""
+    return math.hypot(*values) <= limit  # inf or NaN in them: inf or NaN
 
 
 def imu_values_ok(sample: ImuSample) -> bool:
@@ -68,19 +67,15 @@ def imu_values_ok(sample: ImuSample) -> bool:
     return (
         _finite_within(sample.angular_velocity, MAX_RATE_RAD_S)
         and _finite_within(sample.linear_acceleration, MAX_ACCELERATION_M_S2)
-        and all(math.isfinite(v) for v in sample.orientation_xyzw)
+        and math.isfinite(math.hypot(*sample.orientation_xyzw))
     )
 
 
 def pose_values_ok(sample: PoseSample) -> bool:
     """Whether a pose's position is finite and possible and its orientation a unit quaternion
     (module docstring)."""
-    q = sample.orientation_xyzw
-    return (
-        _finite_within(sample.position, MAX_POSITION_M)
-        and _finite_within(q, 1.01)
-        and (math.sqrt(sum(v * v for v in q)) > 0.99)
-    )
+    norm = math.hypot(*sample.orientation_xyzw)  # NaN or inf: outside the bounds
+    return _finite_within(sample.position, MAX_POSITION_M) and 0.99 < norm < 1.01
 
 
 @dataclass
@@ -130,20 +125,18 @@ class SampleChecks:
         key = (event.kind, event.topic)
         stream = self.streams.get(key) or self.streams.setdefault(key, StreamCheck(*key))
         stream.seen += 1
-        noun = _NOUN[event.kind]
-        what = f"{self.source}: {event.topic}: {noun} {stream.seen}"
-        check_stamp(event.stamp_ns, what)
-        check_stamp(event.log_time_ns, f"{what}: its receive time")
-        sample = event.sample
+        stamp, sample = event.stamp_ns, event.sample
+        if not (0 <= stamp <= MAX_STAMP_NS and 0 <= event.log_time_ns <= MAX_STAMP_NS):
+            check_stamp(stamp, self._what(stream))
+            check_stamp(event.log_time_ns, f"{self._what(stream)}: its receive time")
         if isinstance(sample, Pixels):
-            self._frame(stream, sample, what)
-        stamp = event.stamp_ns
-        if stamp < stream.last_ns or (stamp == stream.last_ns and event.kind == "image"):
+            self._frame(stream, sample)
+        if stamp <= stream.last_ns and (stamp < stream.last_ns or event.kind == "image"):
             raise InputError(
-                f"{what}: its stamp {stamp / 1e9:.9f} s is "
-                f"{'the same as' if stamp == stream.last_ns else 'before'} the previous {noun}'s "
-                f"({stream.last_ns / 1e9:.9f} s); a stream's stamps must increase (a clock "
-                "running backwards, or samples out of order)"
+                f"{self._what(stream)}: its stamp {stamp / 1e9:.9f} s is "
+                f"{'the same as' if stamp == stream.last_ns else 'before'} the previous "
+                f"{_NOUN[event.kind]}'s ({stream.last_ns / 1e9:.9f} s); a stream's stamps must "
+                "increase (a clock running backwards, or samples out of order)"
             )
         if stamp == stream.last_ns and event.kind != "orientation":
             return stream.drop(REPEATED)
@@ -154,16 +147,21 @@ class SampleChecks:
         stream.last_ns = stamp
         return True
 
-    @staticmethod
-    def _frame(stream: StreamCheck, pixels: Pixels, what: str) -> None:
+    def _what(self, stream: StreamCheck) -> str:
+        """The sample just seen, for messages (``SOURCE: TOPIC: IMU sample 12``)."""
+        return f"{self.source}: {stream.topic}: {_NOUN[stream.kind]} {stream.seen}"
+
+    def _frame(self, stream: StreamCheck, pixels: Pixels) -> None:
         size = (pixels.width, pixels.height)
         if pixels.width <= 0 or pixels.height <= 0:
-            raise InputError(f"{what} is {size[0]}×{size[1]} pixels; a frame has at least one")
+            raise InputError(
+                f"{self._what(stream)} is {size[0]}×{size[1]} pixels; a frame has at least one"
+            )
         if stream.size is None:
             stream.size = size
         elif size != stream.size:
             raise InputError(
-                f"{what} is {size[0]}×{size[1]} pixels, the frames before it "
+                f"{self._what(stream)} is {size[0]}×{size[1]} pixels, the frames before it "
                 f"{stream.size[0]}×{stream.size[1]}; a camera stream keeps one image size"
             )
 
