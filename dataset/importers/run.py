@@ -4,10 +4,13 @@
 ``metadata.yaml`` or a ``.mcap`` file: ROS 2, sqlite3 or MCAP; a folder of sensor folders: ASL;
 a video file: a video with its Gyroflow ``.gcsv`` gyro log, or without one a GoPro clip with its
 own GPMF telemetry, :mod:`lbds.dataset.importers.gopro_video`), opens it (which picks its streams),
-streams every sample into :class:`lbds.dataset.importers.output.ImportWriter` on a temporary
-file beside ``out`` and renames it on success. The calibration record is the source's own (a
-bag's ``CameraInfo``, an ASL camera's ``sensor.yaml``, a gyro log's rolling-shutter readout)
-with a calibration file laid over it (:func:`lbds.schemas.calibration.with_overrides`).
+checks every sample (:mod:`lbds.dataset.importers.checks`: refused, or dropped and counted in the
+summary's notes and ``lbds.run``'s ``imported_dropped``), streams those kept into
+:class:`lbds.dataset.importers.output.ImportWriter` on a temporary file beside ``out`` and
+renames it on success. The calibration record is the source's own (a bag's ``CameraInfo``, an
+ASL camera's ``sensor.yaml``, a gyro log's rolling-shutter readout) with a calibration file laid
+over it (:func:`lbds.schemas.calibration.with_overrides`); the file's camera fields take the
+place of the source's where that is unusable (a ``CameraInfo`` with K zero).
 """
 
 import logging
