@@ -392,3 +392,25 @@ def test_the_library_refuses_in_the_same_words(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"IMU sample 2: its stamp .* is before the previous"):
         import_recording(_bag(tmp_path / "bag", imu=rows), out=tmp_path / "o.mcap", exposure_s=0.01)
     assert not list(tmp_path.glob("*.mcap")) and not list(tmp_path.glob(".o.mcap*"))
+
+
+def test_a_nan_pose_message_is_kept_for_the_checks_to_drop_and_a_long_quaternion_refused() -> None:
+    from lbds.dataset.importers.checks import pose_values_ok
+    from lbds.dataset.importers.codecs import pose_sample
+
+    class Msg:
+        def __init__(self, **fields: Any) -> None:
+            self.__dict__.update(fields)
+
+    def message(q: tuple[float, float, float, float]) -> Any:
+        head = Msg(stamp=Msg(sec=1, nanosec=0), frame_id="world")
+        pose = Msg(position=Msg(x=1.0, y=2.0, z=3.0),
+                   orientation=Msg(x=q[0], y=q[1], z=q[2], w=q[3]))  # fmt: skip
+        return Msg(header=head, pose=pose)
+
+    nan = pose_sample(message((0.0, 0.0, float("nan"), 1.0)), "geometry_msgs/msg/PoseStamped")
+    assert not pose_values_ok(nan)
+    unit = pose_sample(message((0.0, 0.0, 0.6, 0.8)), "geometry_msgs/msg/PoseStamped")
+    assert pose_values_ok(unit)
+    with pytest.raises(InputError, match=r"orientation has length 2\.000, not 1"):
+        pose_sample(message((0.0, 0.0, 0.0, 2.0)), "geometry_msgs/msg/PoseStamped")
