@@ -73,10 +73,8 @@ def video_container(path: Path) -> str:
         return "Matroska / WebM"
     if head[:4] == b"RIFF" and head[8:12] == b"AVI ":
         return "AVI"
-    if head[:1] == b"\x47" and head[188:189] in (b"", b"\x47"):  # 188-byte packets
-        return "MPEG-TS"
-    if head[4:5] == b"\x47" and head[196:197] in (b"", b"\x47"):  # 192-byte packets (.mts)
-        return "MPEG-TS"
+    if head[0:1] == head[188:189] == b"\x47" or head[4:5] == head[196:197] == b"\x47":
+        return "MPEG-TS"  # sync bytes of two 188-byte packets, or of two 192-byte ones (.mts)
     if head[:4] == b"\x06\x0e\x2b\x34":
         return "MXF"
     raise InputError(
@@ -85,7 +83,7 @@ def video_container(path: Path) -> str:
     )
 
 
-def open_capture(path: Path) -> "cv2.VideoCapture":
+def open_capture(path: Path) -> cv2.VideoCapture:
     """OpenCV's FFmpeg capture of ``path``, opened without FFmpeg's and OpenCV's own log lines
     (a failure is the caller's to say, in one line).
 
