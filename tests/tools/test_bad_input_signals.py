@@ -94,7 +94,7 @@ def interrupted(
 
 def assert_one_line(code: int, stderr: str, signum: int, line: str = NOTHING_WRITTEN) -> None:
     assert code == EXIT[signum], (code, stderr[-2000:])
-    assert stderr.strip().splitlines() == [line], stderr[-2000:]
+    assert stderr.splitlines() == [line], stderr[-2000:]
 
 
 @pytest.fixture(scope="module")
@@ -191,3 +191,14 @@ def test_rowB_sync_and_export_interrupted_while_working(
     assert_one_line(code, stderr, signum)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["logs", "run.mcap"]
     assert hashlib.sha256(robot_run.recording.read_bytes()).hexdigest() == before
+
+
+def test_rowB_build_benchmark_says_what_it_keeps(tmp_path: Path) -> None:
+    out = tmp_path / "splits"
+    code, stderr = interrupted(
+        ["build-benchmark", "--out", out, "--splits", "Sp02"], signal.SIGINT, working(1.5),
+        tmp_path / "logs",
+    )  # fmt: skip
+    kept = f"the splits finished so far are kept in {out}/; run it again to resume"
+    assert_one_line(code, stderr, signal.SIGINT, f"lbds: interrupted; {kept}")
+    assert partials(tmp_path) == []

@@ -52,6 +52,8 @@ def keep_on_interrupt(note: str) -> None:
 
 
 def new_progress() -> Progress:
+    """Progress bars on stderr, erased when done; none where stderr is not a terminal (a log, a
+    pipe), which would keep only a blank line of them before a command's one-line error."""
     return Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -59,6 +61,7 @@ def new_progress() -> Progress:
         TimeRemainingColumn(),
         console=err_console,
         transient=True,
+        disable=not err_console.is_terminal,
     )
 
 

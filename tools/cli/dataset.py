@@ -11,7 +11,14 @@ from rich.table import Table
 
 from lbds.schemas.errors import ConfigError, LbdsError
 from lbds.schemas.outputs import create_folder, write_text
-from lbds.tools.cli.app import ProgressBars, app, console, err_console, new_progress
+from lbds.tools.cli.app import (
+    ProgressBars,
+    app,
+    console,
+    err_console,
+    keep_on_interrupt,
+    new_progress,
+)
 from lbds.tools.cli.options import (
     OUT,
     check_output,
@@ -298,6 +305,7 @@ def build_benchmark_command(
     from lbds.dataset.benchmark_build import SPLITS, build_benchmark
 
     create_folder(out, label="--out")
+    keep_on_interrupt(f"the splits finished so far are kept in {out}/; run it again to resume")
     start = time.perf_counter()
     with new_progress() as progress:
         written = build_benchmark(

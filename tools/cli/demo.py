@@ -10,7 +10,7 @@ import typer
 from lbds.acquire.virtual_rig.scenarios import scenario
 from lbds.schemas.outputs import create_folder, write_text
 from lbds.schemas.recording.reader import Recording, describe
-from lbds.tools.cli.app import app, console
+from lbds.tools.cli.app import app, console, keep_on_interrupt
 from lbds.tools.cli.consumers import bench_command
 from lbds.tools.cli.dataset import export_command, sync_command, validate_command
 from lbds.tools.cli.options import (
@@ -38,6 +38,7 @@ def demo_command(
     from lbds.tools.plots import contact_sheet, motion_plot
 
     create_folder(out, label="--out")
+    keep_on_interrupt(f"the steps finished so far are kept in {out}/")
     recording_path = out / "sensorhex-22.mcap"
     sync_path = out / "sensorhex-22.sync.json"
     split_path = out / "SensoRHex.h5"
