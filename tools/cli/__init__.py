@@ -115,8 +115,6 @@ def main() -> None:
             code = app(standalone_mode=False)
         except Interrupted as err:
             _interrupted(err.signum)
-        except KeyboardInterrupt:  # raised by code that calls signal.default_int_handler
-            _interrupted(signal.SIGINT)
         except LbdsError as err:
             _fail(str(err))
         except typer.exceptions.TyperException as err:  # a bad option or argument
@@ -126,7 +124,7 @@ def main() -> None:
             _fail(f"{message} (see lbds --help)")
         except OSError as err:  # the net under the checks above: still one line, with the path
             _fail(str(os_error(err, err.filename or "the output")))
-    if code == 130:  # Typer's Exit(130) for a KeyboardInterrupt it caught itself
+    if code == 130:  # Typer's Exit(130) for a KeyboardInterrupt (raised by code of others)
         _interrupted(signal.SIGINT)
     if isinstance(code, int) and code:  # a typer.Exit(code) a command raised
         sys.exit(code)
