@@ -233,6 +233,85 @@ def test_view_of_a_missing_or_broken_file_fails_in_one_line(robot_run: Any, tmp_
         open_source(tmp_path.joinpath("bad.sync.json"))
 
 
+def _refused_hosts(port: int) -> dict[str | None, int]:
+    """The status of /api/info for each Host header (None: no Host header)."""
+    import http.client
+
+    found: dict[str | None, int] = {}
+    for host in (f"evil.example:{port}", f"127.0.0.1.nip.io:{port}", "127.0.0.1",
+                 f"127.0.0.1:{port + 1}", f"localhost:{port}", f"LocalHost:{port}",
+                 f"127.0.0.1:{port}", None):  # fmt: skip
+        connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        connection.putrequest("GET", "/api/info", skip_host=True)
+        if host is not None:
+            connection.putheader("Host", host)
+        connection.endheaders()
+        response = connection.getresponse()
+        body = response.read()
+        found[host] = response.status
+        if response.status == 421:
+            assert "is not served" in json.loads(body)["error"]
+        connection.close()
+    return found
+
+
+def test_only_requests_for_127_0_0_1_or_localhost_at_its_port_are_answered(
+    split: tuple[Path, dict[str, Any]], caplog: pytest.LogCaptureFixture
+) -> None:
+    """A DNS-rebinding page reaches 127.0.0.1 under its own name: its Host header says so."""
+    with BackgroundViewer(split[0]) as viewer, caplog.at_level("WARNING"):
+        found = _refused_hosts(viewer.port)
+    port = viewer.port
+    assert found == {
+        f"evil.example:{port}": 421, f"127.0.0.1.nip.io:{port}": 421, "127.0.0.1": 421,
+        f"127.0.0.1:{port + 1}": 421, f"localhost:{port}": 200, f"LocalHost:{port}": 200,
+        f"127.0.0.1:{port}": 200, None: 400,  # HTTP/1.1 without Host: uvicorn's own 400
+    }  # fmt: skip
+    refused = [r.getMessage() for r in caplog.records if "refused" in r.getMessage()]
+    assert len(refused) == 4 and all("127.0.0.1" in line for line in refused), refused
+
+
+def test_empty_frames_are_a_422_and_a_burst_of_them_leaves_the_server_answering(
+    robot_run: Any, tmp_path: Path, rewrite_recording: Any
+) -> None:
+    """0×0 images (an import took them): each /api/frame and /api/corners is a JSON 422 and
+    logs nothing; 3 bursts of 16 at once, with the server's stderr a pipe nobody reads (one
+    traceback per request filled it, and the server stopped answering), then a good request."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from lbds.acquire import messages
+    from lbds.schemas.cdr import encode
+
+    empty = encode(CAMERA_IMAGE.type_name, messages.image(
+        host_ns=1, width=0, height=0, encoding="mono8", data=b"", frame_id="camera_optical"
+    ))  # fmt: skip
+    zero = rewrite_recording(
+        robot_run.recording, tmp_path / "zero.mcap",
+        payload=lambda topic, data: empty if topic == CAMERA_IMAGE.name else data,
+    )  # fmt: skip
+    server = subprocess.Popen(
+        [LBDS, "view", str(zero), "--no-browser", "--port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert server.stdout is not None
+        line = server.stdout.readline()
+        url = line.split(" at ")[1].split()[0]
+        asks = [f"api/frame?i={i}" for i in range(8)] + [f"api/corners?i={i}" for i in range(8)]
+        with ThreadPoolExecutor(16) as pool:
+            for burst in range(3):
+                answers = list(pool.map(_get, [f"{url}{a}&width={100 + burst}" for a in asks]))
+                assert {status for status, _ in answers} == {422}, answers[:2]
+                assert all("pixels; there is nothing to show" in json.loads(body)["error"]
+                           for _, body in answers)  # fmt: skip
+        status, body = _get(url + "api/sequence")
+        assert status == 200 and json.loads(body)["frames"] > 16
+    finally:
+        server.terminate()
+        _, stderr = server.communicate(timeout=30)
+    assert "Traceback" not in stderr and "ERROR" not in stderr, stderr[:2000]
+
+
 # --- the page in Chromium --------------------------------------------------------------------
 
 

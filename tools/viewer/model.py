@@ -19,7 +19,16 @@ Which = Literal["blurred", "sharp"]
 
 
 class ViewerError(LbdsError):
-    """A request the viewer cannot answer (unknown sequence, frame out of range, bad option)."""
+    """A request the viewer cannot answer (unknown sequence, frame out of range, bad option).
+
+    Args:
+        message: one line.
+        status: the HTTP status it is answered with (None: the server's choice, 400 or 404).
+    """
+
+    def __init__(self, message: str, *, status: int | None = None) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 @dataclass(frozen=True)

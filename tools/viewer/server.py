@@ -11,9 +11,13 @@ Routes (every ``seq`` is a sequence name, empty for a recording's one):
 * ``/api/psf?seq=&i=`` its PSF grid as a PNG; ``/api/psf_info`` the grid's facts.
 * ``/api/corners?seq=&i=&method=harris|fast&which=`` detected (and ground-truth) corners.
 
-Errors answer JSON ``{"error": "one line"}`` with 400/404 (500 for a bug, logged), never a trace.
+Errors answer JSON ``{"error": "one line"}`` with 400/404 (422 for a frame without pixels; 500
+for a bug, logged in one line, the traceback at debug level), never a trace. Only requests whose
+``Host`` is ``127.0.0.1:PORT`` or ``localhost:PORT`` are answered (421 otherwise, one log line): a
+page of another site that a DNS rebinding points at 127.0.0.1 cannot read the file.
 """
 
+import functools
 import json
 import logging
 import math
@@ -34,6 +38,7 @@ from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from lbds.schemas.errors import LbdsError, RecordingError
 from lbds.tools.viewer.imaging import DETECTORS, detect_corners, encode, psf_picture, resized
@@ -246,13 +251,24 @@ class Viewer:
             if key in self._encoded:
                 self._encoded.move_to_end(key)
                 return self._encoded[key]
-        image = self.source.image(name, index, which)
+        image = self._pixels(name, index, which)
         body = encode(resized(image, width), fmt)
         with self._lock:
             self._encoded[key] = body
             while len(self._encoded) > 256:
                 self._encoded.popitem(last=False)
         return body
+
+    def _pixels(self, name: str, index: int, which: str) -> np.ndarray[Any, Any]:
+        """The frame's image; :class:`ViewerError` (422) when it has no pixels (0 × 0)."""
+        image = self.source.image(name, index, which)
+        if image.size == 0:
+            raise ViewerError(
+                f"{self.source.path.name}: frame {index} is {image.shape[1]}×{image.shape[0]} "
+                "pixels; there is nothing to show",
+                status=422,
+            )
+        return image
 
     def psf_info(self, name: str, index: int) -> dict[str, Any] | None:
         psf = self.source.psf(name, index)
@@ -278,7 +294,7 @@ class Viewer:
         if method not in DETECTORS:
             raise ViewerError(f"method={method!r}: use one of {', '.join(DETECTORS)}")
         start = time.perf_counter()
-        image = self.source.image(name, index, which)
+        image = self._pixels(name, index, which)
         found = detect_corners(image, method)
         truth = self.source.truth_corners(name, index)
         return {
@@ -325,8 +341,57 @@ def _float(request: Request, key: str) -> float:
         raise ViewerError(f"{key}={raw!r} is not a number") from err
 
 
-def build_app(source: Source) -> Starlette:
-    """The ASGI application serving ``source``."""
+class LocalHostOnly:
+    """ASGI middleware: answers only requests whose ``Host`` is ``127.0.0.1:port`` or
+    ``localhost:port`` (the port may be left out for 80); 421 and one log line otherwise."""
+
+    def __init__(self, app: ASGIApp, *, port: int) -> None:
+        self.app = app
+        self.port = port
+        names = ("127.0.0.1", "localhost")
+        self.allowed = {f"{n}:{port}" for n in names} | (set(names) if port == 80 else set())
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            host = dict(scope["headers"]).get(b"host", b"").decode("latin-1").lower()
+            if host not in self.allowed:
+                log.warning(
+                    "viewer: refused %s for Host %r (serves 127.0.0.1:%d and localhost:%d only)",
+                    scope.get("path", ""), host[:100], self.port, self.port,
+                )  # fmt: skip
+                response = JSONResponse(
+                    {"error": f"Host {host[:100]!r} is not served; open http://127.0.0.1:"
+                              f"{self.port}/"},
+                    status_code=421,
+                )  # fmt: skip
+                await response(scope, receive, send)
+                return
+        await self.app(scope, receive, send)
+
+
+def _answered(endpoint: Callable[[Request], Response]) -> Callable[[Request], Response]:
+    """``endpoint`` with an unexpected exception answered as JSON 500 and logged in one line
+    (the traceback at debug level): a burst of failing requests cannot flood the log."""
+
+    @functools.wraps(endpoint)
+    def run(request: Request) -> Response:
+        try:
+            return endpoint(request)
+        except LbdsError:
+            raise
+        except Exception as exc:
+            log.error("viewer: %s failed: %s: %s", request.url.path, type(exc).__name__, exc)
+            log.debug("viewer: %s failed", request.url.path, exc_info=exc)
+            return JSONResponse(
+                {"error": f"internal error in {request.url.path}: {type(exc).__name__}: {exc}"},
+                status_code=500,
+            )
+
+    return run
+
+
+def build_app(source: Source, *, port: int) -> Starlette:
+    """The ASGI application serving ``source`` on 127.0.0.1:``port`` (:class:`LocalHostOnly`)."""
     viewer = Viewer(source)
     static = static_dir()
 
@@ -374,32 +439,27 @@ def build_app(source: Source) -> Starlette:
         return StrictJSONResponse(viewer.corners(seq(request), _int(request, "i"), method, which))
 
     async def lbds_error(request: Request, exc: Exception) -> Response:
-        status = 404 if "out of range" in str(exc) or "no sequence" in str(exc) else 400
+        status = getattr(exc, "status", None)
+        if status is None:
+            status = 404 if "out of range" in str(exc) or "no sequence" in str(exc) else 400
         return JSONResponse({"error": str(exc)}, status_code=status)
 
-    async def internal_error(request: Request, exc: Exception) -> Response:
-        log.error("viewer: %s failed", request.url.path, exc_info=exc)
-        return JSONResponse(
-            {"error": f"internal error in {request.url.path}: {type(exc).__name__}: {exc}"},
-            status_code=500,
-        )
-
-    routes = [
-        Route("/", index),
-        Route("/api/info", info),
-        Route("/api/sequence", sequence),
-        Route("/api/series", series),
-        Route("/api/exposure", exposure),
-        Route("/api/frame", frame),
-        Route("/api/psf", psf),
-        Route("/api/psf_info", psf_info),
-        Route("/api/corners", corners),
-        Mount("/static", app=StaticFiles(directory=static), name="static"),
-    ]
-    return Starlette(
-        routes=routes,
-        exception_handlers={LbdsError: lbds_error, Exception: internal_error},
-    )
+    endpoints = {
+        "/": index,
+        "/api/info": info,
+        "/api/sequence": sequence,
+        "/api/series": series,
+        "/api/exposure": exposure,
+        "/api/frame": frame,
+        "/api/psf": psf,
+        "/api/psf_info": psf_info,
+        "/api/corners": corners,
+    }
+    routes: list[Route | Mount] = [Route(path, _answered(f)) for path, f in endpoints.items()]
+    routes.append(Mount("/static", app=StaticFiles(directory=static), name="static"))
+    app = Starlette(routes=routes, exception_handlers={LbdsError: lbds_error})
+    app.add_middleware(LocalHostOnly, port=port)
+    return app
 
 
 def _bind(port: int) -> socket.socket:
@@ -417,9 +477,9 @@ def _bind(port: int) -> socket.socket:
     return sock
 
 
-def _server(source: Source) -> uvicorn.Server:
+def _server(source: Source, port: int) -> uvicorn.Server:
     config = uvicorn.Config(
-        build_app(source), log_level="warning", access_log=False, lifespan="off"
+        build_app(source, port=port), log_level="warning", access_log=False, lifespan="off"
     )
     return uvicorn.Server(config)
 
@@ -443,7 +503,7 @@ class BackgroundViewer:
         self._sock = _bind(port)
         self.port = int(self._sock.getsockname()[1])
         self.url = f"http://{HOST}:{self.port}/"
-        self._server = _server(self.source)
+        self._server = _server(self.source, self.port)
         self._thread = threading.Thread(
             target=self._server.run, kwargs={"sockets": [self._sock]}, daemon=True
         )
@@ -499,7 +559,8 @@ def serve(
     except LbdsError:
         source.close()
         raise
-    url = f"http://{HOST}:{sock.getsockname()[1]}/"
+    bound = int(sock.getsockname()[1])
+    url = f"http://{HOST}:{bound}/"
     line = f"lbds view: {source.path.name} at {url} (Ctrl-C stops)"
     log.info(line)
     if announce is not None:
@@ -507,7 +568,7 @@ def serve(
     if open_browser:
         threading.Timer(0.3, webbrowser.open, args=(url,)).start()
     try:
-        _server(source).run(sockets=[sock])
+        _server(source, bound).run(sockets=[sock])
     finally:
         sock.close()
         source.close()
