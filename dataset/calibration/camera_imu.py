@@ -66,7 +66,13 @@ from lbds.dataset.calibration.rolling_shutter_poses import (
     RollingShutterFit,
     solve_rolling_shutter_poses,
 )
-from lbds.dataset.calibration.view_poses import ViewPoses, frame_times_s, view_poses
+from lbds.dataset.calibration.view_poses import (
+    MAX_VIEW_RMS_PX,
+    MIN_VIEW_POINTS,
+    ViewPoses,
+    frame_times_s,
+    view_poses,
+)
 from lbds.dataset.quaternions import (
     cumulative_rotations,
     quat_exp,
@@ -302,6 +308,11 @@ def calibrate_camera_gyro(
             f"{pairs.start_s.size} view pairs; rotate about all three axes"
         )
     interval = float(np.median(pairs.end_s - pairs.start_s))
+    if not interval < max_offset_s:
+        raise CalibrationRefusedError(
+            f"the views are {interval:.3f} s apart (median), longer than the time offset's search "
+            f"±{max_offset_s:g} s, so no offset stands out; give consecutive frames of a video"
+        )
     coarse, peak_ratio = _coarse_offset(gyro, pairs, max_offset_s, interval)
     if not peak_ratio >= MIN_PEAK_RATIO:
         raise CalibrationRefusedError(
@@ -538,6 +549,13 @@ def calibrate_views_gyro(
         gyro_t_s, gyro_omega, max_offset_s, bootstrap: as :func:`calibrate_camera_gyro`.
     """
     poses = view_poses(views, camera, origin_ns=origin_ns, times_s=times_s)
+    if poses.t_s.size < MIN_VIEWS:
+        raise CalibrationRefusedError(
+            f"only {poses.t_s.size} of {len(views)} views give the target's pose "
+            f"({poses.dropped_few_points} with fewer than {MIN_VIEW_POINTS} corners or corners "
+            f"no pose fits, e.g. all at one pixel; {poses.dropped_rms} reprojecting worse than "
+            f"{MAX_VIEW_RMS_PX:g} px), at least {MIN_VIEWS} are needed; check the detections"
+        )
     video = is_video([v.t_ns for v in views])
     rolling = camera.line_delay_s > 0.0 and video
     fit = calibrate_camera_gyro(

@@ -13,7 +13,7 @@
 """
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -54,12 +54,14 @@ class CameraImuInputs:
             rolling-shutter delay of its rows).
         gyro: the gyro's samples (``t_s`` from the same origin).
         frames_without_info: views of a recording left out for a missing frame info.
+        notes: what a user should know about the views read (:attr:`Detections.notes`).
     """
 
     views: list[View]
     view_times_s: FloatArray
     gyro: GyroSeries
     frames_without_info: int = 0
+    notes: list[str] = field(default_factory=list)
 
 
 def csv_inputs(detections: Path, gyro_csv: Path, *, target: str) -> CameraImuInputs:
@@ -90,7 +92,7 @@ def csv_inputs(detections: Path, gyro_csv: Path, *, target: str) -> CameraImuInp
     origin = found.views[0].t_ns
     gyro = read_gyro_csv(gyro_csv, origin_ns=origin)
     times = np.array([(v.t_ns - origin) / 1e9 for v in found.views], dtype=np.float64)
-    return CameraImuInputs(list(found.views), times, gyro)
+    return CameraImuInputs(list(found.views), times, gyro, notes=found.notes)
 
 
 def recording_inputs(
@@ -146,7 +148,9 @@ def recording_inputs(
         )
     times = np.array([frame_time[v.frame_id] for v in views], dtype=np.float64)
     order = np.argsort(times, kind="stable")
-    return CameraImuInputs([views[i] for i in order], times[order], gyro, missing)
+    return CameraImuInputs(
+        [views[i] for i in order], times[order], gyro, missing, notes=found.notes
+    )
 
 
 def gyro_source_kind(path: Path, gyro: str | None) -> str:

@@ -10,8 +10,8 @@ import gzip
 import io
 import logging
 import re
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -54,6 +54,7 @@ class View:
         object_points: (M, 3) the same corners in the target frame, metres.
         ids: (M,) corner ids, unique within the target (AprilGrid: ``4 · tag_id + corner_idx``).
         frame_id: the camera's frame id for a recording's image (its MCAP ``sequence``), else -1.
+        name: the image's file name for a folder of images, else "".
     """
 
     t_ns: int
@@ -61,6 +62,14 @@ class View:
     object_points: FloatArray
     ids: IntArray
     frame_id: int = -1
+    name: str = ""
+
+    @property
+    def label(self) -> str:
+        """What messages call this view: its file name, frame id or stamp."""
+        if self.name:
+            return self.name
+        return f"frame {self.frame_id}" if self.frame_id >= 0 else f"t_ns {self.t_ns}"
 
 
 @dataclass(frozen=True)
@@ -71,11 +80,55 @@ class Detections:
         views: the views with at least one corner, sorted by ``t_ns``.
         image_size: (width, height) pixels when the source knows it (images), else None.
         source: the file or folder they came from, for messages.
+        notes: what a user should know about the reading (images without the target, corners
+            left out for non-finite coordinates), one sentence each.
     """
 
     views: list[View]
     image_size: tuple[int, int] | None
     source: str
+    notes: list[str] = field(default_factory=list)
+
+
+def finite_views(views: Sequence[View]) -> tuple[list[View], str | None]:
+    """The views without their corners of non-finite pixel or target coordinates, and a note
+    counting them (None when every corner is finite); a view left with fewer than
+    :data:`MIN_DETECTED_CORNERS` corners is dropped and named in the note."""
+    kept: list[View] = []
+    corners, touched, dropped = 0, 0, []
+    for view in views:
+        ok = np.all(np.isfinite(view.image_points), axis=1) & np.all(
+            np.isfinite(view.object_points), axis=1
+        )
+        if ok.all():
+            kept.append(view)
+            continue
+        corners += int(np.count_nonzero(~ok))
+        touched += 1
+        if np.count_nonzero(ok) < MIN_DETECTED_CORNERS:
+            dropped.append(view.label)
+            continue
+        kept.append(
+            replace(view, image_points=view.image_points[ok],
+                    object_points=view.object_points[ok], ids=view.ids[ok])
+        )  # fmt: skip
+    if not corners:
+        return kept, None
+    note = f"{corners} corners with non-finite coordinates left out, in {_count(touched, 'view')}"
+    if dropped:
+        note += f"; {_count(len(dropped), 'view')} left with fewer than {MIN_DETECTED_CORNERS} "
+        note += "corners dropped: " + _listed(dropped)
+    return kept, note
+
+
+def _count(n: int, thing: str) -> str:
+    return f"{n} {thing}" if n == 1 else f"{n} {thing}s"
+
+
+def _listed(names: Sequence[str], most: int = 10) -> str:
+    """``a, b, c`` (the first ``most``, then ``… and N more``)."""
+    text = ", ".join(names[:most])
+    return text + (f" … and {len(names) - most} more" if len(names) > most else "")
 
 
 def read_detections_csv(path: Path) -> Detections:
@@ -112,10 +165,19 @@ def read_detections_csv(path: Path) -> Detections:
     stamps, table = stamps[order], table[order]
     unique, starts = np.unique(stamps, return_index=True)
     views = []
+    bad = ~np.all(np.isfinite(table[:, 5:12]), axis=1)  # left out below, with a note
+    table[bad, 5:7] = np.nan
+    table[bad, 10:12] = 0.0
     for t, rows_t in zip(unique, np.split(table, starts[1:]), strict=True):
         ids = (rows_t[:, 10] * 4 + rows_t[:, 11]).astype(np.int64)
         views.append(View(int(t), rows_t[:, 5:7].copy(), rows_t[:, 7:10].copy(), ids))
-    return Detections(views, None, str(path))
+    views, note = finite_views(views)
+    if not views:
+        raise InputError(
+            f"{path}: none of its {table.shape[0]} corners has finite pixel and target "
+            "coordinates; check how the detections were written"
+        )
+    return Detections(views, None, str(path), [note] if note else [])
 
 
 def _number_in_name(path: Path) -> int | None:
@@ -146,7 +208,7 @@ def read_image_folder(
         stamps = sorted(int(n) for n in numbers if n is not None)
     else:
         stamps = list(range(len(files)))
-    views, size = [], None
+    views, size, missed = [], None, []
     for index, (path, t_ns) in enumerate(zip(files, stamps, strict=True)):
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if image is None:
@@ -158,13 +220,31 @@ def read_image_folder(
                 f"{size[0]}x{size[1]}; give one camera's images"
             )
         size = this_size
-        view = _detect_view(target, image, t_ns, -1)
+        view = _detect_view(target, image, t_ns, -1, path.name)
         if view is not None:
             views.append(view)
+        else:
+            missed.append(path.name)
         if progress is not None:
             progress("detecting corners", index + 1, len(files))
     log.info("%s: target seen in %d of %d images", folder, len(views), len(files))
-    return Detections(views, size, str(folder))
+    if not views:
+        raise _not_found(target, folder, len(files), "images")
+    notes = []
+    if missed:
+        notes.append(
+            f"target not found in {len(missed)} of {len(files)} images, left out: "
+            + _listed(missed)
+        )
+    return Detections(views, size, str(folder), notes)
+
+
+def _not_found(target: "TargetSpec", source: Path, read: int, what: str) -> InputError:
+    return InputError(
+        f"{source}: {target.spec} found in none of the {read} {what} read; {target.counts()}; "
+        "check the target spec",
+        remedy="target",
+    )
 
 
 def read_recording_views(
@@ -197,8 +277,9 @@ def _detect_recording(path: Path, target: "TargetSpec", progress: Progress | Non
         if summary is None or summary.message_count == 0:
             raise RecordingError(f"{path}: no camera images ({CAMERA_IMAGE.name}) to calibrate")
         total = summary.message_count
-        views, size = [], None
+        views, size, read = [], None, 0
         for index, item in enumerate(recording.messages([CAMERA_IMAGE])):
+            read += 1
             image = grey(image_array(item.message))
             size = (int(image.shape[1]), int(image.shape[0]))
             view = _detect_view(target, image, int(item.publish_time_ns), int(item.sequence))
@@ -207,12 +288,19 @@ def _detect_recording(path: Path, target: "TargetSpec", progress: Progress | Non
             if progress is not None:
                 progress("detecting corners", index + 1, total)
     log.info("%s: target seen in %d of %d images", path, len(views), total)
+    if not views:
+        raise _not_found(target, path, read, f"{CAMERA_IMAGE.name} images")
     views.sort(key=lambda v: v.t_ns)
-    return Detections(views, size, str(path))
+    notes = []
+    if len(views) < read:
+        notes.append(f"target not found in {read - len(views)} of {read} images, left out")
+    return Detections(views, size, str(path), notes)
 
 
-def _detect_view(target: "TargetSpec", image: np.ndarray, t_ns: int, frame_id: int) -> View | None:
+def _detect_view(
+    target: "TargetSpec", image: np.ndarray, t_ns: int, frame_id: int, name: str = ""
+) -> View | None:
     points, ids = target.detect(image)
     if ids.size < MIN_DETECTED_CORNERS:
         return None
-    return View(t_ns, points, target.points_of(ids), ids, frame_id)
+    return View(t_ns, points, target.points_of(ids), ids, frame_id, name)

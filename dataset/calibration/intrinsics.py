@@ -16,11 +16,14 @@ Lens models (``lens_model``, as in :mod:`lbds.schemas.camera`):
 * ``fisheye``: ``cv2.fisheye.calibrate`` (equidistant, ``k1 … k4``) with
   ``CALIB_RECOMPUTE_EXTRINSIC | CALIB_FIX_SKEW``.
 
-Standard deviations of fx, fy, cx, cy: OpenCV's ``stdDeviationsIntrinsics`` (from
-``cv2.calibrateCameraExtended``) for radtan and pinhole; for fisheye, which OpenCV does not give
-them for, the same Gauss–Newton estimate computed here (:func:`intrinsics_sigma`: the residuals'
-Jacobian with respect to the intrinsics and every view's pose, the poses eliminated by the Schur
-complement, scaled by the residual variance).
+Degenerate view sets are refused with their figures: views that repeat another (:func:`copies`)
+are left out and counted, and too few distinct ones refused; a target whose normal hardly turns
+over the views (:func:`normal_spread_deg`) is refused.
+
+Standard deviations of fx, fy, cx, cy: a bootstrap over the views
+(:func:`lbds.dataset.calibration.intrinsics_sigma.bootstrap_sigma`); the Jacobian's (OpenCV's
+``stdDeviationsIntrinsics`` for radtan and pinhole, the same estimate computed for fisheye) is
+kept beside it, but assumes independent corner errors and is 5–14× too small on real footage.
 """
 
 # K is a matrix, as in OpenCV's documentation.
@@ -32,8 +35,16 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
-from lbds.dataset.calibration.detections import View
+from lbds.dataset.calibration.detections import View, finite_views
+from lbds.dataset.calibration.intrinsics_sigma import (
+    BOOTSTRAP_RESAMPLES,
+    bootstrap_sigma,
+    jacobian_sigma,
+    project_view,
+    view_shares,
+)
 from lbds.dataset.calibration.rolling_shutter import unskewed_views
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera, LensModel
@@ -59,6 +70,16 @@ MAX_RELATIVE_FOCAL_SIGMA = 0.02
 MAX_CENTRE_SIGMA_PX = 20.0
 #: … and one whose reprojection error is above this.
 MAX_RMS_PX = 5.0
+#: Largest image size (pixels each way) inferred from corners.
+MAX_INFERRED_SIZE_PX = 100_000
+#: Most views one solve takes (its cost grows with the square of the views: 300 take ~20 s).
+MAX_VIEWS = 400
+#: A view whose corners lie closer than this (RMS, pixels) to one line is left out.
+MIN_VIEW_SPREAD_PX = 2.0
+#: A view repeats another when their corners differ by less than this RMS, pixels.
+COPY_TOLERANCE_PX = 0.05
+#: Least angle between two views' target normals: below it focal length and distance trade off.
+MIN_NORMAL_SPREAD_DEG = 10.0
 LENS_MODELS: tuple[LensModel, ...] = ("radtan", "pinhole", "fisheye")
 
 
@@ -70,6 +91,7 @@ class ViewError:
     frame_id: int
     corners: int
     rms_px: float
+    view: str = ""  # the view's label (its file name, frame id or stamp)
 
 
 @dataclass(frozen=True)
@@ -82,9 +104,11 @@ class IntrinsicsResult:
         per_view: the used views' errors, in time order.
         dropped: the views dropped as outliers, with their errors in the solution that had them.
         corners_used: corners in the used views.
-        sigma: standard deviations of ``fx``, ``fy``, ``cx``, ``cy``, pixels.
-        sigma_method: ``"opencv"`` (``stdDeviationsIntrinsics``) or ``"jacobian"``.
-        views_usable: views with at least :data:`MIN_VIEW_CORNERS` corners.
+        sigma: standard deviations of ``fx``, ``fy``, ``cx``, ``cy``, pixels (the bootstrap's).
+        sigma_method: how ``sigma`` was found, in words.
+        sigma_jacobian: the Jacobian's standard deviations (independent corner errors).
+        views_usable: distinct views with at least :data:`MIN_VIEW_CORNERS` corners.
+        normal_spread_deg: the largest angle between two used views' target normals.
         image_points: (M, 2) every used corner, pixels (for a coverage plot).
         notes: what a user should know (outliers dropped, views left out).
     """
@@ -96,19 +120,33 @@ class IntrinsicsResult:
     corners_used: int
     sigma: dict[str, float]
     sigma_method: str
+    sigma_jacobian: dict[str, float]
     views_usable: int
+    normal_spread_deg: float
     image_points: FloatArray
     notes: list[str] = field(default_factory=list)
 
 
 def infer_image_size(views: Sequence[View]) -> tuple[int, int]:
-    """The smallest image (width, height) holding every detected corner."""
-    points = np.concatenate([v.image_points for v in views]) if views else np.zeros((0, 2))
+    """The smallest image (width, height) holding every detected corner (finite ones only).
+
+    Raises:
+        InputError: no finite corner, or corners beyond :data:`MAX_INFERRED_SIZE_PX`.
+    """
+    points = np.concatenate([v.image_points for v in views] or [np.zeros((0, 2))])
+    points = points[np.all(np.isfinite(points), axis=1)]
     if points.size == 0:
         raise InputError(
-            "no corners to infer the image size from; give the image size", remedy="image_size"
+            "no finite corners to infer the image size from; give the image size",
+            remedy="image_size",
         )
-    top = np.nanmax(points, axis=0)
+    top = points.max(axis=0)
+    if not np.all(top < MAX_INFERRED_SIZE_PX):
+        raise InputError(
+            f"corners reach ({top[0]:.3g}, {top[1]:.3g}) px, no camera's image; check the "
+            "detections, or give the image size",
+            remedy="image_size",
+        )
     return int(np.ceil(top[0])) + 1, int(np.ceil(top[1])) + 1
 
 
@@ -201,9 +239,10 @@ def solve_views(
             objects32, images32, image_size, np.eye(3), np.zeros(5), flags=flags, criteria=criteria
         )
     except cv2.error as err:
+        log.debug("OpenCV: %s", err)
         raise InputError(
-            f"OpenCV could not calibrate a {lens_model} lens from {len(views)} views "
-            f"({err.msg.strip()}); check the target and the lens model"
+            f"OpenCV could not calibrate a {lens_model} lens from {len(views)} views (its "
+            f"{err.func or 'solver'} failed); check the target, the detections and the lens model"
         ) from err
     _rms, K, D, rvecs, tvecs, std_intrinsics = result[:6]
     distortion = np.zeros(0) if lens_model == "pinhole" else np.ravel(D)[:4]
@@ -212,87 +251,63 @@ def solve_views(
     return _Solution(camera, list(rvecs), list(tvecs), sigma)
 
 
-def _project(camera: Camera, rvec: FloatArray, tvec: FloatArray, points: FloatArray) -> FloatArray:
-    R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3))
-    return camera.project(points @ R.T + np.asarray(tvec, dtype=np.float64).reshape(3))[0]
-
-
 def _view_errors(solution: _Solution, views: Sequence[View]) -> list[FloatArray]:
     """Per view, (m,) each corner's reprojection error, pixels."""
     return [
-        np.linalg.norm(_project(solution.camera, r, t, v.object_points) - v.image_points, axis=1)
+        np.linalg.norm(
+            project_view(solution.camera, r, t, v.object_points) - v.image_points, axis=1
+        )
         for v, r, t in zip(views, solution.rvecs, solution.tvecs, strict=True)
     ]
 
 
-def _with_parameters(camera: Camera, theta: FloatArray) -> Camera:
-    """A camera with intrinsics ``[fx, fy, cx, cy, *distortion]`` (zero skew)."""
-    K = np.array([[theta[0], 0.0, theta[2]], [0.0, theta[1], theta[3]], [0.0, 0.0, 1.0]])
-    return Camera(K, theta[4:], camera.lens_model, camera.image_size, camera.line_delay_s)
-
-
-def intrinsics_sigma(
-    camera: Camera,
-    views: Sequence[View],
-    rvecs: Sequence[FloatArray],
-    tvecs: Sequence[FloatArray],
-) -> FloatArray:
-    """Standard deviations of fx, fy, cx, cy (pixels) of a least-squares calibration.
-
-    Gauss–Newton: the covariance of the intrinsics ``[fx, fy, cx, cy, *distortion]`` is
-    ``σ² (Σ_i Aᵢᵀ Aᵢ − Aᵢᵀ Bᵢ (Bᵢᵀ Bᵢ)⁻¹ Bᵢᵀ Aᵢ)⁻¹``, with ``Aᵢ``, ``Bᵢ`` view i's residual
-    Jacobians (central differences through :class:`Camera`) with respect to the intrinsics and
-    its pose, and ``σ²`` the residual variance (sum of squares over the degrees of freedom).
-
-    Returns:
-        (4,) fx, fy, cx, cy; NaN where the normal matrix is singular.
-    """
-    K = camera.camera_matrix
-    theta = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *camera.distortion])
-    n_theta = theta.size
-    normal = np.zeros((n_theta, n_theta))
-    squares, count = 0.0, 0
-
-    def residual(th: FloatArray, pose: FloatArray, view: View) -> FloatArray:
-        cam = _with_parameters(camera, th)
-        return (_project(cam, pose[:3], pose[3:], view.object_points) - view.image_points).ravel()
-
-    for view, rvec, tvec in zip(views, rvecs, tvecs, strict=True):
-        pose = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(np.float64)
-        r0 = residual(theta, pose, view)
-        squares += float(r0 @ r0)
-        count += r0.size
-        A = np.empty((r0.size, n_theta))
-        for j in range(n_theta):
-            h = 1e-6 * max(1.0, abs(theta[j]))
-            step = np.zeros(n_theta)
-            step[j] = h
-            A[:, j] = (residual(theta + step, pose, view) - residual(theta - step, pose, view)) / (
-                2 * h
-            )
-        B = np.empty((r0.size, 6))
-        for j in range(6):
-            h = 1e-7 * max(1.0, abs(pose[j]))
-            step = np.zeros(6)
-            step[j] = h
-            B[:, j] = (residual(theta, pose + step, view) - residual(theta, pose - step, view)) / (
-                2 * h
-            )
-        BtB = B.T @ B
-        normal += A.T @ A - A.T @ B @ np.linalg.solve(BtB, B.T @ A)
-    dof = max(count - n_theta - 6 * len(views), 1)
-    try:
-        covariance = np.linalg.inv(normal) * (squares / dof)
-    except np.linalg.LinAlgError:
-        return np.full(4, np.nan)
-    return np.sqrt(np.maximum(np.diag(covariance)[:4], 0.0))
-
-
 def _errors_of(views: Sequence[View], errors: Sequence[FloatArray]) -> list[ViewError]:
     return [
-        ViewError(v.t_ns, v.frame_id, int(e.size), float(np.sqrt(np.mean(e**2))))
+        ViewError(v.t_ns, v.frame_id, int(e.size), float(np.sqrt(np.mean(e**2))), v.label)
         for v, e in zip(views, errors, strict=True)
     ]
+
+
+def _spread_px(points: FloatArray) -> float:
+    """The RMS distance (pixels) of points (M, 2) from their best-fitting line."""
+    centred = points - points.mean(axis=0)
+    return float(np.linalg.svd(centred, compute_uv=False)[-1] / np.sqrt(max(len(points), 1)))
+
+
+def copies(views: Sequence[View], *, tolerance_px: float = COPY_TOLERANCE_PX) -> NDArray[np.bool_]:
+    """(N,) True for each view that repeats an earlier one: the same corner ids at an RMS
+    difference below ``tolerance_px`` (one image stored under several stamps, a still camera)."""
+    repeated = np.zeros(len(views), dtype=bool)
+    groups: dict[bytes, list[int]] = {}
+    for i, view in enumerate(views):
+        groups.setdefault(np.asarray(view.ids, dtype=np.int64).tobytes(), []).append(i)
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        centres = np.array([views[i].image_points.mean(axis=0) for i in members])
+        order = np.argsort(centres[:, 0], kind="stable")
+        for a, first in enumerate(order):
+            if repeated[members[first]]:
+                continue
+            for second in order[a + 1 :]:
+                if centres[second, 0] - centres[first, 0] >= tolerance_px:
+                    break  # the RMS difference is at least the centroids' distance
+                i, j = members[first], members[second]
+                if repeated[j] or abs(centres[second, 1] - centres[first, 1]) >= tolerance_px:
+                    continue
+                difference = views[i].image_points - views[j].image_points
+                if np.sqrt(np.mean(np.sum(difference**2, axis=1))) < tolerance_px:
+                    repeated[max(i, j)] = True
+    return repeated
+
+
+def normal_spread_deg(rvecs: Sequence[FloatArray]) -> float:
+    """The largest angle (degrees) between two views' target normals, in the camera's axes."""
+    normals = np.array(
+        [cv2.Rodrigues(np.asarray(r, np.float64).reshape(3))[0][:, 2] for r in rvecs]
+    )
+    cosines = np.clip(normals @ normals.T, -1.0, 1.0)
+    return float(np.degrees(np.arccos(np.min(np.abs(cosines))))) if len(normals) else 0.0
 
 
 def calibrate_intrinsics(
@@ -310,7 +325,8 @@ def calibrate_intrinsics(
         views: the target's views (image points in the distorted image, pixels).
         image_size: (width, height) pixels.
         lens_model: ``"radtan"``, ``"pinhole"`` or ``"fisheye"`` (module docstring).
-        max_views: most views solved with (:func:`select_views` picks them).
+        max_views: most views solved with (:func:`select_views` picks them), at most
+            :data:`MAX_VIEWS`.
         line_delay_s: the rolling shutter's row delay (datasheet), stored in the camera; static
             views cannot measure it. When > 0, each view's corners are first brought to one
             instant (:func:`lbds.dataset.calibration.rolling_shutter.unskewed_views`).
@@ -321,17 +337,46 @@ def calibrate_intrinsics(
     """
     if lens_model not in LENS_MODELS:
         raise InputError(f"lens model {lens_model!r} is not one of {', '.join(LENS_MODELS)}")
-    if max_views < MIN_VIEWS:
-        raise InputError(f"max views {max_views}: give {MIN_VIEWS} or more")
-    W, H = image_size
-    usable = [v for v in views if v.ids.size >= MIN_VIEW_CORNERS]
-    if len(usable) < MIN_VIEWS:
+    if not MIN_VIEWS <= max_views <= MAX_VIEWS:
         raise InputError(
-            f"only {len(usable)} of {len(views)} views show {MIN_VIEW_CORNERS} or more target "
-            f"corners; a calibration needs at least {MIN_VIEWS}: show the target in more "
-            "positions and tilts"
+            f"max views {max_views}: give {MIN_VIEWS} to {MAX_VIEWS} (each view adds a pose to "
+            f"one solve; {MIN_VIEWS * 6} spread views pin a camera down)"
         )
-    notes: list[str] = []
+    W, H = image_size
+    views, finite_note = finite_views(views)
+    notes = [finite_note] if finite_note else []
+    usable = [v for v in views if v.ids.size >= MIN_VIEW_CORNERS]
+    reasons = []  # why views are not usable, for a refusal
+    if len(usable) < len(views):
+        reasons.append(
+            f"{len(views) - len(usable)} show fewer than {MIN_VIEW_CORNERS} target corners"
+        )
+    flat = np.array([_spread_px(v.image_points) < MIN_VIEW_SPREAD_PX for v in usable], bool)
+    if flat.any():
+        reasons.append(
+            f"{int(flat.sum())} have their corners on one point or line (spread < "
+            f"{MIN_VIEW_SPREAD_PX:g} px across it)"
+        )
+        notes.append(f"{int(flat.sum())} of {flat.size} views left out: {reasons[-1]}")
+        usable = [v for v, f in zip(usable, flat, strict=True) if not f]
+    repeated = copies(usable)
+    if repeated.any():
+        reasons.append(
+            f"{int(repeated.sum())} of {repeated.size} views are copies of another (corner RMS "
+            f"difference < {COPY_TOLERANCE_PX:g} px)"
+        )
+        notes.append(f"{reasons[-1]}, left out")
+        usable = [v for v, r in zip(usable, repeated, strict=True) if not r]
+    if len(usable) < MIN_VIEWS:
+        why = (
+            f"show {MIN_VIEW_CORNERS} or more target corners"
+            if len(reasons) <= 1 and not (flat.any() or repeated.any())
+            else f"are usable: {', '.join(reasons)}"
+        )
+        raise InputError(
+            f"only {len(usable)} of {len(views)} views {why}; a calibration needs at least "
+            f"{MIN_VIEWS}: show the target in more positions and tilts"
+        )
     if line_delay_s > 0.0:
         usable, corrected = unskewed_views(usable, line_delay_s)
         notes.append(
@@ -342,7 +387,7 @@ def calibrate_intrinsics(
     if len(chosen) < len(usable):
         notes.append(f"{len(chosen)} of {len(usable)} usable views chosen (max_views)")
     dropped: list[ViewError] = []
-    total_steps = OUTLIER_ROUNDS + 1
+    total_steps = OUTLIER_ROUNDS + 2
     for round_index in range(OUTLIER_ROUNDS + 1):
         if progress is not None:
             progress("calibrating", round_index, total_steps)
@@ -351,7 +396,7 @@ def calibrate_intrinsics(
         per_view = _errors_of(chosen, errors)
         rms = np.array([e.rms_px for e in per_view])
         limit = max(OUTLIER_FACTOR * float(np.median(rms)), OUTLIER_FLOOR_PX)
-        bad = rms > limit
+        bad = ~(rms <= limit)
         if not bad.any() or round_index == OUTLIER_ROUNDS:
             break
         if len(chosen) - int(bad.sum()) < MIN_VIEWS:
@@ -363,8 +408,6 @@ def calibrate_intrinsics(
         dropped += [e for e, b in zip(per_view, bad, strict=True) if b]
         chosen = [v for v, b in zip(chosen, bad, strict=True) if not b]
         log.info("dropping %d outlier views (RMS > %.2f px)", int(bad.sum()), limit)
-    if progress is not None:
-        progress("calibrating", total_steps, total_steps)
     if dropped:
         notes.append(
             f"{len(dropped)} outlier views dropped (RMS above {OUTLIER_FACTOR:g} × the median)"
@@ -372,19 +415,30 @@ def calibrate_intrinsics(
     all_errors = np.concatenate(errors)
     rms_px = float(np.sqrt(np.mean(all_errors**2)))
     camera = solution.camera
-    if solution.sigma is not None:
-        sigma, method = solution.sigma, "opencv"
-    else:
-        sigma, method = intrinsics_sigma(camera, chosen, solution.rvecs, solution.tvecs), "jacobian"
     K = camera.camera_matrix
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not np.all(np.isfinite([fx, fy, cx, cy, rms_px])) or min(fx, fy) <= 0:
+        raise InputError(
+            f"the calibration failed (fx {fx:.1f}, fy {fy:.1f}, cx {cx:.1f}, cy {cy:.1f} px, "
+            f"RMS {rms_px:.3f} px, {len(chosen)} views); check the target and the lens model"
+        )
+    spread = normal_spread_deg(solution.rvecs)
+    if spread < MIN_NORMAL_SPREAD_DEG:
+        raise InputError(
+            f"degenerate calibration: the target's normal turns by only {spread:.1f}° over the "
+            f"{len(chosen)} views (at least {MIN_NORMAL_SPREAD_DEG:g}° needed: focal length and "
+            "distance trade off); show the target tilted (±30° or more) about both axes"
+        )
+    if progress is not None:
+        progress("calibrating", OUTLIER_ROUNDS + 1, total_steps)
+    shares = view_shares(camera, chosen, solution.rvecs, solution.tvecs)
+    sigma = bootstrap_sigma(shares)
+    sigma_jacobian = solution.sigma if solution.sigma is not None else jacobian_sigma(shares)
     figures = (
         f"fx {fx:.1f} ± {sigma[0]:.2f}, fy {fy:.1f} ± {sigma[1]:.2f}, cx {cx:.1f} ± "
         f"{sigma[2]:.2f}, cy {cy:.1f} ± {sigma[3]:.2f} px, RMS {rms_px:.3f} px, "
         f"{len(chosen)} views"
     )
-    if not np.all(np.isfinite([fx, fy, cx, cy, rms_px])) or min(fx, fy) <= 0:
-        raise InputError(f"the calibration failed ({figures}); check the target and the lens model")
     if not (0.0 <= cx <= W and 0.0 <= cy <= H):
         raise InputError(
             f"degenerate calibration: the principal point is outside the {W}x{H} image "
@@ -405,15 +459,20 @@ def calibrate_intrinsics(
             f"the views do not fit one {lens_model} camera ({figures}); check the target, the "
             "lens model and the detections"
         )
+    if progress is not None:
+        progress("calibrating", total_steps, total_steps)
+    names = ("fx", "fy", "cx", "cy")
     return IntrinsicsResult(
         camera=camera,
         rms_px=rms_px,
         per_view=per_view,
         dropped=dropped,
         corners_used=int(all_errors.size),
-        sigma=dict(zip(("fx", "fy", "cx", "cy"), (float(s) for s in sigma), strict=True)),
-        sigma_method=method,
+        sigma=dict(zip(names, (float(v) for v in sigma), strict=True)),
+        sigma_method=f"bootstrap over the {len(chosen)} views ({BOOTSTRAP_RESAMPLES} resamples)",
+        sigma_jacobian=dict(zip(names, (float(v) for v in sigma_jacobian), strict=True)),
         views_usable=len(usable),
+        normal_spread_deg=spread,
         image_points=np.concatenate([v.image_points for v in chosen]),
         notes=notes,
     )

@@ -3,9 +3,10 @@
 A target is named by a one-line spec (the target ``lbds calibrate`` is given):
 
 * ``checkerboard:COLSxROWS:SQUARE_M``: a chessboard of COLS × ROWS *inner* corners, squares
-  SQUARE_M metres; found by ``cv2.findChessboardCornersSB``. Corner id ``r · COLS + c`` at
-  ``(c · SQUARE_M, r · SQUARE_M, 0)``. A chessboard's two 180°-rotated corner orders look alike,
-  so ids may come out reversed; intrinsics do not care.
+  SQUARE_M metres; found by ``cv2.findChessboardCornersSB``, else the classic
+  ``cv2.findChessboardCorners``. Corner id ``r · COLS + c`` at ``(c · SQUARE_M, r · SQUARE_M,
+  0)``. A chessboard's two 180°-rotated corner orders look alike, so ids may come out reversed;
+  intrinsics do not care.
 * ``charuco:COLSxROWS:SQUARE_M:MARKER_M[:DICT]``: OpenCV's ChArUco board of COLS × ROWS
   *squares* (``cv2.aruco.CharucoBoard``, so (COLS − 1)(ROWS − 1) corners with OpenCV's ids and
   positions), markers MARKER_M wide from dictionary DICT (an OpenCV ``DICT_…`` name; default
@@ -90,6 +91,15 @@ class TargetSpec:
         except KeyError as err:
             raise InputError(f"target {self.spec}: no corner id {err.args[0]}") from err
         return self.object_points[rows]
+
+    def counts(self) -> str:
+        """What the spec's grid counts, for a message when the target is found nowhere."""
+        a, b = self.shape
+        if self.kind == "checkerboard":
+            return f"{self.kind}:{a}x{b} counts inner corners (a board of {a + 1}×{b + 1} squares)"
+        if self.kind == "charuco":
+            return f"{self.kind}:{a}x{b} counts squares, with {self.dictionary} markers"
+        return f"{self.kind}:{a}x{b} counts tags (rows × columns) of AprilTag 36h11"
 
     def detect(self, image: NDArray[np.uint8]) -> tuple[FloatArray, IntArray]:
         """Find the target's corners in a grey (H, W) or RGB (H, W, 3) uint8 image.
@@ -348,7 +358,8 @@ def _find_chessboard(grey: NDArray[np.uint8], shape: tuple[int, int]) -> NDArray
     """The chessboard's inner corners (N, 1, 2) roughly (to be refined), or None.
 
     ``cv2.findChessboardCornersSB`` on a half-size copy of a large image (pixel ``(x, y)`` there is
-    ``(2x + 0.5, 2y + 0.5)`` here), then at full size with its exhaustive search when that fails.
+    ``(2x + 0.5, 2y + 0.5)`` here), then at full size with its exhaustive search when that fails,
+    then the classic ``cv2.findChessboardCorners``.
     """
     if grey.shape[1] > _HALF_SIZE_SEARCH_PX:
         half = cv2.resize(grey, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
@@ -357,4 +368,10 @@ def _find_chessboard(grey: NDArray[np.uint8], shape: tuple[int, int]) -> NDArray
             return np.asarray(corners, dtype=np.float32) * 2.0 + 0.5
     flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
     found, corners = cv2.findChessboardCornersSB(grey, shape, flags=flags)
+    if found and corners is not None:
+        return np.asarray(corners, dtype=np.float32)
+    # The classic detector finds some boards the SB one misses: a board close up under strong
+    # distortion, its squares far from a grid's (issue 23: 4 of 50 views of an 848 × 800 fisheye).
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    found, corners = cv2.findChessboardCorners(grey, shape, flags=flags)
     return np.asarray(corners, dtype=np.float32) if found and corners is not None else None

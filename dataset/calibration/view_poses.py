@@ -41,7 +41,8 @@ class ViewPoses:
         n_points: (V,) corners used.
         p_target_camera: (V, 3) camera centres in target axes, m.
         view_index: (V,) each pose's index in the views given to :func:`view_poses`.
-        dropped_few_points: views left out for fewer than :data:`MIN_VIEW_POINTS` corners.
+        dropped_few_points: views left out for fewer than :data:`MIN_VIEW_POINTS` corners, or
+            corners no pose fits (all at one pixel, on one line).
         dropped_rms: views left out for a high reprojection error.
     """
 
@@ -155,15 +156,18 @@ def _pnp(objects: FloatArray, normalised: FloatArray) -> tuple[FloatArray, Float
     """Target → camera rotation (3, 3) and translation (3,) from normalised image points."""
     K = np.eye(3)
     no_distortion = np.zeros(4)
-    ok, rvec, tvec = cv2.solvePnP(
-        objects.reshape(-1, 1, 3), normalised.reshape(-1, 1, 2), K, no_distortion,
-        flags=cv2.SOLVEPNP_ITERATIVE,
-    )  # fmt: skip
-    if not ok:
+    try:  # corners all at one pixel, or on one line, make OpenCV raise
+        ok, rvec, tvec = cv2.solvePnP(
+            objects.reshape(-1, 1, 3), normalised.reshape(-1, 1, 2), K, no_distortion,
+            flags=cv2.SOLVEPNP_ITERATIVE,
+        )  # fmt: skip
+        if not ok:
+            return None
+        rvec, tvec = cv2.solvePnPRefineLM(
+            objects.reshape(-1, 1, 3), normalised.reshape(-1, 1, 2), K, no_distortion, rvec, tvec
+        )
+    except cv2.error:
         return None
-    rvec, tvec = cv2.solvePnPRefineLM(
-        objects.reshape(-1, 1, 3), normalised.reshape(-1, 1, 2), K, no_distortion, rvec, tvec
-    )
     if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))) or tvec[2, 0] <= 0:
         return None
     return cv2.Rodrigues(rvec)[0], tvec.ravel()

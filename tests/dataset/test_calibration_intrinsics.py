@@ -14,9 +14,10 @@ from lbds.dataset.calibration.detections import View, read_detections_csv
 from lbds.dataset.calibration.intrinsics import (
     calibrate_intrinsics,
     infer_image_size,
-    intrinsics_sigma,
     select_views,
+    solve_views,
 )
+from lbds.dataset.calibration.intrinsics_sigma import bootstrap_sigma, jacobian_sigma, view_shares
 from lbds.dataset.calibration.targets import TargetSpec, check_object_points, parse_target
 from lbds.schemas.camera import Camera
 from lbds.schemas.errors import InputError
@@ -237,8 +238,8 @@ def test_fisheye_calibration_recovers_a_known_fisheye_camera() -> None:
     assert abs(got[0, 0] / K[0, 0] - 1) < 0.003 and abs(got[1, 1] / K[1, 1] - 1) < 0.003
     assert np.abs(got[:2, 2] - K[:2, 2]).max() < 1.0
     assert 0.2 < result.rms_px < 0.32  # the noise: 0.2 px per axis, 0.28 px per corner
-    assert result.sigma_method == "jacobian"
     assert all(0 < result.sigma[k] < 1.0 for k in ("fx", "fy", "cx", "cy"))
+    assert all(0 < result.sigma_jacobian[k] < 1.0 for k in ("fx", "fy", "cx", "cy"))
     assert len(result.per_view) == 30 and result.corners_used == sum(v.ids.size for v in views)
 
 
@@ -251,14 +252,15 @@ def test_radtan_calibration_and_its_sigma_agree_with_opencv() -> None:
     got = result.camera
     assert np.abs(got.camera_matrix - K_TRUE).max() < 2.0
     assert np.abs(got.distortion - truth.distortion).max() < 0.02
-    assert got.line_delay_s == 3e-5 and result.sigma_method == "opencv"
+    assert got.line_delay_s == 3e-5 and result.sigma_method.startswith("bootstrap over the 20")
     # the Jacobian estimate (used for fisheye) is OpenCV's for the same solution
-    from lbds.dataset.calibration.intrinsics import solve_views
-
     solution = solve_views(views, SIZE, "radtan", 0.0)
-    ours = intrinsics_sigma(solution.camera, views, solution.rvecs, solution.tvecs)
+    shares = view_shares(solution.camera, views, solution.rvecs, solution.tvecs)
     assert solution.sigma is not None
-    assert np.allclose(ours, solution.sigma, rtol=1e-3)
+    assert np.allclose(jacobian_sigma(shares), solution.sigma, rtol=1e-3)
+    # under independent corner noise the views' bootstrap agrees with it (within its own spread)
+    ratio = bootstrap_sigma(shares) / solution.sigma
+    assert np.all((ratio > 0.6) & (ratio < 1.5)), ratio
 
 
 def test_an_outlier_view_is_dropped() -> None:

@@ -122,8 +122,11 @@ def test_euroc_detections_give_the_published_intrinsics(tmp_path: Path) -> None:
     )
     assert record["corners_used"] == sum(v["corners"] for v in record["per_view_rms_px"])
     assert all(isinstance(v["t_ns"], int) and v["rms_px"] > 0 for v in record["per_view_rms_px"])
+    assert all(v["view"] == f"t_ns {v['t_ns']}" for v in record["per_view_rms_px"])
     assert set(record["intrinsics_sigma"]) == {"fx", "fy", "cx", "cy"}
-    assert 0 < record["intrinsics_sigma"]["fx"] < 2
+    # real footage: the views' bootstrap finds the error 2-8 times the Jacobian's (issue 23)
+    ratio = record["intrinsics_sigma"]["fx"] / record["intrinsics_sigma_jacobian"]["fx"]
+    assert 2 < ratio < 8 and record["intrinsics_sigma"]["fx"] < 5
     assert record["calibration_target"] == APRILGRID and record["source"] == str(CSV)
     coverage = tmp_path / "camera.coverage.png"
     assert cv2.imread(str(coverage)) is not None
@@ -143,7 +146,9 @@ def test_a_csv_without_image_size_gets_an_inferred_size_and_a_note(tmp_path: Pat
     width, height = record["image_size"]
     assert 700 < width <= 752 and 440 < height <= 480
     assert "note: image size" in result.stdout and "inferred" in result.stdout
-    assert record["lens_model"] == "fisheye" and record["intrinsics_sigma_method"] == "jacobian"
+    assert record["lens_model"] == "fisheye" and record["intrinsics_sigma_method"].startswith(
+        "bootstrap"
+    )
     assert record["views_used"] <= 25 and coverage.read_text().lstrip().startswith("<?xml")
 
 

@@ -42,8 +42,17 @@ def _line_delay(value: float) -> float:
 
 
 def _max_views(value: int) -> int:
-    if value < 10:
-        raise typer.BadParameter(f"{value}: give 10 or more (a calibration needs 10 views)")
+    from lbds.dataset.calibration.intrinsics import MAX_VIEWS, MIN_VIEWS
+
+    if value < MIN_VIEWS:
+        raise typer.BadParameter(
+            f"{value}: give {MIN_VIEWS} or more (a calibration needs 10 views)"
+        )
+    if value > MAX_VIEWS:
+        raise typer.BadParameter(
+            f"{value}: give at most {MAX_VIEWS} (one solve's time and memory grow with the square "
+            "of its views; 60 spread views pin a camera down)"
+        )
     return value
 
 
@@ -163,7 +172,7 @@ def camera_command(
                     f"{detections.image_size[0]}x{detections.image_size[1]}; leave it out"
                 )
             size = detections.image_size
-        notes = []
+        notes = list(detections.notes)
         if size is not None and detections.views:
             top = np.max([np.max(v.image_points, axis=0) for v in detections.views], axis=0)
             if top[0] > size[0] - 0.5 or top[1] > size[1] - 0.5:
@@ -210,7 +219,7 @@ def _document(
     """The camera.yaml fields: the calibration record's camera fields, then the figures."""
 
     def row(error: "ViewError") -> dict[str, Any]:
-        item: dict[str, Any] = {"t_ns": error.t_ns}
+        item: dict[str, Any] = {"view": error.view, "t_ns": error.t_ns}
         if error.frame_id >= 0:
             item["frame_id"] = error.frame_id
         return item | {"corners": error.corners, "rms_px": round(error.rms_px, 4)}
@@ -222,6 +231,8 @@ def _document(
         "views_usable": result.views_usable,
         "intrinsics_sigma": result.sigma,
         "intrinsics_sigma_method": result.sigma_method,
+        "intrinsics_sigma_jacobian": result.sigma_jacobian,
+        "target_normal_spread_deg": round(result.normal_spread_deg, 2),
         "calibration_target": target,  # not "target": the record's scene plane placement
         "source": str(source),
         "source_kind": kind,
@@ -241,10 +252,9 @@ def _print_result(result: "IntrinsicsResult", views_seen: int) -> None:
         f"{result.corners_used} corners: RMS [bold]{result.rms_px:.3f} px[/bold]"
     )
     worst = sorted(result.per_view, key=lambda e: -e.rms_px)[:5]
-    table = Table("t (ns)", "frame", "corners", "RMS (px)", title="worst views")
+    table = Table("view", "corners", "RMS (px)", title="worst views")
     for error in worst:
-        frame = str(error.frame_id) if error.frame_id >= 0 else "–"
-        table.add_row(str(error.t_ns), frame, str(error.corners), f"{error.rms_px:.3f}")
+        table.add_row(error.view, str(error.corners), f"{error.rms_px:.3f}")
     console.print(table)
     console.print(
         f"fx {K[0, 0]:.3f} ± {s['fx']:.3f}  fy {K[1, 1]:.3f} ± {s['fy']:.3f}  "

@@ -166,6 +166,8 @@ def camera_imu_command(
     )
     write_text(out, text, inputs=(source, camera, gyro_file))
     _print_table(record, stream=stream, title=f"{source.name} → {out}")
+    for note in inputs.notes:
+        console.print(f"note: {note}", markup=False, highlight=False)
 
 
 def _print_table(record: dict[str, Any], *, stream: str, title: str) -> None:
