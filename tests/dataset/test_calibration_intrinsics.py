@@ -164,6 +164,25 @@ def test_checkerboard_detection_on_a_rendered_view(tilt: tuple[float, float]) ->
     assert error < 0.3, error  # SB + cornerSubPix: ~0.1 px RMS here
 
 
+def test_a_blurred_board_the_sb_detector_misses_is_found_by_the_classic_one() -> None:
+    square_px = 40
+    board, origin = checkerboard_board(8, 5, square_px, 20)
+    target = parse_target(f"checkerboard:8x5:{1 / square_px}")
+    A = np.array([[1 / square_px**2, 0, -origin / square_px**2],
+                  [0, 1 / square_px**2, -origin / square_px**2], [0, 0, 1]])  # fmt: skip
+    t = np.array([-0.09, -0.06, 0.45])
+    H = K_TRUE @ np.column_stack([np.eye(3)[:, :2], t]) @ A
+    sharp = cv2.warpPerspective(board, H, SIZE, flags=cv2.INTER_LINEAR, borderValue=255)
+    image = cv2.GaussianBlur(sharp, (0, 0), 2.0)
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    assert not cv2.findChessboardCornersSB(image, (8, 5), flags=flags)[0]
+    points, ids = target.detect(image)
+    truth = expected_pixels(target, K_TRUE, np.eye(3), t)
+    assert ids.size == 40
+    error = min(np.abs(points - truth[ids]).max(), np.abs(points - truth[::-1][ids]).max())
+    assert error < 0.3, error
+
+
 @pytest.mark.parametrize("border_bits", [2, 1])
 def test_aprilgrid_detection_ids_and_corners(border_bits: int) -> None:
     target = parse_target("aprilgrid:4x5:0.05:0.2")
@@ -292,7 +311,7 @@ def test_frontal_views_from_one_place_are_refused_as_degenerate() -> None:
         t = np.array([-0.28, -0.26, 0.9]) + rng.normal(0, 0.002, 3)
         pixels = truth.project(target.object_points + t)[0] + rng.normal(0, 0.3, (144, 2))
         views.append(View(i, pixels, target.object_points, target.ids))
-    with pytest.raises(InputError, match="degenerate calibration"):
+    with pytest.raises(InputError, match="degenerate calibration: the target's normal turns"):
         calibrate_intrinsics(views, image_size=SIZE, lens_model="pinhole")
 
 

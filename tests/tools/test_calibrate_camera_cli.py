@@ -157,6 +157,8 @@ def test_an_image_folder(tmp_path: Path, checkerboard_images: list[np.ndarray]) 
     folder.mkdir()
     for index, image in enumerate(checkerboard_images):
         cv2.imwrite(str(folder / f"frame_{1000 + 50 * index}.png"), image)
+    for name in ("frame_0990.png", "frame_5000.png"):  # no target in these
+        cv2.imwrite(str(folder / name), np.full((480, 640), 180, np.uint8))
     (folder / "notes.txt").write_text("not an image")
     out = tmp_path / "camera.yaml"
     result = lbds(
@@ -172,8 +174,29 @@ def test_an_image_folder(tmp_path: Path, checkerboard_images: list[np.ndarray]) 
     assert np.abs(camera.camera_matrix[:2, 2] - truth[:2, 2]).max() < 3
     assert camera.lens_model == "pinhole" and camera.image_size == (640, 480)
     assert camera.line_delay_s == 2.5e-5 and record["rms_px"] < 0.3
-    stamps = sorted(v["t_ns"] for v in record["per_view_rms_px"] + record["dropped_views"])
-    assert stamps == [1000 + 50 * i for i in range(14)]  # the number in each file name
+    views = record["per_view_rms_px"] + record["dropped_views"]
+    assert sorted(v["t_ns"] for v in views) == [1000 + 50 * i for i in range(14)]  # from the name
+    assert all(v["view"] == f"frame_{v['t_ns']}.png" for v in views)
+    skipped = "target not found in 2 of 16 images, left out: frame_0990.png, frame_5000.png"
+    assert skipped in " ".join(result.stdout.split())
+    assert "frame_1" in result.stdout.split("worst views")[1]  # the table names the files
+
+
+def test_a_spec_counting_squares_is_refused_with_its_meaning(
+    tmp_path: Path, checkerboard_images: list[np.ndarray]
+) -> None:
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for index, image in enumerate(checkerboard_images[:3]):
+        cv2.imwrite(str(folder / f"{index}.png"), image)
+    squares = f"checkerboard:9x6:{1 / SQUARE_PX}"  # the board's 9 × 6 squares, 8 × 5 corners
+    result = lbds_here(
+        "calibrate", "camera", folder, "--target", squares, "--out", tmp_path / "c.yaml"
+    )
+    one_line_error(
+        result, f"{folder}: {squares} found in none of the 3 images read; checkerboard:9x6 "
+        "counts inner corners (a board of 10×7 squares); check the target spec (--target SPEC)",
+    )  # fmt: skip
 
 
 def test_a_recording(
