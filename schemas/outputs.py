@@ -68,8 +68,9 @@ def refuse_inputs(
 
 
 def _file_in_folder(identity: tuple[int, int], folder: Path) -> Path | None:
-    """The file inside ``folder`` (at any depth, symlinks followed once) that has ``identity``,
-    or None (also when ``folder`` is not a folder)."""
+    """The file inside ``folder`` (at any depth, symlinks followed) that has ``identity``, or
+    None (also when ``folder`` is not a folder). Every file is looked at: give it only a folder
+    known to be an input (a bag, an ASL folder), whose files are read anyway."""
     if not folder.is_dir():
         return None
     seen: set[tuple[int, int] | None] = set()

@@ -86,7 +86,11 @@ def import_command(
     """Import a ROS bag, an ASL folder or a video + .gcsv as a recording (source: imported)."""
     from lbds.dataset.importers import TopicChoice, import_recording
 
-    check_output(out, option="--out", suffixes=(".mcap",), inputs=(source, calibration, gyro))
+    # A folder is compared file by file once it is known to be a bag or an ASL folder (by
+    # import_recording), not walked here whatever it is.
+    folder = source.is_dir()
+    check_output(out, option="--out", suffixes=(".mcap",),
+                 inputs=(None if folder else source, calibration, gyro))  # fmt: skip
     choice = TopicChoice(image=image, imu=imu, pose=pose, camera_info=camera_info)
     with new_progress() as progress:
         summary = import_recording(
