@@ -3,10 +3,11 @@
 The manifest of a small recording in parts (three real parts beside it) is changed by hypothesis:
 a field given any JSON value (huge and non-finite numbers, empty or odd texts, lists, objects,
 deep nesting), a field dropped, a part listed twice or from another folder, or the file replaced
-by arbitrary text. :func:`~lbds.schemas.recording.parts.load_manifest` and
-:class:`~lbds.schemas.recording.reader.Recording` must give a manifest (whose values are then
-what the dataclass says) or raise an :class:`~lbds.schemas.errors.LbdsError`, never another
-exception.
+by arbitrary text. :func:`~lbds.schemas.recording.parts.load_manifest`,
+:class:`~lbds.schemas.recording.reader.Recording` and
+:func:`~lbds.schemas.recording.recover.recover_parts` must give a manifest (whose values are
+then what the dataclass says), a recording, a recovered recording that reads, or raise an
+:class:`~lbds.schemas.errors.LbdsError`, never another exception.
 """
 
 import json
@@ -15,12 +16,13 @@ from typing import Any
 
 import hypothesis.strategies as st
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 
 from lbds.schemas.errors import LbdsError
 from lbds.schemas.recording.parts import load_manifest
 from lbds.schemas.recording.parts_writer import PartsWriter
 from lbds.schemas.recording.reader import Recording
+from lbds.schemas.recording.recover import recover_parts
 from lbds.schemas.recording.writer import header
 from lbds.schemas.topics import CAMERA_ORIENTATION
 
@@ -54,6 +56,8 @@ JSON = st.recursive(
     ),
     max_leaves=12,
 )
+#: Values a manifest might well hold (many changed manifests are then still read).
+PLAUSIBLE = st.none() | st.booleans() | st.integers(0, 2**63 - 1) | st.sampled_from(ODD_NAMES[5:7])
 TOP = ["format", "version", "id", "recording", "complete", "split", "messages", "parts"]
 PART = ["file", "complete", "messages", "start_ns", "end_ns", "size_bytes", "topics"]
 
@@ -64,13 +68,14 @@ def changed(draw: st.DrawFn, document: dict[str, Any]) -> str:
     doc = json.loads(json.dumps(document))
     depth = 0  # nesting too deep for json.dumps is put in as text
     for _ in range(draw(st.integers(1, 3))):
-        how = draw(st.sampled_from(["top", "part", "drop", "twice", "split", "nest", "topics"]))
+        how = draw(st.sampled_from(["top", "part", "part", "drop", "drop", "twice", "split",
+                                    "nest", "topics", "order", "remove"]))  # fmt: skip
         entries = doc.get("parts") if isinstance(doc.get("parts"), list) else None
         entry = draw(st.sampled_from(entries)) if entries else None
         if how == "top":
             doc[draw(st.sampled_from(TOP))] = draw(JSON)
         elif how == "part" and isinstance(entry, dict):
-            entry[draw(st.sampled_from(PART))] = draw(JSON)
+            entry[draw(st.sampled_from(PART))] = draw(PLAUSIBLE | JSON)
         elif how == "drop":
             target = entry if isinstance(entry, dict) and draw(st.booleans()) else doc
             keys = sorted(target)
@@ -79,7 +84,11 @@ def changed(draw: st.DrawFn, document: dict[str, Any]) -> str:
         elif how == "twice" and entries:
             entries.append(json.loads(json.dumps(entry)))
         elif how == "split":
-            doc["split"] = {"duration_ns": draw(JSON), "size_bytes": draw(JSON)}
+            doc["split"] = {"duration_ns": draw(PLAUSIBLE | JSON), "size_bytes": draw(JSON)}
+        elif how == "order" and entries:
+            entries[:] = draw(st.permutations(entries))
+        elif how == "remove" and entries:
+            entries.remove(entry)
         elif how == "nest":
             doc[draw(st.sampled_from(TOP))] = "@nested@"
             depth = draw(st.integers(100, 100_000))
@@ -88,7 +97,7 @@ def changed(draw: st.DrawFn, document: dict[str, Any]) -> str:
     return json.dumps(doc).replace('"@nested@"', "[" * depth + "]" * depth)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_any_manifest_is_read_or_refused_with_an_lbds_error(manifest: Path, data: Any) -> None:
     document = json.loads(manifest.read_text())
@@ -101,7 +110,9 @@ def test_any_manifest_is_read_or_refused_with_an_lbds_error(manifest: Path, data
         read = load_manifest(path)
     except LbdsError as err:
         assert "\n" not in str(err) and str(path) in str(err)
+        event("refused by load_manifest")
     else:
+        event("read by load_manifest")
         assert read.parts
         for part in read.parts:
             assert part.file.endswith(".mcap") and "/" not in part.file
@@ -112,6 +123,17 @@ def test_any_manifest_is_read_or_refused_with_an_lbds_error(manifest: Path, data
             recording.metadata()
     except LbdsError as err:
         assert "\n" not in str(err)
+    out = manifest.parent / "fixed" / "fixed.parts.json"
+    out.parent.mkdir(exist_ok=True)
+    try:
+        recovered = recover_parts(path, out, overwrite=True)
+    except LbdsError as err:
+        assert "\n" not in str(err)
+    else:  # what recover writes, every reader reads
+        event("recovered")
+        with Recording(out) as recording:
+            assert len(recording.parts) == len(recovered)
+    assert not list(out.parent.glob("*.partial"))
 
 
 def test_the_unchanged_manifest_reads(manifest: Path) -> None:
