@@ -132,11 +132,13 @@ class SampleChecks:
         if isinstance(sample, Pixels):
             self._frame(stream, sample)
         if stamp <= stream.last_ns and (stamp < stream.last_ns or event.kind == "image"):
+            same = stamp == stream.last_ns
             raise InputError(
                 f"{self._what(stream)}: its stamp {stamp / 1e9:.9f} s is "
-                f"{'the same as' if stamp == stream.last_ns else 'before'} the previous "
-                f"{_NOUN[event.kind]}'s ({stream.last_ns / 1e9:.9f} s); a stream's stamps must "
-                "increase (a clock running backwards, or samples out of order)"
+                f"{'the same as' if same else 'before'} the previous {_NOUN[event.kind]}'s "
+                f"({stream.last_ns / 1e9:.9f} s); a stream's stamps must increase ("
+                f"{'a clock that does not run' if same else 'a clock running backwards'}, or "
+                "samples out of order)"
             )
         if stamp == stream.last_ns and event.kind != "orientation":
             return stream.drop(REPEATED)

@@ -162,7 +162,7 @@ def test_frames_of_one_stamp_are_one_line(
     s = f"{stamp / 1e9:.9f}"
     assert refused(bag) == (
         f"{bag}: /cam/image: frame 2: its stamp {s} s is the same as the previous frame's ({s} "
-        "s); a stream's stamps must increase (a clock running backwards, or samples out of order)"
+        "s); a stream's stamps must increase (a clock that does not run, or samples out of order)"
     )
 
 
