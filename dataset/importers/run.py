@@ -29,7 +29,7 @@ from lbds.dataset.importers.output import IMU_TOPIC, ImportWriter, SourceDigests
 from lbds.dataset.importers.sources import OrientationSample, Source, TopicChoice
 from lbds.dataset.importers.video import VIDEO_SUFFIXES, VideoSource, is_video, video_container
 from lbds.schemas.calibration import read_calibration_file, with_overrides
-from lbds.schemas.errors import ConfigError, InputError
+from lbds.schemas.errors import ConfigError, InputError, OutputError
 from lbds.schemas.outputs import atomic_output
 
 log = logging.getLogger(__name__)
@@ -189,7 +189,8 @@ def import_recording(
             image stream, or an image or message lbds cannot convert (the topic is named).
         ConfigError: a topic is ambiguous or not there, the exposure is missing or not positive,
             ``out`` is not a ``.mcap`` file.
-        OutputError: ``out`` is the source or cannot be written.
+        OutputError: ``out`` is the source, a file of it or inside its folder, or cannot be
+            written.
     """
     began = time.perf_counter()
     path, target = Path(source), Path(out)
@@ -220,6 +221,13 @@ def import_recording(
                 parameter="exposure_s",
             )
         log_path = opened.log_path if isinstance(opened, VideoSource) else None
+        new = not target.exists()  # an existing file in the folder is an input: refused below
+        if new and path.is_dir() and target.resolve().is_relative_to(path.resolve()):
+            raise OutputError(
+                f"{target}: inside the source folder {path}, whose files it would join (and its "
+                "sha256); write the recording outside it",
+                parameter="out",
+            )
         step = f"importing {path.name}"
         with atomic_output(target, inputs=[path, overrides, log_path]) as temporary:
             writer = ImportWriter(

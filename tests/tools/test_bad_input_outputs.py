@@ -111,7 +111,11 @@ def test_rowA_import_refuses_to_write_over_a_file_inside_the_bag(tmp_path: Path)
         assert f"{data} (in the input {bag})" in line
         assert checksums(bag) == {k.removeprefix("bag/"): v for k, v in before.items()
                                   if k.startswith("bag/")}  # fmt: skip
-    assert partials(tmp_path) == []
+    inside = bag / "new.mcap"  # a new file in the bag would be part of it (and of its sha256)
+    one_line_error(
+        lbds("import", bag, "--out", inside, "--exposure", "0.01"), f"--out {inside}: inside"
+    )
+    assert not inside.exists() and partials(tmp_path) == []
     ok = tmp_path / "ok.mcap"  # a new file beside the bag is no input: the import runs
     result = lbds("import", bag, "--out", ok, "--exposure", "0.01")
     assert result.returncode == 0, result.stderr
