@@ -432,8 +432,7 @@ def recover_parts(
     if existing and not overwrite:
         names = ", ".join(p.name for p in existing[:3]) + (", …" if len(existing) > 3 else "")
         raise OutputError(
-            f"{out}: {names} exist already; give a new name, or overwrite them (replaced once "
-            "every part is recovered)",
+            f"{out}: {names} exist already; give a new name, or overwrite them",
             parameter="out",
             remedy="overwrite",
         )

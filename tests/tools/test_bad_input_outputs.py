@@ -203,7 +203,7 @@ def test_rowD_a_failed_recover_keeps_the_existing_set_and_a_good_one_needs_overw
     assert partials(tmp_path) == []
     # a recovery that would succeed is refused while mine's files exist, without --overwrite
     line = one_line_error(lbds("recover", manifest, "--out", mine), "--out", "exist already")
-    assert "mine.parts.json" in line and line.endswith("(--overwrite)")
+    assert "mine.parts.json" in line and "overwrite them (--overwrite: replaced once" in line
     assert {k: v for k, v in checksums(tmp_path).items() if not k.startswith("bad/")} == before
     result = lbds("recover", manifest, "--out", mine, "--overwrite")
     assert result.returncode == 0, result.stderr

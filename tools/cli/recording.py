@@ -542,7 +542,7 @@ def emulate_command(
 
 
 @app.command("recover")
-@options_named(OUT, {"overwrite": " (--overwrite)"})
+@options_named(OUT, {"overwrite": " (--overwrite: replaced once every part is recovered)"})
 def recover_command(
     broken: Annotated[
         Path,
