@@ -47,10 +47,14 @@ import functools
 import math
 import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import version
+from pathlib import Path
 from typing import Any, Literal
 
 import cv2
@@ -62,15 +66,22 @@ from skimage.data import camera
 from skimage.metrics import peak_signal_noise_ratio
 
 from lbds.dataset.psf import linear_psf
+from lbds.dataset.split import open_split
 from lbds.tools.restoration import (
     blur,
+    clear_filter_cache,
     krishnan_fergus,
+    krishnan_fergus_varying,
     multi_image,
+    multi_image_varying,
     richardson_lucy,
     richardson_lucy_varying,
-    spatially_varying,
+    set_fft_threads,
+    tiled,
     wiener,
+    wiener_varying,
 )
+from lbds.tools.restoration.boundary import PADDINGS
 from lbds.tools.restoration.filter_flow import blend_windows
 
 WIDTH, HEIGHT = 1280, 960
@@ -83,6 +94,9 @@ KF_LAM = 2000.0
 FFT_FACTOR_TARGET = 3.0  # Wiener and multi-image: within 3× of one FFT round trip
 RL_SPEEDUP_TARGET = 3.0  # RL-30: >= 3× faster than skimage
 KF_SECONDS_TARGET = 0.5  # Krishnan-Fergus: <= 0.5 s per frame
+VARYING_TARGET = 1.5  # issue 22: spatially varying at most this times uniform on a robot frame
+SAME_RESULT_DB = 0.1  # issue 22: ... with the tiling's PSNR to within this
+LBDS = str(Path(sys.executable).with_name("lbds"))
 
 Image = npt.NDArray[np.float32]
 
@@ -231,14 +245,191 @@ def bench_case(
     return rows
 
 
+def robot_split(path: Path | None, folder: Path) -> Path:
+    """``path``, or a sensorhex-22 split made in ``folder`` (``lbds simulate sensorhex-22 --seed 4
+    --duration 6``, then ``lbds export``: 89 frames, 5 × 7 PSF grids, sharp references)."""
+    if path is not None:
+        return path
+    run, split = folder / "sensorhex-22.mcap", folder / "SensoRHex.h5"
+    print("[robot] simulating and exporting a 6 s sensorhex-22 run ...", flush=True)
+    for args in (
+        ("simulate", "sensorhex-22", "--seed", 4, "--duration", 6, "--out", run),
+        ("export", run, "--split", "SensoRHex", "--out", split),
+    ):
+        done = subprocess.run([LBDS, *map(str, args)], capture_output=True, text=True, check=False)
+        if done.returncode:
+            raise SystemExit(f"lbds {' '.join(map(str, args))} failed:\n{done.stderr.strip()}")
+    return split
+
+
+@dataclass
+class RobotFrame:
+    """The largest-blur frame of a robot split, its neighbour (MID's partner) and their grids."""
+
+    label: str
+    blurred: Image
+    sharp: Image
+    grid: npt.NDArray[Any]
+    centers: npt.NDArray[Any]
+    partner: Image
+    partner_grid: npt.NDArray[Any]
+
+
+def robot_frame(path: Path) -> RobotFrame:
+    """The frame with the largest blur of ``path``'s first sequence (float32 in [0, 1])."""
+    with open_split(path) as split:
+        seq = next(iter(split))
+        n = int(np.argmax(seq.blur_px))
+        frame, partner = seq[n], seq[n + 1 if n + 1 < len(seq) else n - 1]
+        if frame.sharp is None:
+            raise SystemExit(f"{path}: frame {n} has no sharp reference to score against")
+        return RobotFrame(
+            label=f"{path.name} {frame.sequence} frame {n} ({frame.blur_px:.1f} px blur)",
+            blurred=(frame.blurred / 255.0).astype(np.float32),
+            sharp=(frame.sharp / 255.0).astype(np.float32),
+            grid=np.asarray(frame.psf),
+            centers=np.asarray(frame.psf_centers),
+            partner=(partner.blurred / 255.0).astype(np.float32),
+            partner_grid=np.asarray(partner.psf),
+        )
+
+
+def forget_caches() -> None:
+    """What a frame seen for the first time does not have: its padding and its filters."""
+    PADDINGS.entries.clear()
+    clear_filter_cache()
+
+
+def paired_times(
+    uniform: Callable[[], Any], varying: Callable[[], Any], repeats: int, *, cold: bool
+) -> tuple[float, float, float]:
+    """Median seconds of each and median ratio varying/uniform over ``repeats`` back-to-back
+    pairs (so that the machine's load shifts both alike), after one warm-up each."""
+    uniform(), varying()
+    pairs = []
+    for _ in range(repeats):
+        timed = []
+        for fn in (uniform, varying):
+            if cold:
+                forget_caches()
+            start = time.perf_counter()
+            fn()
+            timed.append(time.perf_counter() - start)
+        pairs.append(timed)
+    u, v = (statistics.median(p[i] for p in pairs) for i in (0, 1))
+    return u, v, statistics.median(b / a for a, b in pairs)
+
+
+def robot_case(frame: RobotFrame, repeats: int, checks: list[tuple[str, bool]]) -> None:
+    """Issue 22: each method's spatially varying version on a robot frame's PSF grid against
+    its uniform version with the grid's centre kernel, and against today's independent tiles."""
+    g, grid, centres, p, pgrid = (
+        frame.blurred,
+        frame.grid,
+        frame.centers,
+        frame.partner,
+        frame.partner_grid,
+    )
+    gy, gx = grid.shape[:2]
+    c, pc = grid[gy // 2, gx // 2], pgrid[gy // 2, gx // 2]
+    it = RL_ITERATIONS
+    methods: dict[str, tuple[Callable[[], Any], Callable[[], Any], Callable[[], Any]]] = {
+        f"R-L {it} it": (
+            lambda: richardson_lucy(g, c, iterations=it),
+            lambda: richardson_lucy_varying(g, grid, centres, iterations=it),
+            lambda: tiled(lambda ims, ks: richardson_lucy(ims[0], ks[0], iterations=it), [g],
+                          [grid], centres),
+        ),
+        f"Wiener nsr={NSR}": (
+            lambda: wiener(g, c, nsr=NSR),
+            lambda: wiener_varying(g, grid, centres, nsr=NSR),
+            lambda: tiled(lambda ims, ks: wiener(ims[0], ks[0], nsr=NSR), [g], [grid], centres),
+        ),
+        "Krishnan-Fergus 2/3": (
+            lambda: krishnan_fergus(g, c, lam=KF_LAM),
+            lambda: krishnan_fergus_varying(g, grid, centres, lam=KF_LAM),
+            lambda: tiled(lambda ims, ks: krishnan_fergus(ims[0], ks[0], lam=KF_LAM), [g],
+                          [grid], centres),
+        ),
+        f"MID (R-L {it} it, 2 frames)": (
+            lambda: multi_image([g, p], [c, pc], mode="rl", iterations=it),
+            lambda: multi_image_varying([g, p], [grid, pgrid], centres, mode="rl", iterations=it),
+            lambda: tiled(lambda ims, ks: multi_image(ims, ks, mode="rl", iterations=it),
+                          [g, p], [grid, pgrid], centres),
+        ),
+    }  # fmt: skip
+    print(f"\ncase: spatially varying on {frame.label}, {gy} x {gx} grid, blurred input "
+          f"{psnr(frame.sharp, g):.2f} dB; uniform = the grid's centre kernel; MID's partner is "
+          "the next frame, unregistered (the same input for all three)")  # fmt: skip
+    print("[robot] scoring (each once; the tiles are slow) ...", flush=True)
+    scores, tiled_s = {}, {}
+    for name, (uniform, varying, tiles) in methods.items():
+        start = time.perf_counter()
+        tiled_out = tiles()
+        tiled_s[name] = time.perf_counter() - start
+        scores[name] = [psnr(frame.sharp, fn()) for fn in (uniform, varying)]
+        scores[name].append(psnr(frame.sharp, tiled_out))
+    old = psnr(frame.sharp, richardson_lucy_varying(g, grid, centres, iterations=it, blend=0.25))
+    header = (f"{'method':<30}{'threads':>8}{'uniform s':>11}{'varying s':>11}{'ratio':>8}"
+              f"{'cold ratio':>11}{'tiles s':>9}{'PSNR uni':>10}{'varying':>9}{'tiles':>8}"
+              f"{'var-tiles':>10}")  # fmt: skip
+    print(header)
+    print("-" * len(header))
+    for threads in (1, None):
+        set_fft_threads(threads)
+        label = "1" if threads else str(os.cpu_count())
+        for name, (uniform, varying, _) in methods.items():
+            print(f"[robot] timing {name}, {label} threads ...", flush=True, file=sys.stderr)
+            u, v, ratio = paired_times(uniform, varying, repeats, cold=False)
+            *_, cold = paired_times(uniform, varying, max(3, repeats // 2), cold=True)
+            su, sv, st = scores[name]
+            print(f"{name:<30}{label:>8}{u:>11.3f}{v:>11.3f}{ratio:>8.2f}{cold:>11.2f}"
+                  f"{tiled_s[name] if threads is None else float('nan'):>9.2f}{su:>10.2f}"
+                  f"{sv:>9.2f}{st:>8.2f}{sv - st:>+10.2f}")  # fmt: skip
+            checks.append((
+                f"[issue 22, {label} threads] {name} varying <= {VARYING_TARGET:g}x uniform on "
+                f"the robot frame ({ratio:.2f}x; {cold:.2f}x with the frame's padding and filters "
+                "computed afresh)",
+                ratio <= VARYING_TARGET,
+            ))  # fmt: skip
+    set_fft_threads(None)
+    rl_change = scores[f"R-L {it} it"][1] - old
+    print(
+        f"  (the tiles' time is one call on all cores; R-L's global model with blend 0.25, what "
+        f"lbds bench ran before: {old:.2f} dB, the varying R-L {rl_change:+.2f} dB from it)"
+    )
+
+    for name, (_, sv, st) in scores.items():
+        checks.append((
+            f"[issue 22] {name} varying within {SAME_RESULT_DB:g} dB of the tiles "
+            f"({sv - st:+.2f} dB)",
+            abs(sv - st) <= SAME_RESULT_DB,
+        ))  # fmt: skip
+    checks.append((
+        f"[issue 22] R-L varying within {SAME_RESULT_DB:g} dB of the former global model "
+        f"(blend 0.25; {rl_change:+.2f} dB)",
+        abs(rl_change) <= SAME_RESULT_DB,
+    ))  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="timed calls per method (>= 5)")
     parser.add_argument("--noise", type=float, default=0.005, help="Gaussian noise sigma")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--split", type=Path, help="a robot split (default: made in a temp dir)")
+    parser.add_argument(
+        "--robot-only", action="store_true", help="only issue 22's robot-frame case"
+    )
     args = parser.parse_args()
     if args.repeats < 5:
         parser.error("--repeats must be >= 5")
+    checks: list[tuple[str, bool]] = []
+    if args.robot_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            robot_case(robot_frame(robot_split(args.split, Path(tmp))), args.repeats, checks)
+        report(checks)
+        return
 
     print(
         f"frame {WIDTH}x{HEIGHT} float32, numpy {np.__version__}, "
@@ -257,7 +448,6 @@ def main() -> None:
     fft_s, _ = median_time(lambda: fft_round_trip(sharp), max(args.repeats, 20))
     print(f"FFT round trip (rfft2 + irfft2, workers=-1): {fft_s * 1e3:.2f} ms")
 
-    checks: list[tuple[str, bool]] = []
     cases = (
         ("20 px horizontal", g20, psf20),
         ("30 px oblique (30 deg)", g30, psf30),
@@ -347,7 +537,12 @@ def main() -> None:
     )
     _, uniform = median_time(lambda: richardson_lucy(g30, psf30, iterations=RL_ITERATIONS), 1)
     t_tiled, _ = median_time(
-        lambda: spatially_varying("richardson_lucy", g30, grid, centres, iterations=RL_ITERATIONS),
+        lambda: tiled(
+            lambda ims, ks: richardson_lucy(ims[0], ks[0], iterations=RL_ITERATIONS),
+            [g30],
+            [grid],
+            centres,
+        ),
         max(3, args.repeats // 2),
     )
     print(
@@ -362,11 +557,12 @@ def main() -> None:
     spun = np.clip(spun + rng.normal(0, args.noise, spun.shape), 0, 1).astype(np.float32)
     results = {}
     for name, fn in (
-        ("global model, blend 0.25", lambda: richardson_lucy_varying(spun, spin_grid, centres)),
+        ("global model, blend 0", lambda: richardson_lucy_varying(spun, spin_grid, centres)),
         ("global model, blend 1", lambda: richardson_lucy_varying(spun, spin_grid, centres,
                                                                  blend=1.0)),
-        ("independent tiles", lambda: spatially_varying("richardson_lucy", spun, spin_grid,
-                                                        centres, iterations=RL_ITERATIONS)),
+        ("independent tiles", lambda: tiled(
+            lambda ims, ks: richardson_lucy(ims[0], ks[0], iterations=RL_ITERATIONS), [spun],
+            [spin_grid], centres)),
     ):  # fmt: skip
         results[name] = median_time(fn, 3)
     print(
@@ -391,11 +587,19 @@ def main() -> None:
         )
     )
 
+    with tempfile.TemporaryDirectory() as tmp:
+        robot_case(robot_frame(robot_split(args.split, Path(tmp))), args.repeats, checks)
+    report(checks)
+
+
+def report(checks: list[tuple[str, bool]]) -> None:
+    """The targets as PASS/FAIL lines, and the machine's load at the end."""
     print("\ntargets")
     for text, ok in checks:
         print(f"  {verdict(ok)}  {text}")
     passed = sum(ok for _, ok in checks)
-    print(f"{passed}/{len(checks)} targets met")
+    print(f"{passed}/{len(checks)} targets met; load average at the end "
+          f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}")  # fmt: skip
 
 
 if __name__ == "__main__":

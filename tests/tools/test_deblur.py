@@ -496,28 +496,6 @@ def test_filter_flow_with_one_kernel_is_the_uniform_method(
         np.testing.assert_allclose(out, d.richardson_lucy(blurred, psf, iterations=20), atol=2e-5)
 
 
-def test_filter_flow_adjoint_is_the_transpose_of_its_blur() -> None:
-    """<H f, r> = <f, Hᵀ r> for a varying grid whose terms wrap around the padded frame."""
-    from lbds.tools.restoration import filter_flow as ff
-
-    rng = np.random.default_rng(3)
-    kernels = [[ff.prepare_psf(linear_psf(5 + 4 * (i + j), 0.4 * j), np.float64) for j in range(3)]
-               for i in range(2)]  # fmt: skip
-    shape = (70, 90)
-    terms = ff.flow_terms(
-        shape,
-        kernels,
-        ff.padded_windows(np.array([20.0, 50.0]), 60, shape[0], 0.5),  # 10 rows of padding
-        ff.padded_windows(np.array([15.0, 45.0, 75.0]), 90, shape[1], 1.0),
-        np.float64,
-    )
-    f, r = rng.random(shape), rng.random(shape)
-    hf = ff.apply_flow(f, terms, np.empty(shape))
-    htr = ff.apply_flow_adjoint(r, terms, np.empty(shape))
-    assert float(np.sum(hf * r)) == pytest.approx(float(np.sum(f * htr)), rel=1e-12)
-    assert float(hf.sum()) == pytest.approx(float(f.sum()), rel=1e-12)  # each kernel sums to 1
-
-
 def test_filter_flow_restores_two_kernels_better_than_either(sharp: np.ndarray) -> None:
     left, right = linear_psf(15, 0.0), linear_psf(15, math.pi / 2)
     bl, br = d.blur(sharp, left), d.blur(sharp, right)
@@ -532,7 +510,7 @@ def test_filter_flow_restores_two_kernels_better_than_either(sharp: np.ndarray) 
         assert _score(sharp[:, cols], out[:, cols]) > _score(sharp[:, cols], single[:, cols]) + 3
         assert _score(sharp[:, cols], out[:, cols]) > _score(sharp[:, cols], blurred[:, cols]) + 2
     with pytest.raises(ValueError, match="blend must be in"):
-        d.richardson_lucy_varying(blurred, grid, centers, blend=0.0)
+        d.richardson_lucy_varying(blurred, grid, centers, blend=1.5)
 
 
 def test_spatially_varying_multi(sharp: np.ndarray) -> None:

@@ -76,13 +76,24 @@ Conventions shared by all functions:
 from lbds.tools.restoration import registration
 from lbds.tools.restoration.fft import clear_filter_cache, psf_to_otf
 from lbds.tools.restoration.fft import set_threads as set_fft_threads
-from lbds.tools.restoration.filter_flow import richardson_lucy_varying
 from lbds.tools.restoration.forward import blur
 from lbds.tools.restoration.inputs import Boundary
 from lbds.tools.restoration.krishnan_fergus import krishnan_fergus
 from lbds.tools.restoration.multi_image import multi_image
 from lbds.tools.restoration.richardson_lucy import richardson_lucy
-from lbds.tools.restoration.tiling import DeblurFn, spatially_varying, spatially_varying_multi
+from lbds.tools.restoration.tiling import (
+    DeblurFn,
+    spatially_varying,
+    spatially_varying_multi,
+    tiled,
+    tiled_multi,
+)
+from lbds.tools.restoration.varying import (
+    krishnan_fergus_varying,
+    multi_image_varying,
+    richardson_lucy_varying,
+    wiener_varying,
+)
 from lbds.tools.restoration.wiener import wiener
 
 __all__ = [
@@ -91,7 +102,9 @@ __all__ = [
     "blur",
     "clear_filter_cache",
     "krishnan_fergus",
+    "krishnan_fergus_varying",
     "multi_image",
+    "multi_image_varying",
     "psf_to_otf",
     "registration",
     "richardson_lucy",
@@ -99,5 +112,8 @@ __all__ = [
     "set_fft_threads",
     "spatially_varying",
     "spatially_varying_multi",
+    "tiled",
+    "tiled_multi",
     "wiener",
+    "wiener_varying",
 ]

@@ -110,7 +110,7 @@ def irfft2(spec: Spectrum, s: tuple[int, ...], *, overwrite_x: bool = False) -> 
 
 
 class RFFT2:
-    """Real 2-D FFTs of one shape with preallocated output buffers.
+    """Real 2-D (or row-wise) FFTs of one shape with preallocated output buffers.
 
     The iterative methods run hundreds of transforms of one size; ``scipy.fft`` allocates a new
     multi-megabyte output each time, and with glibc's default heap trimming every such
@@ -118,11 +118,12 @@ class RFFT2:
     When scipy's pocketfft bindings accept an ``out`` buffer (checked once at import against
     ``scipy.fft``) the transforms write into reused buffers; otherwise this falls back to
     ``scipy.fft.rfft2`` / ``irfft2``. Both use the package's FFT threads (:func:`set_threads`).
+    A leading axis in ``shape`` is a batch: ``(n, Ny, Nx)`` transforms ``n`` planes in one call.
     """
 
     def __init__(
         self,
-        shape: tuple[int, int],
+        shape: tuple[int, ...],
         dtype: npt.DTypeLike,
         *,
         rows_only: bool = False,
@@ -133,9 +134,11 @@ class RFFT2:
         self.normalise = normalise
         self.dtype = np.dtype(dtype)
         cdtype = np.complex64 if self.dtype == np.float32 else np.complex128
-        self.spec: npt.NDArray[Any] = np.empty((shape[0], shape[1] // 2 + 1), dtype=cdtype)
+        self.spec: npt.NDArray[Any] = np.empty((*shape[:-1], shape[-1] // 2 + 1), dtype=cdtype)
         self.real: npt.NDArray[Any] = np.empty(shape, dtype=self.dtype)
-        self.size = shape[1] if rows_only else shape[0] * shape[1]
+        last = len(shape) - 1
+        self.axes = (last,) if rows_only else (last - 1, last)
+        self.size = shape[-1] if rows_only else shape[-2] * shape[-1]
         self.scale = 1.0 / self.size  # a Python float keeps the buffer's precision
 
     def forward(self, x: AnyFloatArray) -> npt.NDArray[np.complexfloating[Any, Any]]:
@@ -144,12 +147,9 @@ class RFFT2:
         The buffer is overwritten by the next call.
         """
         if POCKETFFT is None:
-            if self.rows_only:
-                self.spec = sfft.rfft(x, axis=1, workers=_WORKERS)
-            else:
-                self.spec = sfft.rfft2(x, workers=_WORKERS)
+            self.spec = sfft.rfftn(x, axes=self.axes, workers=_WORKERS)
             return self.spec
-        POCKETFFT.r2c(x, (1,) if self.rows_only else (0, 1), True, 0, self.spec, _NTHREADS)
+        POCKETFFT.r2c(x, self.axes, True, 0, self.spec, _NTHREADS)
         return self.spec
 
     def inverse(self, spec: npt.NDArray[np.complexfloating[Any, Any]]) -> AnyFloatArray:
@@ -161,18 +161,14 @@ class RFFT2:
         """
         norm = "backward" if self.normalise else "forward"
         if POCKETFFT is None:
-            if self.rows_only:
-                self.real = sfft.irfft(
-                    spec, n=self.shape[1], axis=1, norm=norm, workers=_WORKERS, overwrite_x=True
-                )
-            else:
-                self.real = sfft.irfft2(
-                    spec, s=self.shape, norm=norm, workers=_WORKERS, overwrite_x=True
-                )
+            s = [self.shape[a] for a in self.axes]
+            self.real = sfft.irfftn(
+                spec, s=s, axes=self.axes, norm=norm, workers=_WORKERS, overwrite_x=True
+            )
             return self.real
         if not self.rows_only:
-            POCKETFFT.c2c(spec, (0,), False, 0, spec, _NTHREADS)
-        POCKETFFT.c2r(spec, (1,), self.shape[1], False, 0, self.real, _NTHREADS)
+            POCKETFFT.c2c(spec, self.axes[:1], False, 0, spec, _NTHREADS)
+        POCKETFFT.c2r(spec, self.axes[-1:], self.shape[-1], False, 0, self.real, _NTHREADS)
         if self.normalise:
             self.real *= self.scale
         return self.real

@@ -1,4 +1,4 @@
-"""Spatially varying Richardson-Lucy on one global blur model, applied tile by tile.
+"""A PSF grid's spatially varying blur as one global model, computed cell by cell.
 
 The blur of a PSF grid is modelled as an overlap-add of windowed convolutions (Nagy & O'Leary
 1998; Hirsch et al. 2010, "efficient filter flow")::
@@ -7,17 +7,19 @@ The blur of a PSF grid is modelled as an overlap-add of windowed convolutions (N
 
 where ``w_r`` are the grid's blending windows (a partition of unity, :func:`blend_windows`) and
 ``h_r`` the cell's kernel: a point at ``q`` is blurred by the windows' mix of the neighbouring
-kernels, so the PSF changes continuously across the frame. Each term is computed on its window's
-support only, by FFTs of that support plus the kernel (each tile transformed at its own size,
-its kernel's transform computed once), and the adjoint ``Hᵀ r = Σ_r w_r · (h_r* ⋆ r)`` likewise.
-Richardson-Lucy (eq. 1.1) then runs on the whole frame, ``f <- f · Hᵀ(g / H f)``: unlike
-deblurring tiles independently and blending the results (:mod:`.tiling`), no tile needs context
-beyond its window, and no tile edge can ring into the result.
+kernels, so the PSF changes continuously across the frame. The frame is the padded, periodic
+FFT grid of the uniform methods (:mod:`~lbds.tools.restoration.boundary`), so with one kernel
+everywhere ``H`` *is* the uniform blur (to rounding).
 
-The frame is padded as the uniform :func:`~lbds.tools.restoration.richardson_lucy` pads it (one
-kernel support; by default with the blur of the scene beyond it, here by the grid's mean kernel,
-:mod:`~lbds.tools.restoration.boundary`) and the terms wrap around the padded frame, so with one
-kernel everywhere this *is* the uniform method (to rounding), and ``Hᵀ 1 = 1``.
+Each term lives on its window's support only (:func:`grid_cells`), and the terms of one size are
+transformed together (one batched FFT per size, :class:`~lbds.tools.restoration.fft.RFFT2`), so
+an operator costs about one FFT of the frame times the terms' total area over the frame's (1.2 to
+1.4 for a 5 × 7 grid of robot kernels with the default ``blend``):
+
+* :class:`Flow` -- ``H`` and ``Hᵀ r = Σ_r w_r · (h_r* ⋆ r)`` (the Richardson-Lucy methods);
+* :class:`Regions` -- each cell's support with a margin of context, as spectra, and the windowed
+  sum of the filtered regions back into one frame (the one-pass and half-quadratic methods:
+  Wiener, multi-image, Krishnan-Fergus: each cell's filter where its window is).
 """
 
 from __future__ import annotations
@@ -32,11 +34,27 @@ import scipy.fft as sfft
 
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
-from lbds.tools.restoration.boundary import extend_frame
-from lbds.tools.restoration.fft import RFFT2, crop, fft_shape
-from lbds.tools.restoration.inputs import Boundary, Psf, as_float_image, per_channel, prepare_psf
+from lbds.tools.restoration.fft import RFFT2
+from lbds.tools.restoration.inputs import Psf
 
-__all__ = ["blend_windows", "grid_axes", "richardson_lucy_varying"]
+__all__ = [
+    "BLEND",
+    "Cell",
+    "Flow",
+    "Regions",
+    "blend_windows",
+    "grid_axes",
+    "grid_cells",
+    "padded_windows",
+]
+
+#: How far neighbouring cells' kernels mix, a fraction of their centres' spacing. On the
+#: robot split's largest blur (5 × 7 grid, up to 29 px) 0.05 restores within 0.02 dB of 0.25
+#: and 1 (bilinear) at 0.75 and 0.4 of their cost (``bench/deblur_speed.py``).
+BLEND = 0.0
+
+Spectrum = npt.NDArray[np.complexfloating[Any, Any]]
+Pieces = list[tuple[tuple[slice, slice], tuple[slice, slice]]]
 
 
 def grid_axes(
@@ -63,25 +81,33 @@ def grid_axes(
     return ys, xs
 
 
+def _check_blend(blend: float) -> None:
+    if not 0 <= blend <= 1:
+        raise InputError(f"blend must be in [0, 1], got {blend}")
+
+
+def _ramp(offset: npt.NDArray[np.float64], width: float) -> npt.NDArray[np.float64]:
+    """0 before ``offset`` 0, 1 after it: linear over ``width`` centred on it, a step if 0."""
+    if width == 0:
+        return (offset >= 0).astype(np.float64)
+    return np.clip(offset / width + 0.5, 0.0, 1.0)
+
+
 def blend_windows(coords: npt.NDArray[np.float64], n: int, blend: float) -> npt.NDArray[np.float64]:
     """(G, n) partition of unity over pixel positions 0..n-1, one window per grid centre.
 
     Neighbouring cells cross-fade linearly over ``blend`` times their centres' spacing, centred
     on the midpoint between them; elsewhere a cell's window is 1 inside it and 0 outside, and
     the outer cells' windows stay 1 out to the border. ``blend=1`` is the bilinear "hat" (1 at
-    a centre, 0 at the neighbouring centres).
+    a centre, 0 at the neighbouring centres), ``blend=0`` cuts at the midpoints.
 
     Raises:
-        InputError: ``blend`` outside ``(0, 1]``.
+        InputError: ``blend`` outside ``[0, 1]``.
     """
-    if not 0 < blend <= 1:
-        raise InputError(f"blend must be in (0, 1], got {blend}")
+    _check_blend(blend)
     pos = np.arange(n, dtype=np.float64)
     # past[i]: 0 before the boundary between centres i and i + 1, 1 after it, a ramp across it
-    past = [
-        np.clip((pos - 0.5 * (a + b)) / (blend * (b - a)) + 0.5, 0.0, 1.0)
-        for a, b in itertools.pairwise(coords)
-    ]
+    past = [_ramp(pos - 0.5 * (a + b), blend * (b - a)) for a, b in itertools.pairwise(coords)]
     return np.stack([u - v for u, v in zip([np.ones(n), *past], [*past, np.zeros(n)], strict=True)])
 
 
@@ -91,16 +117,19 @@ def padded_windows(
     """(G, padded) windows of one axis of the padded frame, a partition of unity around it.
 
     Over the frame's ``length`` pixels they are :func:`blend_windows`; across the padding the
-    last cell cross-fades linearly into the first, so that the terms see the padded frame as the
-    periodic image it is (the padding itself runs from the frame's far edge into its near one).
+    last cell cross-fades into the first (the padding runs from the frame's far edge into its
+    near one, as the periodic grid joins them), linearly over ``blend`` times the centres' mean
+    spacing (at most the padding) in the padding's middle, so each outer cell takes half of it.
     """
     windows = blend_windows(coords, length, blend)
-    if padded > length:
-        t = (np.arange(padded - length) + 0.5) / (padded - length)
-        pad = np.zeros((len(coords), padded - length))
-        pad[-1] += 1.0 - t
-        pad[0] += t
-        windows = np.concatenate([windows, pad], axis=1)
+    pad = padded - length
+    if pad > 0:
+        spacing = float(np.mean(np.diff(coords))) if len(coords) > 1 else float(length)
+        t = _ramp(np.arange(pad) + 0.5 - 0.5 * pad, min(float(pad), blend * spacing))
+        across = np.zeros((len(coords), pad))
+        across[-1] += 1.0 - t
+        across[0] += t
+        windows = np.concatenate([windows, across], axis=1)
     return windows
 
 
@@ -117,7 +146,7 @@ def _cyclic_support(window: npt.NDArray[np.float64]) -> tuple[int, int]:
 
 
 def _wrapped(start: int, length: int, n: int) -> list[tuple[slice, slice]]:
-    """Indices ``start .. start + length - 1`` modulo ``n`` as ``(frame slice, term slice)``
+    """Indices ``start .. start + length - 1`` modulo ``n`` as ``(frame slice, local slice)``
     pieces (one when nothing wraps)."""
     pieces = []
     done, at = 0, start % n
@@ -128,166 +157,275 @@ def _wrapped(start: int, length: int, n: int) -> list[tuple[slice, slice]]:
     return pieces
 
 
-Pieces = list[tuple[tuple[slice, slice], tuple[slice, slice]]]
+def _pieces(
+    rows: tuple[int, int],
+    cols: tuple[int, int],
+    shape: tuple[int, int],
+    offset: tuple[int, int] = (0, 0),
+) -> Pieces:
+    """Frame ⇄ local pieces of a cyclic rectangle; local slices shifted by ``offset``."""
+    ys, xs = _wrapped(*rows, shape[0]), _wrapped(*cols, shape[1])
+    oy, ox = offset
+    return [
+        ((fy, fx), (slice(ty.start + oy, ty.stop + oy), slice(tx.start + ox, tx.stop + ox)))
+        for fy, ty in ys
+        for fx, tx in xs
+    ]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One grid cell: its window on its support, a cyclic rectangle of the padded frame."""
+
+    rows: tuple[int, int]  # (start, length); the start may be negative (it wraps)
+    cols: tuple[int, int]
+    window: AnyFloatArray  # (rows length, cols length)
+
+
+def grid_cells(
+    shape: tuple[int, int],
+    frame_shape: tuple[int, int],
+    centers: npt.NDArray[Any],
+    grid_shape: tuple[int, int],
+    blend: float,
+    dtype: npt.DTypeLike,
+) -> list[Cell]:
+    """The cells of a ``grid_shape`` grid on the padded frame ``shape``, row by row.
+
+    Args:
+        shape: the padded (FFT) frame.
+        frame_shape: the frame, at the padded frame's top-left corner.
+        centers: ``(Gy, Gx, 2)`` pixel ``(x, y)``, a rectilinear increasing grid.
+        blend: :func:`blend_windows`.
+
+    Raises:
+        InputError: bad ``centers`` or ``blend``.
+    """
+    ys, xs = grid_axes(centers, grid_shape)
+    wy = padded_windows(ys, frame_shape[0], shape[0], blend)
+    wx = padded_windows(xs, frame_shape[1], shape[1], blend)
+    cells = []
+    for i in range(grid_shape[0]):
+        r0, h = _cyclic_support(wy[i])
+        a = wy[i, np.arange(r0, r0 + h) % shape[0]]
+        for j in range(grid_shape[1]):
+            c0, w = _cyclic_support(wx[j])
+            b = wx[j, np.arange(c0, c0 + w) % shape[1]]
+            cells.append(Cell((r0, h), (c0, w), (a[:, None] * b[None, :]).astype(dtype)))
+    return cells
+
+
+def _fast(n: int) -> int:
+    return int(sfft.next_fast_len(n, real=True))
 
 
 @dataclass
-class _Term:
-    """One grid cell's term: its window on its support, its kernel's transform, and where the
-    support and the full convolution lie in the (cyclic) padded frame."""
-
-    window: AnyFloatArray  # (h, w) on the support
-    support: Pieces  # frame ⇄ window pieces
-    otf: npt.NDArray[Any]  # the kernel zero-padded at the top-left, transformed
-    otf_conj: npt.NDArray[Any]
-    fft: RFFT2  # of the term's own size, shared by the terms of that size
-    out_shape: tuple[int, int]  # support + kernel - 1
-    spread: Pieces  # frame ⇄ full convolution pieces
+class _FlowTerm:
+    window: AnyFloatArray
+    support: Pieces  # frame ⇄ window (= buffer) pieces
+    spread: Pieces  # frame ⇄ full convolution (= buffer) pieces
 
 
-def _pieces(rows: tuple[int, int], cols: tuple[int, int], shape: tuple[int, int]) -> Pieces:
-    ys, xs = _wrapped(*rows, shape[0]), _wrapped(*cols, shape[1])
-    return [((fy, fx), (ty, tx)) for fy, ty in ys for fx, tx in xs]
+class _FlowGroup:
+    """The terms of one FFT size: their transforms, kernels' spectra and input buffers."""
+
+    def __init__(
+        self,
+        size: tuple[int, int],
+        terms: list[_FlowTerm],
+        kernels: list[Psf],
+        dtype: np.dtype[Any],
+    ) -> None:
+        n = len(terms)
+        self.terms = terms
+        self.fft = RFFT2((n, *size), dtype, normalise=False)
+        padded = np.zeros((n, *size), dtype=dtype)
+        for p, k in zip(padded, kernels, strict=True):
+            p[: k.shape[0], : k.shape[1]] = k.values  # at the top-left: a full convolution
+        self.otf = self.fft.forward(padded) * dtype.type(self.fft.scale)
+        self.otf_conj = np.conj(self.otf)
+        self.into = np.zeros((n, *size), dtype=dtype)  # zero outside each term's support
+        self.back = np.zeros((n, *size), dtype=dtype)  # zero outside each term's spread
 
 
-def flow_terms(
-    shape: tuple[int, int],
-    kernels: list[list[Psf]],
-    wy: npt.NDArray[np.float64],
-    wx: npt.NDArray[np.float64],
-    dtype: npt.DTypeLike,
-) -> list[_Term]:
-    transforms: dict[tuple[int, int], RFFT2] = {}
-    terms = []
-    for i, row in enumerate(kernels):
-        r0, h = _cyclic_support(wy[i])
-        for j, k in enumerate(row):
-            c0, w = _cyclic_support(wx[j])
-            kh, kw = k.shape
-            out_shape = (h + kh - 1, w + kw - 1)
-            size = (
-                sfft.next_fast_len(out_shape[0], real=True),
-                sfft.next_fast_len(out_shape[1], real=True),
-            )
-            if size not in transforms:
-                transforms[size] = RFFT2(size, dtype)
-            fft = transforms[size]
-            padded = np.zeros(size, dtype=dtype)
-            padded[:kh, :kw] = k.values
-            otf = fft.forward(padded).copy()
-            wy_i = wy[i, np.arange(r0, r0 + h) % shape[0]]
-            wx_j = wx[j, np.arange(c0, c0 + w) % shape[1]]
-            terms.append(
-                _Term(
-                    window=(wy_i[:, None] * wx_j[None, :]).astype(dtype),
-                    support=_pieces((r0, h), (c0, w), shape),
-                    otf=otf,
-                    otf_conj=np.conj(otf),
-                    fft=fft,
-                    out_shape=out_shape,
-                    spread=_pieces(
-                        (r0 - k.center[0], out_shape[0]), (c0 - k.center[1], out_shape[1]), shape
-                    ),
-                )
-            )
-    return terms
-
-
-def apply_flow(f: AnyFloatArray, terms: list[_Term], out: AnyFloatArray) -> AnyFloatArray:
-    """``out = H f`` (module docstring), the terms wrapping around the frame."""
-    out.fill(0)
-    for t in terms:
-        fft = t.fft
-        fft.real.fill(0)
-        for frame_part, term_part in t.support:
-            np.multiply(f[frame_part], t.window[term_part], out=fft.real[term_part])
-        spec = fft.forward(fft.real)
-        spec *= t.otf
-        full = fft.inverse(spec)
-        for frame_part, term_part in t.spread:
-            out[frame_part] += full[term_part]
-    return out
-
-
-def apply_flow_adjoint(r: AnyFloatArray, terms: list[_Term], out: AnyFloatArray) -> AnyFloatArray:
-    """``out = Hᵀ r``: each term's correlation with its kernel, windowed, summed."""
-    out.fill(0)
-    for t in terms:
-        fft = t.fft
-        fft.real.fill(0)
-        for frame_part, term_part in t.spread:
-            fft.real[term_part] = r[frame_part]
-        spec = fft.forward(fft.real)
-        spec *= t.otf_conj
-        correlation = fft.inverse(spec)
-        for frame_part, term_part in t.support:
-            out[frame_part] += correlation[term_part] * t.window[term_part]
-    return out
-
-
-def richardson_lucy_varying(
-    blurred: npt.NDArray[Any],
-    psf_grid: npt.NDArray[Any],
-    centers: npt.NDArray[Any],
-    *,
-    iterations: int = 30,
-    blend: float = 0.25,
-    eps: float = 1e-7,
-    boundary: Boundary = "pad",
-) -> AnyFloatArray:
-    """Richardson-Lucy under the spatially varying blur of a PSF grid (module docstring).
+class Flow:
+    """``H`` and ``Hᵀ`` of one PSF grid on the padded frame (module docstring).
 
     Args:
-        blurred: ``(H, W)`` or ``(H, W, C)`` image, >= 0.
-        psf_grid: ``(Gy, Gx, kh, kw)`` kernels, ``psf_grid[i, j]`` valid at ``centers[i, j]``.
-        centers: ``(Gy, Gx, 2)`` pixel ``(x, y)``, a rectilinear increasing grid.
-        iterations: multiplicative updates (>= 0).
-        blend: how far neighbouring cells' kernels mix, a fraction of the centres' spacing
-            (:func:`blend_windows`; 1 = bilinear, the smoothest and 2-3 times the work).
-        eps: lower bound of the re-blurred estimate in the ratio.
-        boundary: as :func:`~lbds.tools.restoration.richardson_lucy` (``"pad"``: the padding is
-            the blur of the scene beyond the frame, :mod:`~lbds.tools.restoration.boundary`).
-
-    Returns:
-        The restored image, ``blurred``'s shape and float dtype.
+        shape: the padded frame ``(Ny, Nx)``, seen as periodic.
+        cells: :func:`grid_cells`.
+        kernels: one prepared PSF per cell, in the cells' order.
+        dtype: the frame's float dtype.
     """
-    if iterations < 0:
-        raise InputError(f"iterations must be >= 0, got {iterations}")
-    img = as_float_image(blurred)
-    grid = np.asarray(psf_grid)
-    if grid.ndim != 4:
-        raise InputError(f"psf_grid must be (Gy, Gx, kh, kw), got shape {grid.shape}")
-    ys, xs = grid_axes(centers, grid.shape[:2])
-    kernels = [[prepare_psf(k, img.dtype) for k in row] for row in grid]
-    kmax = (
-        max(k.shape[0] for row in kernels for k in row),
-        max(k.shape[1] for row in kernels for k in row),
-    )
-    shape = fft_shape(img.shape[:2], kmax, boundary, pad_factor=1)
-    height, width = img.shape[:2]
-    terms = flow_terms(
-        shape,
-        kernels,
-        padded_windows(ys, height, shape[0], blend),
-        padded_windows(xs, width, shape[1], blend),
-        img.dtype,
-    )
-    floor = img.dtype.type(eps)
-    correction = np.empty(shape, dtype=img.dtype)
-    # the scene beyond the frame blurred by the grid's mean kernel (the border cells' own would
-    # differ by a little more than the extension's own error)
-    mean_psf = prepare_psf(grid.mean(axis=(0, 1)), img.dtype)
 
-    def one(channel: AnyFloatArray) -> AnyFloatArray:
-        g = np.maximum(extend_frame(channel, mean_psf, shape, boundary), 0)
-        f = g.copy()
-        reblur = np.empty_like(g)
-        for _ in range(iterations):
-            apply_flow(f, terms, reblur)
-            np.maximum(reblur, floor, out=reblur)
-            np.divide(g, reblur, out=reblur)
-            f *= apply_flow_adjoint(reblur, terms, correction)
-            np.maximum(f, 0, out=f)
-        return crop(f, channel.shape, img.dtype)
+    def __init__(
+        self,
+        shape: tuple[int, int],
+        cells: list[Cell],
+        kernels: list[Psf],
+        dtype: npt.DTypeLike,
+    ) -> None:
+        dt = np.dtype(dtype)
+        by_size: dict[tuple[int, int], list[tuple[_FlowTerm, Psf]]] = {}
+        for cell, k in zip(cells, kernels, strict=True):
+            (r0, h), (c0, w) = cell.rows, cell.cols
+            kh, kw = k.shape
+            out = (h + kh - 1, w + kw - 1)
+            term = _FlowTerm(
+                window=cell.window,
+                support=_pieces(cell.rows, cell.cols, shape),
+                spread=_pieces((r0 - k.center[0], out[0]), (c0 - k.center[1], out[1]), shape),
+            )
+            by_size.setdefault((_fast(out[0]), _fast(out[1])), []).append((term, k))
+        self.groups = [
+            _FlowGroup(size, [t for t, _ in members], [k for _, k in members], dt)
+            for size, members in by_size.items()
+        ]
+        # windows of 0 and 1 (blend 0): the supports tile the frame, and nothing is weighted
+        self.cut = all(bool(np.all(c.window == 1)) for c in cells)
 
-    return per_channel(one, img)
+    def blur(self, f: AnyFloatArray, out: AnyFloatArray) -> AnyFloatArray:
+        """``out = H f``."""
+        out.fill(0)
+        for group in self.groups:
+            for buf, t in zip(group.into, group.terms, strict=True):
+                for frame_part, term_part in t.support:
+                    if self.cut:
+                        buf[term_part] = f[frame_part]
+                    else:
+                        np.multiply(f[frame_part], t.window[term_part], out=buf[term_part])
+            spec = group.fft.forward(group.into)
+            spec *= group.otf
+            full = group.fft.inverse(spec)
+            for plane, t in zip(full, group.terms, strict=True):
+                for frame_part, term_part in t.spread:
+                    out[frame_part] += plane[term_part]
+        return out
+
+    def adjoint(self, r: AnyFloatArray, out: AnyFloatArray) -> AnyFloatArray:
+        """``out = Hᵀ r``: each term's correlation with its kernel, windowed, summed."""
+        if not self.cut:
+            out.fill(0)
+        for group in self.groups:
+            for buf, t in zip(group.back, group.terms, strict=True):
+                for frame_part, term_part in t.spread:
+                    buf[term_part] = r[frame_part]
+            spec = group.fft.forward(group.back)
+            spec *= group.otf_conj
+            correlation = group.fft.inverse(spec)
+            for plane, t in zip(correlation, group.terms, strict=True):
+                for frame_part, term_part in t.support:
+                    part = plane[term_part]
+                    if self.cut:
+                        out[frame_part] = part
+                    else:
+                        part *= t.window[term_part]
+                        out[frame_part] += part
+        return out
+
+
+@dataclass
+class _Region:
+    window: AnyFloatArray
+    region: Pieces  # frame ⇄ region (= buffer) pieces
+    support: Pieces  # frame ⇄ the support's place in the region, window slices beside
+    window_parts: list[tuple[slice, slice]]
+
+
+class _RegionGroup:
+    def __init__(self, size: tuple[int, int], regions: list[_Region], dtype: np.dtype[Any]):
+        self.size = size
+        self.regions = regions
+        self.fft = RFFT2((len(regions), *size), dtype)
+        self.buffer = np.empty((len(regions), *size), dtype=dtype)
+
+
+class Regions:
+    """Each cell's support plus ``margin`` of context on every side, cut from the padded frame.
+
+    A region is transformed as periodic on its own (its length a fast FFT size, the margin
+    grown to fill it; an axis the frame is no longer than is taken whole): a filter of that
+    region is exact in its support when the filter's reach is within the margin. Regions of
+    one size are transformed together, :attr:`groups` in a fixed order.
+
+    Args:
+        shape: the padded frame ``(Ny, Nx)``, seen as periodic.
+        cells: :func:`grid_cells`.
+        margin: ``(rows, columns)`` of context, >= 0.
+        dtype: the frame's float dtype.
+    """
+
+    def __init__(
+        self,
+        shape: tuple[int, int],
+        cells: list[Cell],
+        margin: tuple[int, int],
+        dtype: npt.DTypeLike,
+    ) -> None:
+        dt = np.dtype(dtype)
+        self.shape = shape
+        self.cell_index: list[list[int]] = []
+        by_size: dict[tuple[int, int], list[tuple[int, _Region]]] = {}
+        for index, cell in enumerate(cells):
+            spans = []
+            for (start, length), m, n in zip((cell.rows, cell.cols), margin, shape, strict=True):
+                size = _fast(length + 2 * m)
+                if size >= n:  # the whole axis: the padded frame is periodic already
+                    spans.append(((start, n), 0))
+                else:
+                    begin = start - (size - length) // 2
+                    spans.append(((begin, size), start - begin))
+            (rows, oy), (cols, ox) = spans
+            support = _pieces(cell.rows, cell.cols, shape)
+            region = _Region(
+                window=cell.window,
+                region=_pieces(rows, cols, shape),
+                support=[
+                    (fp, (slice(ty.start + oy, ty.stop + oy), slice(tx.start + ox, tx.stop + ox)))
+                    for fp, (ty, tx) in support
+                ],
+                window_parts=[tp for _, tp in support],
+            )
+            by_size.setdefault((rows[1], cols[1]), []).append((index, region))
+        self.groups = [
+            _RegionGroup(size, [r for _, r in members], dt) for size, members in by_size.items()
+        ]
+        self.cells_of_groups = [[i for i, _ in members] for members in by_size.values()]
+
+    def spectra(self, x: AnyFloatArray) -> list[Spectrum]:
+        """``(n, Ly, Lx // 2 + 1)`` per group: the regions' spectra of frame ``x`` (new arrays)."""
+        out = []
+        for group in self.groups:
+            for buf, r in zip(group.buffer, group.regions, strict=True):
+                for frame_part, region_part in r.region:
+                    buf[region_part] = x[frame_part]
+            out.append(group.fft.forward(group.buffer).copy())
+        return out
+
+    def transfer_functions(self, kernels: list[Psf]) -> list[Spectrum]:
+        """Per group, each cell's kernel's transfer function on its region's grid (centred, the
+        :func:`~lbds.tools.restoration.fft.psf_to_otf` convention; new arrays)."""
+        out = []
+        for group, cells in zip(self.groups, self.cells_of_groups, strict=True):
+            group.buffer.fill(0)
+            for plane, i in zip(group.buffer, cells, strict=True):
+                k = kernels[i]
+                rows = (np.arange(k.shape[0]) - k.center[0]) % group.size[0]
+                cols = (np.arange(k.shape[1]) - k.center[1]) % group.size[1]
+                plane[np.ix_(rows, cols)] = k.values
+            out.append(group.fft.forward(group.buffer).copy())
+        return out
+
+    def blend(self, spectra: list[Spectrum], out: AnyFloatArray) -> AnyFloatArray:
+        """``out = Σ_r w_r ·`` (region ``r`` of the inverse of ``spectra``); they are destroyed."""
+        out.fill(0)
+        for group, spec in zip(self.groups, spectra, strict=True):
+            planes = group.fft.inverse(spec)
+            for plane, r in zip(planes, group.regions, strict=True):
+                for (frame_part, region_part), window_part in zip(
+                    r.support, r.window_parts, strict=True
+                ):
+                    part = plane[region_part]
+                    part *= r.window[window_part]
+                    out[frame_part] += part
+        return out

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -19,7 +20,17 @@ from lbds.tools.restoration.boundary import extend_frame
 from lbds.tools.restoration.fft import RFFT2, crop, fft_shape, psf_to_otf
 from lbds.tools.restoration.inputs import Boundary, as_float_image, per_channel, prepare_psf
 
-__all__ = ["hyper_laplacian_shrinkage", "krishnan_fergus"]
+__all__ = [
+    "MIN_PAD",
+    "check_parameters",
+    "gradient_power",
+    "half_quadratic",
+    "hyper_laplacian_shrinkage",
+    "krishnan_fergus",
+]
+
+#: Padding of every axis (px): the gradient prior couples both, even for a one-row PSF.
+MIN_PAD = 16
 
 
 def hyper_laplacian_shrinkage(
@@ -100,6 +111,82 @@ def _shrink(
     return table(v)
 
 
+def check_parameters(
+    lam: float, alpha: float, beta0: float, beta_rate: float, beta_max: float, inner: int
+) -> list[float]:
+    """The beta continuation ``beta0, beta0 · beta_rate, …`` below ``beta_max``, after checking
+    :func:`krishnan_fergus`'s parameters.
+
+    Raises:
+        InputError: a parameter out of its range.
+    """
+    if not (0 < alpha <= 1):
+        raise InputError(f"alpha must be in (0, 1], got {alpha}")
+    if not (math.isfinite(lam) and lam > 0):
+        raise InputError(f"lam must be finite and > 0, got {lam}")
+    if not (beta0 > 0 and beta_rate > 1 and beta_max > 0):
+        raise InputError(
+            f"need beta0 > 0, beta_rate > 1, beta_max > 0; got {beta0}, {beta_rate}, {beta_max}"
+        )
+    if inner < 1:
+        raise InputError(f"inner_iterations must be >= 1, got {inner}")
+    betas: list[float] = []
+    beta = beta0
+    while beta < beta_max:
+        betas.append(beta)
+        beta *= beta_rate
+    return betas
+
+
+def gradient_power(shape: tuple[int, int], dtype: npt.DTypeLike) -> AnyFloatArray:
+    """``|D_x|^2 + |D_y|^2`` of the circular forward differences on the ``rfft2`` grid."""
+    ny, nx = shape
+    wy = 2 * np.pi * np.fft.fftfreq(ny)[:, None]
+    wx = 2 * np.pi * np.fft.rfftfreq(nx)[None, :]
+    out: AnyFloatArray = ((2 - 2 * np.cos(wx)) + (2 - 2 * np.cos(wy))).astype(dtype)
+    return out
+
+
+def half_quadratic(
+    x: AnyFloatArray,
+    solve: Callable[[AnyFloatArray, float], AnyFloatArray],
+    *,
+    lam: float,
+    alpha: float,
+    betas: list[float],
+    inner_iterations: int,
+) -> AnyFloatArray:
+    """Krishnan & Fergus' alternation from the estimate ``x`` (the padded frame, periodic).
+
+    Per beta and inner iteration: the w-subproblem on ``x``'s circular forward differences,
+    then ``x = solve(Dᵀ w, beta / lam)``, the x-subproblem (the Fourier-domain solve of
+    :func:`krishnan_fergus`, or the spatially varying one cell by cell).
+    """
+    dtype = x.dtype
+    gx = np.empty_like(x)
+    gy = np.empty_like(x)
+    div = np.empty_like(x)
+    # table range: a power of two above twice the frame's range (so tables are reused)
+    vmax = float(2.0 ** math.ceil(math.log2(max(1.0, 2.0 * float(np.max(np.abs(x)))))))
+    for beta_i in betas:
+        table = None if alpha == 1.0 else _ShrinkageTable(alpha, beta_i, vmax, dtype)
+        for _ in range(inner_iterations):
+            # forward differences (circular)
+            np.subtract(x[:, 1:], x[:, :-1], out=gx[:, :-1])
+            np.subtract(x[:, 0], x[:, -1], out=gx[:, -1])
+            np.subtract(x[1:, :], x[:-1, :], out=gy[:-1, :])
+            np.subtract(x[0, :], x[-1, :], out=gy[-1, :])
+            w_x = _shrink(gx, alpha, beta_i, table)
+            w_y = _shrink(gy, alpha, beta_i, table)
+            # adjoint of the forward differences: D^T w = w[i-1] - w[i]
+            np.subtract(w_x[:, -1], w_x[:, 0], out=div[:, 0])
+            np.subtract(w_x[:, :-1], w_x[:, 1:], out=div[:, 1:])
+            div[0, :] += w_y[-1, :] - w_y[0, :]
+            div[1:, :] += w_y[:-1, :] - w_y[1:, :]
+            x = solve(div, beta_i / lam)
+    return x
+
+
 def krishnan_fergus(
     blurred: npt.NDArray[Any],
     psf: npt.NDArray[Any],
@@ -139,66 +226,31 @@ def krishnan_fergus(
     Returns:
         Restored image, same shape and float dtype as ``blurred`` after conversion.
     """
-    if not (0 < alpha <= 1):
-        raise InputError(f"alpha must be in (0, 1], got {alpha}")
-    if not (math.isfinite(lam) and lam > 0):
-        raise InputError(f"lam must be finite and > 0, got {lam}")
-    if not (beta0 > 0 and beta_rate > 1 and beta_max > 0):
-        raise InputError(
-            f"need beta0 > 0, beta_rate > 1, beta_max > 0; got {beta0}, {beta_rate}, {beta_max}"
-        )
-    if inner_iterations < 1:
-        raise InputError(f"inner_iterations must be >= 1, got {inner_iterations}")
+    betas = check_parameters(lam, alpha, beta0, beta_rate, beta_max, inner_iterations)
     img = as_float_image(blurred)
     dtype = img.dtype
     k = prepare_psf(psf, dtype)
     # the gradient prior couples every axis, so pad both even for a 1-row PSF
-    shape = fft_shape(img.shape[:2], k.shape, boundary, min_pad=16)
+    shape = fft_shape(img.shape[:2], k.shape, boundary, min_pad=MIN_PAD)
     otf = psf_to_otf(k.values, shape, center=k.center)
-    ny, nx = shape
-    # |D_x|^2 + |D_y|^2 of the circular forward differences on the rfft2 grid
-    wy = 2 * np.pi * np.fft.fftfreq(ny)[:, None]
-    wx = 2 * np.pi * np.fft.rfftfreq(nx)[None, :]
-    grad_power = ((2 - 2 * np.cos(wx)) + (2 - 2 * np.cos(wy))).astype(dtype)
+    grad_power = gradient_power(shape, dtype)
     otf_power = (otf.real**2 + otf.imag**2).astype(dtype)
-    betas: list[float] = []
-    beta = beta0
-    while beta < beta_max:
-        betas.append(beta)
-        beta *= beta_rate
 
     def one(ch: AnyFloatArray) -> AnyFloatArray:
         g = extend_frame(ch, k, shape, boundary)
         fft = RFFT2(shape, g.dtype)
         numer_data = np.conj(otf) * fft.forward(g)
-        x = g.copy()
-        gx = np.empty_like(x)
-        gy = np.empty_like(x)
-        div = np.empty_like(x)
-        # table range: a power of two above twice the frame's range (so tables are reused)
-        vmax = float(2.0 ** math.ceil(math.log2(max(1.0, 2.0 * float(np.max(np.abs(g)))))))
-        for beta_i in betas:
-            gamma = dtype.type(beta_i / lam)
-            denom = otf_power + gamma * grad_power
-            table = None if alpha == 1.0 else _ShrinkageTable(alpha, beta_i, vmax, dtype)
-            for _ in range(inner_iterations):
-                # forward differences (circular)
-                np.subtract(x[:, 1:], x[:, :-1], out=gx[:, :-1])
-                np.subtract(x[:, 0], x[:, -1], out=gx[:, -1])
-                np.subtract(x[1:, :], x[:-1, :], out=gy[:-1, :])
-                np.subtract(x[0, :], x[-1, :], out=gy[-1, :])
-                w_x = _shrink(gx, alpha, beta_i, table)
-                w_y = _shrink(gy, alpha, beta_i, table)
-                # adjoint of the forward differences: D^T w = w[i-1] - w[i]
-                np.subtract(w_x[:, -1], w_x[:, 0], out=div[:, 0])
-                np.subtract(w_x[:, :-1], w_x[:, 1:], out=div[:, 1:])
-                div[0, :] += w_y[-1, :] - w_y[0, :]
-                div[1:, :] += w_y[:-1, :] - w_y[1:, :]
-                spec = fft.forward(div)
-                spec *= gamma
-                spec += numer_data
-                spec /= denom
-                x = fft.inverse(spec)
+
+        def solve(div: AnyFloatArray, gamma: float) -> AnyFloatArray:
+            spec = fft.forward(div)
+            spec *= dtype.type(gamma)
+            spec += numer_data
+            spec /= otf_power + dtype.type(gamma) * grad_power
+            return fft.inverse(spec)
+
+        x = half_quadratic(
+            g.copy(), solve, lam=lam, alpha=alpha, betas=betas, inner_iterations=inner_iterations
+        )
         return crop(x, ch.shape, ch.dtype)
 
     return per_channel(one, img)

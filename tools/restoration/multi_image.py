@@ -29,7 +29,35 @@ from lbds.tools.restoration.inputs import (
 )
 from lbds.tools.restoration.richardson_lucy import richardson_lucy_frames
 
-__all__ = ["multi_image"]
+__all__ = ["multi_filters", "multi_image"]
+
+
+def multi_filters(
+    otfs: npt.NDArray[np.complexfloating[Any, Any]],
+    nsr: float,
+    mode: Literal["select", "regularised"],
+) -> npt.NDArray[np.complexfloating[Any, Any]]:
+    """``(n, …)`` one filter per frame from their ``(n, …)`` transfer functions, whose product
+    with the frames' spectra sums to the restored spectrum (:func:`multi_image`'s modes)."""
+    power = otfs.real**2 + otfs.imag**2
+    dtype = power.dtype
+    nsr_t = dtype.type(nsr)
+    if mode == "select":
+        # one filter per frame: the windowed inverse where that frame's |H_i| is largest
+        best = np.argmax(power, axis=0)
+        p = np.take_along_axis(power, best[None], axis=0)[0]
+        denom = p + nsr_t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.where(denom > 0, 1 / denom, 0).astype(dtype)
+        window = best[None] == np.arange(len(otfs)).reshape(-1, *([1] * best.ndim))
+        out = np.where(window, np.conj(otfs) * inv, 0).astype(otfs.dtype)
+    else:
+        denom = power.sum(axis=0) + nsr_t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.where(denom > 0, 1 / denom, 0).astype(dtype)
+        out = (np.conj(otfs) * inv).astype(otfs.dtype)
+    result: npt.NDArray[np.complexfloating[Any, Any]] = out
+    return result
 
 
 def multi_image(
@@ -99,23 +127,7 @@ def multi_image(
     shape = fft_shape(frames[0].shape[:2], kmax, boundary)
 
     def make() -> npt.NDArray[np.complexfloating[Any, Any]]:
-        otfs = np.stack([transfer_function(k, shape) for k in kernels])
-        power = (otfs.real**2 + otfs.imag**2).astype(dtype)
-        nsr_t = dtype.type(nsr)
-        if mode == "select":
-            # one filter per frame: the windowed inverse where that frame's |H_i| is largest
-            best = np.argmax(power, axis=0)
-            p = np.take_along_axis(power, best[None], axis=0)[0]
-            denom = p + nsr_t
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv = np.where(denom > 0, 1 / denom, 0).astype(dtype)
-            window = best[None] == np.arange(len(kernels))[:, None, None]
-            out = np.where(window, np.conj(otfs) * inv, 0).astype(otfs.dtype)
-        else:
-            denom = power.sum(axis=0) + nsr_t
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv = np.where(denom > 0, 1 / denom, 0).astype(dtype)
-            out = (np.conj(otfs) * inv).astype(otfs.dtype)
+        out = multi_filters(np.stack([transfer_function(k, shape) for k in kernels]), nsr, mode)
         out.setflags(write=False)
         return out
 

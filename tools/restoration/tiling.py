@@ -1,7 +1,10 @@
-"""Spatially varying blur: overlapping tiles, one kernel each, blended without seams.
+"""Spatially varying blur: the methods by name, and independent tiles for any method.
 
-Each cell of a PSF grid is deblurred on its own tile and the results are blended with a
-bilinear partition of unity (:func:`spatially_varying`, :func:`spatially_varying_multi`).
+:func:`spatially_varying` and :func:`spatially_varying_multi` run the built-in methods on one
+global model of the grid's blur (:mod:`~lbds.tools.restoration.varying`); a callable method is
+run by :func:`tiled`: each cell of the PSF grid deblurred on its own overlapping tile, the
+results blended with a bilinear partition of unity (also the reference ``bench/deblur_speed.py``
+compares the global models with).
 """
 
 from __future__ import annotations
@@ -16,22 +19,27 @@ from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.filter_flow import blend_windows, grid_axes
 from lbds.tools.restoration.inputs import as_float_frames, as_float_image
-from lbds.tools.restoration.krishnan_fergus import krishnan_fergus
 from lbds.tools.restoration.multi_image import multi_image
-from lbds.tools.restoration.richardson_lucy import richardson_lucy
-from lbds.tools.restoration.wiener import wiener
+from lbds.tools.restoration.varying import (
+    krishnan_fergus_varying,
+    multi_image_varying,
+    richardson_lucy_varying,
+    wiener_varying,
+)
 
-__all__ = ["DeblurFn", "spatially_varying", "spatially_varying_multi"]
+__all__ = ["DeblurFn", "spatially_varying", "spatially_varying_multi", "tiled", "tiled_multi"]
 
 #: How far neighbouring tiles cross-fade, as a fraction of their centres' spacing (1: bilinear).
 BLEND = 1.0
 #: A single-frame method: ``(blurred, psf, **params) -> restored``.
 DeblurFn = Callable[..., AnyFloatArray]
+#: A deblurring of tiles: ``(tiles of each frame, their kernels) -> restored tile``.
+TileFn = Callable[[list[AnyFloatArray], list[AnyFloatArray]], AnyFloatArray]
 
-_METHODS: dict[str, DeblurFn] = {
-    "wiener": wiener,
-    "richardson_lucy": richardson_lucy,
-    "krishnan_fergus": krishnan_fergus,
+_VARYING: dict[str, Callable[..., AnyFloatArray]] = {
+    "wiener": wiener_varying,
+    "richardson_lucy": richardson_lucy_varying,
+    "krishnan_fergus": krishnan_fergus_varying,
 }
 
 
@@ -57,14 +65,35 @@ def _support_px(grids: list[npt.NDArray[Any]]) -> int:
     return support
 
 
-def _tiled(
-    deblur_tile: Callable[[list[AnyFloatArray], list[AnyFloatArray]], AnyFloatArray],
+def tiled(
+    deblur_tile: TileFn,
     images: list[AnyFloatArray],
     grids: list[npt.NDArray[Any]],
     centers: npt.NDArray[Any],
-    overlap: int | None,
-    blend: float,
+    *,
+    overlap: int | None = None,
+    blend: float = BLEND,
 ) -> AnyFloatArray:
+    """Each grid cell's tile of every image deblurred with its kernels, blended without seams.
+
+    Every cell's tile spans the neighbouring centres (to the image border for the outer cells)
+    plus ``overlap`` pixels of context on each side; ``deblur_tile`` restores it on its own,
+    and the results are blended with separable weights (:func:`~lbds.tools.restoration.
+    filter_flow.blend_windows`; bilinear "hat" weights by default, 1 at the cell's centre, 0 at
+    the neighbouring centres), a partition of unity, so the output is continuous across tiles.
+
+    Args:
+        deblur_tile: ``(tiles, kernels) -> restored tile``, a tile and a kernel per image.
+        images: ``n`` float images of one shape ``(H, W)`` or ``(H, W, C)``.
+        grids: ``n`` kernel grids ``(Gy, Gx, kh_i, kw_i)`` on one grid.
+        centers: ``(Gy, Gx, 2)`` pixel ``(x, y)``, a rectilinear increasing grid.
+        overlap: context in pixels; default twice the largest kernel support (its non-zero
+            part, not the array size).
+        blend: how far neighbouring tiles cross-fade, a fraction of the centres' spacing.
+
+    Returns:
+        The restored image, the images' shape.
+    """
     grid0 = np.asarray(grids[0])
     if grid0.ndim != 4:
         raise InputError(f"psf_grid must be (Gy, Gx, kh, kw), got shape {grid0.shape}")
@@ -117,17 +146,14 @@ def spatially_varying(
     centers: npt.NDArray[Any],
     *,
     overlap: int | None = None,
-    blend: float = BLEND,
+    blend: float | None = None,
     **params: Any,
 ) -> AnyFloatArray:
-    """Deblur a spatially varying blur with one kernel per grid cell, without seams.
+    """Deblur a spatially varying blur, kernel ``psf_grid[i, j]`` valid at ``centers[i, j]``.
 
-    Kernel ``psf_grid[i, j]`` is valid at pixel ``centers[i, j]``. Every cell's tile spans the
-    neighbouring centres (to the image border for the outer cells) plus ``overlap`` pixels of
-    context on each side; it is deblurred on its own with its kernel, and the results are
-    blended with separable bilinear "hat" weights (1 at the cell's centre, 0 at the neighbouring
-    centres, constant beyond the outer centres). These weights sum to 1 at every pixel (a
-    partition of unity), so the output is continuous across tiles.
+    A built-in method by name runs on one global model of the grid's blur
+    (:mod:`~lbds.tools.restoration.varying`); a callable runs on independent tiles
+    (:func:`tiled`).
 
     Args:
         method: ``"wiener"``, ``"richardson_lucy"``, ``"krishnan_fergus"`` or a callable
@@ -136,18 +162,35 @@ def spatially_varying(
         psf_grid: ``(Gy, Gx, kh, kw)`` kernels (the split's ``psf/kernels[n]``).
         centers: ``(Gy, Gx, 2)`` pixel centres as ``(x, y)`` = (column, row); the grid must be
             rectilinear (same x down a column, same y along a row, to 0.5 px) and increasing.
-        overlap: context margin in pixels around each tile; default twice the largest kernel
-            support (its non-zero part, not the array size).
+        overlap: a callable's tiles' context (:func:`tiled`), the context of Wiener's and
+            Krishnan-Fergus' cells (their ``margin``); not for Richardson-Lucy.
+        blend: how far neighbouring cells mix; default the method's (the global models'
+            :data:`~lbds.tools.restoration.filter_flow.BLEND`, the tiles' bilinear 1).
         **params: forwarded to the method (e.g. ``nsr=...``, ``iterations=...``).
 
     Returns:
         Restored image of ``blurred``'s shape.
     """
-    fn = _resolve_method(method)
+    options: dict[str, Any] = {} if blend is None else {"blend": blend}
+    if isinstance(method, str):
+        varying = _VARYING.get(method)
+        if varying is None:
+            raise InputError(
+                f"method must be one of {sorted(_VARYING)} or a callable, got {method!r}"
+            )
+        if overlap is not None:
+            if method == "richardson_lucy":
+                raise InputError("overlap: Richardson-Lucy's global model has no tiles")
+            options["margin"] = overlap
+        return varying(blurred, psf_grid, centers, **options, **params)
     img = as_float_image(blurred)
-    grid = np.asarray(psf_grid)
-    return _tiled(
-        lambda ims, ks: fn(ims[0], ks[0], **params), [img], [grid], centers, overlap, blend
+    return tiled(
+        lambda ims, ks: method(ims[0], ks[0], **params),
+        [img],
+        [np.asarray(psf_grid)],
+        centers,
+        overlap=overlap,
+        **options,
     )
 
 
@@ -155,25 +198,23 @@ def spatially_varying_multi(
     blurred_frames: Sequence[npt.NDArray[Any]],
     psf_grids: Sequence[npt.NDArray[Any]],
     centers: npt.NDArray[Any],
-    *,
-    overlap: int | None = None,
-    blend: float = BLEND,
     **params: Any,
 ) -> AnyFloatArray:
-    """:func:`multi_image` on overlapping tiles, for spatially varying blur.
+    """:func:`~lbds.tools.restoration.multi_image` under spatially varying blur, on one global
+    model (:func:`~lbds.tools.restoration.varying.multi_image_varying`, whose ``params`` these
+    are: ``nsr``, ``mode``, ``iterations``, ``blend``, ``margin``, ``boundary``)."""
+    return multi_image_varying(blurred_frames, psf_grids, centers, **params)
 
-    Args:
-        blurred_frames: ``n`` registered frames of one shape.
-        psf_grids: ``n`` kernel grids ``(Gy, Gx, kh_i, kw_i)``, all on the same grid.
-        centers: ``(Gy, Gx, 2)`` ``(x, y)`` centres shared by all grids (see
-            :func:`spatially_varying`).
-        overlap: context margin in pixels; default twice the largest kernel support.
-        **params: forwarded to :func:`multi_image` (``nsr``, ``mode``, ``iterations``,
-            ``boundary``).
 
-    Returns:
-        Restored image of the frames' shape.
-    """
+def tiled_multi(
+    blurred_frames: Sequence[npt.NDArray[Any]],
+    psf_grids: Sequence[npt.NDArray[Any]],
+    centers: npt.NDArray[Any],
+    *,
+    overlap: int | None = None,
+    **params: Any,
+) -> AnyFloatArray:
+    """:func:`~lbds.tools.restoration.multi_image` on independent tiles (:func:`tiled`)."""
     if len(blurred_frames) == 0 or len(psf_grids) != len(blurred_frames):
         raise InputError(
             f"need one psf grid per frame: {len(psf_grids)} psf_grids, "
@@ -181,17 +222,6 @@ def spatially_varying_multi(
         )
     frames = as_float_frames(blurred_frames)
     grids = [np.asarray(g) for g in psf_grids]
-    return _tiled(
-        lambda ims, ks: multi_image(ims, ks, **params), frames, grids, centers, overlap, blend
+    return tiled(
+        lambda ims, ks: multi_image(ims, ks, **params), frames, grids, centers, overlap=overlap
     )
-
-
-def _resolve_method(method: str | DeblurFn) -> DeblurFn:
-    if callable(method):
-        return method
-    try:
-        return _METHODS[method]
-    except KeyError:
-        raise InputError(
-            f"method must be one of {sorted(_METHODS)} or a callable, got {method!r}"
-        ) from None

@@ -26,7 +26,20 @@ from lbds.tools.restoration.inputs import (
     prepare_psf,
 )
 
-__all__ = ["wiener"]
+__all__ = ["wiener", "wiener_filter"]
+
+
+def wiener_filter(
+    otf: npt.NDArray[np.complexfloating[Any, Any]], nsr: float
+) -> npt.NDArray[np.complexfloating[Any, Any]]:
+    """``conj(H) / (|H|^2 + nsr)`` of a transfer function (of any shape), 0 where that is 0/0."""
+    power = otf.real**2 + otf.imag**2
+    denom = power + power.dtype.type(nsr)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out: npt.NDArray[np.complexfloating[Any, Any]] = np.where(
+            denom > 0, np.conj(otf) / denom, 0
+        ).astype(otf.dtype)
+    return out
 
 
 def wiener(
@@ -56,11 +69,7 @@ def wiener(
     shape = fft_shape(img.shape[:2], k.shape, boundary)
 
     def make() -> npt.NDArray[np.complexfloating[Any, Any]]:
-        otf = transfer_function(k, shape)
-        power = (otf.real**2 + otf.imag**2).astype(img.dtype)
-        denom = power + img.dtype.type(nsr)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out = np.where(denom > 0, np.conj(otf) / denom, 0).astype(otf.dtype)
+        out = wiener_filter(transfer_function(k, shape), nsr)
         out.setflags(write=False)
         return out
 
