@@ -202,3 +202,28 @@ def test_rowB_build_benchmark_says_what_it_keeps(tmp_path: Path) -> None:
     kept = f"the splits finished so far are kept in {out}/; run it again to resume"
     assert_one_line(code, stderr, signal.SIGINT, f"lbds: interrupted; {kept}")
     assert partials(tmp_path) == []
+
+
+def test_rowsC_D_recover_of_a_manifest_interrupted_keeps_the_existing_set(tmp_path: Path) -> None:
+    """SIGTERM while the parts are recovered: no temporary part is left, and an existing set of
+    the output's name (being replaced with --overwrite) is as it was."""
+    from lbds.schemas.recording.parts_writer import PartsWriter
+    from lbds.schemas.topics import CAMERA_IMAGE
+
+    rng = np.random.default_rng(8)  # 60 MB of incompressible messages in four parts
+    with PartsWriter(tmp_path / "run.mcap", split_bytes=15_000_000) as writer:
+        for k in range(200):
+            writer.rotate_if_due(elapsed_ns=0)
+            writer.write_cdr(CAMERA_IMAGE, rng.bytes(300_000), log_time_ns=10**18 + k * 10**7)
+    assert len(writer.parts) == 4
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "mine.parts.json").write_text("{}")
+    (mine / "mine_0000.mcap").write_bytes(b"the user's part")
+    before = checksums(tmp_path)
+    code, stderr = interrupted(
+        ["recover", writer.path, "--out", mine / "mine.parts.json", "--overwrite"],
+        signal.SIGTERM, writing(mine), tmp_path / "logs",
+    )  # fmt: skip
+    assert_one_line(code, stderr, signal.SIGTERM)
+    assert {k: v for k, v in checksums(tmp_path).items() if not k.startswith("logs/")} == before
