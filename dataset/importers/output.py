@@ -36,6 +36,7 @@ from lbds.dataset.importers.sources import OrientationSample
 from lbds.schemas import lbds_version, software_versions
 from lbds.schemas.calibration import check_calibration
 from lbds.schemas.errors import InputError
+from lbds.schemas.recording.compression import DEFAULT_COMPRESSION, ChunkCompression
 from lbds.schemas.recording.writer import RecordingWriter, header
 from lbds.schemas.topics import (
     CAMERA_IMAGE,
@@ -161,12 +162,14 @@ class ImportWriter:
         exposure_s: the camera's exposure time, stored in every frame info.
         frame_rate_hz: the camera's nominal frame rate, 0 when the source states none.
         body: the mocap rigid body's name.
+        compression: how the chunks are compressed (the recorder's choice too).
     """
 
     path: Path
     exposure_s: float
     frame_rate_hz: float = 0.0
     body: str = DEFAULT_BODY
+    compression: ChunkCompression = DEFAULT_COMPRESSION
     streams: dict[str, StreamInfo] = field(default_factory=dict)
     pixel_format: str = ""
     size: tuple[int, int] = (0, 0)
@@ -178,7 +181,7 @@ class ImportWriter:
     _thread: threading.Thread | None = None
 
     def __post_init__(self) -> None:
-        self._writer = RecordingWriter(self.path)
+        self._writer = RecordingWriter(self.path, compression=self.compression)
         self._thread = threading.Thread(target=self._drain, name="lbds-import-writer", daemon=True)
         self._thread.start()
 
@@ -381,6 +384,7 @@ class ImportWriter:
                 "time_origin_ns": int(time_origin_ns),
                 "lbds_version": lbds_version(),
                 "software": software_versions(),
+                "chunk_compression": str(self.compression),
             },
         )
         self.writer.add_metadata(META_RIG, self.rig(kind))

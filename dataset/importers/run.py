@@ -31,6 +31,7 @@ from lbds.dataset.importers.video import VIDEO_SUFFIXES, VideoSource, is_video, 
 from lbds.schemas.calibration import read_calibration_file, with_overrides
 from lbds.schemas.errors import ConfigError, InputError, OutputError
 from lbds.schemas.outputs import atomic_output
+from lbds.schemas.recording.compression import DEFAULT_COMPRESSION, ChunkCompression
 
 log = logging.getLogger(__name__)
 
@@ -167,6 +168,7 @@ def import_recording(
     choice: TopicChoice | None = None,
     calibration_file: str | Path | None = None,
     gyro_log: str | Path | None = None,
+    compression: ChunkCompression = DEFAULT_COMPRESSION,
     progress: Progress | None = None,
 ) -> ImportSummary:
     """Import a ROS bag, an ASL folder or a video and its gyro log as an lbds recording (module
@@ -182,6 +184,7 @@ def import_recording(
         calibration_file: a calibration record (``lbds calibrate``'s YAML or JSON) laid over
             the source's own.
         gyro_log: a video's Gyroflow ``.gcsv`` (None: the one beside the video, same stem).
+        compression: how the recording's chunks are compressed.
         progress: ``progress(what, done, total)``.
 
     Raises:
@@ -231,7 +234,11 @@ def import_recording(
         step = f"importing {path.name}"
         with atomic_output(target, inputs=[path, overrides, log_path]) as temporary:
             writer = ImportWriter(
-                temporary, exposure_s, frame_rate_hz=opened.frame_rate_hz, body=opened.body
+                temporary,
+                exposure_s,
+                frame_rate_hz=opened.frame_rate_hz,
+                body=opened.body,
+                compression=compression,
             )
             digests = SourceDigests([path] if log_path is None else [path, log_path])
             checks = SampleChecks(str(path))

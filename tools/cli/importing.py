@@ -8,7 +8,7 @@ import typer
 from rich.table import Table
 
 from lbds.tools.cli.app import ProgressBars, app, console, err_console, new_progress
-from lbds.tools.cli.options import OUT, check_output, options_named
+from lbds.tools.cli.options import OUT, check_output, chunk_compression, options_named
 
 #: The options of ``import`` for :func:`lbds.dataset.importers.import_recording`'s arguments.
 IMPORT_OPTIONS = {
@@ -82,9 +82,21 @@ def import_command(
             help="Calibration record (lbds calibrate's YAML/JSON) laid over the source's own."
         ),
     ] = None,
+    compression: Annotated[
+        str,
+        typer.Option(
+            metavar="CODEC",
+            callback=chunk_compression,
+            help="The recording's chunk compression: zstd (level 1), zstd:LEVEL (1-22), lz4 "
+            "or none.",
+        ),
+    ] = "zstd",
 ) -> None:
     """Import a ROS bag, an ASL folder or a video + .gcsv as a recording (source: imported)."""
     from lbds.dataset.importers import TopicChoice, import_recording
+    from lbds.schemas.recording.compression import ChunkCompression
+
+    codec = ChunkCompression.parse(compression)
 
     # A folder is compared file by file once it is known to be a bag or an ASL folder (by
     # import_recording), not walked here whatever it is.
@@ -95,7 +107,7 @@ def import_command(
     with new_progress() as progress:
         summary = import_recording(
             source, out=out, exposure_s=exposure, choice=choice, calibration_file=calibration,
-            gyro_log=gyro, progress=ProgressBars(progress),
+            gyro_log=gyro, compression=codec, progress=ProgressBars(progress),
         )  # fmt: skip
     table = Table("role", "source stream", title=f"{source} ({summary.kind}) → {out}")
     for role, stream in summary.topics.items():

@@ -90,6 +90,18 @@ def positive_finite(unit: str, *, most: float = math.inf) -> Callable[[float | N
     return check
 
 
+def chunk_compression(value: str | None) -> str | None:
+    """A check for ``--compression`` (None passes: the rig file's or the default applies)."""
+    from lbds.schemas.recording.compression import ChunkCompression
+
+    if value is not None:
+        try:
+            ChunkCompression.parse(value)
+        except LbdsError as err:
+            raise typer.BadParameter(str(err)) from err
+    return value
+
+
 def fraction_below_one(value: float | None) -> float | None:
     if value is not None and not (math.isfinite(value) and 0.0 <= value < 1.0):
         raise typer.BadParameter(f"{value} is not a fraction from 0 to below 1")

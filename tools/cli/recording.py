@@ -1,5 +1,6 @@
 """Commands on recordings: ``simulate``, ``info``, ``record``, ``emulate``, ``recover``."""
 
+import dataclasses
 import json
 import math
 import sys
@@ -26,6 +27,7 @@ from lbds.tools.cli.app import app, console, err_console, new_progress
 from lbds.tools.cli.options import (
     OUT,
     check_output,
+    chunk_compression,
     fraction_below_one,
     options_named,
     port_number,
@@ -392,6 +394,15 @@ def record_command(
             callback=_at_most("MB", 1e12),
         ),
     ] = DEFAULT_MIN_FREE_BYTES / 1e6,
+    compression: Annotated[
+        str | None,
+        typer.Option(
+            metavar="CODEC",
+            callback=chunk_compression,
+            help="Chunk compression: zstd (level 1), zstd:LEVEL (1-22), lz4 or none "
+            "(default: the rig file's compression:, else zstd).",
+        ),
+    ] = None,
 ) -> None:
     """Record every device of a rig into one MCAP file (or numbered parts with a manifest);
     Ctrl-C or SIGTERM finalise it."""
@@ -399,11 +410,14 @@ def record_command(
 
     from lbds.acquire.recorder import Recorder
     from lbds.acquire.rig import load_rig
+    from lbds.schemas.recording.compression import ChunkCompression
 
+    codec = None if compression is None else ChunkCompression.parse(compression)
     check_output(out, option="--out", suffixes=(".mcap",), inputs=(rig,))
     _wait_for(rig, seconds=RIG_WAIT_S)
+    loaded = load_rig(rig)
     recorder = Recorder(
-        load_rig(rig),
+        loaded if codec is None else dataclasses.replace(loaded, compression=codec),
         out,
         duration_s=duration,
         overwrite=overwrite,
