@@ -489,7 +489,7 @@ class AravisCamera(Device):
             width=width,
             height=height,
             pixel_format=pixel_format,
-            data=bytes(data[:expected]),
+            data=data if len(data) == expected else data[:expected],  # no copy of a whole frame
             exposure_s=exposure_s,
             gain_db=gain_db,
             frame_rate_hz=state["frame_rate_hz"],
