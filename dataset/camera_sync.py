@@ -82,7 +82,6 @@ from lbds.dataset.gyro_alignment import (
     ShiftFit,
     align_shift,
     estimate_exposure,
-    frames_window,
     gyro_covers,
     pair_starts,
     pair_weights,
@@ -91,7 +90,9 @@ from lbds.dataset.gyro_alignment import (
 )
 from lbds.dataset.image_rotations import RotationTracker
 from lbds.dataset.rail_sync import RailCameraFit, rail_camera
+from lbds.dataset.rotation_bias import frames_window
 from lbds.dataset.sync_checks import (
+    check_not_stabilised,
     check_pairs,
     check_shift,
     refuse_without_images,
@@ -125,6 +126,11 @@ __all__ = ["TIMING_MODELS", "SyncResult", "synchronise"]
 
 log = logging.getLogger(__name__)
 
+#: The image rotations' bias (translation posing as rotation) is fitted with the shift per
+#: window of this many seconds (``inf``: one bias per clip; measured in bench/sync_real.py's
+#: model comparison).
+IMAGE_BIAS_WINDOW_S: float | None = float("inf")
+
 #: The timing models a caller may name (module docstring); ``rail`` is a rail set's own.
 TIMING_MODELS = ("gyro", "envelope", "stamp")
 
@@ -142,6 +148,8 @@ def synchronise(
     calibration: Mapping[str, Any] | Calibration | None = None,
     gyro_topic: str | None = None,
     timing: str | None = None,
+    image_bias_window_s: float | None = IMAGE_BIAS_WINDOW_S,
+    rotation_model: str = "homography",
 ) -> SyncResult:
     """Synchronise a recording: every stream's clock map and the camera's exposure timing.
 
@@ -169,6 +177,11 @@ def synchronise(
             ``sensor_msgs/msg/Imu`` topic).
         timing: the timing model (:data:`TIMING_MODELS`, module docstring); None: ``gyro``.
             ``envelope`` or ``stamp`` is used even where a gyro is present.
+        image_bias_window_s: the image rotations' bias per axis fitted with the shift, one
+            per window of this length (``inf``: one for the clip; None: none;
+            :func:`lbds.dataset.gyro_alignment.bias_groups`).
+        rotation_model: the per-pair rotation fit (:func:`lbds.dataset.image_rotations.
+            pair_rotation`'s ``model``).
 
     Returns:
         The maps and timing.
@@ -205,7 +218,8 @@ def synchronise(
             source = None
         tracker = None
         if source is not None:
-            tracker = _tracker(recording_path, rec, record, image_scale, source)
+            check_not_stabilised(recording_path, meta.get(META_RUN, {}))
+            tracker = _tracker(recording_path, rec, record, image_scale, source, rotation_model)
         sink: Callable[[NDArray[Any], int], None] | None = None
         if tracker is not None:
             sink = tracker.add
@@ -273,6 +287,7 @@ def synchronise(
         aligned = _align_images(
             recording_path, tracker, streams, gyro, source, base_starts,
             exposure=exposure, fps=fps, search_s=search_s, notes=notes,
+            bias_window_s=image_bias_window_s,
         )  # fmt: skip
         assert aligned.shift is not None
         moved = aligned.shift.start_offset_s
@@ -284,6 +299,7 @@ def synchronise(
             aligned = _align_images(
                 recording_path, tracker, streams, gyro, source, base_starts,
                 exposure=exposure, fps=fps, search_s=search_s, notes=[],
+                bias_window_s=image_bias_window_s,
             )  # fmt: skip
         if source.kind != "fog":
             notes.append(
@@ -383,6 +399,7 @@ def _tracker(
     calibration: dict[str, Any],
     image_scale: float,
     source: RotationSource,
+    rotation_model: str = "homography",
 ) -> RotationTracker:
     """The image tracker of a robot recording with a rotation source.
 
@@ -408,7 +425,7 @@ def _tracker(
             "metadata) and record again, or give a calibration file that has it"
         )
     camera = Camera.from_calibration(calibration, source=str(path))
-    return RotationTracker(camera, scale=image_scale)
+    return RotationTracker(camera, scale=image_scale, model=rotation_model)
 
 
 def _rail_frames(
@@ -450,6 +467,7 @@ def _align_images(
     fps: float,
     search_s: float,
     notes: list[str],
+    bias_window_s: float | None,
 ) -> _Alignment:
     """Match images to frame info, align their rotations with the gyro's, estimate the exposure.
 
@@ -518,11 +536,13 @@ def _align_images(
         gyro_late_s=float(gyro.t_s[0] - np.min(starts)),
     )  # fmt: skip
     shift = align_shift(
-        gyro, measured, windows, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps
-    )
+        gyro, measured, windows, exposure_s=exposure, search_s=search_s, frame_period_s=1.0 / fps,
+        bias_window_s=bias_window_s,
+    )  # fmt: skip
     at_optimum = gyro_covers(
         gyro, windows + shift.start_offset_s, exposure_s=exposure, margin_s=0.0
     )
+    bias = np.asarray(shift.image_bias_rad)
     turn = np.linalg.norm(
         predicted_rotations(gyro, windows + shift.start_offset_s, exposure), axis=1
     )
@@ -548,17 +568,30 @@ def _align_images(
         )
         notes.append(note)
         log.info("%s: %s", path, note)
-    weights = pair_weights(gyro, measured, windows + shift.start_offset_s, exposure_s=exposure)
+    weights = pair_weights(
+        gyro, measured, windows + shift.start_offset_s, exposure_s=exposure,
+        bias_window_s=bias_window_s,
+    )  # fmt: skip
     exposure_est, _ = estimate_exposure(
         gyro, measured, windows, centre_shift_s=shift.start_offset_s + exposure / 2,
         candidates_s=np.linspace(0.0, min(2 * exposure + 0.01, 0.9 / fps), 41), weights=weights,
+        bias_window_s=bias_window_s,
     )  # fmt: skip
+    if np.any(bias != 0.0):
+        notes.append(
+            "image rotations carry a bias of ("
+            + ", ".join(f"{b * fps:+.3f}" for b in bias)
+            + ") rad/s about the camera's x, y, z against the gyro (the camera's translation "
+            "posing as rotation), fitted with the shift"
+        )
     nan = np.where(np.all(np.isfinite(measured), axis=1)[:, None], 0.0, np.nan)
     curves = {
         "t_s": 0.5 * (starts[1:] + starts[:-1]) + shift.start_offset_s + exposure / 2,
         "image": measured,
         "gyro_before": predicted_rotations(gyro, windows, exposure) + nan,
-        "gyro_after": predicted_rotations(gyro, windows + shift.start_offset_s, exposure) + nan,
+        "gyro_after": predicted_rotations(gyro, windows + shift.start_offset_s, exposure)
+        + bias
+        + nan,
     }
     return _Alignment(shift, exposure_est, curves, frames)
 

@@ -24,6 +24,11 @@ error of the alignment alone (the FOG map's own error removed), mean |error| ove
   peak ratios halved;
 * the image model matters more: a rotation-only ray fit (Kabsch) instead of the homography on
   rays (:mod:`lbds.dataset.image_rotations`) 0.29 ms, correlation down to 0.58.
+
+A steady translation (walking past a wall, flying forward) shows as a constant rotation rate the
+gyro does not see: :func:`align_shift` fits it per axis with the shift (``bias_window_s``,
+:func:`lbds.dataset.rotation_bias.fitted_bias`); ``bench/sync_real.py``'s model comparison
+measures it against the image models.
 """
 
 import logging
@@ -33,6 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from lbds.dataset.rotation_bias import (
+    bias_groups,
+    fitted_bias,
+    without_mean_rate,
+)
 from lbds.schemas.arrays import FloatArray
 
 log = logging.getLogger(__name__)
@@ -56,6 +66,8 @@ class ShiftFit:
             bootstrap over the frame pairs (:func:`bootstrap_shift`), s; NaN when not computed.
         ci_level: its coverage (0.95).
         bootstrap_std_s: standard deviation of the bootstrap's shifts, s.
+        image_bias_rad: (3,) the image rotations' fitted bias per pair and camera axis (the
+            mean over the pairs of its windows), rad; zeros when none is fitted.
     """
 
     start_offset_s: float
@@ -69,63 +81,7 @@ class ShiftFit:
     ci_high_s: float = float("nan")
     ci_level: float = 0.95
     bootstrap_std_s: float = float("nan")
-
-
-def gyro_bias(
-    t_s: FloatArray, rate: FloatArray, *, window_s: tuple[float, float] | None = None
-) -> FloatArray:
-    """A MEMS gyro's bias: its mean rate over the window where its rates are used, (3,).
-
-    The window is the frames' exposure span (``lbds sync`` and ``lbds export`` pass the same,
-    :func:`frames_window`): a bias taken over a long record (mostly flight) is off over the
-    frames' few seconds (EuRoC V1_01: 0.005 rad/s over 4.7 s, against a motion of 0.02° per
-    frame). A mean over the frames' own span takes the bias as what the rates add up to there,
-    right for a camera with no net turn over it (a still MAV, a walk). Without a window, or one
-    holding fewer than two samples, the record's trapezoid mean.
-
-    Args:
-        t_s: (M,) ascending seconds; rate: (M, 3) rad/s.
-        window_s: the span (start, end), s, on ``t_s``'s timeline.
-    """
-    t = np.asarray(t_s, dtype=float)
-    rate = np.asarray(rate, dtype=float)
-    if t.size < 2:
-        return np.zeros(rate.shape[1])
-    if window_s is not None:
-        lo, hi = max(window_s[0], float(t[0])), min(window_s[1], float(t[-1]))
-        inside = (t > lo) & (t < hi)
-        if hi > lo and np.count_nonzero(inside) >= 2:
-            tw = np.concatenate([[lo], t[inside], [hi]])
-            rw = np.stack([np.interp(tw, t, rate[:, i]) for i in range(rate.shape[1])], 1)
-            rw[1:-1] = rate[inside]
-            return np.asarray(np.trapezoid(rw, tw, axis=0) / (hi - lo), dtype=float)
-    return np.asarray(np.trapezoid(rate, t, axis=0) / (t[-1] - t[0]), dtype=float)
-
-
-def frames_window(starts_s: FloatArray, ends_s: FloatArray) -> tuple[float, float]:
-    """The frames' exposure span (first start, last end), s: where a gyro's bias is fitted.
-
-    Args:
-        starts_s, ends_s: (N,) the frames' exposure starts and ends on the host timeline.
-    """
-    return float(np.min(starts_s)), float(np.max(ends_s))
-
-
-def without_mean_rate(
-    t_s: FloatArray, rate: FloatArray, *, window_s: tuple[float, float] | None = None
-) -> FloatArray:
-    """A MEMS gyro's rates less their bias (:func:`gyro_bias` over ``window_s``), (M, 3).
-
-    ``lbds sync`` and ``lbds export`` remove the same bias, fitted over the frames' exposure
-    span (:func:`frames_window`), before turning an IMU's rates into rotations.
-
-    Args:
-        t_s: (M,) ascending seconds; rate: (M, 3) rad/s.
-        window_s: the span the bias is fitted over; None: the whole record.
-    """
-    if np.asarray(t_s).size < 2:
-        return rate
-    return rate - gyro_bias(t_s, rate, window_s=window_s)
+    image_bias_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -279,6 +235,7 @@ def _cost(
     *,
     fit_gain: bool = False,
     robust_chi2: float | None = None,
+    groups: FloatArray | None = None,
 ) -> FloatArray:
     """Weighted mean squared rotation residual for each candidate shift, (S,).
 
@@ -295,6 +252,9 @@ def _cost(
     for ``q < c² = robust_chi2`` and ``c²/3`` beyond: a pair is an outlier or not at each shift
     by its own residual there, not by a mask decided at another shift. The result is then the
     mean ρ over the weighted pairs.
+
+    With ``groups`` (:func:`bias_groups`) each shift's residuals lose their fitted bias per
+    window and axis first (:func:`fitted_bias`).
     """
     out = np.empty(shifts_s.shape[0])
     w = weights if weights.ndim == 2 else weights[:, None]
@@ -312,6 +272,8 @@ def _cost(
             gain = np.sum(wk * measured * pred, 0) / np.maximum(np.sum(wk * pred * pred, 0), 1e-30)
             pred = pred * np.clip(gain, 0.0, None)
         r = measured - pred
+        if groups is not None:
+            r = r - fitted_bias(r, wk, groups, robust_chi2=robust_chi2)
         if robust_chi2 is None:
             out[k] = float(np.sum(wk * r * r) / max(float(np.sum(wk)), 1e-300))
             continue
@@ -328,16 +290,20 @@ def _pair_losses(
     exposure_s: float,
     weights: FloatArray,
     robust_chi2: float,
+    groups: FloatArray | None = None,
 ) -> FloatArray:
     """Each pair's Tukey-biweight loss ``ρ(Σ w r²)`` at each shift (as :func:`_cost`), (S, P);
     NaN where the gyro record does not cover the pair at that shift."""
     w = weights if weights.ndim == 2 else weights[:, None]
     out = np.empty((shifts_s.shape[0], measured.shape[0]))
+    cover = shift_coverage(gyro, base_starts_s, shifts_s, exposure_s)
     for k, shift in enumerate(shifts_s):
         r = measured - predicted_rotations(gyro, base_starts_s + shift, exposure_s)
+        if groups is not None:
+            r = r - fitted_bias(r, w * cover[k][:, None], groups, robust_chi2=robust_chi2)
         q = np.minimum(np.sum(w * r * r, axis=1) / robust_chi2, 1.0)
         out[k] = robust_chi2 / 3 * (1.0 - (1.0 - q) ** 3)
-    out[~shift_coverage(gyro, base_starts_s, shifts_s, exposure_s)] = np.nan
+    out[~cover] = np.nan
     return out
 
 
@@ -411,6 +377,7 @@ def bootstrap_shift(
     block_pairs: int = 5,
     level: float = 0.95,
     seed: int = 0,
+    bias_window_s: float | None = None,
 ) -> tuple[float, float, float]:
     """Confidence interval of the shift: a moving-block bootstrap over the frame pairs.
 
@@ -428,6 +395,8 @@ def bootstrap_shift(
         search_s, coarse_step_s: the estimate's search window and coarse step.
         replicates, block_pairs, level, seed: the bootstrap's size, block length, coverage and
             random seed (the interval is reproducible).
+        bias_window_s: the image bias's window (:func:`bias_groups`), fitted at each shift
+            over all pairs, as in the estimate.
 
     Returns:
         The interval's low and high ends and the replicates' standard deviation, s; NaN if
@@ -444,7 +413,8 @@ def bootstrap_shift(
     coarse = np.concatenate([-outer[::-1], np.arange(-dense_s, dense_s + step / 2, step), outer])
     fine = shift_s + np.arange(-0.01, 0.01 + 5e-5, 1e-4)
     grid = np.unique(np.concatenate([coarse, fine]))
-    losses = _pair_losses(gyro, meas, base_starts_s, grid, exposure_s, weights, robust_chi2)
+    groups = bias_groups(base_starts_s, bias_window_s)
+    losses = _pair_losses(gyro, meas, base_starts_s, grid, exposure_s, weights, robust_chi2, groups)
     losses = losses[:, used]
     covered = np.isfinite(losses)
     losses = np.where(covered, losses, 0.0)
@@ -487,6 +457,7 @@ def pair_noise_weights(
     *,
     exposure_s: float,
     blur_scale_rad: float = 0.0025,
+    bias_window_s: float | None = None,
 ) -> FloatArray:
     """Inverse variances of the rotation residual per frame pair and axis, (N − 1, 3); 0 if NaN.
 
@@ -495,11 +466,13 @@ def pair_noise_weights(
     optical axis, so x and y residuals can be an order of magnitude larger. Each axis' noise is
     its robust residual spread at ``starts_s``, and each pair's grows with the blur the gyro
     predicts within its two exposures (tracking in blurred frames is both noisier and biased):
-    ``σ² = σ_axis² · (1 + (blur / blur_scale)²)``.
+    ``σ² = σ_axis² · (1 + (blur / blur_scale)²)``. With ``bias_window_s`` the residuals
+    lose their median per window and axis first (:func:`bias_groups`).
     """
     return _residuals_and_noise_weights(
-        gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad
-    )[1]
+        gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad,
+        bias_window_s=bias_window_s,
+    )[1]  # fmt: skip
 
 
 def _residuals_and_noise_weights(
@@ -509,8 +482,10 @@ def _residuals_and_noise_weights(
     *,
     exposure_s: float,
     blur_scale_rad: float,
+    bias_window_s: float | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """The rotation residuals (N − 1, 3; 0 where NaN) and :func:`pair_noise_weights`."""
+    """The rotation residuals (N − 1, 3; 0 where NaN; less their bias per window) and
+    :func:`pair_noise_weights`."""
     valid = np.all(np.isfinite(measured), axis=1)
     valid &= gyro_covers(gyro, starts_s, exposure_s=exposure_s, margin_s=0.0)
     meas = np.where(valid[:, None], measured, 0.0)
@@ -518,6 +493,12 @@ def _residuals_and_noise_weights(
     r[~valid] = 0.0
     if not valid.any():
         return r, np.zeros_like(meas)
+    groups = bias_groups(starts_s, bias_window_s)
+    if groups is not None:
+        for g in groups.T.astype(bool):
+            if np.any(g & valid):
+                r[g] -= np.median(r[g & valid], axis=0)
+        r[~valid] = 0.0
     flat = np.asarray(starts_s, dtype=float).ravel()
     blur = np.linalg.norm(
         gyro.window_mean(flat + exposure_s, 0.0) - gyro.window_mean(flat, 0.0), axis=1
@@ -540,6 +521,7 @@ def pair_weights(
     exposure_s: float,
     sigmas: float = 3.0,
     blur_scale_rad: float = 0.0025,
+    bias_window_s: float | None = None,
 ) -> FloatArray:
     """:func:`pair_noise_weights`, 0 for outliers at ``starts_s``, (N − 1, 3).
 
@@ -547,8 +529,9 @@ def pair_weights(
     tracking failures, NaN) get weight 0.
     """
     r, weights = _residuals_and_noise_weights(
-        gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad
-    )
+        gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad,
+        bias_window_s=bias_window_s,
+    )  # fmt: skip
     keep = np.sum(weights * r * r, axis=1) < 3 * sigmas**2
     return np.asarray(weights * keep[:, None], dtype=float)
 
@@ -565,6 +548,7 @@ def align_shift(
     inlier_sigmas: float = 3.0,
     biweight_sigmas: float = 4.685,
     bootstrap_replicates: int = 400,
+    bias_window_s: float | None = None,
 ) -> ShiftFit:
     """Shift of the exposure starts that best aligns image and gyro rotations.
 
@@ -588,6 +572,9 @@ def align_shift(
             0.8 ms on a simulated run): the pairs that disagree with that grid point, the
             most informative ones, are dropped and the grid point is kept.
         bootstrap_replicates: of the confidence interval (:func:`bootstrap_shift`); 0: none.
+        bias_window_s: the image rotations' bias per axis is fitted with the shift, one per
+            window of this length (``inf``: one for the clip; None: none), so that a steady
+            translation posing as rotation does not pull the shift (:func:`bias_groups`).
 
     Returns:
         The fit; ``start_offset_s`` is the shift.
@@ -595,13 +582,15 @@ def align_shift(
     valid = np.all(np.isfinite(measured), axis=1)
     weights = valid.astype(float)
     meas = np.where(valid[:, None], measured, 0.0)
+    groups = bias_groups(base_starts_s, bias_window_s)
+
+    def cost(sh: FloatArray, w: FloatArray, robust: float | None = None) -> FloatArray:
+        return _cost(
+            gyro, meas, base_starts_s, sh, exposure_s, w, robust_chi2=robust, groups=groups
+        )
 
     def search(w: FloatArray, robust: float | None) -> tuple[FloatArray, FloatArray]:
-        return search_grid(
-            lambda sh: _cost(gyro, meas, base_starts_s, sh, exposure_s, w, robust_chi2=robust),
-            search_s=search_s,
-            step_s=coarse_step_s,
-        )
+        return search_grid(lambda sh: cost(sh, w, robust), search_s=search_s, step_s=coarse_step_s)
 
     shifts, coarse = search(weights, None)
     best = float(shifts[np.argmin(coarse)])
@@ -609,7 +598,9 @@ def align_shift(
     # robust cost that judges each pair by its residual at every candidate shift.
     cut = 3 * biweight_sigmas**2
     for _ in range(2):
-        noise = pair_noise_weights(gyro, measured, base_starts_s + best, exposure_s=exposure_s)
+        noise = pair_noise_weights(
+            gyro, measured, base_starts_s + best, exposure_s=exposure_s, bias_window_s=bias_window_s
+        )
         shifts, coarse = search(noise, cut)
         best = float(shifts[np.argmin(coarse)])
 
@@ -619,26 +610,32 @@ def align_shift(
     fixed = gyro_covers(gyro, base_starts_s + best, exposure_s=exposure_s, margin_s=REFINE_MARGIN_S)
     noise = pair_noise_weights(
         gyro, np.where(fixed[:, None], measured, np.nan), base_starts_s + best,
-        exposure_s=exposure_s,
+        exposure_s=exposure_s, bias_window_s=bias_window_s,
     )  # fmt: skip
     local = np.arange(best - 3 * coarse_step_s, best + 3 * coarse_step_s + 1e-12, 1e-4)
-    fine = _cost(gyro, meas, base_starts_s, local, exposure_s, noise, robust_chi2=cut)
+    fine = cost(local, noise, cut)
     centre = float(local[np.argmin(fine)])
     near = np.abs(local - centre) <= 0.0008
     shift = _parabola_vertex(local[near], fine[near])
     weights = pair_weights(
-        gyro, measured, base_starts_s + shift, exposure_s=exposure_s, sigmas=inlier_sigmas
-    )
+        gyro, measured, base_starts_s + shift, exposure_s=exposure_s, sigmas=inlier_sigmas,
+        bias_window_s=bias_window_s,
+    )  # fmt: skip
 
     pred = predicted_rotations(gyro, base_starts_s + shift, exposure_s)
+    bias = np.zeros_like(pred)
+    if groups is not None:
+        bias = fitted_bias(meas - pred, weights, groups)
+    pred = pred + bias
     w = np.any(weights > 0, axis=1)
+    mean_bias = [float(b) for b in (np.mean(bias[w], axis=0) if w.any() else np.zeros(3))]
     res = meas[w] - pred[w]
     rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
     corr = float(np.sum(meas[w] * pred[w]) / np.sqrt(np.sum(meas[w] ** 2) * np.sum(pred[w] ** 2)))
     far = np.abs(shifts - shift) > frame_period_s / 4
-    coarse_w = _cost(gyro, meas, base_starts_s, shifts[far], exposure_s, weights)
+    coarse_w = cost(shifts[far], weights)
     coarse_w = coarse_w[np.isfinite(coarse_w)]
-    best_cost = float(_cost(gyro, meas, base_starts_s, np.array([shift]), exposure_s, weights)[0])
+    best_cost = float(cost(np.array([shift]), weights)[0])
     h = 1e-4
     jac = (
         predicted_rotations(gyro, base_starts_s + shift + h, exposure_s)
@@ -651,12 +648,17 @@ def align_shift(
     ci = (float("nan"),) * 3
     if bootstrap_replicates > 0:
         final_noise = pair_noise_weights(
-            gyro, measured, base_starts_s + shift, exposure_s=exposure_s
+            gyro,
+            measured,
+            base_starts_s + shift,
+            exposure_s=exposure_s,
+            bias_window_s=bias_window_s,
         )
         ci = bootstrap_shift(
             gyro, measured, base_starts_s, shift_s=shift, exposure_s=exposure_s,
             weights=final_noise, robust_chi2=cut, search_s=search_s,
             coarse_step_s=coarse_step_s, replicates=bootstrap_replicates,
+            bias_window_s=bias_window_s,
         )  # fmt: skip
     return ShiftFit(
         start_offset_s=shift,
@@ -669,6 +671,7 @@ def align_shift(
         ci_low_s=ci[0],
         ci_high_s=ci[1],
         bootstrap_std_s=ci[2],
+        image_bias_rad=(mean_bias[0], mean_bias[1], mean_bias[2]),
     )
 
 
@@ -680,6 +683,7 @@ def estimate_exposure(
     centre_shift_s: float,
     candidates_s: FloatArray,
     weights: FloatArray | None = None,
+    bias_window_s: float | None = None,
 ) -> tuple[float, FloatArray]:
     """Exposure length that best explains the image rotations, the exposure centroid held fixed.
 
@@ -687,6 +691,7 @@ def estimate_exposure(
         centre_shift_s: the fitted exposure centroid is ``base_starts_s + centre_shift_s``.
         candidates_s: (E,) exposure lengths to try.
         weights: (N − 1,) or (N − 1, 3) pair weights (:func:`pair_weights`); all valid when None.
+        bias_window_s: the image bias fitted with each length (:func:`align_shift`).
 
     Returns:
         The best length (parabolic refinement) and the cost of each candidate (E,).
@@ -697,12 +702,16 @@ def estimate_exposure(
     else:
         weights = weights * (valid[:, None] if weights.ndim == 2 else valid)
     meas = np.where(valid[:, None], measured, 0.0)
+    groups = bias_groups(base_starts_s, bias_window_s)
     costs = np.array(
         [
-            _cost(gyro, meas, base_starts_s, np.array([centre_shift_s - e / 2]), e, weights)[0]
+            _cost(
+                gyro, meas, base_starts_s, np.array([centre_shift_s - e / 2]), e, weights,
+                groups=groups,
+            )[0]
             for e in candidates_s
         ]
-    )
+    )  # fmt: skip
     k = int(np.argmin(costs))
     lo, hi = max(k - 2, 0), min(k + 3, candidates_s.size)
     if hi - lo >= 3:

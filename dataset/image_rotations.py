@@ -15,7 +15,10 @@ former homography through ``K``) and a rotation-only Kabsch fit in RANSAC on the
 0.5 m or 1.2 m at the end of the walk): the rotation-only fit lets the walk's translation pose as
 rotation (correlation of image and gyro rotations 0.78 at 0.5 m, 0.95 at 1.2 m, against 0.997
 with the homography, and sensorhex-48 seed 1 fell below the refusal threshold, 0.58), because the
-homography's extra freedom absorbs part of a plane's translational image motion.
+homography's extra freedom absorbs part of a plane's translational image motion. Two more:
+the essential matrix (:func:`essential_rotation`, which separates rotation from translation
+where the scene has depth) and a choice between it and the homography per pair by Torr's GRIC
+(:func:`gric`).
 
 With a rolling shutter a tracked point in row ``y`` is seen ``Camera.row_delay_s(y)`` after row
 0, so each pair also reports the mean row delay of its inlier points (:attr:`RotationTracker.
@@ -239,12 +242,9 @@ def normalised_homography_rotation(
     Returns:
         δ (3,) in camera axes, rad, and the inlier mask (M,); None when too few agree.
     """
-    cos_max = np.cos(MAX_HOMOGRAPHY_ANGLE_RAD)
-    usable = (rays_1[:, 2] > cos_max) & (rays_2[:, 2] > cos_max)
-    if np.count_nonzero(usable) < max(min_inliers, 4):
+    n1, n2, usable = _pinhole(rays_1, rays_2)
+    if usable.size < max(min_inliers, 4):
         return None
-    n1 = rays_1[usable, :2] / rays_1[usable, 2:]
-    n2 = rays_2[usable, :2] / rays_2[usable, 2:]
     h, mask = cv2.findHomography(n1, n2, cv2.RANSAC, threshold)
     if h is None or mask is None or int(mask.sum()) < min_inliers:
         return None
@@ -252,8 +252,95 @@ def normalised_homography_rotation(
     if not np.all(np.isfinite(rotation)):
         return None
     inliers = np.zeros(rays_1.shape[0], dtype=bool)
-    inliers[np.flatnonzero(usable)[mask.ravel() == 1]] = True
+    inliers[usable[mask.ravel() == 1]] = True
     return rotation, inliers
+
+
+def _pinhole(rays_1: FloatArray, rays_2: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[Any]]:
+    """The pinhole coordinates (K, 2) of the ray pairs within :data:`MAX_HOMOGRAPHY_ANGLE_RAD`
+    of the optical axis in both frames, and their indices (K,)."""
+    cos_max = np.cos(MAX_HOMOGRAPHY_ANGLE_RAD)
+    usable = np.flatnonzero((rays_1[:, 2] > cos_max) & (rays_2[:, 2] > cos_max))
+    return (
+        rays_1[usable, :2] / rays_1[usable, 2:],
+        rays_2[usable, :2] / rays_2[usable, 2:],
+        usable,
+    )
+
+
+def gric(residual_sq: FloatArray, *, sigma: float, manifold_dim: int, parameters: int) -> float:
+    """Torr's geometric robust information criterion of a two-view model (lower is better).
+
+    ``GRIC = Σ min(e²/σ², 2 (r − d)) + ln(r) d n + ln(r n) k`` with ``r = 4`` (two image
+    points), ``d`` the model's manifold dimension (a homography 2, an essential matrix 3) and
+    ``k`` its parameters (8, 5): the homography wins where both fit (a far scene, a pure turn,
+    a plane), the essential matrix where the scene's depth and the camera's translation make
+    parallax.
+
+    Args:
+        residual_sq: (n,) squared residuals (transfer error, Sampson distance), the units of
+            ``sigma``.
+        sigma: the tracks' noise.
+    """
+    n, r = residual_sq.size, 4
+    rho = np.minimum(residual_sq / sigma**2, 2.0 * (r - manifold_dim))
+    return float(np.sum(rho) + np.log(r) * manifold_dim * n + np.log(r * n) * parameters)
+
+
+def essential_rotation(
+    rays_1: FloatArray,
+    rays_2: FloatArray,
+    *,
+    threshold: float,
+    min_inliers: int = 20,
+) -> tuple[FloatArray, NDArray[np.bool_], float, float] | None:
+    """Rotation increment from ray pairs by the essential matrix, with both models' GRIC.
+
+    ``cv2.findEssentialMat`` (RANSAC, five points) on the rays' pinhole coordinates, then
+    ``cv2.recoverPose`` (the cheirality check) gives the rotation apart from the translation;
+    a homography is fitted to the same tracks so that :func:`gric` can say which model the
+    tracks support.
+
+    Args:
+        rays_1, rays_2: (M, 3) unit rays in frames 1 and 2.
+        threshold: RANSAC threshold in normalised coordinates (px / f); the tracks' noise is
+            taken as half of it.
+        min_inliers: fewest agreeing rays accepted.
+
+    Returns:
+        δ (3,) in camera axes, rad, the inlier mask (M,), and the GRIC of the essential matrix
+        and of the homography; None when too few agree.
+    """
+    n1, n2, usable = _pinhole(rays_1, rays_2)
+    if usable.size < max(min_inliers, 5):
+        return None
+    e, mask = cv2.findEssentialMat(
+        n1, n2, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=threshold
+    )
+    if e is None or mask is None or int(mask.sum()) < min_inliers:
+        return None
+    e = np.asarray(e, dtype=float)[:3]
+    count, r, _, pose_mask = cv2.recoverPose(e, n1, n2, np.eye(3), mask=mask.copy())
+    if int(count) < min_inliers:
+        return None
+    h, _ = cv2.findHomography(n1, n2, cv2.RANSAC, threshold)
+    x1 = np.column_stack([n1, np.ones(len(n1))])
+    x2 = np.column_stack([n2, np.ones(len(n2))])
+    ex1, etx2 = x1 @ e.T, x2 @ e
+    sampson = np.sum(x2 * ex1, axis=1) ** 2 / np.maximum(
+        ex1[:, 0] ** 2 + ex1[:, 1] ** 2 + etx2[:, 0] ** 2 + etx2[:, 1] ** 2, 1e-300
+    )
+    sigma = threshold / 2
+    gric_e = gric(sampson, sigma=sigma, manifold_dim=3, parameters=5)
+    gric_h = np.inf
+    if h is not None:
+        mapped = x1 @ np.asarray(h, dtype=float).T
+        transfer = np.sum((mapped[:, :2] / mapped[:, 2:] - n2) ** 2, axis=1)
+        gric_h = gric(transfer, sigma=sigma, manifold_dim=2, parameters=8)
+    inliers = np.zeros(rays_1.shape[0], dtype=bool)
+    inliers[usable[np.asarray(pose_mask).ravel() > 0]] = True
+    rotvec, _ = cv2.Rodrigues(np.asarray(r, dtype=float))
+    return -np.asarray(rotvec, dtype=float).ravel(), inliers, gric_e, gric_h
 
 
 @dataclass(frozen=True)
@@ -294,10 +381,12 @@ def pair_rotation(
         previous, current: (H, W) uint8 images at the scale of ``camera``.
         camera: the camera of these images (``Camera.scaled`` of the full-size one).
         model: ``"homography"`` (:func:`normalised_homography_rotation`, the default: it keeps
-            part of a translation's image motion from posing as rotation) or ``"rotation"``
+            part of a translation's image motion from posing as rotation), ``"rotation"``
             (:func:`ray_rotation`, Kabsch in RANSAC: exact for a purely rotating camera, valid
-            over a fisheye's whole field; measured in :mod:`lbds.dataset.gyro_alignment`'s
-            docstring).
+            over a fisheye's whole field), ``"essential"`` (:func:`essential_rotation`: the
+            rotation apart from the translation, degenerate on a plane) or ``"gric"`` (per
+            pair the essential matrix where :func:`gric` prefers it to the homography, else
+            the homography); compared in ``bench/sync_real.py``'s model comparison.
         max_features, ransac_px, min_inliers: corners tracked, RANSAC threshold (px at the
             image centre: ``ransac_px / f``), and the fewest consistent corners accepted.
         pyramid_levels, enough_inliers: as :func:`pair_homography`.
@@ -320,6 +409,15 @@ def pair_rotation(
             found = ray_rotation(
                 rays_0[good], rays_1, threshold_rad=ransac_px / focal, min_inliers=min_inliers
             )
+        elif model in ("essential", "gric"):
+            pose = essential_rotation(
+                rays_0[good], rays_1, threshold=ransac_px / focal, min_inliers=min_inliers
+            )
+            found = pose[:2] if pose is not None else None
+            if model == "gric" and (pose is None or pose[3] <= pose[2]):
+                found = normalised_homography_rotation(
+                    rays_0[good], rays_1, threshold=ransac_px / focal, min_inliers=min_inliers
+                )
         else:
             found = normalised_homography_rotation(
                 rays_0[good], rays_1, threshold=ransac_px / focal, min_inliers=min_inliers

@@ -87,6 +87,31 @@ def refuse_without_images(
     )
 
 
+def check_not_stabilised(source: str | Path, run: Mapping[str, object]) -> None:
+    """Refuse a clip whose camera stabilised its frames (a GoPro's ``IORI`` varying).
+
+    Its frames do not show the body's shake that the gyro measures, so no alignment of the two
+    can time it (the fixture's clip: the raw gyro against the image rotations correlates at
+    r ≈ 0.06). Checked before the lens calibration, the first thing such a clip lacks.
+
+    Args:
+        source: the recording; run: its ``lbds.run`` record (``in_camera_stabilisation``,
+            ``in_camera_stabilisation_deg``: the largest ``IORI`` rotation from identity).
+    """
+    if not run.get("in_camera_stabilisation"):
+        return
+    degrees = run.get("in_camera_stabilisation_deg")
+    figure = "the camera's settings say its stabilisation was on"
+    if isinstance(degrees, int | float):
+        figure = f"its IORI turns the image up to {degrees:.1f}° from the camera body"
+    raise RecordingError(
+        f"{source}: the clip is stabilised in the camera ({figure}), so its frames do not show "
+        "the shake the gyro measures and cannot be timed against it; record with the camera's "
+        "stabilisation off, or choose a timing model that needs no gyro (envelope or stamp)",
+        remedy="timing",
+    )
+
+
 def check_pairs(
     source: str | Path,
     *,

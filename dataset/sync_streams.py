@@ -134,7 +134,7 @@ def angle_track(
     """The rotation source's angles in camera axes on the host timeline.
 
     An IMU's bias is its mean rate over ``bias_window_s`` (the frames' exposure span,
-    :func:`lbds.dataset.gyro_alignment.frames_window`, as export removes it).
+    :func:`lbds.dataset.rotation_bias.frames_window`, as export removes it).
 
     Raises:
         CalibrationMissing: the calibration has no rotation for its axes.

@@ -42,7 +42,7 @@ from lbds.dataset.exposure_motion import (
     plane_depths,
     robot_exposure_motion,
 )
-from lbds.dataset.gyro_alignment import frames_window, without_mean_rate
+from lbds.dataset.rotation_bias import frames_window, without_mean_rate
 from lbds.dataset.timeline import Timeline, iter_images
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.camera import Camera
@@ -151,7 +151,7 @@ def _gyro_track(recording: Path, timeline: Timeline, notes: list[str]) -> tuple[
     the FOG, else the 3DM-GX1, else the only ``sensor_msgs/msg/Imu`` topic, or the sync's),
     turned into camera axes by its ``R_camera_<stream>``: the FOG's integrated angles as they
     are, an IMU's rates less their mean over the frames' exposure span (the bias the sync
-    removes too: :func:`~lbds.dataset.gyro_alignment.gyro_bias` over the same span).
+    removes too: :func:`~lbds.dataset.rotation_bias.gyro_bias` over the same span).
 
     Raises:
         RecordingError: no rotation source, or too few of its samples.

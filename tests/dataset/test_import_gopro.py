@@ -455,3 +455,20 @@ def test_damaged_bytes_raise_only_input_errors(data: st.DataObject) -> None:
             parse_moov(bytes(damaged))
     except InputError as err:
         assert "\n" not in str(err)
+
+
+def test_sync_refuses_the_stabilised_clip_in_one_line_naming_iori(imported: Path) -> None:
+    """The camera stabilised the frames (IORI up to 19.4°): ``lbds sync`` refuses in one line
+    naming the stabilisation and its figure, not the missing lens calibration (which it also
+    lacks), and writes no sync file."""
+    out = imported.with_name("gopro.sync.json")
+    done = subprocess.run(
+        [LBDS, "sync", str(imported), "--out", str(out)],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 1
+    lines = [line for line in done.stderr.splitlines() if line.startswith("lbds: error:")]
+    assert len(lines) == 1, done.stderr
+    assert "stabilised in the camera" in lines[0]
+    assert "IORI turns the image up to 19.4°" in lines[0]
+    assert "calibration" not in lines[0] and not out.exists()

@@ -16,14 +16,9 @@ import pytest
 
 from lbds.dataset.camera_sync import SyncResult, synchronise
 from lbds.dataset.export import export_split
-from lbds.dataset.gyro_alignment import (
-    AngleTrack,
-    align_shift,
-    frames_window,
-    gyro_bias,
-    shift_coverage,
-)
+from lbds.dataset.gyro_alignment import AngleTrack, align_shift, shift_coverage
 from lbds.dataset.importers import import_recording
+from lbds.dataset.rotation_bias import frames_window, gyro_bias
 from lbds.schemas.errors import RecordingError
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.recording.streams import read_sensor_streams
