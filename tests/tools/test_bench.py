@@ -515,3 +515,259 @@ def test_workers_reuse_freed_frames_despite_dasks_malloc_trim_setting() -> None:
         assert took == ("True" if mode == "keep" else "None")
         faults[mode] = int(count)
     assert faults["dask"] > 2000 and faults["keep"] < 100
+
+
+# --- methods of yours kept apart, their faults in one line (lbds.tools.benchmark.isolation) ---
+
+FAULTY = """
+import os, sys, time
+import numpy as np
+from lbds.tools import restoration
+from lbds.tools.benchmark import method
+
+@method(track="blind")
+def raises(frame):
+    scale = 2
+    raise ValueError("boom")
+
+@method(track="blind")
+def exits(frame):
+    sys.exit(3)
+
+@method(track="blind")
+def dies(frame):
+    os._exit(7)
+
+@method(track="blind")
+def stuck(frame):
+    time.sleep(600)
+
+@method(track="blind")
+def scale255(frame):
+    return frame.image * 255
+
+@method(track="non-blind")
+def zero_psf(frame):
+    frame.psf[...] = 0
+    frame.image[...] = 0
+    return frame.image
+
+@method(track="non-blind", defaults={"nsr": 0.01})
+def mine(frame, *, nsr):
+    return restoration.wiener(frame.image, frame.psf[0, 0], nsr=nsr)
+"""
+
+
+@pytest.fixture
+def faulty(tmp_path: Path) -> Path:
+    path = tmp_path / "faulty.py"
+    path.write_text(FAULTY)
+    return path
+
+
+def _bench(split: Path, out: Path, *specs: str, **options: Any) -> Any:
+    return run_bench([split], methods=[], method_specs=list(specs), detectors=["fast"], out=out,
+                     scheduler="synchronous", frames=1, **options)  # fmt: skip
+
+
+def test_a_method_that_raises_or_exits_is_one_line_with_the_file_and_line(
+    rail: Path, faulty: Path, tmp_path: Path
+) -> None:
+    """Row Q: an exception, sys.exit(3) in the method or sys.exit(4) at its import: exit 1 and
+    one line naming the method, the frame and faulty.py:LINE; -v adds the traceback."""
+    split = rail / "Sp02.h5"
+    cases = {
+        "raises": rf"method raises failed on frame 0 of Sp02-000 at {faulty}:10: ValueError: boom",
+        "exits": rf"method exits failed on frame 0 of Sp02-000 at {faulty}:14: it called sys\.exit",
+        "dies": r"method dies ended its process on frame 0 of Sp02-000 \(exit status 7\)",
+    }
+    for name, message in cases.items():
+        with pytest.raises(ConfigError, match=message) as caught:
+            _bench(split, tmp_path / name, f"{faulty}:{name}")
+        assert name == "dies" or "Traceback" in "".join(caught.value.__notes__)
+    at_import = tmp_path / "exits_at_import.py"
+    at_import.write_text("import sys\n\nsys.exit(4)\n")
+    with pytest.raises(ConfigError, match=rf"importing {at_import} failed at {at_import}:3: it "
+                                          r"called sys.exit\(4\)"):  # fmt: skip
+        _bench(split, tmp_path / "import", f"{at_import}:deblur")
+    done = subprocess.run(
+        [LBDS, "-v", "bench", str(split), "--out", str(tmp_path / "cli"), "--methods", "",
+         "--method", f"{faulty}:raises", "--detectors", "fast", "--frames", "1",
+         "--scheduler", "synchronous"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 1 and lines[-1].startswith("lbds: error: method raises failed")
+    assert f'File "{faulty}", line 10, in raises' in done.stderr  # -v: the traceback before it
+
+
+def test_restored_frames_are_checked_with_the_methods_name() -> None:
+    """Row R: inf, NaN, uint8, complex, 0–255 floats and the wrong shape are refused by name;
+    a deconvolution's ringing beyond [0, 1] (median in range) is clipped, not refused."""
+    from lbds.tools.benchmark.isolation import checked_image
+
+    rng = np.random.default_rng(0)
+    image = rng.uniform(0.1, 0.9, (6, 8)).astype(np.float32)
+    nan = image.copy()
+    nan[2, 3] = np.nan
+    refused = {
+        r"returned 48 NaN or infinite values \(of 48\)": np.full((6, 8), np.inf),
+        "returned 1 NaN or infinite values": nan,
+        "returned uint8 values .* divide by 255": (image * 255).astype(np.uint8),
+        "returned complex64 values": image.astype(np.complex64),
+        "returned an image of median 1.*: not on the scale": image * 255,
+        r"returned a \(8, 6\) array for the \(6, 8\) frame 3 of s": image.T,
+        "returned bool values": image > 0.5,
+    }
+    for message, returned in refused.items():
+        with pytest.raises(ConfigError, match=f"method mine {message}"):
+            checked_image("mine", returned, shape=(6, 8), at="frame 3 of s")
+    ringing = (image - 0.5) * 6 + 0.5  # from -1.9 to 2.9, median 0.5
+    clipped = checked_image("mine", ringing, shape=(6, 8), at="frame 3 of s")
+    assert clipped.dtype == np.float32 and clipped.min() == 0 and clipped.max() == 1
+    np.testing.assert_array_equal(clipped, np.clip(ringing, 0, 1).astype(np.float32))
+
+
+def test_a_0_255_method_is_refused_and_wild_built_ins_are_not(
+    rail: Path, faulty: Path, tmp_path: Path
+) -> None:
+    """Row R end to end (it scored FD-AROC 0.0 with exit 0); Wiener at nsr 1e-8 rings to ±11
+    around a median of 0.5 and is scored as before."""
+    with pytest.raises(ConfigError, match="method scale255 returned an image of median 1"):
+        _bench(rail / "Sp05.h5", tmp_path / "rep", f"{faulty}:scale255")
+    run = run_bench([rail / "Sp05.h5"], methods=["wiener"], detectors=["fast"], frames=1,
+                    out=tmp_path / "wild", scheduler="synchronous",
+                    params={"wiener": {"nsr": 1e-8}})  # fmt: skip
+    assert 0 <= run.results["splits"]["Sp05"]["detectors"]["fast"]["wiener"]["fd_aroc"] <= 1
+
+
+def test_a_method_writing_into_its_inputs_changes_no_other_methods_score(
+    rail: Path, faulty: Path, tmp_path: Path
+) -> None:
+    """Row S: zero_psf zeroes frame.psf and frame.image in place; mine after it (Wiener with
+    the PSF, as the built-in) scores as the built-in Wiener does. A built-in gets copies too."""
+    from lbds.tools.benchmark.isolation import call_method
+    from lbds.tools.benchmark.registry import Method, MethodInput
+
+    run = run_bench([rail / "Sp05.h5"], methods=["wiener"], detectors=["fast"], frames=1,
+                    method_specs=[f"{faulty}:zero_psf", f"{faulty}:mine"], out=tmp_path / "rep",
+                    scheduler="synchronous")  # fmt: skip
+    cells = run.results["splits"]["Sp05"]["detectors"]["fast"]
+    assert list(cells) == ["wiener", "zero_psf", "mine"]
+    for score in ("fd_aroc", "min_dist", "psnr", "ssim", "roc"):
+        assert cells["mine"][score] == cells["wiener"][score], score
+    assert cells["zero_psf"]["fd_aroc"] < cells["mine"]["fd_aroc"]
+
+    def overwrite(frame: MethodInput) -> np.ndarray:
+        frame.psf[...] = 0
+        return frame.image
+
+    psf = np.ones((1, 1, 3, 3), np.float32) / 9
+    given = MethodInput(np.zeros((4, 4), np.float32), psf=psf, psf_centers=np.zeros((1, 1, 2)))
+    call_method(Method("w", "non-blind", overwrite), given, {}, timeout_s=10)
+    assert psf.sum() == pytest.approx(1.0)
+
+
+def test_a_stuck_method_is_stopped_after_its_time_limit_in_a_dask_worker(
+    rail: Path, faulty: Path, tmp_path: Path
+) -> None:
+    """Item 2: --method-timeout 2 ends a method sleeping 600 s on its first frame; through a
+    local Dask cluster the only line on stderr is lbds's (a worker's error would be logged
+    there with its traceback); the method's process is gone."""
+    done = subprocess.run(
+        [LBDS, "bench", str(rail / "Sp02.h5"), "--out", str(tmp_path / "rep"), "--methods",
+         "none", "--method", f"{faulty}:stuck", "--detectors", "fast", "--frames", "1",
+         "--workers", "1", "--method-timeout", "2"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines() == [
+        "lbds: error: method stuck was stopped on frame 0 of Sp02-000: still running after 2 s "
+        "(--method-timeout S sets the limit per frame)"
+    ]
+    assert not _method_processes()
+
+
+def _method_processes() -> list[str]:
+    """The running processes of methods (:mod:`lbds.tools.benchmark.isolation`)."""
+    found = []
+    for path in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if b"isolation as i; i.serve" in path.read_bytes():
+                found.append(path.parent.name)
+        except OSError:  # it ended meanwhile
+            continue
+    return found
+
+
+# --- the cache checked on reading (lbds.tools.benchmark.cache) --------------------------------
+
+
+def _scores(document: Any) -> Any:
+    """A results document's splits without the times (a recomputed unit takes its own)."""
+    if isinstance(document, dict):
+        return {k: _scores(v) for k, v in document.items() if k not in ("seconds_per_frame", "run")}
+    return document
+
+
+def test_a_damaged_or_changed_cache_entry_is_computed_again_and_counted(
+    rail: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Row T: null, [1,2], a NaN fd_aroc, "frames": "x", "frames": [] (each with its hash made
+    anew), a changed value (the hash no longer matches), cut JSON and 100000-deep JSON each give
+    the first run's results again, that one unit recomputed and counted, the reason logged; the
+    CLI says so in one warning and in its summary."""
+    from lbds.tools.benchmark.cache import content_hash
+
+    out = tmp_path / "rep"
+    options: dict[str, Any] = {"methods": ["none"], "detectors": ["fast"], "out": out,
+                               "scheduler": "synchronous", "frames": 2, "batch": 1}  # fmt: skip
+    first = run_bench([rail / "Sp02.h5"], **options)
+    entries = sorted((out / ".cache").glob("*.json"))
+    assert first.computed == 2 and len(entries) == 2
+    good = json.loads(entries[0].read_text())
+    assert "content_hash" in good
+
+    def changed(entry: dict[str, Any], value: float, *, rehash: bool) -> str:
+        entry = json.loads(json.dumps(entry))
+        entry["frames"][0]["detectors"]["fast"]["fd_aroc"] = value
+        return json.dumps({**entry, "content_hash": content_hash(entry)} if rehash else entry)
+
+    def rehashed(entry: dict[str, Any]) -> str:
+        return json.dumps({**entry, "content_hash": content_hash(entry)})
+
+    damage = {
+        "null": ("null", "a JSON NoneType, not a record"),
+        "list": ("[1, 2]", "a JSON list, not a record"),
+        "nan": (changed(good, float("nan"), rehash=True), "fast: fd_aroc nan is not in [0, 1]"),
+        "frames x": (rehashed({**good, "frames": "x"}), "frames is not a list of the unit's 1"),
+        "frames []": (rehashed({**good, "frames": []}), "frames is not a list of the unit's 1"),
+        "changed": (changed(good, 0.99, rehash=False), "does not match its content_hash"),
+        "cut": (entries[0].read_text()[:100], "unreadable (JSONDecodeError)"),
+        "deep": ("[" * 100_000 + "]" * 100_000, "unreadable (RecursionError)"),
+    }
+    for case, (text, reason) in damage.items():
+        entries[0].write_text(text)
+        with caplog.at_level("WARNING"):
+            caplog.clear()
+            again = run_bench([rail / "Sp02.h5"], **options)
+        assert (again.computed, again.rejected) == (1, 1), case
+        assert _scores(again.results) == _scores(first.results), case
+        assert again.results["run"]["units_cache_rejected"] == 1
+        assert [r.getMessage() for r in caplog.records if reason in r.getMessage()], case
+    fresh = json.loads(entries[0].read_text())  # stored afresh
+    assert fresh["content_hash"] == content_hash(fresh)
+    assert fresh["frames"][0]["detectors"] == good["frames"][0]["detectors"]
+    entries[1].write_text(changed(json.loads(entries[1].read_text()), 0.5, rehash=False))
+    done = subprocess.run(
+        [LBDS, "bench", str(rail / "Sp02.h5"), "--out", str(out), "--methods", "none",
+         "--detectors", "fast", "--scheduler", "synchronous", "--frames", "2", "--batch", "1"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    warning = done.stderr.strip().splitlines()
+    assert len(warning) == 1 and "1 cache entry did not check and is computed again" in warning[0]
+    assert "does not match its content_hash" in warning[0] and entries[1].name in warning[0]
+    assert "2 work units (1 computed, 1 of which replace damaged cache entries, 1 cached)" in (
+        " ".join(done.stdout.split())
+    )

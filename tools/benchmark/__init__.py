@@ -14,9 +14,10 @@ and the gyro-aided and blind baselines), :mod:`~lbds.tools.benchmark.methods` (t
 and the option checks), :mod:`~lbds.tools.benchmark.plan` (splits, partners and frames cut into
 work units), :mod:`~lbds.tools.benchmark.units` (one unit: deblur, FD-AROC, quality),
 :mod:`~lbds.tools.benchmark.cache` (cache keys and entries), :mod:`~lbds.tools.benchmark.execute`
-(Dask or synchronous execution, :func:`run_bench`). The algorithms live elsewhere: deblurring
-and registration in :mod:`lbds.tools.restoration`, the metrics in :mod:`lbds.tools.metrics`;
-the split files are read only through :mod:`lbds.dataset.split`.
+(Dask or synchronous execution, :func:`run_bench`), :mod:`~lbds.tools.benchmark.isolation`
+(methods of yours in their own processes, time limits, their output checked). The algorithms
+live elsewhere: deblurring and registration in :mod:`lbds.tools.restoration`, the metrics in
+:mod:`lbds.tools.metrics`; the split files are read only through :mod:`lbds.dataset.split`.
 
 Conventions (the README's "lbds bench" section repeats them for users):
 
@@ -32,6 +33,12 @@ Conventions (the README's "lbds bench" section repeats them for users):
   ``gyro-rl`` (gyro-aided) and ``blind-rl`` (blind) (:mod:`~lbds.tools.benchmark.builtin`).
   Parameters: each method's defaults, overridden per method by ``params``; the run's
   ``method_info`` records every method's name, version, track, origin and parameters.
+* **Isolation.** A method of yours (``--method``, an entry point) runs in a process of its own
+  with a copy of each frame and a time limit per frame (``method_timeout_s``, default 600 s);
+  a built-in gets copies of its arrays. An exception, ``sys.exit`` or a dead process is one
+  line naming the method, the frame and the ``file:line`` of the raise; a returned frame must
+  have the frame's shape, real float values, all finite, on the scale ``[0, 1]`` (its median
+  within 0.25 of it) (:mod:`~lbds.tools.benchmark.isolation`).
 * **Multi-image.** ``mid`` defaults to multi-frame Richardson–Lucy (``mode="rl"``, 30
   iterations, :func:`lbds.tools.restoration.multi_image`): the thesis's two frames, R-L's
   positivity as the regulariser. ``mode="select"`` is the thesis's own per-frequency selection
@@ -74,7 +81,10 @@ Conventions (the README's "lbds bench" section repeats them for users):
 * **Cache.** Each unit's result is stored as ``<out>/.cache/<key>.json``; the key hashes the
   split file's path, size and modification time (and the partner split's), the sequence, the
   frame indices, the method and its parameters, the detectors, the thresholds and the lbds
-  version, so a rerun computes only the units whose inputs changed.
+  version, so a rerun computes only the units whose inputs changed. Each entry carries the
+  SHA-256 of its content and is checked on reading: one that does not parse into the unit's
+  record, or whose content changed, is computed again, counted (``units_cache_rejected``) and
+  named in one warning.
 * **Scheduler.** ``None``: a ``dask.distributed.LocalCluster`` of processes with one thread each
   (``workers`` of them, default the number of cores); ``"tcp://host:port"``: an existing Dask
   scheduler; ``"synchronous"``: every unit in this process, one after the other (debugging).

@@ -19,10 +19,11 @@ from typing import Any
 import cv2
 
 from lbds.schemas import lbds_version
-from lbds.schemas.errors import ConfigError
+from lbds.schemas.errors import ConfigError, LbdsError
 from lbds.schemas.outputs import create_folder
 from lbds.tools import restoration
 from lbds.tools.benchmark.cache import load_cached, store
+from lbds.tools.benchmark.isolation import DEFAULT_TIMEOUT_S, close_method_processes
 from lbds.tools.benchmark.methods import check_detectors, method_params, resolve_methods
 from lbds.tools.benchmark.plan import Unit, plan_units
 from lbds.tools.benchmark.units import group_units, run_units
@@ -74,12 +75,22 @@ def keep_freed_memory() -> bool:
     return bool(ok)
 
 
+def _run_group(group: Sequence[Unit], method_timeout_s: float) -> list[dict[str, Any]]:
+    """:func:`run_units`, an :class:`LbdsError` returned as ``{"failure": error}`` (raised by
+    the client; raised in a Dask worker, it would also be logged there, traceback and all)."""
+    try:
+        return run_units(group, method_timeout_s=method_timeout_s)
+    except LbdsError as err:
+        return [{"key": group[0].key, "failure": err}]
+
+
 def _execute(
     todo: Sequence[Unit],
     *,
     scheduler: str | None,
     workers: int | None,
     threads: int | None,
+    method_timeout_s: float,
     on_result: Callable[[dict[str, Any]], None],
 ) -> dict[str, Any]:
     """Run the units; returns the scheduler's description for the run info."""
@@ -89,9 +100,12 @@ def _execute(
     if scheduler == SYNCHRONOUS:
         if threads is not None:
             _worker_setup(threads)
-        for group in groups:
-            for result in run_units(group):
-                on_result(result)
+        try:
+            for group in groups:
+                for result in _run_group(group, method_timeout_s):
+                    on_result(result)
+        finally:
+            close_method_processes()
         return {"scheduler": SYNCHRONOUS, "workers": 1}
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -117,7 +131,8 @@ def _execute(
     try:
         client.run(_worker_setup, threads or 1)
         futures = [
-            client.submit(run_units, g, key=f"lbds-units-{g[0].key}", pure=False) for g in groups
+            client.submit(_run_group, g, method_timeout_s, key=f"lbds-units-{g[0].key}", pure=False)
+            for g in groups
         ]
         for future in as_completed(futures):
             for result in future.result():
@@ -139,6 +154,7 @@ class BenchRun:
         computed: units computed (the rest came from the cache).
         seconds: wall time of the run.
         files: the report files written.
+        rejected: cache entries found but not used (damaged or changed; computed again).
     """
 
     results: dict[str, Any]
@@ -146,6 +162,7 @@ class BenchRun:
     computed: int
     seconds: float
     files: list[Path] = field(default_factory=list)
+    rejected: int = 0
 
 
 def run_bench(
@@ -165,6 +182,7 @@ def run_bench(
     cap_radius: bool = True,
     protocol: str = "lbds",
     threads: int | None = None,
+    method_timeout_s: float = DEFAULT_TIMEOUT_S,
     progress: Progress | None = None,
 ) -> BenchRun:
     """Run the benchmark and write the report (:mod:`lbds.tools.report`) into ``out``.
@@ -190,10 +208,14 @@ def run_bench(
             counting), :mod:`lbds.tools.metrics.fdaroc`.
         threads: OpenCV and FFT threads per worker; None: 1 per worker of a cluster, and in
             ``"synchronous"`` the FFTs' own setting (``LBDS_THREADS``, else all cores).
+        method_timeout_s: the time limit of one frame of a method of yours, seconds
+            (:mod:`~lbds.tools.benchmark.isolation`).
         progress: called as ``progress(done, total)`` as units finish (cached ones first).
 
     Raises:
-        ConfigError: a bad option. SplitError: a missing or broken split or partner.
+        ConfigError: a bad option, or a method failed, overran its time limit or returned no
+            image in [0, 1] (one line naming it; its traceback, if any, as the error's note).
+        SplitError: a missing or broken split or partner.
     """
     from lbds.tools import report
 
@@ -207,6 +229,8 @@ def run_bench(
         raise ConfigError(f"--workers {workers}: need at least 1")
     if threads is not None and threads < 1:
         raise ConfigError(f"--threads {threads}: need at least 1")
+    if not (math.isfinite(method_timeout_s) and method_timeout_s > 0):
+        raise ConfigError(f"--method-timeout {method_timeout_s}: give seconds above 0")
     units, info = plan_units(
         [Path(p) for p in splits],
         methods=chosen_methods,
@@ -223,17 +247,29 @@ def run_bench(
     cache = create_folder(out_dir / ".cache")
     results: dict[str, dict[str, Any]] = {}
     todo: list[Unit] = []
+    rejected: list[str] = []
     for unit in units:
-        cached = load_cached(cache, unit)
+        cached, problem = load_cached(cache, unit)
         if cached is None:
             todo.append(unit)
+            if problem is not None:
+                rejected.append(problem)
         else:
             results[unit.key] = cached
+    if rejected:
+        log.warning(
+            "bench: %d cache entr%s did not check and %s computed again (first: %s)",
+            len(rejected), "y" if len(rejected) == 1 else "ies",
+            "is" if len(rejected) == 1 else "are", rejected[0],
+        )  # fmt: skip
     total = len(units)
     if progress is not None:
         progress(len(results), total)
 
     def on_result(result: dict[str, Any]) -> None:
+        failure = result.get("failure")
+        if isinstance(failure, LbdsError):
+            raise failure
         store(cache, result)
         results[result["key"]] = result
         if progress is not None:
@@ -241,7 +277,12 @@ def run_bench(
 
     log.info("bench: %d units, %d cached, %d to compute", total, total - len(todo), len(todo))
     described = _execute(
-        todo, scheduler=scheduler, workers=workers, threads=threads, on_result=on_result
+        todo,
+        scheduler=scheduler,
+        workers=workers,
+        threads=threads,
+        method_timeout_s=method_timeout_s,
+        on_result=on_result,
     )
     seconds = time.perf_counter() - start
     run_info = {
@@ -278,9 +319,11 @@ def run_bench(
         "units": total,
         "units_computed": len(todo),
         "units_cached": total - len(todo),
+        "units_cache_rejected": len(rejected),
         "seconds": round(seconds, 3),
         **described,
     }
     document = report.build_results([results[u.key] for u in units], info, run_info)
     files = report.write_report(document, [results[u.key] for u in units], out_dir)
-    return BenchRun(document, total, len(todo), time.perf_counter() - start, files)
+    seconds = time.perf_counter() - start
+    return BenchRun(document, total, len(todo), seconds, files, rejected=len(rejected))

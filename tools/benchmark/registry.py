@@ -43,6 +43,7 @@ import importlib.metadata
 import importlib.util
 import logging
 import sys
+import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -223,18 +224,35 @@ def load_method(spec: str) -> Method:
             sys.modules[module_name] = module
             try:
                 loader_spec.loader.exec_module(module)
-            except Exception as err:
+            except (Exception, SystemExit) as err:
                 del sys.modules[module_name]
-                raise ConfigError(f"--method {spec}: importing {path} failed: {err}") from err
+                raise _import_failed(spec, str(path), err) from err
     else:
         try:
             module = importlib.import_module(target)
         except ImportError as err:
             raise ConfigError(f"--method {spec}: cannot import {target} ({err})") from err
+        except (Exception, SystemExit) as err:
+            raise _import_failed(spec, target, err) from err
     function = getattr(module, attribute, None)
     if function is None:
         raise ConfigError(f"--method {spec}: {target} has no {attribute}")
     return method_from_function(function, name=None, origin=spec, spec=spec)
+
+
+def _import_failed(spec: str, what: str, err: BaseException) -> ConfigError:
+    """One line for an error raised while importing a method's module: the ``file:line`` of the
+    raise in the module (else the innermost frame); the traceback as the error's note."""
+    frames = traceback.extract_tb(err.__traceback__)
+    place = frames[-1] if frames else None
+    located = f" at {place.filename}:{place.lineno}" if place is not None else ""
+    if isinstance(err, SystemExit):
+        problem = f"it called sys.exit({err.code!r})"
+    else:
+        problem = " ".join(f"{type(err).__name__}: {err}".split())[:300]
+    error = ConfigError(f"--method {spec}: importing {what} failed{located}: {problem}")
+    error.add_note("".join(traceback.format_exception(err)))
+    return error
 
 
 def available_methods() -> dict[str, Method]:

@@ -2,7 +2,9 @@
 
 A unit reads its frames through the split loader, restores them with its method
 (:mod:`lbds.tools.restoration`, the multi-image partner registered by
-:mod:`lbds.tools.restoration.registration`), clips the result to ``[0, 1]`` and scores it with
+:mod:`lbds.tools.restoration.registration`; a method of yours in its own process,
+:mod:`~lbds.tools.benchmark.isolation`), checks the result and clips it to ``[0, 1]``
+(:func:`~lbds.tools.benchmark.isolation.checked_image`) and scores it with
 :mod:`lbds.tools.metrics`; only numbers and thumbnails come back (package docstring).
 """
 
@@ -25,6 +27,13 @@ from lbds.dataset.split import Sequence as SplitSequence
 from lbds.schemas.errors import ConfigError, SplitError
 from lbds.tools import restoration
 from lbds.tools.arrays import AnyFloatArray, FloatArray, as_unit_float
+from lbds.tools.benchmark.isolation import (
+    DEFAULT_TIMEOUT_S,
+    call_method,
+    checked_image,
+    prepare_method,
+    where,
+)
 from lbds.tools.benchmark.plan import Unit, partner_frame
 from lbds.tools.benchmark.registry import (
     REFERENCE_TRACK,
@@ -97,17 +106,18 @@ def _method_input(method: Method, frame: Frame, seq: SplitSequence, split: Split
 
 
 def _deblur(
-    unit: Unit, frame: Frame, seq: SplitSequence, split: Split, params: Mapping[str, Any]
-) -> AnyFloatArray:
-    """``frame`` restored by the unit's (single-frame) method."""
+    unit: Unit,
+    frame: Frame,
+    seq: SplitSequence,
+    split: Split,
+    params: Mapping[str, Any],
+    *,
+    timeout_s: float,
+) -> Any:
+    """``frame`` restored by the unit's (single-frame) method, as it returned it."""
     method = _method(unit.method, unit.method_spec)
-    restored = np.asarray(method.function(_method_input(method, frame, seq, split), **params))
-    if restored.shape != frame.blurred.shape:
-        raise ConfigError(
-            f"method {unit.method} returned a {restored.shape} image for a {frame.blurred.shape} "
-            "frame; return the frame's shape"
-        )
-    return restored
+    given = _method_input(method, frame, seq, split)
+    return call_method(method, given, params, timeout_s=timeout_s)
 
 
 def _gyro(
@@ -178,7 +188,7 @@ def _deblur_mid(unit: Unit, split: Split, frame: Frame, params: Mapping[str, Any
         second = _register_by_gyro(
             _as_unit_float(other.blurred), image, frame, other, seq, split.calibration
         )
-    psf_a, psf_b = np.asarray(frame.psf), np.asarray(other.psf)
+    psf_a, psf_b = np.array(frame.psf), np.array(other.psf)  # copies, as every method gets
     if psf_a.shape[:2] != psf_b.shape[:2]:
         raise SplitError(
             f"{split.path}: {frame.sequence} frame {frame.index} has a {psf_a.shape[:2]} PSF grid, "
@@ -272,15 +282,26 @@ def group_units(units: Sequence[Unit]) -> list[list[Unit]]:
     return list(groups.values())
 
 
-def run_units(units: Sequence[Unit]) -> list[dict[str, Any]]:
+def run_units(
+    units: Sequence[Unit], *, method_timeout_s: float = DEFAULT_TIMEOUT_S
+) -> list[dict[str, Any]]:
     """:func:`run_unit` for units of one split, sequence and frames (:func:`group_units`).
 
     Each frame (its sharp reference, corners and the reference's SSIM statistics) is read and
     prepared once and then restored by every unit's method, so a group costs one read per frame
     instead of one per method. The results are the same as running the units one by one.
 
+    Args:
+        units: the group.
+        method_timeout_s: the time limit of one frame of a method of yours, seconds
+            (:mod:`~lbds.tools.benchmark.isolation`).
+
     Returns:
         One result per unit, in order.
+
+    Raises:
+        ConfigError: a method failed, overran the limit or returned no image in [0, 1] (one
+            line naming it; the traceback, if any, as the error's note).
     """
     if not units:
         return []
@@ -299,13 +320,16 @@ def run_units(units: Sequence[Unit]) -> list[dict[str, Any]]:
         reference = SsimReference(frame.sharp) if frame.sharp is not None else None
         for u, unit in enumerate(units):
             params = dict(unit.params)
+            prepare_method(_method(unit.method, unit.method_spec), timeout_s=method_timeout_s)
             start = time.perf_counter()
             if unit.method == "mid" and unit.method_spec is None:
-                restored = _deblur_mid(unit, split, frame, params)
+                returned: Any = _deblur_mid(unit, split, frame, params)
             else:
-                restored = _deblur(unit, frame, seq, split, params)
+                returned = _deblur(unit, frame, seq, split, params, timeout_s=method_timeout_s)
             seconds = time.perf_counter() - start
-            restored = np.clip(restored, 0.0, 1.0).astype(np.float32, copy=False)
+            restored = checked_image(
+                unit.method, returned, shape=frame.blurred.shape, at=where(frame.sequence, index)
+            )
             # the sharp reference is scored as a frame without blur, and not against itself
             is_reference = _method(unit.method, unit.method_spec).track == REFERENCE_TRACK
             blur_px = 0.0 if is_reference else frame.blur_px

@@ -1,5 +1,6 @@
 """Commands on splits and recordings for people: ``bench`` and ``view``."""
 
+import logging
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -10,7 +11,10 @@ from lbds.tools.cli.app import app, console, new_progress
 from lbds.tools.cli.options import (
     at_least_one,
     port_number,
+    positive_finite,
 )
+
+log = logging.getLogger(__name__)
 
 
 @app.command("bench")
@@ -71,10 +75,20 @@ def bench_command(
             "capped) or 'thesis' (every detection in the full circle, as §3.4.1)."
         ),
     ] = "lbds",
+    method_timeout: Annotated[
+        float | None,
+        typer.Option(
+            "--method-timeout",
+            metavar="S",
+            help="Seconds a method of yours may take per frame before it is stopped (default 600).",
+            callback=positive_finite("seconds"),
+        ),
+    ] = None,
 ) -> None:
     """Deblur every split with every method, score every detector: FD-AROC tables and a report."""
-    from lbds.schemas.errors import ConfigError
+    from lbds.schemas.errors import ConfigError, LbdsError
     from lbds.tools.benchmark import parse_param, run_bench
+    from lbds.tools.benchmark.isolation import DEFAULT_TIMEOUT_S
 
     if list_methods:
         _print_methods(method or [])
@@ -90,25 +104,32 @@ def bench_command(
         overrides.setdefault(name, {})[key] = value
     with new_progress() as bar:
         task = bar.add_task("bench", total=None)
-        run = run_bench(
-            splits,
-            methods=methods.split(","),
-            method_specs=method or [],
-            detectors=detectors.split(","),
-            out=out,
-            params=overrides,
-            scheduler=scheduler,
-            workers=workers,
-            frames=frames,
-            batch=batch,
-            thresholds=thresholds,
-            protocol=protocol,
-            threads=threads,
-            progress=lambda done, total: bar.update(task, completed=done, total=total),
-        )
+        try:
+            run = run_bench(
+                splits,
+                methods=methods.split(","),
+                method_specs=method or [],
+                detectors=detectors.split(","),
+                out=out,
+                params=overrides,
+                scheduler=scheduler,
+                workers=workers,
+                frames=frames,
+                batch=batch,
+                thresholds=thresholds,
+                protocol=protocol,
+                threads=threads,
+                method_timeout_s=DEFAULT_TIMEOUT_S if method_timeout is None else method_timeout,
+                progress=lambda done, total: bar.update(task, completed=done, total=total),
+            )
+        except LbdsError as err:  # a method's traceback: with -v, before its one line
+            for note in getattr(err, "__notes__", ()):
+                log.info("%s", note.rstrip())
+            raise
+    rejected = f", {run.rejected} of which replace damaged cache entries" if run.rejected else ""
     console.print(
-        f"{run.units} work units ({run.computed} computed, {run.units - run.computed} cached) "
-        f"in {run.seconds:.1f} s; report: {out / 'index.html'}"
+        f"{run.units} work units ({run.computed} computed{rejected}, "
+        f"{run.units - run.computed} cached) in {run.seconds:.1f} s; report: {out / 'index.html'}"
     )
 
 
