@@ -1,8 +1,19 @@
-"""Accuracy of ``lbds calibrate`` on the virtual rig, and of sync and PSFs on a calibrated lens.
+"""Accuracy of ``lbds calibrate`` on the virtual rig, and of sync and PSFs on a calibrated lens;
+the coverage of the σ it prints, on EuRoC's imu_april and on the virtual rig.
 
     .venv/bin/python bench/calibration_accuracy.py [--lenses pinhole,radtan,fisheye] [--seeds 1]
         [--duration 60] [--readout 0.02] [--mounting-error 3] [--rig-seed 5]
-        [--sensorhex-duration 12] [--grid 5x7] [--keep DIR]
+        [--sensorhex-duration 12 (0: none)] [--grid 5x7] [--keep DIR] [--subsets 20] [--no-rig]
+
+σ coverage (issue 23), printed as the share of cases within 2σ (target: 90 % or more):
+
+* EuRoC cam0 (``tests/data/fixtures/euroc-imu-april``), ``--subsets`` random subsets of 300 of
+  its 1416 views, each calibrated as ``lbds calibrate camera`` does (60 views chosen): fx, fy,
+  cx, cy against the calibration from 300 views spread over all of them;
+* the camera–IMU rotation (published intrinsics) on random halves of the views and on windows of
+  30 % of the run, about each camera axis, against the whole run's;
+* the virtual rig: over every lens and ``--seeds``, the intrinsics and both gyros' rotations
+  against the truth (give ten seeds or more for a figure that means something).
 
 Per lens and seed, as a user would with a real rig, through the command line:
 
@@ -62,6 +73,10 @@ from lbds.schemas.recording.streams import read_sensor_streams
 from lbds.schemas.topics import META_CALIBRATION, META_RUN
 
 LBDS = str(Path(sys.executable).with_name("lbds"))
+FIXTURE = Path(__file__).resolve().parents[1] / "tests/data/fixtures/euroc-imu-april"
+EUROC_TARGET = "aprilgrid:6x6:0.088:0.3"
+#: Views drawn for each EuRoC subset (of 1416).
+EUROC_SUBSET_VIEWS = 300
 GYROS = {"fog": "/fog", "imu": "/imu/raw"}
 SAMPLES = 65
 
@@ -119,7 +134,16 @@ def calibrate(
          camera_file, "--line-delay", args.readout / height)  # fmt: skip
     estimated = yaml.safe_load(camera_file.read_text())
     K, K_true = np.asarray(estimated["camera_matrix"]), np.asarray(true["camera_matrix"])
-    figures = {
+    sigma = estimated["intrinsics_sigma"]
+    truth_values = (K_true[0, 0], K_true[1, 1], K_true[0, 2], K_true[1, 2])
+    values = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    z = {
+        f"z_{name}": (value - true_value) / sigma[name]
+        for name, value, true_value in zip(
+            ("fx", "fy", "cx", "cy"), values, truth_values, strict=True
+        )
+    }
+    figures = z | {
         "fx_%": 100 * (K[0, 0] / K_true[0, 0] - 1),
         "fy_%": 100 * (K[1, 1] / K_true[1, 1] - 1),
         "cx_px": K[0, 2] - K_true[0, 2],
@@ -135,6 +159,11 @@ def calibrate(
         result = yaml.safe_load(out.read_text())
         bias = np.asarray(result["gyro_bias_rad_s"]) - truth["sensors"][name]["gyro_bias_rad_s"]
         scale = 3600.0 if name == "fog" else 1.0  # deg/h for the FOG, deg/s for the GX1
+        error = Rotation.from_matrix(
+            np.asarray(result[f"R_camera_{name}"]) @ np.asarray(true[f"R_camera_{name}"]).T
+        ).as_rotvec(degrees=True)  # camera axes
+        for axis, e, s_deg in zip("xyz", error, result["rotation_sigma_deg"], strict=True):
+            figures[f"z_R_{name}_{axis}"] = e / s_deg
         figures |= {
             f"R_{name}_deg": rotation_error_deg(
                 result[f"R_camera_{name}"], true[f"R_camera_{name}"]
@@ -196,6 +225,87 @@ def sensorhex(
     }
 
 
+def coverage_line(label: str, z: dict[str, list[float]]) -> str:
+    """``label: within 2σ fx 95 % (19/20) …`` from each quantity's errors over σ."""
+    parts = []
+    for name, values in z.items():
+        inside = int(np.sum(np.abs(values) <= 2.0))
+        parts.append(f"{name} {100 * inside / len(values):.0f} % ({inside}/{len(values)})")
+    return f"{label}: within 2σ " + ", ".join(parts)
+
+
+def euroc_coverage(fixture: Path, subsets: int, seed: int) -> None:
+    """σ coverage on real footage (module docstring): intrinsics over random view subsets
+    against the 300-view calibration; the camera–IMU rotation over random view subsets and
+    over windows of the run against the whole run's, with the published intrinsics."""
+    from lbds.dataset.calibration.camera_imu import calibrate_camera_gyro
+    from lbds.dataset.calibration.camera_imu_inputs import csv_inputs
+    from lbds.dataset.calibration.intrinsics import calibrate_intrinsics
+    from lbds.dataset.calibration.view_poses import view_poses
+
+    rng = np.random.default_rng(seed)
+    inputs = csv_inputs(
+        fixture / "cam0_aprilgrid.csv.gz", fixture / "imu0.csv.gz", target=EUROC_TARGET
+    )
+    views, size, names = inputs.views, (752, 480), ("fx", "fy", "cx", "cy")
+
+    def intrinsics(chosen: list[Any], most: int) -> tuple[Any, Any]:
+        result = calibrate_intrinsics(chosen, image_size=size, max_views=most)
+        K = result.camera.camera_matrix
+        return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), np.array(
+            [result.sigma[n] for n in names]
+        )
+
+    began = time.perf_counter()
+    reference, _ = intrinsics(views, 300)
+    z: dict[str, list[float]] = {n: [] for n in names}
+    for _ in range(subsets):
+        pick = np.sort(rng.choice(len(views), EUROC_SUBSET_VIEWS, replace=False))
+        value, sigma = intrinsics([views[i] for i in pick], 60)
+        for n, e, s_ in zip(names, value - reference, sigma, strict=True):
+            z[n].append(e / s_)
+    print(
+        coverage_line(
+            f"EuRoC cam0, {subsets} random subsets of {EUROC_SUBSET_VIEWS} of {len(views)} views "
+            "(60 used), against the 300-view calibration",
+            z,
+        )
+    )
+    camera = Camera.from_calibration(published_camera(fixture))
+    poses = view_poses(views, camera, origin_ns=inputs.gyro.origin_ns, times_s=inputs.view_times_s)
+    gyro = (inputs.gyro.t_s, inputs.gyro.omega)
+    whole = calibrate_camera_gyro(poses.t_s, poses.R_target_camera, *gyro)
+    n = poses.t_s.size
+    window = int(0.3 * n)
+    picks = {
+        "random halves of the views": lambda: np.sort(rng.choice(n, n // 2, replace=False)),
+        "windows of 30 % of the run": lambda: np.arange(window) + rng.integers(0, n - window),
+    }
+    for label, pick_of in picks.items():
+        z_r: dict[str, list[float]] = {f"R about {a}": [] for a in "xyz"}
+        for _ in range(subsets):
+            pick = pick_of()
+            fit = calibrate_camera_gyro(poses.t_s[pick], poses.R_target_camera[pick], *gyro)
+            error = Rotation.from_matrix(fit.R_camera_gyro @ whole.R_camera_gyro.T)
+            errors = error.as_rotvec(degrees=True)  # camera axes
+            for key, e, s_ in zip(z_r, errors, fit.rotation_sigma_deg, strict=True):
+                z_r[key].append(e / s_)
+        print(coverage_line(f"EuRoC camera-imu, {subsets} {label}, against the whole run's", z_r))
+    print(f"(EuRoC coverage in {time.perf_counter() - began:.0f} s)")
+
+
+def published_camera(fixture: Path) -> dict[str, Any]:
+    """EuRoC's published cam0 calibration as a calibration file's fields."""
+    sensor = yaml.safe_load((fixture / "cam0_sensor.yaml").read_text().replace("%YAML:1.0", ""))
+    fu, fv, cu, cv = sensor["intrinsics"]
+    return {
+        "camera_matrix": [[fu, 0.0, cu], [0.0, fv, cv], [0.0, 0.0, 1.0]],
+        "distortion": sensor["distortion_coefficients"],
+        "lens_model": "radtan",
+        "image_size": sensor["resolution"],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--lenses", default="pinhole,radtan,fisheye")
@@ -207,7 +317,14 @@ def main() -> None:
     parser.add_argument("--sensorhex-duration", type=float, default=12.0)
     parser.add_argument("--grid", default="5x7")
     parser.add_argument("--keep", type=Path, help="keep the runs and calibration files here")
+    parser.add_argument("--subsets", type=int, default=20, help="EuRoC view subsets (0: none)")
+    parser.add_argument("--fixture", type=Path, default=FIXTURE)
+    parser.add_argument("--no-rig", action="store_true", help="only the EuRoC coverage")
     args = parser.parse_args()
+    if args.subsets:
+        euroc_coverage(args.fixture, args.subsets, seed=1)
+    if args.no_rig:
+        return
     rows, cols = (int(v) for v in args.grid.split("x"))
     args.grid = (rows, cols)
     folder = Path(tempfile.mkdtemp(prefix="lbds-calib-")) if args.keep is None else args.keep
@@ -220,12 +337,18 @@ def main() -> None:
     keys = ["fx_%", "fy_%", "cx_px", "cy_px", "rms_px", "R_fog_deg", "dt_fog_ms", "bias_fog",
             "R_imu_deg", "dt_imu_ms", "bias_imu", "seconds"]  # fmt: skip
     print(f"{'lens':<8}{'seed':>5}" + "".join(f"{k:>11}" for k in keys))
+    z: dict[str, list[float]] = {}
     try:
         for lens in args.lenses.split(","):
             files: list[Path] = []
             for seed in (int(s) for s in args.seeds.split(",")):
                 figures, files = calibrate(lens, seed, args, folder)
                 print(f"{lens:<8}{seed:>5}" + "".join(f"{figures[k]:>11.3f}" for k in keys))
+                for key, value in figures.items():
+                    if key.startswith("z_"):
+                        z.setdefault(key.removeprefix("z_"), []).append(value)
+            if args.sensorhex_duration <= 0:  # the σ coverage only
+                continue
             hex_figures = sensorhex(lens, files, args, folder)
             print(
                 f"{lens:<8} sensorhex-22 with the last seed's calibration: exposure start "
@@ -237,6 +360,7 @@ def main() -> None:
         if args.keep is None:
             shutil.rmtree(folder, ignore_errors=True)
     print("bias: FOG in deg/h, GX1 in deg/s; offsets and angles against the truth file")
+    print(coverage_line("virtual rig, every lens and seed, against the truth", z))
 
 
 if __name__ == "__main__":

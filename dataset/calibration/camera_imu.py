@@ -26,11 +26,13 @@ Steps:
    (second order in the interval's rotation; ``ΔR_gyro · Exp(−b Δt)`` would turn the fitted
    rotation by ½ Δt |b| about b: 0.11° on EuRoC's imu_april, whose z bias is 0.077 rad/s); then
    a plain least-squares polish on the inlier pairs.
-5. Uncertainty: 1σ from the Jacobian (``s² (JᵀJ)⁻¹``) and from a moving-block bootstrap over
-   the view pairs (blocks keep the correlation of neighbouring pairs, which share a view); the
-   bootstrap's is the one reported. On the synthetic rig of the tests (12 seeds) the errors over
-   the bootstrap's σ have an RMS of 0.85 (rotation), 0.6 (offset) and 0.5 (bias): σ is honest,
-   a little pessimistic.
+5. Uncertainty: 1σ from the Jacobian (``s² (JᵀJ)⁻¹``) and from resampling the view pairs, the
+   one reported: per parameter the larger of a moving-block bootstrap's (blocks keep the
+   correlation of neighbouring pairs, which share a view) and the batch means' over
+   :data:`BATCHES` contiguous batches (errors that change along the run). Checked by coverage in
+   ``bench/calibration_accuracy.py``; on EuRoC's imu_april over 20 windows of 30 % of the run the
+   moving-block bootstrap alone put the full run's rotation within 2σ in 80–85 % of them about
+   x and z, with the batch means 95 % about x, 80 % about z (windows of 60 %: 100 %).
 
 Rolling shutter: a view's pose is the camera's orientation at the mean instant of the rows its
 corners were seen on, the frame's stamp plus ``mean(rows) · line_delay_s`` (:func:`view_poses`);
@@ -112,6 +114,8 @@ FINE_MARGIN_S = 0.05
 #: outliers in the final polish (χ²₃ = 64: Gaussian pairs are never out; on the EuRoC fixture the
 #: heavy tail of blurred views leaves out 7–9 % of the pairs).
 OUTLIER_SIGMAS = 8.0
+#: Contiguous batches of the pairs whose fits' spread bounds σ from below (batch means).
+BATCHES = 4
 #: Rolling-shutter pose solves, each with the gyro's rotation of the fit before it (the offset and
 #: rotation it uses improve with each).
 ROLLING_SHUTTER_PASSES = 2
@@ -479,11 +483,14 @@ def _bootstrap(
     block: int,
     seed: int,
 ) -> FloatArray | None:
-    """1σ of [φ (camera axes, rad), δ, b] over moving-block resamples of the pairs, or None.
+    """1σ of [φ (camera axes, rad), δ, b], or None: per parameter the larger of a moving-block
+    bootstrap's over the pairs and the batch means' over :data:`BATCHES` contiguous batches.
 
-    Each resample's fit is one Gauss–Newton step from the optimum on its pairs' rows of the
-    residuals ``residual`` (P · 3,) and Jacobian ``J`` (P · 3, 7) (the problem is near linear over
-    the spread of the resamples: on the EuRoC fixture 30 full refits gave the same σ within 3 %).
+    Each resample's (and batch's) fit is one Gauss–Newton step from the optimum on its pairs'
+    rows of the residuals ``residual`` (P · 3,) and Jacobian ``J`` (P · 3, 7) (the problem is
+    near linear over their spread: on the EuRoC fixture 30 full refits gave the same σ within
+    3 %). Batch means: the spread of the batches' fits over √BATCHES, which sees errors that
+    change along the run (the motion, the blur) that blocks of a second do not.
     """
     n = residual.size // 3
     if resamples <= 1 or n < 2 * block:
@@ -492,14 +499,17 @@ def _bootstrap(
     blocks = int(np.ceil(n / block))
     r3 = residual.reshape(n, 3)
     J3 = J.reshape(n, 3, -1)
+
+    def step(index: NDArray[np.intp]) -> FloatArray:
+        return -np.linalg.lstsq(J3[index].reshape(-1, x.size), r3[index].ravel(), rcond=None)[0]
+
     samples = np.empty((resamples, x.size))
     for k in range(resamples):
         starts = rng.integers(0, n - block + 1, size=blocks)
-        index = (starts[:, None] + np.arange(block)[None, :]).ravel()[:n]
-        Jk = J3[index].reshape(-1, x.size)
-        rk = r3[index].ravel()
-        samples[k] = -np.linalg.lstsq(Jk, rk, rcond=None)[0]
-    return np.asarray(np.std(samples, axis=0, ddof=1))
+        samples[k] = step((starts[:, None] + np.arange(block)[None, :]).ravel()[:n])
+    batches = np.array([step(part) for part in np.array_split(np.arange(n), BATCHES)])
+    batch_sigma = np.std(batches, axis=0, ddof=1) / np.sqrt(BATCHES)
+    return np.maximum(np.std(samples, axis=0, ddof=1), batch_sigma)
 
 
 def _sigma_dict(sigma: FloatArray) -> dict[str, list[float] | float]:
