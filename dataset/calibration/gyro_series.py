@@ -108,10 +108,16 @@ def read_gyro_csv(path: Path, *, origin_ns: int | None = None, stream: str = "im
         if not row or row[0].lstrip().startswith("#"):
             continue
         try:
-            stamps.append(int(row[index[0]]))
+            stamp = int(row[index[0]])
             values.append([float(row[i]) for i in index[1:]])
         except (ValueError, IndexError) as err:
             raise InputError(f"{path}: line {line} of the gyro CSV is not numeric ({err})") from err
+        if not 0 <= stamp < 2**63:
+            raise InputError(
+                f"{path}: line {line} of the gyro CSV: time stamp {stamp} is not a time in ns "
+                "(0 to 2^63 - 1)"
+            )
+        stamps.append(stamp)
     if len(stamps) < 2:
         raise InputError(f"{path}: the gyro CSV has {len(stamps)} sample(s), at least 2 needed")
     omega = np.asarray(values, dtype=np.float64)

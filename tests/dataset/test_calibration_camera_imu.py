@@ -233,6 +233,10 @@ def test_gyro_csv_reader(tmp_path: Path) -> None:
     bad.write_text("ts,wx,wy,wz\n1,2,3,4\n2,x,3,4\n")
     with pytest.raises(InputError, match="line 3 of the gyro CSV is not numeric"):
         read_gyro_csv(bad)
+    for stamp in ("99999999999999999999999", "-5"):  # issue 23 row N: beyond int64, negative
+        bad.write_text(f"ts,wx,wy,wz\n1,2,3,4\n{stamp},1,3,4\n")
+        with pytest.raises(InputError, match=f"line 3 of the gyro CSV: time stamp {stamp} is not"):
+            read_gyro_csv(bad)
 
 
 def test_a_recording_on_the_rig_timeline(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
