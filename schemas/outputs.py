@@ -16,14 +16,11 @@ Every command that writes a file keeps three promises (as rosbag2, ``mcap recove
 import contextlib
 import errno
 import os
-import tempfile
+import secrets
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from lbds.schemas.errors import OutputError
-
-_UMASK = os.umask(0)
-os.umask(_UMASK)
 
 
 def file_identity(path: str | os.PathLike[str]) -> tuple[int, int] | None:
@@ -112,16 +109,35 @@ def temporary_path(path: str | os.PathLike[str]) -> Path:
     Raises:
         OutputError: the folder cannot be written.
     """
+    return new_temporary(path, made=[])
+
+
+def new_temporary(path: str | os.PathLike[str], *, made: list[Path]) -> Path:
+    """:func:`temporary_path`, its name put in ``made`` before the file exists: a signal at any
+    moment leaves no file that removing every path of ``made`` would miss.
+
+    Raises:
+        OutputError: the folder cannot be written.
+    """
     target = Path(path)
-    try:
-        handle, name = tempfile.mkstemp(
-            prefix=f".{target.name}.", suffix=".partial", dir=target.parent
-        )
-    except OSError as err:
-        raise os_error(err, target) from err
-    os.close(handle)
-    os.chmod(name, 0o666 & ~_UMASK)  # mkstemp's 0600 would outlive the rename
-    return Path(name)
+    while True:
+        name = target.with_name(f".{target.name}.{secrets.token_hex(8)}.partial")
+        made.append(name)
+        try:  # the mode as any new file's (umask applied), which the rename keeps
+            os.close(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:  # another file's name: not ours to remove
+            made.remove(name)
+            continue
+        except OSError as err:
+            made.remove(name)
+            raise os_error(err, target) from err
+        return name
+
+
+def remove_all(paths: Iterable[Path]) -> None:
+    """Remove the temporary files of :func:`new_temporary` (those not there are skipped)."""
+    for path in paths:
+        path.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
@@ -146,15 +162,16 @@ def atomic_output(
     refuse_inputs(target, inputs, label=label)
     if target.is_dir():
         raise OutputError(f"{_named(target, label)}: is a folder; give a file name")
-    temporary = temporary_path(target)
+    made: list[Path] = []
     try:
+        temporary = new_temporary(target, made=made)
         yield temporary
         os.replace(temporary, target)
     except OSError as err:
-        temporary.unlink(missing_ok=True)
+        remove_all(made)
         raise os_error(err, target) from err
     except BaseException:
-        temporary.unlink(missing_ok=True)
+        remove_all(made)
         raise
 
 

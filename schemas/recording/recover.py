@@ -28,7 +28,13 @@ from mcap.writer import CompressionType, Writer
 
 from lbds.schemas import lbds_version
 from lbds.schemas.errors import OutputError, RecordingError
-from lbds.schemas.outputs import atomic_output, os_error, refuse_inputs, temporary_path
+from lbds.schemas.outputs import (
+    atomic_output,
+    new_temporary,
+    os_error,
+    refuse_inputs,
+    remove_all,
+)
 from lbds.schemas.recording import parts, records, scan
 from lbds.schemas.recording.writer import DEFAULT_CHUNK_BYTES
 from lbds.schemas.topics import META_PART
@@ -450,9 +456,9 @@ def recover_parts(
     try:
         for index, (path, target) in enumerate(zip(broken, targets, strict=True)):
             writing = target
-            temporaries.append(temporary_path(target))
+            temporary = new_temporary(target, made=temporaries)
             with _mapped(path) as data:
-                report = _rewrite(data, temporaries[-1], path)
+                report = _rewrite(data, temporary, path)
             _check_part(manifest, index, path, report, source.id, numbers)
             done.append((target, report))
             fixed.parts.append(
@@ -462,7 +468,7 @@ def recover_parts(
                     messages=sum(report.messages.values()),
                     start_ns=min(report.first_ns.values(), default=None),
                     end_ns=max(report.last_ns.values(), default=None),
-                    size_bytes=temporaries[-1].stat().st_size,
+                    size_bytes=temporary.stat().st_size,
                     topics=dict(report.messages),
                 )
             )
@@ -470,10 +476,10 @@ def recover_parts(
             writing = target
             os.replace(temporary, target)
     except OSError as err:
-        _remove(temporaries)
+        remove_all(temporaries)
         raise os_error(err, writing) from err
     except BaseException:
-        _remove(temporaries)
+        remove_all(temporaries)
         raise
     for stale in sorted(set(existing) - {*targets, out}):  # the old set's parts beyond the new
         stale.unlink(missing_ok=True)
@@ -513,8 +519,3 @@ def _check_part(
             "each part once"
         )
     numbers[number] = path.name
-
-
-def _remove(paths: list[Path]) -> None:
-    for path in paths:
-        path.unlink(missing_ok=True)
