@@ -5,6 +5,7 @@
   second, is paid once): it gets a copy of each frame and its context and cannot reach the
   split, the other methods' inputs or the benchmark's state. A built-in method runs in the
   worker, on copies of the arrays it is given.
+  It runs with the worker's OpenCV and FFT threads (one per worker of a local cluster).
 * **Time limit.** Each frame of a method of yours has ``timeout_s`` (``--method-timeout``); a
   method still running then is stopped (its process killed) and named.
 * **Faults.** An exception (``sys.exit`` too) is one line with the method's name, the frame and
@@ -23,6 +24,7 @@ import atexit
 import contextlib
 import ctypes
 import ctypes.util
+import fcntl
 import logging
 import os
 import pickle
@@ -36,11 +38,13 @@ import traceback
 from collections.abc import Mapping
 from typing import Any
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
 from lbds.schemas.errors import ConfigError, LbdsError
 from lbds.tools.benchmark.registry import Method, MethodInput, available_methods, load_method
+from lbds.tools.restoration import fft
 
 __all__ = [
     "DEFAULT_TIMEOUT_S",
@@ -200,6 +204,13 @@ def close_method_processes() -> None:
         process.close()
 
 
+def _widen(fd: int) -> None:
+    """Linux: a pipe of up to 1 MiB (the unprivileged limit), not 64 KiB: a frame then passes in
+    a few turns of the two processes, not in a hundred (each a wait for a core when busy)."""
+    with contextlib.suppress(AttributeError, OSError):
+        fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, 1 << 20)
+
+
 def _send(stream: Any, message: Any) -> None:
     data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
     stream.write(len(data).to_bytes(_HEADER, "little") + data)
@@ -249,6 +260,8 @@ class MethodProcess:
             return
         child_reads, parent_writes = os.pipe()
         parent_reads, child_writes = os.pipe()
+        for fd in (parent_writes, child_writes):
+            _widen(fd)
         code = f"import lbds.tools.benchmark.isolation as i; i.serve({child_reads}, {child_writes})"
         self._child = subprocess.Popen(
             [sys.executable, "-c", code],
@@ -260,7 +273,12 @@ class MethodProcess:
         os.close(child_writes)
         self._to = os.fdopen(parent_writes, "wb")
         self._from = parent_reads
-        hello = {"sys_path": sys.path, "name": self.method.name, "spec": self.method.spec}
+        hello = {
+            "sys_path": sys.path,
+            "name": self.method.name,
+            "spec": self.method.spec,
+            "threads": (cv2.getNumThreads(), fft.threads()),  # the worker's (execute.py)
+        }
         self._ask(hello, at="its start", timeout_s=max(self.timeout_s, START_TIMEOUT_S))
 
     def run(self, frame: MethodInput, params: Mapping[str, Any]) -> Any:
@@ -362,6 +380,8 @@ def serve(read_fd: int, write_fd: int) -> None:
     try:
         hello = receive()
         sys.path[:] = hello["sys_path"]
+        cv2.setNumThreads(hello["threads"][0])
+        fft.set_threads(hello["threads"][1])
         try:
             method = _load(hello["name"], hello["spec"])
         except BaseException as exc:  # loading it: any fault is the method's
