@@ -3,9 +3,9 @@
 * **Own inputs.** A method of yours (``--method``, an entry point: every method not built in)
   runs in a process of its own, one per method and worker, kept for the run (its start, about a
   second, is paid once): it gets a copy of each frame and its context and cannot reach the
-  split, the other methods' inputs or the benchmark's state. A built-in method runs in the
-  worker, on copies of the arrays it is given.
-  It runs with the worker's OpenCV and FFT threads (one per worker of a local cluster).
+  split, the other methods' inputs or the benchmark's state; it runs with the worker's OpenCV
+  and FFT threads (one per worker of a local cluster). A built-in method runs in the worker, on
+  copies of the arrays it is given (``bench/method_isolation.py`` times the difference).
 * **Time limit.** Each frame of a method of yours has ``timeout_s`` (``--method-timeout``); a
   method still running then is stopped (its process killed) and named.
 * **Faults.** An exception (``sys.exit`` too) is one line with the method's name, the frame and
@@ -59,8 +59,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: The default time limit of one frame of a method of yours, seconds (generous: R-L on a
-#: 4K frame takes well under a minute).
+#: The default time limit of one frame of a method of yours, seconds (generous: a stuck method
+#: is stopped, a slow one is not).
 DEFAULT_TIMEOUT_S = 600.0
 #: How far outside ``[0, 1]`` a restored frame's median may lie (module docstring).
 MEDIAN_MARGIN = 0.25
