@@ -23,7 +23,7 @@ from lbds.schemas.outputs import atomic_output
 log = logging.getLogger(__name__)
 
 #: Part of every key: bump it when the corner detection changes.
-DETECTOR_VERSION = 1
+DETECTOR_VERSION = 2  # 2: the classic chessboard detector where the SB one fails
 #: The environment variable that moves the cache.
 CACHE_VARIABLE = "LBDS_CACHE_DIR"
 
@@ -60,11 +60,12 @@ def load(recording: Path, target_spec: str) -> Detections | None:
                 )
             ]
             size = tuple(int(v) for v in data["image_size"])
+            notes = [str(note) for note in data["notes"]]
     except (OSError, KeyError, ValueError) as err:
         log.warning("%s: unreadable detections cache entry (%s); detecting again", path, err)
         return None
     log.info("%s: %d views of %s from the cache %s", recording, len(views), target_spec, path)
-    return Detections(views, (size[0], size[1]) if len(size) == 2 else None, str(recording))
+    return Detections(views, (size[0], size[1]) if len(size) == 2 else None, str(recording), notes)
 
 
 def store(recording: Path, target_spec: str, found: Detections) -> None:
@@ -83,6 +84,7 @@ def store(recording: Path, target_spec: str, found: Detections) -> None:
                 objects=np.concatenate([v.object_points for v in views] or [np.zeros((0, 3))]),
                 ids=np.concatenate([v.ids for v in views] or [np.zeros(0, np.int64)]),
                 image_size=np.array(found.image_size or (), dtype=np.int64),
+                notes=np.array(found.notes, dtype=np.str_),
             )
     except Exception as err:  # any failure to cache: the calibration goes on without it
         log.warning("detections not cached at %s: %s", path, err)

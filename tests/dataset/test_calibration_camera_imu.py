@@ -289,3 +289,11 @@ def test_a_recording_on_the_rig_timeline(tmp_path: Path, monkeypatch: pytest.Mon
     assert _angle_deg(result.R_camera_gyro, R_CAMERA_GYRO) < 0.15, result.R_camera_gyro
     assert _angle_deg(result.R_camera_gyro, R_CAMERA_GYRO) < 0.15
     assert np.all(np.abs(result.gyro_bias_rad_s - BIAS) < 3e-3)
+
+
+def test_views_farther_apart_than_the_offset_search_are_refused() -> None:
+    views, t_gyro, omega = synthetic_rig(duration_s=30.0, fps=1.0)
+    poses = view_poses(views, CAMERA, origin_ns=ORIGIN_NS)
+    with pytest.raises(CalibrationRefusedError, match=r"the views are 1\.000 s apart \(median\), "
+                       r"longer than the time offset's search ±0\.5 s"):  # fmt: skip
+        calibrate_camera_gyro(poses.t_s, poses.R_target_camera, t_gyro, omega)

@@ -204,8 +204,9 @@ def test_a_recording(
 ) -> None:
     monkeypatch.setenv("LBDS_CACHE_DIR", str(tmp_path / "cache"))
     path = tmp_path / "run.mcap"
+    blank = np.full_like(checkerboard_images[0], 180)  # no target: counted, not a view
     with RecordingWriter(path) as writer:
-        for index, image in enumerate(checkerboard_images):
+        for index, image in enumerate([*checkerboard_images, blank]):
             host_ns = 10**9 + index * 10**8
             message = messages.image(
                 host_ns=host_ns, width=image.shape[1], height=image.shape[0], encoding="mono8",
@@ -225,6 +226,7 @@ def test_a_recording(
     ]
     assert record["image_size"] == [640, 480] and record["source_kind"] == "recording"
     assert abs(record["camera_matrix"][0][0] / 620.0 - 1) < 0.01
+    assert "note: target not found in 1 of 15 images, left out" in result.stdout
     # The detections were cached (outside the recording's folder) and a second run reads them:
     # the same calibration, and the same views after the recording is touched (detected again).
     (entry,) = (tmp_path / "cache" / "detections").glob("*.npz")
@@ -232,9 +234,8 @@ def test_a_recording(
         ["run.mcap", "camera.yaml", "camera.coverage.png", "cache"]
     )
     again = tmp_path / "again.yaml"
-    assert (
-        lbds("calibrate", "camera", path, "--target", CHECKERBOARD, "--out", again).returncode == 0
-    )
+    cached_run = lbds("calibrate", "camera", path, "--target", CHECKERBOARD, "--out", again)
+    assert cached_run.returncode == 0 and "not found in 1 of 15 images" in cached_run.stdout
     assert read_calibration_file(again)["camera_matrix"] == record["camera_matrix"]
     cached = detections_cache.load(path, CHECKERBOARD)
     assert cached is not None and [v.frame_id for v in cached.views] == [
