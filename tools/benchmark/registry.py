@@ -226,7 +226,7 @@ def load_method(spec: str) -> Method:
                 loader_spec.loader.exec_module(module)
             except (Exception, SystemExit) as err:
                 del sys.modules[module_name]
-                raise _import_failed(spec, str(path), err) from err
+                raise _import_failed(spec, str(path), err, own=path) from err
     else:
         try:
             module = importlib.import_module(target)
@@ -240,11 +240,14 @@ def load_method(spec: str) -> Method:
     return method_from_function(function, name=None, origin=spec, spec=spec)
 
 
-def _import_failed(spec: str, what: str, err: BaseException) -> ConfigError:
+def _import_failed(
+    spec: str, what: str, err: BaseException, *, own: Path | None = None
+) -> ConfigError:
     """One line for an error raised while importing a method's module: the ``file:line`` of the
-    raise in the module (else the innermost frame); the traceback as the error's note."""
+    raise in the file ``own`` (else the innermost frame); the traceback as the error's note."""
     frames = traceback.extract_tb(err.__traceback__)
-    place = frames[-1] if frames else None
+    mine = [f for f in frames if own is not None and Path(f.filename).resolve() == own.resolve()]
+    place = (mine or frames)[-1] if frames else None
     located = f" at {place.filename}:{place.lineno}" if place is not None else ""
     if isinstance(err, SystemExit):
         problem = f"it called sys.exit({err.code!r})"
