@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from lbds.acquire import messages
-from lbds.acquire.device import Sample
+from lbds.acquire.device import Sample, ticks_to_ns
 from lbds.schemas import topics
 from lbds.schemas.errors import ConfigError
 
@@ -54,13 +54,6 @@ def ros_encoding(pixel_format: str) -> str:
 def bytes_per_pixel(pixel_format: str) -> int:
     """Bytes of one pixel of a recorded (8-bit) pixel format."""
     return 3 if ros_encoding(pixel_format) in ("rgb8", "bgr8") else 1
-
-
-def ticks_to_ns(ticks: int, tick_hz: int) -> int:
-    """Device ticks in integer nanoseconds of device time (rounded half up)."""
-    if tick_hz == NS_PER_S:
-        return ticks
-    return (ticks * NS_PER_S + tick_hz // 2) // tick_hz
 
 
 # --- settings from the rig file ------------------------------------------------------------------

@@ -16,6 +16,8 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from fractions import Fraction
+from functools import cache
 from typing import Any, ClassVar, TypeVar
 
 from lbds.schemas.cdr import encode
@@ -23,6 +25,20 @@ from lbds.schemas.errors import ConfigError, DeviceError
 from lbds.schemas.topics import Topic
 
 log = logging.getLogger(__name__)
+
+
+@cache
+def _ns_per_tick(rate_hz: float) -> tuple[int, int]:
+    """1 s / ``rate_hz`` in ns as an exact fraction (numerator, denominator)."""
+    ns = Fraction(1_000_000_000) / Fraction(str(rate_hz))
+    return ns.numerator, ns.denominator
+
+
+def ticks_to_ns(ticks: int, rate_hz: float) -> int:
+    """Device ticks of a nominal rate (Hz, as the spec or camera states it) → integer ns,
+    exactly (no float error), rounded half up."""
+    numerator, denominator = _ns_per_tick(rate_hz)
+    return (int(ticks) * numerator + denominator // 2) // denominator
 
 
 def host_now_ns() -> int:

@@ -23,11 +23,10 @@ import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from fractions import Fraction
 from typing import Any
 
 from lbds.acquire import messages
-from lbds.acquire.device import Device, DeviceCounters, Sample, register
+from lbds.acquire.device import Device, DeviceCounters, Sample, register, ticks_to_ns
 from lbds.acquire.serial_port import FrameScanner, SerialPort, Unwrapper
 from lbds.schemas import frame_spec
 from lbds.schemas.errors import ConfigError, DeviceError
@@ -391,12 +390,6 @@ def encode_fog_frame(
     for name, count in zip(ANGLE_FIELDS, angle_counts, strict=True):
         values[name] = int(count)
     return codec.encode(values)
-
-
-def ticks_to_ns(ticks: int, rate_hz: float) -> int:
-    """Device ticks of a nominal rate → integer ns, rounded exactly (no float error)."""
-    rate = Fraction(str(rate_hz))
-    return round(Fraction(ticks * 1_000_000_000) / rate)
 
 
 @register("fog_vg941")

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from lbds.acquire import gx1, serial_port
-from lbds.acquire.device import Device, Sample
-from lbds.acquire.fog import FogDevice, ticks_to_ns
+from lbds.acquire.device import Device, Sample, ticks_to_ns
+from lbds.acquire.fog import FogDevice
 from lbds.acquire.gx1 import Gx1Device
 from lbds.acquire.serial_emulators import FogEmulator, Gx1Emulator
 from lbds.acquire.serial_port import SerialPort

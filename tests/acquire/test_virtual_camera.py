@@ -8,8 +8,7 @@ from statistics import median
 import numpy as np
 import pytest
 
-from lbds.acquire.camera_common import ticks_to_ns
-from lbds.acquire.device import Sample, create, host_now_ns
+from lbds.acquire.device import Sample, create, host_now_ns, ticks_to_ns
 from lbds.acquire.virtual_camera import (
     HEADER,
     FrameHeader,
