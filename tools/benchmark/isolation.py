@@ -13,9 +13,9 @@
   traceback rides along as the error's note, logged at INFO (``lbds -v``). A process that dies
   (a crash in native code, ``os._exit``) is named with its exit status.
 * **Output.** :func:`checked_image`: the frame's shape, real floats, all finite, and an image on
-  the scale ``[0, 1]`` (its median within ``[-MEDIAN_MARGIN, 1 + MEDIAN_MARGIN]``: a 0–255 image is
-  refused, a deconvolution's ringing beyond ``[0, 1]`` is not); then clipped to ``[0, 1]`` as the
-  package docstring says.
+  the scale ``[0, 1]`` (the median of :data:`MEDIAN_SAMPLE` evenly spaced pixels within
+  ``[-MEDIAN_MARGIN, 1 + MEDIAN_MARGIN]``: a 0–255 image is refused, a deconvolution's ringing
+  beyond ``[0, 1]`` is not); then clipped to ``[0, 1]`` as the package docstring says.
 """
 
 from __future__ import annotations
@@ -64,6 +64,8 @@ log = logging.getLogger(__name__)
 DEFAULT_TIMEOUT_S = 600.0
 #: How far outside ``[0, 1]`` a restored frame's median may lie (module docstring).
 MEDIAN_MARGIN = 0.25
+#: About how many evenly spaced pixels that median is taken over.
+MEDIAN_SAMPLE = 4096
 #: How long a method's process may take to start and load the method, at least, seconds.
 START_TIMEOUT_S = 120.0
 _HEADER = 8  # bytes of a message's length
@@ -114,7 +116,8 @@ def checked_image(
             f"method {name} returned {bad} NaN or infinite values (of {image.size}) for {at}; "
             "return finite values in [0, 1]"
         )
-    median = float(np.median(image)) if image.size else 0.0
+    sample = image.reshape(-1)[:: max(1, image.size // MEDIAN_SAMPLE)]  # np.median of all: 50 ms
+    median = float(np.median(sample)) if image.size else 0.0
     if not -MEDIAN_MARGIN <= median <= 1.0 + MEDIAN_MARGIN:
         raise ConfigError(
             f"method {name} returned an image of median {median:.4g} for {at}: not on the "
