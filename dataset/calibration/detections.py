@@ -277,7 +277,7 @@ def _detect_recording(path: Path, target: "TargetSpec", progress: Progress | Non
         if summary is None or summary.message_count == 0:
             raise RecordingError(f"{path}: no camera images ({CAMERA_IMAGE.name}) to calibrate")
         total = summary.message_count
-        views, size, read = [], None, 0
+        views, size, missed, read = [], None, [], 0
         for index, item in enumerate(recording.messages([CAMERA_IMAGE])):
             read += 1
             image = grey(image_array(item.message))
@@ -285,6 +285,8 @@ def _detect_recording(path: Path, target: "TargetSpec", progress: Progress | Non
             view = _detect_view(target, image, int(item.publish_time_ns), int(item.sequence))
             if view is not None:
                 views.append(view)
+            else:
+                missed.append(f"frame {item.sequence}")
             if progress is not None:
                 progress("detecting corners", index + 1, total)
     log.info("%s: target seen in %d of %d images", path, len(views), total)
@@ -292,8 +294,10 @@ def _detect_recording(path: Path, target: "TargetSpec", progress: Progress | Non
         raise _not_found(target, path, read, f"{CAMERA_IMAGE.name} images")
     views.sort(key=lambda v: v.t_ns)
     notes = []
-    if len(views) < read:
-        notes.append(f"target not found in {read - len(views)} of {read} images, left out")
+    if missed:
+        notes.append(
+            f"target not found in {len(missed)} of {read} images, left out: " + _listed(missed)
+        )
     return Detections(views, size, str(path), notes)
 
 

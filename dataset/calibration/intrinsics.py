@@ -23,7 +23,7 @@ over the views (:func:`normal_spread_deg`) is refused.
 Standard deviations of fx, fy, cx, cy: a bootstrap over the views
 (:func:`lbds.dataset.calibration.intrinsics_sigma.bootstrap_sigma`); the Jacobian's (OpenCV's
 ``stdDeviationsIntrinsics`` for radtan and pinhole, the same estimate computed for fisheye) is
-kept beside it, but assumes independent corner errors and is 5–14× too small on real footage.
+kept beside it, but assumes independent corner errors: on EuRoC's imu_april it is 4× too small.
 """
 
 # K is a matrix, as in OpenCV's documentation.
@@ -340,7 +340,7 @@ def calibrate_intrinsics(
     if not MIN_VIEWS <= max_views <= MAX_VIEWS:
         raise InputError(
             f"max views {max_views}: give {MIN_VIEWS} to {MAX_VIEWS} (each view adds a pose to "
-            f"one solve; {MIN_VIEWS * 6} spread views pin a camera down)"
+            "one solve; 60 spread views pin a camera down)"
         )
     W, H = image_size
     views, finite_note = finite_views(views)
@@ -369,9 +369,9 @@ def calibrate_intrinsics(
         usable = [v for v, r in zip(usable, repeated, strict=True) if not r]
     if len(usable) < MIN_VIEWS:
         why = (
-            f"show {MIN_VIEW_CORNERS} or more target corners"
-            if len(reasons) <= 1 and not (flat.any() or repeated.any())
-            else f"are usable: {', '.join(reasons)}"
+            f"are usable: {', '.join(reasons)}"
+            if flat.any() or repeated.any()
+            else f"show {MIN_VIEW_CORNERS} or more target corners"
         )
         raise InputError(
             f"only {len(usable)} of {len(views)} views {why}; a calibration needs at least "

@@ -226,7 +226,7 @@ def test_a_recording(
     ]
     assert record["image_size"] == [640, 480] and record["source_kind"] == "recording"
     assert abs(record["camera_matrix"][0][0] / 620.0 - 1) < 0.01
-    assert "note: target not found in 1 of 15 images, left out" in result.stdout
+    assert "note: target not found in 1 of 15 images, left out: frame 128" in result.stdout
     # The detections were cached (outside the recording's folder) and a second run reads them:
     # the same calibration, and the same views after the recording is touched (detected again).
     (entry,) = (tmp_path / "cache" / "detections").glob("*.npz")
