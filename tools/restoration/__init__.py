@@ -17,12 +17,14 @@ there is no I/O. The methods are the ones compared in the thesis's chapter 5::
   hyper-Laplacian priors": half-quadratic splitting with the beta continuation.
 * :func:`multi_image` -- the thesis's multi-image deblurring (§2.2, eqs 2.12-2.18) and a
   regularised (multi-frame Wiener) variant.
-* :func:`spatially_varying` / :func:`spatially_varying_multi` -- the above applied on overlapping
-  tiles, one kernel per tile, blended with a partition of unity (bilinear by default).
-* :func:`richardson_lucy_varying` -- Richardson-Lucy under a PSF grid's spatially varying blur
-  as one global model, an overlap-add of windowed convolutions computed tile by tile
-  (:mod:`~lbds.tools.restoration.filter_flow`): no tile context, no tile seams, and with one
-  kernel everywhere exactly the uniform method.
+* :func:`spatially_varying` / :func:`spatially_varying_multi` -- the above under a PSF grid's
+  spatially varying blur, on one global model of it (:mod:`~lbds.tools.restoration.varying`:
+  :func:`richardson_lucy_varying`, :func:`wiener_varying`, :func:`krishnan_fergus_varying`,
+  :func:`multi_image_varying`): the filter flow ``H f = Σ_r h_r ⊗ (w_r · f)`` for
+  Richardson-Lucy, each cell's filter on its region for the others, computed cell by cell in
+  batched FFTs (:mod:`~lbds.tools.restoration.filter_flow`); with one kernel everywhere each is
+  the uniform method. A callable method runs on independent overlapping tiles (:func:`tiled`,
+  :func:`tiled_multi`).
 * :func:`blur` -- the forward model the methods invert, to make test frames.
 * :mod:`~lbds.tools.restoration.registration` -- registration of a multi-image partner frame
   (translation from corners, rotation from the gyro).
@@ -30,7 +32,8 @@ there is no I/O. The methods are the ones compared in the thesis's chapter 5::
 Modules: ``inputs`` (image and PSF checks, per-channel dispatch), ``fft`` (the real-FFT engine,
 padding, transfer functions, the filter cache), ``boundary`` (the padding of ``"pad"``),
 ``forward``, ``wiener``, ``richardson_lucy``,
-``krishnan_fergus``, ``multi_image``, ``filter_flow``, ``tiling``, ``registration``; as
+``krishnan_fergus``, ``multi_image``, ``filter_flow``, ``varying``, ``tiling``,
+``registration``; as
 attributes of the package
 ``wiener``, ``richardson_lucy``, ``krishnan_fergus`` and ``multi_image`` are the functions, so
 reach a module's other names by its full path (``from lbds.tools.restoration.krishnan_fergus

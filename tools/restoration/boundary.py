@@ -36,7 +36,10 @@ from lbds.tools.restoration.fft import irfft2, pad_image, rfft2, transfer_functi
 from lbds.tools.restoration.inputs import Boundary, Psf
 from lbds.tools.restoration.rl_update import richardson_lucy_grid
 
-__all__ = ["EXTENSION_ITERATIONS", "extend_frame"]
+__all__ = ["EXTENSION_ITERATIONS", "Band", "extend_frame", "extend_frame_bands"]
+
+#: Rows (or columns) ``start, stop`` of a frame's border and the PSF that blurred it there.
+Band = tuple[int, int, Psf]
 
 #: Richardson-Lucy iterations of the unseen scene's estimate: 10 cut the median border loss of
 #: Wiener, R-L and Krishnan-Fergus from 7, 7.5 and 14 dB to 2.4, 3.2 and 5 dB
@@ -91,6 +94,83 @@ def extend_frame(
     return out
 
 
+def extend_frame_bands(
+    frame: AnyFloatArray,
+    rows: list[Band],
+    columns: list[Band],
+    shape: tuple[int, int],
+    boundary: Boundary,
+    *,
+    iterations: int = EXTENSION_ITERATIONS,
+) -> AnyFloatArray:
+    """:func:`extend_frame` where the blur changes along the borders (a PSF grid).
+
+    The right-hand padding is estimated band by band of ``rows``, each with its PSF and
+    ``CONTEXT`` supports of rows on either side; then the bottom padding band by band of
+    ``columns`` of the frame extended to the right (the last band should reach across the
+    right-hand padding, ``shape[1]``).
+
+    Args:
+        frame: one channel ``(H, W)``, float.
+        rows: bands tiling ``0 .. H``, with the PSF of the left and right borders there.
+        columns: bands tiling ``0 .. shape[1]``, with the PSF of the top and bottom borders.
+        shape, boundary, iterations: as :func:`extend_frame`.
+    """
+    out = pad_image(frame, shape)
+    if boundary != "pad":
+        return out
+    rows, columns = _merged(rows), _merged(columns)
+    height, width = frame.shape
+    digest = _padding_key(frame, Psf(np.ones((1, 1), frame.dtype), (0, 0)), "bands")
+    if shape[1] > width:
+        for r0, r1, k in rows:
+            if k.shape[1] == 1:  # no blur across this band's borders: the first guess stays
+                continue
+            a, b = max(0, r0 - CONTEXT * k.shape[0]), min(height, r1 + CONTEXT * k.shape[0])
+            key = _band_key(digest, k, f"right {shape[1]} {iterations} {a} {b}")
+            right = PADDINGS.get(key)
+            if right is None:
+                right = PADDINGS.put(key, unseen_padding(out[a:b], width, k, iterations))
+            out[r0:r1, width:] = right[r0 - a : r1 - a]
+    if shape[0] > height:
+        for c0, c1, k in columns:
+            if k.shape[0] == 1:
+                continue
+            a, b = max(0, c0 - CONTEXT * k.shape[1]), min(shape[1], c1 + CONTEXT * k.shape[1])
+            key = _band_key(digest, k, f"bottom {shape} {iterations} {a} {b}")
+            bottom = PADDINGS.get(key)
+            if bottom is None:
+                turned = Psf(np.ascontiguousarray(k.values.T), (k.center[1], k.center[0]))
+                strip = unseen_padding(np.ascontiguousarray(out[:, a:b].T), height, turned,
+                                       iterations)  # fmt: skip
+                bottom = PADDINGS.put(key, strip.T)
+            out[height:, c0:c1] = bottom[:, c0 - a : c1 - a]
+    return out
+
+
+def _merged(bands: list[Band]) -> list[Band]:
+    """Neighbouring bands of one PSF as one (one PSF everywhere: :func:`extend_frame`'s)."""
+    out: list[Band] = []
+    for band in bands:
+        if out and _same(out[-1][2], band[2]):
+            out[-1] = (out[-1][0], band[1], band[2])
+        else:
+            out.append(band)
+    return out
+
+
+def _same(a: Psf, b: Psf) -> bool:
+    return a.center == b.center and np.array_equal(a.values, b.values)
+
+
+def _band_key(digest: bytes, psf: Psf, which: str) -> bytes:
+    """:func:`_padding_key` of one band, from the frame's digest."""
+    key = hashlib.blake2b(digest, digest_size=20)
+    key.update(f"{which} {psf.center} {psf.values.shape} {psf.values.dtype}".encode())
+    key.update(np.ascontiguousarray(psf.values).data)
+    return key.digest()
+
+
 class RecentPaddings:
     """The last few paddings :func:`extend_frame` estimated, by frame, PSF and grid.
 
@@ -121,7 +201,7 @@ class RecentPaddings:
         return padding
 
 
-PADDINGS = RecentPaddings(size=8)
+PADDINGS = RecentPaddings(size=32)
 
 
 def _padding_key(frame: AnyFloatArray, psf: Psf, which: str) -> bytes:

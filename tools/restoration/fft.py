@@ -119,6 +119,7 @@ class RFFT2:
     ``scipy.fft``) the transforms write into reused buffers; otherwise this falls back to
     ``scipy.fft.rfft2`` / ``irfft2``. Both use the package's FFT threads (:func:`set_threads`).
     A leading axis in ``shape`` is a batch: ``(n, Ny, Nx)`` transforms ``n`` planes in one call.
+    ``threads`` fixes this transform's threads (e.g. 1 for transforms run side by side).
     """
 
     def __init__(
@@ -128,8 +129,10 @@ class RFFT2:
         *,
         rows_only: bool = False,
         normalise: bool = True,
+        threads: int | None = None,
     ) -> None:
         self.shape = shape
+        self.threads = threads
         self.rows_only = rows_only
         self.normalise = normalise
         self.dtype = np.dtype(dtype)
@@ -147,9 +150,9 @@ class RFFT2:
         The buffer is overwritten by the next call.
         """
         if POCKETFFT is None:
-            self.spec = sfft.rfftn(x, axes=self.axes, workers=_WORKERS)
+            self.spec = sfft.rfftn(x, axes=self.axes, workers=self.threads or _WORKERS)
             return self.spec
-        POCKETFFT.r2c(x, self.axes, True, 0, self.spec, _NTHREADS)
+        POCKETFFT.r2c(x, self.axes, True, 0, self.spec, self.threads or _NTHREADS)
         return self.spec
 
     def inverse(self, spec: npt.NDArray[np.complexfloating[Any, Any]]) -> AnyFloatArray:
@@ -160,15 +163,17 @@ class RFFT2:
         overwritten by the next call.
         """
         norm = "backward" if self.normalise else "forward"
+        n = self.threads or _NTHREADS
         if POCKETFFT is None:
             s = [self.shape[a] for a in self.axes]
             self.real = sfft.irfftn(
-                spec, s=s, axes=self.axes, norm=norm, workers=_WORKERS, overwrite_x=True
-            )
+                spec, s=s, axes=self.axes, norm=norm, workers=self.threads or _WORKERS,
+                overwrite_x=True,
+            )  # fmt: skip
             return self.real
         if not self.rows_only:
-            POCKETFFT.c2c(spec, self.axes[:1], False, 0, spec, _NTHREADS)
-        POCKETFFT.c2r(spec, self.axes[-1:], self.shape[-1], False, 0, self.real, _NTHREADS)
+            POCKETFFT.c2c(spec, self.axes[:1], False, 0, spec, n)
+        POCKETFFT.c2r(spec, self.axes[-1:], self.shape[-1], False, 0, self.real, n)
         if self.normalise:
             self.real *= self.scale
         return self.real

@@ -13,8 +13,8 @@ everywhere ``H`` *is* the uniform blur (to rounding).
 
 Each term lives on its window's support only (:func:`grid_cells`), and the terms of one size are
 transformed together (one batched FFT per size, :class:`~lbds.tools.restoration.fft.RFFT2`), so
-an operator costs about one FFT of the frame times the terms' total area over the frame's (1.2 to
-1.4 for a 5 × 7 grid of robot kernels with the default ``blend``):
+an operator costs about one FFT of the frame times the terms' total area over the frame's (1.2
+for a 5 × 7 grid of robot kernels with the default ``blend``, 1.8 with 0.25):
 
 * :class:`Flow` -- ``H`` and ``Hᵀ r = Σ_r w_r · (h_r* ⋆ r)`` (the Richardson-Lucy methods);
 * :class:`Regions` -- each cell's support with a margin of context, as spectra, and the windowed
@@ -25,6 +25,8 @@ an operator costs about one FFT of the frame times the terms' total area over th
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,7 +36,7 @@ import scipy.fft as sfft
 
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
-from lbds.tools.restoration.fft import RFFT2
+from lbds.tools.restoration.fft import RFFT2, threads
 from lbds.tools.restoration.inputs import Psf
 
 __all__ = [
@@ -48,9 +50,10 @@ __all__ = [
     "padded_windows",
 ]
 
-#: How far neighbouring cells' kernels mix, a fraction of their centres' spacing. On the
-#: robot split's largest blur (5 × 7 grid, up to 29 px) 0.05 restores within 0.02 dB of 0.25
-#: and 1 (bilinear) at 0.75 and 0.4 of their cost (``bench/deblur_speed.py``).
+#: How far neighbouring cells' kernels mix in Richardson-Lucy's blur, a fraction of their
+#: centres' spacing. 0 cuts at the midpoints, so the supports tile the frame and nothing is
+#: weighted: on the robot split's largest blur (5 × 7 grid, up to 29 px) 0.07 dB below 0.25,
+#: whose terms are 1.5 times as large (``bench/deblur_speed.py``).
 BLEND = 0.0
 
 Spectrum = npt.NDArray[np.complexfloating[Any, Any]]
@@ -224,10 +227,34 @@ class _FlowTerm:
     window: AnyFloatArray
     support: Pieces  # frame ⇄ window (= buffer) pieces
     spread: Pieces  # frame ⇄ full convolution (= buffer) pieces
+    core: Pieces  # frame ⇄ the support's place in the full convolution
+    ring: Pieces  # frame ⇄ the rest of the full convolution
 
 
-class _FlowGroup:
-    """The terms of one FFT size: their transforms, kernels' spectra and input buffers."""
+def _ring(
+    rows: tuple[int, int], cols: tuple[int, int], out: tuple[int, int], at: tuple[int, int],
+    shape: tuple[int, int],
+) -> Pieces:  # fmt: skip
+    """The full convolution ``out`` (starting at frame ``rows/cols`` minus ``at``) without the
+    support: the bands above and below it and the pieces left and right of it."""
+    (r0, h), (c0, w), (cy, cx) = rows, cols, at
+    rects = [
+        ((0, cy), (0, out[1])),
+        ((cy + h, out[0]), (0, out[1])),
+        ((cy, cy + h), (0, cx)),
+        ((cy, cy + h), (cx + w, out[1])),
+    ]
+    pieces: Pieces = []
+    for (y0, y1), (x0, x1) in rects:
+        if y1 > y0 and x1 > x0:
+            pieces += _pieces(
+                (r0 - cy + y0, y1 - y0), (c0 - cx + x0, x1 - x0), shape, offset=(y0, x0)
+            )
+    return pieces
+
+
+class _FlowBatch:
+    """Terms of one FFT size transformed together: their kernels' spectra and input buffers."""
 
     def __init__(
         self,
@@ -235,10 +262,11 @@ class _FlowGroup:
         terms: list[_FlowTerm],
         kernels: list[Psf],
         dtype: np.dtype[Any],
+        threads: int | None,
     ) -> None:
         n = len(terms)
         self.terms = terms
-        self.fft = RFFT2((n, *size), dtype, normalise=False)
+        self.fft = RFFT2((n, *size), dtype, normalise=False, threads=threads)
         padded = np.zeros((n, *size), dtype=dtype)
         for p, k in zip(padded, kernels, strict=True):
             p[: k.shape[0], : k.shape[1]] = k.values  # at the top-left: a full convolution
@@ -247,9 +275,58 @@ class _FlowGroup:
         self.into = np.zeros((n, *size), dtype=dtype)  # zero outside each term's support
         self.back = np.zeros((n, *size), dtype=dtype)  # zero outside each term's spread
 
+    def blur(self, f: AnyFloatArray, out: AnyFloatArray, cut: bool) -> AnyFloatArray:
+        """The terms' full convolutions (the shared buffer); with ``cut``, their supports' part
+        already written to ``out`` (the supports tile the frame)."""
+        for buf, t in zip(self.into, self.terms, strict=True):
+            for frame_part, term_part in t.support:
+                if cut:
+                    buf[term_part] = f[frame_part]
+                else:
+                    np.multiply(f[frame_part], t.window[term_part], out=buf[term_part])
+        spec = self.fft.forward(self.into)
+        spec *= self.otf
+        full = self.fft.inverse(spec)
+        if cut:
+            for plane, t in zip(full, self.terms, strict=True):
+                for frame_part, term_part in t.core:
+                    out[frame_part] = plane[term_part]
+        return full
+
+    def adjoint(self, r: AnyFloatArray, out: AnyFloatArray, cut: bool) -> AnyFloatArray:
+        """The terms' correlations (the shared buffer); with ``cut``, written to ``out``."""
+        for buf, t in zip(self.back, self.terms, strict=True):
+            for frame_part, term_part in t.spread:
+                buf[term_part] = r[frame_part]
+        spec = self.fft.forward(self.back)
+        spec *= self.otf_conj
+        correlation = self.fft.inverse(spec)
+        if cut:
+            for plane, t in zip(correlation, self.terms, strict=True):
+                for frame_part, term_part in t.support:
+                    out[frame_part] = plane[term_part]
+        return correlation
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(workers: int) -> ThreadPoolExecutor | None:
+    """A shared pool of ``workers`` threads (None for one: run in the caller's thread)."""
+    if workers <= 1:
+        return None
+    if workers not in _POOLS:
+        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="lbds-flow")
+    return _POOLS[workers]
+
 
 class Flow:
     """``H`` and ``Hᵀ`` of one PSF grid on the padded frame (module docstring).
+
+    The terms of one FFT size are transformed together; with several FFT threads
+    (:func:`~lbds.tools.restoration.fft.set_threads`) the batches run side by side, one thread
+    each, gathering and scattering their terms too. With ``blend`` 0 (windows of 0 and 1) the
+    supports tile the frame: nothing is weighted, and only the kernels' overhang is added up.
 
     Args:
         shape: the padded frame ``(Ny, Nx)``, seen as periodic.
@@ -275,52 +352,53 @@ class Flow:
                 window=cell.window,
                 support=_pieces(cell.rows, cell.cols, shape),
                 spread=_pieces((r0 - k.center[0], out[0]), (c0 - k.center[1], out[1]), shape),
+                core=_pieces(cell.rows, cell.cols, shape, offset=k.center),
+                ring=_ring(cell.rows, cell.cols, out, k.center, shape),
             )
             by_size.setdefault((_fast(out[0]), _fast(out[1])), []).append((term, k))
-        self.groups = [
-            _FlowGroup(size, [t for t, _ in members], [k for _, k in members], dt)
-            for size, members in by_size.items()
-        ]
+        workers = threads()
+        self.pool = _pool(workers)
+        self.batches = []
+        for size, members in by_size.items():
+            # about as many batches as threads, so that the threads share the work evenly
+            step = max(1, -(-len(members) // workers)) if self.pool else len(members)
+            for i in range(0, len(members), step):
+                part = members[i : i + step]
+                self.batches.append(
+                    _FlowBatch(size, [t for t, _ in part], [k for _, k in part], dt,
+                               1 if self.pool else None)
+                )  # fmt: skip
         # windows of 0 and 1 (blend 0): the supports tile the frame, and nothing is weighted
         self.cut = all(bool(np.all(c.window == 1)) for c in cells)
 
+    def _each(self, run: Callable[[_FlowBatch], AnyFloatArray]) -> list[AnyFloatArray]:
+        if self.pool is None:
+            return [run(b) for b in self.batches]
+        return list(self.pool.map(run, self.batches))
+
     def blur(self, f: AnyFloatArray, out: AnyFloatArray) -> AnyFloatArray:
         """``out = H f``."""
-        out.fill(0)
-        for group in self.groups:
-            for buf, t in zip(group.into, group.terms, strict=True):
-                for frame_part, term_part in t.support:
-                    if self.cut:
-                        buf[term_part] = f[frame_part]
-                    else:
-                        np.multiply(f[frame_part], t.window[term_part], out=buf[term_part])
-            spec = group.fft.forward(group.into)
-            spec *= group.otf
-            full = group.fft.inverse(spec)
-            for plane, t in zip(full, group.terms, strict=True):
-                for frame_part, term_part in t.spread:
+        if not self.cut:
+            out.fill(0)
+        planes = self._each(lambda b: b.blur(f, out, self.cut))
+        for batch, full in zip(self.batches, planes, strict=True):
+            for plane, t in zip(full, batch.terms, strict=True):
+                for frame_part, term_part in t.ring if self.cut else t.spread:
                     out[frame_part] += plane[term_part]
         return out
 
     def adjoint(self, r: AnyFloatArray, out: AnyFloatArray) -> AnyFloatArray:
         """``out = Hᵀ r``: each term's correlation with its kernel, windowed, summed."""
-        if not self.cut:
-            out.fill(0)
-        for group in self.groups:
-            for buf, t in zip(group.back, group.terms, strict=True):
-                for frame_part, term_part in t.spread:
-                    buf[term_part] = r[frame_part]
-            spec = group.fft.forward(group.back)
-            spec *= group.otf_conj
-            correlation = group.fft.inverse(spec)
-            for plane, t in zip(correlation, group.terms, strict=True):
+        planes = self._each(lambda b: b.adjoint(r, out, self.cut))
+        if self.cut:
+            return out
+        out.fill(0)
+        for batch, correlation in zip(self.batches, planes, strict=True):
+            for plane, t in zip(correlation, batch.terms, strict=True):
                 for frame_part, term_part in t.support:
                     part = plane[term_part]
-                    if self.cut:
-                        out[frame_part] = part
-                    else:
-                        part *= t.window[term_part]
-                        out[frame_part] += part
+                    part *= t.window[term_part]
+                    out[frame_part] += part
         return out
 
 
@@ -364,7 +442,7 @@ class Regions:
     ) -> None:
         dt = np.dtype(dtype)
         self.shape = shape
-        self.cell_index: list[list[int]] = []
+        self.margin = margin
         by_size: dict[tuple[int, int], list[tuple[int, _Region]]] = {}
         for index, cell in enumerate(cells):
             spans = []

@@ -2,8 +2,9 @@
 
 Every method runs on the whole padded frame, the uniform method's FFT grid (padded by the grid's
 largest kernel support; with ``boundary="pad"`` the padding is the blur of the scene beyond the
-frame by the grid's mean kernel, :mod:`~lbds.tools.restoration.boundary`), with the grid's
-cells computed by :mod:`~lbds.tools.restoration.filter_flow`:
+frame, estimated band by band along each border with the border cells' kernels,
+:func:`~lbds.tools.restoration.boundary.extend_frame_bands`), with the grid's cells computed by
+:mod:`~lbds.tools.restoration.filter_flow`:
 
 * :func:`richardson_lucy_varying`, and :func:`multi_image_varying` with ``mode="rl"``:
   Richardson-Lucy (eq. 1.1; ordered subsets over the frames) with the filter-flow blur
@@ -17,11 +18,15 @@ cells computed by :mod:`~lbds.tools.restoration.filter_flow`:
 With one kernel everywhere each is the uniform method (Richardson-Lucy to rounding; the others
 to the margin's truncation of the filter). Against the independent tiles of
 :func:`~lbds.tools.restoration.tiling.tiled` (each tile deblurred with its own padding estimate)
-no tile needs its own padding, and the cells' pieces are transformed in batches.
+no tile needs its own padding, and the cells' pieces are transformed in batches. What each
+costs against its uniform version, and how its result compares with the tiles', on a robot
+frame: ``bench/deblur_speed.py``.
 """
 
 from __future__ import annotations
 
+import hashlib
+import itertools
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -30,9 +35,9 @@ import numpy.typing as npt
 
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
-from lbds.tools.restoration.boundary import extend_frame
-from lbds.tools.restoration.fft import crop, fft_shape
-from lbds.tools.restoration.filter_flow import BLEND, Flow, Regions, grid_cells
+from lbds.tools.restoration.boundary import Band, extend_frame_bands
+from lbds.tools.restoration.fft import crop, fft_shape, memo
+from lbds.tools.restoration.filter_flow import BLEND, Flow, Regions, grid_axes, grid_cells
 from lbds.tools.restoration.inputs import (
     Boundary,
     as_float_frames,
@@ -58,8 +63,9 @@ __all__ = [
 ]
 
 #: Context around each cell for the one-pass and half-quadratic methods, in kernel supports
-#: (the largest side, what the independent tiles take), and at least ``MIN_MARGIN`` px.
-MARGIN_SUPPORTS = 2
+#: (the largest side), and at least ``MIN_MARGIN`` px: on the robot split's largest blur one
+#: support restores Wiener and Krishnan-Fergus within 0.02 dB of two (the independent tiles').
+MARGIN_SUPPORTS = 1
 MIN_MARGIN = 8
 #: The filters' cells cross-fade bilinearly, as the independent tiles do: on the robot split
 #: the mix of neighbouring cells' restorations scores up to 0.3 dB above a narrow blend.
@@ -67,18 +73,43 @@ FILTER_BLEND = 1.0
 
 
 class _Grid:
-    """A PSF grid's kernels, prepared, and their mean (the padding's blur)."""
+    """A PSF grid's kernels, prepared, and the blur along the frame's borders."""
 
     def __init__(self, psf_grid: npt.NDArray[Any], dtype: npt.DTypeLike, name: str) -> None:
         grid = np.asarray(psf_grid)
         if grid.ndim != 4:
             raise InputError(f"{name} must be (Gy, Gx, kh, kw), got shape {grid.shape}")
+        self.grid = grid
+        self.dtype = dtype
         self.shape = (int(grid.shape[0]), int(grid.shape[1]))
         self.kernels = [prepare_psf(k, dtype, name) for k in grid.reshape(-1, *grid.shape[2:])]
-        self.mean = prepare_psf(grid.mean(axis=(0, 1)), dtype, name)
 
     def support(self) -> tuple[int, int]:
         return (max(k.shape[0] for k in self.kernels), max(k.shape[1] for k in self.kernels))
+
+    def extend(
+        self,
+        frame: AnyFloatArray,
+        centers: npt.NDArray[Any],
+        shape: tuple[int, int],
+        boundary: Boundary,
+    ) -> AnyFloatArray:
+        """``frame`` on the padded frame ``shape``: each grid row's left and right borders
+        (their cells' mean kernel) and each grid column's top and bottom ones extended by the
+        blur there (:func:`~lbds.tools.restoration.boundary.extend_frame_bands`)."""
+        ys, xs = grid_axes(centers, self.shape)
+        g = self.grid
+
+        def bands(coords: npt.NDArray[Any], end: int, edges: list[npt.NDArray[Any]]) -> list[Band]:
+            cuts = [0, *(round(0.5 * float(a + b)) for a, b in itertools.pairwise(coords)), end]
+            return [
+                (cuts[i], cuts[i + 1], prepare_psf(edge, self.dtype))
+                for i, edge in enumerate(edges)
+            ]
+
+        rows = bands(ys, frame.shape[0], [0.5 * (g[i, 0] + g[i, -1]) for i in range(len(ys))])
+        cols = bands(xs, shape[1], [0.5 * (g[0, j] + g[-1, j]) for j in range(len(xs))])
+        return extend_frame_bands(frame, rows, cols, shape, boundary)
 
 
 def _grids(
@@ -91,6 +122,16 @@ def _grids(
             raise InputError(f"psf_grids[{i}] has grid {g.shape}, expected {grids[0].shape}")
     supports = [g.support() for g in grids]
     return grids, (max(s[0] for s in supports), max(s[1] for s in supports))
+
+
+def _digest(grids: list[_Grid], centers: npt.NDArray[Any]) -> bytes:
+    """What identifies the grids' filters: their kernels, centres and dtype."""
+    digest = hashlib.blake2b(digest_size=20)
+    for g in grids:
+        digest.update(f"{g.grid.shape} {np.dtype(g.dtype)}".encode())
+        digest.update(np.ascontiguousarray(g.grid, dtype=np.float64).data)
+    digest.update(np.ascontiguousarray(centers, dtype=np.float64).data)
+    return digest.digest()
 
 
 def _margin(support: tuple[int, int], margin: int | None) -> tuple[int, int]:
@@ -154,7 +195,7 @@ def _rl_frames(
     cells = grid_cells(shape, frames[0].shape, centers, grids[0].shape, blend, dtype)
     flows = [Flow(shape, cells, g.kernels, dtype) for g in grids]
     gs = [
-        np.maximum(extend_frame(f, g.mean, shape, boundary), 0)
+        np.maximum(g.extend(f, centers, shape, boundary), 0)
         for f, g in zip(frames, grids, strict=True)
     ]
     f: AnyFloatArray = np.array(gs[0] if len(gs) == 1 else np.mean(gs, axis=0, dtype=dtype))
@@ -174,6 +215,7 @@ def _rl_frames(
 def _filtered(
     frames: list[AnyFloatArray],
     grids: list[_Grid],
+    centers: npt.NDArray[Any],
     regions: Regions,
     shape: tuple[int, int],
     boundary: Boundary,
@@ -182,7 +224,7 @@ def _filtered(
     """``Σ_r w_r · Σ_i F_ri G_ri``: frame ``i``'s region spectra times ``filters[i]``."""
     total: list[npt.NDArray[Any]] | None = None
     for frame, grid, frame_filters in zip(frames, grids, filters, strict=True):
-        spectra = regions.spectra(extend_frame(frame, grid.mean, shape, boundary))
+        spectra = regions.spectra(grid.extend(frame, centers, shape, boundary))
         for spec, filt in zip(spectra, frame_filters, strict=True):
             spec *= filt
         total = spectra if total is None else [a + b for a, b in zip(total, spectra, strict=True)]
@@ -267,13 +309,19 @@ def multi_image_varying(
     cell_blend = FILTER_BLEND if blend is None else blend
     cells = grid_cells(shape, frames[0].shape[:2], centers, grids[0].shape, cell_blend, dtype)
     regions = Regions(shape, cells, _margin(support, margin), dtype)
-    otfs = [regions.transfer_functions(g.kernels) for g in grids]  # [frame][group]
-    per_group = [
-        multi_filters(np.stack([o[q] for o in otfs]), nsr, mode) for q in range(len(regions.groups))
-    ]
-    filters = [[f[i] for f in per_group] for i in range(len(frames))]
+
+    def make() -> list[list[npt.NDArray[Any]]]:
+        otfs = [regions.transfer_functions(g.kernels) for g in grids]  # [frame][group]
+        per_group = [
+            multi_filters(np.stack([o[q] for o in otfs]), nsr, mode)
+            for q in range(len(regions.groups))
+        ]
+        return [[f[i] for f in per_group] for i in range(len(frames))]
+
+    key = ("multi varying", _digest(grids, centers), shape, regions.margin, cell_blend, nsr, mode)
+    filters = memo(key, make)
     return per_channel_frames(
-        lambda chs: _filtered(chs, grids, regions, shape, boundary, filters), frames
+        lambda chs: _filtered(chs, grids, centers, regions, shape, boundary, filters), frames
     )
 
 
@@ -311,12 +359,17 @@ def krishnan_fergus_varying(
     shape = fft_shape(img.shape[:2], support, boundary, min_pad=MIN_PAD)
     cells = grid_cells(shape, img.shape[:2], centers, grid.shape, blend, dtype)
     regions = Regions(shape, cells, _margin(support, margin), dtype)
-    otfs = regions.transfer_functions(grid.kernels)
-    otf_power = [(o.real**2 + o.imag**2).astype(dtype) for o in otfs]
-    grad_power = [gradient_power(group.size, dtype) for group in regions.groups]
+
+    def make() -> tuple[list[Any], list[Any], list[Any]]:
+        otfs = regions.transfer_functions(grid.kernels)
+        powers = [(o.real**2 + o.imag**2).astype(dtype) for o in otfs]
+        return otfs, powers, [gradient_power(group.size, dtype) for group in regions.groups]
+
+    key = ("krishnan varying", _digest(grids, centers), shape, regions.margin, blend)
+    otfs, otf_power, grad_power = memo(key, make)
 
     def one(ch: AnyFloatArray) -> AnyFloatArray:
-        g = extend_frame(ch, grid.mean, shape, boundary)
+        g = grid.extend(ch, centers, shape, boundary)
         numer_data = [np.conj(o) * s for o, s in zip(otfs, regions.spectra(g), strict=True)]
         x = np.empty(shape, dtype=dtype)
 
