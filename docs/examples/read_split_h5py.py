@@ -3,7 +3,7 @@
     python read_split_h5py.py Sp05.h5
 
 prints one line per sequence and the first frame's figures. The layout (``schemas/
-split_layout.json`` in lbds, and its README's "Splits"):
+split_layout.json`` in lbds, and its documentation's "Benchmark splits" page):
 
 * ``/calibration``: ``camera_matrix`` (3, 3), ``distortion``, ``image_size`` (W, H), and per gyro
   ``R_camera_<stream>`` (3, 3);

@@ -1,0 +1,87 @@
+# The documentation site: `.venv/bin/mkdocs serve` (http://127.0.0.1:8000) or
+# `.venv/bin/mkdocs build --strict` (what test.sh runs; a broken link or a missing page fails it).
+site_name: lbds
+site_description: The legged-robot motion-blur benchmark
+repo_name: lbds
+docs_dir: docs
+strict: true
+exclude_docs: |
+  examples/
+  hooks/
+hooks:
+  - docs/hooks/api_paths.py
+not_in_nav: |
+  bench/
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.highlight
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: [docs]
+      check_paths: true
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [build/docs-api]
+          options:
+            docstring_style: google
+            # some docstrings document several parameters in one line ("a, b: ...")
+            docstring_options:
+              warn_unknown_params: false
+              warn_missing_types: false
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 2
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+nav:
+  - Home: index.md
+  - status.md
+  - setup.md
+  - commands.md
+  - Recordings:
+      - recording-format.md
+      - acquisition.md
+      - adaptive-exposure.md
+      - import.md
+      - virtual-rig.md
+  - Processing:
+      - calibration.md
+      - sync.md
+      - export.md
+      - splits.md
+  - Benchmark:
+      - benchmark.md
+      - reproduction.md
+      - viewer.md
+  - Design:
+      - architecture.md
+      - layout.md
+      - choices.md
+      - thesis.md
+      - bench/index.md
+  - API reference:
+      - api/schemas.md
+      - api/acquire.md
+      - api/dataset.md
+      - api/tools.md
