@@ -1,6 +1,6 @@
 """Speed of the deblurring functions on a 1280×960 float32 frame, against scikit-image.
 
-    .venv/bin/python bench/deblur_speed.py [--repeats N]
+    .venv/bin/python bench/deblur_speed.py [--repeats N] [--split SensoRHex.h5] [--robot-only]
 
 The sharp frame is ``skimage.data.camera()`` resized to 1280×960 and scaled to ``[0, 1]``
 (float32), blurred by :func:`lbds.tools.restoration.blur` (symmetric boundary) with a 20 px
@@ -22,9 +22,19 @@ untimed warm-up call, all in one run:
 * issue 12's ratios against single-frame R-L on the oblique frame, measured in the same run:
   multi-frame R-L on two frames of it (target 1.5×) and spatially varying R-L on a 5 × 7 grid
   of its kernel, the robot split's grid (target 2×): :func:`richardson_lucy_varying` (one
-  global blur model applied tile by tile, what ``lbds bench`` runs), beside the independent
-  tiles of :func:`spatially_varying` blended bilinearly; then both on a genuinely varying
-  grid (a turn about the optical axis, up to 30 px at the corners), with their PSNR.
+  global blur model, what ``lbds bench`` runs), beside the independent tiles of :func:`tiled`
+  blended bilinearly; then both on a genuinely varying grid (a turn about the optical axis, up
+  to 30 px at the corners), with their PSNR;
+* issue 22's ratios on a real robot grid: the largest-blur frame of a sensorhex-22 split
+  (``--split``, else one made in a temporary folder by ``lbds simulate sensorhex-22 --seed 4
+  --duration 6`` and ``lbds export``: frame 64, 28 px, 5 × 7 grid of 22-29 × 3-10 px kernels),
+  R-L, Wiener, Krishnan-Fergus and MID (R-L, two frames) in their spatially varying versions
+  (:mod:`lbds.tools.restoration.varying`) against the uniform ones with the grid's centre
+  kernel, on one thread (``lbds bench``'s workers) and on all cores: medians of back-to-back
+  pairs, wall and CPU time, with caches warm and with the frame's padding and filters computed
+  afresh ("cold", a frame seen once); and each result's PSNR against the frame's sharp
+  reference beside today's independent tiles' (target: within 0.1 dB) and, for R-L, the former
+  global model's (blend 0.25).
 
 Krishnan-Fergus has no reference column: "the fastest public Python port" named by the issue is
 not installed here (we found none on PyPI), so KF is compared against its 0.5 s target only.
@@ -167,13 +177,18 @@ def spinning_blur(sharp: Image, centres: npt.NDArray[Any]) -> tuple[npt.NDArray[
         for j, k in enumerate(row):
             o = (size - k.shape[0]) // 2
             grid[i, j, o : o + k.shape[0], o : o + k.shape[1]] = k
-    weights_y = blend_windows(centres[:, 0, 1], HEIGHT, 1.0)
-    weights_x = blend_windows(centres[0, :, 0], WIDTH, 1.0)
+    return grid, grid_blur(sharp, grid, centres)
+
+
+def grid_blur(sharp: Image, grid: npt.NDArray[Any], centres: npt.NDArray[Any]) -> Image:
+    """``sharp`` blurred by each kernel of ``grid``, the results blended bilinearly."""
+    weights_y = blend_windows(centres[:, 0, 1], sharp.shape[0], 1.0)
+    weights_x = blend_windows(centres[0, :, 0], sharp.shape[1], 1.0)
     out = np.zeros_like(sharp)
     for i in range(grid.shape[0]):
         for j in range(grid.shape[1]):
             out += blur(sharp, grid[i, j]) * np.outer(weights_y[i], weights_x[j])
-    return grid, out
+    return out
 
 
 def fft_round_trip(frame: Image) -> Image:
@@ -264,7 +279,13 @@ def robot_split(path: Path | None, folder: Path) -> Path:
 
 @dataclass
 class RobotFrame:
-    """The largest-blur frame of a robot split, its neighbour (MID's partner) and their grids."""
+    """The largest-blur frame of a robot split, MID's partner for it, and their grids.
+
+    The partner is the frame's sharp reference under the next frame's PSF grid (blended
+    bilinearly, :func:`grid_blur`) plus Gaussian noise: the neighbouring frames themselves show
+    another view (6-7 dB against this frame's reference, and lbds bench registers them by the
+    gyro's rotation, which is not what is timed here).
+    """
 
     label: str
     blurred: Image
@@ -275,7 +296,7 @@ class RobotFrame:
     partner_grid: npt.NDArray[Any]
 
 
-def robot_frame(path: Path) -> RobotFrame:
+def robot_frame(path: Path, noise: float, rng: np.random.Generator) -> RobotFrame:
     """The frame with the largest blur of ``path``'s first sequence (float32 in [0, 1])."""
     with open_split(path) as split:
         seq = next(iter(split))
@@ -283,14 +304,19 @@ def robot_frame(path: Path) -> RobotFrame:
         frame, partner = seq[n], seq[n + 1 if n + 1 < len(seq) else n - 1]
         if frame.sharp is None:
             raise SystemExit(f"{path}: frame {n} has no sharp reference to score against")
+        sharp = (frame.sharp / 255.0).astype(np.float32)
+        centres = np.asarray(frame.psf_centers)
+        partner_grid = np.asarray(partner.psf)
+        blurred = grid_blur(sharp, partner_grid, centres)
+        blurred += rng.normal(0.0, noise, blurred.shape).astype(np.float32)
         return RobotFrame(
             label=f"{path.name} {frame.sequence} frame {n} ({frame.blur_px:.1f} px blur)",
             blurred=(frame.blurred / 255.0).astype(np.float32),
-            sharp=(frame.sharp / 255.0).astype(np.float32),
+            sharp=sharp,
             grid=np.asarray(frame.psf),
-            centers=np.asarray(frame.psf_centers),
-            partner=(partner.blurred / 255.0).astype(np.float32),
-            partner_grid=np.asarray(partner.psf),
+            centers=centres,
+            partner=np.clip(blurred, 0.0, 1.0),
+            partner_grid=partner_grid,
         )
 
 
@@ -302,9 +328,10 @@ def forget_caches() -> None:
 
 def paired_times(
     uniform: Callable[[], Any], varying: Callable[[], Any], repeats: int, *, cold: bool
-) -> tuple[float, float, float]:
-    """Median seconds of each and median ratio varying/uniform over ``repeats`` back-to-back
-    pairs (so that the machine's load shifts both alike), after one warm-up each."""
+) -> tuple[float, float, float, float]:
+    """Median wall seconds of each, median ratio varying/uniform of wall time and of this
+    process's CPU time (all its threads: the work, whatever else the machine runs) over
+    ``repeats`` back-to-back pairs (the machine's load shifts both alike), after one warm-up."""
     uniform(), varying()
     pairs = []
     for _ in range(repeats):
@@ -312,12 +339,13 @@ def paired_times(
         for fn in (uniform, varying):
             if cold:
                 forget_caches()
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             fn()
-            timed.append(time.perf_counter() - start)
+            timed += [time.perf_counter() - start, time.process_time() - cpu]
         pairs.append(timed)
-    u, v = (statistics.median(p[i] for p in pairs) for i in (0, 1))
-    return u, v, statistics.median(b / a for a, b in pairs)
+    u, v = (statistics.median(p[i] for p in pairs) for i in (0, 2))
+    wall = statistics.median(p[2] / p[0] for p in pairs)
+    return u, v, wall, statistics.median(p[3] / p[1] for p in pairs)
 
 
 def robot_case(frame: RobotFrame, repeats: int, checks: list[tuple[str, bool]]) -> None:
@@ -359,8 +387,8 @@ def robot_case(frame: RobotFrame, repeats: int, checks: list[tuple[str, bool]]) 
         ),
     }  # fmt: skip
     print(f"\ncase: spatially varying on {frame.label}, {gy} x {gx} grid, blurred input "
-          f"{psnr(frame.sharp, g):.2f} dB; uniform = the grid's centre kernel; MID's partner is "
-          "the next frame, unregistered (the same input for all three)")  # fmt: skip
+          f"{psnr(frame.sharp, g):.2f} dB; uniform = the grid's centre kernel; MID's partner: "
+          "the sharp reference under the next frame's grid, plus noise")  # fmt: skip
     print("[robot] scoring (each once; the tiles are slow) ...", flush=True)
     scores, tiled_s = {}, {}
     for name, (uniform, varying, tiles) in methods.items():
@@ -370,9 +398,9 @@ def robot_case(frame: RobotFrame, repeats: int, checks: list[tuple[str, bool]]) 
         scores[name] = [psnr(frame.sharp, fn()) for fn in (uniform, varying)]
         scores[name].append(psnr(frame.sharp, tiled_out))
     old = psnr(frame.sharp, richardson_lucy_varying(g, grid, centres, iterations=it, blend=0.25))
-    header = (f"{'method':<30}{'threads':>8}{'uniform s':>11}{'varying s':>11}{'ratio':>8}"
-              f"{'cold ratio':>11}{'tiles s':>9}{'PSNR uni':>10}{'varying':>9}{'tiles':>8}"
-              f"{'var-tiles':>10}")  # fmt: skip
+    header = (f"{'method':<30}{'threads':>8}{'uniform s':>11}{'varying s':>11}{'ratio':>7}"
+              f"{'CPU':>6}{'cold':>6}{'CPU':>6}{'tiles s':>9}{'PSNR uni':>10}{'varying':>9}"
+              f"{'tiles':>8}{'var-tiles':>10}")  # fmt: skip
     print(header)
     print("-" * len(header))
     for threads in (1, None):
@@ -380,16 +408,18 @@ def robot_case(frame: RobotFrame, repeats: int, checks: list[tuple[str, bool]]) 
         label = "1" if threads else str(os.cpu_count())
         for name, (uniform, varying, _) in methods.items():
             print(f"[robot] timing {name}, {label} threads ...", flush=True, file=sys.stderr)
-            u, v, ratio = paired_times(uniform, varying, repeats, cold=False)
-            *_, cold = paired_times(uniform, varying, max(3, repeats // 2), cold=True)
+            u, v, ratio, cpu = paired_times(uniform, varying, repeats, cold=False)
+            *_, cold, cold_cpu = paired_times(uniform, varying, max(3, repeats // 2), cold=True)
             su, sv, st = scores[name]
-            print(f"{name:<30}{label:>8}{u:>11.3f}{v:>11.3f}{ratio:>8.2f}{cold:>11.2f}"
-                  f"{tiled_s[name] if threads is None else float('nan'):>9.2f}{su:>10.2f}"
-                  f"{sv:>9.2f}{st:>8.2f}{sv - st:>+10.2f}")  # fmt: skip
+            tiles_s = f"{tiled_s[name]:>9.2f}" if threads is None else f"{'-':>9}"
+            print(
+                f"{name:<30}{label:>8}{u:>11.3f}{v:>11.3f}{ratio:>7.2f}{cpu:>6.2f}{cold:>6.2f}"
+                f"{cold_cpu:>6.2f}{tiles_s}{su:>10.2f}{sv:>9.2f}{st:>8.2f}{sv - st:>+10.2f}"
+            )
             checks.append((
                 f"[issue 22, {label} threads] {name} varying <= {VARYING_TARGET:g}x uniform on "
-                f"the robot frame ({ratio:.2f}x; {cold:.2f}x with the frame's padding and filters "
-                "computed afresh)",
+                f"the robot frame ({ratio:.2f}x wall, {cpu:.2f}x CPU; {cold:.2f}x and "
+                f"{cold_cpu:.2f}x with the frame's padding and filters computed afresh)",
                 ratio <= VARYING_TARGET,
             ))  # fmt: skip
     set_fft_threads(None)
@@ -425,9 +455,11 @@ def main() -> None:
     if args.repeats < 5:
         parser.error("--repeats must be >= 5")
     checks: list[tuple[str, bool]] = []
+    rng = np.random.default_rng(args.seed)
     if args.robot_only:
         with tempfile.TemporaryDirectory() as tmp:
-            robot_case(robot_frame(robot_split(args.split, Path(tmp))), args.repeats, checks)
+            frame = robot_frame(robot_split(args.split, Path(tmp)), args.noise, rng)
+            robot_case(frame, args.repeats, checks)
         report(checks)
         return
 
@@ -437,7 +469,6 @@ def main() -> None:
         f"opencv {version('opencv-python-headless')}, {os.cpu_count()} CPUs, "
         f"median of {args.repeats} after 1 warm-up"
     )
-    rng = np.random.default_rng(args.seed)
     sharp = sharp_frame()
     # float64, as scikit-image's reference gets them (linear_psf's kernels are float32)
     psf20 = linear_psf(20.0, 0.0).astype(np.float64)
@@ -588,7 +619,8 @@ def main() -> None:
     )
 
     with tempfile.TemporaryDirectory() as tmp:
-        robot_case(robot_frame(robot_split(args.split, Path(tmp))), args.repeats, checks)
+        frame = robot_frame(robot_split(args.split, Path(tmp)), args.noise, rng)
+        robot_case(frame, args.repeats, checks)
     report(checks)
 
 

@@ -441,7 +441,6 @@ class Regions:
         dtype: npt.DTypeLike,
     ) -> None:
         dt = np.dtype(dtype)
-        self.shape = shape
         self.margin = margin
         by_size: dict[tuple[int, int], list[tuple[int, _Region]]] = {}
         for index, cell in enumerate(cells):

@@ -116,7 +116,10 @@ def _grids(
     psf_grids: Sequence[npt.NDArray[Any]], dtype: npt.DTypeLike
 ) -> tuple[list[_Grid], tuple[int, int]]:
     """The prepared grids, all on one grid, and their largest kernel support."""
-    grids = [_Grid(g, dtype, f"psf_grids[{i}]") for i, g in enumerate(psf_grids)]
+    names = (
+        ["psf_grid"] if len(psf_grids) == 1 else [f"psf_grids[{i}]" for i in range(len(psf_grids))]
+    )
+    grids = [_Grid(g, dtype, name) for g, name in zip(psf_grids, names, strict=True)]
     for i, g in enumerate(grids):
         if g.shape != grids[0].shape:
             raise InputError(f"psf_grids[{i}] has grid {g.shape}, expected {grids[0].shape}")
