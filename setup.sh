@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up everything lbds needs on a fresh Debian machine: system packages, a virtual environment
-# in .venv with the pinned versions of requirements.txt, and lbds with its test tools installed
-# into it (editable). Safe to run again.
+# in .venv with the pinned versions of requirements.txt, and lbds with its test and docs tools
+# installed into it (editable). Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -21,7 +21,8 @@ fi
 
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 # Exactly the versions in requirements.txt (every package pinned with its hashes: the versions CI
-# passed with, so the same seed gives the same bytes), then lbds itself without resolving anything.
+# passed with, so the same seed gives the same bytes; the extras test, docs, aravis and harvesters
+# included), then lbds itself without resolving anything.
 # `.ci/lock` re-resolves the lock (`.ci/lock --upgrade` moves every pin to its newest release).
 stamp=.venv/.lbds-installed
 if [ ! -f "$stamp" ] || [ requirements.txt -nt "$stamp" ] || [ pyproject.toml -nt "$stamp" ] ||
