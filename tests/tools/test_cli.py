@@ -38,10 +38,11 @@ def test_export_errors_are_one_line(tmp_path: Path) -> None:
 
 
 def test_sync_on_a_missing_recording_fails_with_one_line(tmp_path: Path) -> None:
-    result = lbds("sync", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "x.json"))
+    recording = tmp_path / "run:x:1.mcap"  # printed as it is, not as an emoji code
+    result = lbds("sync", str(recording), "--out", str(tmp_path / "x.json"))
     assert result.returncode == 1
     assert result.stderr.strip().splitlines() == [
-        f"lbds: error: {tmp_path / 'run.mcap'}: cannot open (No such file or directory)"
+        f"lbds: error: {recording}: cannot open (No such file or directory)"
     ]
 
 

@@ -17,8 +17,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-console = Console()
-err_console = Console(stderr=True)
+console = Console(emoji=False)  # a file name such as "a:x:b" is not an emoji code
+err_console = Console(stderr=True, emoji=False)
 
 
 def _version(value: bool) -> None:
