@@ -188,7 +188,7 @@ def _part_entry(value: Any, index: int) -> PartEntry:
     if (
         Path(file).name != file
         or file in (".", "..")
-        or "\0" in file
+        or any(ord(c) < 32 for c in file)  # NUL, a line break, ...
         or not file.lower().endswith(".mcap")
     ):
         raise ValueError(f"{what} file {_shown(file)} is not a .mcap file name beside the manifest")
@@ -267,7 +267,7 @@ def load_manifest(path: str | os.PathLike[str]) -> Manifest:
         raise _bad(path, "lists no parts")
     name, times = collections.Counter(entry.file for entry in parts).most_common(1)[0]
     if times > 1:
-        raise _bad(path, f"part {name} is listed {times} times")
+        raise _bad(path, f"part {_shown(name)} is listed {times} times")
     return manifest
 
 

@@ -43,7 +43,7 @@ def manifest(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 ODD_NAMES = ["", ".", "..", "/etc/passwd", "../run_0000.mcap", "run_0000.mcap", "run_0001.mcap",
-             "a\x00b.mcap", "x.txt", "run.parts.json"]  # fmt: skip
+             "a\x00b.mcap", "a\nb.mcap", "x.txt", "run.parts.json"]  # fmt: skip
 JSON = st.recursive(
     st.none()
     | st.booleans()

@@ -247,7 +247,7 @@ def test_rowE_recover_refuses_what_every_reader_refuses(tmp_path: Path) -> None:
 
     for name, edit, expected in (
         ("mixed", mixed, "is a part of another recording"),
-        ("twice", twice, "run_0001.mcap is listed 2 times"),
+        ("twice", twice, 'part "run_0001.mcap" is listed 2 times'),
     ):
         edited = _edited(manifest, tmp_path / f"{name}.parts.json", edit)
         reader = one_line_error(lbds("info", edited))

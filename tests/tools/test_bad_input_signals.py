@@ -4,8 +4,8 @@ exit status 130 or 143, the inputs unchanged and no temporary file left.
 Real ``lbds`` processes get real signals. Each is sent at a moment the test has seen, not after a
 guessed delay, so a loaded machine changes nothing: the process is stopped (SIGSTOP) once it is
 where the case wants it (its signal handlers installed: start-up; a ``.partial`` file beside the
-output: writing it; some seconds of CPU time spent: working), the test checks that it is still
-there, and only then gets the signal and is continued.
+output: writing it; its input open and some CPU time spent: working), the test checks that it is
+still there, and only then gets the signal and is continued.
 """
 
 import hashlib
@@ -64,6 +64,27 @@ def writing(folder: Path) -> Callable[[int], bool]:
 
 def working(seconds: float) -> Callable[[int], bool]:
     return lambda pid: handlers_installed(pid) and cpu_seconds(pid) >= seconds
+
+
+def has_opened(path: Path) -> Callable[[int], bool]:
+    """The process has had ``path`` open (its command is under way; true from then on)."""
+    target = os.path.realpath(path)
+    seen = False
+
+    def check(pid: int) -> bool:
+        nonlocal seen
+        try:
+            links = [f"/proc/{pid}/fd/{fd}" for fd in os.listdir(f"/proc/{pid}/fd")]
+        except OSError:
+            return seen
+        for link in links:
+            try:
+                seen = seen or os.readlink(link) == target
+            except OSError:
+                continue
+        return seen
+
+    return check
 
 
 def interrupted(
@@ -187,7 +208,7 @@ def test_rowB_sync_and_export_interrupted_while_working(
         ["sync", recording, "--out", tmp_path / "run.sync.json"] if command == "sync"
         else ["export", recording, "--split", "SensoRHex", "--out", tmp_path / "run.h5"]
     )  # fmt: skip
-    code, stderr = interrupted(args, signum, working(1.5), tmp_path / "logs")
+    code, stderr = interrupted(args, signum, has_opened(recording), tmp_path / "logs")
     assert_one_line(code, stderr, signum)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["logs", "run.mcap"]
     assert hashlib.sha256(robot_run.recording.read_bytes()).hexdigest() == before
@@ -195,9 +216,10 @@ def test_rowB_sync_and_export_interrupted_while_working(
 
 def test_rowB_build_benchmark_says_what_it_keeps(tmp_path: Path) -> None:
     out = tmp_path / "splits"
+    simulating = working(0.5)  # once OUT/recordings/ is made, the command has said what it keeps
     code, stderr = interrupted(
-        ["build-benchmark", "--out", out, "--splits", "Sp02"], signal.SIGINT, working(1.5),
-        tmp_path / "logs",
+        ["build-benchmark", "--out", out, "--splits", "Sp02"], signal.SIGINT,
+        lambda pid: (out / "recordings").is_dir() and simulating(pid), tmp_path / "logs",
     )  # fmt: skip
     kept = f"the splits finished so far are kept in {out}/; run it again to resume"
     assert_one_line(code, stderr, signal.SIGINT, f"lbds: interrupted; {kept}")
