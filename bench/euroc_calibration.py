@@ -70,7 +70,10 @@ def main() -> None:
             f"camera: fu {100 * (k[0, 0] / k_true[0, 0] - 1):+.2f} %, "
             f"fv {100 * (k[1, 1] / k_true[1, 1] - 1):+.2f} %, cu {k[0, 2] - k_true[0, 2]:+.2f} px, "
             f"cv {k[1, 2] - k_true[1, 2]:+.2f} px, RMS {record['rms_px']:.3f} px, "
-            f"{record['views_used']} views, {seconds:.1f} s"
+            f"{record['views_used']} views, {seconds:.1f} s; σ (views' bootstrap) "
+            + ", ".join(f"{n} {v:.2f}" for n, v in record["intrinsics_sigma"].items())
+            + " px, the Jacobian's "
+            + ", ".join(f"{n} {v:.2f}" for n, v in record["intrinsics_sigma_jacobian"].items())
         )
         given = folder / "published.yaml"
         given.write_text(yaml.safe_dump(camera_true))
