@@ -56,32 +56,32 @@ validation:
   anchors: warn
 nav:
   - Home: index.md
-  - status.md
-  - setup.md
-  - commands.md
+  - Status: status.md
+  - Set up and run: setup.md
+  - Command line: commands.md
   - Recordings:
-      - recording-format.md
-      - acquisition.md
-      - adaptive-exposure.md
-      - import.md
-      - virtual-rig.md
+      - Recording format: recording-format.md
+      - Acquisition and the recorder: acquisition.md
+      - Adaptive exposure: adaptive-exposure.md
+      - Import: import.md
+      - The virtual rig: virtual-rig.md
   - Processing:
-      - calibration.md
-      - sync.md
-      - export.md
-      - splits.md
+      - Calibration: calibration.md
+      - Synchronisation: sync.md
+      - Export: export.md
+      - Splits (HDF5): splits.md
   - Benchmark:
-      - benchmark.md
-      - reproduction.md
-      - viewer.md
+      - lbds bench: benchmark.md
+      - The thesis's tables reproduced: reproduction.md
+      - Viewer and Foxglove: viewer.md
   - Design:
-      - architecture.md
-      - layout.md
-      - choices.md
-      - thesis.md
-      - bench/index.md
+      - Architecture: architecture.md
+      - Layout: layout.md
+      - Choices the thesis leaves open: choices.md
+      - lbds and the thesis: thesis.md
+      - Measured figures: bench/index.md
   - API reference:
-      - api/schemas.md
-      - api/acquire.md
-      - api/dataset.md
-      - api/tools.md
+      - lbds.schemas: api/schemas.md
+      - lbds.acquire: api/acquire.md
+      - lbds.dataset: api/dataset.md
+      - lbds.tools: api/tools.md
