@@ -23,8 +23,7 @@ there is no I/O. The methods are the ones compared in the thesis's chapter 5::
   :func:`multi_image_varying`): the filter flow ``H f = Σ_r h_r ⊗ (w_r · f)`` for
   Richardson-Lucy, each cell's filter on its region for the others, computed cell by cell in
   batched FFTs (:mod:`~lbds.tools.restoration.filter_flow`); with one kernel everywhere each is
-  the uniform method. A callable method runs on independent overlapping tiles (:func:`tiled`,
-  :func:`tiled_multi`).
+  the uniform method. A callable method runs on independent overlapping tiles (:func:`tiled`).
 * :func:`blur` -- the forward model the methods invert, to make test frames.
 * :mod:`~lbds.tools.restoration.registration` -- registration of a multi-image partner frame
   (translation from corners, rotation from the gyro).
@@ -89,7 +88,6 @@ from lbds.tools.restoration.tiling import (
     spatially_varying,
     spatially_varying_multi,
     tiled,
-    tiled_multi,
 )
 from lbds.tools.restoration.varying import (
     krishnan_fergus_varying,
@@ -116,7 +114,6 @@ __all__ = [
     "spatially_varying",
     "spatially_varying_multi",
     "tiled",
-    "tiled_multi",
     "wiener",
     "wiener_varying",
 ]

@@ -105,10 +105,10 @@ def extend_frame_bands(
 ) -> AnyFloatArray:
     """:func:`extend_frame` where the blur changes along the borders (a PSF grid).
 
-    The right-hand padding is estimated band by band of ``rows``, each with its PSF and
-    ``CONTEXT`` supports of rows on either side; then the bottom padding band by band of
-    ``columns`` of the frame extended to the right (the last band should reach across the
-    right-hand padding, ``shape[1]``).
+    The right-hand padding is estimated band by band of ``rows``, each with its PSF and one
+    support of rows on either side; then the bottom padding band by band of ``columns`` of the
+    frame extended to the right (the last band should reach across the right-hand padding,
+    ``shape[1]``). Bands of one PSF are estimated as one.
 
     Args:
         frame: one channel ``(H, W)``, float.
@@ -126,7 +126,7 @@ def extend_frame_bands(
         for r0, r1, k in rows:
             if k.shape[1] == 1:  # no blur across this band's borders: the first guess stays
                 continue
-            a, b = max(0, r0 - CONTEXT * k.shape[0]), min(height, r1 + CONTEXT * k.shape[0])
+            a, b = max(0, r0 - k.shape[0]), min(height, r1 + k.shape[0])
             key = _band_key(digest, k, f"right {shape[1]} {iterations} {a} {b}")
             right = PADDINGS.get(key)
             if right is None:
@@ -136,7 +136,7 @@ def extend_frame_bands(
         for c0, c1, k in columns:
             if k.shape[0] == 1:
                 continue
-            a, b = max(0, c0 - CONTEXT * k.shape[1]), min(shape[1], c1 + CONTEXT * k.shape[1])
+            a, b = max(0, c0 - k.shape[1]), min(shape[1], c1 + k.shape[1])
             key = _band_key(digest, k, f"bottom {shape} {iterations} {a} {b}")
             bottom = PADDINGS.get(key)
             if bottom is None:

@@ -18,8 +18,7 @@ import numpy.typing as npt
 from lbds.schemas.errors import InputError
 from lbds.tools.arrays import AnyFloatArray
 from lbds.tools.restoration.filter_flow import blend_windows, grid_axes
-from lbds.tools.restoration.inputs import as_float_frames, as_float_image
-from lbds.tools.restoration.multi_image import multi_image
+from lbds.tools.restoration.inputs import as_float_image
 from lbds.tools.restoration.varying import (
     krishnan_fergus_varying,
     multi_image_varying,
@@ -27,7 +26,7 @@ from lbds.tools.restoration.varying import (
     wiener_varying,
 )
 
-__all__ = ["DeblurFn", "spatially_varying", "spatially_varying_multi", "tiled", "tiled_multi"]
+__all__ = ["DeblurFn", "spatially_varying", "spatially_varying_multi", "tiled"]
 
 #: How far neighbouring tiles cross-fade, as a fraction of their centres' spacing (1: bilinear).
 BLEND = 1.0
@@ -204,24 +203,3 @@ def spatially_varying_multi(
     model (:func:`~lbds.tools.restoration.varying.multi_image_varying`, whose ``params`` these
     are: ``nsr``, ``mode``, ``iterations``, ``blend``, ``margin``, ``boundary``)."""
     return multi_image_varying(blurred_frames, psf_grids, centers, **params)
-
-
-def tiled_multi(
-    blurred_frames: Sequence[npt.NDArray[Any]],
-    psf_grids: Sequence[npt.NDArray[Any]],
-    centers: npt.NDArray[Any],
-    *,
-    overlap: int | None = None,
-    **params: Any,
-) -> AnyFloatArray:
-    """:func:`~lbds.tools.restoration.multi_image` on independent tiles (:func:`tiled`)."""
-    if len(blurred_frames) == 0 or len(psf_grids) != len(blurred_frames):
-        raise InputError(
-            f"need one psf grid per frame: {len(psf_grids)} psf_grids, "
-            f"{len(blurred_frames)} blurred_frames"
-        )
-    frames = as_float_frames(blurred_frames)
-    grids = [np.asarray(g) for g in psf_grids]
-    return tiled(
-        lambda ims, ks: multi_image(ims, ks, **params), frames, grids, centers, overlap=overlap
-    )
