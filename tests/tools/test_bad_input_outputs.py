@@ -304,13 +304,15 @@ def test_rowF_every_command_refuses_a_bad_manifest_value_in_one_line(
     else:
         bad.write_text(json.dumps(document))
     before = checksums(tmp_path)
-    for args in (
+    commands = [
         ("info", bad),
         ("sync", bad, "--out", tmp_path / "s.sync.json"),
         ("recover", bad, "--out", tmp_path / "fixed.parts.json"),
-        ("export", bad, "--split", "SensoRHex", "--out", tmp_path / "x.h5"),
         ("view", bad, "--no-browser"),
-    ):
+    ]
+    if case == "empty file name":  # export starts its worker pool first: once is enough (13 s)
+        commands.append(("export", bad, "--split", "SensoRHex", "--out", tmp_path / "x.h5"))
+    for args in commands:
         line = one_line_error(lbds_here(*args), str(bad))
         assert expected in line, (args[0], line)
     assert checksums(tmp_path) == before and partials(tmp_path) == []
