@@ -2,7 +2,6 @@
 # `.venv/bin/mkdocs build --strict` (what test.sh runs; a broken link or a missing page fails it).
 site_name: lbds
 site_description: The legged-robot motion-blur benchmark
-repo_name: lbds
 docs_dir: docs
 strict: true
 exclude_docs: |
@@ -10,8 +9,7 @@ exclude_docs: |
   hooks/
 hooks:
   - docs/hooks/api_paths.py
-not_in_nav: |
-  bench/
+watch: [schemas, acquire, dataset, tools]  # mkdocs serve: docstrings too
 theme:
   name: material
   features:
