@@ -14,6 +14,13 @@ blur, its lighting and the lens model's misfit there, so the error moves with th
 σ 0.5 px). :func:`bootstrap_sigma` resamples the views instead: each resample's calibration is
 one Gauss–Newton step from the solution, ``δθ = −(Σ wᵢ Nᵢ)⁻¹ Σ wᵢ gᵢ`` for the views' counts
 ``wᵢ`` in the resample (a view drawn twice keeps one pose); σ is the spread of those.
+
+Measured (2026-12-25; the coverage itself in ``bench/calibration_accuracy.py``): on EuRoC cam0
+the bootstrap's σ(fx) is 1.7–2.5 px where the Jacobian's is 0.4–0.5 px, and 20 random subsets
+of 300 views calibrate within 2σ of the 300-view value in 95–100 % of cases per parameter; on
+the virtual rig's radtan lens (calib-checkerboard, 20 s) σ(fx) 5.3 px against the Jacobian's
+0.8 px, where 25 full refits of the same resamples spread by 5.1 px and random sets of 60 of its
+views by 4.6 px.
 """
 
 # K is a matrix, as in OpenCV's documentation.
