@@ -8,6 +8,7 @@ output: writing it; its input open and some CPU time spent: working), the test c
 still there, and only then gets the signal and is continued.
 """
 
+import contextlib
 import hashlib
 import os
 import signal
@@ -90,27 +91,50 @@ def has_opened(path: Path) -> Callable[[int], bool]:
 def interrupted(
     args: list[str | Path], signum: int, ready: Callable[[int], bool], logs: Path
 ) -> tuple[int, str]:
-    """Run ``lbds ARGS``, send ``signum`` once ``ready(pid)``; its exit status and stderr."""
+    """Run ``lbds ARGS`` in a process group of its own, send ``signum`` once ``ready(pid)``; its
+    exit status and stderr once every process of the group has ended.
+
+    SIGINT goes to the whole group, as a terminal's Ctrl-C does (a command's worker processes
+    get it too); SIGTERM to lbds alone, as ``kill PID`` does.
+    """
     logs.mkdir(exist_ok=True)
     with (logs / "stdout").open("w") as out, (logs / "stderr").open("w+") as err:
-        process = subprocess.Popen([LBDS, *map(str, args)], stdout=out, stderr=err)
+        process = subprocess.Popen(
+            [LBDS, *map(str, args)], stdout=out, stderr=err, start_new_session=True
+        )
+        group = process.pid
         try:
             deadline = time.monotonic() + 300
             while not ready(process.pid) and process.poll() is None:
                 assert time.monotonic() < deadline, "never got where the signal is to be sent"
                 time.sleep(0.002)
-            os.kill(process.pid, signal.SIGSTOP)
+            os.killpg(group, signal.SIGSTOP)
             assert process.poll() is None, f"{args[0]} ended before the signal"
             assert ready(process.pid), "no longer where the signal was to be sent"
-            os.kill(process.pid, signum)
-            os.kill(process.pid, signal.SIGCONT)
+            if signum == signal.SIGINT:
+                os.killpg(group, signum)
+            else:
+                os.kill(process.pid, signum)
+            os.killpg(group, signal.SIGCONT)
             code = process.wait(timeout=120)
+            _wait_for_group(group, seconds=60)  # a worker's late words would be on stderr too
         finally:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(group, signal.SIGKILL)
+            process.wait()
         err.seek(0)
         return code, err.read()
+
+
+def _wait_for_group(group: int, *, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(group, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"processes of the command are still running {seconds} s after it")
 
 
 def assert_one_line(code: int, stderr: str, signum: int, line: str = NOTHING_WRITTEN) -> None:
@@ -196,7 +220,7 @@ def test_rowsB_C_recover_interrupted_while_writing(
 
 
 @pytest.mark.parametrize(
-    ("command", "signum"), [("sync", signal.SIGINT), ("export", signal.SIGTERM)]
+    ("command", "signum"), [("sync", signal.SIGINT), ("export", signal.SIGINT)]
 )
 def test_rowB_sync_and_export_interrupted_while_working(
     robot_run: Any, tmp_path: Path, command: str, signum: int

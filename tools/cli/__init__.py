@@ -10,10 +10,13 @@ Ctrl-C (SIGINT) and SIGTERM end a command with one line, ``lbds: interrupted; no
 reports a process the signal ended). The signal is raised in the command as :class:`Interrupted`,
 which every output's ``with`` block (:func:`lbds.schemas.outputs.atomic_output`) unwinds through,
 removing its temporary file. The handlers are in place from the start, while the commands'
-modules are imported, so a signal during start-up is that one line too.
+modules are imported, so a signal during start-up is that one line too. A command's worker
+processes (which start as the script does) ignore Ctrl-C: the terminal sends it to them too, and
+the command stops them.
 """
 
 import importlib
+import multiprocessing
 import signal
 import sys
 import threading
@@ -86,11 +89,19 @@ def _register() -> Any:
     return importlib.import_module("lbds.tools.cli.app").app
 
 
-with signals_raise():  # the script's start-up (a signal during these imports is one line too)
-    try:
-        app = _register()
-    except Interrupted as _err:
-        _interrupted(_err.signum)
+if multiprocessing.current_process().name != "MainProcess":  # set before a child imports
+    # A worker process of a command (export's, simulate's, bench's), started as the lbds script
+    # is: Ctrl-C, sent to every process of the terminal, is the command's to handle (it stops
+    # its workers); a worker's own line or traceback would be a second one.
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    app = _register()
+else:
+    with signals_raise():  # the script's start-up (a signal during the imports: one line too)
+        try:
+            app = _register()
+        except Interrupted as _err:
+            _interrupted(_err.signum)
 
 
 def _fail(message: str) -> None:
