@@ -249,10 +249,11 @@ def wiener_varying(
     """Wiener deconvolution (eq. 1.2) under a PSF grid's spatially varying blur.
 
     Args:
-        blurred, psf_grid, centers, blend: as :func:`richardson_lucy_varying`.
+        blurred, psf_grid, centers: as :func:`richardson_lucy_varying`.
         nsr: as :func:`~lbds.tools.restoration.wiener`.
-        margin: context around each cell (px); default ``MARGIN_SUPPORTS`` kernel supports
-            along each axis.
+        blend: as :func:`richardson_lucy_varying`; default ``FILTER_BLEND`` (bilinear).
+        margin: context around each cell (px) on every side; default ``MARGIN_SUPPORTS``
+            times the grid's largest kernel side, at least ``MIN_MARGIN``.
         boundary: as :func:`~lbds.tools.restoration.wiener`.
 
     Returns:
@@ -346,9 +347,10 @@ def krishnan_fergus_varying(
     """Krishnan-Fergus under a PSF grid's spatially varying blur (module docstring).
 
     Args:
-        blurred, psf_grid, centers, blend: as :func:`richardson_lucy_varying`.
+        blurred, psf_grid, centers: as :func:`richardson_lucy_varying`.
         lam, alpha, beta0, beta_rate, beta_max, inner_iterations, boundary: as
             :func:`~lbds.tools.restoration.krishnan_fergus`.
+        blend: as :func:`wiener_varying`.
         margin: as :func:`wiener_varying`.
 
     Returns:
