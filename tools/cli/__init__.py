@@ -16,6 +16,7 @@ the command stops them.
 """
 
 import importlib
+import logging
 import multiprocessing
 import signal
 import sys
@@ -41,6 +42,7 @@ class Interrupted(BaseException):
 
 
 def _raise_interrupted(signum: int, _frame: FrameType | None) -> None:
+    logging.disable(logging.WARNING)  # the clean-up's warnings (a pool's workers killed, ...)
     raise Interrupted(signum)
 
 
