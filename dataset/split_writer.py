@@ -24,6 +24,7 @@ import os
 import re
 import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
@@ -67,6 +68,7 @@ KERNEL_ATOL = 1e-5
 
 Progress = Callable[[int, int], None]
 Frames = NDArray[np.uint8] | Iterable[NDArray[np.uint8]]
+FrameArrays = tuple[NDArray[Any], NDArray[Any], NDArray[Any] | None]  # blurred, kernels, sharp
 
 
 def _sequence_name_pattern() -> re.Pattern[str]:
@@ -312,12 +314,12 @@ class SplitWriter:
         name: str,
         *,
         attrs: Mapping[str, Any],
-        blurred: Frames,
+        blurred: "Frames | EncodedFrames",
         sharp: Frames | None = None,
         t_exposure: ArrayLike,
         blur_px: ArrayLike,
-        blur_estimate_px: ArrayLike,
-        kernels: NDArray[np.floating[Any]] | Iterable[NDArray[np.floating[Any]]],
+        blur_estimate_px: ArrayLike | None = None,
+        kernels: NDArray[np.floating[Any]] | Iterable[NDArray[np.floating[Any]]] | None = None,
         centers: ArrayLike,
         corners_points: ArrayLike,
         corners_offsets: ArrayLike,
@@ -332,7 +334,9 @@ class SplitWriter:
             name: the sequence's name (letters, digits, ``_ . + -``).
             attrs: scene, speed (m/s), exposure (s), frame_rate (Hz), source_recording,
                 source_checksum (sha256 hex of the .mcap); extra keys are stored too.
-            blurred: (N, H, W[, 3]) uint8, or an iterable of N (H, W[, 3]) frames.
+            blurred: (N, H, W[, 3]) uint8, or an iterable of N (H, W[, 3]) frames; or
+                :class:`EncodedFrames` (then neither ``sharp`` nor ``kernels`` nor
+                ``blur_estimate_px``: the frames carry them).
             sharp: the sharp references, like ``blurred``, or None.
             t_exposure: (N, 2) exposure start and end, seconds on the rig timeline.
             blur_px: (N,) largest blur extent from the PSF, pixels.
@@ -368,12 +372,12 @@ class SplitWriter:
         name: str,
         *,
         attrs: Mapping[str, Any],
-        blurred: Frames,
+        blurred: "Frames | EncodedFrames",
         sharp: Frames | None,
         t_exposure: ArrayLike,
         blur_px: ArrayLike,
-        blur_estimate_px: ArrayLike,
-        kernels: NDArray[np.floating[Any]] | Iterable[NDArray[np.floating[Any]]],
+        blur_estimate_px: ArrayLike | None,
+        kernels: NDArray[np.floating[Any]] | Iterable[NDArray[np.floating[Any]]] | None,
         centers: ArrayLike,
         corners_points: ArrayLike,
         corners_offsets: ArrayLike,
@@ -400,10 +404,14 @@ class SplitWriter:
         if not np.all(t_exp[:, 1] > t_exp[:, 0]):
             bad = int(np.argmin(t_exp[:, 1] > t_exp[:, 0]))
             raise SplitError(f"{where}: t_exposure of frame {bad} does not end after it starts")
-        per_frame = {
-            "blur_px": np.asarray(blur_px, dtype=np.float64),
-            "blur_estimate_px": np.asarray(blur_estimate_px, dtype=np.float64),
-        }
+        encoded = isinstance(blurred, EncodedFrames)
+        if encoded != (blur_estimate_px is None):
+            raise SplitError(
+                f"{where}: give blur_estimate_px with frames as arrays, none with encoded frames"
+            )
+        per_frame = {"blur_px": np.asarray(blur_px, dtype=np.float64)}
+        if blur_estimate_px is not None:
+            per_frame["blur_estimate_px"] = np.asarray(blur_estimate_px, dtype=np.float64)
         if trigger_index is not None:
             per_frame["trigger_index"] = np.asarray(trigger_index, dtype=np.int64)
         for key, value in per_frame.items():
@@ -437,7 +445,11 @@ class SplitWriter:
             sync.attrs[key] = _attr(value)
 
         try:
-            self._write_frames(where, frames, psf, n, blurred, sharp, kernels, centers_a, progress)
+            estimates = self._write_frames(
+                where, frames, psf, n, blurred, sharp, kernels, centers_a, progress
+            )
+            if encoded:
+                frames.create_dataset("blur_estimate_px", data=np.asarray(estimates, np.float64))
         except BaseException:
             with contextlib.suppress(OSError, RuntimeError, KeyError):  # a full disk: abort()
                 del self.file["sequences"][name]  # no half-written sequence stays in the file
@@ -451,71 +463,148 @@ class SplitWriter:
         frames: h5py.Group,
         psf: h5py.Group,
         n: int,
-        blurred: Frames,
+        blurred: "Frames | EncodedFrames",
         sharp: Frames | None,
-        kernels: NDArray[np.floating[Any]] | Iterable[NDArray[np.floating[Any]]],
+        kernels: NDArray[np.floating[Any]] | Iterable[NDArray[np.floating[Any]]] | None,
         centers: NDArray[np.float64],
         progress: Progress | None,
-    ) -> None:
-        shape, dtype, blurred_it = _frame_iter(blurred, n, f"{where}: blurred")
-        if dtype != np.uint8 or len(shape) not in (2, 3) or (len(shape) == 3 and shape[2] != 3):
-            raise SplitError(f"{where}: blurred frames are {dtype} {shape}, need uint8 (H, W[, 3])")
-        out_blurred = frames.create_dataset(
-            "blurred", shape=(n, *shape), dtype=np.uint8, **_compressed((), (1, *shape))
-        )
-        out_sharp = None
-        sharp_it: Iterator[NDArray[Any]] = iter(())
-        if sharp is not None:
-            s_shape, s_dtype, sharp_it = _frame_iter(sharp, n, f"{where}: sharp")
-            if s_shape != shape or s_dtype != np.uint8:
-                raise SplitError(
-                    f"{where}: sharp frames are {s_dtype} {s_shape}; need uint8 {shape}, as blurred"
-                )
-            out_sharp = frames.create_dataset(
-                "sharp", shape=(n, *shape), dtype=np.uint8, **_compressed((), (1, *shape))
-            )
-        k_shape, _, kernel_it = _frame_iter(kernels, n, f"{where}: kernels")  # type: ignore[arg-type]
+    ) -> list[float]:
+        """Write the frames' chunks in order; the §3.3 estimates encoded frames carry."""
+        if isinstance(blurred, EncodedFrames):
+            if sharp is not None or kernels is not None:
+                raise SplitError(f"{where}: encoded frames carry their kernels and sharp frames")
+            layout, encoded = blurred.layout, iter(blurred.frames)
+        else:
+            if kernels is None:
+                raise SplitError(f"{where}: give the kernels of the frames")
+            layout, encoded = _encoded_arrays(where, n, blurred, sharp, kernels)
+        k_shape = layout.kernel_shape
         if len(k_shape) != 4 or k_shape[:2] != centers.shape[:2] or centers.shape[2:] != (2,):
             raise SplitError(
                 f"{where}: kernels are {k_shape} per frame and centers {centers.shape}; "
                 f"need (Gy, Gx, kh, kw) and (Gy, Gx, 2)"
             )
-        out_kernels = psf.create_dataset(
-            "kernels", shape=(n, *k_shape), dtype=np.float32, **_compressed((), (1, *k_shape))
-        )
-        outputs = [out_blurred, out_kernels] + ([out_sharp] if out_sharp is not None else [])
-
-        def checked() -> Iterator[list[NDArray[Any]]]:
-            """Each frame's chunks (blurred, kernels[, sharp]), checked, in order."""
-            for done, (image, kernel) in enumerate(itertools.zip_longest(blurred_it, kernel_it)):
-                if image is None or kernel is None or done >= n:
-                    raise SplitError(f"{where}: blurred and kernels must both give {n} frames")
-                image = np.asarray(image)
-                if image.shape != shape or image.dtype != np.uint8:
-                    raise SplitError(
-                        f"{where}: blurred frame {done} is {image.dtype} {image.shape}"
-                    )
-                k = np.asarray(kernel, dtype=np.float32)
-                _check_kernels(where, k, k_shape, done)
-                chunks = [image, k]
-                if out_sharp is not None:
-                    reference = next(sharp_it, None)
-                    if reference is None or np.shape(reference) != shape:
-                        raise SplitError(f"{where}: sharp frame {done} is missing or not {shape}")
-                    chunks.append(np.asarray(reference, dtype=np.uint8))
-                yield chunks
-
-        done = 0
-        for compressed in _compressed_in_threads(checked()):
-            for dataset, chunk in zip(outputs, compressed, strict=True):
-                dataset.id.write_direct_chunk((done,) + (0,) * (dataset.ndim - 1), chunk)
-            done += 1
+        outputs = [
+            frames.create_dataset(
+                "blurred", shape=(n, *layout.shape), dtype=np.uint8,
+                **_compressed((), (1, *layout.shape)),
+            ),
+            psf.create_dataset(
+                "kernels", shape=(n, *k_shape), dtype=np.float32, **_compressed((), (1, *k_shape))
+            ),
+        ]  # fmt: skip
+        if layout.sharp:
+            outputs.append(
+                frames.create_dataset(
+                    "sharp", shape=(n, *layout.shape), dtype=np.uint8,
+                    **_compressed((), (1, *layout.shape)),
+                )
+            )  # fmt: skip
+        estimates: list[float] = []
+        for frame in encoded:
+            if len(estimates) >= n:
+                raise SplitError(f"{where}: blurred and kernels must both give {n} frames")
+            for dataset, chunk in zip(outputs, frame.chunks, strict=True):
+                dataset.id.write_direct_chunk((len(estimates),) + (0,) * (dataset.ndim - 1), chunk)
+            estimates.append(frame.blur_estimate_px)
             if progress is not None:
-                progress(done, n)
-        if done != n:
-            raise SplitError(f"{where}: got {done} frames, but t_exposure has {n}")
-        if out_sharp is not None and next(sharp_it, None) is not None:
+                progress(len(estimates), n)
+        if len(estimates) != n:
+            raise SplitError(f"{where}: got {len(estimates)} frames, but t_exposure has {n}")
+        return estimates
+
+
+@dataclass(frozen=True)
+class FrameLayout:
+    """The shape of one frame's chunks: (H, W[, 3]) uint8 frames, (Gy, Gx, kh, kw) float32
+    kernels, and whether a sharp reference goes with each."""
+
+    shape: tuple[int, ...]
+    kernel_shape: tuple[int, ...]
+    sharp: bool
+
+    def encode(
+        self,
+        where: str,
+        i: int,
+        image: NDArray[Any],
+        kernels: NDArray[Any],
+        sharp: NDArray[Any] | None = None,
+        blur_estimate_px: float = float("nan"),
+    ) -> "EncodedFrame":
+        """Frame ``i``'s chunks checked against the layout and deflated as the file stores them.
+
+        Raises:
+            SplitError: a chunk that does not fit the layout, or kernels that are not ≥ 0 and
+                summing to 1 within :data:`KERNEL_ATOL`.
+        """
+        image = np.asarray(image)
+        if image.shape != self.shape or image.dtype != np.uint8:
+            raise SplitError(f"{where}: blurred frame {i} is {image.dtype} {image.shape}")
+        k = np.asarray(kernels, dtype=np.float32)
+        _check_kernels(where, k, self.kernel_shape, i)
+        chunks = [image, k]
+        if self.sharp:
+            if sharp is None or np.shape(sharp) != self.shape:
+                raise SplitError(f"{where}: sharp frame {i} is missing or not {self.shape}")
+            chunks.append(np.asarray(sharp, dtype=np.uint8))
+        return EncodedFrame([_deflated(chunk) for chunk in chunks], float(blur_estimate_px))
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    """One frame as the file stores it: its chunks (blurred, kernels[, sharp]) deflated, and its
+    §3.3 estimate (pixels, NaN where not estimated)."""
+
+    chunks: list[bytes]
+    blur_estimate_px: float
+
+
+@dataclass(frozen=True)
+class EncodedFrames:
+    """A sequence's frames already encoded (:meth:`FrameLayout.encode`), in order: what
+    :meth:`SplitWriter.add_sequence` takes as ``blurred`` (with neither ``sharp`` nor ``kernels``,
+    and ``blur_estimate_px`` None: each frame carries its own)."""
+
+    layout: FrameLayout
+    frames: Iterable[EncodedFrame]
+
+
+def _encoded_arrays(
+    where: str,
+    n: int,
+    blurred: Frames,
+    sharp: Frames | None,
+    kernels: NDArray[np.floating[Any]] | Iterable[NDArray[np.floating[Any]]],
+) -> tuple[FrameLayout, Iterator[EncodedFrame]]:
+    """The layout of frames given as arrays, and the frames encoded on a pool of threads."""
+    shape, dtype, blurred_it = _frame_iter(blurred, n, f"{where}: blurred")
+    if dtype != np.uint8 or len(shape) not in (2, 3) or (len(shape) == 3 and shape[2] != 3):
+        raise SplitError(f"{where}: blurred frames are {dtype} {shape}, need uint8 (H, W[, 3])")
+    sharp_it: Iterator[NDArray[Any]] = iter(())
+    if sharp is not None:
+        s_shape, s_dtype, sharp_it = _frame_iter(sharp, n, f"{where}: sharp")
+        if s_shape != shape or s_dtype != np.uint8:
+            raise SplitError(
+                f"{where}: sharp frames are {s_dtype} {s_shape}; need uint8 {shape}, as blurred"
+            )
+    k_shape, _, kernel_it = _frame_iter(kernels, n, f"{where}: kernels")  # type: ignore[arg-type]
+    layout = FrameLayout(shape, k_shape, sharp is not None)
+
+    def frames() -> Iterator[FrameArrays]:
+        """Each frame's arrays (blurred, kernels, sharp or None), in order, counted."""
+        for done, (image, kernel) in enumerate(itertools.zip_longest(blurred_it, kernel_it)):
+            if image is None or kernel is None or done >= n:
+                raise SplitError(f"{where}: blurred and kernels must both give {n} frames")
+            yield image, kernel, next(sharp_it, None) if layout.sharp else None
+        if layout.sharp and next(sharp_it, None) is not None:
             raise SplitError(f"{where}: sharp gave more than {n} frames")
+
+    def encoded(i: int, arrays: FrameArrays) -> EncodedFrame:
+        image, kernel, reference = arrays
+        return layout.encode(where, i, image, kernel, reference)
+
+    return layout, _in_threads(encoded, frames())
 
 
 def _os_error_of(err: OSError | RuntimeError) -> OSError | None:
@@ -541,20 +630,19 @@ def _deflated(chunk: NDArray[Any]) -> bytes:
     return zlib.compress(raw.tobytes(), FRAME_GZIP_LEVEL)
 
 
-def _deflated_all(chunks: list[NDArray[Any]]) -> list[bytes]:
-    return [_deflated(chunk) for chunk in chunks]
-
-
-def _compressed_in_threads(frames: Iterator[list[NDArray[Any]]]) -> Iterator[list[bytes]]:
-    """Each frame's chunks deflated on a pool of threads (zlib releases the GIL), in order.
+def _in_threads(
+    encode: Callable[[int, FrameArrays], EncodedFrame],
+    frames: Iterator[FrameArrays],
+) -> Iterator[EncodedFrame]:
+    """Each frame encoded on a pool of threads (zlib releases the GIL), in order.
 
     At most two frames per thread are in flight, so memory stays bounded.
     """
     workers = max(1, min(4, os.cpu_count() or 1))
-    pending: collections.deque[concurrent.futures.Future[list[bytes]]] = collections.deque()
+    pending: collections.deque[concurrent.futures.Future[EncodedFrame]] = collections.deque()
     with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="deflate") as pool:
-        for chunks in frames:
-            pending.append(pool.submit(_deflated_all, chunks))
+        for i, arrays in enumerate(frames):
+            pending.append(pool.submit(encode, i, arrays))
             if len(pending) >= 2 * workers:
                 yield pending.popleft().result()
         while pending:

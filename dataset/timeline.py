@@ -27,7 +27,7 @@ from lbds.schemas.errors import RecordingError
 from lbds.schemas.images import image_array
 from lbds.schemas.recording.reader import Recording
 from lbds.schemas.recording.rotation_source import RotationSource, choose_rotation_source
-from lbds.schemas.recording.streams import SensorStreams, read_sensor_streams
+from lbds.schemas.recording.streams import ImageIndex, SensorStreams, read_sensor_streams
 from lbds.schemas.topics import CAMERA_IMAGE, META_CALIBRATION, META_RUN
 
 log = logging.getLogger(__name__)
@@ -43,6 +43,8 @@ class CameraFrames:
         frame_id: (N,) the camera's frame counter, ascending.
         t_exposure: (N, 2) exposure start and end on the rig timeline, seconds.
         log_time_ns: (N,) host receive time of the frame info.
+        image_log_time_ns: (N,) host receive time of the image (where :func:`iter_images` finds
+            it by time).
         left_out: frames left out for a missing image or frame info (a recovered recording).
         notes: what was left out, one line per kind.
     """
@@ -50,6 +52,7 @@ class CameraFrames:
     frame_id: NDArray[np.int64]
     t_exposure: FloatArray
     log_time_ns: NDArray[np.int64]
+    image_log_time_ns: NDArray[np.int64]
     left_out: int = 0
     notes: tuple[str, ...] = ()
 
@@ -137,7 +140,8 @@ def read_timeline(
     info = streams.camera
     if info is None or info.frame_id.size == 0:
         raise RecordingError(f"{path}: no camera frames (/camera/frame_info) to export")
-    image_ids = np.zeros(0, np.int64) if streams.images is None else streams.images.frame_id
+    images = streams.images
+    image_ids = np.zeros(0, np.int64) if images is None else images.frame_id
     match = match_frames(info.frame_id, image_ids)
     for note in match.notes():  # the export logs them as warnings with its other notes
         log.info("%s: %s", path, note)
@@ -155,6 +159,7 @@ def read_timeline(
         frame_id=match.frame_ids,
         t_exposure=np.column_stack([start, start + exposure_lengths(info.exposure_s[row], camera)]),
         log_time_ns=info.log_time_ns[row],
+        image_log_time_ns=_image_log_times(images, match.frame_ids),
         left_out=match.left_out,
         notes=tuple(match.notes()),
     )
@@ -260,11 +265,23 @@ def _generic_imu(
     }
 
 
-def iter_images(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8]]]:
-    """``(frame_id, image)`` of every camera frame in recording order; mono8 (H, W) or RGB.
+def _image_log_times(images: ImageIndex | None, frame_ids: NDArray[np.int64]) -> NDArray[np.int64]:
+    """(N,) log time of the image of each matched frame (each id has exactly one image)."""
+    if images is None or frame_ids.size == 0:
+        return np.zeros(frame_ids.shape, np.int64)
+    order = np.argsort(images.frame_id, kind="stable")
+    found = order[np.searchsorted(images.frame_id, frame_ids, sorter=order)]
+    return np.asarray(images.log_time_ns[found], dtype=np.int64)
+
+
+def iter_images(
+    path: str | Path, *, start_ns: int | None = None, end_ns: int | None = None
+) -> Iterator[tuple[int, NDArray[np.uint8]]]:
+    """``(frame_id, image)`` of the camera frames logged in ``[start_ns, end_ns)`` (all when
+    None) in recording order; mono8 (H, W) or RGB. Only the chunks holding those are read.
 
     The image's MCAP sequence number is its frame id (the recorder's contract).
     """
     with Recording(path) as rec:
-        for item in rec.messages([CAMERA_IMAGE.name]):
+        for item in rec.messages([CAMERA_IMAGE.name], start_ns=start_ns, end_ns=end_ns):
             yield int(item.sequence), image_array(item.message)

@@ -27,12 +27,15 @@ The two rigs differ (the module docstring of :mod:`lbds.dataset.exposure_motion`
   left out and counted (``ExportSummary.skipped``, the sequence's ``sync`` notes); images and
   frame info are paired by frame id (:mod:`lbds.dataset.frame_match`).
 
-Two passes over the images (3 ms a frame to decode): the first computes what the writer needs
-up front (blur estimates, the references' corners), the second streams the frames into the file.
+The frames are encoded in batches on a pool of processes (:mod:`.batches`; ``workers``): each
+batch reads its images once, rasterises their kernels, measures the robot's §3.3 estimate and
+deflates every chunk; the writer stores them in order, so the file is the same byte for byte
+whatever the number of workers. A rail set reads its images once more while planning (the
+references' corners and the §3.3 estimates against them).
 
 The package, by stage: :mod:`.plans` (the sequence plan and what both rigs share),
-:mod:`.robot` and :mod:`.rail` (each rig's plan), :mod:`.run` (sync results, planning each
-recording, writing the split).
+:mod:`.robot` and :mod:`.rail` (each rig's plan), :mod:`.batches` (the frames encoded),
+:mod:`.run` (sync results, planning each recording, writing the split).
 """
 
 from lbds.dataset.export.plans import (

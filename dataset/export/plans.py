@@ -4,7 +4,6 @@ that turn exposure motion into kernels (sizes, blur extents, trajectories).
 
 # K, R are matrices, as in the thesis.
 
-import concurrent.futures
 import hashlib
 import logging
 import re
@@ -65,13 +64,15 @@ class SequencePlan:
     centers: FloatArray  # (Gy, Gx, 2)
     kernel_size: int
     blur_px: FloatArray
-    blur_estimate_px: FloatArray
+    blur_estimate_px: FloatArray | None  # None: measured as the frames are written (the robot)
     corners: list[FloatArray]
     attrs: dict[str, Any]
     motion: dict[str, dict[str, NDArray[Any]]]
     sync: dict[str, Any]
     calibration: dict[str, Any]
+    image_log_time_ns: NDArray[np.int64]  # per frame: its image's log time
     sharp_ids: NDArray[np.int64] | None = None  # per frame: the frame id of its sharp reference
+    sharp_log_time_ns: NDArray[np.int64] | None = None  # per frame: that reference's log time
     sharp_file: Path | None = None  # simulated free-running runs: their rendered references
     trigger_index: NDArray[np.int64] | None = None
     skipped: int = 0  # frames of the recording left out (not references)
@@ -152,15 +153,6 @@ def tile_trajectories(
         camera, centers, rotations, translations_c0=translations, depth_m=depth_m
     )
     return paths - centers.reshape(1, -1, 2)
-
-
-def wait_until_at_most(
-    pending: list[concurrent.futures.Future[None]], limit: int
-) -> list[concurrent.futures.Future[None]]:
-    """Wait for the oldest jobs until at most ``limit`` are in flight (bounded memory)."""
-    while len(pending) >= limit:
-        pending.pop(0).result()
-    return pending
 
 
 def kernel_size_of(paths: FloatArray) -> int:

@@ -100,6 +100,7 @@ def plan_rail(
         paths.append(tile_trajectories(camera, motion, centers, depth))
     path_array = np.stack(paths)
     sharp_ids = frames.frame_id[references][nearest]
+    sharp_log_time_ns = frames.image_log_time_ns[references][nearest]
     estimates, reference_corner_sets = _rail_images(
         recording, frames.frame_id[moving], sharp_ids, sideways, direction, progress
     )
@@ -123,7 +124,9 @@ def plan_rail(
         motion=motion_slice(timeline, t_exposure),
         sync=timeline.sync,
         calibration=calibration,
+        image_log_time_ns=frames.image_log_time_ns[moving],
         sharp_ids=sharp_ids,
+        sharp_log_time_ns=sharp_log_time_ns,
         trigger_index=nearest.astype(np.int64),
         skipped=int((~at_rest).sum()) - moving.size + frames.left_out,
         notes=notes,

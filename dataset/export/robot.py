@@ -6,9 +6,7 @@ mid-exposure pose, the §3.3 estimate runs over blocks of 10 frames.
 # K, R are matrices, as in the thesis.
 # ruff: noqa: N806
 
-import concurrent.futures
 import logging
-import os
 from collections.abc import Callable, Mapping
 from contextlib import closing
 from pathlib import Path
@@ -32,7 +30,6 @@ from lbds.dataset.export.plans import (
     sequence_name,
     split_camera,
     tile_trajectories,
-    wait_until_at_most,
 )
 from lbds.dataset.exposure_motion import (
     ExposureMotion,
@@ -62,7 +59,10 @@ def plan_robot(
     name: str | None,
     grid: tuple[int, int] | None,
     progress: Progress | None,
+    *,
+    blur_estimates: bool = True,
 ) -> SequencePlan:
+    """The robot's plan; ``blur_estimates`` False leaves the §3.3 estimates to the writing."""
     calibration = timeline.calibration
     camera, image_size = split_camera(calibration, recording)
     R_camera_body = np.asarray(calibration.get("R_camera_body", np.eye(3)), dtype=np.float64)
@@ -124,7 +124,7 @@ def plan_robot(
     path_array = np.stack(paths)
     t_exposure = frames.t_exposure[index]
     frame_ids = frames.frame_id[index]
-    estimates = _robot_blur_estimates(recording, frame_ids, progress)
+    estimates = _robot_blur_estimates(recording, frame_ids, progress) if blur_estimates else None
     return SequencePlan(
         name=name or sequence_name(recording),
         recording=recording,
@@ -140,6 +140,7 @@ def plan_robot(
         motion=motion_slice(timeline, t_exposure),
         sync=timeline.sync,
         calibration=calibration,
+        image_log_time_ns=frames.image_log_time_ns[index],
         skipped=len(frames.frame_id) - index.size + frames.left_out,
         sharp_file=_sharp_file(recording, frame_ids, notes),
         notes=notes,
@@ -245,34 +246,28 @@ def _pose_of_row(
 def _robot_blur_estimates(
     recording: Path, frame_ids: NDArray[np.int64], progress: Progress | None
 ) -> FloatArray:
-    """The §3.3 estimate of each exported frame, blocks of :data:`BLUR_WINDOW` frames.
+    """The §3.3 estimate of each exported frame (:func:`block_estimates`), its images read
+    :data:`BLUR_WINDOW` at a time."""
+    wanted = {int(f) for f in frame_ids}
+    estimates: list[FloatArray] = []
+    block: list[NDArray[np.uint8]] = []
+    for frame_id, image in iter_images(recording):
+        if frame_id in wanted:
+            block.append(image)
+        if len(block) == BLUR_WINDOW:
+            estimates.append(block_estimates(block))
+            block = []
+            if progress is not None:
+                progress("blur estimates", len(estimates) * BLUR_WINDOW, len(frame_ids))
+    estimates.append(block_estimates(block))
+    return np.concatenate(estimates)
 
-    Blocks are measured on a pool of threads (OpenCV releases the GIL) while the next ones are
-    decoded.
-    """
-    wanted = {int(f): i for i, f in enumerate(frame_ids)}
-    estimates = np.full(len(frame_ids), np.nan)
-    workers = max(1, os.cpu_count() or 1)
 
-    def measure(block: list[tuple[int, NDArray[np.uint8]]]) -> None:
-        result = blur_estimates_sequence(np.stack([image for _, image in block]))
-        for (i, _), value in zip(block, result.blur_px, strict=True):
-            estimates[i] = value
-
-    pending: list[concurrent.futures.Future[None]] = []
-    block: list[tuple[int, NDArray[np.uint8]]] = []
-    with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="blur") as pool:
-        for done, (frame_id, image) in enumerate(iter_images(recording), start=1):
-            if frame_id in wanted:
-                block.append((wanted[frame_id], image))
-                if len(block) == BLUR_WINDOW:
-                    pending.append(pool.submit(measure, block))
-                    block = []
-                    pending = wait_until_at_most(pending, 2 * workers)
-            if progress is not None and done % 10 == 0:
-                progress("blur estimates", done, len(frame_ids))
-        if block:
-            pending.append(pool.submit(measure, block))
-        for future in pending:
-            future.result()
-    return estimates
+def block_estimates(images: list[NDArray[np.uint8]]) -> FloatArray:
+    """(N,) the §3.3 estimate of N consecutive frames, measured over blocks of
+    :data:`BLUR_WINDOW` (the thesis's; the last block may be shorter)."""
+    estimates = [
+        blur_estimates_sequence(np.stack(images[i : i + BLUR_WINDOW])).blur_px
+        for i in range(0, len(images), BLUR_WINDOW)
+    ]
+    return np.concatenate([np.zeros(0), *estimates]).astype(np.float64)

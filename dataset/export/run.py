@@ -8,8 +8,7 @@ import logging
 import os
 import re
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import closing
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,9 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lbds.acquire.virtual_rig.sharp_references import SharpReferences
-from lbds.dataset import psf
 from lbds.dataset.camera_sync import synchronise
+from lbds.dataset.export.batches import BatchPool
 from lbds.dataset.export.plans import (
     ROBOT_SPLITS,
     SPLIT_NAME_PATTERN,
@@ -31,7 +29,7 @@ from lbds.dataset.export.rail import plan_rail
 from lbds.dataset.export.robot import plan_robot
 from lbds.dataset.split_writer import SplitWriter
 from lbds.dataset.sync_result import SyncResult
-from lbds.dataset.timeline import iter_images, read_timeline
+from lbds.dataset.timeline import read_timeline
 from lbds.schemas.arrays import FloatArray
 from lbds.schemas.calibration import Calibration, resolve_calibration
 from lbds.schemas.camera import Camera
@@ -159,6 +157,7 @@ def plan_sequence(
     calibration_files: Sequence[Path] = (),
     calibration: Calibration | None = None,
     progress: Progress | None = None,
+    blur_estimates: bool = True,
 ) -> SequencePlan:
     """Read a recording and compute everything of its sequence but the kernels' rasters.
 
@@ -174,6 +173,8 @@ def plan_sequence(
         calibration: the resolved calibration (:func:`lbds.schemas.calibration.
             resolve_calibration`), as the export resolved it once.
         progress: ``progress(what, done, total)``.
+        blur_estimates: measure the robot's §3.3 estimates here; False leaves them to the
+            writing (:func:`write_sequence`, which reads the images then).
 
     Raises:
         RecordingError: the recording lacks what its rig needs (a gyro for the robot, the
@@ -201,7 +202,7 @@ def plan_sequence(
     if "rail" in timeline.motion:
         plan = plan_rail(recording, timeline, name, grid, progress)
     elif timeline.rotation is not None:
-        plan = plan_robot(recording, timeline, name, grid, progress)
+        plan = plan_robot(recording, timeline, name, grid, progress, blur_estimates=blur_estimates)
     else:
         raise RecordingError(
             f"{recording}: neither rail encoder samples nor a FOG, 3DM-GX1 or "
@@ -212,48 +213,6 @@ def plan_sequence(
     return plan
 
 
-def _frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]]:
-    """The plan's images, checked to come in the plan's (frame-id) order."""
-    wanted = {int(f) for f in plan.frame_ids}
-    expected = iter(plan.frame_ids.tolist())
-    for frame_id, image in iter_images(plan.recording):
-        if frame_id in wanted:
-            if frame_id != next(expected):
-                raise RecordingError(
-                    f"{plan.recording}: image {frame_id} is out of frame-id order; rewrite the "
-                    "recording with its images in the camera's order"
-                )
-            yield image
-
-
-def _sharp_frames(plan: SequencePlan) -> Iterator[NDArray[np.uint8]] | list[NDArray[np.uint8]]:
-    """The plan's sharp references: a rail's frames at rest, or a simulated run's rendered
-    ones (read one at a time)."""
-    if plan.sharp_file is not None:
-        return _rendered_sharp(plan.sharp_file, plan.frame_ids)
-    assert plan.sharp_ids is not None
-    wanted = {int(f) for f in plan.sharp_ids}
-    images = {frame_id: image for frame_id, image in iter_images(plan.recording) if frame_id in
-              wanted}  # fmt: skip
-    return [images[int(f)] for f in plan.sharp_ids]
-
-
-def _rendered_sharp(path: Path, frame_ids: NDArray[np.int64]) -> Iterator[NDArray[np.uint8]]:
-    with closing(SharpReferences(path)) as references:
-        for frame_id in frame_ids:
-            image = references.get(int(frame_id))
-            if image is None:
-                raise RecordingError(f"{path}: no sharp reference of frame {int(frame_id)}")
-            yield image
-
-
-def _kernels(plan: SequencePlan) -> Iterator[NDArray[np.float32]]:
-    gy, gx = plan.centers.shape[:2]
-    k = plan.kernel_size
-    for paths in plan.paths:
-        yield psf.rasterise_many(paths, size=k).reshape(gy, gx, k, k)
-
-
 def _corner_arrays(corners: list[FloatArray]) -> tuple[FloatArray, NDArray[np.int64]]:
     counts = [len(c) for c in corners]
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
@@ -261,21 +220,23 @@ def _corner_arrays(corners: list[FloatArray]) -> tuple[FloatArray, NDArray[np.in
     return points.reshape(-1, 2), offsets
 
 
-def write_sequence(writer: SplitWriter, plan: SequencePlan, progress: Progress | None) -> None:
+def write_sequence(
+    writer: SplitWriter,
+    plan: SequencePlan,
+    progress: Progress | None,
+    *,
+    pool: BatchPool | None = None,
+) -> None:
+    """Write one planned sequence, its frames encoded in batches on ``pool`` (None: here)."""
     points, offsets = _corner_arrays(plan.corners)
     sync_attrs = {key: value for key, value in plan.sync.items() if key != "notes"}
     sync_attrs["notes"] = list(plan.sync.get("notes", [])) + plan.notes
     writer.add_sequence(
         plan.name,
         attrs=plan.attrs,
-        blurred=_frames(plan),
-        sharp=_sharp_frames(plan)
-        if plan.sharp_ids is not None or plan.sharp_file is not None
-        else None,
+        blurred=(pool or BatchPool(1)).encoded_frames(plan),
         t_exposure=plan.t_exposure,
         blur_px=plan.blur_px,
-        blur_estimate_px=plan.blur_estimate_px,
-        kernels=_kernels(plan),
         centers=plan.centers,
         corners_points=points,
         corners_offsets=offsets,
@@ -297,6 +258,7 @@ def export_split(
     description: str = "",
     calibration_files: Sequence[str | os.PathLike[str]] = (),
     progress: Progress | None = None,
+    workers: int | None = None,
 ) -> ExportSummary:
     """Export recordings as the sequences of one split file.
 
@@ -315,6 +277,9 @@ def export_split(
         calibration_files: calibration files laid over every recording's calibration
             record, in order (:func:`plan_sequence`); the split stores the result.
         progress: ``progress(what, done, total)``.
+        workers: processes that encode the frames (read, rasterise, measure, deflate; the
+            file is the same byte for byte whatever their number); None: one per CPU; 1: in
+            this process.
 
     Raises:
         ConfigError: a split name with other characters, or a thesis split of the other rig
@@ -349,6 +314,32 @@ def export_split(
             raise InputError(f"{file}: no such file", parameter="calibration_files")
     beside = [default_sync_path(p) for p in paths]
     refuse_inputs(out, [*paths, *syncs, *beside, *overrides])
+    with BatchPool((os.cpu_count() or 1) if workers is None else workers) as pool:
+        plans = _plans(paths, syncs, labels, split, grid, overrides, progress)
+        _write_split(plans, out, split, description, progress, pool)
+    for plan in plans:
+        for note in plan.notes:
+            log.info("%s: %s", plan.name, note)
+    return ExportSummary(
+        path=Path(out),
+        split=split,
+        sequences={plan.name: len(plan.frame_ids) for plan in plans},
+        skipped={plan.name: plan.skipped for plan in plans},
+        seconds=time.perf_counter() - began,
+        notes={plan.name: _export_notes(plan) for plan in plans},
+    )
+
+
+def _plans(
+    paths: list[Path],
+    syncs: Sequence[str | os.PathLike[str] | None],
+    labels: list[str],
+    split: str,
+    grid: tuple[int, int] | None,
+    overrides: list[Path],
+    progress: Progress | None,
+) -> list[SequencePlan]:
+    """Each recording's sync result and plan (the robot's §3.3 estimates left to the writing)."""
     plans: list[SequencePlan] = []
     for path, sync_path, label in zip(paths, syncs, labels, strict=True):
         with Recording(path) as rec:
@@ -362,9 +353,22 @@ def export_split(
             progress=progress,
         )
         plan = plan_sequence(
-            path, sync, name=label, grid=grid, calibration=calibration, progress=progress
-        )
+            path, sync, name=label, grid=grid, calibration=calibration, progress=progress,
+            blur_estimates=False,
+        )  # fmt: skip
         plans.append(plan)
+    return plans
+
+
+def _write_split(
+    plans: list[SequencePlan],
+    out: str | os.PathLike[str],
+    split: str,
+    description: str,
+    progress: Progress | None,
+    pool: BatchPool,
+) -> None:
+    """The split file: the calibration of the first plan, then every sequence."""
     sources = {plan.attrs["recording_source"] for plan in plans}
     source = (
         "imported" if "imported" in sources
@@ -387,18 +391,7 @@ def export_split(
             R_camera_body=first.get("R_camera_body", eye),
         )
         for plan in plans:
-            write_sequence(writer, plan, progress)
-    for plan in plans:
-        for note in plan.notes:
-            log.info("%s: %s", plan.name, note)
-    return ExportSummary(
-        path=Path(out),
-        split=split,
-        sequences={plan.name: len(plan.frame_ids) for plan in plans},
-        skipped={plan.name: plan.skipped for plan in plans},
-        seconds=time.perf_counter() - began,
-        notes={plan.name: _export_notes(plan) for plan in plans},
-    )
+            write_sequence(writer, plan, progress, pool=pool)
 
 
 def _check_thesis_layout(split: str, path: Path, *, is_rail: bool) -> None:
