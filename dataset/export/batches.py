@@ -7,10 +7,7 @@ The batches hold a whole number of the §3.3 estimate's blocks (:data:`BATCH_FRA
 frame's estimate is the same whatever the number of workers, and so is every byte written.
 """
 
-import collections
-import concurrent.futures
-import multiprocessing
-from collections.abc import Iterator
+import itertools
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +18,7 @@ from numpy.typing import NDArray
 from lbds.acquire.virtual_rig.sharp_references import SharpReferences
 from lbds.dataset import psf
 from lbds.dataset.export.plans import BLUR_WINDOW, SequencePlan
+from lbds.dataset.export.pool import BatchPool
 from lbds.dataset.export.robot import block_estimates
 from lbds.dataset.split_writer import EncodedFrame, EncodedFrames, FrameLayout
 from lbds.dataset.timeline import iter_images
@@ -172,57 +170,8 @@ def _sharp_images(batch: FrameBatch) -> list[NDArray[np.uint8] | None]:
     return [references[int(f)] for f in batch.sharp_ids]
 
 
-def _ready() -> None:
-    """A worker's first job: it has imported this module."""
-
-
-class BatchPool:
-    """Where batches are encoded: a pool of ``workers`` spawned processes, or this process for
-    one worker; a context manager.
-
-    At most two batches per worker are in flight, so memory stays bounded.
-    """
-
-    def __init__(self, workers: int) -> None:
-        self.workers = max(1, int(workers))
-        self._pool = (
-            concurrent.futures.ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("spawn")
-            )
-            if self.workers > 1
-            else None
-        )
-        if self._pool is not None:  # spawn the workers now: they start while the plans are made
-            for _ in range(self.workers):
-                self._pool.submit(_ready)
-
-    def __enter__(self) -> "BatchPool":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(cancel_futures=True)
-
-    def encoded_frames(self, plan: SequencePlan) -> EncodedFrames:
-        """The plan's frames, encoded in batches, in order."""
-        batches = frame_batches(plan)
-        return EncodedFrames(batches[0].layout, self._in_order(batches))
-
-    def _in_order(self, batches: list[FrameBatch]) -> Iterator[EncodedFrame]:
-        if self._pool is None:
-            for batch in batches:
-                yield from encode_batch(batch)
-            return
-        pending: collections.deque[concurrent.futures.Future[list[EncodedFrame]]] = (
-            collections.deque()
-        )
-        try:
-            for batch in batches:
-                pending.append(self._pool.submit(encode_batch, batch))
-                if len(pending) >= 2 * self.workers:
-                    yield from pending.popleft().result()
-            while pending:
-                yield from pending.popleft().result()
-        finally:
-            for future in pending:
-                future.cancel()
+def encoded_frames(plan: SequencePlan, pool: BatchPool) -> EncodedFrames:
+    """The plan's frames, encoded in batches on ``pool``, in order."""
+    batches = frame_batches(plan)
+    encoded = pool.map_in_order(encode_batch, ((batch,) for batch in batches))
+    return EncodedFrames(batches[0].layout, itertools.chain.from_iterable(encoded))

@@ -9,6 +9,7 @@ mid-exposure pose, the §3.3 estimate runs over blocks of 10 frames.
 import logging
 from collections.abc import Callable, Mapping
 from contextlib import closing
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ from lbds.dataset.export.plans import (
     split_camera,
     tile_trajectories,
 )
+from lbds.dataset.export.pool import BatchPool
 from lbds.dataset.exposure_motion import (
     ExposureMotion,
     GyroTrack,
@@ -49,6 +51,9 @@ from lbds.schemas.recording.streams import IMU_MESSAGE_TYPE
 
 log = logging.getLogger(__name__)
 
+#: Frames per batch of trajectories and corners.
+GEOMETRY_FRAMES = 40
+
 #: ``progress(what, done, total)``
 Progress = Callable[[str, int, int], None]
 
@@ -61,8 +66,10 @@ def plan_robot(
     progress: Progress | None,
     *,
     blur_estimates: bool = True,
+    pool: BatchPool | None = None,
 ) -> SequencePlan:
-    """The robot's plan; ``blur_estimates`` False leaves the §3.3 estimates to the writing."""
+    """The robot's plan, each frame's trajectories and corners computed in batches on ``pool``
+    (None: here); ``blur_estimates`` False leaves the §3.3 estimates to the writing."""
     calibration = timeline.calibration
     camera, image_size = split_camera(calibration, recording)
     R_camera_body = np.asarray(calibration.get("R_camera_body", np.eye(3)), dtype=np.float64)
@@ -82,31 +89,17 @@ def plan_robot(
         frames.t_exposure[:, 1] + last_row_s <= gyro.t[-1]
     )
     index = np.flatnonzero(covered)
+    geometry = RobotGeometry(
+        camera, gyro, mocap, R_camera_body, centers, delays, target, image_size
+    )
+    batches = [index[i : i + GEOMETRY_FRAMES] for i in range(0, index.size, GEOMETRY_FRAMES)]
+    jobs = ((geometry, frames.t_exposure[rows]) for rows in batches)
     paths, corners = [], []
-    for done, i in enumerate(index, start=1):
-        motion = robot_exposure_motion(
-            frames.t_exposure[i],
-            gyro=gyro,
-            mocap=mocap,
-            R_camera_body=R_camera_body,
-            row_delays_s=delays,
-        )
-        depth: FloatArray | None = None
-        if motion.R_wc is not None and motion.p_wc is not None and target is not None:
-            depth = _tile_depths(camera, motion, centers, target)
-            pose_of_row = None
-            if camera.is_rolling_shutter and mocap is not None:
-                pose_of_row = _pose_of_row(camera, motion, gyro, mocap)
-            corners.append(
-                projected_corners(
-                    camera, motion.R_wc, motion.p_wc, target, image_size, pose_of_row=pose_of_row
-                )
-            )
-        else:
-            corners.append(np.zeros((0, 2)))
-        paths.append(tile_trajectories(camera, motion, centers, depth))
-        if progress is not None and done % 10 == 0:
-            progress("PSFs", done, len(index))
+    for batch_paths, batch_corners in (pool or BatchPool(1)).map_in_order(frame_geometry, jobs):
+        paths.append(batch_paths)
+        corners.extend(batch_corners)
+        if progress is not None:
+            progress("PSFs", len(corners), len(index))
     if index.size == 0:
         raise RecordingError(
             f"{recording}: no frame's exposure lies within the {gyro_label}'s samples"
@@ -121,7 +114,7 @@ def plan_robot(
             "has its own exposure window; corners use the pose of their row"
         )
     notes.extend(frames.notes)
-    path_array = np.stack(paths)
+    path_array = np.concatenate(paths)
     t_exposure = frames.t_exposure[index]
     frame_ids = frames.frame_id[index]
     estimates = _robot_blur_estimates(recording, frame_ids, progress) if blur_estimates else None
@@ -145,6 +138,59 @@ def plan_robot(
         sharp_file=_sharp_file(recording, frame_ids, notes),
         notes=notes,
     )
+
+
+@dataclass(frozen=True)
+class RobotGeometry:
+    """What a robot frame's tile trajectories and corners are computed from (a worker's copy).
+
+    Attributes:
+        mocap: the timeline's mocap stream, or None (rotation-only PSFs, no corners).
+        centers: (Gy, Gx, 2) tile centres; ``delays`` their rows' exposure delays (or None).
+        target: the calibration's wall pattern, or None (no corners, depth unknown).
+    """
+
+    camera: Camera
+    gyro: GyroTrack
+    mocap: Mapping[str, NDArray[Any]] | None
+    R_camera_body: FloatArray
+    centers: FloatArray
+    delays: FloatArray | None
+    target: Mapping[str, Any] | None
+    image_size: tuple[int, int]
+
+
+def frame_geometry(
+    geometry: RobotGeometry, t_exposure: FloatArray
+) -> tuple[FloatArray, list[FloatArray]]:
+    """(B, S, P, 2) tile trajectories and the B corner sets (each (M, 2)) of B frames.
+
+    Args:
+        t_exposure: (B, 2) the frames' exposure windows, seconds on the rig timeline.
+    """
+    g = geometry
+    paths, corners = [], []
+    for window in t_exposure:
+        motion = robot_exposure_motion(
+            window, gyro=g.gyro, mocap=g.mocap, R_camera_body=g.R_camera_body,
+            row_delays_s=g.delays,
+        )  # fmt: skip
+        depth: FloatArray | None = None
+        if motion.R_wc is not None and motion.p_wc is not None and g.target is not None:
+            depth = _tile_depths(g.camera, motion, g.centers, g.target)
+            pose_of_row = None
+            if g.camera.is_rolling_shutter and g.mocap is not None:
+                pose_of_row = _pose_of_row(g.camera, motion, g.gyro, g.mocap)
+            corners.append(
+                projected_corners(
+                    g.camera, motion.R_wc, motion.p_wc, g.target, g.image_size,
+                    pose_of_row=pose_of_row,
+                )
+            )  # fmt: skip
+        else:
+            corners.append(np.zeros((0, 2)))
+        paths.append(tile_trajectories(g.camera, motion, g.centers, depth))
+    return np.stack(paths), corners
 
 
 def _gyro_track(recording: Path, timeline: Timeline, notes: list[str]) -> tuple[GyroTrack, str]:

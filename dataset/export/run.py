@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.dataset.camera_sync import synchronise
-from lbds.dataset.export.batches import BatchPool
+from lbds.dataset.export.batches import encoded_frames
 from lbds.dataset.export.plans import (
     ROBOT_SPLITS,
     SPLIT_NAME_PATTERN,
@@ -25,6 +25,7 @@ from lbds.dataset.export.plans import (
     SequencePlan,
     sequence_name,
 )
+from lbds.dataset.export.pool import BatchPool
 from lbds.dataset.export.rail import plan_rail
 from lbds.dataset.export.robot import plan_robot
 from lbds.dataset.split_writer import SplitWriter
@@ -158,6 +159,7 @@ def plan_sequence(
     calibration: Calibration | None = None,
     progress: Progress | None = None,
     blur_estimates: bool = True,
+    pool: BatchPool | None = None,
 ) -> SequencePlan:
     """Read a recording and compute everything of its sequence but the kernels' rasters.
 
@@ -175,6 +177,7 @@ def plan_sequence(
         progress: ``progress(what, done, total)``.
         blur_estimates: measure the robot's §3.3 estimates here; False leaves them to the
             writing (:func:`write_sequence`, which reads the images then).
+        pool: where the robot's per-frame trajectories and corners are computed (None: here).
 
     Raises:
         RecordingError: the recording lacks what its rig needs (a gyro for the robot, the
@@ -202,7 +205,9 @@ def plan_sequence(
     if "rail" in timeline.motion:
         plan = plan_rail(recording, timeline, name, grid, progress)
     elif timeline.rotation is not None:
-        plan = plan_robot(recording, timeline, name, grid, progress, blur_estimates=blur_estimates)
+        plan = plan_robot(
+            recording, timeline, name, grid, progress, blur_estimates=blur_estimates, pool=pool
+        )
     else:
         raise RecordingError(
             f"{recording}: neither rail encoder samples nor a FOG, 3DM-GX1 or "
@@ -234,7 +239,7 @@ def write_sequence(
     writer.add_sequence(
         plan.name,
         attrs=plan.attrs,
-        blurred=(pool or BatchPool(1)).encoded_frames(plan),
+        blurred=encoded_frames(plan, pool or BatchPool(1)),
         t_exposure=plan.t_exposure,
         blur_px=plan.blur_px,
         centers=plan.centers,
@@ -315,7 +320,7 @@ def export_split(
     beside = [default_sync_path(p) for p in paths]
     refuse_inputs(out, [*paths, *syncs, *beside, *overrides])
     with BatchPool((os.cpu_count() or 1) if workers is None else workers) as pool:
-        plans = _plans(paths, syncs, labels, split, grid, overrides, progress)
+        plans = _plans(paths, syncs, labels, split, grid, overrides, progress, pool)
         _write_split(plans, out, split, description, progress, pool)
     for plan in plans:
         for note in plan.notes:
@@ -338,6 +343,7 @@ def _plans(
     grid: tuple[int, int] | None,
     overrides: list[Path],
     progress: Progress | None,
+    pool: BatchPool,
 ) -> list[SequencePlan]:
     """Each recording's sync result and plan (the robot's §3.3 estimates left to the writing)."""
     plans: list[SequencePlan] = []
@@ -354,7 +360,7 @@ def _plans(
         )
         plan = plan_sequence(
             path, sync, name=label, grid=grid, calibration=calibration, progress=progress,
-            blur_estimates=False,
+            blur_estimates=False, pool=pool,
         )  # fmt: skip
         plans.append(plan)
     return plans
