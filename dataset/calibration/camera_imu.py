@@ -55,7 +55,7 @@ edge of the search.
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -211,6 +211,8 @@ class CameraGyroCalibration:
         coarse_offset_s: the offset of the coarse search; peak_ratio its distinctness.
         excitation: smallest over largest eigenvalue of the camera rates' Σ ω ωᵀ.
         bootstrap_resamples: resamples run.
+        camera_sigma_deg: (3,) the part of ``rotation_sigma_deg`` about x, y, z from the camera's
+            principal point (:func:`with_principal_point_sigma`), degrees; zeros without it.
     """
 
     R_camera_gyro: FloatArray
@@ -229,6 +231,7 @@ class CameraGyroCalibration:
     peak_ratio: float
     excitation: float
     bootstrap_resamples: int
+    camera_sigma_deg: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(frozen=True)
@@ -520,6 +523,23 @@ def _sigma_dict(sigma: FloatArray) -> dict[str, list[float] | float]:
     }
 
 
+def with_principal_point_sigma(
+    fit: CameraGyroCalibration, camera: Camera, sigma_px: tuple[float, float]
+) -> CameraGyroCalibration:
+    """The fit with the camera's principal-point uncertainty in its rotation's σ.
+
+    A principal point off by (Δcx, Δcy) turns every pose's camera axes by Δcy/fy about x and
+    Δcx/fx about y, and the fitted ``R_camera_gyro`` with them, whatever the motion; no
+    resampling of the views sees it. On the virtual rig's radtan lens (seed 3) a cx 3.4 px off
+    (fx 1720 px: 0.11°) turned both gyros' rotations by 0.12° about y where their bootstrap σ
+    was 0.011° and 0.035°. Added in quadrature (``sigma_px``: σ of cx, cy, pixels).
+    """
+    K = camera.camera_matrix
+    term = np.rad2deg([sigma_px[1] / K[1, 1], sigma_px[0] / K[0, 0], 0.0])
+    total = np.sqrt(fit.rotation_sigma_deg**2 + term**2)
+    return replace(fit, rotation_sigma_deg=total, camera_sigma_deg=term)
+
+
 @dataclass(frozen=True)
 class ViewsGyroCalibration:
     """What :func:`calibrate_views_gyro` found: the poses it fitted on, the fit, the RS solve.
@@ -546,6 +566,7 @@ def calibrate_views_gyro(
     times_s: ArrayLike | None = None,
     max_offset_s: float = 0.5,
     bootstrap: int = 200,
+    principal_point_sigma_px: tuple[float, float] | None = None,
 ) -> ViewsGyroCalibration:
     """Poses of the views, then the camera–gyro fit; under a rolling shutter twice.
 
@@ -557,7 +578,30 @@ def calibrate_views_gyro(
     Args:
         views, camera, origin_ns, times_s: as :func:`view_poses` takes them.
         gyro_t_s, gyro_omega, max_offset_s, bootstrap: as :func:`calibrate_camera_gyro`.
+        principal_point_sigma_px: σ of the camera's cx, cy (its calibration's), added to the
+            rotation's σ (:func:`with_principal_point_sigma`); None: not known, not added.
     """
+    found = _views_gyro(
+        views, camera, gyro_t_s, gyro_omega, origin_ns=origin_ns, times_s=times_s,
+        max_offset_s=max_offset_s, bootstrap=bootstrap,
+    )  # fmt: skip
+    if principal_point_sigma_px is None:
+        return found
+    fit = with_principal_point_sigma(found.calibration, camera, principal_point_sigma_px)
+    return replace(found, calibration=fit)
+
+
+def _views_gyro(
+    views: Sequence[View],
+    camera: Camera,
+    gyro_t_s: ArrayLike,
+    gyro_omega: ArrayLike,
+    *,
+    origin_ns: int,
+    times_s: ArrayLike | None,
+    max_offset_s: float,
+    bootstrap: int,
+) -> ViewsGyroCalibration:
     poses = view_poses(views, camera, origin_ns=origin_ns, times_s=times_s)
     if poses.t_s.size < MIN_VIEWS:
         raise CalibrationRefusedError(

@@ -106,6 +106,13 @@ def test_euroc_chain_with_lbds_own_intrinsics(tmp_path: Path) -> None:
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     record = read_calibration_file(out)
+    # the rotation's σ has the camera's principal-point σ in it: cy about x, cx about y
+    sigma = read_calibration_file(camera)["intrinsics_sigma"]
+    from_camera = record["camera_imu_fit"]["rotation_sigma_from_camera_deg"]
+    assert np.allclose(from_camera[:2], np.degrees([sigma["cy"] / K[1, 1], sigma["cx"] / K[0, 0]]))
+    assert from_camera[2] == 0 and np.all(
+        np.asarray(record["rotation_sigma_deg"])[:2] > from_camera[:2]
+    )
     R_BS = np.asarray(_sensor()["T_BS"]["data"], dtype=float).reshape(4, 4)[:3, :3]
     R = np.asarray(record["R_camera_imu"])
     error_deg = float(np.rad2deg(Rotation.from_matrix(R @ R_BS).magnitude()))

@@ -43,6 +43,7 @@ def rig_calibration_record(
         "sigma_jacobian": result.jacobian_sigma,
         "sigma_bootstrap": result.bootstrap_sigma,
         "bootstrap_resamples": result.bootstrap_resamples,
+        "rotation_sigma_from_camera_deg": [float(v) for v in result.camera_sigma_deg],
     }
     return {
         "sign_convention": _sign_convention(stream),
@@ -59,6 +60,18 @@ def rig_calibration_record(
     }
 
 
+def _principal_point_sigma(record: dict[str, Any]) -> tuple[float, float] | None:
+    """σ of cx, cy from a camera file ``lbds calibrate camera`` wrote (its intrinsics_sigma)."""
+    sigma = record.get("intrinsics_sigma")
+    if not isinstance(sigma, dict):
+        return None
+    try:
+        values = (float(sigma["cx"]), float(sigma["cy"]))
+    except (TypeError, KeyError, ValueError):
+        return None
+    return values if all(math.isfinite(v) and v >= 0 for v in values) else None
+
+
 def _sign_convention(stream: str) -> str:
     from lbds.dataset.calibration.camera_imu import SIGN_CONVENTION
 
@@ -69,8 +82,9 @@ _HEADER = """\
 # lbds calibrate camera-imu: the gyro's rotation into the camera, time offset and bias.
 # R_camera_{stream} maps gyro axes to camera axes (omega_camera = R @ (omega_gyro - bias));
 # t_gyro = t_camera + time_offset_s: add time_offset_s to a frame's camera time (row 0 for a
-# rolling shutter) to get the gyro-clock instant it shows. Sigmas are 1-sigma, from a
-# moving-block bootstrap over view pairs (the Jacobian's too under camera_imu_fit).
+# rolling shutter) to get the gyro-clock instant it shows. Sigmas are 1-sigma, from resampling
+# the view pairs (the Jacobian's too under camera_imu_fit); the rotation's includes the camera
+# file's principal-point sigma when it has one (rotation_sigma_from_camera_deg).
 """
 
 
@@ -126,7 +140,9 @@ def camera_imu_command(
     check_output(
         out, option="--out", suffixes=(".yaml", ".yml"), inputs=(source, camera, gyro_file)
     )
-    cam = Camera.from_calibration(read_calibration_file(camera), source=str(camera))
+    camera_record = read_calibration_file(camera)
+    cam = Camera.from_calibration(camera_record, source=str(camera))
+    centre_sigma = _principal_point_sigma(camera_record)
     if kind == "csv":
         assert gyro_file is not None
         inputs = csv_inputs(source, gyro_file, target=target)
@@ -144,6 +160,7 @@ def camera_imu_command(
         times_s=inputs.view_times_s,
         max_offset_s=max_offset,
         bootstrap=bootstrap,
+        principal_point_sigma_px=centre_sigma,
     )
     result, poses = found.calibration, found.poses
     stream = inputs.gyro.stream
