@@ -1,6 +1,6 @@
 """The sync on real footage and on hard simulated runs, against what each source's truth is.
 
-    .venv/bin/python bench/sync_real.py [--seeds 1,2,3] [--skip gopro,sensorhex]
+    .venv/bin/python bench/sync_real.py [--seeds 1,2,3] [--skip gopro,sensorhex] [--compare-models]
 
 Per source, one row: the camera's exposure timing ``lbds sync`` finds (through
 :func:`lbds.dataset.camera_sync.synchronise`, the library the CLI calls; the import through
@@ -23,6 +23,17 @@ error and whether the interval covers the truth; or the refusal's line.
   ``bench/sync_accuracy.py`` compares (its :func:`compare`).
 * ``sensorhex-08``, ``sensorhex-48``: two SensoRHex runs (12 s, seed 1), the same comparison.
 
+With ``--short-clips N`` only short clips of strong motion (sensorhex-35 and -48, 1.3 s with
+the camera at 7 fps: 9 frames, 8 pairs; seeds 1..N), to count how often the interval of a sync
+from a few pairs covers the truth.
+
+With ``--compare-models`` every source (but the GoPro clip, refused for its in-camera
+stabilisation whatever the model) is synchronised once per variant of :data:`VARIANTS`: the
+per-pair rotation fit (:func:`lbds.dataset.image_rotations.pair_rotation`'s ``model``:
+homography projected onto SO(3), essential matrix, GRIC's choice of the two per pair) and the
+image bias fitted with the shift (none, one per clip, one per 2 s), the default marked ``*``;
+then per variant the sources answered, how many intervals cover the truth and the worst error.
+
 Temporary files are written under one temporary folder, deleted at the end.
 """
 
@@ -34,13 +45,14 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from lbds.acquire.virtual_rig.scenarios import scenario
 from lbds.acquire.virtual_rig.simulate import simulate, truth_paths
-from lbds.dataset.camera_sync import SyncResult, synchronise
+from lbds.dataset.camera_sync import IMAGE_BIAS_WINDOW_S, SyncResult, synchronise
 from lbds.dataset.importers import import_recording
 from lbds.schemas.errors import LbdsError
 from lbds.schemas.recording.reader import Recording
@@ -56,6 +68,18 @@ EUROC = ROOT / "tests" / "data" / "fixtures" / "euroc-v101-micro"
 GOPRO = ROOT / "tests" / "data" / "fixtures" / "gopro-max-heromode" / "max-heromode.mp4"
 GOPRO_TRUTH_MS = (12.8, 12.4, 13.1)
 IMU_MESSAGE_TYPE = "sensor_msgs/msg/Imu"
+
+#: (label, rotation_model, image_bias_window_s) of ``--compare-models``.
+VARIANTS: tuple[tuple[str, str, float | None], ...] = (
+    ("H, no bias", "homography", None),
+    ("H, bias/clip", "homography", float("inf")),
+    ("H, bias/2 s", "homography", 2.0),
+    ("E, bias/clip", "essential", float("inf")),
+    ("GRIC, bias/clip", "gric", float("inf")),
+)
+DEFAULT_MODEL = "homography"
+#: ``--short-clips``: each clip's length (s) and its camera's true rate (fps): 9 frames.
+SHORT_S, SHORT_FPS = 1.3, 7.0
 
 
 @dataclass
@@ -73,6 +97,7 @@ class Row:
     pairs: int = 0
     sync_s: float = float("nan")
     refusal: str = ""
+    variant: str = ""
 
     @property
     def error_ms(self) -> float:
@@ -83,47 +108,6 @@ class Row:
         if not np.isfinite(self.truth_ms) or not np.all(np.isfinite(self.ci_ms)):
             return "-"
         return "yes" if self.ci_ms[0] <= self.truth_ms <= self.ci_ms[1] else "NO"
-
-
-def _timed(path: Path) -> tuple[SyncResult | None, float, str]:
-    start = time.perf_counter()
-    try:
-        result = synchronise(path)
-    except LbdsError as err:
-        return None, time.perf_counter() - start, str(err).replace(str(path.parent) + "/", "")
-    return result, time.perf_counter() - start, ""
-
-
-def _stamp_rows(path: Path, source: str, quantity: str, truth_ms: float, mid: bool) -> Row:
-    """A row for a recording whose frame stamps are device time = host stamps (an import):
-    the exposure start (or mid-exposure) minus the middle frame's stamp."""
-    result, sync_s, refusal = _timed(path)
-    row = Row(source, quantity, truth_ms=truth_ms, sync_s=sync_s, refusal=refusal)
-    if result is None:
-        return row
-    with Recording(path) as rec:
-        camera = read_sensor_streams(rec).camera
-    assert camera is not None
-    # An import's frame stamps are ns on the host clock (device stamp = receive stamp).
-    stamp = int(np.median(camera.device_timestamp))
-    device = stamp / float(camera.tick_hz[0])
-    host = (stamp - result.time_origin_ns) / 1e9
-    clock = result.clocks["camera"]
-    extra = clock.rate * device - host + (result.exposure_s / 2 if mid else 0.0)
-    ci = result.camera_exposure_start_ci_s or (float("nan"), float("nan"))
-    row.value_ms = (extra + result.camera_exposure_start_offset_s) * 1e3
-    row.ci_ms = ((extra + ci[0]) * 1e3, (extra + ci[1]) * 1e3)
-    _quality(row, result)
-    return row
-
-
-def _quality(row: Row, result: SyncResult) -> None:
-    if result.shift is not None:
-        row.peak, row.corr, row.pairs = (
-            result.shift.peak_ratio,
-            result.shift.correlation,
-            result.shift.n_pairs,
-        )
 
 
 def _euroc_copy(folder: Path, shift_ns: int) -> Path:
@@ -176,30 +160,102 @@ def _shift_imu(source: Path, out: Path, shift_ns: int) -> None:
             )
 
 
-def _simulated_row(name: str, seed: int, duration_s: float, folder: Path) -> Row:
-    out = folder / f"{name}-{seed}.mcap"
-    sim = simulate(scenario(name, duration_s=duration_s), out=out, seed=seed)
-    json_path, npz_path = truth_paths(out)
-    truth = json.loads(json_path.read_text())
-    result, sync_s, refusal = _timed(out)
-    for path in (out, json_path, npz_path):
-        path.unlink(missing_ok=True)
-    row = Row(f"{name} s{seed}", "start err", truth_ms=0.0, sync_s=sync_s, refusal=refusal)
-    if result is None:
-        return row
-    errors = compare(result, truth, sim.duration_s)
-    # value: fitted − true at the frames' middle; interval around it (fitted − true ∈ …).
-    row.value_ms = errors["camera_mid_s"] * 1e3
-    row.ci_ms = (
-        (errors["camera_mid_s"] + errors["ci_low_s"]) * 1e3,
-        (errors["camera_mid_s"] + errors["ci_high_s"]) * 1e3,
-    )
-    _quality(row, result)
+@dataclass
+class Source:
+    """A recording to synchronise, with its truth and how a result is compared with it."""
+
+    name: str
+    quantity: str
+    path: Path
+    truth_ms: float
+    evaluate: Callable[[SyncResult, Row], None]
+    truth_ci_ms: tuple[float, float] | None = None
+
+
+def _sync_row(source: Source, variant: tuple[str, str, float | None]) -> Row:
+    """Synchronise ``source`` with one variant; the row of its result or refusal."""
+    label, model, bias = variant
+    row = Row(source.name, source.quantity, truth_ms=source.truth_ms, variant=label)
+    row.truth_ci_ms = source.truth_ci_ms
+    start = time.perf_counter()
+    try:
+        result = synchronise(source.path, rotation_model=model, image_bias_window_s=bias)
+    except LbdsError as err:
+        row.refusal = str(err).replace(str(source.path.parent) + "/", "")
+        result = None
+    row.sync_s = time.perf_counter() - start
+    if result is not None:
+        source.evaluate(result, row)
+        if result.shift is not None:
+            row.peak, row.corr = result.shift.peak_ratio, result.shift.correlation
+            row.pairs = result.shift.n_pairs
     return row
 
 
-def _print(row: Row) -> None:
-    name = f"{row.source:<20}{row.quantity:<18}"
+def _stamp_evaluator(path: Path, *, mid: bool) -> Callable[[SyncResult, Row], None]:
+    """For a recording whose frame stamps are device time = host stamps (an import): the
+    exposure start (or mid-exposure) minus the middle frame's stamp."""
+    with Recording(path) as rec:
+        camera = read_sensor_streams(rec).camera
+    assert camera is not None
+    stamp = int(np.median(camera.device_timestamp))
+    device = stamp / float(camera.tick_hz[0])
+
+    def evaluate(result: SyncResult, row: Row) -> None:
+        host = (stamp - result.time_origin_ns) / 1e9
+        extra = result.clocks["camera"].rate * device - host
+        extra += result.exposure_s / 2 if mid else 0.0
+        ci = result.camera_exposure_start_ci_s or (float("nan"), float("nan"))
+        row.value_ms = (extra + result.camera_exposure_start_offset_s) * 1e3
+        row.ci_ms = ((extra + ci[0]) * 1e3, (extra + ci[1]) * 1e3)
+
+    return evaluate
+
+
+def _euroc(folder: Path, source: Path, exposure: float, tag: str, truth_ms: float) -> Source:
+    out = folder / f"euroc-{exposure}{tag}.mcap"
+    import_recording(source, out=out, exposure_s=exposure)
+    name = f"euroc-{exposure * 1e3:.0f}ms{tag}"
+    return Source(name, "mid − stamp", out, truth_ms, _stamp_evaluator(out, mid=True))
+
+
+def _gopro(folder: Path) -> list[Source]:
+    out = folder / "gopro.mcap"
+    import_recording(GOPRO, out=out, exposure_s=None)
+    truth, lo, hi = GOPRO_TRUTH_MS
+    shifted = folder / "gopro+23ms.mcap"
+    _shift_imu(out, shifted, 23_000_000)
+    quantity = "start − frame pt"
+    return [
+        Source("gopro", quantity, out, truth, _stamp_evaluator(out, mid=False), (lo, hi)),
+        Source(
+            "gopro+23ms", quantity, shifted, truth + 23.0,
+            _stamp_evaluator(shifted, mid=False), (lo + 23.0, hi + 23.0),
+        ),
+    ]  # fmt: skip
+
+
+def _simulated(
+    name: str, seed: int, duration_s: float, folder: Path, true_fps: float | None = None
+) -> Source:
+    out = folder / f"{name}-{seed}-{true_fps}.mcap"
+    sim = simulate(scenario(name, duration_s=duration_s, true_fps=true_fps), out=out, seed=seed)
+    truth = json.loads(truth_paths(out)[0].read_text())
+
+    def evaluate(result: SyncResult, row: Row) -> None:
+        errors = compare(result, truth, sim.duration_s)
+        # value: fitted − true at the frames' middle; interval around it (fitted − true ∈ …).
+        mid = errors["camera_mid_s"]
+        row.value_ms = mid * 1e3
+        row.ci_ms = ((mid + errors["ci_low_s"]) * 1e3, (mid + errors["ci_high_s"]) * 1e3)
+
+    fps = "" if true_fps is None else f" {true_fps:g}fps"
+    return Source(f"{name} s{seed}{fps}", "start err", out, 0.0, evaluate)
+
+
+def _print(row: Row, *, with_variant: bool) -> None:
+    name = f"{row.source:<20}" + (f"{row.variant:<17}" if with_variant else "")
+    name += f"{row.quantity:<18}"
     if row.refusal:
         print(f"{name}REFUSED ({row.sync_s:.1f} s): {row.refusal}", flush=True)
         return
@@ -214,77 +270,77 @@ def _print(row: Row) -> None:
     )
 
 
+def _summary(rows: list[Row], label: str = "") -> str:
+    answered = [r for r in rows if not r.refusal and np.isfinite(r.truth_ms)]
+    covered = sum(r.covers == "yes" for r in answered)
+    worst = max((abs(r.error_ms) for r in answered), default=float("nan"))
+    return (
+        f"{label}{len(answered)} of {len(rows)} answered; the 95 % interval covers the truth in "
+        f"{covered} of {len(answered)}; worst |error| {worst:.3f} ms"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", default="1,2,3")
     parser.add_argument("--skip", default="", help="comma list of euroc, gopro, sim, sensorhex")
+    parser.add_argument(
+        "--compare-models", action="store_true", help="every source with every VARIANTS entry"
+    )
+    parser.add_argument(
+        "--short-clips",
+        type=int,
+        default=0,
+        metavar="N",
+        help="only short clips: sensorhex-35 and -48, 1.3 s at 7 fps (8 pairs), seeds 1..N",
+    )
     args = parser.parse_args()
     skip = set(filter(None, args.skip.split(",")))
+    if args.short_clips:
+        skip |= {"euroc", "gopro", "sim", "sensorhex"}
+    default = next(v for v in VARIANTS if v[1:] == (DEFAULT_MODEL, IMAGE_BIAS_WINDOW_S))
+    variants = VARIANTS if args.compare_models else (default,)
+    if args.compare_models:
+        skip.add("gopro")
     print(
-        f"{'source':<20}{'quantity (ms)':<18}{'result':>9} {'95 % interval':>21}"
+        f"{'source':<20}" + (f"{'variant':<17}" if args.compare_models else "")
+        + f"{'quantity (ms)':<18}{'result':>9} {'95 % interval':>21}"
         f"{'truth':>22}{'error':>9}{'covers':>7}{'peak':>8}{'corr':>7}{'pairs':>6}{'sync s':>7}"
-    )
+    )  # fmt: skip
     rows: list[Row] = []
     with tempfile.TemporaryDirectory(prefix="sync-real-") as tmp:
         folder = Path(tmp)
-        jobs: list[Callable[[], Row]] = []
+        jobs: list[Callable[[], Source | list[Source]]] = []
         if "euroc" not in skip:
             for exposure in (0.002, 0.004):
-                jobs.append(lambda e=exposure: _euroc(folder, EUROC, e, "", 0.0))
+                jobs.append(partial(_euroc, folder, EUROC, exposure, "", 0.0))
             jobs.append(lambda: _euroc(folder, _euroc_copy(folder, 10_000_000), 0.002, "+10ms", 10))
         if "gopro" not in skip:
             jobs.append(lambda: _gopro(folder))
         if "sim" not in skip:
             for seed in (int(s) for s in args.seeds.split(",")):
-                jobs.append(lambda s=seed: _simulated_row("handheld-forward", s, 10.0, folder))
+                jobs.append(partial(_simulated, "handheld-forward", seed, 10.0, folder))
         if "sensorhex" not in skip:
             for name in ("sensorhex-08", "sensorhex-48"):
-                jobs.append(lambda n=name: _simulated_row(n, 1, 12.0, folder))
+                jobs.append(partial(_simulated, name, 1, 12.0, folder))
+        for seed in range(1, args.short_clips + 1):
+            for name in ("sensorhex-35", "sensorhex-48"):
+                jobs.append(partial(_simulated, name, seed, SHORT_S, folder, SHORT_FPS))
         for job in jobs:
-            for row in _rows(job):
-                _print(row)
-                rows.append(row)
-    answered = [r for r in rows if not r.refusal and np.isfinite(r.truth_ms)]
-    covered = sum(r.covers == "yes" for r in answered)
-    print(
-        f"\n{len(answered)} of {len(rows)} answered; the 95 % interval covers the truth in "
-        f"{covered} of {len(answered)}; worst |error| "
-        f"{max((abs(r.error_ms) for r in answered), default=float('nan')):.3f} ms"
-    )
-
-
-_pending: list[Row] = []
-
-
-def _rows(job: Callable[[], Row]) -> list[Row]:
-    first = job()
-    out = [first, *_pending]
-    _pending.clear()
-    return out
-
-
-def _euroc(folder: Path, source: Path, exposure: float, tag: str, truth_ms: float) -> Row:
-    out = folder / f"euroc-{exposure}{tag}.mcap"
-    import_recording(source, out=out, exposure_s=exposure)
-    row = _stamp_rows(out, f"euroc-{exposure * 1e3:.0f}ms{tag}", "mid − stamp", truth_ms, mid=True)
-    out.unlink()
-    return row
-
-
-def _gopro(folder: Path) -> Row:
-    out = folder / "gopro.mcap"
-    import_recording(GOPRO, out=out, exposure_s=None)
-    truth, lo, hi = GOPRO_TRUTH_MS
-    row = _stamp_rows(out, "gopro", "start − frame pt", truth, mid=False)
-    row.truth_ci_ms = (lo, hi)
-    shifted = folder / "gopro+23ms.mcap"
-    _shift_imu(out, shifted, 23_000_000)
-    later = _stamp_rows(shifted, "gopro+23ms", "start − frame pt", truth + 23.0, mid=False)
-    later.truth_ci_ms = (lo + 23.0, hi + 23.0)
-    _pending.append(later)
-    out.unlink()
-    shifted.unlink()
-    return row
+            made = job()
+            sources = made if isinstance(made, list) else [made]
+            for source in sources:
+                for variant in variants:
+                    row = _sync_row(source, variant)
+                    _print(row, with_variant=args.compare_models)
+                    rows.append(row)
+            for source in sources:  # its recording and truth files
+                for path in source.path.parent.glob(source.path.stem + ".*"):
+                    path.unlink()
+    print()
+    for variant in variants:
+        label = f"{variant[0]}{' *' if variant == default else ''}: " if args.compare_models else ""
+        print(_summary([r for r in rows if r.variant == variant[0]], label))
 
 
 if __name__ == "__main__":

@@ -557,6 +557,7 @@ def _align_images(
         rotation_key=source.rotation_key, ci_s=(shift.ci_low_s, shift.ci_high_s),
         frame_period_s=1.0 / fps, pair_counts=counts,
         motion_rad=(float(np.median(turn[turn_at])) if turn_at.any() else 0.0, shift.rms_rad),
+        gyro_late_s=float(gyro.t_s[0] - np.min(starts)),
     )  # fmt: skip
     frames["outside_gyro"] = outside(shift.start_offset_s, 0.0)
     measured = np.where(at_optimum[:, None], measured, np.nan)
@@ -568,6 +569,8 @@ def _align_images(
         )
         notes.append(note)
         log.info("%s: %s", path, note)
+    if not np.any(bias != 0.0):  # the alignment found no bias in the images
+        bias_window_s = None
     weights = pair_weights(
         gyro, measured, windows + shift.start_offset_s, exposure_s=exposure,
         bias_window_s=bias_window_s,

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.stats import t as student_t
 
 from lbds.dataset.rotation_bias import (
     bias_groups,
@@ -386,7 +387,10 @@ def bootstrap_shift(
     re-finds the minimum of the same robust cost (:func:`_cost` with ``weights``) over the whole
     search window at twice the coarse step, on a 0.1 ms grid within ±10 ms of ``shift_s``,
     refined by a parabola. A cost without one distinct minimum sends replicates to other minima,
-    and the interval widens to show it.
+    and the interval widens to show it. The interval is widened to the delete-one jackknife's
+    ``shift_s ± t · SE`` (Student's t with one pair fewer degrees of freedom than pairs) where
+    that is wider: with a few pairs the bootstrap's blocks overlap and its interval is too
+    narrow (measured on 1.3 s clips of 8 pairs in ``bench/sync_accuracy.py``).
 
     Args:
         shift_s: the estimate (:func:`align_shift`).
@@ -424,22 +428,91 @@ def bootstrap_shift(
     first = rng.integers(0, used.size - block + 1, (replicates, n_blocks))
     drawn = (first[:, :, None] + np.arange(block)).reshape(replicates, -1)[:, : used.size]
     counts = np.stack([np.bincount(row, minlength=used.size) for row in drawn])
-    # Each replicate's mean loss over the drawn pairs the record covers at each shift.
+    shifts = _replicate_minima(grid, losses, covered, counts)
+    alpha = (1.0 - level) / 2
+    lo, hi = np.quantile(shifts, [alpha, 1.0 - alpha])
+    # Few pairs: the blocks overlap and the replicates barely differ, so the percentile interval
+    # is too narrow; the delete-one jackknife's standard error with Student's t is not.
+    m = used.size
+    if groups is None:
+        left_out = _replicate_minima(grid, losses, covered, 1.0 - np.eye(m))
+    else:  # the bias trades against the shift on a short clip: fitted again without each pair
+        left_out = _jackknife_with_bias(
+            gyro, meas, base_starts_s, fine, exposure_s, weights, robust_chi2, groups, used
+        )
+    jack_se = float(np.sqrt((m - 1) / m * np.sum((left_out - left_out.mean()) ** 2)))
+    half = float(student_t.ppf(1.0 - alpha, m - 1)) * jack_se
+    lo, hi = min(float(lo), shift_s - half), max(float(hi), shift_s + half)
+    return lo, hi, max(float(np.std(shifts)), jack_se)
+
+
+def _jackknife_with_bias(
+    gyro: AngleTrack,
+    measured: FloatArray,
+    base_starts_s: FloatArray,
+    shifts_s: FloatArray,
+    exposure_s: float,
+    weights: FloatArray,
+    robust_chi2: float,
+    groups: FloatArray,
+    used: NDArray[np.int64],
+) -> FloatArray:
+    """Delete-one jackknife of the shift with the image bias fitted again without each pair
+    (:func:`_pair_losses` fits it over all), on ``shifts_s`` (S,), (len(used),).
+
+    Args:
+        measured: (P, 3) with 0 where NaN; weights: (P, 3); groups: (P, G); used: the pairs
+            with weight.
+    """
+    pred = np.stack([predicted_rotations(gyro, base_starts_s + sh, exposure_s) for sh in shifts_s])
+    cover = shift_coverage(gyro, base_starts_s, shifts_s, exposure_s)  # (S, P)
+    residual = measured[None] - pred  # (S, P, 3)
+    out = np.empty(used.size)
+    for n, i in enumerate(used):
+        keep = np.zeros(measured.shape[0], dtype=bool)
+        keep[used] = True
+        keep[i] = False
+        w = weights[None] * (cover & keep[None])[:, :, None]  # (S, P, 3)
+        wb = w
+        for _ in range(2):  # as fitted_bias: a weighted mean, one biweight reweighting
+            num = np.einsum("pg,spa->sga", groups, wb * residual)
+            bias = np.einsum("pg,sga->spa", groups, num / np.maximum(
+                np.einsum("pg,spa->sga", groups, wb), 1e-300))  # fmt: skip
+            q = np.minimum(np.sum(w * (residual - bias) ** 2, axis=2) / robust_chi2, 1.0)
+            wb = w * ((1.0 - q) ** 2)[:, :, None]
+        rho = robust_chi2 / 3 * (1.0 - (1.0 - q) ** 3)
+        taken = cover & keep[None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cost = np.where(taken.any(axis=1), np.sum(rho * taken, 1) / taken.sum(1), np.inf)
+        k = int(np.argmin(cost))
+        near = np.abs(shifts_s - shifts_s[k]) <= 0.0008
+        out[n] = _parabola_vertex(shifts_s[near], cost[near]) if near.sum() >= 3 else shifts_s[k]
+    return out
+
+
+def _replicate_minima(
+    grid: FloatArray, losses: FloatArray, covered: NDArray[np.bool_], counts: FloatArray
+) -> FloatArray:
+    """Each replicate's shift: the minimum of its mean loss over the pairs it draws (counts)
+    that the record covers at each shift, refined by a parabola, (B,).
+
+    Args:
+        grid: (S,) shifts; losses, covered: (S, P) per pair (0 where not covered);
+        counts: (B, P) how often each replicate draws each pair.
+    """
     n_cover = counts @ covered.T.astype(float)
     least = MIN_COVERED_FRACTION * np.max(n_cover, axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         costs = np.where(n_cover >= np.maximum(least, 1), (counts @ losses.T) / n_cover, np.inf)
-    shifts = np.empty(replicates)
-    for b in range(replicates):
+    shifts = np.empty(counts.shape[0])
+    for b in range(counts.shape[0]):
         k = int(np.argmin(costs[b]))
         near = np.abs(grid - grid[k]) <= 0.0008
         if np.count_nonzero(near) < 3:
             near = np.zeros(grid.size, dtype=bool)
             near[max(k - 1, 0) : k + 2] = True
         shifts[b] = _parabola_vertex(grid[near], costs[b, near]) if near.sum() >= 3 else grid[k]
-    alpha = (1.0 - level) / 2
-    lo, hi = np.quantile(shifts, [alpha, 1.0 - alpha])
-    return float(lo), float(hi), float(np.std(shifts))
+    return shifts
 
 
 def _parabola_vertex(x: FloatArray, y: FloatArray) -> float:
@@ -536,6 +609,12 @@ def pair_weights(
     return np.asarray(weights * keep[:, None], dtype=float)
 
 
+#: Least BIC gain (``n ln(RSS₀ / RSS₁) − k ln n`` over the pairs' 3 n residuals) for which the
+#: image bias is fitted: 10 is "very strong" evidence (Kass and Raftery 1995). A walk past a
+#: wall gains thousands; a clip with no translation gains nothing and keeps the plain fit.
+BIAS_EVIDENCE_BIC = 10.0
+
+
 def align_shift(
     gyro: AngleTrack,
     measured: FloatArray,
@@ -574,7 +653,8 @@ def align_shift(
         bootstrap_replicates: of the confidence interval (:func:`bootstrap_shift`); 0: none.
         bias_window_s: the image rotations' bias per axis is fitted with the shift, one per
             window of this length (``inf``: one for the clip; None: none), so that a steady
-            translation posing as rotation does not pull the shift (:func:`bias_groups`).
+            translation posing as rotation does not pull the shift (:func:`bias_groups`);
+            kept only where its BIC gain exceeds :data:`BIAS_EVIDENCE_BIC`.
 
     Returns:
         The fit; ``start_offset_s`` is the shift.
@@ -582,7 +662,7 @@ def align_shift(
     valid = np.all(np.isfinite(measured), axis=1)
     weights = valid.astype(float)
     meas = np.where(valid[:, None], measured, 0.0)
-    groups = bias_groups(base_starts_s, bias_window_s)
+    bias_windows = groups = bias_groups(base_starts_s, bias_window_s)
 
     def cost(sh: FloatArray, w: FloatArray, robust: float | None = None) -> FloatArray:
         return _cost(
@@ -593,6 +673,19 @@ def align_shift(
         return search_grid(lambda sh: cost(sh, w, robust), search_s=search_s, step_s=coarse_step_s)
 
     shifts, coarse = search(weights, None)
+    if bias_windows is not None:
+        # The bias only where the images show one: by the BIC of the unweighted fits with and
+        # without it (on a short clip a bias and a shift explain the same smooth motion).
+        with_bias = float(np.min(coarse))
+        groups = None
+        plain_shifts, plain = search(weights, None)
+        n_obs = 3 * int(np.count_nonzero(valid))
+        ratio = float(np.min(plain)) / max(with_bias, 1e-300)
+        penalty = 3 * bias_windows.shape[1] * np.log(max(n_obs, 2))
+        if n_obs * np.log(max(ratio, 1e-300)) - penalty > BIAS_EVIDENCE_BIC:
+            groups = bias_windows
+        else:
+            shifts, coarse, bias_window_s = plain_shifts, plain, None
     best = float(shifts[np.argmin(coarse)])
     # Weigh the axes and pairs by their noise around that first optimum, search again with a
     # robust cost that judges each pair by its residual at every candidate shift.

@@ -41,16 +41,15 @@ import numpy as np
 
 from lbds.schemas.errors import RecordingError
 
-#: Fewest tracked frame pairs. The shift is one number, but 20 pairs at 15 fps span 1.3 s, more
-#: than the ±0.5 s search window, so every candidate shift moves the gyro's pattern along a
-#: different stretch of the images; and the per-axis noise weights are median absolute
-#: deviations, whose relative standard error is about 1.17 / √n (26 % at 20 pairs). Measured: a
-#: 1.8 s snippet of a 4 s sensorhex-08 run (25 tracked, 20 inlier pairs) is within 0.50 ms of the
-#: truth, the whole run (58 pairs) within 0.37 ms.
-MIN_PAIRS = 20
-#: Fewest inlier pairs at the optimum (those the fit rests on): honest runs keep two thirds of
-#: their tracked pairs or more (at 48 cm/s, where blur spoils tracks), so 20 tracked give 13.
-MIN_INLIER_PAIRS = 12
+#: Fewest tracked frame pairs: the shift is one number and each pair gives three, but the
+#: per-axis noise weights are median absolute deviations and the interval a jackknife's t with
+#: one pair fewer degrees of freedom, so below six pairs there is nothing to say how sure it is.
+#: Above, the interval's width decides (:data:`MAX_CI_FRAMES`), not a pair count: measured on
+#: 1.3 s clips of strong motion at 7 fps (8 pairs) in ``bench/sync_accuracy.py`` and on
+#: synthetic 7-pair clips in ``tests/dataset/test_sync_short.py``.
+MIN_PAIRS = 6
+#: Fewest inlier pairs at the optimum (those the fit rests on), as :data:`MIN_PAIRS`.
+MIN_INLIER_PAIRS = 6
 #: Least ratio of the cost at the best shift more than a quarter frame away to the cost at the
 #: optimum (``ShiftFit.peak_ratio``): below it the cost has no distinct minimum. Honest ≥ 40.7.
 MIN_PEAK_RATIO = 5.0
@@ -191,6 +190,7 @@ def check_shift(
     frame_period_s: float | None = None,
     pair_counts: Mapping[str, int] | None = None,
     motion_rad: tuple[float, float] | None = None,
+    gyro_late_s: float = math.nan,
 ) -> None:
     """Refuse an image/gyro alignment without a distinct, interior minimum.
 
@@ -208,7 +208,10 @@ def check_shift(
         pair_counts: what each check had and what was left out, for the message: ``pairs``,
             ``tracked``, ``outside`` (the record at the optimum) and ``inliers``.
         motion_rad: the gyro's median rotation per pair at the optimum and the residual's RMS,
-            rad (too little motion: the first not above the second).
+            rad (too little motion: the first under twice the second).
+        gyro_late_s: how much later the gyro record starts than the first frame's exposure,
+            named as a cause when pairs lie outside the record at the optimum (≤ 0 or NaN: not
+            late).
 
     Raises:
         RecordingError: too few inlier pairs, no distinct minimum, or the optimum at the edge of
@@ -246,8 +249,12 @@ def check_shift(
         )
     if not abs(shift_s) <= search_s - EDGE_MARGIN_S:
         problems.append(f"optimum within {EDGE_MARGIN_S * 1e3:g} ms of the search's edge")
-    if motion_rad is not None and problems and not motion_rad[0] > motion_rad[1]:
-        problems.append("too little motion (the gyro's turn per pair within the residual)")
+    if motion_rad is not None and problems and not motion_rad[0] > 2 * motion_rad[1]:
+        problems.append("too little motion (the gyro's turn per pair under twice the residual)")
+    if problems and gyro_late_s > 0 and pair_counts is not None and pair_counts["outside"]:
+        problems.append(
+            f"the gyro record starts {gyro_late_s * 1e3:.0f} ms after the first frame's exposure"
+        )
     if frame_period_s is not None and width > MAX_CI_FRAMES * frame_period_s:
         problems.append(f"the confidence interval is wider than {MAX_CI_FRAMES:g} frame period")
     if problems:

@@ -160,29 +160,32 @@ def _cut_copy(tmp: Path, frames: int, imu_from_ns: int) -> Path:
     return copy
 
 
-def test_a_short_clip_is_refused_as_too_few_frames_not_as_untextured(tmp_path: Path) -> None:
+def test_a_short_still_clip_is_refused_as_too_little_motion_not_as_untextured(
+    tmp_path: Path,
+) -> None:
+    # 8 frames of the MAV almost still: enough pairs to try (6), too little motion to time.
     out = tmp_path / "short.mcap"
     import_recording(_cut_copy(tmp_path, 8, 0), out=out, exposure_s=0.002)
     with pytest.raises(RecordingError) as caught:
         synchronise(out)
     message = str(caught.value)
-    assert "only 7 of 7 consecutive frame pairs could be tracked" in message
-    assert "too few frames (8 matched frames give 7 consecutive pairs)" in message
-    assert "untracked" not in message and "textured" not in message
+    assert "the images do not fix the camera's timing" in message
+    assert "of 7 pairs 7 tracked (0 untracked)" in message
+    assert "too little motion (the gyro's turn per pair under twice the residual)" in message
+    assert "textured" not in message
 
 
 def test_a_gyro_starting_late_is_named_with_its_delay(tmp_path: Path) -> None:
-    # 25 frames (1.2 s); the IMU's rows from 2.6 s after the first frame: with the ±2 s search
-    # the first 12 pairs lie outside the record at every shift.
+    # 25 frames (1.2 s); the IMU's rows from 2.6 s after the first frame: 14 pairs lie outside
+    # the record at the optimum, and the alignment of the rest is refused naming the delay.
     out = tmp_path / "late.mcap"
     late_ns = int(STAMPS_NS[0]) + 2_600_000_000
     import_recording(_cut_copy(tmp_path, 25, late_ns), out=out, exposure_s=0.002)
     with pytest.raises(RecordingError) as caught:
         synchronise(out)
     message = str(caught.value)
-    assert "consecutive frame pairs could be tracked" in message
-    assert "pairs outside the gyro record at every shift, which starts 26" in message
-    assert "ms after the first frame's exposure" in message
+    assert re.search(r"the gyro record starts 26\d\d ms after the first frame's exposure", message)
+    assert re.search(r"of 24 pairs 24 tracked \(0 untracked\), 1\d outside the gyro", message)
     assert "textured" not in message
 
 
