@@ -105,6 +105,8 @@ def split_camera(calibration: dict[str, Any], recording: Path) -> tuple[Camera, 
 
 
 def run_attrs(timeline: Timeline, recording: Path) -> dict[str, Any]:
+    """The sequence's attributes from the run record and the sync (``source_checksum`` is
+    :func:`sha256_of` the recording, which :func:`~lbds.dataset.export.plan_sequence` adds)."""
     run = timeline.metadata.get(META_RUN, {})
     camera = timeline.sync.get("camera", {})
     return {
@@ -113,7 +115,6 @@ def run_attrs(timeline: Timeline, recording: Path) -> dict[str, Any]:
         "exposure": float(camera["exposure_s"]),
         "frame_rate": float(camera.get("frame_rate_hz", 0.0) or 0.0),
         "source_recording": recording.name,
-        "source_checksum": sha256_of(recording),
         "scenario": str(run.get("scenario", "")),
         "seed": int(run.get("seed", -1)),
         "recording_source": str(run.get("source", "recorded")),

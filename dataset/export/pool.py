@@ -41,6 +41,17 @@ class BatchPool:
         if self._pool is not None:
             self._pool.shutdown(cancel_futures=True)
 
+    def submit(self, function: Callable[..., R], *args: Any) -> concurrent.futures.Future[R]:
+        """``function(*args)`` on a worker (for one worker: here, now)."""
+        if self._pool is not None:
+            return self._pool.submit(function, *args)
+        future: concurrent.futures.Future[R] = concurrent.futures.Future()
+        try:
+            future.set_result(function(*args))
+        except Exception as err:  # raised by result(), as a worker's would be
+            future.set_exception(err)
+        return future
+
     def map_in_order(
         self, function: Callable[..., R], jobs: Iterable[tuple[Any, ...]]
     ) -> Iterator[R]:

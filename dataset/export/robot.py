@@ -94,10 +94,11 @@ def plan_robot(
     )
     batches = [index[i : i + GEOMETRY_FRAMES] for i in range(0, index.size, GEOMETRY_FRAMES)]
     jobs = ((geometry, frames.t_exposure[rows]) for rows in batches)
-    paths, corners = [], []
-    for batch_paths, batch_corners in (pool or BatchPool(1)).map_in_order(frame_geometry, jobs):
-        paths.append(batch_paths)
-        corners.extend(batch_corners)
+    paths, extents, corners = [], [], []
+    for batch in (pool or BatchPool(1)).map_in_order(frame_geometry, jobs):
+        paths.append(batch.paths)
+        extents.append(batch.blur_px)
+        corners.extend(batch.corners)
         if progress is not None:
             progress("PSFs", len(corners), len(index))
     if index.size == 0:
@@ -126,7 +127,7 @@ def plan_robot(
         paths=path_array,
         centers=centers,
         kernel_size=kernel_size_of(path_array),
-        blur_px=blur_extents_px(path_array),
+        blur_px=np.concatenate(extents),
         blur_estimate_px=estimates,
         corners=corners,
         attrs=run_attrs(timeline, recording) | {"psf_reference": "mid_exposure"},
@@ -160,10 +161,17 @@ class RobotGeometry:
     image_size: tuple[int, int]
 
 
-def frame_geometry(
-    geometry: RobotGeometry, t_exposure: FloatArray
-) -> tuple[FloatArray, list[FloatArray]]:
-    """(B, S, P, 2) tile trajectories and the B corner sets (each (M, 2)) of B frames.
+@dataclass(frozen=True)
+class FrameGeometry:
+    """B frames' (B, S, P, 2) tile trajectories, (B,) blur extents and B corner sets (M, 2)."""
+
+    paths: FloatArray
+    blur_px: FloatArray
+    corners: list[FloatArray]
+
+
+def frame_geometry(geometry: RobotGeometry, t_exposure: FloatArray) -> FrameGeometry:
+    """The trajectories, blur extents and corners of B frames.
 
     Args:
         t_exposure: (B, 2) the frames' exposure windows, seconds on the rig timeline.
@@ -190,7 +198,8 @@ def frame_geometry(
         else:
             corners.append(np.zeros((0, 2)))
         paths.append(tile_trajectories(g.camera, motion, g.centers, depth))
-    return np.stack(paths), corners
+    stacked = np.stack(paths)
+    return FrameGeometry(stacked, blur_extents_px(stacked), corners)
 
 
 def _gyro_track(recording: Path, timeline: Timeline, notes: list[str]) -> tuple[GyroTrack, str]:

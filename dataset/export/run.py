@@ -24,6 +24,7 @@ from lbds.dataset.export.plans import (
     SPLIT_NAMES,
     SequencePlan,
     sequence_name,
+    sha256_of,
 )
 from lbds.dataset.export.pool import BatchPool
 from lbds.dataset.export.rail import plan_rail
@@ -185,6 +186,8 @@ def plan_sequence(
             unsound.
         InputError: a calibration file cannot be read.
     """
+    pool = pool or BatchPool(1)
+    checksum = pool.submit(sha256_of, recording)  # while the timeline is read
     timeline = read_timeline(recording, sync)
     if calibration is None:
         calibration = resolve_calibration(
@@ -213,6 +216,7 @@ def plan_sequence(
             f"{recording}: neither rail encoder samples nor a FOG, 3DM-GX1 or "
             f"{IMU_MESSAGE_TYPE} topic; nothing gives the camera's motion"
         )
+    plan.attrs["source_checksum"] = checksum.result()
     if files:
         plan.notes.append("calibration overridden by " + ", ".join(Path(f).name for f in files))
     return plan
