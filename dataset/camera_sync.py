@@ -179,7 +179,7 @@ def synchronise(
             ``envelope`` or ``stamp`` is used even where a gyro is present.
         image_bias_window_s: the image rotations' bias per axis fitted with the shift, one
             per window of this length (``inf``: one for the clip; None: none;
-            :func:`lbds.dataset.gyro_alignment.bias_groups`).
+            :func:`lbds.dataset.rotation_bias.bias_groups`).
         rotation_model: the per-pair rotation fit (:func:`lbds.dataset.image_rotations.
             pair_rotation`'s ``model``).
 

@@ -254,8 +254,9 @@ def _cost(
     by its own residual there, not by a mask decided at another shift. The result is then the
     mean ρ over the weighted pairs.
 
-    With ``groups`` (:func:`bias_groups`) each shift's residuals lose their fitted bias per
-    window and axis first (:func:`fitted_bias`).
+    With ``groups`` (:func:`~lbds.dataset.rotation_bias.bias_groups`) each shift's residuals
+    lose their fitted bias per window and axis first
+    (:func:`~lbds.dataset.rotation_bias.fitted_bias`).
     """
     out = np.empty(shifts_s.shape[0])
     w = weights if weights.ndim == 2 else weights[:, None]
@@ -399,8 +400,9 @@ def bootstrap_shift(
         search_s, coarse_step_s: the estimate's search window and coarse step.
         replicates, block_pairs, level, seed: the bootstrap's size, block length, coverage and
             random seed (the interval is reproducible).
-        bias_window_s: the image bias's window (:func:`bias_groups`), fitted at each shift
-            over all pairs, as in the estimate.
+        bias_window_s: the image bias's window
+            (:func:`~lbds.dataset.rotation_bias.bias_groups`), fitted at each shift over all
+            pairs, as in the estimate.
 
     Returns:
         The interval's low and high ends and the replicates' standard deviation, s; NaN if
@@ -540,7 +542,7 @@ def pair_noise_weights(
     its robust residual spread at ``starts_s``, and each pair's grows with the blur the gyro
     predicts within its two exposures (tracking in blurred frames is both noisier and biased):
     ``σ² = σ_axis² · (1 + (blur / blur_scale)²)``. With ``bias_window_s`` the residuals
-    lose their median per window and axis first (:func:`bias_groups`).
+    lose their median per window and axis first (:func:`~lbds.dataset.rotation_bias.bias_groups`).
     """
     return _residuals_and_noise_weights(
         gyro, measured, starts_s, exposure_s=exposure_s, blur_scale_rad=blur_scale_rad,
@@ -653,8 +655,9 @@ def align_shift(
         bootstrap_replicates: of the confidence interval (:func:`bootstrap_shift`); 0: none.
         bias_window_s: the image rotations' bias per axis is fitted with the shift, one per
             window of this length (``inf``: one for the clip; None: none), so that a steady
-            translation posing as rotation does not pull the shift (:func:`bias_groups`);
-            kept only where its BIC gain exceeds :data:`BIAS_EVIDENCE_BIC`.
+            translation posing as rotation does not pull the shift
+            (:func:`~lbds.dataset.rotation_bias.bias_groups`); kept only where its BIC gain
+            exceeds :data:`BIAS_EVIDENCE_BIC`.
 
     Returns:
         The fit; ``start_offset_s`` is the shift.
