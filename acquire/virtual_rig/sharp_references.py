@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbds.schemas.errors import RecordingError
-from lbds.schemas.outputs import temporary_path
+from lbds.schemas.outputs import new_temporary
 
 
 def sharp_path(recording: Path) -> Path:
@@ -26,11 +26,17 @@ def sharp_path(recording: Path) -> Path:
 
 
 class SharpReferenceWriter:
-    """Appends sharp references one frame at a time; :meth:`finish` renames the file."""
+    """Appends sharp references one frame at a time; :meth:`finish` renames the file.
 
-    def __init__(self, path: Path, *, count: int, height: int, width: int) -> None:
+    Its temporary file's name is put in ``made`` before the file exists (so that a caller
+    removing every path of ``made`` after a signal leaves nothing behind).
+    """
+
+    def __init__(
+        self, path: Path, *, count: int, height: int, width: int, made: list[Path] | None = None
+    ) -> None:
         self.path = path
-        self._partial = temporary_path(path)
+        self._partial = new_temporary(path, made=[] if made is None else made)
         self._file = h5py.File(self._partial, "w")
         self._sharp = self._file.create_dataset(
             "sharp", shape=(count, height, width), maxshape=(None, height, width),

@@ -31,7 +31,7 @@ from lbds.acquire.virtual_rig.sensors import MocapModel, SensorSamples
 from lbds.acquire.virtual_rig.sharp_references import SharpReferenceWriter, sharp_path
 from lbds.schemas import lbds_version, software_versions, topics
 from lbds.schemas.errors import ConfigError
-from lbds.schemas.outputs import atomic_output, create_folder, write_text
+from lbds.schemas.outputs import atomic_output, create_folder, remove_all, write_text
 from lbds.schemas.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
@@ -354,14 +354,17 @@ def simulate(
     create_folder(out.parent)
     frames = rendered_frames(run, workers=workers)
     camera = scenario.camera
-    sharp = (
-        None
-        if camera.triggered
-        else SharpReferenceWriter(
-            sharp_path(out), count=len(run.exposures), height=camera.height, width=camera.width
-        )
-    )
+    made: list[Path] = []  # the temporary files, named before they exist
+    sharp: SharpReferenceWriter | None = None
     try:
+        if not camera.triggered:
+            sharp = SharpReferenceWriter(
+                sharp_path(out),
+                count=len(run.exposures),
+                height=camera.height,
+                width=camera.width,
+                made=made,
+            )
         with atomic_output(out) as partial:  # renamed once the truth files are written too
             counts = _write_recording(partial, run, origin_ns, frames, camera_ns, stream_iters,
                                       truth_frames, sharp, progress)  # fmt: skip
@@ -372,6 +375,7 @@ def simulate(
     except BaseException:
         if sharp is not None:
             sharp.abort()
+        remove_all(made)
         raise
     log.info("simulated %s: %d frames over %.1f s", scenario.name, len(truth_frames), end_s)
     return SimulationResult(out, truth_json, len(truth_frames), end_s, counts)
