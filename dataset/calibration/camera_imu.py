@@ -33,6 +33,10 @@ Steps:
    ``bench/calibration_accuracy.py``; on EuRoC's imu_april over 20 windows of 30 % of the run the
    moving-block bootstrap alone put the full run's rotation within 2σ in 80–85 % of them about
    x and z, with the batch means 95 % about x, 80 % about z (windows of 60 %: 100 %).
+   :func:`calibrate_views_gyro` adds the camera's principal-point σ to the rotation's
+   (:func:`with_principal_point_sigma`), which no resampling sees; on the virtual rig (radtan,
+   20 ms readout, 6 seeds, both gyros) the truth lies within 2σ in 27 of 36 axis cases without
+   it, 34 of 36 with it (the two left: about z, 2.2σ and 2.5σ, both gyros of one seed).
 
 Rolling shutter: a view's pose is the camera's orientation at the mean instant of the rows its
 corners were seen on, the frame's stamp plus ``mean(rows) · line_delay_s`` (:func:`view_poses`);
