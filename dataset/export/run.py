@@ -53,6 +53,10 @@ log = logging.getLogger(__name__)
 #: ``progress(what, done, total)``
 Progress = Callable[[str, int, int], None]
 
+#: Workers by default, at most: beyond them the main process (the timeline, the writes) is the
+#: bottleneck, and each worker holds its own copy of the libraries.
+DEFAULT_WORKERS = 4
+
 
 @dataclass(frozen=True)
 class ExportSummary:
@@ -287,8 +291,8 @@ def export_split(
             record, in order (:func:`plan_sequence`); the split stores the result.
         progress: ``progress(what, done, total)``.
         workers: processes that encode the frames (read, rasterise, measure, deflate; the
-            file is the same byte for byte whatever their number); None: one per CPU; 1: in
-            this process.
+            file is the same byte for byte whatever their number); None: one per CPU, at
+            most :data:`DEFAULT_WORKERS`; 1: in this process.
 
     Raises:
         ConfigError: a split name with other characters, or a thesis split of the other rig
@@ -323,7 +327,8 @@ def export_split(
             raise InputError(f"{file}: no such file", parameter="calibration_files")
     beside = [default_sync_path(p) for p in paths]
     refuse_inputs(out, [*paths, *syncs, *beside, *overrides])
-    with BatchPool((os.cpu_count() or 1) if workers is None else workers) as pool:
+    count = min(os.cpu_count() or 1, DEFAULT_WORKERS) if workers is None else workers
+    with BatchPool(count) as pool:
         plans = _plans(paths, syncs, labels, split, grid, overrides, progress, pool)
         _write_split(plans, out, split, description, progress, pool)
     for plan in plans:
