@@ -85,7 +85,10 @@ def run_samples(recording: Path) -> tuple[list[Sample], dict[str, Any]]:
                 kind = "pose"
             else:
                 continue
-            samples.append(Sample(kind, item.log_time_ns, item.publish_time_ns, values))
+            # the GX1's own time has 6.5536 ms ticks, repeated between its 3 ms samples: an IMU
+            # driver's header stamp is its receive time (lbds import drops repeated stamps)
+            stamp = item.log_time_ns if kind == "imu" else item.publish_time_ns
+            samples.append(Sample(kind, item.log_time_ns, stamp, values))
     return samples, calibration
 
 
