@@ -46,6 +46,7 @@ import numpy as np
 from lbds.acquire.virtual_rig.scenarios import SCENARIOS, scenario
 from lbds.acquire.virtual_rig.simulate import simulate, truth_paths
 from lbds.dataset.camera_sync import SyncResult, synchronise
+from lbds.dataset.sync_checks import MIN_CORRELATION, MIN_INLIER_PAIRS, MIN_PEAK_RATIO
 
 SPEEDS = tuple(name.removeprefix("sensorhex-") for name in SCENARIOS if name.startswith("sensor"))
 SENSORS = ("fog", "imu", "mocap")
@@ -242,7 +243,8 @@ def summary(results: list[RunResult]) -> list[str]:
     lines.append(
         f"alignment margins: peak ratio >= {min(r.peak_ratio for r in results):.1f}, "
         f"correlation >= {min(r.correlation for r in results):.3f}, "
-        f">= {min(r.n_pairs for r in results)} inlier pairs (sync_checks: 5, 0.7, 12)"
+        f">= {min(r.n_pairs for r in results)} inlier pairs (sync_checks: {MIN_PEAK_RATIO:g}, "
+        f"{MIN_CORRELATION:g}, {MIN_INLIER_PAIRS})"
     )
     total_sync = sum(r.sync_s for r in results)
     total_recorded = sum(r.recorded_s for r in results)
