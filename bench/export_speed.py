@@ -7,10 +7,11 @@ Simulates one run of the virtual rig and synchronises it (neither timed into the
 takes ``--recording`` with its ``RUN.sync.json`` beside it (a recording in parts from
 ``bench/recording_parts.py --keep DIR``). Then, in this one run:
 
-1. the export on one worker (in this process) under cProfile: its CPU time per frame, split into
-   the named costs (reading the sensor streams, the image chunks' stamps, image decode, motion
-   and trajectories, corner projection, PSF rasterisation, the §3.3 estimate, deflate, the HDF5
-   writes, …; the rest as "other");
+1. the export on one worker (in this process): its CPU time per frame, split into the named
+   costs, each function timed where it is called (reading the sensor streams, image decode,
+   trajectories, corner projection, blur extents, PSF rasterisation, the §3.3 estimate,
+   deflate, …; the rest, the HDF5 writes among it, as "other"; no profiler, whose overhead
+   would swell the many small calls of the CDR decoding);
 2. the export on ``--workers`` processes: frames per second, and that its file is the serial
    one (every dataset's bytes, every attribute but the creation time); its CPU seconds in the
    main process and in the workers, and what they would take on idle cores (the larger of the
@@ -23,12 +24,14 @@ Target (issue 22): ≥ 30 frames/s on 2 cores.
 """
 
 import argparse
-import cProfile
+import contextlib
+import importlib
+import inspect
 import json
-import pstats
 import resource
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -43,39 +46,69 @@ from lbds.dataset.split_writer import FRAME_GZIP_LEVEL
 
 TARGET_FPS = 30.0
 
-#: The costs named in the profile: label → (file name ending, function name) of the functions
-#: whose cumulative time is that cost (none of them calls another of them); the HDF5 writes are
-#: the writer loop's own time (h5py's compiled ``write_direct_chunk`` is not profiled apart).
-COSTS: dict[str, list[tuple[str, str]]] = {
-    "sensor streams (read_sensor_streams)": [("recording/streams.py", "read_sensor_streams")],
-    "  of which the image chunks' stamps": [("recording/reader.py", "stamps")],
-    "image decode (zstd, CDR)": [("dataset/timeline.py", "iter_images")],
-    "sharp references read (simulated runs)": [("virtual_rig/sharp_references.py", "get")],
-    "exposure motion, tile trajectories": [
-        ("dataset/exposure_motion.py", "robot_exposure_motion"),
-        ("export/plans.py", "tile_trajectories"),
-    ],
-    "wall depths": [("export/robot.py", "_tile_depths")],
-    "corner projection": [("dataset/corners.py", "projected_corners")],
-    "blur extents": [("export/plans.py", "blur_extents_px")],
-    "recording checksum (sha256)": [("export/plans.py", "sha256_of")],
-    "PSF rasterisation": [("dataset/psf.py", "rasterise_many")],
-    "§3.3 estimate": [("dataset/blur_measure.py", "blur_estimates_sequence")],
-    "deflate (zlib)": [("dataset/split_writer.py", "_deflated")],
-    "HDF5 write (write_direct_chunk)": [("dataset/split_writer.py", "_write_frames")],
-}
-OWN_TIME = {"HDF5 write (write_direct_chunk)"}
+#: The costs timed in the serial export: label → (module, attribute) of the function that
+#: does it, as its caller looks it up (each wrapped for the run; none calls another of them).
+COSTS: dict[str, tuple[str, str]] = {
+    "sensor streams (read_sensor_streams)": ("lbds.dataset.timeline", "read_sensor_streams"),
+    "image decode (zstd, CDR)": ("lbds.dataset.export.batches", "iter_images"),
+    "sharp references read (simulated runs)": (
+        "lbds.acquire.virtual_rig.sharp_references", "SharpReferences.get",
+    ),
+    "trajectories, corners, blur extents": ("lbds.dataset.export.robot", "frame_geometry"),
+    "  of which corner projection": ("lbds.dataset.export.robot", "projected_corners"),
+    "  of which blur extents": ("lbds.dataset.export.robot", "blur_extents_px"),
+    "recording checksum (sha256)": ("lbds.dataset.export.run", "sha256_of"),
+    "PSF rasterisation": ("lbds.dataset.psf", "rasterise_many"),
+    "§3.3 estimate": ("lbds.dataset.export.batches", "block_estimates"),
+    "kernel checks, deflate (FrameLayout.encode)": (
+        "lbds.dataset.split_writer", "FrameLayout.encode",
+    ),
+}  # fmt: skip
 
 
-def profiled_costs(stats: pstats.Stats) -> dict[str, float]:
-    """CPU seconds of each of :data:`COSTS` in a profile."""
-    table: dict[tuple[str, int, str], Any] = stats.stats  # type: ignore[attr-defined]
-    out = dict.fromkeys(COSTS, 0.0)
-    for (file, _line, function), (_cc, _nc, own, cumulative, _callers) in table.items():
-        for label, names in COSTS.items():
-            if any(file.endswith(f) and n == function for f, n in names):
-                out[label] += own if label in OWN_TIME else cumulative
-    return out
+@contextlib.contextmanager
+def timed_costs() -> Iterator[dict[str, float]]:
+    """CPU seconds spent in each of :data:`COSTS` while the block runs (in this process)."""
+    spent = dict.fromkeys(COSTS, 0.0)
+    restore = []
+    for label, (module_name, attribute) in COSTS.items():
+        owner: Any = importlib.import_module(module_name)
+        *outer, name = attribute.split(".")
+        for part in outer:
+            owner = getattr(owner, part)
+        original = getattr(owner, name)
+        setattr(owner, name, _timer(original, label, spent))
+        restore.append((owner, name, original))
+    try:
+        yield spent
+    finally:
+        for owner, name, original in restore:
+            setattr(owner, name, original)
+
+
+def _timer(function: Callable[..., Any], label: str, spent: dict[str, float]) -> Any:
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        began = time.process_time()
+        try:
+            result = function(*args, **kwargs)
+        finally:
+            spent[label] += time.process_time() - began
+        return _timed_items(result, label, spent) if inspect.isgenerator(result) else result
+
+    return timed
+
+
+def _timed_items(items: Iterator[Any], label: str, spent: dict[str, float]) -> Iterator[Any]:
+    """A generator's items, the time of producing each booked to ``label``."""
+    while True:
+        began = time.process_time()
+        try:
+            item = next(items)
+        except StopIteration:
+            return
+        finally:
+            spent[label] += time.process_time() - began
+        yield item
 
 
 def contents(path: Path) -> dict[str, Any]:
@@ -142,12 +175,10 @@ def main() -> None:
             default_sync_path(recording).write_text(json.dumps(sync.to_json()))
         serial, pooled = folder / "serial.h5", folder / "pooled.h5"
 
-        profile = cProfile.Profile(time.process_time)
-        cpu = time.process_time()
-        profile.enable()
-        summary = export_split([recording], split="SensoRHex", out=serial, workers=1)
-        profile.disable()
-        serial_cpu = time.process_time() - cpu
+        with timed_costs() as costs:
+            cpu = time.process_time()
+            summary = export_split([recording], split="SensoRHex", out=serial, workers=1)
+            serial_cpu = time.process_time() - cpu
         frames = sum(summary.sequences.values())
 
         began, cpu = time.perf_counter(), time.process_time()
@@ -160,15 +191,15 @@ def main() -> None:
         identical = contents(pooled) == contents(serial)
         floor_frames, floor_s = h5py_floor(pooled, folder / "floor.h5")
 
-    costs = profiled_costs(pstats.Stats(profile))
-    print(f"\nserial export (1 worker, cProfile): {serial_cpu:.1f} CPU s for {frames} frames")
+    print(f"\nserial export (1 worker): {serial_cpu:.1f} CPU s for {frames} frames")
     print(f"{'cost':<44}{'CPU ms/frame':>13}{'share':>8}")
     named = 0.0
     for label, seconds in costs.items():
         named += 0.0 if label.startswith("  ") else seconds
         print(f"{label:<44}{1e3 * seconds / frames:>13.1f}{seconds / serial_cpu:>8.0%}")
     other = serial_cpu - named
-    print(f"{'other':<44}{1e3 * other / frames:>13.1f}{other / serial_cpu:>8.0%}")
+    label = "other (HDF5 writes, timeline, motion slices, …)"
+    print(f"{label:<44}{1e3 * other / frames:>13.1f}{other / serial_cpu:>8.0%}")
 
     fps = frames / pooled_s
     floor_fps = floor_frames / floor_s
