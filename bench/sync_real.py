@@ -254,7 +254,7 @@ def _simulated(
 
 
 def _print(row: Row, *, with_variant: bool) -> None:
-    name = f"{row.source:<20}" + (f"{row.variant:<17}" if with_variant else "")
+    name = f"{row.source:<22}" + (f"{row.variant:<17}" if with_variant else "")
     name += f"{row.quantity:<18}"
     if row.refusal:
         print(f"{name}REFUSED ({row.sync_s:.1f} s): {row.refusal}", flush=True)
@@ -303,7 +303,7 @@ def main() -> None:
     if args.compare_models:
         skip.add("gopro")
     print(
-        f"{'source':<20}" + (f"{'variant':<17}" if args.compare_models else "")
+        f"{'source':<22}" + (f"{'variant':<17}" if args.compare_models else "")
         + f"{'quantity (ms)':<18}{'result':>9} {'95 % interval':>21}"
         f"{'truth':>22}{'error':>9}{'covers':>7}{'peak':>8}{'corr':>7}{'pairs':>6}{'sync s':>7}"
     )  # fmt: skip
