@@ -25,7 +25,7 @@ class BatchPool:
     """
 
     def __init__(self, workers: int) -> None:
-        self.workers = max(1, int(workers))
+        self.workers = workers
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         if self.workers > 1:
             self._pool = concurrent.futures.ProcessPoolExecutor(

@@ -296,7 +296,7 @@ def export_split(
 
     Raises:
         ConfigError: a split name with other characters, or a thesis split of the other rig
-            (a robot recording in a rail set, a rail one in ``SensoRHex``).
+            (a robot recording in a rail set, a rail one in ``SensoRHex``); workers < 1.
         InputError: a calibration file that is not there (``parameter`` calibration_files).
         OutputError: ``out`` is an input, or cannot be written (disk full: "no space left on");
             nothing is left behind and an existing ``out`` is untouched.
@@ -327,6 +327,8 @@ def export_split(
             raise InputError(f"{file}: no such file", parameter="calibration_files")
     beside = [default_sync_path(p) for p in paths]
     refuse_inputs(out, [*paths, *syncs, *beside, *overrides])
+    if workers is not None and workers < 1:
+        raise ConfigError(f"workers={workers}: give 1 or more", parameter="workers")
     count = min(os.cpu_count() or 1, DEFAULT_WORKERS) if workers is None else workers
     with BatchPool(count) as pool:
         plans = _plans(paths, syncs, labels, split, grid, overrides, progress, pool)

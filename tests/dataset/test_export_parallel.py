@@ -12,6 +12,7 @@ from lbds.acquire.virtual_rig.scenarios import scenario
 from lbds.acquire.virtual_rig.simulate import simulate
 from lbds.dataset.export import export_split
 from lbds.dataset.export.batches import BATCH_FRAMES
+from lbds.schemas.errors import ConfigError
 
 
 def _contents(path: Path) -> dict[str, Any]:
@@ -64,3 +65,9 @@ def test_rail_export_on_two_workers_is_the_serial_one(rail_run, tmp_path) -> Non
             [rail_run.recording], split="Sp05", out=tmp_path / f"{workers}.h5", workers=workers
         )
     assert _contents(tmp_path / "2.h5") == _contents(tmp_path / "1.h5")
+
+
+def test_no_workers_is_refused(short_robot_run: Path, tmp_path) -> None:
+    with pytest.raises(ConfigError, match="workers=0: give 1 or more"):
+        export_split([short_robot_run], split="SensoRHex", out=tmp_path / "s.h5", workers=0)
+    assert not list(tmp_path.iterdir())
