@@ -330,8 +330,9 @@ def export_split(
     if workers is not None and workers < 1:
         raise ConfigError(f"workers={workers}: give 1 or more", parameter="workers")
     count = min(os.cpu_count() or 1, DEFAULT_WORKERS) if workers is None else workers
+    calibrations = [_opened(path, split, overrides) for path in paths]  # before any worker starts
     with BatchPool(count) as pool:
-        plans = _plans(paths, syncs, labels, split, grid, overrides, progress, pool)
+        plans = _plans(paths, syncs, labels, calibrations, grid, progress, pool)
         _write_split(plans, out, split, description, progress, pool)
     for plan in plans:
         for note in plan.notes:
@@ -350,19 +351,14 @@ def _plans(
     paths: list[Path],
     syncs: Sequence[str | os.PathLike[str] | None],
     labels: list[str],
-    split: str,
+    calibrations: list[Calibration],
     grid: tuple[int, int] | None,
-    overrides: list[Path],
     progress: Progress | None,
     pool: BatchPool,
 ) -> list[SequencePlan]:
     """Each recording's sync result and plan (the robot's §3.3 estimates left to the writing)."""
     plans: list[SequencePlan] = []
-    for path, sync_path, label in zip(paths, syncs, labels, strict=True):
-        with Recording(path) as rec:
-            recorded = rec.metadata().get(META_CALIBRATION)
-            _check_thesis_layout(split, path, is_rail=RAIL.name in rec.topics)
-        calibration = resolve_calibration(recorded, overrides, source=str(path))
+    for path, sync_path, label, calibration in zip(paths, syncs, labels, calibrations, strict=True):
         sync = load_sync(
             path,
             None if sync_path is None else Path(sync_path),
@@ -409,6 +405,14 @@ def _write_split(
         )
         for plan in plans:
             write_sequence(writer, plan, progress, pool=pool)
+
+
+def _opened(path: Path, split: str, overrides: list[Path]) -> Calibration:
+    """A recording opened (complete, of the split's rig) and its calibration resolved."""
+    with Recording(path) as rec:
+        recorded = rec.metadata().get(META_CALIBRATION)
+        _check_thesis_layout(split, path, is_rail=RAIL.name in rec.topics)
+    return resolve_calibration(recorded, overrides, source=str(path))
 
 
 def _check_thesis_layout(split: str, path: Path, *, is_rail: bool) -> None:
