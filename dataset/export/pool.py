@@ -7,6 +7,7 @@ the file the export writes is the same byte for byte whatever the number of work
 import collections
 import concurrent.futures
 import multiprocessing
+import os
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, TypeVar
 
@@ -15,6 +16,15 @@ R = TypeVar("R")
 
 def _ready() -> None:
     """A worker's first job: it has imported this module."""
+
+
+def _one_thread_each() -> None:
+    """A worker's libraries on one thread each: the workers share the cores already."""
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"
+    import cv2
+
+    cv2.setNumThreads(1)
 
 
 class BatchPool:
@@ -29,7 +39,9 @@ class BatchPool:
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         if self.workers > 1:
             self._pool = concurrent.futures.ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("spawn")
+                self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_one_thread_each,
             )
             for _ in range(self.workers):
                 self._pool.submit(_ready)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -320,9 +321,18 @@ def _robot_blur_estimates(
 
 def block_estimates(images: list[NDArray[np.uint8]]) -> FloatArray:
     """(N,) the §3.3 estimate of N consecutive frames, measured over blocks of
-    :data:`BLUR_WINDOW` (the thesis's; the last block may be shorter)."""
-    estimates = [
-        blur_estimates_sequence(np.stack(images[i : i + BLUR_WINDOW])).blur_px
-        for i in range(0, len(images), BLUR_WINDOW)
-    ]
+    :data:`BLUR_WINDOW` (the thesis's; the last block may be shorter).
+
+    OpenCV runs on one thread meanwhile: its sums (``meanStdDev``) then add in one order, so
+    the estimates are the same bits in every process, whatever its threads (1e-11 apart else).
+    """
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        estimates = [
+            blur_estimates_sequence(np.stack(images[i : i + BLUR_WINDOW])).blur_px
+            for i in range(0, len(images), BLUR_WINDOW)
+        ]
+    finally:
+        cv2.setNumThreads(threads)
     return np.concatenate([np.zeros(0), *estimates]).astype(np.float64)
