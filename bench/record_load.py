@@ -119,6 +119,30 @@ def rss_bytes(pid: int) -> int:
     return int(match.group(1)) * 1024 if match else 0
 
 
+STEADY_FROM_S = 10.0  # the recorder's and its reading processes' start-up is over by then
+
+
+def tree_cpu_s(pid: int) -> float:
+    """CPU seconds so far of a process and every descendant still running (from /proc)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    children: dict[int, list[int]] = {}
+    times: dict[int, float] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        child = int(stat.parent.name)
+        children.setdefault(int(fields[1]), []).append(child)
+        times[child] = (int(fields[11]) + int(fields[12])) / tick
+    total, todo = 0.0, [pid]
+    while todo:
+        current = todo.pop()
+        total += times.get(current, 0.0)
+        todo += children.get(current, [])
+    return total
+
+
 def start_fake_camera() -> subprocess.Popen[bytes]:
     import gi
 
@@ -153,6 +177,7 @@ class Result:
     seconds: float
     wall_s: float
     cpu_s: float
+    steady_cpu_share: float  # of one core, from STEADY_FROM_S to the recording's end
     exit_code: int
     size_bytes: int
     rss: list[tuple[float, int]]  # (seconds since start, bytes)
@@ -228,6 +253,7 @@ def run_profile(
         stderr=subprocess.DEVNULL,
     )
     rss: list[tuple[float, int]] = []
+    steady: list[tuple[float, float]] = []  # (seconds since start, the tree's CPU seconds)
     next_sample = start
     tallies: list[tuple[int, dict[str, int]]] = []  # what the emulators had sent, when
     while True:  # wait4: the recorder's own CPU time (the fake camera is a child too)
@@ -248,6 +274,8 @@ def run_profile(
             )
         )
         now = time.monotonic()
+        if now - start >= STEADY_FROM_S and now - start <= seconds + 1.0:
+            steady.append((now - start, tree_cpu_s(process.pid)))
         if now >= next_sample:
             rss.append((now - start, rss_bytes(process.pid)))
             next_sample += RSS_EVERY_S if seconds > 120 else 1.0
@@ -308,12 +336,14 @@ def run_profile(
         device_lost[device] = gaps
         recorder_lost[device] = recorder
     cpu = usage.ru_utime + usage.ru_stime
+    (t0, c0), (t1, c1) = (steady[0], steady[-1]) if len(steady) > 1 else ((0.0, 0.0), (1.0, 0.0))
     result = Result(
         name=name,
         profile=profile,
         seconds=seconds,
         wall_s=wall,
         cpu_s=cpu,
+        steady_cpu_share=(c1 - c0) / (t1 - t0),
         exit_code=process.returncode,
         size_bytes=out.stat().st_size,
         rss=rss,
@@ -345,8 +375,10 @@ def print_result(r: Result) -> None:
     peak = max((b for _, b in r.rss), default=0)
     status = "ok" if r.exit_code == 0 else f"failed ({r.exit_code}: it lost samples)"
     print(
-        f"recorder CPU: {100 * r.cpu_s / r.wall_s:.0f} % of one core; peak RSS {peak / 2**20:.0f} "
-        f"MiB; file {r.size_bytes / 1e6:.0f} MB, {r.size_bytes / 1e6 / r.wall_s:.1f} MB/s; "
+        f"recorder CPU: {100 * r.cpu_s / r.wall_s:.0f} % of one core (start-up included), "
+        f"{100 * r.steady_cpu_share:.0f} % recording (from {STEADY_FROM_S:g} s); "
+        f"peak RSS {peak / 2**20:.0f} MiB; file {r.size_bytes / 1e6:.0f} MB, "
+        f"{r.size_bytes / 1e6 / r.wall_s:.1f} MB/s; "
         f"lost: device {sum(r.device_lost.values())}, recorder {sum(r.recorder_lost.values())}; "
         f"lbds record {status}"
     )

@@ -203,7 +203,7 @@ def recorder_rows(folder: Path, seconds: float) -> list[Row]:
     for name, target in (("thesis", "CPU ≤ 15 % of a core"), ("2x", "0 losses")):
         result = record_load.run_profile(name, record_load.PROFILES[name], seconds, folder)
         record_load.print_result(result)
-        cpu = 100 * result.cpu_s / result.wall_s
+        cpu = 100 * result.steady_cpu_share  # once started (start-up is seconds, once)
         lost = sum(result.device_lost.values()) + sum(result.recorder_lost.values())
         if name == "thesis":
             rows.append(
