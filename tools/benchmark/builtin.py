@@ -5,9 +5,11 @@ Registered as the plugins are (:func:`lbds.tools.benchmark.registry.method`; als
 
 * ``none`` (blind): the blurred frame itself, "No-DB";
 * ``wiener``, ``rl``, ``krishnan`` (non-blind): :mod:`lbds.tools.restoration` with the split's
-  PSF; a 1×1 grid runs the plain method, a larger one its spatially varying version (R-L on
-  one global blur model, :func:`lbds.tools.restoration.richardson_lucy_varying`; Wiener and
-  Krishnan–Fergus on overlapping tiles, :func:`lbds.tools.restoration.spatially_varying`);
+  PSF; a 1×1 grid runs the plain method, a larger one its spatially varying version
+  (:mod:`lbds.tools.restoration.varying`: R-L on one global blur model cut at the cells'
+  midpoints, Wiener and Krishnan–Fergus per cell with one kernel support of context, blended
+  bilinearly; version 2 since these replaced the independent tiles, so cached version-1 results
+  are not mixed with them);
 * ``mid`` (non-blind): multi-image deblurring with the partner frame; the benchmark's units run
   it themselves (:mod:`lbds.tools.benchmark.units`), since the partner comes from the plan;
 * ``gyro-rl`` (gyro-aided): PSFs made from the gyro's rotation over the exposure through the
@@ -68,20 +70,20 @@ def none(frame: MethodInput) -> npt.NDArray[Any]:
     return frame.image
 
 
-@method(track="non-blind", defaults={"nsr": 0.01}, label="Wiener", version="1")
+@method(track="non-blind", defaults={"nsr": 0.01}, label="Wiener", version="2")
 def wiener(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     """Wiener deconvolution with the split's PSFs (:func:`lbds.tools.restoration.wiener`)."""
     return _non_blind(SINGLE_FRAME["wiener"], frame, params)
 
 
-@method(track="non-blind", defaults={"iterations": 30}, label="R-L", version="1")
+@method(track="non-blind", defaults={"iterations": 30}, label="R-L", version="2")
 def rl(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     """Richardson–Lucy with the split's PSFs (:func:`lbds.tools.restoration.richardson_lucy`)."""
     return _non_blind(SINGLE_FRAME["rl"], frame, params)
 
 
 @method(
-    track="non-blind", defaults={"lam": 2000.0, "alpha": 2.0 / 3.0}, label="Krishnan", version="1"
+    track="non-blind", defaults={"lam": 2000.0, "alpha": 2.0 / 3.0}, label="Krishnan", version="2"
 )
 def krishnan(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     """Krishnan–Fergus with the split's PSFs (:func:`lbds.tools.restoration.krishnan_fergus`)."""
@@ -92,7 +94,7 @@ def krishnan(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     track="non-blind",
     defaults={"mode": "rl", "iterations": 30, "nsr": 0.003},
     label="MID",
-    version="1",
+    version="2",
 )
 def mid(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     """Multi-image deblurring: run by the benchmark's units, which find the partner frame."""
@@ -103,7 +105,7 @@ def mid(frame: MethodInput, **params: Any) -> npt.NDArray[Any]:
     track="gyro-aided",
     defaults={"iterations": 30, "rows": 3, "cols": 3},
     label="Gyro R-L",
-    version="1",
+    version="2",
     name="gyro-rl",
 )
 def gyro_rl(frame: MethodInput, *, iterations: int, rows: int, cols: int) -> npt.NDArray[Any]:
