@@ -1,4 +1,4 @@
-"""``--compression`` of ``lbds import`` (and ``lbds record``): the chunks and ``lbds.run`` say it."""
+"""`--compression` of `lbds import` and `lbds record`: the chunks and `lbds.run` say it."""
 
 import subprocess
 import sys
