@@ -58,7 +58,3 @@ class SampleQueue:
     def empty(self) -> bool:
         with self._ready:
             return not self._items
-
-    def __len__(self) -> int:
-        with self._ready:
-            return len(self._items)

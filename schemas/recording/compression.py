@@ -1,11 +1,10 @@
 """How a recording's chunks are compressed: ``zstd`` at a chosen level (1 by default), ``lz4``,
 or ``none``.
 
-Measured on real EuRoC frames and on FOG samples (``bench/throughput.py``): zstd at level 1
-compresses 4–5× faster than at mcap's default level 3 for 3 % more bytes (frames: ratio 1.26
-against 1.30; FOG samples 2.91 against 2.96), which is what lets the recorder hold twice the
-stress rates and an import keep up with its reading. lz4 is faster still and compresses less
-(1.09, 1.99). Every reader of MCAP (rosbags, Foxglove, the ``mcap`` CLI) reads all three.
+Measured once by hand (2026-12-25, CPU time on one core): on real EuRoC frames zstd at level 1
+compresses 4–5× faster than at mcap's default level 3 for 3 % more bytes (ratio 1.26 against
+1.30; FOG samples 2.91 against 2.96); lz4 is faster still and compresses less (1.09, 1.99).
+Every reader of MCAP (rosbags, Foxglove, the ``mcap`` CLI) reads all three.
 
 mcap's writer compresses each chunk with ``zstandard.compress(data)`` at level 3; a
 :class:`RecordingWriter` sets, for its own thread, the level that call uses
@@ -70,15 +69,6 @@ class ChunkCompression:
 
     def __str__(self) -> str:
         return self.codec if self.level is None else f"{self.codec}:{self.level}"
-
-    def to_json(self) -> str:
-        return str(self)
-
-    @classmethod
-    def from_json(cls, value: Any) -> "ChunkCompression":
-        if not isinstance(value, str):
-            raise ConfigError(f"compression {value!r}: not a compression name")
-        return cls.parse(value)
 
     @property
     def mcap_type(self) -> CompressionType:
