@@ -272,15 +272,36 @@ def import_sources(tmp_path_factory: pytest.TempPathFactory) -> ImportSources:
 
 
 @pytest.fixture
-def import_refused() -> Callable[..., str]:
-    """``lbds import ARGS`` run as a user would; asserts exit status 1, returns its stderr."""
+def import_refused(capfd: pytest.CaptureFixture[str]) -> Callable[..., str]:
+    """``lbds import ARGS``; asserts exit status 1 and returns its stderr, captured at the file
+    descriptor (what FFmpeg or OpenCV print is in it too).
+
+    Run through the CLI's own entry point (:func:`lbds.tools.cli.main`) in this process, without
+    a new interpreter's start-up, except for a video: the importer turns FFmpeg's log level down
+    before OpenCV first loads, which in this process it did long before.
+    """
+    from lbds.dataset.importers.video import VIDEO_SUFFIXES
+    from lbds.tools.cli import main
 
     def run(*args: str | Path) -> str:
-        done = subprocess.run(
-            [str(Path(sys.executable).with_name("lbds")), "import", *map(str, args)],
-            capture_output=True, text=True, timeout=120, check=False,
-        )  # fmt: skip
-        assert done.returncode == 1, done.stdout
-        return done.stderr.strip()
+        if any(Path(str(arg)).suffix.lower() in VIDEO_SUFFIXES for arg in args):
+            done = subprocess.run(
+                [str(Path(sys.executable).with_name("lbds")), "import", *map(str, args)],
+                capture_output=True, text=True, timeout=120, check=False,
+            )  # fmt: skip
+            assert done.returncode == 1, done.stdout
+            return done.stderr.strip()
+        capfd.readouterr()
+        argv, sys.argv = sys.argv, ["lbds", "import", *map(str, args)]
+        code: int | str | None = 0
+        try:
+            main()
+        except SystemExit as done:
+            code = done.code
+        finally:
+            sys.argv = argv
+        out, err = capfd.readouterr()
+        assert code == 1, (code, out, err)
+        return err.strip()
 
     return run

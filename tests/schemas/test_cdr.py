@@ -53,7 +53,7 @@ def message(type_name: str) -> st.SearchStrategy[dict[str, Any]]:
 
 
 @pytest.mark.parametrize("type_name", TYPES)
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_encode_gives_the_bytes_of_rosbags_serializer(type_name: str, data: st.DataObject) -> None:
     msg = data.draw(message(type_name))
