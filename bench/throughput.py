@@ -30,7 +30,6 @@ import json
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,6 +52,7 @@ from lbds.schemas.recording.writer import RecordingWriter
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import import_speed
 import record_load
+from import_speed import best_of
 
 STAGES = ("writer", "recorder", "import", "export", "sync")
 
@@ -75,15 +75,6 @@ class Row:
             f"{self.stage:<9}{self.what:<44}{self.rate:>12.2f}{floor:>12}{ratio:>7}  "
             f"{self.unit:<18}{self.target:<22}{verdict}"
         )
-
-
-def best_of(repeats: int, work: Callable[[], Any]) -> float:
-    times = []
-    for _ in range(repeats):
-        began = time.perf_counter()
-        work()
-        times.append(time.perf_counter() - began)
-    return min(times)
 
 
 def sensor_samples(n: int) -> list[tuple[topics.Topic, dict[str, Any], int]]:
